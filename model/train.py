@@ -1,0 +1,283 @@
+"""Training loop for EgoLaneNet on streamed synthetic frames (and optional real folders).
+
+The loop is deliberately plain (nanoGPT style): build the network from its config, stream
+batches, step Adam under a warm-up + cosine schedule, validate every ``val_every`` steps
+on a fixed rendered validation set, keep the best checkpoint by validation F1, and write
+everything needed to resume exactly: model, optimiser, scheduler, step and the data seed.
+
+Resuming restarts the data stream from a seed derived from ``(train.seed, step)``; the
+stream is a deterministic function of that seed, so a resumed run sees the same frames
+as any other run resumed at the same step.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from model.checkpoint import load_checkpoint, save_checkpoint
+from model.evaluate import run_network, split_report
+from model.losses import total_loss, w_schedule
+from model.network import EgoLaneNet
+from model.train_config import RunConfig
+
+log = logging.getLogger(__name__)
+
+
+def lr_lambda(step: int, warmup: int, total: int, min_ratio: float) -> float:
+    """Linear warm-up to 1, then cosine decay to ``min_ratio`` at ``total`` steps."""
+    if warmup > 0 and step < warmup:
+        return (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def data_seed(seed: int, step: int) -> int:
+    """Seed of the training stream started at ``step`` (disjoint from val/test seeds by
+    the renderer's own partition of seed space by part)."""
+    return (seed * 1_000_003 + step) % (2**31 - 1)
+
+
+def make_stream(run: RunConfig, step: int):
+    """The training batches' sample stream (synthetic, real, or a mixture)."""
+    from model.synth import SynthStream
+
+    cfg, tc = run.model, run.train
+    size = (cfg.input_width, cfg.input_height)
+    synth = SynthStream(dict(tc.splits), "train", data_seed(tc.seed, step), size, tc.augment)
+    if not tc.real_data:
+        return synth
+    from model.labelled_folder import LabelledFolderStream, MixedStream
+
+    real = LabelledFolderStream(list(tc.real_data), size, tc.augment, data_seed(tc.seed, step))
+    if tc.real_ratio >= 1.0:
+        return real
+    return MixedStream(synth, real, tc.real_ratio, data_seed(tc.seed, step))
+
+
+def validation_set(run: RunConfig) -> dict[str, dict[str, np.ndarray]]:
+    from model.synth import render_set
+
+    size = (run.model.input_width, run.model.input_height)
+    return {
+        split: render_set(split, "val", run.train.seed, run.train.val_count, size)
+        for split in run.train.validation_splits
+    }
+
+
+def validate(net: EgoLaneNet, frames: dict[str, dict[str, np.ndarray]], threshold: float) -> dict[str, Any]:
+    """F1 at the threshold and without rejection, per validation split and in the mean."""
+    per_split = {}
+    for split, f in frames.items():
+        r = split_report(run_network(net, f["image"]), f, threshold)
+        per_split[split] = {k: r[k] for k in ("f1", "f1_no_rejection", "abs_lane_accuracy_fused")}
+    mean = {k: float(np.mean([v[k] for v in per_split.values()])) for k in ("f1", "f1_no_rejection")}
+    return {"splits": per_split, **mean}
+
+
+def _targets(batch: dict[str, torch.Tensor], use_vpl: bool) -> dict[str, torch.Tensor]:
+    geo = batch["geo_valid"].bool()
+    if not use_vpl:
+        geo = torch.zeros_like(geo)
+    return {"labels": batch["labels"].long(), "vp": batch["vp"].float(),
+            "horizon": batch["horizon"].float(), "geo_valid": geo}
+
+
+def plot_curves(metrics_path: Path, out_png: Path) -> None:
+    """Training curves (loss parts, zero-evidence share, validation F1) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in metrics_path.read_text().splitlines() if line.strip()]
+    train = [r for r in rows if r.get("kind") == "train"]
+    val = [r for r in rows if r.get("kind") == "val"]
+    if not train:
+        return
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    steps = [r["step"] for r in train]
+    for key in ("loss", "ml", "kld", "geo"):
+        if key in train[0]:
+            axes[0].plot(steps, [r[key] for r in train], label=key, lw=1)
+    axes[0].set_yscale("log")
+    axes[0].set_title("training loss")
+    axes[0].legend(fontsize=7)
+    axes[1].plot(steps, [r.get("zero_evidence_share", float("nan")) for r in train], lw=1)
+    axes[1].set_ylim(0, 1)
+    axes[1].set_title("share of heads with zero total evidence")
+    if val:
+        vs = [r["step"] for r in val]
+        axes[2].plot(vs, [r["f1"] for r in val], marker="o", label="val F1 @thr")
+        axes[2].plot(vs, [r["f1_no_rejection"] for r in val], marker="s", label="val F1 no rejection")
+        axes[2].set_ylim(0, 1)
+        axes[2].legend(fontsize=7)
+    axes[2].set_title("validation")
+    for ax in axes:
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=100)
+    plt.close(fig)
+
+
+def train(
+    run: RunConfig,
+    out_dir: str | Path,
+    resume: str | Path | None = None,
+    progress: bool = True,
+    device: str | None = None,
+) -> dict[str, Any]:
+    """Train, validate and checkpoint into ``out_dir``; return a summary dict.
+
+    Files: ``last.pt`` (resumable state), ``best.pt`` (best validation F1),
+    ``metrics.jsonl`` (one JSON object per log line), ``curves.png``, ``config.json``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tc = run.train
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    torch.manual_seed(tc.seed)
+
+    net = EgoLaneNet(run.model).to(device)
+    opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_lambda(s, tc.warmup_steps, tc.steps, tc.min_lr_ratio)
+    )
+    step, best_f1, bad_vals, elapsed_before = 0, -1.0, 0, 0.0
+    if resume is not None:
+        net_r, cfg_r, meta = load_checkpoint(resume)
+        if cfg_r != run.model:
+            raise ValueError(f"--resume {resume}: its model config differs from this run's")
+        net.load_state_dict(net_r.state_dict())
+        state = meta.get("train_state") or {}
+        if "optimizer" not in state:
+            raise ValueError(f"--resume {resume}: not a resumable checkpoint (no optimiser state)")
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        step, best_f1 = int(state["step"]), float(state["best_f1"])
+        bad_vals, elapsed_before = int(state.get("bad_vals", 0)), float(state.get("elapsed_s", 0.0))
+        log.info("resumed from %s at step %d (best F1 %.4f)", resume, step, best_f1)
+    (out / "config.json").write_text(json.dumps(run.to_dict(), indent=2, sort_keys=True) + "\n")
+
+    log.info("rendering validation set (%d frames x %d splits)", tc.val_count, len(tc.validation_splits))
+    val_frames = validation_set(run)
+    loader = DataLoader(
+        make_stream(run, step), batch_size=tc.batch_size, num_workers=tc.workers,
+        persistent_workers=tc.workers > 0, prefetch_factor=4 if tc.workers > 0 else None,
+    )
+    metrics_path = out / "metrics.jsonl"
+    t_start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=tc.steps, initial=step, unit="step", dynamic_ncols=True)
+
+    def elapsed() -> float:
+        return elapsed_before + time.perf_counter() - t_start
+
+    def checkpoint(path: Path, metrics: dict[str, Any], resumable: bool) -> None:
+        meta: dict[str, Any] = {
+            "name": "egolane-" + ("paper" if run.model.base_width == 64 else "lite"),
+            "training_data": {"synthetic_splits": dict(tc.splits), "part": "train",
+                              "real_data": list(tc.real_data), "real_ratio": tc.real_ratio},
+            "train_config": asdict(tc),
+            "metrics": metrics,
+            "step": step,
+            "wall_time_s": round(elapsed(), 1),
+            "device": device,
+            "threshold": tc.threshold,
+        }
+        if resumable:
+            meta["train_state"] = {
+                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step,
+                "best_f1": best_f1, "bad_vals": bad_vals, "elapsed_s": elapsed(),
+            }
+        save_checkpoint(path, net, run.model, meta)
+
+    def do_validation() -> dict[str, Any]:
+        nonlocal best_f1, bad_vals
+        net.eval()
+        v = validate(net.cpu() if device != "cpu" else net, val_frames, tc.threshold)
+        net.to(device)
+        improved = v["f1"] > best_f1
+        if improved:
+            best_f1, bad_vals = v["f1"], 0
+            checkpoint(out / "best.pt", v, resumable=False)
+        else:
+            bad_vals += 1
+        row = {"kind": "val", "step": step, "f1": v["f1"], "f1_no_rejection": v["f1_no_rejection"],
+               "splits": v["splits"], "best_f1": best_f1, "elapsed_s": round(elapsed(), 1)}
+        with metrics_path.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+        checkpoint(out / "last.pt", v, resumable=True)
+        plot_curves(metrics_path, out / "curves.png")
+        log.info("step %d: val F1 %.4f (no rejection %.4f), best %.4f",
+                 step, v["f1"], v["f1_no_rejection"], best_f1)
+        net.train()
+        return v
+
+    net.train()
+    acc: dict[str, float] = {}
+    n_acc = 0
+    stop_reason = "steps"
+    data_iter = iter(loader)
+    while step < tc.steps:
+        batch = next(data_iter)
+        x = batch["image"].to(device, non_blocking=True).float().div_(255.0)
+        targets = {k: v.to(device) for k, v in _targets(batch, run.model.use_vpl).items()}
+        out_net = net(x)
+        w = w_schedule(step, tc.steps)
+        loss, parts = total_loss(out_net, targets, w)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if tc.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(net.parameters(), tc.grad_clip)
+        opt.step()
+        sched.step()
+        step += 1
+        with torch.no_grad():
+            zero_share = float((out_net.evidence.sum(dim=-1) <= 0).float().mean())
+        for k, v in {**parts, "loss": float(loss), "zero_evidence_share": zero_share}.items():
+            acc[k] = acc.get(k, 0.0) + float(v)
+        n_acc += 1
+        if bar is not None:
+            bar.update(1)
+        if step % tc.log_every == 0 or step == tc.steps:
+            row = {"kind": "train", "step": step, "lr": sched.get_last_lr()[0], "w": w,
+                   **{k: v / n_acc for k, v in acc.items()}, "elapsed_s": round(elapsed(), 1)}
+            with metrics_path.open("a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            if bar is not None:
+                bar.set_postfix(loss=f"{row['loss']:.3f}", f1=f"{max(best_f1, 0):.3f}",
+                                zero_ev=f"{row['zero_evidence_share']:.2f}")
+            acc, n_acc = {}, 0
+        if step % tc.val_every == 0 or step == tc.steps:
+            do_validation()
+            if tc.early_stopping_patience and bad_vals >= tc.early_stopping_patience:
+                stop_reason = "early stopping"
+                break
+        if tc.max_seconds and elapsed() >= tc.max_seconds:
+            if step % tc.val_every != 0:
+                do_validation()
+            stop_reason = "time budget"
+            break
+    if bar is not None:
+        bar.close()
+    summary = {"step": step, "best_f1": best_f1, "stop_reason": stop_reason,
+               "wall_time_s": round(elapsed(), 1), "out_dir": str(out)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    log.info("training stopped (%s) at step %d; best val F1 %.4f", stop_reason, step, best_f1)
+    return summary

@@ -1,0 +1,56 @@
+"""``lanenav eval``: the paper's Table I on fresh synthetic test seeds, plus its figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", default=None, help="checkpoint (default: the shipped model)")
+    p.add_argument("--splits", default="all", help="'all' or a comma-separated list of split names")
+    p.add_argument("--count", type=int, default=500, help="test frames per split (default 500)")
+    p.add_argument("--seed", type=int, default=1000, help="test seed (default 1000)")
+    p.add_argument("--threshold", type=float, default=None,
+                   help="uncertainty threshold (default: the checkpoint's)")
+    p.add_argument("--out", default=None, help="write the report as JSON here")
+    p.add_argument("--plots", default=None, help="write PNG figures into this folder")
+    p.add_argument("--no-figures", action="store_true", help="skip the occlusion and lane-change runs")
+
+
+def run(args: argparse.Namespace) -> int:
+    from model.errors import ModelError
+    from model.evaluate import evaluate, plot_report, table_one
+    from model.predictor import EgoLanePredictor
+    from model.synth import SPLITS
+
+    if args.count < 1:
+        print("lanenav eval: --count must be >= 1", file=sys.stderr)
+        return 2
+    splits = list(SPLITS) if args.splits == "all" else [s.strip() for s in args.splits.split(",") if s.strip()]
+    unknown = [s for s in splits if s not in SPLITS]
+    if unknown or not splits:
+        print(f"lanenav eval: unknown split(s) {unknown}; choose from {', '.join(SPLITS)}", file=sys.stderr)
+        return 2
+    try:
+        predictor = EgoLanePredictor.from_pretrained(args.weights)
+    except ModelError as e:
+        print(f"lanenav eval: {e}", file=sys.stderr)
+        return 2
+    threshold = args.threshold if args.threshold is not None else predictor.threshold
+    cfg = predictor.config
+    report = evaluate(predictor.network, splits, args.count, args.seed, threshold,
+                      (cfg.input_width, cfg.input_height), figures=not args.no_figures)
+    report["weights"] = str(args.weights or "default")
+    report["model"] = {"name": predictor.name, "version": predictor.version}
+    print(table_one(report))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
+        print(f"report written to {args.out}")
+    if args.plots:
+        for p in plot_report(report, Path(args.plots)):
+            print(f"figure {p}")
+    return 0
