@@ -1,0 +1,90 @@
+"""Fuse both heads into one distribution over the map's lanes (pure NumPy).
+
+Each head carries one unit of mass:
+
+* ``(1 - u) * p_m`` goes to the lane class ``m`` names: lane ``m`` counted from the left
+  for the left head, lane ``lane_count - 1 - m`` for the right head;
+* the rest, ``u`` plus ``(1 - u) * p_m`` of classes that name no lane of this road
+  (``m >= lane_count``: the head contradicts the map's lane count), is *leftover* mass.
+  It is spread uniformly over the lanes this head's classes cannot reach (``lane_count >
+  M``: from the left, lanes ``M .. lane_count-1``) — a head trained with the KL term is
+  uncertain exactly when the ego lane lies beyond its range, so its uncertainty points
+  there. When the head reaches every lane (``lane_count <= M``) the leftover is spread
+  uniformly over all lanes (plain ignorance).
+
+The result is the average of the two heads' distributions; it sums to 1. Example with
+``lane_count = 5``: a left head with ``u = 1`` puts 0.5 on lanes 3 and 4; a right head
+sure of class 0 puts 1 on lane 4; fused: lane 4 = 0.75, lane 3 = 0.25.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def lane_from_left(head: str, index: int, lane_count: int) -> int:
+    """Lane counted from the left (0 = leftmost) for a head's class ``index`` (DESIGN.md)."""
+    if head == "left":
+        return index
+    if head == "right":
+        return lane_count - 1 - index
+    raise ValueError(f"head must be 'left' or 'right', got {head!r}")
+
+
+def _check_probs(name: str, probs: Sequence[float]) -> np.ndarray:
+    p = np.asarray(probs, dtype=np.float64).reshape(-1)
+    if p.size < 1 or not np.all(np.isfinite(p)) or np.any(p < 0):
+        raise ValueError(f"{name} must be finite non-negative probabilities, got {p.tolist()}")
+    total = p.sum()
+    if abs(total - 1.0) > 1e-3:
+        raise ValueError(f"{name} must sum to 1, got {total:.6f}")
+    return p / total
+
+
+def _check_u(name: str, u: float) -> float:
+    u = float(u)
+    if not np.isfinite(u) or not 0.0 <= u <= 1.0:
+        raise ValueError(f"{name} must be in [0, 1], got {u}")
+    return u
+
+
+def _head_distribution(p: np.ndarray, u: float, lane_count: int, from_right: bool) -> np.ndarray:
+    m = p.size
+    dist = np.zeros(lane_count)
+    reach = min(m, lane_count)
+    dist[:reach] = (1.0 - u) * p[:reach]
+    leftover = 1.0 - dist.sum()
+    if lane_count > m:
+        dist[m:] += leftover / (lane_count - m)
+    else:
+        dist += leftover / lane_count
+    return dist[::-1] if from_right else dist
+
+
+def fuse_heads(
+    probs_left: Sequence[float],
+    probs_right: Sequence[float],
+    u_left: float,
+    u_right: float,
+    lane_count: int,
+) -> np.ndarray:
+    """Distribution ``(lane_count,)`` over lanes counted from the left; sums to 1.
+
+    Args:
+        probs_left, probs_right: each head's expected probabilities ``(M,)``.
+        u_left, u_right: each head's uncertainty in ``[0, 1]``.
+        lane_count: lanes of the carriageway from the map (>= 1).
+    """
+    if isinstance(lane_count, bool) or int(lane_count) != lane_count or lane_count < 1:
+        raise ValueError(f"lane_count must be an int >= 1, got {lane_count!r}")
+    lane_count = int(lane_count)
+    pl = _check_probs("probs_left", probs_left)
+    pr = _check_probs("probs_right", probs_right)
+    if pl.size != pr.size:
+        raise ValueError(f"heads disagree on M: {pl.size} vs {pr.size}")
+    left = _head_distribution(pl, _check_u("u_left", u_left), lane_count, from_right=False)
+    right = _head_distribution(pr, _check_u("u_right", u_right), lane_count, from_right=True)
+    fused = 0.5 * (left + right)
+    return fused / fused.sum()

@@ -1,0 +1,200 @@
+"""Inference: image in, :class:`LanePrediction` out (torch or ONNX Runtime backend).
+
+The predictor owns preprocessing (3:2 crop + resize via ``model.geometry``), the
+backend call, the Dirichlet conversion and the decision, and maps the vanishing point and
+horizon back to the *original* image: the network works in input pixels ``p_in = H p``,
+so points go back by ``H^-1`` and lines by ``H^T`` (``transform_line(H^-1, l)``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from model import geometry
+from model.checkpoint import load_checkpoint
+from model.config import ModelConfig
+from model.errors import WeightsNotFoundError
+from model.evidential import DEFAULT_THRESHOLD, HEAD_NAMES, decide, dirichlet_np
+from model.network import EgoLaneNet
+from model.preprocess import prepare, to_input_tensor
+
+log = logging.getLogger(__name__)
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default.pt"
+Backend = Literal["torch", "onnx"]
+
+
+@dataclass(frozen=True, slots=True)
+class LanePrediction:
+    """The network's answer for one image.
+
+    ``head``/``index``: the paper's decision (``index`` lanes between the ego lane and
+    the chosen head's boundary). ``probs``/``uncertainty``: per head. ``accepted``:
+    ``uncertainty[head] <= threshold``. ``vanishing_point_px``: ``(x, y)`` in original
+    image pixels. ``horizon``: ``(a, b, c)`` with ``a x + b y + c = 0`` in original
+    pixels, ``(a, b)`` a unit vector from the sky side to the road side.
+    """
+
+    head: str
+    index: int
+    probs: dict[str, tuple[float, ...]]
+    uncertainty: dict[str, float]
+    accepted: bool
+    vanishing_point_px: tuple[float, float]
+    horizon: tuple[float, float, float]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "head": self.head,
+            "index": self.index,
+            "probs": {k: list(v) for k, v in self.probs.items()},
+            "uncertainty": dict(self.uncertainty),
+            "accepted": self.accepted,
+            "vanishing_point_px": list(self.vanishing_point_px),
+            "horizon": list(self.horizon),
+        }
+
+
+class _TorchBackend:
+    def __init__(self, net: EgoLaneNet) -> None:
+        self.net = net.eval()
+
+    def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        with torch.inference_mode():
+            out = self.net(torch.from_numpy(x))
+        return out.evidence.numpy(), out.vp.numpy(), out.horizon.numpy()
+
+
+class EgoLanePredictor:
+    """Runs EgoLaneNet on BGR images; build it with :meth:`from_pretrained`.
+
+    Attributes: ``name``, ``version`` (from the checkpoint meta), ``threshold``,
+    ``config`` (:class:`ModelConfig`), ``backend`` ("torch" | "onnx"), ``meta``.
+    """
+
+    def __init__(
+        self,
+        backend: Any,
+        config: ModelConfig,
+        meta: dict[str, Any],
+        backend_name: Backend,
+        threshold: float | None = None,
+    ) -> None:
+        self._backend = backend
+        self.config = config
+        self.meta = meta
+        self.backend = backend_name
+        self.name = str(meta.get("name", "egolanenet"))
+        self.version = str(meta.get("version", "unversioned"))
+        t = DEFAULT_THRESHOLD if threshold is None else float(threshold)
+        if not 0.0 <= t <= 1.0:
+            raise ValueError(f"threshold must be in [0, 1], got {t}")
+        self.threshold = t
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        path: str | os.PathLike | None = None,
+        backend: Backend = "torch",
+        threshold: float | None = None,
+        intra_op_threads: int | None = None,
+    ) -> EgoLanePredictor:
+        """Load weights: a ``.pt`` checkpoint (either backend) or an ``.onnx`` file (onnx).
+
+        ``path=None`` means ``model/weights/default.pt``; when it does not exist this
+        raises :class:`WeightsNotFoundError` — the predictor never serves random weights.
+        With ``backend="onnx"`` and a ``.pt`` file the network is exported in memory.
+        ``intra_op_threads`` sets ONNX Runtime's thread count (ignored for torch).
+        """
+        if backend not in ("torch", "onnx"):
+            raise ValueError(f"backend must be 'torch' or 'onnx', got {backend!r}")
+        if path is None:
+            path = DEFAULT_WEIGHTS
+            if not path.is_file():
+                raise WeightsNotFoundError(
+                    f"no trained weights ship yet ({path} does not exist); "
+                    "train a model and pass its checkpoint path"
+                )
+        path = Path(path)
+        if not path.is_file():
+            raise WeightsNotFoundError(f"no weights file at {path}")
+        from model.onnx_backend import OnnxBackend, export_onnx_bytes
+
+        if path.suffix == ".onnx":
+            if backend != "onnx":
+                raise ValueError("an .onnx file needs backend='onnx'")
+            ort = OnnxBackend(path, intra_op_threads)
+            return cls(ort, ort.config, ort.meta, "onnx", threshold)
+        net, cfg, meta = load_checkpoint(path)
+        if backend == "onnx":
+            ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads)
+            return cls(ort, cfg, meta, "onnx", threshold)
+        return cls(_TorchBackend(net), cfg, meta, "torch", threshold)
+
+    @classmethod
+    def from_network(
+        cls,
+        net: EgoLaneNet,
+        meta: dict[str, Any] | None = None,
+        backend: Backend = "torch",
+        threshold: float | None = None,
+        intra_op_threads: int | None = None,
+    ) -> EgoLanePredictor:
+        """Wrap an in-memory network (evaluation, tests, benchmarks)."""
+        meta = dict(meta or {})
+        if backend == "onnx":
+            from model.onnx_backend import OnnxBackend, export_onnx_bytes
+
+            ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads)
+            return cls(ort, net.cfg, meta, "onnx", threshold)
+        if backend != "torch":
+            raise ValueError(f"backend must be 'torch' or 'onnx', got {backend!r}")
+        return cls(_TorchBackend(net), net.cfg, meta, "torch", threshold)
+
+    def run_raw(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Backend call on a prepared batch ``(B, 3, H, W)`` float32 RGB [0, 1]."""
+        return self._backend.run(x)
+
+    def predict(self, image_bgr: np.ndarray) -> LanePrediction:
+        """Predict for one upright ``HxWx3 uint8`` BGR image of any size."""
+        return self.predict_batch([image_bgr])[0]
+
+    def predict_batch(self, images: list[np.ndarray]) -> list[LanePrediction]:
+        """Predict for several images (any sizes) in one backend call."""
+        if len(images) == 0:
+            return []
+        cfg = self.config
+        prepared = [prepare(img, cfg) for img in images]
+        x = to_input_tensor([p[0] for p in prepared]).numpy()
+        evidence, vp_n, normal = self._backend.run(x)
+        _, probs, unc = dirichlet_np(evidence)
+        dec = decide(probs, unc, self.threshold)
+        results = []
+        for i, (_, h_mat) in enumerate(prepared):
+            h_inv = np.linalg.inv(h_mat)
+            vp_in = geometry.from_normalized(vp_n[i], cfg.input_width, cfg.input_height)
+            line_in = geometry.horizon_from_normal(normal[i], vp_in)
+            vp_orig = geometry.transform_point(h_inv, vp_in)
+            line_orig = geometry.transform_line(h_inv, line_in)  # = H^T l, renormalised
+            head = int(dec.head[i])
+            results.append(
+                LanePrediction(
+                    head=HEAD_NAMES[head],
+                    index=int(dec.index[i]),
+                    probs={
+                        n: tuple(float(v) for v in probs[i, k]) for k, n in enumerate(HEAD_NAMES)
+                    },
+                    uncertainty={n: float(unc[i, k]) for k, n in enumerate(HEAD_NAMES)},
+                    accepted=bool(dec.accepted[i]),
+                    vanishing_point_px=(float(vp_orig[0]), float(vp_orig[1])),
+                    horizon=(float(line_orig[0]), float(line_orig[1]), float(line_orig[2])),
+                )
+            )
+        return results

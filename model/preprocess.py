@@ -1,0 +1,195 @@
+"""Image decoding and model-input preparation.
+
+``decode_image`` turns JPEG/PNG bytes into an upright ``HxWx3 uint8`` BGR array:
+
+* the header (JPEG SOF, PNG IHDR) is parsed first, so absurd dimensions are refused with
+  :class:`ImageTooLargeError` before any pixel memory is allocated;
+* EXIF orientation is applied (``cv2.imdecode`` with ``IMREAD_COLOR*`` does it);
+* JPEGs far larger than the model input are decoded at 1/2, 1/4 or 1/8 scale by libjpeg's
+  DCT scaling (``cv2.IMREAD_REDUCED_COLOR_*``), never below what the 3:2 crop needs;
+* grayscale, palette, 16-bit and RGBA images are converted to 8-bit BGR (alpha dropped).
+
+``prepare`` then centre-crops to 3:2 and resizes with ``model.geometry.crop_resize`` and
+returns the homography from original to input pixels.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import cv2
+import numpy as np
+import torch
+
+from model.config import ModelConfig
+from model.errors import ImageDecodeError, ImageTooLargeError, UnsupportedImageError
+from model.geometry import crop_box_3x2, crop_resize
+
+MAX_PIXELS = 100_000_000  # 100 MP: above every phone camera in use, 1/9 of 30000^2
+MAX_SIDE_PX = 30_000
+MIN_SIDE_PX = 16  # a 16 px side is already upscaled >= 8x into the paper's input
+
+_JPEG_MAGIC = b"\xff\xd8\xff"
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+# SOF markers carry the frame size; C4 (DHT), C8 (JPG) and CC (DAC) share the range.
+_SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+_REDUCED = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+            8: cv2.IMREAD_REDUCED_COLOR_8}  # fmt: skip
+
+
+def _jpeg_header(data: bytes) -> tuple[int, int, int]:
+    """``(width, height, sos_offset)`` from the JPEG marker stream (before the scan)."""
+    pos = 2
+    size: tuple[int, int] | None = None
+    n = len(data)
+    while pos + 4 <= n:
+        if data[pos] != 0xFF:
+            raise ImageDecodeError(f"corrupt JPEG: bad marker at byte {pos}")
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+            pos += 2
+            continue
+        (length,) = struct.unpack(">H", data[pos + 2 : pos + 4])
+        if length < 2:
+            raise ImageDecodeError(f"corrupt JPEG: bad segment length at byte {pos}")
+        if marker in _SOF_MARKERS:
+            if pos + 9 > n:
+                break
+            height, width = struct.unpack(">HH", data[pos + 5 : pos + 9])
+            size = (width, height)
+        if marker == 0xDA:  # start of scan: entropy-coded data follows
+            if size is None:
+                raise ImageDecodeError("corrupt JPEG: scan before frame header")
+            return size[0], size[1], pos
+        if marker == 0xD9:
+            break
+        pos += 2 + length
+    raise ImageDecodeError("truncated JPEG: header ends before the image data")
+
+
+def _png_header(data: bytes) -> tuple[int, int]:
+    if len(data) < 33 or data[12:16] != b"IHDR":
+        raise ImageDecodeError("truncated or corrupt PNG: no IHDR header")
+    width, height = struct.unpack(">II", data[16:24])
+    return width, height
+
+
+def image_size(data: bytes) -> tuple[str, int, int]:
+    """``(format, width, height)`` from the header alone (stored size, before EXIF)."""
+    if data.startswith(_JPEG_MAGIC):
+        w, h, _ = _jpeg_header(data)
+        return "jpeg", w, h
+    if data.startswith(_PNG_MAGIC):
+        w, h = _png_header(data)
+        return "png", w, h
+    raise ImageDecodeError("not a JPEG or PNG image")
+
+
+def _reduction(width: int, height: int, min_size_wh: tuple[int, int]) -> int:
+    """Largest libjpeg scale 1/f whose 3:2 crop still covers ``min_size_wh``.
+
+    Checked for the stored and the transposed size, since an EXIF rotation (not known
+    from the frame header) may swap them.
+    """
+    tw, th = min_size_wh
+    for f in (8, 4, 2):
+        ok = True
+        for w, h in ((width, height), (height, width)):
+            w_f, h_f = -(-w // f), -(-h // f)
+            _, _, cw, ch = crop_box_3x2(w_f, h_f)
+            ok = ok and cw >= tw and ch >= th
+        if ok:
+            return f
+    return 1
+
+
+def decode_image(data: bytes, min_size_wh: tuple[int, int] = (384, 256)) -> np.ndarray:
+    """Decode JPEG/PNG bytes to an upright ``HxWx3 uint8`` BGR image.
+
+    Args:
+        data: the file's bytes.
+        min_size_wh: the smallest image (after the 3:2 crop) a reduced-scale JPEG decode
+            may produce; the model input size (default the paper's 384x256).
+
+    Raises:
+        ImageDecodeError: empty, truncated, corrupt or not JPEG/PNG.
+        ImageTooLargeError: header announces more than ``MAX_PIXELS`` or ``MAX_SIDE_PX``.
+        UnsupportedImageError: a side shorter than ``MIN_SIDE_PX`` (e.g. a 1x1 image).
+    """
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ImageDecodeError(f"image data must be bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if not data:
+        raise ImageDecodeError("empty image data")
+    fmt, width, height = image_size(data)
+    if width == 0 or height == 0:
+        raise ImageDecodeError(f"corrupt {fmt.upper()}: zero size {width}x{height}")
+    if width > MAX_SIDE_PX or height > MAX_SIDE_PX or width * height > MAX_PIXELS:
+        raise ImageTooLargeError(
+            f"image of {width}x{height} px exceeds the limit "
+            f"({MAX_PIXELS // 1_000_000} MP, {MAX_SIDE_PX} px a side)"
+        )
+    if min(width, height) < MIN_SIDE_PX:
+        raise UnsupportedImageError(
+            f"image of {width}x{height} px is too small (each side needs >= {MIN_SIDE_PX} px)"
+        )
+    factor = 1
+    if fmt == "jpeg":
+        _, _, sos = _jpeg_header(data)
+        # libjpeg decodes a truncated scan with a grey tail and only warns, so truncation
+        # is detected here: the end-of-image marker must follow the scan.
+        if data.rfind(b"\xff\xd9") <= sos:
+            raise ImageDecodeError("truncated JPEG: no end-of-image marker after the scan")
+        factor = _reduction(width, height, min_size_wh)
+    elif b"IEND" not in data[-16:]:
+        raise ImageDecodeError("truncated PNG: no IEND chunk")
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), _REDUCED[factor])
+    except cv2.error as e:
+        raise ImageDecodeError(f"could not decode {fmt.upper()}: {e.msg.strip()}") from e
+    if img is None or img.size == 0:
+        raise ImageDecodeError(f"could not decode {fmt.upper()} data (corrupt file?)")
+    if img.dtype != np.uint8:
+        img = (img / 257).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    return np.ascontiguousarray(img)
+
+
+def _check_bgr(img: np.ndarray) -> None:
+    if not isinstance(img, np.ndarray) or img.ndim != 3 or img.shape[2] != 3:
+        shape = getattr(img, "shape", None)
+        raise UnsupportedImageError(f"expected an HxWx3 BGR image, got shape {shape}")
+    if img.dtype != np.uint8:
+        raise UnsupportedImageError(f"expected a uint8 image, got {img.dtype}")
+    if min(img.shape[:2]) < 1:
+        raise UnsupportedImageError(f"empty image of shape {img.shape}")
+
+
+def prepare(image_bgr: np.ndarray, cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
+    """3:2 centre crop + resize to the model input.
+
+    Returns ``(input_bgr (input_height, input_width, 3) uint8, H)`` with ``H`` the 3x3
+    homography from original pixels to input pixels (``p_in = H p_orig``).
+    """
+    _check_bgr(image_bgr)
+    return crop_resize(image_bgr, cfg.input_width, cfg.input_height)
+
+
+def to_input_tensor(images_bgr: list[np.ndarray]) -> torch.Tensor:
+    """Stack input-size BGR uint8 images into RGB float32 ``(B, 3, H, W)`` in [0, 1]."""
+    if len(images_bgr) == 0:
+        raise ValueError("to_input_tensor needs at least one image")
+    for img in images_bgr:
+        _check_bgr(img)
+    shapes = {img.shape for img in images_bgr}
+    if len(shapes) != 1:
+        raise UnsupportedImageError(f"images differ in size: {sorted(shapes)}")
+    batch = np.stack(images_bgr)[..., ::-1]  # (B, H, W, 3) RGB
+    x = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2)
+    return x.float().div_(255.0).contiguous()
