@@ -1,0 +1,114 @@
+"""Pydantic models of the HTTP edge (responses). Nothing inside the service uses them.
+
+Request fields of ``POST /localize`` are multipart form fields declared on the route
+(``service/app.py``); their limits live there so that the OpenAPI document shows them.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+
+class HeadValues(BaseModel):
+    left: list[float] = Field(description="left head: P(0, 1, 2 lanes to the left boundary)")
+    right: list[float] = Field(description="right head: P(0, 1, 2 lanes to the right boundary)")
+
+
+class HeadUncertainty(BaseModel):
+    left: float = Field(ge=0, le=1)
+    right: float = Field(ge=0, le=1)
+
+
+class LaneOut(BaseModel):
+    """The ego lane. ``head``/``index`` are the network's own decision (paper); ``from_left``
+    / ``from_right`` are fused over the map's lane count and smoothed by the track."""
+
+    head: Literal["left", "right"]
+    index: int = Field(
+        description="class of the chosen head: lanes between ego lane and that boundary"
+    )
+    from_left: int | None = Field(description="ego lane counted from the left, 0 = leftmost")
+    from_right: int | None = Field(description="ego lane counted from the right, 0 = rightmost")
+    lane_count: int | None = Field(description="lanes of the matched carriageway (null: no road)")
+    probabilities: HeadValues
+    uncertainty: HeadUncertainty
+    accepted: bool = Field(description="uncertainty of the chosen head within the threshold")
+    lane_probabilities: list[float] | None = Field(
+        description="posterior over lanes from the left (fused heads x track), null without a road"
+    )
+
+
+class PositionOut(BaseModel):
+    """The fix moved laterally onto the centerline of the ego lane."""
+
+    lat: float
+    lon: float
+    road_id: str
+    lane_id: str
+    lateral_correction_m: float = Field(description="> 0: moved to the left of travel")
+    heading: float = Field(description="travel direction of the lane, degrees clockwise from north")
+
+
+class GuidanceOut(BaseModel):
+    action: str = Field(description="keep, change_left or change_right")
+    lanes: int = Field(ge=0, description="lane changes needed in the direction of action")
+    target_lanes: list[int] = Field(description="acceptable lanes, counted from the left")
+    distance_m: float | None = Field(description="distance to where the manoeuvre must be done")
+    message: str
+
+
+class TimingOut(BaseModel):
+    decode: float
+    model: float
+    map: float
+    total: float
+
+
+class ModelOut(BaseModel):
+    name: str
+    version: str
+
+
+class LocalizeResponse(BaseModel):
+    lane: LaneOut
+    position: PositionOut | None
+    guidance: GuidanceOut | None
+    warnings: list[str]
+    track: str | None = Field(description="send back as `track` with the next frame")
+    timing_ms: TimingOut
+    model: ModelOut
+
+
+class ErrorBody(BaseModel):
+    code: str
+    message: str
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorBody
+
+
+class HealthResponse(BaseModel):
+    status: str
+
+
+class ReadyResponse(BaseModel):
+    ready: bool
+    model: bool
+    map: bool
+
+
+class MapInfo(BaseModel):
+    name: str
+    bounds: list[float] = Field(description="min_lon, min_lat, max_lon, max_lat (degrees)")
+    max_lane_count: int
+
+
+class InfoResponse(BaseModel):
+    model: ModelOut
+    threshold: float
+    map: MapInfo
+    max_body_bytes: int
+    workers: int
