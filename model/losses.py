@@ -105,13 +105,13 @@ def total_loss(
         raise ValueError(f"w must be in [0, 1], got {w}")
     ml, kld = evidential_loss(out.evidence, targets["labels"])
     loss = ml + w * kld
-    parts = {"ml": float(ml), "kld": float(kld), "w": float(w)}
+    parts = {"ml": float(ml.detach()), "kld": float(kld.detach()), "w": float(w)}
     if geometry:
         geo = geometric_loss(
             out.vp, out.horizon, targets["vp"], targets["horizon"], targets.get("geo_valid")
         )
         loss = loss + (1.0 - w) * geo
-        parts["geo"] = float(geo)
-    parts["loss"] = float(loss)
+        parts["geo"] = float(geo.detach())
+    parts["loss"] = float(loss.detach())
     parts["zero_evidence"] = zero_evidence_share(out.evidence)
     return loss, parts

@@ -37,10 +37,33 @@ _REDUCED = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_RE
             8: cv2.IMREAD_REDUCED_COLOR_8}  # fmt: skip
 
 
-def _jpeg_header(data: bytes) -> tuple[int, int, int]:
-    """``(width, height, sos_offset)`` from the JPEG marker stream (before the scan)."""
+def _exif_orientation(segment: bytes) -> int:
+    """EXIF Orientation (1..8) from an APP1 body (after the length field); 1 if absent."""
+    if not segment.startswith(b"Exif\x00\x00") or len(segment) < 14:
+        return 1
+    tiff = segment[6:]
+    order = {b"II": "<", b"MM": ">"}.get(tiff[:2])
+    if order is None:
+        return 1
+    try:
+        (ifd,) = struct.unpack(order + "I", tiff[4:8])
+        (count,) = struct.unpack(order + "H", tiff[ifd : ifd + 2])
+        for k in range(count):
+            entry = tiff[ifd + 2 + 12 * k : ifd + 14 + 12 * k]
+            tag, typ = struct.unpack(order + "HH", entry[:4])
+            if tag == 0x0112 and typ == 3:
+                (value,) = struct.unpack(order + "H", entry[8:10])
+                return value if 1 <= value <= 8 else 1
+    except struct.error:
+        return 1
+    return 1
+
+
+def _jpeg_header(data: bytes) -> tuple[int, int, int, int]:
+    """``(width, height, sos_offset, exif_orientation)`` from the JPEG marker stream."""
     pos = 2
     size: tuple[int, int] | None = None
+    orientation = 1
     n = len(data)
     while pos + 4 <= n:
         if data[pos] != 0xFF:
@@ -60,10 +83,12 @@ def _jpeg_header(data: bytes) -> tuple[int, int, int]:
                 break
             height, width = struct.unpack(">HH", data[pos + 5 : pos + 9])
             size = (width, height)
+        if marker == 0xE1 and orientation == 1:
+            orientation = _exif_orientation(data[pos + 4 : pos + 2 + length])
         if marker == 0xDA:  # start of scan: entropy-coded data follows
             if size is None:
                 raise ImageDecodeError("corrupt JPEG: scan before frame header")
-            return size[0], size[1], pos
+            return size[0], size[1], pos, orientation
         if marker == 0xD9:
             break
         pos += 2 + length
@@ -80,7 +105,7 @@ def _png_header(data: bytes) -> tuple[int, int]:
 def image_size(data: bytes) -> tuple[str, int, int]:
     """``(format, width, height)`` from the header alone (stored size, before EXIF)."""
     if data.startswith(_JPEG_MAGIC):
-        w, h, _ = _jpeg_header(data)
+        w, h, _, _ = _jpeg_header(data)
         return "jpeg", w, h
     if data.startswith(_PNG_MAGIC):
         w, h = _png_header(data)
@@ -91,17 +116,12 @@ def image_size(data: bytes) -> tuple[str, int, int]:
 def _reduction(width: int, height: int, min_size_wh: tuple[int, int]) -> int:
     """Largest libjpeg scale 1/f whose 3:2 crop still covers ``min_size_wh``.
 
-    Checked for the stored and the transposed size, since an EXIF rotation (not known
-    from the frame header) may swap them.
+    ``width``/``height`` are the displayed (post-EXIF-rotation) size.
     """
     tw, th = min_size_wh
     for f in (8, 4, 2):
-        ok = True
-        for w, h in ((width, height), (height, width)):
-            w_f, h_f = -(-w // f), -(-h // f)
-            _, _, cw, ch = crop_box_3x2(w_f, h_f)
-            ok = ok and cw >= tw and ch >= th
-        if ok:
+        _, _, cw, ch = crop_box_3x2(-(-width // f), -(-height // f))  # libjpeg rounds up
+        if cw >= tw and ch >= th:
             return f
     return 1
 
@@ -138,12 +158,13 @@ def decode_image(data: bytes, min_size_wh: tuple[int, int] = (384, 256)) -> np.n
         )
     factor = 1
     if fmt == "jpeg":
-        _, _, sos = _jpeg_header(data)
+        _, _, sos, orientation = _jpeg_header(data)
         # libjpeg decodes a truncated scan with a grey tail and only warns, so truncation
         # is detected here: the end-of-image marker must follow the scan.
         if data.rfind(b"\xff\xd9") <= sos:
             raise ImageDecodeError("truncated JPEG: no end-of-image marker after the scan")
-        factor = _reduction(width, height, min_size_wh)
+        shown_wh = (height, width) if orientation >= 5 else (width, height)  # 5..8 transpose
+        factor = _reduction(*shown_wh, min_size_wh)
     elif b"IEND" not in data[-16:]:
         raise ImageDecodeError("truncated PNG: no IEND chunk")
     try:

@@ -1,0 +1,168 @@
+"""``lanenav bench model``: latency, FLOPs and achieved FLOP/s of EgoLaneNet per backend.
+
+Prints, per backend (torch eager, ONNX Runtime CPU), median and p90 ms per frame at
+batch 1, FLOPs per frame (``torch.utils.flop_counter.FlopCounterMode``, multiply-add = 2
+FLOPs), achieved GFLOP/s, and a reference GFLOP/s of a large float32 matrix product
+measured in the same run (the machine's practical ceiling). Optionally (``--train``)
+training samples/s of one optimizer step at a given batch size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--weights", default=None, help="checkpoint to time (default: random init)")
+    src.add_argument("--config", choices=("lite", "paper"), default="lite")
+    parser.add_argument("--runs", type=int, default=50, help="timed frames per backend")
+    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=None, help="torch/ORT threads")
+    parser.add_argument("--backends", default="torch,onnx")
+    parser.add_argument(
+        "--train", type=int, default=0, metavar="BATCH", help="also time training steps"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _percentiles(ms: list[float]) -> tuple[float, float]:
+    import numpy as np
+
+    a = np.asarray(ms)
+    return float(np.median(a)), float(np.percentile(a, 90))
+
+
+def _matmul_gflops(n: int = 2048, reps: int = 5) -> float:
+    import time
+
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    best = float("inf")
+    for _ in range(reps):
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 / best / 1e9
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import os
+    import platform
+    import time
+
+    import numpy as np
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from model import EgoLaneNet, EgoLanePredictor, ModelConfig, ModelError, load_checkpoint
+    from model.losses import total_loss
+
+    if args.runs < 1:
+        print("lanenav bench model: --runs must be >= 1", file=sys.stderr)
+        return 2
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    try:
+        if args.weights:
+            net, cfg, meta = load_checkpoint(args.weights)
+            source = f"weights {args.weights}"
+        else:
+            torch.manual_seed(0)
+            cfg = ModelConfig.lite() if args.config == "lite" else ModelConfig.paper()
+            net, meta = EgoLaneNet(cfg).eval(), {"name": f"random-init-{args.config}"}
+            source = f"config {args.config} (random init: timing only)"
+    except (ModelError, ValueError) as e:
+        print(f"lanenav bench model: {e}", file=sys.stderr)
+        return 2
+
+    x = torch.rand(1, 3, cfg.input_height, cfg.input_width)
+    with FlopCounterMode(display=False) as fc, torch.no_grad():
+        net(x)
+    flops = fc.get_total_flops()
+    params = sum(p.numel() for p in net.parameters())
+    ref = _matmul_gflops()
+    rng = np.random.default_rng(0)
+    frames = rng.random((args.warmup + args.runs, 1, 3, cfg.input_height, cfg.input_width))
+    frames = frames.astype(np.float32)
+
+    results = {}
+    for name in [b.strip() for b in args.backends.split(",") if b.strip()]:
+        if name not in ("torch", "onnx"):
+            print(f"lanenav bench model: unknown backend {name!r}", file=sys.stderr)
+            return 2
+        pred = EgoLanePredictor.from_network(net, meta, backend=name, intra_op_threads=args.threads)
+        ms = []
+        for i, f in enumerate(frames):
+            t = time.perf_counter()
+            pred.run_raw(f)
+            if i >= args.warmup:
+                ms.append((time.perf_counter() - t) * 1e3)
+        med, p90 = _percentiles(ms)
+        results[name] = {
+            "median_ms": med,
+            "p90_ms": p90,
+            "gflops_per_s": flops / (med / 1e3) / 1e9,
+        }
+
+    train = None
+    if args.train:
+        tnet = EgoLaneNet(cfg).train()
+        opt = torch.optim.AdamW(tnet.parameters(), lr=1e-4)
+        bx = torch.rand(args.train, 3, cfg.input_height, cfg.input_width)
+        targets = {
+            "labels": torch.randint(-1, 5, (args.train, 2)),
+            "vp": torch.zeros(args.train, 2),
+            "horizon": torch.tensor([[0.0, 1.0]]).repeat(args.train, 1),
+            "geo_valid": torch.ones(args.train, dtype=torch.bool),
+        }
+        times = []
+        for i in range(6):
+            t = time.perf_counter()
+            loss, _ = total_loss(tnet(bx), targets, w=0.5)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if i >= 2:
+                times.append(time.perf_counter() - t)
+        train = {"batch": args.train, "samples_per_s": args.train / float(np.median(times))}
+
+    report = {
+        "source": source,
+        "input_wh": [cfg.input_width, cfg.input_height],
+        "base_width": cfg.base_width,
+        "params_m": params / 1e6,
+        "gflop_per_frame": flops / 1e9,
+        "reference_matmul_gflops_per_s": ref,
+        "threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "machine": platform.processor() or platform.machine(),
+        "torch": torch.__version__,
+        "runs": args.runs,
+        "backends": results,
+        "train": train,
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(
+        f"EgoLaneNet {source}: input {cfg.input_width}x{cfg.input_height}, "
+        f"base_width {cfg.base_width}, {params / 1e6:.2f} M params"
+    )
+    print(
+        f"FLOPs/frame: {flops / 1e9:.3f} GFLOP;  reference matmul 2048^2: {ref:.1f} GFLOP/s;"
+        f"  threads {torch.get_num_threads()} of {os.cpu_count()} cores"
+    )
+    print(f"{'backend':8s} {'median ms':>10s} {'p90 ms':>8s} {'GFLOP/s':>8s} {'of ref':>7s}")
+    for name, r in results.items():
+        print(
+            f"{name:8s} {r['median_ms']:10.2f} {r['p90_ms']:8.2f} {r['gflops_per_s']:8.1f} "
+            f"{r['gflops_per_s'] / ref:7.1%}"
+        )
+    if train:
+        print(f"train step (batch {train['batch']}): {train['samples_per_s']:.1f} samples/s")
+    return 0

@@ -1,0 +1,191 @@
+"""decode_image / prepare / to_input_tensor with real codecs and hand-built files."""
+
+from __future__ import annotations
+
+import struct
+
+import cv2
+import numpy as np
+import pytest
+
+from model.config import ModelConfig
+from model.errors import ImageDecodeError, ImageTooLargeError, ModelError, UnsupportedImageError
+from model.geometry import transform_point
+from model.preprocess import decode_image, image_size, prepare, to_input_tensor
+
+
+def _jpeg(img: np.ndarray, quality: int = 95) -> bytes:
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return buf.tobytes()
+
+
+def _png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img)
+    assert ok
+    return buf.tobytes()
+
+
+def _exif_app1(orientation: int) -> bytes:
+    """APP1 segment with a big-endian TIFF IFD holding one Orientation (0x0112) entry."""
+    ifd = struct.pack(">H", 1) + struct.pack(">HHIHH", 0x0112, 3, 1, orientation, 0)
+    tiff = b"MM\x00\x2a" + struct.pack(">I", 8) + ifd + struct.pack(">I", 0)
+    body = b"Exif\x00\x00" + tiff
+    return b"\xff\xe1" + struct.pack(">H", len(body) + 2) + body
+
+
+def _landscape_top_white(w: int = 96, h: int = 64) -> np.ndarray:
+    img = np.zeros((h, w, 3), np.uint8)
+    img[: h // 2] = 255  # top half white, bottom half black
+    return img
+
+
+def test_decode_image__jpeg_round_trip_bgr():
+    img = np.zeros((64, 96, 3), np.uint8)
+    img[..., 2] = 200  # red in BGR
+    out = decode_image(_jpeg(img))
+    assert out.shape == (64, 96, 3) and out.dtype == np.uint8
+    assert out[..., 2].mean() > 190 and out[..., 0].mean() < 10
+
+
+def test_decode_image__exif_orientation_6_comes_out_upright():
+    # A phone held upright stores the frame sideways with Orientation 6 ("rotate 90 deg
+    # clockwise to display"): the stored top edge becomes the displayed right edge.
+    data = _jpeg(_landscape_top_white())
+    tagged = data[:2] + _exif_app1(6) + data[2:]
+    out = decode_image(tagged)
+    assert out.shape == (96, 64, 3)  # portrait after rotation
+    right, left = out[:, 40:].mean(), out[:, :24].mean()
+    assert right > 240 and left < 15
+    # Without the tag the same pixels stay landscape.
+    assert decode_image(data).shape == (64, 96, 3)
+
+
+def test_decode_image__exif_orientation_3_rotates_180():
+    data = _jpeg(_landscape_top_white())
+    out = decode_image(data[:2] + _exif_app1(3) + data[2:])
+    assert out.shape == (64, 96, 3)
+    assert out[40:].mean() > 240 and out[:24].mean() < 15  # white now at the bottom
+
+
+def test_decode_image__large_jpeg_decoded_at_reduced_scale():
+    rng = np.random.default_rng(0)
+    big = cv2.resize(rng.integers(0, 255, (48, 72, 3), dtype=np.uint8), (3072, 2048))
+    data = _jpeg(big, quality=80)
+    out = decode_image(data)  # paper input 384x256 -> 1/8 still covers it
+    assert out.shape == (256, 384, 3)
+    assert decode_image(data, min_size_wh=(768, 512)).shape == (512, 768, 3)
+    # The reduced decode is the same picture (mean colour within a few levels).
+    ref = cv2.resize(big, (384, 256), interpolation=cv2.INTER_AREA)
+    assert np.abs(out.astype(float) - ref).mean() < 12
+    # Stored sideways (Orientation 6): displayed 2048x3072, whose 3:2 crop (2048x1365)
+    # only covers 384x256 down to 1/4; the result is upright.
+    rotated = decode_image(data[:2] + _exif_app1(6) + data[2:])
+    assert rotated.shape == (768, 512, 3)
+
+
+def test_decode_image__grayscale_and_rgba_png_converted():
+    gray = np.full((40, 60), 128, np.uint8)
+    out = decode_image(_png(gray))
+    assert out.shape == (40, 60, 3) and int(out[0, 0, 0]) == 128
+    rgba = np.zeros((40, 60, 4), np.uint8)
+    rgba[..., 1] = 250  # green in BGRA
+    rgba[..., 3] = 255
+    out = decode_image(_png(rgba))
+    assert out.shape == (40, 60, 3) and int(out[0, 0, 1]) == 250 and int(out[0, 0, 0]) == 0
+
+
+def test_decode_image__sixteen_bit_png_to_eight_bit():
+    img = np.full((32, 48, 3), 65535, np.uint16)
+    out = decode_image(_png(img))
+    assert out.dtype == np.uint8 and int(out.min()) == 255
+
+
+def test_decode_image__empty_bytes():
+    with pytest.raises(ImageDecodeError, match="empty"):
+        decode_image(b"")
+
+
+def test_decode_image__text_file():
+    with pytest.raises(ImageDecodeError, match="not a JPEG or PNG"):
+        decode_image(b"lat,lon\n48.1,11.5\n")
+
+
+@pytest.mark.parametrize("keep", [0.2, 0.5, 0.9])
+def test_decode_image__truncated_jpeg(keep):
+    rng = np.random.default_rng(1)
+    data = _jpeg(rng.integers(0, 255, (128, 192, 3), dtype=np.uint8))
+    with pytest.raises(ImageDecodeError, match="truncated"):
+        decode_image(data[: int(len(data) * keep)])
+
+
+def test_decode_image__truncated_header_only():
+    data = _jpeg(np.zeros((64, 96, 3), np.uint8))
+    with pytest.raises(ImageDecodeError):
+        decode_image(data[:40])
+
+
+def test_decode_image__truncated_png():
+    rng = np.random.default_rng(2)
+    data = _png(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8))
+    with pytest.raises(ImageDecodeError):
+        decode_image(data[: len(data) // 2])
+
+
+def test_decode_image__one_pixel_image():
+    with pytest.raises(UnsupportedImageError, match="too small"):
+        decode_image(_png(np.zeros((1, 1, 3), np.uint8)))
+
+
+def _patch_jpeg_size(data: bytes, w: int, h: int) -> bytes:
+    i = data.index(b"\xff\xc0")
+    return data[: i + 5] + struct.pack(">HH", h, w) + data[i + 9 :]
+
+
+def test_decode_image__30000x30000_jpeg_header_refused_before_decoding():
+    data = _patch_jpeg_size(_jpeg(np.zeros((64, 96, 3), np.uint8)), 30000, 30000)
+    assert image_size(data) == ("jpeg", 30000, 30000)
+    with pytest.raises(ImageTooLargeError, match="30000x30000"):
+        decode_image(data)
+
+
+def test_decode_image__30000x30000_png_header_refused():
+    data = bytearray(_png(np.zeros((64, 96, 3), np.uint8)))
+    data[16:24] = struct.pack(">II", 30000, 30000)
+    with pytest.raises(ImageTooLargeError):
+        decode_image(bytes(data))
+
+
+def test_decode_image__errors_share_the_model_base():
+    for bad in (b"", b"hello", b"\xff\xd8\xff\xe0"):
+        with pytest.raises(ModelError):
+            decode_image(bad)
+    with pytest.raises(ImageDecodeError):
+        decode_image("not bytes")  # type: ignore[arg-type]
+
+
+def test_prepare__crops_3x2_and_maps_points():
+    cfg = ModelConfig.lite()
+    img = np.zeros((400, 300, 3), np.uint8)  # portrait 300 wide x 400 tall
+    img[200, 150] = 255
+    out, h = prepare(img, cfg)
+    assert out.shape == (128, 192, 3)
+    # 3:2 crop keeps rows 100..299 (200 tall); the image centre maps to the input centre.
+    np.testing.assert_allclose(transform_point(h, (149.5, 199.5)), (95.5, 63.5), atol=1e-9)
+
+
+def test_prepare__rejects_non_bgr():
+    with pytest.raises(UnsupportedImageError):
+        prepare(np.zeros((10, 10), np.uint8), ModelConfig.lite())
+    with pytest.raises(UnsupportedImageError):
+        prepare(np.zeros((10, 10, 3), np.float32), ModelConfig.lite())
+
+
+def test_to_input_tensor__bgr_to_rgb_unit_range():
+    img = np.zeros((4, 6, 3), np.uint8)
+    img[..., 0] = 255  # blue
+    x = to_input_tensor([img, img])
+    assert tuple(x.shape) == (2, 3, 4, 6) and str(x.dtype) == "torch.float32"
+    assert float(x[:, 2].min()) == 1.0 and float(x[:, 0].max()) == 0.0
+    with pytest.raises(UnsupportedImageError):
+        to_input_tensor([img, np.zeros((5, 6, 3), np.uint8)])
