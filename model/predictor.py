@@ -23,7 +23,7 @@ from model.config import ModelConfig
 from model.errors import WeightsNotFoundError
 from model.evidential import DEFAULT_THRESHOLD, HEAD_NAMES, decide, dirichlet_np
 from model.network import EgoLaneNet
-from model.preprocess import prepare, to_input_tensor
+from model.preprocess import decode_image_scaled, prepare, to_input_tensor
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,15 @@ class LanePrediction:
             "vanishing_point_px": list(self.vanishing_point_px),
             "horizon": list(self.horizon),
         }
+
+
+def _upscale_homography(shape: tuple[int, ...], size_wh: tuple[int, int]) -> np.ndarray:
+    """Homography from full-size pixels to the pixels of a reduced decode of ``shape``.
+
+    Pixel centres as in ``model.geometry``: ``x_small = (x + 0.5) * s - 0.5``.
+    """
+    sx, sy = shape[1] / size_wh[0], shape[0] / size_wh[1]
+    return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
 class _TorchBackend:
@@ -162,14 +171,34 @@ class EgoLanePredictor:
         """Backend call on a prepared batch ``(B, 3, H, W)`` float32 RGB [0, 1]."""
         return self._backend.run(x)
 
-    def predict(self, image_bgr: np.ndarray) -> LanePrediction:
-        """Predict for one upright ``HxWx3 uint8`` BGR image of any size."""
-        return self.predict_batch([image_bgr])[0]
+    def predict(
+        self, image_bgr: np.ndarray, original_size_wh: tuple[int, int] | None = None
+    ) -> LanePrediction:
+        """Predict for one upright ``HxWx3 uint8`` BGR image of any size.
 
-    def predict_batch(self, images: list[np.ndarray]) -> list[LanePrediction]:
+        ``original_size_wh``: when ``image_bgr`` is a reduced-scale decode of a larger
+        image (``decode_image_scaled``), the full size ``(W, H)``; the vanishing point and
+        horizon are then reported in its pixels. None = the pixels of ``image_bgr``.
+        """
+        sizes = None if original_size_wh is None else [original_size_wh]
+        return self.predict_batch([image_bgr], sizes)[0]
+
+    def predict_bytes(self, data: bytes) -> LanePrediction:
+        """Decode JPEG/PNG bytes (EXIF, reduced scale) and predict in full-size pixels."""
+        cfg = self.config
+        image, size_wh = decode_image_scaled(data, (cfg.input_width, cfg.input_height))
+        return self.predict(image, size_wh)
+
+    def predict_batch(
+        self,
+        images: list[np.ndarray],
+        original_sizes_wh: list[tuple[int, int]] | None = None,
+    ) -> list[LanePrediction]:
         """Predict for several images (any sizes) in one backend call."""
         if len(images) == 0:
             return []
+        if original_sizes_wh is not None and len(original_sizes_wh) != len(images):
+            raise ValueError("original_sizes_wh must have one entry per image")
         cfg = self.config
         prepared = [prepare(img, cfg) for img in images]
         x = to_input_tensor([p[0] for p in prepared]).numpy()
@@ -178,6 +207,8 @@ class EgoLanePredictor:
         dec = decide(probs, unc, self.threshold)
         results = []
         for i, (_, h_mat) in enumerate(prepared):
+            if original_sizes_wh is not None:
+                h_mat = h_mat @ _upscale_homography(images[i].shape, original_sizes_wh[i])
             h_inv = np.linalg.inv(h_mat)
             vp_in = geometry.from_normalized(vp_n[i], cfg.input_width, cfg.input_height)
             line_in = geometry.horizon_from_normal(normal[i], vp_in)

@@ -129,6 +129,9 @@ def _reduction(width: int, height: int, min_size_wh: tuple[int, int]) -> int:
 def decode_image(data: bytes, min_size_wh: tuple[int, int] = (384, 256)) -> np.ndarray:
     """Decode JPEG/PNG bytes to an upright ``HxWx3 uint8`` BGR image.
 
+    A large JPEG comes back at 1/2, 1/4 or 1/8 scale (see :func:`decode_image_scaled`
+    for the size of the full-resolution image, to report results in its pixels).
+
     Args:
         data: the file's bytes.
         min_size_wh: the smallest image (after the 3:2 crop) a reduced-scale JPEG decode
@@ -138,6 +141,18 @@ def decode_image(data: bytes, min_size_wh: tuple[int, int] = (384, 256)) -> np.n
         ImageDecodeError: empty, truncated, corrupt or not JPEG/PNG.
         ImageTooLargeError: header announces more than ``MAX_PIXELS`` or ``MAX_SIDE_PX``.
         UnsupportedImageError: a side shorter than ``MIN_SIDE_PX`` (e.g. a 1x1 image).
+    """
+    return decode_image_scaled(data, min_size_wh)[0]
+
+
+def decode_image_scaled(
+    data: bytes, min_size_wh: tuple[int, int] = (384, 256)
+) -> tuple[np.ndarray, tuple[int, int]]:
+    """Like :func:`decode_image`, also returning the full-resolution upright size ``(W, H)``.
+
+    The decoded image may be smaller than ``(W, H)`` (reduced-scale JPEG decode); pass
+    ``(W, H)`` as ``original_size_wh`` to ``EgoLanePredictor.predict`` to get the vanishing
+    point and horizon in full-resolution pixels.
     """
     if not isinstance(data, bytes | bytearray | memoryview):
         raise ImageDecodeError(f"image data must be bytes, got {type(data).__name__}")
@@ -157,6 +172,7 @@ def decode_image(data: bytes, min_size_wh: tuple[int, int] = (384, 256)) -> np.n
             f"image of {width}x{height} px is too small (each side needs >= {MIN_SIDE_PX} px)"
         )
     factor = 1
+    shown_wh = (width, height)
     if fmt == "jpeg":
         _, _, sos, orientation = _jpeg_header(data)
         # libjpeg decodes a truncated scan with a grey tail and only warns, so truncation
@@ -179,7 +195,9 @@ def decode_image(data: bytes, min_size_wh: tuple[int, int] = (384, 256)) -> np.n
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     elif img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
-    return np.ascontiguousarray(img)
+    if factor == 1:  # PNGs with an eXIf rotation, or a JPEG tag the header walk missed
+        shown_wh = (int(img.shape[1]), int(img.shape[0]))
+    return np.ascontiguousarray(img), shown_wh
 
 
 def _check_bgr(img: np.ndarray) -> None:

@@ -23,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from model import EgoLanePredictor, ModelError, decode_image
+    from model import EgoLanePredictor, ModelError
+    from model.preprocess import decode_image_scaled
 
     try:
         data = Path(args.image).read_bytes()
@@ -35,14 +36,15 @@ def run(args: argparse.Namespace) -> int:
             args.weights, backend=args.backend, threshold=args.threshold
         )
         cfg = predictor.config
-        image = decode_image(data, min_size_wh=(cfg.input_width, cfg.input_height))
-        pred = predictor.predict(image)
+        image, size_wh = decode_image_scaled(data, (cfg.input_width, cfg.input_height))
+        pred = predictor.predict(image, original_size_wh=size_wh)
     except (ModelError, ValueError) as e:
         print(f"lanenav predict: {e}", file=sys.stderr)
         return 2
     out = {
         "image": str(args.image),
-        "image_size_wh": [int(image.shape[1]), int(image.shape[0])],
+        "image_size_wh": list(size_wh),
+        "decoded_size_wh": [int(image.shape[1]), int(image.shape[0])],
         "model": {"name": predictor.name, "version": predictor.version, "backend": args.backend},
         "threshold": predictor.threshold,
         **pred.to_dict(),

@@ -189,3 +189,14 @@ def test_to_input_tensor__bgr_to_rgb_unit_range():
     assert float(x[:, 2].min()) == 1.0 and float(x[:, 0].max()) == 0.0
     with pytest.raises(UnsupportedImageError):
         to_input_tensor([img, np.zeros((5, 6, 3), np.uint8)])
+
+
+def test_decode_image_scaled__reports_full_upright_size():
+    from model.preprocess import decode_image_scaled
+
+    big = np.zeros((1024, 1536, 3), np.uint8)
+    data = _jpeg(big)
+    img, size = decode_image_scaled(data, (192, 128))
+    assert img.shape == (128, 192, 3) and size == (1536, 1024)
+    img, size = decode_image_scaled(data[:2] + _exif_app1(8) + data[2:], (192, 128))
+    assert size == (1024, 1536) and img.shape[0] > img.shape[1]

@@ -1,0 +1,94 @@
+"""``lanenav predict`` / ``export`` / ``bench model`` through the real CLI entry point."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from model.checkpoint import save_checkpoint
+from model.config import ModelConfig
+from model.network import EgoLaneNet
+from service.cli import main
+
+TINY = ModelConfig(
+    input_width=96,
+    input_height=64,
+    base_width=8,
+    attention_heads=2,
+    head_dim=8,
+    context_dim=16,
+    mlp_dim=16,
+)
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("w") / "tiny.pt"
+    return save_checkpoint(path, EgoLaneNet(TINY), TINY, {"name": "tiny", "version": "9"})
+
+
+@pytest.fixture
+def jpeg(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "frame.jpg"
+    cv2.imwrite(str(path), rng.integers(0, 255, (240, 320, 3), dtype=np.uint8))
+    return path
+
+
+@pytest.mark.parametrize("backend", ["torch", "onnx"])
+def test_predict_cli__prints_json(weights, jpeg, capsys, backend):
+    rc = main(["predict", str(jpeg), "--weights", str(weights), "--backend", backend,
+               "--threshold", "0.8"])  # fmt: skip
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    assert out["model"] == {"name": "tiny", "version": "9", "backend": backend}
+    assert out["head"] in ("left", "right") and out["threshold"] == 0.8
+    assert len(out["probs"]["left"]) == 3 and len(out["horizon"]) == 3
+    assert out["image_size_wh"] == [320, 240] and out["decoded_size_wh"] == [160, 120]
+
+
+@pytest.mark.parametrize(
+    "content, needle",
+    [(b"", "empty"), (b"just text\n", "not a JPEG or PNG"), (b"\xff\xd8\xff\xe0\x00", "JPEG")],
+)
+def test_predict_cli__bad_file_one_line_error(weights, tmp_path, capsys, content, needle):
+    bad = tmp_path / "bad.jpg"
+    bad.write_bytes(content)
+    rc = main(["predict", str(bad), "--weights", str(weights)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and needle in err and len(err.splitlines()) == 1
+
+
+def test_predict_cli__missing_image_and_default_weights(jpeg, tmp_path, capsys):
+    assert main(["predict", str(tmp_path / "nope.jpg"), "--weights", "x.pt"]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    assert main(["predict", str(jpeg), "--weights", str(tmp_path / "none.pt")]) == 2
+    assert "no weights file" in capsys.readouterr().err
+
+
+def test_export_cli__onnx_from_weights_and_random_init(weights, tmp_path, capsys):
+    out = tmp_path / "m.onnx"
+    assert main(["export", "--format", "onnx", "--out", str(out), "--weights", str(weights)]) == 0
+    props = {p.key: p.value for p in onnx.load(str(out)).metadata_props}
+    assert json.loads(props["lanenav.config"]) == TINY.to_dict()
+    lite = tmp_path / "lite.onnx"
+    assert main(["export", "--out", str(lite), "--random-init", "--config", "lite"]) == 0
+    props = {p.key: p.value for p in onnx.load(str(lite)).metadata_props}
+    assert json.loads(props["lanenav.config"])["input_width"] == 192
+    assert main(["export", "--out", str(lite), "--weights", str(tmp_path / "no.pt")]) == 2
+
+
+def test_bench_model_cli__json_report(weights, capsys):
+    rc = main(["bench", "model", "--weights", str(weights), "--runs", "3", "--warmup", "1",
+               "--threads", "1", "--json"])  # fmt: skip
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0 and set(rep["backends"]) == {"torch", "onnx"}
+    assert rep["gflop_per_frame"] > 0 and rep["reference_matmul_gflops_per_s"] > 0
+    for r in rep["backends"].values():
+        assert r["p90_ms"] >= r["median_ms"] > 0
