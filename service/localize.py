@@ -24,14 +24,16 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from mapmatch import GnssFix, Guidance, HDMap, RoadMatch, SnappedPosition
 from model.fusion import fuse_heads
 from model.preprocess import decode_image
 from service.track import LaneTrack, hmm_step, map_fingerprint
+
+if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run time
+    from mapmatch import GnssFix, Guidance, HDMap, RoadMatch, SnappedPosition
 
 log = logging.getLogger(__name__)
 

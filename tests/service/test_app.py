@@ -1,0 +1,371 @@
+"""POST /localize and friends through httpx (Starlette's TestClient) against the real app."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from tests.service.conftest import (
+    LAT0,
+    LON0,
+    encode,
+    lane_center_east_m,
+    make_client,
+    offset_deg,
+    road_frame,
+)
+
+ON_ROAD = offset_deg(0.4, 150.0)  # near the middle lane, 150 m along the road
+
+
+def _post(client, image: bytes | None = None, filename="frame.jpg", ctype="image/jpeg", **fields):
+    data = {"lat": str(ON_ROAD[0]), "lon": str(ON_ROAD[1]), "heading": "0"}
+    data.update({k: str(v) for k, v in fields.items() if v is not None})
+    data = {k: v for k, v in data.items() if v != "<omit>"}
+    files = {"image": (filename, image, ctype)} if image is not None else None
+    return client.post("/localize", data=data, files=files)
+
+
+def test_localize__jpeg_on_road_answers_lane_position_guidance(client, jpeg_bytes):
+    r = _post(client, jpeg_bytes)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    lane = body["lane"]
+    assert lane["lane_count"] == 3
+    assert lane["from_left"] + lane["from_right"] == 2
+    assert lane["head"] in ("left", "right") and 0 <= lane["index"] <= 2
+    for head in ("left", "right"):
+        assert len(lane["probabilities"][head]) == 3
+        assert sum(lane["probabilities"][head]) == pytest.approx(1.0, abs=1e-6)
+        assert 0.0 <= lane["uncertainty"][head] <= 1.0
+    assert sum(lane["lane_probabilities"]) == pytest.approx(1.0, abs=1e-9)
+    pos = body["position"]
+    assert pos is not None and pos["lane_id"] and pos["road_id"]
+    # snapped onto the chosen lane's centerline: the east offset matches that lane's
+    east_m = (pos["lon"] - LON0) * 111_320.0 * math.cos(math.radians(LAT0))
+    assert east_m == pytest.approx(lane_center_east_m(lane["from_left"]), abs=0.3)
+    assert pos["lat"] == pytest.approx(ON_ROAD[0], abs=1e-5)  # along-track kept (~1 m)
+    expected_corr = 0.4 - lane_center_east_m(lane["from_left"])  # > 0: moved left (west)
+    assert pos["lateral_correction_m"] == pytest.approx(expected_corr, abs=0.3)
+    assert body["guidance"] is not None and body["guidance"]["message"]
+    assert body["track"].startswith("t1.")
+    assert set(body["timing_ms"]) == {"decode", "model", "map", "total"}
+    assert body["timing_ms"]["total"] >= body["timing_ms"]["model"] > 0
+    assert body["model"] == {"name": "egolanenet-test", "version": "random-0"}
+    assert r.headers["x-request-id"]
+
+
+def test_localize__png_is_accepted(client, png_bytes):
+    r = _post(client, png_bytes, filename="f.png", ctype="image/png")
+    assert r.status_code == 200, r.text
+
+
+def test_localize__off_road_keeps_lane_estimate_and_says_why(client, jpeg_bytes):
+    lat, lon = offset_deg(5000.0, 0.0)  # 5 km east of the only road
+    r = _post(client, jpeg_bytes, lat=lat, lon=lon)
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["position"] is None and body["guidance"] is None
+    assert any("no road matched" in w for w in body["warnings"])
+    lane = body["lane"]
+    assert lane["lane_count"] is None and lane["lane_probabilities"] is None
+    known = lane["from_left"] if lane["head"] == "left" else lane["from_right"]
+    assert known == lane["index"]
+
+
+def test_localize__track_token_round_trip_and_forgery_is_a_warning(client, jpeg_bytes):
+    first = _post(client, jpeg_bytes, timestamp=1000.0).json()
+    second = _post(client, jpeg_bytes, timestamp=1000.5, track=first["track"])
+    assert second.status_code == 200
+    assert not any("track" in w for w in second.json()["warnings"])
+    v, body, sig = first["track"].split(".")
+    forged = f"{v}.{body}.{'A' * len(sig)}"
+    third = _post(client, jpeg_bytes, timestamp=1001.0, track=forged)
+    assert third.status_code == 200
+    assert any("bad signature" in w for w in third.json()["warnings"])
+    expired = _post(client, jpeg_bytes, timestamp=5000.0, track=first["track"])
+    assert any("expired" in w for w in expired.json()["warnings"])
+
+
+def test_localize__same_frames_converge_through_the_track(client, jpeg_bytes):
+    """Repeating one frame multiplies its likelihood in: the posterior sharpens."""
+    body = _post(client, jpeg_bytes, timestamp=10.0).json()
+    p0 = max(body["lane"]["lane_probabilities"])
+    for i in range(3):
+        body = _post(client, jpeg_bytes, timestamp=10.1 + 0.1 * i, track=body["track"]).json()
+    assert max(body["lane"]["lane_probabilities"]) > p0
+
+
+def test_localize__target_lane_gives_guidance_towards_it(client, jpeg_bytes):
+    body = _post(client, jpeg_bytes, target_lane=0).json()
+    g = body["guidance"]
+    assert g["target_lanes"] == [0]
+    if body["lane"]["from_left"] == 0:
+        assert g["action"] == "keep" and g["lanes"] == 0
+    else:
+        assert g["action"] == "change_left" and g["lanes"] == body["lane"]["from_left"]
+
+
+def test_localize__target_lane_beyond_the_road_is_a_warning(client, jpeg_bytes):
+    r = _post(client, jpeg_bytes, target_lane=7)
+    assert r.status_code == 200
+    assert any("target_lane 7 ignored" in w for w in r.json()["warnings"])
+
+
+_BIG = b"\xff\xd8\xff" + b"\0" * 5000
+
+
+@pytest.mark.parametrize(
+    ("case", "image", "fields", "status", "code"),
+    [
+        ("missing image", None, {}, 422, "invalid_input"),
+        ("missing lat", "jpeg", {"lat": "<omit>"}, 422, "invalid_input"),
+        ("missing lon", "jpeg", {"lon": "<omit>"}, 422, "invalid_input"),
+        ("lat not a number", "jpeg", {"lat": "north"}, 422, "invalid_input"),
+        ("lat NaN", "jpeg", {"lat": "nan"}, 422, "invalid_input"),
+        ("lat inf", "jpeg", {"lat": "inf"}, 422, "invalid_input"),
+        ("lat over 90", "jpeg", {"lat": "90.5"}, 422, "invalid_input"),
+        ("lon under -180", "jpeg", {"lon": "-180.01"}, 422, "invalid_input"),
+        ("heading over 360", "jpeg", {"heading": "361"}, 422, "invalid_input"),
+        ("heading -inf", "jpeg", {"heading": "-inf"}, 422, "invalid_input"),
+        ("accuracy zero", "jpeg", {"accuracy": "0"}, 422, "invalid_input"),
+        ("timestamp negative", "jpeg", {"timestamp": "-1"}, 422, "invalid_input"),
+        ("target_lane negative", "jpeg", {"target_lane": "-1"}, 422, "invalid_input"),
+        ("target_lane not int", "jpeg", {"target_lane": "1.5"}, 422, "invalid_input"),
+        ("unknown maneuver", "jpeg", {"maneuver": "u-turn"}, 422, "invalid_input"),
+        (
+            "target and maneuver",
+            "jpeg",
+            {"target_lane": "1", "maneuver": "left"},
+            422,
+            "invalid_input",
+        ),
+        ("text file", b"hello, this is not an image", {}, 415, "unsupported_media_type"),
+        ("empty file", b"", {}, 415, "unsupported_media_type"),
+        ("gif", b"GIF89a" + b"\0" * 100, {}, 415, "unsupported_media_type"),
+        ("truncated jpeg", "truncated", {}, 422, "undecodable_image"),
+        ("jpeg magic, garbage", _BIG, {}, 422, "undecodable_image"),
+        ("1x1 png", "tiny", {}, 422, "unusable_image"),
+    ],
+)
+def test_localize__bad_inputs_get_4xx_envelopes(
+    client, jpeg_bytes, case, image, fields, status, code
+):
+    import numpy as np
+
+    if image == "jpeg":
+        image = jpeg_bytes
+    elif image == "truncated":
+        image = jpeg_bytes[: len(jpeg_bytes) // 2]
+    elif image == "tiny":
+        image = encode(np.zeros((1, 1, 3), np.uint8), ".png")
+    r = _post(client, image, **fields)
+    assert r.status_code == status, (case, r.text)
+    assert set(r.json()) == {"error"}
+    assert r.json()["error"]["code"] == code, case
+    assert r.json()["error"]["message"]
+
+
+def test_localize__body_over_limit_by_content_length_is_413(predictor, hdmap, jpeg_bytes):
+    with make_client(predictor, hdmap, max_body_bytes=4096) as c:
+        r = _post(c, jpeg_bytes)  # the frame alone is over 4 KiB
+        assert r.status_code == 413
+        assert r.json()["error"]["code"] == "payload_too_large"
+
+
+def test_localize__chunked_body_over_limit_is_413_while_streaming():
+    """Raw ASGI, no Content-Length: the body is counted as it streams and refused early."""
+    import asyncio
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    app = create_app(Settings(max_body_bytes=8192, secret="x" * 20))
+    head = b'--b\r\nContent-Disposition: form-data; name="image"; filename="a.jpg"\r\n\r\n'
+    chunks = [head] + [b"\xff" * 1024] * 64
+    pulled = {"n": 0}
+    sent: list[dict] = []
+
+    async def receive():
+        i = pulled["n"]
+        pulled["n"] += 1
+        if i < len(chunks):
+            return {"type": "http.request", "body": chunks[i], "more_body": True}
+        return {"type": "http.request", "body": b"--b--\r\n", "more_body": False}
+
+    async def send(message):
+        sent.append(message)
+
+    scope = {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "http",
+        "path": "/localize",
+        "raw_path": b"/localize",
+        "query_string": b"",
+        "root_path": "",
+        "headers": [(b"content-type", b"multipart/form-data; boundary=b")],
+        "client": ("127.0.0.1", 1234),
+        "server": ("127.0.0.1", 80),
+    }
+    asyncio.run(app(scope, receive, send))
+    start = next(m for m in sent if m["type"] == "http.response.start")
+    assert start["status"] == 413
+    body = b"".join(m.get("body", b"") for m in sent if m["type"] == "http.response.body")
+    assert b"payload_too_large" in body
+    assert pulled["n"] <= 10  # 8 KiB limit: stopped after ~9 chunks of 64
+
+
+def test_auth__api_keys_guard_localize_and_info_not_health(predictor, hdmap, jpeg_bytes):
+    with make_client(predictor, hdmap, api_keys=["k-one", "k-two"]) as c:
+        assert _post(c, jpeg_bytes).status_code == 401
+        assert c.get("/v1/info").status_code == 401
+        r = c.get("/v1/info", headers={"Authorization": "Bearer wrong"})
+        assert r.status_code == 401 and r.json()["error"]["code"] == "unauthorized"
+        assert c.get("/v1/info", headers={"Authorization": "Bearer k-two"}).status_code == 200
+        assert c.get("/v1/info", headers={"X-API-Key": "k-one"}).status_code == 200
+        for path in ("/healthz", "/readyz", "/metrics"):
+            assert c.get(path).status_code == 200, path
+
+
+def test_settings__api_keys_from_environment(monkeypatch):
+    from service.settings import Settings
+
+    monkeypatch.setenv("LANENAV_API_KEYS", "a, b,,c")
+    monkeypatch.setenv("LANENAV_MAX_BODY_BYTES", "2048")
+    s = Settings()
+    assert s.api_keys == ["a", "b", "c"] and s.max_body_bytes == 2048
+
+
+def test_health__ready_info_and_404_envelope(client):
+    assert client.get("/healthz").json() == {"status": "ok"}
+    assert client.get("/readyz").json() == {"ready": True, "model": True, "map": True}
+    info = client.get("/v1/info").json()
+    assert info["model"]["name"] == "egolanenet-test"
+    assert 0 <= info["threshold"] <= 1
+    assert info["map"]["max_lane_count"] == 3
+    min_lon, min_lat, max_lon, max_lat = info["map"]["bounds"]
+    assert min_lon < LON0 < max_lon and min_lat <= LAT0 < max_lat
+    r = client.get("/nope")
+    assert r.status_code == 404 and r.json()["error"]["code"] == "not_found"
+    r = client.get("/localize")
+    assert r.status_code == 405 and r.json()["error"]["code"] == "method_not_allowed"
+
+
+def test_metrics__counts_statuses_stages_and_rejections(client, jpeg_bytes):
+    _post(client, jpeg_bytes)
+    _post(client, b"not an image")
+    text = client.get("/metrics").text
+    assert 'lanenav_http_requests_total{method="POST",route="/localize",status="200"} 1' in text
+    assert 'lanenav_http_requests_total{method="POST",route="/localize",status="415"} 1' in text
+    for stage in ("decode", "model", "map", "total"):
+        assert f'lanenav_stage_seconds_count{{stage="{stage}"}} 1' in text
+    # random weights: the decision is (almost surely) rejected
+    assert "lanenav_decisions_total" in text and "lanenav_rejected_share" in text
+
+
+class _Blocking:
+    """Wraps the real predictor; ``predict`` waits for ``release`` (back-pressure tests)."""
+
+    def __init__(self, inner, release: threading.Event, fail: bool = False) -> None:
+        self.inner = inner
+        self.release = release
+        self.started = threading.Semaphore(0)
+        self.fail = fail
+        self.name, self.version, self.threshold = inner.name, inner.version, inner.threshold
+        self.config = inner.config
+
+    def predict(self, image):
+        self.started.release()
+        self.release.wait(10)
+        if self.fail:
+            raise RuntimeError("secret internal detail /etc/passwd")
+        return self.inner.predict(image)
+
+
+def test_backpressure__full_queue_is_503_with_retry_after(predictor, hdmap, jpeg_bytes):
+    release = threading.Event()
+    blocking = _Blocking(predictor, release)
+    with make_client(blocking, hdmap, workers=1, queue_size=0, retry_after_s=3) as c:
+        results = {}
+
+        def first():
+            results["first"] = _post(c, jpeg_bytes)
+
+        t = threading.Thread(target=first)
+        t.start()
+        assert blocking.started.acquire(timeout=10)  # the only worker is now busy
+        r = _post(c, jpeg_bytes)
+        assert r.status_code == 503
+        assert r.json()["error"]["code"] == "overloaded"
+        assert r.headers["retry-after"] == "3"
+        release.set()
+        t.join(10)
+        assert results["first"].status_code == 200
+        assert "lanenav_overloaded_total" in c.get("/metrics").text
+
+
+def test_backpressure__deadline_is_503(predictor, hdmap, jpeg_bytes):
+    release = threading.Event()
+    blocking = _Blocking(predictor, release)
+    with make_client(blocking, hdmap, workers=1, request_timeout_s=0.2) as c:
+        r = _post(c, jpeg_bytes)
+        release.set()
+    assert r.status_code == 503
+    assert r.json()["error"]["code"] == "deadline_exceeded"
+    assert "retry-after" in r.headers
+
+
+def test_errors__unexpected_failure_is_500_without_internals(predictor, hdmap, jpeg_bytes, caplog):
+    release = threading.Event()
+    release.set()
+    failing = _Blocking(predictor, release, fail=True)
+    with make_client(failing, hdmap) as c:
+        r = c.post(
+            "/localize",
+            data={"lat": str(ON_ROAD[0]), "lon": str(ON_ROAD[1])},
+            files={"image": ("f.jpg", jpeg_bytes, "image/jpeg")},
+            headers={"X-Request-ID": "req-42"},
+        )
+    assert r.status_code == 500
+    assert r.json()["error"]["code"] == "internal_error"
+    assert "req-42" in r.json()["error"]["message"]
+    assert "passwd" not in r.text and "RuntimeError" not in r.text
+    assert any("req-42" in rec.getMessage() for rec in caplog.records)
+
+
+def test_pool__slot_is_held_until_the_work_really_ends():
+    import asyncio
+
+    from service.app import InferencePool
+    from service.errors import DeadlineExceeded, Overloaded
+
+    pool = InferencePool(workers=1, queue_size=1, retry_after_s=1)
+    gate = threading.Event()
+
+    async def scenario():
+        slow = asyncio.ensure_future(pool.run(gate.wait, 5, timeout_s=0.1))
+        queued = asyncio.ensure_future(pool.run(lambda: 7, timeout_s=5))
+        await asyncio.sleep(0.01)
+        with pytest.raises(Overloaded):
+            await pool.run(lambda: 1, timeout_s=1)
+        with pytest.raises(DeadlineExceeded):
+            await slow
+        assert pool.in_flight >= 1  # timed out, but its thread still runs
+        gate.set()
+        assert await queued == 7
+        await asyncio.sleep(0.05)
+        assert pool.in_flight == 0
+
+    asyncio.run(scenario())
+    pool.shutdown()
+
+
+def test_localize__different_frames_same_answer_shape(client):
+    for seed in (2, 3):
+        r = _post(client, encode(road_frame(seed, (300, 500)), ".jpg"))  # portrait frame
+        assert r.status_code == 200, r.text
