@@ -228,11 +228,9 @@ def lane_transition(
     weights = np.zeros((na, nb))
     if cont:
         p = 1.0 - math.exp(-max(dt_s, 0.0) / params.tau_s)
-        anchors = np.array(sorted(cont))
         for i in range(na):
             has_own = i in cont
-            i_anchor = i if has_own else int(anchors[np.argmin(np.abs(anchors - i))])
-            expected = cont[i_anchor] + (i - i_anchor)
+            expected = _expected_index(cont, i)
             for j in range(nb):
                 k = j - expected
                 w = (1.0 - p) if k == 0 else (0.5 * p) ** abs(k)
@@ -244,6 +242,36 @@ def lane_transition(
     else:
         weights[:] = 1.0 / nb  # unrelated carriageways: no structure to follow
     return np.log(weights)
+
+
+def _expected_index(cont: dict[int, int], i: int) -> int:
+    """Where lane ``i`` continues in the next carriageway: its own continuation, else
+    its nearest neighbour's shifted by the lanes between them."""
+    if i in cont:
+        return cont[i]
+    anchor = min(cont, key=lambda a: (abs(a - i), a))
+    return cont[anchor] + (i - anchor)
+
+
+def lane_shift(
+    lanes_a: Sequence[Any],
+    lanes_b: Sequence[Any],
+    i: int,
+    j: int,
+    params: LaneHmmParams,
+    successors_of: Callable[[str], Sequence[str]] | None = None,
+) -> int | None:
+    """Lanes moved sideways (> 0: to the right) going from lane ``i`` of ``lanes_a`` to
+    lane ``j`` of ``lanes_b``; None when the two carriageways are not linked."""
+    known = {lane.id: tuple(lane.successors) for lane in (*lanes_a, *lanes_b)}
+
+    def succ(x: str) -> Sequence[str]:
+        if x in known:
+            return known[x]
+        return successors_of(x) if successors_of is not None else ()
+
+    cont = _continuations(lanes_a, lanes_b, succ, params.max_hops)
+    return j - _expected_index(cont, i) if cont else None
 
 
 def _crossing_allowed(lanes: Sequence[Any], i: int, k: int) -> bool:

@@ -1,0 +1,254 @@
+"""Writers for corrected drives: CSV, GeoJSON, GPX and a PNG plot.
+
+The CSV has one row per input fix, in time order, whether or not it could be corrected
+(unmatched or unusable fixes have empty corrected fields, ``accepted = 0`` and a
+``note``). Columns: the issue's ``timestamp, lat, lon, corrected_lat, corrected_lon,
+lane_from_left, lane_count, lane_id, road_id, confidence, accepted`` followed by
+``lateral_correction_m`` (> 0: moved left of travel), the per-frame decision without the
+offline HMM (``frame_lane_from_left, frame_lat, frame_lon, frame_accepted``, so that
+``lanenav score`` can show the HMM's gain), ``image`` and ``note``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+import numpy as np
+
+CSV_COLUMNS = (
+    "timestamp",
+    "lat",
+    "lon",
+    "corrected_lat",
+    "corrected_lon",
+    "lane_from_left",
+    "lane_count",
+    "lane_id",
+    "road_id",
+    "confidence",
+    "accepted",
+    "lateral_correction_m",
+    "frame_lane_from_left",
+    "frame_lat",
+    "frame_lon",
+    "frame_accepted",
+    "image",
+    "note",
+)
+
+
+@dataclass(frozen=True, slots=True)
+class CorrectedFix:
+    """One output row. Positions WGS84 degrees; ``confidence`` is the forward-backward
+    posterior of the decoded (carriageway, lane) state in [0, 1]; ``accepted`` says the
+    correction is trusted (matched and ``confidence`` over the threshold). ``frame_*``:
+    the per-frame decision of the service's composition, without the offline HMM."""
+
+    row: int
+    t_s: float | None
+    lat_deg: float | None
+    lon_deg: float | None
+    corrected_lat_deg: float | None = None
+    corrected_lon_deg: float | None = None
+    lane_from_left: int | None = None
+    lane_count: int | None = None
+    lane_id: str | None = None
+    road_id: str | None = None
+    confidence: float | None = None
+    accepted: bool = False
+    lateral_correction_m: float | None = None
+    frame_lane_from_left: int | None = None
+    frame_lat_deg: float | None = None
+    frame_lon_deg: float | None = None
+    frame_accepted: bool | None = None
+    image: str | None = None
+    note: str | None = None
+
+
+def _fmt(v: object, digits: int | None = None) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return ""
+        return f"{v:.{digits}f}" if digits is not None else repr(v)
+    return str(v)
+
+
+def write_csv(path: str | Path, rows: Sequence[CorrectedFix]) -> None:
+    """Write the corrected CSV (see the module docstring for the columns)."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_COLUMNS)
+        for r in rows:
+            w.writerow(
+                [
+                    _fmt(r.t_s, 3),
+                    _fmt(r.lat_deg, 8),
+                    _fmt(r.lon_deg, 8),
+                    _fmt(r.corrected_lat_deg, 8),
+                    _fmt(r.corrected_lon_deg, 8),
+                    _fmt(r.lane_from_left),
+                    _fmt(r.lane_count),
+                    _fmt(r.lane_id),
+                    _fmt(r.road_id),
+                    _fmt(r.confidence, 4),
+                    _fmt(r.accepted),
+                    _fmt(r.lateral_correction_m, 3),
+                    _fmt(r.frame_lane_from_left),
+                    _fmt(r.frame_lat_deg, 8),
+                    _fmt(r.frame_lon_deg, 8),
+                    _fmt(r.frame_accepted),
+                    _fmt(r.image),
+                    _fmt(r.note),
+                ]
+            )
+
+
+def _raw(rows: Sequence[CorrectedFix]) -> list[CorrectedFix]:
+    return [r for r in rows if r.lat_deg is not None and r.lon_deg is not None]
+
+
+def _corr(rows: Sequence[CorrectedFix]) -> list[CorrectedFix]:
+    return [r for r in rows if r.corrected_lat_deg is not None]
+
+
+def write_geojson(path: str | Path, rows: Sequence[CorrectedFix]) -> None:
+    """FeatureCollection: the raw and the corrected track as LineStrings (``track`` =
+    ``raw``/``corrected``) and one Point per corrected fix with its lane and confidence."""
+    raw, cor = _raw(rows), _corr(rows)
+    feats: list[dict] = [
+        {
+            "type": "Feature",
+            "properties": {"track": "raw", "fixes": len(raw)},
+            "geometry": {
+                "type": "LineString",
+                "coordinates": [[r.lon_deg, r.lat_deg] for r in raw],
+            },
+        },
+        {
+            "type": "Feature",
+            "properties": {"track": "corrected", "fixes": len(cor)},
+            "geometry": {
+                "type": "LineString",
+                "coordinates": [[r.corrected_lon_deg, r.corrected_lat_deg] for r in cor],
+            },
+        },
+    ]
+    for r in cor:
+        feats.append(
+            {
+                "type": "Feature",
+                "properties": {
+                    "timestamp": r.t_s,
+                    "lane_from_left": r.lane_from_left,
+                    "lane_count": r.lane_count,
+                    "lane_id": r.lane_id,
+                    "road_id": r.road_id,
+                    "confidence": r.confidence,
+                    "accepted": r.accepted,
+                },
+                "geometry": {
+                    "type": "Point",
+                    "coordinates": [r.corrected_lon_deg, r.corrected_lat_deg],
+                },
+            }
+        )
+    Path(path).write_text(json.dumps({"type": "FeatureCollection", "features": feats}))
+
+
+def _iso(t_s: float | None) -> str | None:
+    # GPX wants absolute times; a track on its own clock (small numbers) gets none
+    if t_s is None or t_s < 1e8:
+        return None
+    return datetime.fromtimestamp(t_s, UTC).isoformat().replace("+00:00", "Z")
+
+
+def write_gpx(path: str | Path, rows: Sequence[CorrectedFix]) -> None:
+    """GPX 1.1 with two tracks, ``raw`` and ``corrected``."""
+
+    def trk(name: str, pts: list[tuple[float, float, float | None]]) -> str:
+        body = []
+        for lat, lon, t in pts:
+            iso = _iso(t)
+            time_el = f"<time>{iso}</time>" if iso else ""
+            body.append(f'<trkpt lat="{lat:.8f}" lon="{lon:.8f}">{time_el}</trkpt>')
+        return f"<trk><name>{escape(name)}</name><trkseg>{''.join(body)}</trkseg></trk>"
+
+    raw = [(r.lat_deg, r.lon_deg, r.t_s) for r in _raw(rows)]
+    cor = [(r.corrected_lat_deg, r.corrected_lon_deg, r.t_s) for r in _corr(rows)]
+    Path(path).write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        '<gpx version="1.1" creator="lanenav" xmlns="http://www.topografix.com/GPX/1/1">'
+        + trk("raw", raw)
+        + trk("corrected", cor)
+        + "</gpx>\n"
+    )
+
+
+def write_plot(
+    path: str | Path,
+    rows: Sequence[CorrectedFix],
+    to_local: Callable[[float, float], tuple[float, float]],
+    lane_polylines_m: Sequence[np.ndarray],
+    title: str = "",
+) -> None:
+    """PNG of the map's lane boundaries around the drive (grey, local metres) with the
+    raw track (small dots) and the corrected track (larger dots) coloured by lane from
+    the left. ``to_local(lat, lon) -> (x_m, y_m)`` is the map's frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 9), dpi=110)
+    for line in lane_polylines_m:
+        ax.plot(line[:, 0], line[:, 1], color="0.7", lw=0.6, zorder=1)
+    raw = _raw(rows)
+    cor = _corr(rows)
+    cmap = plt.get_cmap("tab10")
+
+    def colours(rs: Sequence[CorrectedFix]) -> list:
+        return [cmap(r.lane_from_left % 10) if r.lane_from_left is not None else "k" for r in rs]
+
+    if raw:
+        xy = np.array([to_local(r.lat_deg, r.lon_deg) for r in raw])
+        ax.scatter(
+            xy[:, 0],
+            xy[:, 1],
+            s=5,
+            c=colours(raw),
+            marker="x",
+            alpha=0.6,
+            zorder=2,
+            label="raw GNSS",
+        )
+    if cor:
+        xy = np.array([to_local(r.corrected_lat_deg, r.corrected_lon_deg) for r in cor])
+        ax.scatter(xy[:, 0], xy[:, 1], s=12, c=colours(cor), zorder=3, label="corrected")
+    lanes = sorted({r.lane_from_left for r in cor if r.lane_from_left is not None})
+    for k in lanes:
+        ax.scatter([], [], color=cmap(k % 10), label=f"lane {k} from left")
+    pts = [to_local(r.lat_deg, r.lon_deg) for r in raw]
+    if pts:
+        p = np.array(pts)
+        pad = 30.0
+        ax.set_xlim(p[:, 0].min() - pad, p[:, 0].max() + pad)
+        ax.set_ylim(p[:, 1].min() - pad, p[:, 1].max() + pad)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x east (m, map frame)")
+    ax.set_ylabel("y north (m, map frame)")
+    ax.set_title(title or "raw and corrected track")
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
