@@ -1,0 +1,20 @@
+"""mapmatch: vector HD maps, carriageway matching, lateral snapping, lane-change guidance.
+
+Pure geometry on numpy, shapely and pyproj; never imports ``model`` or ``service``.
+"""
+
+from mapmatch.errors import MapLoadError, MapMatchError
+from mapmatch.hdmap import HDMap
+from mapmatch.types import GnssFix, Guidance, LaneGeometry, LaneInfo, RoadMatch, SnappedPosition
+
+__all__ = [
+    "GnssFix",
+    "Guidance",
+    "HDMap",
+    "LaneGeometry",
+    "LaneInfo",
+    "MapLoadError",
+    "MapMatchError",
+    "RoadMatch",
+    "SnappedPosition",
+]

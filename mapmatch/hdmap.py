@@ -1,0 +1,371 @@
+"""``HDMap``: load a vector HD map, match GNSS fixes onto carriageways, snap, guide.
+
+Matching (``match``/``match_batch``), per fix:
+
+1. Candidates: lanes whose centerline lies within ``r = min(10 + 3 * accuracy_m, 100)`` m
+   (one STRtree over all centerlines, built at load).
+2. Heading gate: with a heading, lanes whose travel direction at the foot point differs by
+   more than ``HEADING_GATE_DEG`` are dropped, so opposite carriageways and crossing roads
+   cannot win.
+3. Likelihood of each candidate lane (stated, not tuned):
+   ``log L = -0.5 * (d / sigma)^2 + kappa * (cos(dh) - 1)`` with ``d`` the distance from the
+   fix to the lane's centerline, ``sigma = max(accuracy_m, 0.5)`` m and the von Mises heading
+   term (``kappa = 8``, about 20 deg spread) only when a heading is given, minus 2 nats when
+   the fix lies outside the lane's area (so a predecessor or successor whose centerline
+   ends right beside the fix does not win).
+4. The best lane fixes the carriageway; its cross-section (same-direction lanes beside it at
+   the fix) is ordered left to right and ``nearest_lane_index`` is the lane whose boundaries
+   contain the raw fix (the smallest ``|offset| - width / 2``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Sequence
+
+import numpy as np
+import shapely
+
+from mapmatch.errors import MapLoadError, MapMatchError
+from mapmatch.frame import LocalFrame
+from mapmatch.lanegraph import Lane, LaneGraph, heading_deg_of
+from mapmatch.types import GnssFix, Guidance, LaneGeometry, LaneInfo, RoadMatch, SnappedPosition
+
+log = logging.getLogger(__name__)
+
+HEADING_GATE_DEG = 70.0
+KAPPA = 8.0
+MAX_RADIUS_M = 100.0
+OUTSIDE_PENALTY = 2.0  # nats off the log-likelihood of a lane whose area does not hold the fix
+
+
+def _radius_m(accuracy_m):
+    return np.minimum(10.0 + 3.0 * np.asarray(accuracy_m, dtype=float), MAX_RADIUS_M)
+
+
+class HDMap:
+    """A loaded map: lanes in one local metric frame, a spatial index, the lane graph."""
+
+    def __init__(self, graph: LaneGraph, frame: LocalFrame, name: str, bounds_deg) -> None:
+        self._g = graph
+        self._frame = frame
+        self.name = name
+        self.bounds_deg: tuple[float, float, float, float] = tuple(bounds_deg)
+        self.warnings: tuple[str, ...] = tuple(graph.warnings)
+        self._xs_cache: dict[int, tuple[int, ...]] = {}
+        self.max_lane_count = max(
+            (len(self._cross_section_mid(ln)) for ln in graph.lanes), default=0
+        )
+
+    # -- loading ---------------------------------------------------------------------------
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        origin_latlon: tuple[float, float] | None = None,
+        strict: bool = False,
+        neighbours_from_geometry: bool | None = None,
+    ) -> HDMap:
+        """Load a Lanelet2 ``.osm`` or a GeoJSON lanes file (``.geojson``/``.json``).
+
+        ``origin_latlon``: the geographic origin of ``local_x``/``local_y`` node tags
+        (Autoware maps without lat/lon). ``strict``: raise ``MapLoadError`` on any problem
+        instead of dropping the bad lanes with warnings (``HDMap.warnings``).
+        ``neighbours_from_geometry``: infer left/right neighbours from parallel boundaries;
+        None (default) does so only for maps that do not share boundary ways.
+        """
+        from mapmatch.geojson_lanes import load_geojson_lanes
+        from mapmatch.lanelet2_osm import load_lanelet2_osm
+
+        p = os.fspath(path)
+        ext = os.path.splitext(p)[1].lower()
+        if ext in (".geojson", ".json"):
+            raw = load_geojson_lanes(p, strict=strict)
+        elif ext == ".osm":
+            raw = load_lanelet2_osm(p, origin_latlon=origin_latlon, strict=strict)
+        else:
+            if not os.path.exists(p):
+                raise MapLoadError("no such file", p)
+            try:
+                with open(p, "rb") as f:
+                    head = f.read(256).lstrip()
+            except OSError as e:
+                raise MapLoadError(f"cannot read file ({e.strerror})", p) from e
+            if head.startswith(b"<"):
+                raw = load_lanelet2_osm(p, origin_latlon=origin_latlon, strict=strict)
+            elif head.startswith(b"{"):
+                raw = load_geojson_lanes(p, strict=strict)
+            elif not head:
+                raise MapLoadError("empty file", p)
+            else:
+                raise MapLoadError("unknown map format (expected Lanelet2 .osm or .geojson)", p)
+        graph = LaneGraph(raw, neighbours_from_geometry)
+        if not graph.lanes:
+            raise MapLoadError(graph.warnings or ["no usable lanes"], p)
+        m = cls(graph, raw.frame, raw.name, raw.bounds_deg)
+        log.info("loaded map %s: %d lanes, %d warnings", m.name, len(graph.lanes), len(m.warnings))
+        return m
+
+    # -- frame -----------------------------------------------------------------------------
+    @property
+    def origin_latlon(self) -> tuple[float, float]:
+        """The frame origin (lat_deg, lon_deg)."""
+        return (self._frame.origin_lat_deg, self._frame.origin_lon_deg)
+
+    @property
+    def frame_kind(self) -> str:
+        return self._frame.kind
+
+    def to_local(self, lat: float, lon: float) -> tuple[float, float]:
+        """WGS84 degrees -> local metres (x east, y north) of this map's frame."""
+        x, y = self._frame.to_local(lat, lon)
+        return float(x), float(y)
+
+    def to_wgs84(self, x_m: float, y_m: float) -> tuple[float, float]:
+        """Local metres -> (lat_deg, lon_deg)."""
+        lat, lon = self._frame.to_wgs84(x_m, y_m)
+        return float(lat), float(lon)
+
+    # -- lane access -----------------------------------------------------------------------
+    @property
+    def lane_ids(self) -> tuple[str, ...]:
+        return tuple(ln.id for ln in self._g.lanes)
+
+    def _lane(self, lane_id: str) -> Lane:
+        try:
+            return self._g.by_id[str(lane_id)]
+        except KeyError:
+            raise MapMatchError(f"unknown lane id {lane_id!r}") from None
+
+    def lane_info(self, lane_id: str, station_m: float | None = None) -> LaneInfo:
+        """Relations of one lane; ``width_m`` at ``station_m`` (default: mid-lane)."""
+        ln = self._lane(lane_id)
+        s = ln.length_m / 2 if station_m is None else float(station_m)
+        w = float(np.interp(s, ln.cum_s, ln.width))
+        return self._info(ln, w, bool(ln.left_ids), bool(ln.right_ids))
+
+    def lane_geometry(self, lane_id: str) -> LaneGeometry:
+        """Boundaries, centerline and markings of one lane (local metres)."""
+        ln = self._lane(lane_id)
+        return LaneGeometry(
+            lane_id=ln.id,
+            left_m=ln.raw.left_m.copy(),
+            right_m=ln.raw.right_m.copy(),
+            centerline_m=ln.centerline.copy(),
+            width_m=ln.width.copy(),
+            left_marking=ln.raw.left_marking,
+            right_marking=ln.raw.right_marking,
+            successors=tuple(ln.successors),
+        )
+
+    def lanes_near(self, x_m: float, y_m: float, radius_m: float) -> tuple[str, ...]:
+        """Ids of lanes whose centerline passes within ``radius_m`` of a local point."""
+        idx = self._g.tree.query(shapely.Point(x_m, y_m), predicate="dwithin", distance=radius_m)
+        return tuple(self._g.lanes[int(i)].id for i in np.sort(idx))
+
+    @staticmethod
+    def _info(ln: Lane, width_m: float, has_left: bool, has_right: bool) -> LaneInfo:
+        return LaneInfo(
+            id=ln.id,
+            width_m=width_m,
+            can_change_left=ln.raw.change_left and has_left,
+            can_change_right=ln.raw.change_right and has_right,
+            successors=tuple(ln.successors),
+            predecessors=tuple(ln.predecessors),
+            left_ids=tuple(ln.left_ids),
+            right_ids=tuple(ln.right_ids),
+            turn_direction=ln.turn_direction,
+        )
+
+    def _cross_section_mid(self, ln: Lane) -> list[Lane]:
+        x, y = ln.centerline[len(ln.centerline) // 2]
+        return self._g.cross_section(ln, float(x), float(y))
+
+    def _cross_section(self, ln: Lane, x: float, y: float) -> tuple[int, ...]:
+        hit = self._xs_cache.get(ln.index)
+        if hit is not None:
+            return hit
+        xs = self._g.cross_section(ln, x, y)
+        out = tuple(o.index for o in xs)
+        # Only unambiguous cross-sections (one neighbour per side all the way) are cached;
+        # split neighbours depend on where along the lane the fix is.
+        if all(len(o.left_ids) <= 1 and len(o.right_ids) <= 1 for o in xs):
+            self._xs_cache[ln.index] = out
+        return out
+
+    # -- matching --------------------------------------------------------------------------
+    def match(self, fix: GnssFix) -> RoadMatch | None:
+        """The carriageway and lane the fix is on, or None when nothing is near."""
+        return self.match_with_reason(fix)[0]
+
+    def match_with_reason(self, fix: GnssFix) -> tuple[RoadMatch | None, str | None]:
+        """Like ``match``; the second item says why there is no match (else None)."""
+        m, r = self._match_arrays([fix])
+        return m[0], r[0]
+
+    def match_batch(self, fixes: Sequence[GnssFix]) -> list[RoadMatch | None]:
+        """Vectorised ``match`` over many fixes (shapely 2 / numpy); same results."""
+        return self._match_arrays(fixes)[0]
+
+    def match_batch_with_reasons(
+        self, fixes: Sequence[GnssFix]
+    ) -> tuple[list[RoadMatch | None], list[str | None]]:
+        return self._match_arrays(fixes)
+
+    def _match_arrays(self, fixes: Sequence[GnssFix]):
+        n = len(fixes)
+        if n == 0:
+            return [], []
+        lat = np.fromiter((f.lat_deg for f in fixes), float, n)
+        lon = np.fromiter((f.lon_deg for f in fixes), float, n)
+        acc = np.fromiter((f.accuracy_m for f in fixes), float, n)
+        hdg = np.fromiter(
+            (np.nan if f.heading_deg is None else f.heading_deg for f in fixes), float, n
+        )
+        x, y = self._frame.to_local(lat, lon)
+        x, y = np.asarray(x, float).reshape(n), np.asarray(y, float).reshape(n)
+        g = self._g
+        pts = shapely.points(x, y)
+        radius = _radius_m(acc)
+        qi, lj = g.tree.query(pts, predicate="dwithin", distance=radius)
+        matches: list[RoadMatch | None] = [None] * n
+        reasons: list[str | None] = [None] * n
+        if len(qi):
+            d = shapely.distance(pts[qi], g.lines[lj])
+            s = shapely.line_locate_point(g.lines[lj], pts[qi])
+            _, tan, _ = g.local_frame_at(lj, s)
+            lane_h = heading_deg_of(tan[:, 0], tan[:, 1])
+            sigma = np.maximum(acc[qi], 0.5)
+            ll = -0.5 * (d / sigma) ** 2
+            h = hdg[qi]
+            has_h = ~np.isnan(h)
+            dh = np.where(has_h, (lane_h - np.nan_to_num(h) + 180.0) % 360.0 - 180.0, 0.0)
+            ll = ll + np.where(has_h, KAPPA * (np.cos(np.radians(dh)) - 1.0), 0.0)
+            # Lengthwise neighbours (predecessor/successor) are as close as the lane itself
+            # near its ends; the lane whose area holds the fix is preferred.
+            inside_area = shapely.contains_xy(g.polygons[lj], x[qi], y[qi])
+            ll = ll - np.where(inside_area, 0.0, OUTSIDE_PENALTY)
+            ok = ~has_h | (np.abs(dh) <= HEADING_GATE_DEG)
+            qv, lv, llv = qi[ok], lj[ok], ll[ok]
+            order = np.lexsort((-llv, qv))
+            qv, lv, llv = qv[order], lv[order], llv[order]
+            first = np.r_[True, qv[1:] != qv[:-1]] if len(qv) else np.zeros(0, bool)
+            best_q, best_l, best_ll = qv[first], lv[first], llv[first]
+        else:
+            best_q = best_l = np.zeros(0, np.int64)
+            best_ll = np.zeros(0)
+        has_cand = np.zeros(n, bool)
+        has_cand[qi] = True
+        for i in range(n):
+            if not has_cand[i]:
+                reasons[i] = f"no lane within {radius[i]:.0f} m of the fix"
+        matched = np.zeros(n, bool)
+        matched[best_q] = True
+        for i in np.flatnonzero(has_cand & ~matched):
+            reasons[i] = (
+                f"no lane within {radius[i]:.0f} m runs within {HEADING_GATE_DEG:.0f} deg "
+                f"of the fix heading {hdg[i]:.0f} deg"
+            )
+        if len(best_q) == 0:
+            return matches, reasons
+        # Cross-sections of the winners, then offsets of the fix from every lane in them.
+        xs_list = [
+            self._cross_section(g.lanes[int(l_)], x[q], y[q])
+            for q, l_ in zip(best_q, best_l, strict=True)
+        ]
+        sizes = np.fromiter((len(t) for t in xs_list), np.int64, len(xs_list))
+        pair_fix = np.repeat(best_q, sizes)
+        pair_lane = np.fromiter((i for t in xs_list for i in t), np.int64, int(sizes.sum()))
+        s2 = shapely.line_locate_point(g.lines[pair_lane], pts[pair_fix])
+        d2 = shapely.distance(pts[pair_fix], g.lines[pair_lane])
+        foot, tan, w = g.local_frame_at(pair_lane, s2)
+        px, py = x[pair_fix], y[pair_fix]
+        offset = tan[:, 0] * (py - foot[:, 1]) - tan[:, 1] * (px - foot[:, 0])
+        inside = d2 - 0.5 * w
+        heads = heading_deg_of(tan[:, 0], tan[:, 1])
+        start = np.r_[0, np.cumsum(sizes)[:-1]]
+        lanes = g.lanes
+        for k, q in enumerate(best_q):
+            a, b = int(start[k]), int(start[k] + sizes[k])
+            j = a + int(np.argmin(inside[a:b]))
+            nl = b - a
+            infos = tuple(
+                self._info(lanes[int(pair_lane[t])], float(w[t]), t > a, t < b - 1)
+                for t in range(a, b)
+            )
+            matches[int(q)] = RoadMatch(
+                road_id=lanes[int(best_l[k])].road_id,
+                lanes=infos,
+                lane_count=nl,
+                station_m=float(s2[j]),
+                nearest_lane_index=j - a,
+                heading_deg=float(heads[j]),
+                lateral_offset_m=float(offset[j]),
+                fix_x_m=float(x[q]),
+                fix_y_m=float(y[q]),
+                log_likelihood=float(best_ll[k]),
+            )
+        return matches, reasons
+
+    # -- snapping --------------------------------------------------------------------------
+    def snap(self, match: RoadMatch, lane_from_left: int) -> SnappedPosition:
+        """Move the fix across onto lane ``lane_from_left``'s centerline (along-track kept).
+
+        The foot point of the fix on the target centerline is where the normal through the
+        fix meets it, so the along-track position is unchanged for parallel lanes.
+        """
+        return self.snap_batch([match], [lane_from_left])[0]
+
+    def snap_batch(
+        self, matches: Sequence[RoadMatch], lanes_from_left: Sequence[int]
+    ) -> list[SnappedPosition]:
+        """Vectorised ``snap``; ``lanes_from_left[i]`` applies to ``matches[i]``."""
+        if len(matches) != len(lanes_from_left):
+            raise ValueError("matches and lanes_from_left differ in length")
+        n = len(matches)
+        if n == 0:
+            return []
+        idx = np.empty(n, np.int64)
+        for i, (m, k) in enumerate(zip(matches, lanes_from_left, strict=True)):
+            if (
+                isinstance(k, bool)
+                or not isinstance(k, int | np.integer)
+                or not 0 <= k < m.lane_count
+            ):
+                raise ValueError(f"lane_from_left must be an int in [0, {m.lane_count}), got {k!r}")
+            idx[i] = self._lane(m.lanes[int(k)].id).index
+        g = self._g
+        x = np.fromiter((m.fix_x_m for m in matches), float, n)
+        y = np.fromiter((m.fix_y_m for m in matches), float, n)
+        pts = shapely.points(x, y)
+        s = shapely.line_locate_point(g.lines[idx], pts)
+        foot, tan, _ = g.local_frame_at(idx, s)
+        corr = tan[:, 0] * (foot[:, 1] - y) - tan[:, 1] * (foot[:, 0] - x)
+        lat, lon = self._frame.to_wgs84(foot[:, 0], foot[:, 1])
+        lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
+        heads = heading_deg_of(tan[:, 0], tan[:, 1])
+        return [
+            SnappedPosition(
+                lat_deg=float(lat[i]),
+                lon_deg=float(lon[i]),
+                lane_id=g.lanes[int(idx[i])].id,
+                road_id=matches[i].road_id,
+                lateral_correction_m=float(corr[i]),
+                heading_deg=float(heads[i]),
+            )
+            for i in range(n)
+        ]
+
+    # -- guidance --------------------------------------------------------------------------
+    def guidance(
+        self,
+        match: RoadMatch,
+        lane_from_left: int,
+        target_lanes: Sequence[int] | None = None,
+        maneuver: str | None = None,
+    ) -> Guidance:
+        """Lane-change advice; see ``mapmatch.guidance.compute_guidance``."""
+        from mapmatch.guidance import compute_guidance
+
+        return compute_guidance(self._g, match, lane_from_left, target_lanes, maneuver)

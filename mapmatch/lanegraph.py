@@ -1,0 +1,403 @@
+"""Lane graph: centerlines, widths, successors, left/right neighbours, carriageways.
+
+All geometry is in the map's local metres. A lane's centerline is the midline of its two
+boundaries resampled at equal fractions of their arc lengths (about one point per metre);
+its width at each point is the sum of the distances to the two boundaries. Neighbours come
+from shared boundary ways (Lanelet2) or layout hints (GeoJSON), and — in maps that do not
+share boundary ways (fewer than 5 % of lanes have a shared-way neighbour), or when asked —
+from geometry: the neighbour's facing boundary runs parallel within ``NEIGHBOUR_GAP_M``
+over a good part of the lane, in the same direction.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+import shapely
+
+from mapmatch.raw import RawLane, RawMap
+
+NEIGHBOUR_GAP_M = 0.5  # facing boundaries closer than this are one line drawn twice
+SUCCESSOR_GAP_M = 1.0  # centerline end -> start gap that still counts as a connection
+TURN_THRESHOLD_DEG = 30.0  # heading change over a successor that makes it a turn
+_SAMPLE_STEP_M = 1.0
+
+
+def polyline_length(p: np.ndarray) -> float:
+    """Length in metres of an ``(N, 2)`` polyline in local metres."""
+    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+
+
+def resample(p: np.ndarray, n: int) -> np.ndarray:
+    """``n`` points at equal arc-length fractions of polyline ``p`` (``(N, 2)`` metres)."""
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    cum = np.r_[0.0, np.cumsum(seg)]
+    t = np.linspace(0.0, cum[-1], n)
+    return np.column_stack([np.interp(t, cum, p[:, 0]), np.interp(t, cum, p[:, 1])])
+
+
+def zip_centerline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Midpoints of boundary vertex pairs, advancing greedily along the bounds.
+
+    This is Lanelet2's centerline construction (``LaneletGeometry.cpp``) without its
+    intersection checks: from the current pair, the next point is taken on whichever bound
+    has a later vertex closest to the current vertex on the other bound. Keeping the same
+    construction makes our centerlines agree with Lanelet2's (the cross-check asks for
+    10 cm); on curves a pure equal-fraction midline differs by up to 2 m.
+    """
+    out = [0.5 * (left[0] + right[0])]
+    i = j = 0
+    if np.array_equal(left[0], right[0]):
+        i = 1
+    nl, nr = len(left), len(right)
+    lline, rline = shapely.LineString(left), shapely.LineString(right)
+
+    def candidate(bound: np.ndarray, cur: int, other_pt: np.ndarray, is_left: bool):
+        if cur + 1 >= len(bound):
+            return None, None
+        d = np.linalg.norm(bound[cur + 1 :] - other_pt, axis=1)
+        for k in np.argsort(d, kind="stable"):
+            c = bound[cur + 1 + k]
+            mid = 0.5 * (c + other_pt)
+            step = shapely.LineString([out[-1], mid]) if not np.array_equal(out[-1], mid) else None
+            conn = shapely.LineString([other_pt, c])
+            if step is not None and (step.crosses(lline) or step.crosses(rline)):
+                continue
+            if conn.crosses(lline) or conn.crosses(rline):
+                continue
+            return cur + 1 + int(k), float(d[k])
+        return None, None
+
+    while True:
+        ci, dl = candidate(left, i, right[j], True)
+        cj, dr = candidate(right, j, left[i], False)
+        if dl is not None and (dr is None or dl <= dr):
+            i = ci
+        elif dr is not None:
+            j = cj
+        else:
+            break
+        out.append(0.5 * (left[i] + right[j]))
+    if not (i == nl - 1 and j == nr - 1):
+        out.append(0.5 * (left[-1] + right[-1]))
+    c = np.array(out)
+    keep = np.r_[True, np.linalg.norm(np.diff(c, axis=0), axis=1) > 1e-9]
+    c = c[keep]
+    if len(c) < 2:
+        c = np.array([0.5 * (left[0] + right[0]), 0.5 * (left[-1] + right[-1])])
+    return c
+
+
+def densify(p: np.ndarray, step_m: float) -> np.ndarray:
+    """Insert points so no segment of ``p`` is longer than ``step_m``; vertices are kept."""
+    out = [p[:1]]
+    for a, b in zip(p[:-1], p[1:], strict=True):
+        k = max(1, math.ceil(float(np.linalg.norm(b - a)) / step_m))
+        t = np.arange(1, k + 1)[:, None] / k
+        out.append(a + (b - a) * t)
+    return np.vstack(out)
+
+
+def heading_deg_of(dx, dy):
+    """Heading of a direction vector (x east, y north), degrees clockwise from north."""
+    return np.degrees(np.arctan2(dx, dy)) % 360.0
+
+
+def angle_diff_deg(a, b):
+    """Signed difference ``a - b`` wrapped to ``(-180, 180]`` degrees."""
+    return (np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0
+
+
+class Lane:
+    """One directional lane with its derived geometry (internal to mapmatch)."""
+
+    __slots__ = (
+        "id",
+        "index",
+        "raw",
+        "centerline",
+        "cum_s",
+        "width",
+        "length_m",
+        "line",
+        "successors",
+        "predecessors",
+        "left_ids",
+        "right_ids",
+        "road_id",
+        "turn_direction",
+    )
+
+    def __init__(self, raw: RawLane, index: int) -> None:
+        self.id = raw.id
+        self.index = index
+        self.raw = raw
+        self.centerline = densify(zip_centerline(raw.left_m, raw.right_m), _SAMPLE_STEP_M)
+        pts = shapely.points(self.centerline)
+        self.width = shapely.distance(pts, shapely.LineString(raw.left_m)) + shapely.distance(
+            pts, shapely.LineString(raw.right_m)
+        )
+        self.cum_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.centerline, axis=0), axis=1))]
+        self.length_m = float(self.cum_s[-1])
+        self.line = shapely.LineString(self.centerline)
+        self.successors: list[str] = []
+        self.predecessors: list[str] = []
+        self.left_ids: list[str] = []
+        self.right_ids: list[str] = []
+        self.road_id = ""
+        self.turn_direction = raw.turn_direction
+
+    def heading_at(self, s_m: float) -> float:
+        """Travel direction (deg cw from north) at arc length ``s_m`` along the centerline."""
+        k = int(np.clip(np.searchsorted(self.cum_s, s_m, side="right") - 1, 0, len(self.cum_s) - 2))
+        d = self.centerline[k + 1] - self.centerline[k]
+        return float(heading_deg_of(d[0], d[1]))
+
+    def end_headings(self) -> tuple[float, float]:
+        """Headings near the start and near the end (over the first/last quarter, <= 5 m)."""
+        h = min(5.0, self.length_m / 4)
+        a = np.array(self.line.interpolate(0.0).coords[0])
+        b = np.array(self.line.interpolate(h).coords[0])
+        c = np.array(self.line.interpolate(self.length_m - h).coords[0])
+        d = np.array(self.line.interpolate(self.length_m).coords[0])
+        return float(heading_deg_of(*(b - a))), float(heading_deg_of(*(d - c)))
+
+
+def classify_turn(lane: Lane) -> str:
+    """``"left"``, ``"right"`` or ``"straight"``: the ``turn_direction`` tag, else the heading
+    change over the lane (> ``TURN_THRESHOLD_DEG`` clockwise = right)."""
+    if lane.turn_direction in ("left", "right", "straight"):
+        return lane.turn_direction
+    h0, h1 = lane.end_headings()
+    d = float(angle_diff_deg(h1, h0))
+    if d > TURN_THRESHOLD_DEG:
+        return "right"
+    if d < -TURN_THRESHOLD_DEG:
+        return "left"
+    return "straight"
+
+
+class LaneGraph:
+    """All lanes of a map with their relations and a spatial index over the centerlines."""
+
+    def __init__(self, raw: RawMap, neighbours_from_geometry: bool | None = None) -> None:
+        self.neighbours_from_geometry = neighbours_from_geometry
+        self.lanes: list[Lane] = []
+        self.warnings: list[str] = list(raw.warnings)
+        ids = set()
+        for r in raw.lanes:
+            if r.id in ids:
+                self.warnings.append(f"lane {r.id}: duplicate id, later one dropped")
+                continue
+            ids.add(r.id)
+            lane = Lane(r, len(self.lanes))
+            if lane.length_m < 0.05:
+                self.warnings.append(f"lane {r.id}: degenerate (centerline shorter than 5 cm)")
+                continue
+            lane.index = len(self.lanes)
+            self.lanes.append(lane)
+        self.by_id: dict[str, Lane] = {ln.id: ln for ln in self.lanes}
+        self.tree = shapely.STRtree([ln.line for ln in self.lanes])
+        self._link_successors()
+        self._link_neighbours()
+        self._name_roads()
+        self._build_arrays()
+
+    # -- successors ------------------------------------------------------------------------
+    def _link_successors(self) -> None:
+        by_start: dict[tuple[str, str], list[Lane]] = defaultdict(list)
+        for ln in self.lanes:
+            if ln.raw.start_nodes is not None:
+                by_start[ln.raw.start_nodes].append(ln)
+        starts = shapely.points([ln.centerline[0] for ln in self.lanes])
+        start_tree = shapely.STRtree(starts)
+        for ln in self.lanes:
+            succ: list[Lane] = []
+            if ln.raw.successors_hint is not None:
+                succ = [self.by_id[s] for s in ln.raw.successors_hint if s in self.by_id]
+            elif ln.raw.end_nodes is not None and ln.raw.end_nodes in by_start:
+                succ = list(by_start[ln.raw.end_nodes])
+            else:
+                # No shared nodes: connect by geometry (end near start, compatible heading).
+                end = shapely.Point(ln.centerline[-1])
+                h_end = ln.end_headings()[1]
+                for j in start_tree.query(end, predicate="dwithin", distance=SUCCESSOR_GAP_M):
+                    other = self.lanes[int(j)]
+                    if other is ln:
+                        continue
+                    if abs(angle_diff_deg(other.end_headings()[0], h_end)) < 60.0:
+                        succ.append(other)
+            for o in succ:
+                if o is not ln and o.id not in ln.successors:
+                    ln.successors.append(o.id)
+                    o.predecessors.append(ln.id)
+
+    # -- neighbours ------------------------------------------------------------------------
+    def _add_neighbour(self, left: Lane, right: Lane) -> None:
+        if right.id not in left.right_ids:
+            left.right_ids.append(right.id)
+        if left.id not in right.left_ids:
+            right.left_ids.append(left.id)
+
+    def _link_neighbours(self) -> None:
+        by_left_way: dict[str, list[Lane]] = defaultdict(list)
+        for ln in self.lanes:
+            if ln.raw.left_way is not None:
+                by_left_way[ln.raw.left_way].append(ln)
+        hinted: dict[str, dict[int, Lane]] = defaultdict(dict)
+        for ln in self.lanes:
+            if ln.raw.road_hint is not None and ln.raw.index_hint is not None:
+                hinted[ln.raw.road_hint][ln.raw.index_hint] = ln
+        for a in self.lanes:
+            if a.raw.right_way is None:
+                continue
+            for b in by_left_way.get(a.raw.right_way, []):
+                if b is a:
+                    continue
+                da = a.raw.right_m[-1] - a.raw.right_m[0]
+                db = b.raw.left_m[-1] - b.raw.left_m[0]
+                if float(np.dot(da, db)) > 0:  # same way, same direction: side by side
+                    self._add_neighbour(a, b)
+        for lanes in hinted.values():
+            for k, a in lanes.items():
+                if k + 1 in lanes:
+                    self._add_neighbour(a, lanes[k + 1])
+        shared = sum(1 for ln in self.lanes if ln.left_ids or ln.right_ids)
+        use_geom = self.neighbours_from_geometry
+        if use_geom is None:
+            # A map that shares boundary ways between neighbours states its adjacency; a
+            # parallel but separate boundary there is the author saying "not adjacent".
+            use_geom = shared < 0.05 * len(self.lanes)
+        self.geometric_neighbours = bool(use_geom)
+        if use_geom:
+            self._link_neighbours_by_geometry()
+
+    def _link_neighbours_by_geometry(self) -> None:
+        lefts = [shapely.LineString(ln.raw.left_m) for ln in self.lanes]
+        tree = shapely.STRtree(lefts)
+        fr = np.linspace(0.05, 0.95, 9)
+        # Only sides without a neighbour from shared ways or hints are searched.
+        had_left = {ln.id for ln in self.lanes if ln.left_ids}
+        had_right = {ln.id for ln in self.lanes if ln.right_ids}
+        for a in self.lanes:
+            if a.id in had_right:
+                continue
+            right_line = shapely.LineString(a.raw.right_m)
+            for j in tree.query(right_line, predicate="dwithin", distance=NEIGHBOUR_GAP_M):
+                b = self.lanes[int(j)]
+                if b is a or b.id in had_left or b.id in a.left_ids:
+                    continue
+                if b.id in a.successors or b.id in a.predecessors:
+                    continue
+                pa = shapely.line_interpolate_point(right_line, fr, normalized=True)
+                pb = shapely.line_interpolate_point(lefts[b.index], fr, normalized=True)
+                near_a = shapely.distance(pa, lefts[b.index]) < NEIGHBOUR_GAP_M
+                near_b = shapely.distance(pb, right_line) < NEIGHBOUR_GAP_M
+                if max(near_a.sum(), near_b.sum()) < 3:
+                    continue
+                # Same direction where they overlap, and b lies to the right of a.
+                k = int(np.flatnonzero(near_a)[0]) if near_a.any() else None
+                if k is None:
+                    continue
+                s_a = a.line.project(pa[k])
+                s_b = b.line.project(pa[k])
+                if abs(angle_diff_deg(a.heading_at(s_a), b.heading_at(s_b))) > 20.0:
+                    continue
+                self._add_neighbour(a, b)
+
+    # -- carriageway ids -------------------------------------------------------------------
+    def _name_roads(self) -> None:
+        parent = list(range(len(self.lanes)))
+
+        def find(i: int) -> int:
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for a in self.lanes:
+            for rid in a.right_ids:
+                ra, rb = find(a.index), find(self.by_id[rid].index)
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)
+        names: dict[int, str] = {}
+        for ln in self.lanes:
+            hint = ln.raw.road_hint
+            root = find(ln.index)
+            if root not in names:
+                names[root] = hint if hint is not None else f"cw{len(names)}"
+            ln.road_id = names[root]
+
+    # -- flat arrays for vectorised tangents -----------------------------------------------
+    def _build_arrays(self) -> None:
+        pts, cum, wid, start = [], [], [], []
+        base = 0.0
+        offset = 0
+        self.lane_base_s = np.zeros(len(self.lanes))
+        self.lane_first = np.zeros(len(self.lanes), dtype=np.int64)
+        self.lane_last_seg = np.zeros(len(self.lanes), dtype=np.int64)
+        for ln in self.lanes:
+            self.lane_base_s[ln.index] = base
+            self.lane_first[ln.index] = offset
+            self.lane_last_seg[ln.index] = offset + len(ln.cum_s) - 2
+            pts.append(ln.centerline)
+            cum.append(base + ln.cum_s)
+            wid.append(ln.width)
+            start.append(offset)
+            offset += len(ln.cum_s)
+            base += ln.length_m + 1.0  # gap keeps lanes apart in the global station axis
+        self.all_pts = np.vstack(pts)
+        self.all_s = np.concatenate(cum)
+        self.all_w = np.concatenate(wid)
+        self.lines = np.array([ln.line for ln in self.lanes], dtype=object)
+        self.polygons = np.array(
+            [
+                shapely.Polygon(np.vstack([ln.raw.left_m, ln.raw.right_m[::-1]]))
+                for ln in self.lanes
+            ],
+            dtype=object,
+        )
+        shapely.prepare(self.polygons)
+
+    def local_frame_at(self, lane_idx: np.ndarray, s_m: np.ndarray):
+        """Vectorised: (foot point (K,2), unit tangent (K,2), width (K,)) of lanes at stations."""
+        g = self.lane_base_s[lane_idx] + s_m
+        k = np.searchsorted(self.all_s, g, side="right") - 1
+        k = np.clip(k, self.lane_first[lane_idx], self.lane_last_seg[lane_idx])
+        p0, p1 = self.all_pts[k], self.all_pts[k + 1]
+        d = p1 - p0
+        seg = np.linalg.norm(d, axis=1)
+        t = np.clip((g - self.all_s[k]) / np.where(seg > 0, seg, 1.0), 0.0, 1.0)
+        foot = p0 + d * t[:, None]
+        tan = d / np.where(seg > 0, seg, 1.0)[:, None]
+        w = self.all_w[k] * (1 - t) + self.all_w[k + 1] * t
+        return foot, tan, w
+
+    def cross_section(self, lane: Lane, x: float, y: float) -> list[Lane]:
+        """Same-direction lanes beside ``lane`` at the point, ordered left to right."""
+        p = shapely.Point(x, y)
+
+        def pick(ids: list[str], seen: set[str]) -> Lane | None:
+            cands = [self.by_id[i] for i in ids if i not in seen]
+            if not cands:
+                return None
+            if len(cands) == 1:
+                return cands[0]
+            return min(cands, key=lambda c: c.line.distance(p))
+
+        seen = {lane.id}
+        left: list[Lane] = []
+        cur = lane
+        while (nxt := pick(cur.left_ids, seen)) is not None and len(left) < 16:
+            left.append(nxt)
+            seen.add(nxt.id)
+            cur = nxt
+        right: list[Lane] = []
+        cur = lane
+        while (nxt := pick(cur.right_ids, seen)) is not None and len(right) < 16:
+            right.append(nxt)
+            seen.add(nxt.id)
+            cur = nxt
+        return left[::-1] + [lane] + right
