@@ -1,0 +1,131 @@
+"""``lanenav correct``: correct a recorded drive (or a folder of drives) offline."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "track",
+        type=Path,
+        help="track (CSV: timestamp, lat, lon [, heading, accuracy, image]; or GPX/GeoJSON), "
+        "or a folder of drives (sub-folders with track.csv)",
+    )
+    parser.add_argument(
+        "--map", type=Path, default=None, help="HD map (default: the bundled demo map)"
+    )
+    parser.add_argument(
+        "--out", type=Path, required=True, help="output CSV (a folder for many drives)"
+    )
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument(
+        "--images", type=Path, help="folder of frames (named by the track, or by time)"
+    )
+    src.add_argument("--video", type=Path, help="video whose frames are sampled at the fix times")
+    parser.add_argument(
+        "--video-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="seconds into the video at which the first fix was taken (default 0)",
+    )
+    parser.add_argument("--geojson", type=Path, help="also write raw + corrected tracks as GeoJSON")
+    parser.add_argument("--gpx", type=Path, help="also write raw + corrected tracks as GPX")
+    parser.add_argument("--plot", type=Path, help="also write a PNG of the lanes and both tracks")
+    parser.add_argument("--engine", choices=("local", "ray"), default="local")
+    parser.add_argument("--weights", type=Path, default=None, help="checkpoint (default: shipped)")
+    parser.add_argument("--threshold", type=float, default=None, help="decision threshold")
+    parser.add_argument("--batch-size", type=int, default=16, help="frames per model call")
+    parser.add_argument("--actors", type=int, default=2, help="Ray actors (one model each)")
+    parser.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _fail(msg: str) -> int:
+    print(f"lanenav correct: {msg}", file=sys.stderr)
+    return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    from mapmatch.errors import MapMatchError
+    from model.errors import ModelError
+    from service.batch.errors import BatchError
+    from service.batch.jobs import DriveJob, find_drives, run_local
+    from service.settings import DEFAULT_MAP_PATH
+
+    map_path = args.map or DEFAULT_MAP_PATH
+    if args.batch_size < 1:
+        return _fail("--batch-size must be >= 1")
+    if args.video is None and args.video_offset != 0.0:
+        return _fail("--video-offset needs --video")
+    try:
+        if args.track.is_dir():
+            if args.geojson or args.gpx or args.plot or args.images or args.video:
+                return _fail("--images/--video/--geojson/--gpx/--plot apply to a single drive")
+            jobs = find_drives(args.track, args.out)
+        else:
+            jobs = [
+                DriveJob(
+                    track=str(args.track),
+                    out_csv=str(args.out),
+                    images_dir=None if args.images is None else str(args.images),
+                    video=None if args.video is None else str(args.video),
+                    video_offset_s=args.video_offset,
+                    geojson=None if args.geojson is None else str(args.geojson),
+                    gpx=None if args.gpx is None else str(args.gpx),
+                    plot=None if args.plot is None else str(args.plot),
+                )
+            ]
+        if args.engine == "ray":
+            from service.batch.ray_engine import run_ray
+
+            results = run_ray(
+                jobs,
+                map_path=str(map_path),
+                weights=None if args.weights is None else str(args.weights),
+                threshold=args.threshold,
+                num_actors=max(1, args.actors),
+                batch_size=args.batch_size,
+                address=args.ray_address,
+            )
+        else:
+            from service.batch.correct import DriveCorrector
+
+            corrector = DriveCorrector.from_paths(
+                map_path, args.weights, threshold=args.threshold, batch_size=args.batch_size
+            )
+            results = run_local(corrector, jobs, progress=not args.no_progress)
+    except (BatchError, MapMatchError, ModelError, OSError, ValueError) as e:
+        return _fail(str(e))
+    failed = 0
+    for r in results:
+        if "error" in r:
+            failed += 1
+            print(f"{r['track']}: FAILED: {r['error']}")
+            continue
+        _print_summary(r)
+    total_fixes = sum(r.get("fixes", 0) for r in results)
+    if len(results) > 1:
+        print(f"drives: {len(results)} ({failed} failed), fixes: {total_fixes}")
+    return 1 if failed else 0
+
+
+def _print_summary(r: dict) -> None:
+    share = r["matched"] / r["fixes"] if r["fixes"] else 0.0
+    print(f"track                 {r['track']} -> {r['out_csv']}")
+    print(
+        f"fixes                 {r['fixes']} ({r['usable']} usable, {r['with_frame']} with a frame)"
+    )
+    print(f"matched to a road     {r['matched']} ({100 * share:.1f} %)")
+    print(f"accepted corrections  {r['accepted']}")
+    print(f"lane changes found    {r['lane_changes']}")
+    print(f"mean |lateral corr.|  {r['mean_abs_lateral_correction_m']:.2f} m")
+    rate = r["fixes"] / r["seconds"] if r["seconds"] > 0 else float("nan")
+    print(f"time                  {r['seconds']:.1f} s ({rate:.1f} fixes/s)")
+    for w in r["warnings"][:5]:
+        print(f"warning: {w}")
+    if len(r["warnings"]) > 5:
+        print(f"... {len(r['warnings']) - 5} more warnings")

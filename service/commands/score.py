@@ -1,0 +1,28 @@
+"""``lanenav score``: score a corrected drive against its truth."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--truth", type=Path, required=True, help="truth.csv of simulate-drive")
+    parser.add_argument("--corrected", type=Path, required=True, help="output CSV of correct")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def run(args: argparse.Namespace) -> int:
+    from service.batch.errors import BatchError
+    from service.batch.score import score
+
+    try:
+        rep = score(args.truth, args.corrected)
+    except BatchError as e:
+        print(f"lanenav score: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(asdict(rep)) if args.json else rep.as_text())
+    return 0
