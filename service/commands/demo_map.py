@@ -1,0 +1,24 @@
+"""``lanenav demo-map --out FILE.osm``: write the deterministic Lanelet2 demo city map."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, help="output .osm file")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mapmatch.demo_map import generate_demo_map
+
+    text = generate_demo_map()
+    try:
+        with open(args.out, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+    except OSError as e:
+        print(f"lanenav demo-map: cannot write {args.out}: {e.strerror}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out} ({len(text.encode())} bytes)")
+    return 0
