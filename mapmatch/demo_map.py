@@ -198,7 +198,7 @@ def generate_demo_map() -> str:
             ss = np.linspace(a, b, max(2, math.ceil((b - a) / _STEP_M) + 1))
             virtual = kind == "box"
 
-            def mark(j, n, centre="solid_solid"):
+            def mark(j, n, centre="solid_solid", virtual=virtual):
                 if virtual:
                     return ("virtual", None)
                 if j == 0:
@@ -249,7 +249,7 @@ def generate_demo_map() -> str:
     for ci in range(n_chunks):
         yy = np.linspace(ys[ci], ys[ci + 1], max(2, math.ceil((ys[ci + 1] - ys[ci]) / _STEP_M) + 1))
 
-        def line(x, rev=False):
+        def line(x, rev=False, yy=yy):
             p = np.column_stack([np.full_like(yy, x), yy])
             return p[::-1] if rev else p
 
