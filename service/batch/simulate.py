@@ -1,0 +1,413 @@
+"""A simulated drive on an HD map with known true lanes: the end-to-end yardstick.
+
+A vehicle drives along the map's lane centerlines (lane keeping, lane changes where the
+map allows them, successor lanes at junctions), each frame is rendered by the synthetic
+renderer (:mod:`model.synth`) from the map's real lane geometry around the camera (the
+carriageway's boundaries and their marking types), and the GNSS the phone would have
+logged is the true position plus a lateral bias, a Gauss-Markov random walk and white
+noise, with occasional dropouts (rows missing from ``track.csv`` and ``truth.csv``
+alike; frames and video keep every frame).
+
+Everything is in the map's local metric frame (x east, y north, metres); WGS84 only in
+the written files. All randomness comes from one seed.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.batch.errors import BatchError
+
+log = logging.getLogger(__name__)
+
+T0_S = 1_714_564_800.0  # 2024-05-01T12:00:00Z: the drives' clock starts here
+
+
+@dataclass(frozen=True, slots=True)
+class GnssErrorModel:
+    """GNSS error of a phone, metres and seconds.
+
+    ``lateral_bias_sigma_m``: a constant offset across the travel direction drawn once
+    per drive (multipath from one side, antenna placement); ``walk_sigma_m`` and
+    ``walk_tau_s``: stationary std and correlation time of a first-order Gauss-Markov
+    error per axis; ``white_sigma_m``: independent noise per fix and axis;
+    ``dropout_rate_hz`` and ``dropout_mean_s``: onsets per second and mean length of
+    stretches without fixes. Figures are typical of open-sky phone GNSS (1-sigma of a
+    few metres).
+    """
+
+    lateral_bias_sigma_m: float = 1.5
+    walk_sigma_m: float = 1.5
+    walk_tau_s: float = 20.0
+    white_sigma_m: float = 0.7
+    heading_sigma_deg: float = 3.0
+    dropout_rate_hz: float = 0.02
+    dropout_mean_s: float = 1.5
+
+
+@dataclass(frozen=True, slots=True)
+class MountSpec:
+    """Camera on the vehicle: height over the road (m), pitch (deg, > 0 down), fov."""
+
+    height_m: float
+    pitch_deg: float
+    hfov_deg: float
+
+
+MOUNTS = {
+    "roof": MountSpec(2.2, 1.0, 80.0),
+    "dashboard": MountSpec(1.25, 2.0, 72.0),
+    "windscreen": MountSpec(1.35, 1.0, 70.0),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class TruePose:
+    """Vehicle state at one frame: position (local metres), heading (deg from north),
+    the lane it drives in (``lane_id``) and, during a change, the target lane."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    heading_deg: float
+    lane_id: str
+
+
+class _Centerline:
+    def __init__(self, pts: np.ndarray) -> None:
+        self.p = np.asarray(pts, dtype=np.float64)
+        d = np.linalg.norm(np.diff(self.p, axis=0), axis=1)
+        self.s = np.concatenate([[0.0], np.cumsum(d)])
+        self.length = float(self.s[-1])
+
+    def at(self, s: float) -> tuple[np.ndarray, float]:
+        s = min(max(s, 0.0), self.length)
+        x = np.interp(s, self.s, self.p[:, 0])
+        y = np.interp(s, self.s, self.p[:, 1])
+        k = int(np.clip(np.searchsorted(self.s, s) - 1, 0, len(self.p) - 2))
+        dx, dy = self.p[k + 1] - self.p[k]
+        return np.array([x, y]), math.degrees(math.atan2(dx, dy)) % 360.0
+
+    def project(self, q: np.ndarray) -> float:
+        a, b = self.p[:-1], self.p[1:]
+        ab = b - a
+        t = np.clip(
+            np.einsum("ij,ij->i", q - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12),
+            0,
+            1,
+        )
+        foot = a + t[:, None] * ab
+        k = int(np.argmin(np.linalg.norm(foot - q, axis=1)))
+        return float(self.s[k] + t[k] * np.linalg.norm(ab[k]))
+
+
+class DriveSimulator:
+    """Plans a drive on ``hdmap`` and renders it (see the module docstring)."""
+
+    def __init__(
+        self,
+        hdmap: Any,
+        rng: np.random.Generator,
+        *,
+        speed_mps: float = 12.0,
+        lane_change_every_s: float = 12.0,
+        lane_change_s: float = 4.0,
+    ) -> None:
+        self.hdmap = hdmap
+        self.rng = rng
+        self.speed = speed_mps
+        self.change_rate = 1.0 / lane_change_every_s
+        self.change_s = lane_change_s
+        self._cl: dict[str, _Centerline] = {}
+
+    def _line(self, lane_id: str) -> _Centerline:
+        if lane_id not in self._cl:
+            self._cl[lane_id] = _Centerline(self.hdmap.lane_geometry(lane_id).centerline_m)
+        return self._cl[lane_id]
+
+    def _start_lane(self) -> str:
+        ids = list(self.hdmap.lane_ids)
+        # prefer lanes with a neighbour (lane changes possible) and room to drive
+        good = [
+            i for i in ids
+            if self._line(i).length > 20.0
+            and (self.hdmap.lane_info(i).left_ids or self.hdmap.lane_info(i).right_ids)
+        ]  # fmt: skip
+        pool = good or ids
+        return pool[int(self.rng.integers(0, len(pool)))]
+
+    def _next_lane(self, lane_id: str) -> str | None:
+        succ = list(self.hdmap.lane_info(lane_id).successors)
+        return succ[int(self.rng.integers(0, len(succ)))] if succ else None
+
+    def plan(self, seconds: float, hz: float) -> list[TruePose]:
+        """Poses at ``hz`` for ``seconds``; stops early where the lane graph ends."""
+        dt = 1.0 / hz
+        lane = self._start_lane()
+        s = float(self.rng.uniform(0.0, 0.3)) * self._line(lane).length
+        change: tuple[str, float, float] | None = None  # (target lane, target s, progress)
+        poses: list[TruePose] = []
+        for k in range(int(round(seconds * hz))):
+            p, h = self._line(lane).at(s)
+            label = lane
+            if change is not None:
+                tgt, ts, w = change
+                q, _h2 = self._line(tgt).at(ts)
+                ws = 0.5 - 0.5 * math.cos(math.pi * w)  # smooth lateral profile
+                p = (1 - ws) * p + ws * q
+                label = tgt if w >= 0.5 else lane
+            poses.append(TruePose(T0_S + k * dt, float(p[0]), float(p[1]), h, label))
+            # advance
+            s += self.speed * dt
+            if change is not None:
+                tgt, ts, w = change
+                ts += self.speed * dt
+                w += dt / self.change_s
+                change = (tgt, ts, w)
+                if w >= 1.0 or ts >= self._line(tgt).length or s >= self._line(lane).length:
+                    lane, s, change = tgt, ts, None
+            elif self.rng.random() < self.change_rate * dt:
+                info = self.hdmap.lane_info(lane)
+                sides = []
+                if info.can_change_left and info.left_ids:
+                    sides.append(info.left_ids[0])
+                if info.can_change_right and info.right_ids:
+                    sides.append(info.right_ids[0])
+                if sides and s + self.speed * self.change_s < self._line(lane).length:
+                    tgt = sides[int(self.rng.integers(0, len(sides)))]
+                    change = (tgt, self._line(tgt).project(self._line(lane).at(s)[0]), 0.0)
+            while s >= self._line(lane).length:
+                nxt = self._next_lane(lane)
+                if nxt is None:
+                    log.info("lane graph ends after %.1f s of driving", k * dt)
+                    return poses
+                s -= self._line(lane).length
+                lane = nxt
+        return poses
+
+    # ------------------------------------------------------------------ rendering
+    def scene_at(self, pose: TruePose, match: Any, ahead_m: float = 150.0, behind_m: float = 5.0):
+        """A synthetic :class:`~model.synth.scene.Scene` of the carriageway at ``pose``:
+        each lane of ``match`` followed along its successors ``ahead_m`` forward."""
+        from model.synth.scene import scene_from_polylines
+
+        lefts, rights, lmarks, rmarks = [], [], [], []
+        for lane in match.lanes:
+            chain_l, chain_r = [], []
+            cur: str | None = lane.id
+            g = self.hdmap.lane_geometry(lane.id)
+            start = _Centerline(g.centerline_m).project(np.array([pose.x_m, pose.y_m]))
+            covered = -start
+            first = True
+            while cur is not None and covered < ahead_m:
+                g = self.hdmap.lane_geometry(cur)
+                chain_l.append(g.left_m if first else g.left_m[1:])
+                chain_r.append(g.right_m if first else g.right_m[1:])
+                if first:
+                    lmarks.append(g.left_marking)
+                    rmarks.append(g.right_marking)
+                first = False
+                covered += _Centerline(g.centerline_m).length
+                succ = g.successors
+                cur = self._straightest(g, succ) if succ else None
+            lefts.append(_clip(np.concatenate(chain_l), start - behind_m, start + ahead_m))
+            rights.append(_clip(np.concatenate(chain_r), start - behind_m, start + ahead_m))
+        bounds = [lefts[0], *rights]
+        marks = [_marking(lmarks[0])] + [_marking(m) for m in rmarks]
+        return scene_from_polylines(bounds, marks)
+
+    def _straightest(self, g: Any, succ: tuple[str, ...]) -> str:
+        end = g.centerline_m[-1] - g.centerline_m[-2]
+        best, best_cos = succ[0], -2.0
+        for sid in succ:
+            c = self.hdmap.lane_geometry(sid).centerline_m
+            d = c[min(len(c) - 1, 2)] - c[0]
+            cos = float(np.dot(end, d) / max(np.linalg.norm(end) * np.linalg.norm(d), 1e-9))
+            if cos > best_cos:
+                best, best_cos = sid, cos
+        return best
+
+
+def _clip(poly: np.ndarray, s0: float, s1: float) -> np.ndarray:
+    """Part of a polyline between arc lengths ``s0`` and ``s1`` (at least 2 points)."""
+    p = np.asarray(poly, dtype=np.float64)
+    keep = np.ones(len(p), bool)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    keep = (s >= s0) & (s <= s1)
+    idx = np.flatnonzero(keep)
+    if len(idx) < 2:
+        k = int(np.clip(np.searchsorted(s, max(s0, 0.0)), 1, len(p) - 1))
+        return p[k - 1 : k + 1]
+    lo, hi = max(idx[0] - 1, 0), min(idx[-1] + 1, len(p) - 1)
+    return p[lo : hi + 1]
+
+
+def _marking(m: str) -> str:
+    """Lanelet2 ``type:subtype`` -> a synthetic marking kind."""
+    m = (m or "").lower()
+    if m.startswith(("virtual", "curbstone", "road_border", "guard_rail", "wall", "fence")):
+        return "none"
+    for key, kind in (
+        ("solid_dashed", "solid_dashed"),
+        ("dashed_solid", "dashed_solid"),
+        ("solid_solid", "double_solid"),
+        ("dashed", "dashed"),
+        ("solid", "solid"),
+    ):
+        if key in m:
+            return kind
+    return "solid" if m.startswith(("line_thin", "line_thick")) else "none"
+
+
+def gnss_errors(
+    poses: list[TruePose], model: GnssErrorModel, hz: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(dx_m, dy_m, keep)``: error of each fix in the local frame and whether the fix
+    exists (False in a dropout). The first two seconds never drop out."""
+    n = len(poses)
+    dt = 1.0 / hz
+    bias = rng.normal(0.0, model.lateral_bias_sigma_m)
+    h = np.radians([p.heading_deg for p in poses])
+    # left normal of heading h in (east, north): (-cos h, sin h)
+    dx = bias * -np.cos(h)
+    dy = bias * np.sin(h)
+    a = math.exp(-dt / model.walk_tau_s)
+    walk = rng.normal(0.0, model.walk_sigma_m, 2)
+    for k in range(n):
+        if k:
+            walk = a * walk + rng.normal(0.0, model.walk_sigma_m * math.sqrt(1 - a * a), 2)
+        dx[k] += walk[0]
+        dy[k] += walk[1]
+    dx += rng.normal(0.0, model.white_sigma_m, n)
+    dy += rng.normal(0.0, model.white_sigma_m, n)
+    keep = np.ones(n, bool)
+    k = int(2 * hz)
+    while k < n:
+        if rng.random() < model.dropout_rate_hz * dt:
+            length = max(1, int(round(rng.exponential(model.dropout_mean_s) * hz)))
+            keep[k : k + length] = False
+            k += length
+        k += 1
+    return dx, dy, keep
+
+
+def simulate_drive(
+    hdmap: Any,
+    out_dir: str | Path,
+    *,
+    seconds: float = 30.0,
+    hz: float = 5.0,
+    seed: int = 0,
+    mount: str = "roof",
+    size_wh: tuple[int, int] = (384, 256),
+    gnss: GnssErrorModel | None = None,
+    speed_mps: float = 12.0,
+    video: bool = True,
+) -> dict[str, Any]:
+    """Plan, render and write a drive into ``out_dir`` (``frames/``, ``track.csv``,
+    ``truth.csv``, ``drive.mp4``). Returns a small summary dict."""
+    import cv2
+
+    from mapmatch import GnssFix
+    from model.synth.camera import Camera
+    from model.synth.photometric import Photometric
+    from model.synth.render import Cockpit, render
+
+    if mount not in MOUNTS:
+        raise BatchError(f"unknown mount {mount!r}; expected one of {', '.join(MOUNTS)}")
+    if seconds <= 0 or hz <= 0:
+        raise BatchError("--seconds and --hz must be > 0")
+    spec = MOUNTS[mount]
+    rng = np.random.default_rng(seed)
+    sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
+    poses = sim.plan(seconds, hz)
+    if len(poses) < 2:
+        raise BatchError(f"{hdmap.name}: could not plan a drive (lane graph too short)")
+    out = Path(out_dir)
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    dx, dy, keep = gnss_errors(poses, gnss or GnssErrorModel(), hz, rng)
+    cockpit = {
+        "roof": None,
+        "dashboard": Cockpit(
+            hood_front_m=1.9, hood_drop_m=0.3, pillar_x_m=(-0.72, 0.72), dash=True
+        ),
+        "windscreen": Cockpit(
+            hood_front_m=2.2, hood_drop_m=0.5, pillar_x_m=(-0.72, 0.72), top_band_m=0.08
+        ),
+    }[mount]
+    ph = Photometric(noise_sigma=2.0, jpeg_quality=0)
+    writer = None
+    if video:
+        writer = cv2.VideoWriter(
+            str(out / "drive.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), hz, size_wh
+        )
+        if not writer.isOpened():
+            raise BatchError(f"{out / 'drive.mp4'}: cannot open a video writer")
+    track = ["timestamp,lat,lon,heading,accuracy,image"]
+    truth = ["timestamp,lat,lon,lane_id,lane_from_left,lane_count"]
+    acc = math.sqrt(
+        (gnss or GnssErrorModel()).lateral_bias_sigma_m ** 2
+        + (gnss or GnssErrorModel()).walk_sigma_m ** 2
+        + (gnss or GnssErrorModel()).white_sigma_m ** 2
+    )
+    unmatched = 0
+    for k, pose in enumerate(poses):
+        lat, lon = hdmap.to_wgs84(pose.x_m, pose.y_m)
+        m = hdmap.match(GnssFix(lat, lon, heading_deg=pose.heading_deg, accuracy_m=0.5))
+        cam = Camera.from_pose(
+            np.array([pose.x_m, pose.y_m, spec.height_m]),
+            pose.heading_deg,
+            spec.pitch_deg,
+            0.0,
+            spec.hfov_deg,
+            size_wh,
+        )
+        if m is not None:
+            img, _ = render(sim.scene_at(pose, m), cam, rng, ph, cockpit=cockpit, mount=mount)
+            lane_from_left, count, lane_id = (
+                m.nearest_lane_index,
+                m.lane_count,
+                m.lanes[m.nearest_lane_index].id,
+            )
+        else:  # off the lane graph (a junction gap): render nothing but keep the time
+            unmatched += 1
+            img = np.full((size_wh[1], size_wh[0], 3), 90, np.uint8)
+            lane_from_left, count, lane_id = None, None, None
+        name = f"frames/{k:06d}.jpg"
+        cv2.imwrite(str(out / name), img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        if writer is not None:
+            writer.write(img)
+        if not keep[k]:
+            continue
+        glat, glon = hdmap.to_wgs84(pose.x_m + dx[k], pose.y_m + dy[k])
+        head = (pose.heading_deg + rng.normal(0.0, 3.0)) % 360.0
+        rep_acc = acc * float(rng.uniform(0.8, 1.25))
+        track.append(f"{pose.t_s:.3f},{glat:.9f},{glon:.9f},{head:.2f},{rep_acc:.2f},{name}")
+        truth.append(
+            f"{pose.t_s:.3f},{lat:.9f},{lon:.9f},{lane_id or ''},"
+            f"{'' if lane_from_left is None else lane_from_left},{'' if count is None else count}"
+        )
+    if writer is not None:
+        writer.release()
+    (out / "track.csv").write_text("\n".join(track) + "\n")
+    (out / "truth.csv").write_text("\n".join(truth) + "\n")
+    lanes = [p.lane_id for p in poses]
+    return {
+        "frames": len(poses),
+        "fixes": len(track) - 1,
+        "dropped": int((~keep).sum()),
+        "seconds": len(poses) / hz,
+        "lane_changes": sum(
+            1
+            for a, b in zip(poses, poses[1:], strict=False)
+            if a.lane_id != b.lane_id and b.lane_id not in sim.hdmap.lane_info(a.lane_id).successors
+        ),
+        "lanes_visited": len(set(lanes)),
+        "unmatched_truth": unmatched,
+    }

@@ -1,0 +1,60 @@
+"""``lanenav simulate-drive``: render a drive with known true lanes on an HD map."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WxH, got {text!r}") from None
+    if w < 16 or h < 16:
+        raise argparse.ArgumentTypeError(f"size must be at least 16x16, got {text!r}")
+    return w, h
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--map", type=Path, default=None, help="HD map (default: the demo map)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--seconds", type=float, default=30.0, help="drive length (s)")
+    parser.add_argument("--hz", type=float, default=5.0, help="frames and fixes per second")
+    parser.add_argument("--seed", type=int, default=0, help="seed of route, GNSS and rendering")
+    parser.add_argument("--mount", choices=("roof", "dashboard", "windscreen"), default="roof")
+    parser.add_argument("--size", type=_size, default=(384, 256), metavar="WxH", help="frame size")
+    parser.add_argument("--speed", type=float, default=12.0, help="vehicle speed (m/s)")
+    parser.add_argument("--no-video", action="store_true", help="skip drive.mp4")
+
+
+def run(args: argparse.Namespace) -> int:
+    from mapmatch import HDMap
+    from mapmatch.errors import MapMatchError
+    from service.batch.errors import BatchError
+    from service.batch.simulate import simulate_drive
+    from service.settings import DEFAULT_MAP_PATH
+
+    try:
+        hdmap = HDMap.load(args.map or DEFAULT_MAP_PATH)
+        s = simulate_drive(
+            hdmap,
+            args.out,
+            seconds=args.seconds,
+            hz=args.hz,
+            seed=args.seed,
+            mount=args.mount,
+            size_wh=args.size,
+            speed_mps=args.speed,
+            video=not args.no_video,
+        )
+    except (BatchError, MapMatchError, OSError) as e:
+        print(f"lanenav simulate-drive: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"wrote {args.out}: {s['frames']} frames ({s['seconds']:.1f} s), {s['fixes']} fixes "
+        f"({s['dropped']} dropped), {s['lane_changes']} lane changes, "
+        f"{s['lanes_visited']} lanes visited"
+    )
+    return 0

@@ -1,0 +1,100 @@
+"""simulate-drive: files, true lanes, GNSS error size; then correct + score on it."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from service.batch.errors import BatchError
+from service.batch.geo import enu_m
+from service.batch.simulate import GnssErrorModel, TruePose, gnss_errors, simulate_drive
+from service.cli import main
+
+DEMO = Path(__file__).resolve().parents[3] / "mapmatch" / "data" / "demo_city.osm"
+FZI = (
+    Path(__file__).resolve().parents[3]
+    / ".."
+    / "shared"
+    / "data"
+    / "maps"
+    / "lanelet2"
+    / "fzi_lanelet2"
+    / "mapping_example.osm"
+)
+
+
+def _csv(p: Path) -> list[dict[str, str]]:
+    with open(p) as f:
+        return list(csv.DictReader(f))
+
+
+def test_gnss_errors__size_bias_and_dropouts() -> None:
+    poses = [TruePose(k * 0.2, 0.0, 2.0 * k, 0.0, "a") for k in range(3000)]
+    model = GnssErrorModel(
+        lateral_bias_sigma_m=0.0, walk_sigma_m=1.0, white_sigma_m=0.5, dropout_rate_hz=0.05
+    )
+    dx, dy, keep = gnss_errors(poses, model, 5.0, np.random.default_rng(0))
+    assert np.std(dy) == pytest.approx(np.sqrt(1.0 + 0.25), rel=0.35)
+    assert keep[:10].all() and 0.0 < (~keep).mean() < 0.3
+    # a pure lateral bias moves fixes across the travel direction only (north: west/east)
+    model = GnssErrorModel(
+        lateral_bias_sigma_m=2.0, walk_sigma_m=1e-9, white_sigma_m=1e-9, dropout_rate_hz=0
+    )
+    dx, dy, _ = gnss_errors(poses[:10], model, 5.0, np.random.default_rng(1))
+    assert np.all(np.abs(dy) < 1e-6) and np.ptp(dx) < 1e-6 and abs(dx[0]) > 0.01
+
+
+def test_simulate_drive__demo_map_files_and_truth(tmp_path: Path) -> None:
+    from mapmatch import HDMap
+
+    if not DEMO.exists():
+        pytest.skip("demo map not generated yet")
+    hdmap = HDMap.load(DEMO)
+    s = simulate_drive(hdmap, tmp_path / "d", seconds=3.0, hz=2.0, seed=3, size_wh=(96, 64))
+    assert s["frames"] == 6
+    track, truth = _csv(tmp_path / "d" / "track.csv"), _csv(tmp_path / "d" / "truth.csv")
+    assert [r["timestamp"] for r in track] == [r["timestamp"] for r in truth]
+    assert all(r["lane_id"] and int(r["lane_from_left"]) < int(r["lane_count"]) for r in truth)
+    img = cv2.imread(str(tmp_path / "d" / track[0]["image"]))
+    assert img.shape == (64, 96, 3) and img.std() > 10  # a rendered road, not a blank
+    cap = cv2.VideoCapture(str(tmp_path / "d" / "drive.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+    cap.release()
+    # GNSS error is metres, not zero, not hundreds
+    lat = np.array([float(r["lat"]) for r in track])
+    lon = np.array([float(r["lon"]) for r in track])
+    tl = np.array([float(r["lat"]) for r in truth])
+    tn = np.array([float(r["lon"]) for r in truth])
+    e, n = enu_m(lat, lon, tl[0], tn[0])
+    te, tnn = enu_m(tl, tn, tl[0], tn[0])
+    err = np.hypot(e - te, n - tnn)
+    assert 0.1 < err.mean() < 15.0
+
+
+def test_simulate_drive__bad_mount() -> None:
+    with pytest.raises(BatchError, match="unknown mount"):
+        simulate_drive(None, "/nonexistent", mount="helmet")
+
+
+def test_simulate_correct_score__real_lanelet2_map_one_command_each(
+    checkpoint_path, tmp_path, capsys
+) -> None:
+    if not FZI.exists():
+        pytest.skip("shared Lanelet2 maps absent")
+    d = tmp_path / "drive"
+    assert main(["simulate-drive", "--map", str(FZI), "--out", str(d), "--seconds", "3", "--hz", "2",
+                 "--seed", "1", "--size", "96x64", "--mount", "dashboard"]) == 0  # fmt: skip
+    assert main(["correct", str(d / "track.csv"), "--map", str(FZI), "--out", str(tmp_path / "c.csv"),
+                 "--weights", str(checkpoint_path), "--no-progress"]) == 0  # fmt: skip
+    assert (
+        main(["score", "--truth", str(d / "truth.csv"), "--corrected", str(tmp_path / "c.csv")])
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "lateral RMSE" in out and "offline HMM" in out
+    rows = _csv(tmp_path / "c.csv")
+    assert len(rows) == len(_csv(d / "track.csv"))
