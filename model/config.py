@@ -114,9 +114,9 @@ class ModelConfig:
         context/MLP width 256. Counted with ``torch.utils.flop_counter.FlopCounterMode``
         (``lanenav bench model --config lite``; a multiply-add counts as 2 FLOPs):
         0.80 GFLOP per frame against 12.34 GFLOP for ``paper()`` (~15x less), 3.2 M
-        parameters against 12.8 M. On this 2-core CPU one training step runs at roughly
-        45 samples/s at batch 32 and inference at batch 1 takes under 10 ms (figures in
-        ``docs/bench/model.md``).
+        parameters against 12.8 M. On the shared 2-core CPU a training step runs at about
+        20-60 samples/s at batch 32 (load-dependent) and batch-1 inference takes 3-10 ms
+        (figures and commands in ``docs/bench/model.md``).
         """
         base = cls(
             input_width=192,

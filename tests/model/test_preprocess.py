@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -10,8 +11,14 @@ import pytest
 
 from model.config import ModelConfig
 from model.errors import ImageDecodeError, ImageTooLargeError, ModelError, UnsupportedImageError
-from model.geometry import transform_point
-from model.preprocess import decode_image, image_size, prepare, to_input_tensor
+from model.geometry import crop_box_3x2, transform_point
+from model.preprocess import (
+    decode_image,
+    decode_image_scaled,
+    image_size,
+    prepare,
+    to_input_tensor,
+)
 
 
 def _jpeg(img: np.ndarray, quality: int = 95) -> bytes:
@@ -192,11 +199,27 @@ def test_to_input_tensor__bgr_to_rgb_unit_range():
 
 
 def test_decode_image_scaled__reports_full_upright_size():
-    from model.preprocess import decode_image_scaled
-
     big = np.zeros((1024, 1536, 3), np.uint8)
     data = _jpeg(big)
     img, size = decode_image_scaled(data, (192, 128))
     assert img.shape == (128, 192, 3) and size == (1536, 1024)
     img, size = decode_image_scaled(data[:2] + _exif_app1(8) + data[2:], (192, 128))
     assert size == (1024, 1536) and img.shape[0] > img.shape[1]
+
+
+SHARED_FRAMES = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "frames"
+
+
+@pytest.mark.skipif(not SHARED_FRAMES.is_dir(), reason="../shared/data/frames not available")
+def test_decode_image__real_third_party_frames():
+    files = sorted(SHARED_FRAMES.rglob("*.jpg")) + sorted(SHARED_FRAMES.rglob("*.png"))
+    assert files
+    for path in files[:60]:
+        data = path.read_bytes()
+        full = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        _, w, h = image_size(data)
+        assert (w, h) == (full.shape[1], full.shape[0]), path  # header parser agrees
+        img, size = decode_image_scaled(data, (192, 128))
+        assert size == (w, h) and img.ndim == 3 and img.shape[2] == 3, path
+        _, _, cw, ch = crop_box_3x2(img.shape[1], img.shape[0])
+        assert cw >= 192 and ch >= 128, path
