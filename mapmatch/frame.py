@@ -36,12 +36,12 @@ class LocalFrame:
     @classmethod
     def tmerc(cls, origin_lat_deg: float, origin_lon_deg: float) -> LocalFrame:
         crs = (
-            f"+proj=tmerc +lat_0={origin_lat_deg!r} +lon_0={origin_lon_deg!r} +k=1 "
+            f"+proj=tmerc +lat_0={float(origin_lat_deg)!r} +lon_0={float(origin_lon_deg)!r} +k=1 "
             "+x_0=0 +y_0=0 +ellps=WGS84 +units=m +no_defs"
         )
         fwd = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
         inv = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
-        return cls(origin_lat_deg, origin_lon_deg, "tmerc", fwd, inv, 0.0, 0.0)
+        return cls(float(origin_lat_deg), float(origin_lon_deg), "tmerc", fwd, inv, 0.0, 0.0)
 
     @classmethod
     def utm31_origin(cls) -> LocalFrame:
