@@ -1,0 +1,57 @@
+"""Synthetic road-scene data engine: geometry, renderer, splits, datasets, augmentation.
+
+See ``docs/INTERFACES.md`` (Synthetic scenes) and ``../shared/DESIGN.md`` (labels and the
+eight splits). The geometry (:mod:`.scene`, :mod:`.camera`) is independent of the
+procedural generator (:mod:`.generator`), so stretches of a real HD map can be rendered
+with :func:`render` as well (:func:`scene_from_polylines`, :meth:`Camera.from_pose`).
+"""
+
+from model.synth.camera import Camera
+from model.synth.dataset import (
+    SynthStream,
+    lane_change_sequence,
+    render_frame,
+    render_set,
+    sample_frame,
+)
+from model.synth.photometric import Photometric
+from model.synth.render import Cockpit, FrameLabels, frame_labels, project_boundaries, render
+from model.synth.scene import (
+    Billboard,
+    Box,
+    LaneBoundary,
+    Marking,
+    Scene,
+    Shadow,
+    Solid,
+    Surface,
+    SynthError,
+    scene_from_polylines,
+)
+from model.synth.splits import SPLITS
+
+__all__ = [
+    "SPLITS",
+    "Billboard",
+    "Box",
+    "Camera",
+    "Cockpit",
+    "FrameLabels",
+    "LaneBoundary",
+    "Marking",
+    "Photometric",
+    "Scene",
+    "Shadow",
+    "Solid",
+    "Surface",
+    "SynthError",
+    "SynthStream",
+    "frame_labels",
+    "lane_change_sequence",
+    "project_boundaries",
+    "render",
+    "render_frame",
+    "render_set",
+    "sample_frame",
+    "scene_from_polylines",
+]

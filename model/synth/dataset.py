@@ -1,0 +1,436 @@
+"""Frames of the synthetic splits: single frames, fixed sets, a streaming dataset, and
+lane-change sequences.
+
+Frames rendered for the model go through ``model.geometry.crop_resize`` exactly as at
+inference: the camera frame is rendered at a native size whose 3:2 centre crop is about
+the input size, then cropped and resized; labels follow by the crop/resize homography.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from model.geometry import crop_resize, crop_resize_homography, to_normalized
+from model.synth.augment import AugmentConfig, augment_frame
+from model.synth.camera import Camera
+from model.synth.generator import RoadFrame, make_scene, place_lateral
+from model.synth.photometric import Photometric, sample_photometric
+from model.synth.render import Cockpit, FrameLabels, RenderOptions, project_boundaries, render
+from model.synth.scene import Scene, SynthError
+from model.synth.splits import (
+    PARTS,
+    SPLITS,
+    frame_rng,
+    frame_seed,
+    get_recipe,
+    hfov_for,
+    native_size,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameSetup:
+    """Everything drawn for one frame before rendering (internal, for sequences)."""
+
+    split: str
+    scene: Scene
+    road: RoadFrame
+    photometric: Photometric
+    offsets_m: np.ndarray
+    ego_lane: int
+    lateral_m: float
+    height_m: float
+    vehicle_yaw_deg: float
+    mount_yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+    hfov_deg: float
+    size_wh: tuple[int, int]
+    k1: float
+    cockpit: Cockpit | None
+    mount: str
+    orientation: str
+    sky_bgr: tuple
+
+
+def _cockpit(rng: np.random.Generator, mount: str) -> Cockpit | None:
+    color = [
+        (50, 50, 55),
+        (200, 200, 205),
+        (30, 30, 120),
+        (120, 70, 30),
+        (230, 230, 230),
+        (80, 80, 80),
+    ][int(rng.integers(0, 6))]
+    if mount == "dashboard":
+        cx = float(rng.uniform(-0.35, 0.35))
+        return Cockpit(
+            hood_front_m=float(rng.uniform(1.5, 2.3)),
+            hood_drop_m=float(rng.uniform(0.22, 0.42)),
+            hood_width_m=float(rng.uniform(1.6, 1.8)),
+            hood_color_bgr=color,
+            pillar_x_m=(cx - 0.72, cx + 0.72) if rng.random() < 0.85 else (),
+            pillar_y_m=float(rng.uniform(0.45, 0.75)),
+            dash=rng.random() < 0.7,
+            center_x_m=cx,
+        )
+    if mount == "windscreen":
+        cx = float(rng.normal(0, 0.05))
+        return Cockpit(
+            hood_front_m=float(rng.uniform(1.9, 2.6)),
+            hood_drop_m=float(rng.uniform(0.45, 0.62)),
+            hood_color_bgr=color,
+            pillar_x_m=(cx - 0.72, cx + 0.72),
+            pillar_y_m=float(rng.uniform(0.8, 1.0)),
+            top_band_m=float(rng.uniform(0.05, 0.12)),
+            center_x_m=cx,
+        )
+    return None
+
+
+def sample_setup(
+    split: str, rng: np.random.Generator, size_wh: tuple[int, int] | None = None
+) -> FrameSetup:
+    """Draw scene, camera and lighting of one frame of ``split``."""
+    recipe = get_recipe(split)
+    ph = sample_photometric(rng, night_share=recipe.night_share, blur_share=recipe.blur_share)
+    scene, rf, info = make_scene(rng, recipe.scene, ph)
+    cr = recipe.camera
+    ego, x, straddle = place_lateral(rng, info["offsets_m"], recipe.scene.lane_change_prob)
+    aspect = cr.aspects[int(rng.integers(0, len(cr.aspects)))]
+    w, h = native_size(cr, aspect, size_wh)
+    hfov = hfov_for(cr, float(rng.uniform(*cr.hfov_long_range)), w, h)
+    vyaw = float(
+        rng.normal(0, 1.0) + (rng.choice([-1, 1]) * rng.uniform(2, 6) if straddle else 0.0)
+    )
+    myaw = float(rng.normal(0, cr.yaw_sigma))
+    if cr.yaw_abs_range[1] > 0:
+        myaw += float(rng.choice([-1, 1]) * rng.uniform(*cr.yaw_abs_range))
+    pitch = float(rng.uniform(*cr.pitch_range))
+    roll = float(rng.normal(0, cr.roll_sigma) if cr.roll_sigma > 0 else 0.0)
+    if cr.roll_range[1] > cr.roll_range[0]:
+        roll += float(rng.uniform(*cr.roll_range))
+    k1 = float(rng.uniform(*cr.k1_range)) if rng.random() < 0.5 else 0.0
+    return FrameSetup(
+        split=split,
+        scene=scene,
+        road=rf,
+        photometric=ph,
+        offsets_m=info["offsets_m"],
+        ego_lane=ego,
+        lateral_m=x,
+        height_m=float(rng.uniform(*cr.height_range_m)),
+        vehicle_yaw_deg=vyaw,
+        mount_yaw_deg=myaw,
+        pitch_deg=pitch,
+        roll_deg=roll,
+        hfov_deg=hfov,
+        size_wh=(w, h),
+        k1=k1,
+        cockpit=_cockpit(rng, cr.mount),
+        mount=cr.mount,
+        orientation=cr.orientation,
+        sky_bgr=info["sky_bgr"],
+    )
+
+
+def camera_of(setup: FrameSetup, lateral_m: float | None = None) -> Camera:
+    """The camera of ``setup``, optionally moved to another lateral position (m)."""
+    lat = setup.lateral_m if lateral_m is None else lateral_m
+    pos = setup.road.point(0.0, lat)[0] + np.array([0.0, 0.0, setup.height_m])
+    return Camera.from_pose(
+        pos,
+        setup.road.heading_deg(0.0) + setup.vehicle_yaw_deg,
+        setup.pitch_deg,
+        setup.roll_deg,
+        setup.hfov_deg,
+        setup.size_wh,
+        mount_yaw_deg=setup.mount_yaw_deg,
+        k1=setup.k1,
+    )
+
+
+def render_setup(
+    setup: FrameSetup,
+    rng: np.random.Generator,
+    size_wh: tuple[int, int] | None = None,
+    *,
+    lateral_m: float | None = None,
+    with_lines: bool = False,
+    via_native: bool = False,
+):
+    """Render a setup: ``(image_bgr, FrameLabels)`` in pixels of the returned image,
+    plus projected carriageway lines when ``with_lines``.
+
+    With ``size_wh`` the result is the model-input view: the native frame's 3:2 centre
+    crop resized to ``size_wh`` (``model.geometry.crop_resize_homography``). By default
+    that view is rendered directly, with intrinsics ``K' = H K`` and the output size,
+    which is the same projection without rendering the cropped-away pixels;
+    ``via_native`` renders the full native frame and applies ``crop_resize`` instead.
+    """
+    cam = camera_of(setup, lateral_m)
+    H = None
+    if size_wh is not None:
+        ow, oh = int(size_wh[0]), int(size_wh[1])
+        H = crop_resize_homography(cam.width_px, cam.height_px, ow, oh)
+        if not via_native:
+            cam = replace(cam, K=H @ cam.K, width_px=ow, height_px=oh)
+    img, lab = render(
+        setup.scene,
+        cam,
+        rng,
+        setup.photometric,
+        cockpit=setup.cockpit,
+        mount=setup.mount,
+        orientation=setup.orientation,
+        options=RenderOptions(sky_bgr=setup.sky_bgr),
+    )
+    if size_wh is not None and via_native:
+        img, H2 = crop_resize(img, ow, oh)
+        lab = lab.transformed(H2, ow, oh)
+    elif H is not None:
+        H = None  # already rendered in output pixels
+    if with_lines:
+        return img, lab, project_boundaries(setup.scene, cam, H)
+    return img, lab
+
+
+def _check_size(size_wh) -> tuple[int, int] | None:
+    if size_wh is None:
+        return None
+    try:
+        w, h = (int(v) for v in size_wh)
+    except (TypeError, ValueError):
+        raise SynthError(f"size must be two positive integers, got {size_wh!r}") from None
+    if w < 8 or h < 8:
+        raise SynthError(f"size must be at least 8x8, got {w}x{h}")
+    return w, h
+
+
+def sample_frame(split: str, rng: np.random.Generator, size_wh: tuple[int, int] | None = None):
+    """One frame of ``split``: ``(image_bgr HxWx3 uint8, labels dict)``.
+
+    Without ``size_wh`` the camera frame is returned at its native size (its own aspect,
+    e.g. portrait); with it, the frame is centre-cropped to 3:2 and resized to ``size_wh``
+    as the model's preprocessing does. Labels are those of ``labels.jsonl``.
+    """
+    size_wh = _check_size(size_wh)
+    setup = sample_setup(split, rng, size_wh)
+    img, lab = render_setup(setup, rng, size_wh)
+    return img, lab.to_dict()
+
+
+def render_frame(
+    split: str, part: str, seed: int, index: int, size_wh=None, *, with_lines: bool = False
+):
+    """Frame ``index`` of ``(split, part, seed)``: reproducible, byte-identical."""
+    size_wh = _check_size(size_wh)
+    rng = frame_rng(split, part, seed, index)
+    setup = sample_setup(split, rng, size_wh)
+    return render_setup(setup, rng, size_wh, with_lines=with_lines)
+
+
+def _sample_fields(img_bgr: np.ndarray, lab: FrameLabels, occlusion: float) -> dict:
+    h, w = img_bgr.shape[:2]
+    known = lab.left >= 0 and lab.right >= 0
+    return {
+        "image": np.ascontiguousarray(img_bgr[..., ::-1].transpose(2, 0, 1)),
+        "labels": np.array([lab.left, lab.right] if known else [-1, -1], dtype=np.int64),
+        "vp": to_normalized(np.asarray(lab.vp_px), w, h).astype(np.float32),
+        "horizon": np.asarray(lab.horizon[:2], dtype=np.float32),
+        "geo_valid": bool(lab.geo_valid and np.all(np.isfinite(lab.vp_px))),
+        "lane_count": np.int64(lab.lane_count),
+        "occlusion": np.float32(occlusion),
+    }
+
+
+def render_set(
+    split: str, part: str, seed: int, count: int, input_size=(384, 256)
+) -> dict[str, np.ndarray]:
+    """``count`` frames of a split at the model input size, stacked (no augmentation).
+
+    Returns ``image`` uint8 (N, 3, H, W) RGB, ``labels`` int64 (N, 2), ``vp`` float32
+    (N, 2) normalised, ``horizon`` float32 (N, 2) unit normal in input pixels,
+    ``geo_valid`` bool (N,), ``lane_count`` int64 (N,), ``occlusion`` float32 (N,).
+    """
+    if count < 1:
+        raise SynthError(f"count must be at least 1, got {count}")
+    size = _check_size(input_size)
+    rows = []
+    for i in range(count):
+        img, lab = render_frame(split, part, seed, i, size)
+        rows.append(_sample_fields(img, lab, 0.0))
+    return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+
+
+def _mixture(splits: str | dict[str, float]) -> tuple[list[str], np.ndarray]:
+    if isinstance(splits, str):
+        splits = {splits: 1.0}
+    names = list(splits)
+    for n in names:
+        get_recipe(n)
+    w = np.array([float(splits[n]) for n in names])
+    if not len(w) or np.any(w < 0) or w.sum() <= 0:
+        raise SynthError(f"split weights must be non-negative with a positive sum, got {splits!r}")
+    return names, w / w.sum()
+
+
+try:  # torch is a hard dependency of model/, but keep the renderer importable without it
+    from torch.utils.data import IterableDataset as _IterableDataset
+except ImportError:  # pragma: no cover
+    _IterableDataset = object
+
+
+class SynthStream(_IterableDataset):
+    """Endless stream of rendered training samples (``torch.utils.data.IterableDataset``).
+
+    ``splits``: a split name or ``{name: weight}``; ``part``: train/val/test; each worker
+    renders the indices ``worker_id, worker_id + num_workers, ...`` of the stream seeded
+    by ``(part, seed, epoch)``, so workers never repeat each other and runs are
+    reproducible. Yields dicts of tensors: ``image`` uint8 (3, H, W) RGB, ``labels`` long
+    (2,), ``vp`` float32 (2,) normalised, ``horizon`` float32 (2,), ``geo_valid`` bool,
+    ``lane_count`` long, ``occlusion`` float32. ``length`` bounds the stream (None: endless).
+    """
+
+    def __init__(
+        self,
+        splits: str | dict[str, float],
+        part: str = "train",
+        seed: int = 0,
+        input_size: tuple[int, int] = (384, 256),
+        augment: bool = True,
+        *,
+        augment_config: AugmentConfig | None = None,
+        length: int | None = None,
+    ):
+        super().__init__()
+        if part not in PARTS:
+            raise SynthError(f"unknown part {part!r}; expected one of {', '.join(PARTS)}")
+        self.names, self.weights = _mixture(splits)
+        self.part = part
+        self.seed = int(seed)
+        self.input_size = _check_size(input_size)
+        self.augment = augment
+        self.augment_config = augment_config or AugmentConfig()
+        self.length = length
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Use another stretch of the stream (call between epochs)."""
+        self.epoch = int(epoch)
+
+    def sample(self, index: int) -> dict[str, np.ndarray]:
+        """Sample ``index`` of the stream as numpy arrays (what ``__iter__`` converts)."""
+        stream_seed = self.seed * 1_000_003 + self.epoch
+        mix = np.random.default_rng(frame_seed("mixture", self.part, stream_seed, index))
+        split = (
+            self.names[int(mix.choice(len(self.names), p=self.weights))]
+            if len(self.names) > 1
+            else self.names[0]
+        )
+        rng = frame_rng(split, self.part, stream_seed, index)
+        setup = sample_setup(split, rng, self.input_size)
+        img, lab = render_setup(setup, rng, self.input_size)
+        occ = 0.0
+        if self.augment:
+            img, lab, occ = augment_frame(img, lab, rng, self.augment_config)
+        return _sample_fields(img, lab, occ)
+
+    def __iter__(self):
+        import torch
+
+        info = torch.utils.data.get_worker_info()
+        wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
+        i = wid
+        while self.length is None or i < self.length:
+            s = self.sample(i)
+            yield {
+                "image": torch.from_numpy(s["image"]),
+                "labels": torch.from_numpy(s["labels"]),
+                "vp": torch.from_numpy(s["vp"]),
+                "horizon": torch.from_numpy(s["horizon"]),
+                "geo_valid": torch.tensor(s["geo_valid"]),
+                "lane_count": torch.tensor(int(s["lane_count"]), dtype=torch.long),
+                "occlusion": torch.tensor(float(s["occlusion"]), dtype=torch.float32),
+            }
+            i += nw
+
+
+def lane_change_sequence(
+    split: str = "mms-urban",
+    seed: int = 0,
+    frames: int = 21,
+    size_wh: tuple[int, int] | None = None,
+    *,
+    part: str = "test",
+    direction: int = 1,
+) -> dict:
+    """A lane change (paper Fig. 7): one scene, the camera moving across one lane line.
+
+    The camera goes from the centre of a lane to the centre of its neighbour
+    (``direction`` +1: to the right, -1: to the left) over ``frames`` frames; everything
+    else (scene, lighting, noise) is fixed. Returns ``images`` (K, H, W, 3) uint8 BGR,
+    ``labels`` (list of label dicts), ``lateral_m`` (K,) camera position right of the
+    carriageway's left edge, ``line_m`` the crossed line's lateral position.
+    """
+    size_wh = _check_size(size_wh)
+    if frames < 2:
+        raise SynthError("a lane-change sequence needs at least 2 frames")
+    for attempt in range(1000):
+        rng = frame_rng(split, part, seed, 10_000_000 + attempt)
+        setup = sample_setup(split, rng, size_wh)
+        labs = [lb for lb in (setup.scene.carriageway,)]
+        del labs
+        n = len(setup.offsets_m) - 1
+        if n < 2:
+            continue
+        ego = (
+            setup.ego_lane if setup.ego_lane + direction in range(n) else setup.ego_lane - direction
+        )
+        start = 0.5 * (setup.offsets_m[ego] + setup.offsets_m[ego + 1])
+        tgt = 0.5 * (setup.offsets_m[ego + direction] + setup.offsets_m[ego + direction + 1])
+        probe = camera_of(setup, start)
+        from model.synth.render import frame_labels
+
+        if frame_labels(setup.scene, probe).lane_count != n:
+            continue  # an intersection at the camera: no sequence here
+        break
+    else:  # pragma: no cover
+        raise SynthError("could not draw a multi-lane scene")
+    seed_state = rng.bit_generator.state
+    lat = np.linspace(start, tgt, frames)
+    images, labels = [], []
+    for x in lat:
+        r = np.random.default_rng()
+        r.bit_generator.state = seed_state
+        img, lab = render_setup(setup, r, size_wh, lateral_m=float(x))
+        images.append(img)
+        labels.append(lab.to_dict())
+    line = setup.offsets_m[ego + (1 if direction > 0 else 0)]
+    return {
+        "images": np.stack(images),
+        "labels": labels,
+        "lateral_m": lat,
+        "line_m": float(line),
+        "split": split,
+    }
+
+
+__all__ = [
+    "SPLITS",
+    "FrameSetup",
+    "SynthStream",
+    "lane_change_sequence",
+    "render_frame",
+    "render_set",
+    "sample_frame",
+    "sample_setup",
+    "render_setup",
+]
+_ = math

@@ -1,0 +1,182 @@
+"""Lighting and sensor effects, applied vectorised to the whole frame.
+
+:class:`Photometric` is a plain description (sampled by :func:`sample_photometric`);
+the renderer uses ``sun_dir`` for face shading and the rest in :func:`apply_sensor`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+CONDITIONS = ("day", "overcast", "dusk", "night")
+
+
+@dataclass(frozen=True, slots=True)
+class Photometric:
+    """Scene lighting and camera effects.
+
+    ``sun_azimuth_deg`` clockwise from the scene's ``+y`` axis, ``sun_elevation_deg``
+    above the ground plane. ``exposure`` multiplies linear brightness; ``color_cast_bgr``
+    multiplies channels; ``noise_sigma`` in 8-bit levels; ``motion_blur_px`` and
+    ``defocus_px`` are kernel sizes in output pixels (0: none); ``jpeg_quality`` 0 skips
+    the JPEG round trip; ``wet`` in [0, 1] adds a sky sheen near the horizon on the road;
+    ``glare`` in [0, 1] adds a veil around the sun; ``haze_m`` is the visibility distance.
+    """
+
+    condition: str = "day"
+    sun_azimuth_deg: float = 135.0
+    sun_elevation_deg: float = 40.0
+    exposure: float = 1.0
+    contrast: float = 1.0
+    color_cast_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    noise_sigma: float = 2.0
+    motion_blur_px: int = 0
+    defocus_px: float = 0.0
+    jpeg_quality: int = 0
+    wet: float = 0.0
+    glare: float = 0.0
+    haze_m: float = 600.0
+    vignette: float = 0.2
+
+    @property
+    def sun_dir(self) -> np.ndarray:
+        """Unit vector (3,) towards the sun in the scene frame."""
+        az, el = math.radians(self.sun_azimuth_deg), math.radians(self.sun_elevation_deg)
+        return np.array([math.sin(az) * math.cos(el), math.cos(az) * math.cos(el), math.sin(el)])
+
+    @property
+    def ambient(self) -> float:
+        return {"day": 0.55, "overcast": 0.8, "dusk": 0.6, "night": 0.7}[self.condition]
+
+    @property
+    def sun_strength(self) -> float:
+        return {"day": 0.5, "overcast": 0.12, "dusk": 0.35, "night": 0.0}[self.condition]
+
+
+def sample_photometric(
+    rng: np.random.Generator, *, night_share: float = 0.1, blur_share: float = 0.2
+) -> Photometric:
+    """Draw lighting and sensor effects (shares are of frames)."""
+    u = rng.random()
+    if u < night_share:
+        cond = "night"
+    elif u < night_share + 0.12:
+        cond = "dusk"
+    elif u < night_share + 0.4:
+        cond = "overcast"
+    else:
+        cond = "day"
+    elev = {
+        "day": rng.uniform(15, 70),
+        "overcast": 45.0,
+        "dusk": rng.uniform(2, 12),
+        "night": -20.0,
+    }[cond]
+    cast = np.clip(1.0 + rng.normal(0, 0.06, 3), 0.8, 1.2)
+    if cond == "dusk":
+        cast = cast * np.array([0.8, 0.92, 1.12])
+    blur = rng.random() < blur_share
+    return Photometric(
+        condition=cond,
+        sun_azimuth_deg=float(rng.uniform(0, 360)),
+        sun_elevation_deg=float(elev),
+        exposure=float(np.exp(rng.normal(0, 0.18))),
+        contrast=float(rng.uniform(0.8, 1.15)),
+        color_cast_bgr=tuple(float(c) for c in cast),
+        noise_sigma=float(rng.uniform(0.5, 6.0)),
+        motion_blur_px=int(rng.integers(3, 9)) if blur and rng.random() < 0.5 else 0,
+        defocus_px=float(rng.uniform(0.6, 1.8)) if blur and rng.random() < 0.6 else 0.0,
+        jpeg_quality=int(rng.integers(35, 95)) if rng.random() < 0.5 else 0,
+        wet=float(rng.uniform(0.3, 1.0)) if rng.random() < 0.15 else 0.0,
+        glare=float(rng.uniform(0.2, 0.8)) if rng.random() < 0.2 else 0.0,
+        haze_m=float(rng.uniform(250, 1500))
+        if cond != "overcast"
+        else float(rng.uniform(150, 500)),
+        vignette=float(rng.uniform(0.0, 0.4)),
+    )
+
+
+def apply_sensor(
+    img: np.ndarray,
+    ph: Photometric,
+    rng: np.random.Generator,
+    *,
+    light_field: np.ndarray | None = None,
+    sun_px: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Night falloff, glare, tone, colour cast, vignette, blur, noise, JPEG (HxWx3 uint8).
+
+    ``light_field`` (H, W) multiplies brightness (headlight falloff at night). ``sun_px`` is the sun's image position.
+    """
+    h, w = img.shape[:2]
+    gain = np.float32(ph.exposure) * np.asarray(ph.color_cast_bgr, dtype=np.float32)
+    if ph.condition == "night":
+        gain = gain * np.float32(0.8)
+    elif ph.condition == "dusk":
+        gain = gain * np.float32(0.75)
+    # tone: out = ((f - 110) * contrast + 110) * gain, one affine map per channel
+    c = np.float32(ph.contrast)
+    M = np.zeros((3, 4), np.float32)
+    M[[0, 1, 2], [0, 1, 2]] = c * gain
+    M[:, 3] = 110.0 * (1 - c) * gain
+    field = None
+    if light_field is not None:
+        field = light_field.astype(np.float32)
+    if ph.vignette > 0:
+        vig = 1.0 - np.float32(ph.vignette * 0.5) * _radius2(w, h)
+        field = vig if field is None else field * vig
+    f = cv2.transform(img.astype(np.float32), M)
+    if field is not None:
+        f *= field[..., None]
+    if ph.glare > 0 and sun_px is not None:
+        lw, lh = max(2, w // 8), max(2, h // 8)
+        yy = (np.arange(lh, dtype=np.float32)[:, None] + 0.5) * np.float32(h / lh) - np.float32(
+            sun_px[1]
+        )
+        xx = (np.arange(lw, dtype=np.float32)[None, :] + 0.5) * np.float32(w / lw) - np.float32(
+            sun_px[0]
+        )
+        r2 = (xx * xx + yy * yy) / np.float32((0.35 * max(h, w)) ** 2)
+        g = cv2.resize(
+            np.float32(255.0 * ph.glare) / (1.0 + 4.0 * r2), (w, h), interpolation=cv2.INTER_LINEAR
+        )
+        f += g[..., None]
+    if ph.defocus_px > 0:
+        f = cv2.GaussianBlur(f, (0, 0), ph.defocus_px)
+    if ph.motion_blur_px > 1:
+        k = np.zeros((ph.motion_blur_px, ph.motion_blur_px), np.float32)
+        if rng.random() < 0.5:
+            k[ph.motion_blur_px // 2, :] = 1.0
+        else:
+            np.fill_diagonal(k, 1.0)
+        f = cv2.filter2D(f, -1, k / k.sum())
+    if ph.noise_sigma > 0:
+        f += rng.standard_normal((h, w, 1), dtype=np.float32) * np.float32(ph.noise_sigma)
+    out = np.clip(f, 0, 255, out=f).astype(np.uint8)
+    if ph.jpeg_quality > 0:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(ph.jpeg_quality)])
+        if ok:
+            out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return out
+
+
+@functools.lru_cache(maxsize=16)
+def _radius2(w: int, h: int) -> np.ndarray:
+    yy = np.linspace(-1, 1, h, dtype=np.float32)[:, None]
+    xx = np.linspace(-1, 1, w, dtype=np.float32)[None, :]
+    out = xx * xx + yy * yy
+    out.setflags(write=False)
+    return out
+
+
+def smooth_noise(
+    rng: np.random.Generator, size_wh: tuple[int, int], cells: tuple[int, int]
+) -> np.ndarray:
+    """Low-frequency noise (H, W) float32 in about [-1, 1] (clouds, asphalt blotches)."""
+    small = rng.standard_normal((cells[1], cells[0])).astype(np.float32)
+    return cv2.resize(small, size_wh, interpolation=cv2.INTER_CUBIC)

@@ -1,0 +1,929 @@
+"""Rasteriser for :class:`~model.synth.scene.Scene` and exact labels from its geometry.
+
+Approach (fast on one CPU core): ground polygons are clipped against the near plane,
+projected with the pinhole model and filled with ``cv2.fillPoly`` in layer order;
+markings become thin ground quads; solids are drawn far to near (painter's order) as
+back-face-culled, sun-shaded box faces and camera-facing discs; lighting and sensor
+effects are applied vectorised on the whole frame (:mod:`model.synth.photometric`).
+
+Labels (``../shared/DESIGN.md``): the *label frame* has ``y`` along the ego lane at the
+camera (3-D, following grade), ``z`` the road normal there and ``x = y x z`` to the right.
+``R`` in the labels maps that frame to the camera, so ``vp ~ K R (0, 1, 0)`` and
+``horizon ~ -K^-T R (0, 0, 1)`` with ``(a, b)`` a unit vector pointing to the road side.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from model.geometry import normalize_horizon, transform_line, transform_point
+from model.synth.camera import Camera, angles_from_rotation
+from model.synth.photometric import Photometric, apply_sensor, smooth_noise
+from model.synth.scene import (
+    COLORS_BGR,
+    Billboard,
+    Box,
+    LaneBoundary,
+    Scene,
+    arc_length,
+    polyline_normals,
+)
+
+NEAR_M = 0.25
+_SHIFT = 4  # cv2 sub-pixel bits
+_SCALE = float(1 << _SHIFT)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameLabels:
+    """Labels of one frame, in pixels of the image they belong to.
+
+    ``left``/``right``: lanes between the ego lane and the carriageway's left/right
+    boundary (-1 = unknown, then ``lane_count`` is -1 too). ``vp_px`` (x, y),
+    ``horizon`` (a, b, c) with (a, b) unit and pointing to the road side. ``K`` (3, 3),
+    ``R`` (3, 3) label frame to camera. Angles in degrees relative to the lane at the
+    camera (``yaw_deg`` > 0: looking right of the lane; ``pitch_deg`` > 0: down;
+    ``roll_deg`` see :mod:`model.synth.camera`). ``lateral_m``: camera position to the
+    right of the ego lane's left boundary; ``lane_width_m`` of the ego lane.
+    """
+
+    left: int
+    right: int
+    lane_count: int
+    vp_px: tuple[float, float]
+    horizon: tuple[float, float, float]
+    K: np.ndarray
+    R: np.ndarray
+    camera_height_m: float
+    hfov_deg: float
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+    mount: str = "roof"
+    orientation: str = "landscape"
+    lateral_m: float = float("nan")
+    lane_width_m: float = float("nan")
+    geo_valid: bool = True
+    width_px: int = 0
+    height_px: int = 0
+
+    def transformed(self, H: np.ndarray, width_px: int, height_px: int) -> FrameLabels:
+        """Labels after the image homography ``H`` (crop, resize, warp, mirror).
+
+        ``K`` becomes ``H K`` so that ``vp ~ K R (0,1,0)`` still holds; a mirror (det < 0)
+        swaps ``left`` and ``right``. The horizon keeps its road-side orientation.
+        """
+        H = np.asarray(H, dtype=np.float64)
+        vp = transform_point(H, np.asarray(self.vp_px))
+        hz = transform_line(H, np.asarray(self.horizon))
+        mirrored = np.linalg.det(H[:2, :2]) < 0
+        left, right = (self.right, self.left) if mirrored else (self.left, self.right)
+        return FrameLabels(
+            left=left,
+            right=right,
+            lane_count=self.lane_count,
+            vp_px=(float(vp[0]), float(vp[1])),
+            horizon=tuple(float(v) for v in hz),
+            K=H @ self.K,
+            R=self.R,
+            camera_height_m=self.camera_height_m,
+            hfov_deg=self.hfov_deg,
+            yaw_deg=-self.yaw_deg if mirrored else self.yaw_deg,
+            pitch_deg=self.pitch_deg,
+            roll_deg=-self.roll_deg if mirrored else self.roll_deg,
+            mount=self.mount,
+            orientation=self.orientation,
+            lateral_m=self.lateral_m,
+            lane_width_m=self.lane_width_m,
+            geo_valid=self.geo_valid,
+            width_px=width_px,
+            height_px=height_px,
+        )
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (plain floats and lists), as written to ``labels.jsonl``."""
+        return {
+            "left": int(self.left),
+            "right": int(self.right),
+            "lane_count": int(self.lane_count),
+            "vp": [float(self.vp_px[0]), float(self.vp_px[1])],
+            "horizon": [float(v) for v in self.horizon],
+            "K": np.asarray(self.K, dtype=float).tolist(),
+            "R": np.asarray(self.R, dtype=float).tolist(),
+            "camera_height_m": float(self.camera_height_m),
+            "hfov_deg": float(self.hfov_deg),
+            "yaw_deg": float(self.yaw_deg),
+            "pitch_deg": float(self.pitch_deg),
+            "roll_deg": float(self.roll_deg),
+            "mount": self.mount,
+            "orientation": self.orientation,
+            "lateral_m": float(self.lateral_m),
+            "lane_width_m": float(self.lane_width_m),
+            "geo_valid": bool(self.geo_valid),
+            "width": int(self.width_px),
+            "height": int(self.height_px),
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class Cockpit:
+    """The camera car's own body, in the vehicle frame relative to the camera
+    (``x`` right, ``y`` forward, ``z`` up, metres), drawn over the scene.
+
+    ``hood_front_m``: how far ahead the hood's front edge is; ``hood_drop_m``: how far
+    below the camera it is. ``pillar_x_m`` are the A-pillar bases' lateral positions
+    (empty: none), ``pillar_y_m`` how far ahead they stand. ``dash``: draw the dashboard
+    top the phone sits on; ``top_band_m``: height above the camera of the windscreen's
+    upper edge (``None``: not drawn).
+    """
+
+    hood_front_m: float = 2.0
+    hood_drop_m: float = 0.45
+    hood_width_m: float = 1.7
+    hood_color_bgr: tuple[int, int, int] = (60, 60, 70)
+    pillar_x_m: tuple[float, ...] = ()
+    pillar_y_m: float = 0.6
+    dash: bool = False
+    dash_color_bgr: tuple[int, int, int] = (30, 30, 32)
+    top_band_m: float | None = None
+    center_x_m: float = 0.0
+
+
+# --------------------------------------------------------------------------------------
+# labels
+
+
+def _crossings(points: np.ndarray, c: np.ndarray, d: np.ndarray, r: np.ndarray):
+    """Where a polyline (N, 3) crosses the line through ``c`` along ``r`` (2-D).
+
+    Returns a list of (lateral_m, point (3,), tangent (3,)) for crossings where the
+    polyline runs forward (along ``d``).
+    """
+    rel = points[:, :2] - c
+    along = rel @ d
+    lat = rel @ r
+    s0, s1 = along[:-1], along[1:]
+    idx = np.nonzero((s0 <= 0) & (s1 > 0))[0]
+    out = []
+    for i in idx:
+        t = -s0[i] / (s1[i] - s0[i])
+        p = points[i] + t * (points[i + 1] - points[i])
+        tan = points[i + 1] - points[i]
+        out.append((float(lat[i] + t * (lat[i + 1] - lat[i])), p, tan / np.linalg.norm(tan)))
+    return out
+
+
+def lane_labels(scene: Scene, camera: Camera, max_lateral_m: float = 40.0) -> dict:
+    """Ego-lane counts and the lane frame at the camera, from geometry only.
+
+    The ego lane is the lane containing the camera centre's ground point (a frame
+    straddling a line takes the side the camera centre is on). The cross-section is the
+    line through that point perpendicular to the nearest boundary; ``left`` counts the
+    carriageway boundaries crossing it left of the camera, minus one, ``right`` likewise.
+    Without a boundary on each side (intersection, off the road) the lane is unknown.
+    Returns ``left, right, lane_count, dir (3,), normal (3,), ground_z, lateral_m,
+    lane_width_m, geo_valid``.
+    """
+    c = camera.position_m[:2]
+    best = None
+    for b in scene.carriageway:
+        p = b.points_m
+        a, bb = p[:-1, :2], p[1:, :2]
+        ab = bb - a
+        t = np.clip(np.einsum("ij,ij->i", c - a, ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+        q = a + ab * t[:, None]
+        dist = np.linalg.norm(q - c, axis=1)
+        i = int(np.argmin(dist))
+        if best is None or dist[i] < best[0]:
+            tan = p[i + 1] - p[i]
+            best = (
+                float(dist[i]),
+                tan / np.linalg.norm(tan),
+                float(p[i, 2] + t[i] * (p[i + 1, 2] - p[i, 2])),
+            )
+    if best is None:
+        raise ValueError("scene has no carriageway boundaries")
+    d2 = best[1][:2] / np.linalg.norm(best[1][:2])
+    r2 = np.array([d2[1], -d2[0]])
+    hits = []
+    for b in scene.carriageway:
+        cr = [h for h in _crossings(b.points_m, c, d2, r2) if abs(h[0]) <= max_lateral_m]
+        if cr:
+            hits.append(min(cr, key=lambda h: abs(h[0])))
+    hits.sort(key=lambda h: h[0])
+    lats = np.array([h[0] for h in hits])
+    n_left = int((lats < 0).sum())
+    n_right = len(hits) - n_left
+    known = scene.labels_known and n_left >= 1 and n_right >= 1
+    if n_left >= 1 and n_right >= 1:
+        hl, hr = hits[n_left - 1], hits[n_left]
+        tan = hl[2] + hr[2]
+        ground_z = 0.5 * (hl[1][2] + hr[1][2])
+        lateral = -hl[0]
+        width = hr[0] - hl[0]
+    else:
+        tan = best[1]
+        ground_z = best[2]
+        lateral = width = float("nan")
+    d3 = tan / np.linalg.norm(tan)
+    right3 = np.array([d3[1], -d3[0], 0.0])
+    right3 /= np.linalg.norm(right3)
+    n3 = np.cross(right3, d3)
+    n3 /= np.linalg.norm(n3)
+    return {
+        "left": n_left - 1 if known else -1,
+        "right": n_right - 1 if known else -1,
+        "lane_count": len(hits) - 1 if known else -1,
+        "dir": d3,
+        "normal": n3,
+        "ground_z": float(ground_z),
+        "lateral_m": float(lateral),
+        "lane_width_m": float(width),
+        "geo_valid": True,
+    }
+
+
+def frame_labels(
+    scene: Scene, camera: Camera, *, mount: str = "roof", orientation: str = "landscape"
+) -> FrameLabels:
+    """Exact labels of ``camera`` in ``scene`` (pixels of the rendered frame)."""
+    g = lane_labels(scene, camera)
+    d3, n3 = g["dir"], g["normal"]
+    x3 = np.cross(d3, n3)
+    B = np.stack([x3, d3, n3], axis=1)  # label frame -> scene frame (columns)
+    R = camera.R @ B
+    vp_h = camera.K @ R[:, 1]
+    vp = vp_h[:2] / vp_h[2] if abs(vp_h[2]) > 1e-12 else np.array([np.nan, np.nan])
+    hz = normalize_horizon(-np.linalg.inv(camera.K).T @ R[:, 2])
+    yaw, pitch, roll = angles_from_rotation(R)
+    return FrameLabels(
+        left=g["left"],
+        right=g["right"],
+        lane_count=g["lane_count"],
+        vp_px=(float(vp[0]), float(vp[1])),
+        horizon=(float(hz[0]), float(hz[1]), float(hz[2])),
+        K=camera.K.copy(),
+        R=R,
+        camera_height_m=float(camera.position_m[2] - g["ground_z"]),
+        hfov_deg=camera.hfov_deg,
+        yaw_deg=yaw,
+        pitch_deg=pitch,
+        roll_deg=roll,
+        mount=mount,
+        orientation=orientation,
+        lateral_m=g["lateral_m"],
+        lane_width_m=g["lane_width_m"],
+        geo_valid=bool(vp_h[2] > 1e-9),
+        width_px=camera.width_px,
+        height_px=camera.height_px,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# projection helpers
+
+
+def clip_polygon_near(pc: np.ndarray, near: float = NEAR_M) -> np.ndarray | None:
+    """Sutherland-Hodgman clip of a camera-frame polygon (N, 3) against ``z >= near``."""
+    inside = pc[:, 2] >= near
+    if inside.all():
+        return pc
+    if not inside.any():
+        return None
+    nxt = np.roll(pc, -1, axis=0)
+    nin = np.roll(inside, -1)
+    cross = inside != nin
+    dz = nxt[:, 2] - pc[:, 2]
+    t = np.where(cross, (near - pc[:, 2]) / np.where(dz == 0, 1.0, dz), 0.0)
+    inter = pc + t[:, None] * (nxt - pc)
+    pts = np.stack([pc, inter], axis=1).reshape(-1, 3)
+    keep = np.stack([inside, cross], axis=1).reshape(-1)
+    out = pts[keep]
+    return out if len(out) >= 3 else None
+
+
+def _to_px(cam: Camera, pc: np.ndarray) -> np.ndarray:
+    uv = pc @ cam.K.T
+    px = uv[:, :2] / uv[:, 2:3]
+    return np.clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
+
+
+def _fill(img: np.ndarray, cam: Camera, pts_world: np.ndarray, color) -> bool:
+    pc = clip_polygon_near(cam.to_camera(pts_world))
+    if pc is None:
+        return False
+    cv2.fillPoly(img, [_to_px(cam, pc)], color, lineType=cv2.LINE_8, shift=_SHIFT)
+    return True
+
+
+def _fill_quads(img: np.ndarray, cam: Camera, quads: np.ndarray, colors) -> None:
+    """Fill (Q, 4, 3) world quads; ``colors`` one BGR per quad or a single BGR."""
+    if len(quads) == 0:
+        return
+    q = quads.shape[0]
+    pc = cam.to_camera(quads.reshape(-1, 3)).reshape(q, 4, 3)
+    zin = pc[:, :, 2] >= NEAR_M
+    all_in = zin.all(1)
+    single = not isinstance(colors, np.ndarray)
+    uv = pc[all_in].reshape(-1, 3) @ cam.K.T
+    px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32).reshape(-1, 4, 2)
+    idx_in = np.nonzero(all_in)[0]
+    w, h = img.shape[1] * _SCALE, img.shape[0] * _SCALE
+    for k, poly in zip(idx_in, px, strict=True):
+        if (
+            poly[:, 0].max() < 0
+            or poly[:, 0].min() > w
+            or poly[:, 1].max() < 0
+            or poly[:, 1].min() > h
+        ):
+            continue
+        col = colors if single else tuple(int(v) for v in colors[k])
+        cv2.fillConvexPoly(img, poly, col, lineType=cv2.LINE_8, shift=_SHIFT)
+    for k in np.nonzero(zin.any(1) & ~all_in)[0]:
+        c = clip_polygon_near(pc[k])
+        if c is not None:
+            col = colors if single else tuple(int(v) for v in colors[k])
+            cv2.fillPoly(img, [_to_px(cam, c)], col, lineType=cv2.LINE_8, shift=_SHIFT)
+
+
+# --------------------------------------------------------------------------------------
+# markings
+
+
+def _resample_at(points: np.ndarray, s: np.ndarray, at: np.ndarray):
+    """Points (K, 3) and right normals (K, 2) at arc lengths ``at`` along a polyline."""
+    p = np.stack([np.interp(at, s, points[:, i]) for i in range(3)], axis=1)
+    nrm = polyline_normals(points)
+    n = np.stack([np.interp(at, s, nrm[:, 0]), np.interp(at, s, nrm[:, 1])], axis=1)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    return p, n
+
+
+def marking_quads(
+    boundary: LaneBoundary,
+    rng: np.random.Generator,
+    *,
+    center_m: np.ndarray | None = None,
+    max_dist_m: float = 220.0,
+    solid_piece_m: float = 4.0,
+    polys: list | None = None,
+) -> np.ndarray:
+    """Paint of one boundary as ground quads (Q, 4, 3), lifted 1 cm above the road.
+
+    Worn solid stripes are cut in pieces of ``solid_piece_m`` (so that wear can remove
+    some); unworn solid stripes go to ``polys`` as whole strip polygons when that list is
+    given. Only pieces within ``max_dist_m`` of ``center_m`` are kept.
+    """
+    m = boundary.marking
+    if m.kind == "none":
+        return np.zeros((0, 4, 3))
+    pts = boundary.points_m
+    s = arc_length(pts)
+    total = s[-1]
+    if m.kind == "double_solid":
+        stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "solid")]
+    elif m.kind == "solid_dashed":
+        stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "dashed")]
+    elif m.kind == "dashed_solid":
+        stripes = [(-m.gap_double_m / 2, "dashed"), (m.gap_double_m / 2, "solid")]
+    else:
+        stripes = [(0.0, m.kind)]
+    out = []
+    for off, kind in stripes:
+        if kind == "solid" and m.wear == 0 and polys is not None:
+            nrm = polyline_normals(pts)
+            keep = np.ones(len(pts), bool)
+            if center_m is not None:
+                keep = np.linalg.norm(pts[:, :2] - center_m[:2], axis=1) <= max_dist_m
+            if keep.sum() >= 2:
+                p = pts[keep]
+                n2 = nrm[keep]
+                a = p.copy()
+                b = p.copy()
+                a[:, :2] += n2 * (off - m.width_m / 2)
+                b[:, :2] += n2 * (off + m.width_m / 2)
+                a[:, 2] += 0.01
+                b[:, 2] += 0.01
+                polys.append(np.concatenate([a, b[::-1]]))
+            continue
+        if kind == "dashed":
+            period = m.dash_m + m.gap_m
+            k0 = math.floor(-m.phase_m / period)
+            starts = m.phase_m + period * np.arange(k0, k0 + int(total / period) + 2)
+            ends = starts + m.dash_m
+            starts, ends = np.clip(starts, 0, total), np.clip(ends, 0, total)
+        else:
+            n = max(1, int(math.ceil(total / solid_piece_m)))
+            edges = np.linspace(0.0, total, n + 1)
+            starts, ends = edges[:-1], edges[1:]
+        ok = ends - starts > 0.05
+        starts, ends = starts[ok], ends[ok]
+        if m.wear > 0 and len(starts):
+            keep = rng.random(len(starts)) >= 0.6 * m.wear
+            starts, ends = starts[keep], ends[keep]
+        if not len(starts):
+            continue
+        pa, na = _resample_at(pts, s, starts)
+        pb, nb = _resample_at(pts, s, ends)
+        hw = m.width_m / 2
+        q = np.empty((len(starts), 4, 3))
+        for j, (p, nn, sgn) in enumerate(((pa, na, -1), (pb, nb, -1), (pb, nb, 1), (pa, na, 1))):
+            q[:, j, :2] = p[:, :2] + nn * (off + sgn * hw)
+            q[:, j, 2] = p[:, 2] + 0.01
+        out.append(q)
+    if not out:
+        return np.zeros((0, 4, 3))
+    q = np.concatenate(out)
+    if center_m is not None:
+        d = np.linalg.norm(q[:, 0, :2] - center_m[:2], axis=1)
+        q = q[d <= max_dist_m]
+    return q
+
+
+# --------------------------------------------------------------------------------------
+# solids (vectorised over all boxes of the frame, drawn in painter's order)
+
+# faces as corner indices; corners 0..3 front (+length) face, 4..7 back face
+_FACE_IDX = np.array([[0, 1, 2, 3], [5, 4, 7, 6], [1, 5, 6, 2], [4, 0, 3, 7], [3, 2, 6, 7]])
+_LOCAL = np.array(
+    [
+        [-1, 1, 0],
+        [1, 1, 0],
+        [1, 1, 1],
+        [-1, 1, 1],
+        [-1, -1, 0],
+        [1, -1, 0],
+        [1, -1, 1],
+        [-1, -1, 1],
+    ],
+    dtype=np.float64,
+)
+
+
+def _solid_radius(so) -> float:
+    a = np.asarray(so.anchor_m, dtype=np.float64)
+    r = 0.0
+    for p in so.parts:
+        d = float(np.linalg.norm(np.asarray(p.center_m, dtype=np.float64) - a))
+        if isinstance(p, Box):
+            L, W, H = p.size_m
+            r = max(r, d + 0.5 * math.sqrt(L * L + W * W) + H)
+        else:
+            r = max(r, d + p.radius_m)
+    return r
+
+
+def _draw_solids(
+    img, cam: Camera, solids, ph: Photometric, haze_color, max_dist_m: float = 400.0
+) -> None:
+    """Draw solids far to near; within a solid its parts in order, box faces back-culled."""
+    pos = cam.position_m
+    if not solids:
+        return
+    # cull whole solids outside the view frustum by their bounding sphere
+    anchors = np.array([so.anchor_m for so in solids], dtype=np.float64)
+    radius = np.array([_solid_radius(so) for so in solids])
+    pa = (anchors - pos) @ cam.R.T
+    fx, fy = cam.K[0, 0], cam.K[1, 1]
+    cx, cy = cam.K[0, 2], cam.K[1, 2]
+    zc = np.maximum(pa[:, 2], 1e-6)
+    keep = pa[:, 2] > -radius
+    near = pa[:, 2] <= radius  # may wrap around the camera: keep
+    u = cx + fx * pa[:, 0] / zc
+    v = cy + fy * pa[:, 1] / zc
+    ru, rv = fx * radius / zc, fy * radius / zc
+    inside = (u + ru >= 0) & (u - ru <= cam.width_px) & (v + rv >= 0) & (v - rv <= cam.height_px)
+    dist = np.hypot(anchors[:, 0] - pos[0], anchors[:, 1] - pos[1])
+    keep &= (near | inside) & (dist < max_dist_m)
+    order = [(float(dist[i]), solids[i]) for i in np.flatnonzero(keep)]
+    order.sort(key=lambda t: -t[0])
+    boxes: list[Box] = []
+    bills: list[Billboard] = []
+    ops: list[tuple[int, int]] = []
+    for _, so in order:
+        for part in so.parts:
+            if isinstance(part, Box):
+                ops.append((0, len(boxes)))
+                boxes.append(part)
+            else:
+                ops.append((1, len(bills)))
+                bills.append(part)
+    hgt_px, wid_px = img.shape[:2]
+    lim = np.array([wid_px, hgt_px], dtype=np.float64)
+    sun = ph.sun_dir
+    hz_col = np.asarray(haze_color, dtype=np.float64)
+    box_draw: list = []
+    if boxes:
+        B = len(boxes)
+        C = np.array([b.center_m for b in boxes], dtype=np.float64)
+        S = np.array([b.size_m for b in boxes], dtype=np.float64)
+        hr = np.radians([b.heading_deg for b in boxes])
+        fwd = np.stack([np.sin(hr), np.cos(hr), np.zeros(B)], axis=1)
+        rgt = np.stack([np.cos(hr), -np.sin(hr), np.zeros(B)], axis=1)
+        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (B, 3))
+        corners = (
+            C[:, None, :]
+            + _LOCAL[None, :, 0:1] * (rgt * S[:, 1:2] / 2)[:, None, :]
+            + _LOCAL[None, :, 1:2] * (fwd * S[:, 0:1] / 2)[:, None, :]
+            + _LOCAL[None, :, 2:3] * (up * S[:, 2:3])[:, None, :]
+        )  # (B, 8, 3)
+        F = corners[:, _FACE_IDX]  # (B, 5, 4, 3)
+        N = np.stack([fwd, -fwd, rgt, -rgt, up], axis=1)  # (B, 5, 3)
+        vis = np.einsum("bfk,bfk->bf", N, pos - F.mean(2)) > 0
+        lam = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
+        base = np.array([b.color_bgr for b in boxes], dtype=np.float64)
+        top = np.array([b.top_color_bgr or b.color_bgr for b in boxes], dtype=np.float64)
+        col = np.repeat(base[:, None, :], 5, axis=1)
+        col[:, 4] = top
+        dist = np.linalg.norm(C - pos, axis=1)
+        hz = (1.0 - np.exp(-dist / ph.haze_m))[:, None, None]
+        fcol = np.clip(col * lam[..., None] * (1 - hz) + hz_col * hz, 0, 255).astype(np.int32)
+        PC = (F - pos) @ cam.R.T  # (B, 5, 4, 3)
+        zin = PC[..., 2] >= NEAR_M
+        all_in = zin.all(-1)
+        uv = PC @ cam.K.T
+        px = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)
+        inimg = (px.max(2) >= 0).all(-1) & (px.min(2) <= lim).all(-1)
+        pxi = np.clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
+        # window bands on visible, large side faces
+        bands = np.array([b.window_bands for b in boxes])
+        wcol_base = np.array([b.window_color_bgr for b in boxes], dtype=np.float64)
+        wcol = np.clip(
+            wcol_base[:, None, :] * lam[:, :4, None] * (1 - hz) + hz_col * hz, 0, 255
+        ).astype(np.int32)
+        area = 0.5 * np.abs(
+            np.einsum("bfk,bfk->bf", px[..., 0], np.roll(px[..., 1], -1, axis=2))
+            - np.einsum("bfk,bfk->bf", px[..., 1], np.roll(px[..., 0], -1, axis=2))
+        )
+        # faces under a pixel are skipped (far tail lights) unless cut by the near plane
+        draw = vis & zin.any(-1) & ((inimg & (area > 0.5)) | ~all_in)
+        bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 12.0, bands, 0)
+        win = None
+        sel_b, sel_f = np.nonzero(
+            draw[:, :4] & all_in[:, :4] & (area[:, :4] > 150.0) & (bands[:, None] > 0)
+        )
+        if len(sel_b):
+            K = int(bands[sel_b].max())
+            j = np.arange(K)
+            nb = bands[sel_b][:, None]
+            z0 = (j[None, :] + 0.35) / nb  # (M, K)
+            z1 = (j[None, :] + 0.8) / nb
+            Fs = F[sel_b, sel_f]  # (M, 4, 3)
+            b0 = Fs[:, 0]
+            span = Fs[:, 1] - b0
+            hv = Fs[:, 3] - b0
+            q = np.empty((len(sel_b), K, 4, 3))
+            for c_, (u, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
+                q[:, :, c_] = (b0 + u * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
+            qc = (q - pos) @ cam.R.T
+            quv = qc @ cam.K.T
+            wpx = np.clip(
+                quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7
+            ).astype(np.int32)
+            ok = (j[None, :] < nb) & (qc[..., 2] >= NEAR_M).all(-1)
+            mi, ki = np.nonzero(ok)
+            win = (sel_b[mi], sel_f[mi], ki, list(wpx[mi, ki]))
+        box_draw = [draw, all_in, pxi, fcol, PC, win, wcol]
+    bill_px = None
+    if bills:
+        BC = np.array([bb.center_m for bb in bills], dtype=np.float64)
+        bpc = (BC - pos) @ cam.R.T
+        rad = np.array([bb.radius_m for bb in bills])
+        buv = bpc @ cam.K.T
+        bxy = buv[:, :2] / np.maximum(buv[:, 2:3], 1e-6)
+        br = cam.K[0, 0] * rad / np.maximum(bpc[:, 2], 1e-6)
+        ok = (
+            (bpc[:, 2] > NEAR_M + 0.5 * rad)
+            & (bxy[:, 0] + br >= 0)
+            & (bxy[:, 0] - br <= wid_px)
+            & (bxy[:, 1] + br >= 0)
+            & (bxy[:, 1] - br <= hgt_px)
+        )
+        lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
+        hzb = (1.0 - np.exp(-np.maximum(bpc[:, 2], 0) / ph.haze_m))[:, None]
+        bcol = np.array([bb.color_bgr for bb in bills], dtype=np.float64)
+        bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32).tolist()
+        bill_px = (
+            ok.tolist(),
+            np.round(bxy * _SCALE).astype(np.int64).clip(-(2**30), 2**30).tolist(),
+            np.maximum(1, br * _SCALE).clip(1, 2**30).astype(np.int64).tolist(),
+            bcol,
+        )
+    # one flat, ordered command list: key = (op, face, window band)
+    op_of_box = np.array([i for i, (k, _) in enumerate(ops) if k == 0], dtype=np.int64)
+    op_of_bill = np.array([i for i, (k, _) in enumerate(ops) if k == 1], dtype=np.int64)
+    keys, polys, colors, kinds = [], [], [], []
+    if boxes:
+        draw, all_in, pxi, fcol_a, PC, win, wcol = box_draw
+        bi, fi = np.nonzero(draw & all_in)
+        keys.append(op_of_box[bi] * 64 + fi * 12)
+        polys += list(pxi[bi, fi])
+        colors += fcol_a[bi, fi].tolist()
+        kinds += [0] * len(bi)
+        bi, fi = np.nonzero(draw & ~all_in)
+        keys.append(op_of_box[bi] * 64 + fi * 12)
+        polys += [PC[b_, f_] for b_, f_ in zip(bi, fi, strict=True)]
+        colors += fcol_a[bi, fi].tolist()
+        kinds += [2] * len(bi)
+        if win is not None:
+            bi, fi, ki, wp = win
+            keys.append(op_of_box[bi] * 64 + fi * 12 + 1 + np.minimum(ki, 10))
+            polys += wp
+            colors += wcol[bi, fi].tolist()
+            kinds += [0] * len(bi)
+    if bills:
+        ok, xy, rr, bcol = bill_px
+        ji = np.flatnonzero(np.asarray(ok))
+        keys.append(op_of_bill[ji] * 64)
+        polys += [(tuple(xy[j]), rr[j]) for j in ji]
+        colors += [bcol[j] for j in ji]
+        kinds += [1] * len(ji)
+    if not kinds:
+        return
+    order_idx = np.argsort(np.concatenate(keys), kind="stable")
+    fill_convex = cv2.fillConvexPoly
+    for j in order_idx.tolist():
+        kd = kinds[j]
+        if kd == 0:
+            fill_convex(img, polys[j], colors[j], cv2.LINE_8, _SHIFT)
+        elif kd == 1:
+            cv2.circle(img, polys[j][0], polys[j][1], colors[j], -1, cv2.LINE_8, _SHIFT)
+        else:
+            c = clip_polygon_near(polys[j])
+            if c is not None:
+                cv2.fillPoly(img, [_to_px(cam, c)], colors[j], lineType=cv2.LINE_8, shift=_SHIFT)
+
+
+# --------------------------------------------------------------------------------------
+# background and cockpit
+
+
+def _horizon_distance(cam: Camera, hz: np.ndarray) -> np.ndarray:
+    """Signed distance (H, W) float32 of each pixel from the horizon, > 0 on the road side."""
+    xs = np.arange(cam.width_px, dtype=np.float32)[None, :]
+    ys = np.arange(cam.height_px, dtype=np.float32)[:, None]
+    return np.float32(hz[0]) * xs + np.float32(hz[1]) * ys + np.float32(hz[2])
+
+
+def _cockpit_world(cam: Camera, pts: np.ndarray) -> np.ndarray:
+    h = math.radians(cam.vehicle_heading_deg)
+    fwd = np.array([math.sin(h), math.cos(h), 0.0])
+    rgt = np.array([math.cos(h), -math.sin(h), 0.0])
+    up = np.array([0.0, 0.0, 1.0])
+    return cam.position_m + pts[:, :1] * rgt + pts[:, 1:2] * fwd + pts[:, 2:3] * up
+
+
+def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> None:
+    n = 24
+    xs = np.linspace(-1, 1, n)
+    light = ph.ambient + 0.5 * ph.sun_strength
+    if ck.hood_front_m > 0:
+        # hood: curved front edge, rising back to the windscreen base
+        front = np.stack(
+            [
+                ck.center_x_m + xs * ck.hood_width_m / 2,
+                ck.hood_front_m - 0.25 * xs**2,
+                -ck.hood_drop_m - 0.06 * xs**2,
+            ],
+            axis=1,
+        )
+        back = np.stack(
+            [
+                ck.center_x_m + xs[::-1] * ck.hood_width_m / 2 * 0.9,
+                np.full(n, 0.3),
+                np.full(n, -ck.hood_drop_m * 0.55),
+            ],
+            axis=1,
+        )
+        poly = np.concatenate([front, back])
+        hood = np.zeros(img.shape[:2], np.uint8)
+        col = tuple(int(c * light) for c in ck.hood_color_bgr)
+        if _fill(hood, cam, _cockpit_world(cam, poly), 255):
+            m = hood > 0
+            base = np.asarray(col, dtype=np.float32)
+            # sky reflection on the lacquer, strongest towards the front edge
+            rows = np.nonzero(m.any(1))[0]
+            t = np.zeros(img.shape[0], np.float32)
+            if len(rows):
+                t[rows] = np.linspace(0.45, 0.05, len(rows), dtype=np.float32)
+            refl = np.asarray(sky_bgr, np.float32)
+            shade = base[None, :] * (1 - t[:, None]) + refl[None, :] * t[:, None]
+            img[m] = np.broadcast_to(shade[:, None, :], img.shape)[m].astype(np.uint8)
+    if ck.dash:
+        poly = np.array(
+            [
+                [ck.center_x_m - 1.0, 0.02, -0.06],
+                [ck.center_x_m + 1.0, 0.02, -0.06],
+                [ck.center_x_m + 1.0, ck.pillar_y_m, -0.12],
+                [ck.center_x_m - 1.0, ck.pillar_y_m, -0.12],
+            ]
+        )
+        _fill(img, cam, _cockpit_world(cam, poly), tuple(int(c * light) for c in ck.dash_color_bgr))
+    for px in ck.pillar_x_m:
+        s = 1.0 if px > 0 else -1.0
+        poly = np.array(
+            [
+                [px, ck.pillar_y_m, -0.12],
+                [px + s * 0.14, ck.pillar_y_m - 0.02, -0.12],
+                [px + s * 0.1 - s * 0.05, -0.1, 0.7],
+                [px - s * 0.06 - s * 0.05, -0.08, 0.7],
+            ]
+        )
+        _fill(img, cam, _cockpit_world(cam, poly), (22, 22, 24))
+    if ck.top_band_m is not None:
+        poly = np.array(
+            [
+                [-2.0, -0.05, ck.top_band_m],
+                [2.0, -0.05, ck.top_band_m],
+                [2.0, 0.6, ck.top_band_m + 0.02],
+                [-2.0, 0.6, ck.top_band_m + 0.02],
+            ]
+        )
+        _fill(img, cam, _cockpit_world(cam, poly), (18, 18, 20))
+
+
+# --------------------------------------------------------------------------------------
+# the renderer
+
+
+@dataclass(frozen=True, slots=True)
+class RenderOptions:
+    """Renderer knobs: ``max_dist_m`` of drawn markings; ``texture`` strength of the
+    asphalt/terrain blotches; ``sky_bgr`` (horizon, zenith) colours."""
+
+    max_dist_m: float = 150.0
+    texture: float = 0.08
+    sky_bgr: tuple[tuple[int, int, int], tuple[int, int, int]] = ((235, 222, 205), (205, 150, 95))
+    extra: dict = field(default_factory=dict)
+
+
+def render(
+    scene: Scene,
+    camera: Camera,
+    rng: np.random.Generator,
+    photometric: Photometric | None = None,
+    *,
+    cockpit: Cockpit | None = None,
+    mount: str = "roof",
+    orientation: str = "landscape",
+    options: RenderOptions | None = None,
+) -> tuple[np.ndarray, FrameLabels]:
+    """Render ``scene`` seen by ``camera``: (HxWx3 uint8 BGR image, :class:`FrameLabels`).
+
+    ``rng`` drives only appearance (wear pattern, noise, texture); geometry and labels
+    are fully determined by ``scene`` and ``camera``.
+    """
+    ph = photometric or Photometric()
+    opt = options or RenderOptions()
+    labels = frame_labels(scene, camera, mount=mount, orientation=orientation)
+    w, h = camera.width_px, camera.height_px
+    hz = np.asarray(labels.horizon)
+    sky_h, sky_z = (np.asarray(c, np.float32) for c in opt.sky_bgr)
+    if ph.condition == "night":
+        sky_h, sky_z = sky_h * 0.12, sky_z * 0.06
+    elif ph.condition == "overcast":
+        g = np.float32(0.9) * sky_h.mean()
+        sky_h = sky_z = np.array([g, g, g * 0.98], np.float32)
+    elif ph.condition == "dusk":
+        sky_h, sky_z = np.array([120, 160, 235], np.float32), np.array([140, 90, 70], np.float32)
+    haze_color = tuple(float(v) for v in sky_h)
+
+    # smooth per-pixel fields at 1/4 resolution (they vary slowly; upsampled below)
+    lw, lh = max(2, w // 4), max(2, h // 4)
+    fx = (w / lw, h / lh)
+    xs = (np.arange(lw, dtype=np.float32)[None, :] + 0.5) * np.float32(fx[0]) - 0.5
+    ys = (np.arange(lh, dtype=np.float32)[:, None] + 0.5) * np.float32(fx[1]) - 0.5
+    s = np.float32(hz[0]) * xs + np.float32(hz[1]) * ys + np.float32(hz[2])  # > 0: road side
+    road = s > 0
+    t = np.clip(-s / np.float32(0.7 * h), 0, 1)[..., None]
+    bg = sky_h * (1 - t) + sky_z * t
+    if ph.condition != "night":
+        clouds = np.clip(smooth_noise(rng, (lw, lh), (7, 5)), 0, None)[..., None]
+        bg += (np.float32(250) - bg) * clouds * np.float32(0.4) * t
+    ground_far = np.asarray(scene.ground_color_bgr, np.float32) * np.float32(
+        ph.ambient + 0.3 * ph.sun_strength
+    )
+    bg[road] = ground_far * 0.55 + sky_h * 0.45
+    img = cv2.resize(np.clip(bg, 0, 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_LINEAR)
+
+    # ground in layer order, then all paint in one batch
+    light = ph.ambient + ph.sun_strength * max(0.0, float(ph.sun_dir[2]))
+    for sf in sorted(scene.surfaces, key=lambda x: x.layer):
+        col = tuple(int(min(255, c * light)) for c in sf.color_bgr)
+        _fill(img, camera, sf.points_m, col)
+    asphalt = np.asarray(scene.asphalt_color_bgr, np.float64) * light
+    quads, cols = [], []
+    for b in (*scene.carriageway, *scene.other_boundaries):
+        polys: list[np.ndarray] = []
+        q = marking_quads(
+            b, rng, center_m=camera.position_m, max_dist_m=opt.max_dist_m, polys=polys
+        )
+        paint = np.asarray(COLORS_BGR[b.marking.color], np.float64) * light
+        fade = 0.55 * b.marking.wear
+        col = np.clip(paint * (1 - fade) + asphalt * fade, 0, 255)
+        for poly in polys:
+            _fill(img, camera, poly, tuple(int(c) for c in col))
+        if len(q):
+            quads.append(q)
+            cols.append(np.broadcast_to(col, (len(q), 3)))
+    if quads:
+        _fill_quads(img, camera, np.concatenate(quads), np.concatenate(cols).astype(np.int32))
+
+    # ground modulation: texture, haze, wet sheen (low-res), shadows (full-res)
+    f_px = np.float32(camera.K[0, 0])
+    dist = np.where(
+        road, np.float32(labels.camera_height_m) * f_px / np.maximum(s, 1e-3), np.float32(1e6)
+    )
+    haze = np.where(road, 1.0 - np.exp(-dist / np.float32(ph.haze_m)), 0.0).astype(np.float32)
+    tex = smooth_noise(rng, (lw, lh), (max(2, w // 24), max(2, h // 24)))
+    mul = np.where(road, (1.0 + np.float32(opt.texture) * tex) * (1 - haze), 1.0).astype(np.float32)
+    add = haze[..., None] * np.asarray(haze_color, np.float32)
+    if ph.wet > 0:
+        sheen = np.where(
+            road, np.exp(-np.maximum(s, 0) / np.float32(0.12 * h)) * np.float32(0.6 * ph.wet), 0.0
+        )
+        sheen = sheen.astype(np.float32)
+        mul *= 1 - sheen
+        add = add * (1 - sheen[..., None]) + sky_h * sheen[..., None]
+    mul = cv2.resize(mul, (w, h), interpolation=cv2.INTER_LINEAR)
+    add = cv2.resize(add.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    if scene.shadows and ph.sun_strength > 0.05:
+        sh = np.zeros((h, w), np.uint8)
+        for shadow in scene.shadows:
+            _fill(sh, camera, shadow.points_m, int(255 * shadow.strength))
+        mul *= 1.0 - sh.astype(np.float32) * np.float32(min(1.0, ph.sun_strength * 1.6) / 255.0)
+    img = np.clip(img.astype(np.float32) * mul[..., None] + add, 0, 255).astype(np.uint8)
+
+    _draw_solids(img, camera, scene.solids, ph, haze_color)
+    if cockpit is not None:
+        _draw_cockpit(img, camera, cockpit, ph, tuple(float(v) for v in sky_h))
+
+    sun_px = None
+    if ph.sun_elevation_deg > 0:
+        sc = camera.R @ ph.sun_dir
+        if sc[2] > 0.1:
+            u = camera.K @ sc
+            sun_px = (float(u[0] / u[2]), float(u[1] / u[2]))
+    light_field = None
+    if ph.condition == "night":
+        lf = np.where(road, 0.18 + 1.1 * np.exp(-dist / np.float32(28.0)), 0.18).astype(np.float32)
+        light_field = cv2.resize(lf, (w, h), interpolation=cv2.INTER_LINEAR)
+    img = apply_sensor(img, ph, rng, light_field=light_field, sun_px=sun_px)
+    if camera.k1 != 0.0:
+        img = distort(img, camera.K, camera.k1)
+    return img, labels
+
+
+def distort(img: np.ndarray, K: np.ndarray, k1: float) -> np.ndarray:
+    """Apply radial distortion ``r_d = r (1 + k1 r^2)`` (normalised coordinates)."""
+    h, w = img.shape[:2]
+    f, cx, cy = K[0, 0], K[0, 2], K[1, 2]
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    xd, yd = (xs - cx) / f, (ys - cy) / f
+    # invert r_d = r (1 + k1 r^2) with two fixed-point steps (mild distortion only)
+    xu, yu = xd.copy(), yd.copy()
+    for _ in range(3):
+        r2 = xu * xu + yu * yu
+        xu, yu = xd / (1 + k1 * r2), yd / (1 + k1 * r2)
+    return cv2.remap(
+        img,
+        (xu * f + cx).astype(np.float32),
+        (yu * f + cy).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+
+
+def project_boundaries(
+    scene: Scene,
+    camera: Camera,
+    H: np.ndarray | None = None,
+    *,
+    step_m: float = 1.0,
+    max_dist_m: float = 150.0,
+) -> list[np.ndarray]:
+    """Carriageway boundaries as pixel polylines (n_i, 2) of the written image.
+
+    Each boundary is resampled every ``step_m``, points behind the near plane or beyond
+    ``max_dist_m`` are dropped, and ``H`` (crop/resize) is applied when given.
+    """
+    out = []
+    for b in scene.carriageway:
+        s = arc_length(b.points_m)
+        at = np.arange(0.0, s[-1], step_m)
+        p = np.stack([np.interp(at, s, b.points_m[:, i]) for i in range(3)], axis=1)
+        pc = camera.to_camera(p)
+        keep = (pc[:, 2] > 1.0) & (
+            np.linalg.norm(p[:, :2] - camera.position_m[:2], axis=1) < max_dist_m
+        )
+        if keep.sum() < 2:
+            out.append(np.zeros((0, 2)))
+            continue
+        uv = pc[keep] @ camera.K.T
+        px = uv[:, :2] / uv[:, 2:3]
+        out.append(transform_point(H, px) if H is not None else px)
+    return out
