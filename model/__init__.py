@@ -19,7 +19,7 @@ from model.evidential import DEFAULT_THRESHOLD, decide, dirichlet
 from model.fusion import fuse_heads, lane_from_left
 from model.network import EgoLaneNet, EgoLaneOutput
 from model.predictor import EgoLanePredictor, LanePrediction
-from model.preprocess import decode_image, prepare, to_input_tensor
+from model.preprocess import decode_image, decode_image_scaled, prepare, to_input_tensor
 
 __all__ = [
     "DEFAULT_THRESHOLD",
@@ -36,6 +36,7 @@ __all__ = [
     "WeightsNotFoundError",
     "decide",
     "decode_image",
+    "decode_image_scaled",
     "dirichlet",
     "fuse_heads",
     "lane_from_left",
