@@ -2,7 +2,7 @@
 
 Matching (``match``/``match_batch``), per fix:
 
-1. Candidates: lanes whose centerline lies within ``r = min(10 + 3 * accuracy_m, 100)`` m
+1. Candidates: lanes whose centerline lies within ``r = min(5 + 3 * accuracy_m, 100)`` m
    (one STRtree over all centerlines, built at load).
 2. Heading gate: with a heading, lanes whose travel direction at the foot point differs by
    more than ``HEADING_GATE_DEG`` are dropped, so opposite carriageways and crossing roads
@@ -41,7 +41,7 @@ OUTSIDE_PENALTY = 2.0  # nats off the log-likelihood of a lane whose area does n
 
 
 def _radius_m(accuracy_m):
-    return np.minimum(10.0 + 3.0 * np.asarray(accuracy_m, dtype=float), MAX_RADIUS_M)
+    return np.minimum(5.0 + 3.0 * np.asarray(accuracy_m, dtype=float), MAX_RADIUS_M)
 
 
 class HDMap:
@@ -54,6 +54,7 @@ class HDMap:
         self.bounds_deg: tuple[float, float, float, float] = tuple(bounds_deg)
         self.warnings: tuple[str, ...] = tuple(graph.warnings)
         self._xs_cache: dict[int, tuple[int, ...]] = {}
+        self._info_cache: dict[tuple, LaneInfo] = {}
         self.max_lane_count = max(
             (len(self._cross_section_mid(ln)) for ln in graph.lanes), default=0
         )
@@ -164,11 +165,17 @@ class HDMap:
         idx = self._g.tree.query(shapely.Point(x_m, y_m), predicate="dwithin", distance=radius_m)
         return tuple(self._g.lanes[int(i)].id for i in np.sort(idx))
 
-    @staticmethod
-    def _info(ln: Lane, width_m: float, has_left: bool, has_right: bool) -> LaneInfo:
-        return LaneInfo(
+    def _info(self, ln: Lane, width_m: float, has_left: bool, has_right: bool) -> LaneInfo:
+        # LaneInfo is immutable: reuse one per (lane, sides, width to the cm).
+        key = (ln.index, has_left, has_right, round(width_m, 2))
+        hit = self._info_cache.get(key)
+        if hit is not None:
+            return hit
+        if len(self._info_cache) > 200_000:
+            self._info_cache.clear()
+        info = self._info_cache[key] = LaneInfo(
             id=ln.id,
-            width_m=width_m,
+            width_m=round(width_m, 2),
             can_change_left=ln.raw.change_left and has_left,
             can_change_right=ln.raw.change_right and has_right,
             successors=tuple(ln.successors),
@@ -177,6 +184,7 @@ class HDMap:
             right_ids=tuple(ln.right_ids),
             turn_direction=ln.turn_direction,
         )
+        return info
 
     def _cross_section_mid(self, ln: Lane) -> list[Lane]:
         x, y = ln.centerline[len(ln.centerline) // 2]

@@ -134,14 +134,17 @@ class Lane:
         self.id = raw.id
         self.index = index
         self.raw = raw
-        self.centerline = densify(zip_centerline(raw.left_m, raw.right_m), _SAMPLE_STEP_M)
+        coarse = zip_centerline(raw.left_m, raw.right_m)
+        self.centerline = densify(coarse, _SAMPLE_STEP_M)
         pts = shapely.points(self.centerline)
         self.width = shapely.distance(pts, shapely.LineString(raw.left_m)) + shapely.distance(
             pts, shapely.LineString(raw.right_m)
         )
         self.cum_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.centerline, axis=0), axis=1))]
         self.length_m = float(self.cum_s[-1])
-        self.line = shapely.LineString(self.centerline)
+        # Same polyline as ``centerline`` (densifying adds points on it) but fewer vertices,
+        # which makes the per-fix distance and projection cheaper.
+        self.line = shapely.LineString(coarse)
         self.successors: list[str] = []
         self.predecessors: list[str] = []
         self.left_ids: list[str] = []
