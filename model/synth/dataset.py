@@ -77,7 +77,7 @@ def _cockpit(rng: np.random.Generator, mount: str) -> Cockpit | None:
             hood_color_bgr=color,
             pillar_x_m=(cx - 0.72, cx + 0.72) if rng.random() < 0.85 else (),
             pillar_y_m=float(rng.uniform(0.45, 0.75)),
-            dash=rng.random() < 0.7,
+            dash_color_bgr=tuple(int(v) for v in rng.integers(15, 70, 3)),
             center_x_m=cx,
         )
     if mount == "windscreen":
@@ -88,7 +88,7 @@ def _cockpit(rng: np.random.Generator, mount: str) -> Cockpit | None:
             hood_color_bgr=color,
             pillar_x_m=(cx - 0.72, cx + 0.72),
             pillar_y_m=float(rng.uniform(0.8, 1.0)),
-            top_band_m=float(rng.uniform(0.05, 0.12)),
+            top_band_m=float(rng.uniform(0.12, 0.25)),
             center_x_m=cx,
         )
     return None

@@ -460,7 +460,10 @@ def make_scene(
         strip(side_l - 40, side_l, ground, 0, "terrain", 0.12)
         strip(side_r, side_r + 40, ground, 0, "terrain", 0.12)
         if recipe.env == "suburban":
-            for side, edge in ((-1, L_out - 0.25 - verge / 2), (1, R_out + 0.25 + verge / 2)):
+            for side, edge in (
+                (-1, L_out - 0.25 - verge / 2),
+                (1, float(np.max(R_out)) + 0.25 + verge / 2),
+            ):
                 if verge < 1.2:
                     continue
                 for st in np.arange(rng.uniform(-10, 10), 220, rng.uniform(12, 25)):

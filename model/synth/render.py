@@ -135,10 +135,11 @@ class Cockpit:
     (``x`` right, ``y`` forward, ``z`` up, metres), drawn over the scene.
 
     ``hood_front_m``: how far ahead the hood's front edge is; ``hood_drop_m``: how far
-    below the camera it is. ``pillar_x_m`` are the A-pillar bases' lateral positions
-    (empty: none), ``pillar_y_m`` how far ahead they stand. ``dash``: draw the dashboard
-    top the phone sits on; ``top_band_m``: height above the camera of the windscreen's
-    upper edge (``None``: not drawn).
+    below the camera it is. ``pillar_y_m``: how far ahead the windscreen base is (where
+    the hood ends, the A-pillars stand and the dashboard begins; the dashboard is always
+    drawn, in ``dash_color_bgr``, so no road shows below the car's body);
+    ``pillar_x_m``: the A-pillars' lateral positions (empty: none); ``top_band_m``:
+    height above the camera of the windscreen's upper edge (``None``: not drawn).
     """
 
     hood_front_m: float = 2.0
@@ -147,7 +148,6 @@ class Cockpit:
     hood_color_bgr: tuple[int, int, int] = (60, 60, 70)
     pillar_x_m: tuple[float, ...] = ()
     pillar_y_m: float = 0.6
-    dash: bool = False
     dash_color_bgr: tuple[int, int, int] = (30, 30, 32)
     top_band_m: float | None = None
     center_x_m: float = 0.0
@@ -681,7 +681,23 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
     n = 24
     xs = np.linspace(-1, 1, n)
     light = ph.ambient + 0.5 * ph.sun_strength
-    if ck.hood_front_m > 0:
+    base_y = ck.pillar_y_m  # windscreen base: where the hood ends and the dashboard begins
+    base_z = -ck.hood_drop_m * 0.7
+    # interior below the windscreen base: dashboard top, then straight down in front of
+    # the camera, so nothing of the road shows below the car's own body
+    dash_col = tuple(int(c * light) for c in ck.dash_color_bgr)
+    poly = np.array(
+        [
+            [ck.center_x_m - 3.0, base_y, base_z],
+            [ck.center_x_m + 3.0, base_y, base_z],
+            [ck.center_x_m + 3.0, 0.27, base_z - 0.04],
+            [ck.center_x_m + 3.0, 0.26, -3.0],
+            [ck.center_x_m - 3.0, 0.26, -3.0],
+            [ck.center_x_m - 3.0, 0.27, base_z - 0.04],
+        ]
+    )
+    _fill(img, cam, _cockpit_world(cam, poly), dash_col)
+    if ck.hood_front_m > base_y:
         # hood: curved front edge, rising back to the windscreen base
         front = np.stack(
             [
@@ -693,9 +709,9 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
         )
         back = np.stack(
             [
-                ck.center_x_m + xs[::-1] * ck.hood_width_m / 2 * 0.9,
-                np.full(n, 0.3),
-                np.full(n, -ck.hood_drop_m * 0.55),
+                ck.center_x_m + xs[::-1] * ck.hood_width_m / 2 * 1.05,
+                np.full(n, base_y),
+                np.full(n, base_z),
             ],
             axis=1,
         )
@@ -713,35 +729,22 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
             refl = np.asarray(sky_bgr, np.float32)
             shade = base[None, :] * (1 - t[:, None]) + refl[None, :] * t[:, None]
             img[m] = np.broadcast_to(shade[:, None, :], img.shape)[m].astype(np.uint8)
-    if ck.dash:
-        poly = np.array(
-            [
-                [ck.center_x_m - 1.0, 0.02, -0.06],
-                [ck.center_x_m + 1.0, 0.02, -0.06],
-                [ck.center_x_m + 1.0, ck.pillar_y_m, -0.12],
-                [ck.center_x_m - 1.0, ck.pillar_y_m, -0.12],
-            ]
-        )
-        _fill(img, cam, _cockpit_world(cam, poly), tuple(int(c * light) for c in ck.dash_color_bgr))
     for px in ck.pillar_x_m:
-        s = 1.0 if px > 0 else -1.0
+        sgn = 1.0 if px > 0 else -1.0
         poly = np.array(
             [
-                [px, ck.pillar_y_m, -0.12],
-                [px + s * 0.14, ck.pillar_y_m - 0.02, -0.12],
-                [px + s * 0.1 - s * 0.05, -0.1, 0.7],
-                [px - s * 0.06 - s * 0.05, -0.08, 0.7],
+                [px, base_y, base_z],
+                [px + sgn * 0.16, base_y - 0.02, base_z],
+                [px + sgn * 0.05, base_y - 0.7, 0.75],
+                [px - sgn * 0.1, base_y - 0.68, 0.75],
             ]
         )
         _fill(img, cam, _cockpit_world(cam, poly), (22, 22, 24))
     if ck.top_band_m is not None:
+        # roof lining: from the windscreen's upper edge up and back over the camera
+        e = ck.top_band_m
         poly = np.array(
-            [
-                [-2.0, -0.05, ck.top_band_m],
-                [2.0, -0.05, ck.top_band_m],
-                [2.0, 0.6, ck.top_band_m + 0.02],
-                [-2.0, 0.6, ck.top_band_m + 0.02],
-            ]
+            [[-3.0, 0.6, e], [3.0, 0.6, e], [3.0, 0.26, e + 1.5], [-3.0, 0.26, e + 1.5]]
         )
         _fill(img, cam, _cockpit_world(cam, poly), (18, 18, 20))
 

@@ -1,0 +1,80 @@
+"""``lanenav bench synth``: synthetic frames per second per core.
+
+Rendering runs single-threaded (``cv2.setNumThreads(1)``, one torch thread); the figure
+is frames per CPU-second of this process, which is what one core delivers even when the
+machine is shared (wall-clock rate is printed too).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=200, help="frames per size and split")
+    parser.add_argument("--sizes", default="384x256,192x128", help="comma-separated WxH list")
+    parser.add_argument("--splits", default="mms-urban,phone-horizontal,phone-vertical")
+    parser.add_argument("--augment", action="store_true", help="include training augmentation")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import platform
+    import sys
+    import time
+
+    import cv2
+
+    from model.synth.augment import augment_frame
+    from model.synth.dataset import render_setup, sample_setup
+    from model.synth.splits import SPLITS, frame_rng
+
+    cv2.setNumThreads(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes.split(",")]
+    except ValueError:
+        print(f"lanenav bench synth: error: bad --sizes {args.sizes!r}", file=sys.stderr)
+        return 2
+    splits = args.splits.split(",")
+    for s in splits:
+        if s not in SPLITS:
+            print(f"lanenav bench synth: error: unknown split {s!r}", file=sys.stderr)
+            return 2
+    if args.frames < 1:
+        print("lanenav bench synth: error: --frames must be at least 1", file=sys.stderr)
+        return 2
+    rows = []
+    for size in sizes:
+        for split in splits:
+            for i in range(3):  # warm-up
+                rng = frame_rng(split, "val", 99, i)
+                render_setup(sample_setup(split, rng, size), rng, size)
+            c0, w0 = time.process_time(), time.perf_counter()
+            for i in range(args.frames):
+                rng = frame_rng(split, "train", 7, i)
+                img, lab = render_setup(sample_setup(split, rng, size), rng, size)
+                if args.augment:
+                    augment_frame(img, lab, rng)
+            cpu = time.process_time() - c0
+            wall = time.perf_counter() - w0
+            rows.append(
+                {
+                    "split": split,
+                    "size": f"{size[0]}x{size[1]}",
+                    "frames": args.frames,
+                    "fps_per_core": round(args.frames / cpu, 1),
+                    "fps_wall": round(args.frames / wall, 1),
+                    "ms_per_frame_cpu": round(1000 * cpu / args.frames, 2),
+                }
+            )
+            print(json.dumps(rows[-1]), flush=True)
+    print(
+        f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, augment={args.augment}"
+    )
+    return 0

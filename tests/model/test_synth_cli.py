@@ -1,0 +1,124 @@
+"""``lanenav synth`` and ``lanenav bench synth``: outputs and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from service.cli import main
+
+
+def test_synth_cli__writes_frames_labels_and_preview(tmp_path, capsys):
+    out = tmp_path / "frames"
+    prev = tmp_path / "sheet.png"
+    rc = main(
+        [
+            "synth",
+            "--split",
+            "phone-pan",
+            "--count",
+            "3",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+            "--size",
+            "96x64",
+            "--preview",
+            str(prev),
+        ]
+    )
+    assert rc == 0
+    rows = [json.loads(x) for x in (out / "labels.jsonl").read_text().splitlines()]
+    assert len(rows) == 3
+    for r in rows:
+        img = cv2.imread(str(out / r["file"]))
+        assert img.shape == (64, 96, 3)
+        for k in (
+            "left",
+            "right",
+            "lane_count",
+            "vp",
+            "horizon",
+            "K",
+            "R",
+            "camera_height_m",
+            "hfov_deg",
+            "yaw_deg",
+            "pitch_deg",
+            "roll_deg",
+            "mount",
+            "orientation",
+        ):
+            assert k in r
+        K, R = np.array(r["K"]), np.array(r["R"])
+        v = K @ R @ np.array([0.0, 1.0, 0.0])
+        assert r["vp"] == pytest.approx(v[:2] / v[2], abs=1e-6)
+    assert cv2.imread(str(prev)) is not None
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp folder left
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--split", "nope", "--count", "2"], "unknown split"),
+        (["--split", "mms-urban", "--count", "-1"], "--count"),
+        (["--split", "mms-urban", "--count", "2", "--size", "96"], "--size"),
+        (["--split", "mms-urban", "--count", "2", "--size", "axb"], "--size"),
+        (["--split", "mms-urban", "--count", "2", "--size=-96x64"], "--size"),
+    ],
+)
+def test_synth_cli__bad_input_one_line_error(tmp_path, capsys, args, needle):
+    out = tmp_path / "o"
+    rc = main(["synth", *args, "--out", str(out)])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and needle in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_synth_cli__unwritable_output_leaves_nothing(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc = main(
+        [
+            "synth",
+            "--split",
+            "mms-urban",
+            "--count",
+            "1",
+            "--out",
+            str(blocker / "sub"),
+            "--size",
+            "32x24",
+        ]
+    )
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and len(err.splitlines()) == 1 and "cannot write" in err
+
+
+def test_synth_cli__refuses_a_complete_folder(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert (
+        main(
+            ["synth", "--split", "mms-urban", "--count", "1", "--out", str(out), "--size", "32x24"]
+        )
+        == 0
+    )
+    before = (out / "labels.jsonl").read_text()
+    assert (
+        main(
+            ["synth", "--split", "mms-urban", "--count", "1", "--out", str(out), "--size", "32x24"]
+        )
+        != 0
+    )
+    assert (out / "labels.jsonl").read_text() == before
+
+
+def test_bench_synth__reports_fps(capsys):
+    rc = main(["bench", "synth", "--frames", "2", "--sizes", "48x32", "--splits", "mms-rural"])
+    assert rc == 0
+    row = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert row["size"] == "48x32" and row["fps_per_core"] > 0
