@@ -326,7 +326,14 @@ def simulate_drive(
     spec = MOUNTS[mount]
     rng = np.random.default_rng(seed)
     sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
-    poses = sim.plan(seconds, hz)
+    # lane graphs of real maps end (map edge, dead ends): keep the longest of a few routes
+    poses: list[TruePose] = []
+    for _attempt in range(8):
+        cand = sim.plan(seconds, hz)
+        if len(cand) > len(poses):
+            poses = cand
+        if len(poses) >= int(round(seconds * hz)):
+            break
     if len(poses) < 2:
         raise BatchError(f"{hdmap.name}: could not plan a drive (lane graph too short)")
     out = Path(out_dir)
@@ -334,9 +341,7 @@ def simulate_drive(
     dx, dy, keep = gnss_errors(poses, gnss or GnssErrorModel(), hz, rng)
     cockpit = {
         "roof": None,
-        "dashboard": Cockpit(
-            hood_front_m=1.9, hood_drop_m=0.3, pillar_x_m=(-0.72, 0.72), dash=True
-        ),
+        "dashboard": Cockpit(hood_front_m=1.9, hood_drop_m=0.3, pillar_x_m=(-0.72, 0.72)),
         "windscreen": Cockpit(
             hood_front_m=2.2, hood_drop_m=0.5, pillar_x_m=(-0.72, 0.72), top_band_m=0.08
         ),
