@@ -74,14 +74,19 @@ def fused_lanes(outputs: Outputs, lane_count: np.ndarray) -> np.ndarray:
             out[i] = -1
             continue
         dist = fuse_heads(
-            outputs.probs[i, 0], outputs.probs[i, 1],
-            outputs.uncertainty[i, 0], outputs.uncertainty[i, 1], int(n),
+            outputs.probs[i, 0],
+            outputs.probs[i, 1],
+            outputs.uncertainty[i, 0],
+            outputs.uncertainty[i, 1],
+            int(n),
         )
         out[i] = int(np.argmax(dist))
     return out
 
 
-def split_report(outputs: Outputs, frames: dict[str, np.ndarray], threshold: float) -> dict[str, Any]:
+def split_report(
+    outputs: Outputs, frames: dict[str, np.ndarray], threshold: float
+) -> dict[str, Any]:
     """All per-split numbers of the report from network outputs and the frames' labels."""
     labels = frames["labels"].astype(np.int64)
     lane_count = frames["lane_count"].astype(np.int64)
@@ -96,8 +101,12 @@ def split_report(outputs: Outputs, frames: dict[str, np.ndarray], threshold: flo
     true_lane = labels[:, 0]
     paper_lane = lane_from_left(head, index, lane_count)
     fused_lane = fused_lanes(outputs, lane_count)
-    abs_paper = float(np.mean(paper_lane[known] == true_lane[known])) if known.any() else float("nan")
-    abs_fused = float(np.mean(fused_lane[known] == true_lane[known])) if known.any() else float("nan")
+    abs_paper = (
+        float(np.mean(paper_lane[known] == true_lane[known])) if known.any() else float("nan")
+    )
+    abs_fused = (
+        float(np.mean(fused_lane[known] == true_lane[known])) if known.any() else float("nan")
+    )
 
     per_head_pred = outputs.probs.argmax(axis=-1)
     confusion = {
@@ -142,7 +151,7 @@ def occlusion_curve(
         masked = images.copy()
         for i in range(len(images)):
             vp_px = ((frames["vp"][i, 0] + 1) / 2 * w, (frames["vp"][i, 1] + 1) / 2 * h)
-            m = occlusion_mask(w, h, vp_px, r)
+            m = occlusion_mask((w, h), vp_px, r)
             masked[i][:, m] = 0
         out = run_network(net, masked)
         head, index, acc = decisions(out.probs, out.uncertainty, 1.0)
@@ -151,15 +160,19 @@ def occlusion_curve(
     return {"ratio": list(ratios), "mean_uncertainty": mean_u, "f1_no_rejection": f1}
 
 
-def lane_change_curve(net: EgoLaneNet, split: str, seed: int, input_size: tuple[int, int]) -> dict[str, Any]:
+def lane_change_curve(
+    net: EgoLaneNet, split: str, seed: int, input_size: tuple[int, int]
+) -> dict[str, Any]:
     """Probabilities and uncertainty of both heads along a rendered lane change (Fig. 7)."""
-    from model.synth import render_lane_change
+    from model.synth import lane_change_sequence
 
-    seq = render_lane_change(split=split, seed=seed, input_size=input_size)
-    out = run_network(net, seq["image"])
+    seq = lane_change_sequence(split=split, seed=seed, frames=21, size_wh=input_size)
+    images = np.ascontiguousarray(seq["images"][..., ::-1].transpose(0, 3, 1, 2))  # BGR->RGB CHW
+    out = run_network(net, images)
     return {
         "lateral_m": np.asarray(seq["lateral_m"]).tolist(),
-        "labels": np.asarray(seq["labels"]).tolist(),
+        "line_m": seq["line_m"],
+        "labels": [[lab["left"], lab["right"]] for lab in seq["labels"]],
         "probs_left": out.probs[:, 0].tolist(),
         "probs_right": out.probs[:, 1].tolist(),
         "uncertainty_left": out.uncertainty[:, 0].tolist(),
@@ -187,8 +200,12 @@ def evaluate(
         frames = render_set(split, part, seed, count, input_size)
         outputs = run_network(net, frames["image"])
         report["splits"][split] = split_report(outputs, frames, threshold)
-        log.info("%s: F1 %.3f (no rejection %.3f)", split, report["splits"][split]["f1"],
-                 report["splits"][split]["f1_no_rejection"])
+        log.info(
+            "%s: F1 %.3f (no rejection %.3f)",
+            split,
+            report["splits"][split]["f1"],
+            report["splits"][split]["f1_no_rejection"],
+        )
         if first_frames is None:
             first_frames = {k: v[: min(len(v), 128)] for k, v in frames.items()}
     if figures and first_frames is not None:
@@ -216,7 +233,9 @@ def table_one(report: dict[str, Any]) -> str:
         vals = []
         for s in splits:
             v = report["splits"][s][key]
-            vals.append(f"{100 * v:>{width}.1f}" if v is not None and np.isfinite(v) else f"{'-':>{width}}")
+            vals.append(
+                f"{100 * v:>{width}.1f}" if v is not None and np.isfinite(v) else f"{'-':>{width}}"
+            )
         lines.append(f"{label:18}" + "".join(vals))
     return "\n".join(lines)
 
@@ -248,7 +267,9 @@ def plot_report(report: dict[str, Any], out_dir: Path) -> list[Path]:
     if "occlusion" in report:
         o = report["occlusion"]
         fig, ax = plt.subplots(figsize=(6, 4))
-        ax.plot(o["ratio"], o["mean_uncertainty"], marker="o", label="mean uncertainty (chosen head)")
+        ax.plot(
+            o["ratio"], o["mean_uncertainty"], marker="o", label="mean uncertainty (chosen head)"
+        )
         ax.plot(o["ratio"], o["f1_no_rejection"], marker="s", label="F1, no rejection")
         ax.set_xlabel("occlusion ratio")
         ax.set_ylim(0, 1.05)
@@ -273,7 +294,9 @@ def plot_report(report: dict[str, Any], out_dir: Path) -> list[Path]:
             ax.set_ylim(0, 1.05)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
-        axes[-1].set_xlabel("camera lateral position (m, + = right)")
+        for ax in axes:
+            ax.axvline(lc["line_m"], color="grey", lw=0.8)
+        axes[-1].set_xlabel("camera position right of the carriageway's left edge (m)")
         axes[0].set_title("Probabilities and uncertainty along a lane change (paper Fig. 7)")
         fig.tight_layout()
         written.append(out_dir / "lane_change.png")

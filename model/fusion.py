@@ -12,9 +12,15 @@ Each head carries one unit of mass:
   there. When the head reaches every lane (``lane_count <= M``) the leftover is spread
   uniformly over all lanes (plain ignorance).
 
-The result is the average of the two heads' distributions; it sums to 1. Example with
-``lane_count = 5``: a left head with ``u = 1`` puts 0.5 on lanes 3 and 4; a right head
-sure of class 0 puts 1 on lane 4; fused: lane 4 = 0.75, lane 3 = 0.25.
+The result is the average of the two heads' distributions weighted by their confidence
+``1 - u`` (plus a small floor so two fully uncertain heads still average evenly); it sums
+to 1. Weighting by confidence is the soft form of the paper's decision (trust the head
+with the lower uncertainty): a head can be uncertain for reasons other than range
+(occlusion, a pan that hides one side), and an unweighted average would let its
+leftover mass outvote a confident head. Example with ``lane_count = 5``: a left head with
+``u = 1`` puts 0.5 on lanes 3 and 4; a right head with ``u = 0.2`` sure of class 0 puts
+0.8 on lane 4 and spreads 0.2 over lanes 0 and 1; fused (weights 0.01 : 0.8): lane 4 =
+0.80, lane 3 = 0.006.
 """
 
 from __future__ import annotations
@@ -22,6 +28,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+
+# Keeps the weights finite and equal when both heads are fully uncertain (u = 1).
+CONFIDENCE_FLOOR = 0.01
 
 
 def lane_from_left(head: str, index: int, lane_count: int) -> int:
@@ -86,5 +95,7 @@ def fuse_heads(
         raise ValueError(f"heads disagree on M: {pl.size} vs {pr.size}")
     left = _head_distribution(pl, _check_u("u_left", u_left), lane_count, from_right=False)
     right = _head_distribution(pr, _check_u("u_right", u_right), lane_count, from_right=True)
-    fused = 0.5 * (left + right)
+    c_left = 1.0 - _check_u("u_left", u_left) + CONFIDENCE_FLOOR
+    c_right = 1.0 - _check_u("u_right", u_right) + CONFIDENCE_FLOOR
+    fused = (c_left * left + c_right * right) / (c_left + c_right)
     return fused / fused.sum()

@@ -33,9 +33,7 @@ def crop_box_3x2(width: int, height: int) -> tuple[int, int, int, int]:
     return 0, (height - h) // 2, width, h
 
 
-def crop_resize_homography(
-    width: int, height: int, out_w: int, out_h: int
-) -> np.ndarray:
+def crop_resize_homography(width: int, height: int, out_w: int, out_h: int) -> np.ndarray:
     """3x3 homography from original pixels to model-input pixels (crop, then resize).
 
     Pixel centres are mapped consistently with ``cv2.resize`` (INTER_AREA / LINEAR):
@@ -119,9 +117,7 @@ def from_normalized(p_n: np.ndarray, width: int, height: int) -> np.ndarray:
     return np.stack([(p[..., 0] + 1) / 2 * width, (p[..., 1] + 1) / 2 * height], axis=-1)
 
 
-def horizon_from_normal(
-    normal_ab: np.ndarray, vp_px: np.ndarray
-) -> np.ndarray:
+def horizon_from_normal(normal_ab: np.ndarray, vp_px: np.ndarray) -> np.ndarray:
     """Horizon line through the vanishing point with the given unit normal ``(a, b)``.
 
     The network predicts the normal of the horizon in *input pixel* space and the

@@ -133,9 +133,7 @@ def lane_from_left(head: np.ndarray, index: np.ndarray, lane_count: np.ndarray) 
     return np.where(head == 0, index, lane_count - 1 - index)
 
 
-def confusion_matrix(
-    labels: np.ndarray, predicted: np.ndarray, num_classes: int
-) -> np.ndarray:
+def confusion_matrix(labels: np.ndarray, predicted: np.ndarray, num_classes: int) -> np.ndarray:
     """Rows = true class (``0..M-1``, then ``>= M``, then unknown), columns = predicted.
 
     Returns an integer matrix of shape ``(M + 2, M)``.

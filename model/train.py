@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from model.checkpoint import load_checkpoint, save_checkpoint
+from model.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from model.evaluate import run_network, split_report
 from model.losses import total_loss, w_schedule
 from model.network import EgoLaneNet
@@ -74,13 +74,17 @@ def validation_set(run: RunConfig) -> dict[str, dict[str, np.ndarray]]:
     }
 
 
-def validate(net: EgoLaneNet, frames: dict[str, dict[str, np.ndarray]], threshold: float) -> dict[str, Any]:
+def validate(
+    net: EgoLaneNet, frames: dict[str, dict[str, np.ndarray]], threshold: float
+) -> dict[str, Any]:
     """F1 at the threshold and without rejection, per validation split and in the mean."""
     per_split = {}
     for split, f in frames.items():
         r = split_report(run_network(net, f["image"]), f, threshold)
         per_split[split] = {k: r[k] for k in ("f1", "f1_no_rejection", "abs_lane_accuracy_fused")}
-    mean = {k: float(np.mean([v[k] for v in per_split.values()])) for k in ("f1", "f1_no_rejection")}
+    mean = {
+        k: float(np.mean([v[k] for v in per_split.values()])) for k in ("f1", "f1_no_rejection")
+    }
     return {"splits": per_split, **mean}
 
 
@@ -88,8 +92,12 @@ def _targets(batch: dict[str, torch.Tensor], use_vpl: bool) -> dict[str, torch.T
     geo = batch["geo_valid"].bool()
     if not use_vpl:
         geo = torch.zeros_like(geo)
-    return {"labels": batch["labels"].long(), "vp": batch["vp"].float(),
-            "horizon": batch["horizon"].float(), "geo_valid": geo}
+    return {
+        "labels": batch["labels"].long(),
+        "vp": batch["vp"].float(),
+        "horizon": batch["horizon"].float(),
+        "geo_valid": geo,
+    }
 
 
 def plot_curves(metrics_path: Path, out_png: Path) -> None:
@@ -112,13 +120,15 @@ def plot_curves(metrics_path: Path, out_png: Path) -> None:
     axes[0].set_yscale("log")
     axes[0].set_title("training loss")
     axes[0].legend(fontsize=7)
-    axes[1].plot(steps, [r.get("zero_evidence_share", float("nan")) for r in train], lw=1)
+    axes[1].plot(steps, [r.get("zero_evidence", float("nan")) for r in train], lw=1)
     axes[1].set_ylim(0, 1)
     axes[1].set_title("share of heads with zero total evidence")
     if val:
         vs = [r["step"] for r in val]
         axes[2].plot(vs, [r["f1"] for r in val], marker="o", label="val F1 @thr")
-        axes[2].plot(vs, [r["f1_no_rejection"] for r in val], marker="s", label="val F1 no rejection")
+        axes[2].plot(
+            vs, [r["f1_no_rejection"] for r in val], marker="s", label="val F1 no rejection"
+        )
         axes[2].set_ylim(0, 1)
         axes[2].legend(fontsize=7)
     axes[2].set_title("validation")
@@ -157,11 +167,11 @@ def train(
     )
     step, best_f1, bad_vals, elapsed_before = 0, -1.0, 0, 0.0
     if resume is not None:
-        net_r, cfg_r, meta = load_checkpoint(resume)
+        net_r, cfg_r, _ = load_checkpoint(resume)
         if cfg_r != run.model:
             raise ValueError(f"--resume {resume}: its model config differs from this run's")
         net.load_state_dict(net_r.state_dict())
-        state = meta.get("train_state") or {}
+        state = read_checkpoint(resume).get("extra") or {}
         if "optimizer" not in state:
             raise ValueError(f"--resume {resume}: not a resumable checkpoint (no optimiser state)")
         opt.load_state_dict(state["optimizer"])
@@ -171,11 +181,16 @@ def train(
         log.info("resumed from %s at step %d (best F1 %.4f)", resume, step, best_f1)
     (out / "config.json").write_text(json.dumps(run.to_dict(), indent=2, sort_keys=True) + "\n")
 
-    log.info("rendering validation set (%d frames x %d splits)", tc.val_count, len(tc.validation_splits))
+    log.info(
+        "rendering validation set (%d frames x %d splits)", tc.val_count, len(tc.validation_splits)
+    )
     val_frames = validation_set(run)
     loader = DataLoader(
-        make_stream(run, step), batch_size=tc.batch_size, num_workers=tc.workers,
-        persistent_workers=tc.workers > 0, prefetch_factor=4 if tc.workers > 0 else None,
+        make_stream(run, step),
+        batch_size=tc.batch_size,
+        num_workers=tc.workers,
+        persistent_workers=tc.workers > 0,
+        prefetch_factor=4 if tc.workers > 0 else None,
     )
     metrics_path = out / "metrics.jsonl"
     t_start = time.perf_counter()
@@ -191,8 +206,12 @@ def train(
     def checkpoint(path: Path, metrics: dict[str, Any], resumable: bool) -> None:
         meta: dict[str, Any] = {
             "name": "egolane-" + ("paper" if run.model.base_width == 64 else "lite"),
-            "training_data": {"synthetic_splits": dict(tc.splits), "part": "train",
-                              "real_data": list(tc.real_data), "real_ratio": tc.real_ratio},
+            "training_data": {
+                "synthetic_splits": dict(tc.splits),
+                "part": "train",
+                "real_data": list(tc.real_data),
+                "real_ratio": tc.real_ratio,
+            },
             "train_config": asdict(tc),
             "metrics": metrics,
             "step": step,
@@ -200,12 +219,17 @@ def train(
             "device": device,
             "threshold": tc.threshold,
         }
+        extra = None
         if resumable:
-            meta["train_state"] = {
-                "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step,
-                "best_f1": best_f1, "bad_vals": bad_vals, "elapsed_s": elapsed(),
+            extra = {
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "step": step,
+                "best_f1": best_f1,
+                "bad_vals": bad_vals,
+                "elapsed_s": elapsed(),
             }
-        save_checkpoint(path, net, run.model, meta)
+        save_checkpoint(path, net, run.model, meta, extra)
 
     def do_validation() -> dict[str, Any]:
         nonlocal best_f1, bad_vals
@@ -218,14 +242,26 @@ def train(
             checkpoint(out / "best.pt", v, resumable=False)
         else:
             bad_vals += 1
-        row = {"kind": "val", "step": step, "f1": v["f1"], "f1_no_rejection": v["f1_no_rejection"],
-               "splits": v["splits"], "best_f1": best_f1, "elapsed_s": round(elapsed(), 1)}
+        row = {
+            "kind": "val",
+            "step": step,
+            "f1": v["f1"],
+            "f1_no_rejection": v["f1_no_rejection"],
+            "splits": v["splits"],
+            "best_f1": best_f1,
+            "elapsed_s": round(elapsed(), 1),
+        }
         with metrics_path.open("a") as fh:
             fh.write(json.dumps(row) + "\n")
         checkpoint(out / "last.pt", v, resumable=True)
         plot_curves(metrics_path, out / "curves.png")
-        log.info("step %d: val F1 %.4f (no rejection %.4f), best %.4f",
-                 step, v["f1"], v["f1_no_rejection"], best_f1)
+        log.info(
+            "step %d: val F1 %.4f (no rejection %.4f), best %.4f",
+            step,
+            v["f1"],
+            v["f1_no_rejection"],
+            best_f1,
+        )
         net.train()
         return v
 
@@ -240,7 +276,7 @@ def train(
         targets = {k: v.to(device) for k, v in _targets(batch, run.model.use_vpl).items()}
         out_net = net(x)
         w = w_schedule(step, tc.steps)
-        loss, parts = total_loss(out_net, targets, w)
+        loss, parts = total_loss(out_net, targets, w, geometry=run.model.use_vpl)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if tc.grad_clip > 0:
@@ -248,21 +284,30 @@ def train(
         opt.step()
         sched.step()
         step += 1
-        with torch.no_grad():
-            zero_share = float((out_net.evidence.sum(dim=-1) <= 0).float().mean())
-        for k, v in {**parts, "loss": float(loss), "zero_evidence_share": zero_share}.items():
+        # parts["zero_evidence"]: share of (sample, head) pairs whose total evidence is 0,
+        # the known failure of ReLU evidence (no gradient reaches a dead head).
+        for k, v in parts.items():
             acc[k] = acc.get(k, 0.0) + float(v)
         n_acc += 1
         if bar is not None:
             bar.update(1)
         if step % tc.log_every == 0 or step == tc.steps:
-            row = {"kind": "train", "step": step, "lr": sched.get_last_lr()[0], "w": w,
-                   **{k: v / n_acc for k, v in acc.items()}, "elapsed_s": round(elapsed(), 1)}
+            row = {
+                "kind": "train",
+                "step": step,
+                "lr": sched.get_last_lr()[0],
+                "w": w,
+                **{k: v / n_acc for k, v in acc.items()},
+                "elapsed_s": round(elapsed(), 1),
+            }
             with metrics_path.open("a") as fh:
                 fh.write(json.dumps(row) + "\n")
             if bar is not None:
-                bar.set_postfix(loss=f"{row['loss']:.3f}", f1=f"{max(best_f1, 0):.3f}",
-                                zero_ev=f"{row['zero_evidence_share']:.2f}")
+                bar.set_postfix(
+                    loss=f"{row['loss']:.3f}",
+                    f1=f"{max(best_f1, 0):.3f}",
+                    zero_ev=f"{row['zero_evidence_share']:.2f}",
+                )
             acc, n_acc = {}, 0
         if step % tc.val_every == 0 or step == tc.steps:
             do_validation()
@@ -276,8 +321,13 @@ def train(
             break
     if bar is not None:
         bar.close()
-    summary = {"step": step, "best_f1": best_f1, "stop_reason": stop_reason,
-               "wall_time_s": round(elapsed(), 1), "out_dir": str(out)}
+    summary = {
+        "step": step,
+        "best_f1": best_f1,
+        "stop_reason": stop_reason,
+        "wall_time_s": round(elapsed(), 1),
+        "out_dir": str(out),
+    }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     log.info("training stopped (%s) at step %d; best val F1 %.4f", stop_reason, step, best_f1)
     return summary

@@ -158,6 +158,10 @@ def load_run_config(path: str | Path | None, overrides: list[str] | None = None)
             raise ConfigError(f"{p}: not valid TOML: {e}") from e
     unknown = sorted(set(raw) - {"model", "train"})
     if unknown:
-        raise ConfigError(f"unknown config tables: {', '.join(unknown)} (expected [model], [train])")
+        raise ConfigError(
+            f"unknown config tables: {', '.join(unknown)} (expected [model], [train])"
+        )
     raw = apply_overrides(raw, overrides or [])
-    return RunConfig(model=_build_model(raw.get("model", {})), train=_build_train(raw.get("train", {})))
+    return RunConfig(
+        model=_build_model(raw.get("model", {})), train=_build_train(raw.get("train", {}))
+    )

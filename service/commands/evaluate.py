@@ -21,9 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from model.checkpoint import load_checkpoint
     from model.errors import ModelError
     from model.evaluate import evaluate, plot_report, table_one
-    from model.predictor import EgoLanePredictor
+    from model.predictor import DEFAULT_THRESHOLD, DEFAULT_WEIGHTS
     from model.synth import SPLITS
 
     if args.count < 1:
@@ -34,17 +35,23 @@ def run(args: argparse.Namespace) -> int:
     if unknown or not splits:
         print(f"lanenav eval: unknown split(s) {unknown}; choose from {', '.join(SPLITS)}", file=sys.stderr)
         return 2
+    weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
+    if not weights.is_file():
+        print(f"lanenav eval: no weights file at {weights}", file=sys.stderr)
+        return 2
     try:
-        predictor = EgoLanePredictor.from_pretrained(args.weights)
+        net, cfg, meta = load_checkpoint(weights)
     except ModelError as e:
         print(f"lanenav eval: {e}", file=sys.stderr)
         return 2
-    threshold = args.threshold if args.threshold is not None else predictor.threshold
-    cfg = predictor.config
-    report = evaluate(predictor.network, splits, args.count, args.seed, threshold,
+    threshold = args.threshold
+    if threshold is None:
+        threshold = float(meta.get("threshold", DEFAULT_THRESHOLD))
+    report = evaluate(net, splits, args.count, args.seed, threshold,
                       (cfg.input_width, cfg.input_height), figures=not args.no_figures)
-    report["weights"] = str(args.weights or "default")
-    report["model"] = {"name": predictor.name, "version": predictor.version}
+    report["weights"] = str(weights)
+    report["model"] = {"name": meta.get("name"), "version": meta.get("version"),
+                       "config": cfg.to_dict()}
     print(table_one(report))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -73,7 +73,9 @@ def test_uncertainty_precision_curve__monotone_for_calibrated_toy():
 
 
 def test_lane_from_left__right_head_counts_from_the_right():
-    assert lane_from_left(np.array([0, 1, 1]), np.array([2, 0, 2]), np.array([4, 4, 3])).tolist() == [2, 3, 0]
+    assert lane_from_left(
+        np.array([0, 1, 1]), np.array([2, 0, 2]), np.array([4, 4, 3])
+    ).tolist() == [2, 3, 0]
 
 
 def test_confusion_matrix__bins_out_of_range_and_unknown():

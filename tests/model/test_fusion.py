@@ -32,22 +32,34 @@ def test_fuse_heads__out_of_range_uncertainty_goes_to_unreached_lanes():
     # 5 lanes, ego rightmost: the left head cannot count that far (u = 1) and spreads its
     # mass over lanes 3 and 4, which its classes cannot reach; right head says class 0.
     f = fuse_heads(np.ones(3) / 3, ONE_HOT[0], 1.0, 0.0, 5)
-    np.testing.assert_allclose(f, [0, 0, 0, 0.25, 0.75])
+    # weights 0.01 (left, u = 1, floor only) and 1.01 (right)
+    c_l, c_r = 0.01, 1.01
+    np.testing.assert_allclose(f, [0, 0, 0, 0.5 * c_l / (c_l + c_r), (0.5 * c_l + c_r) / (c_l + c_r)])
     assert int(f.argmax()) == 4
 
 
 def test_fuse_heads__confidence_weighting():
     # Left head 80 % confident in class 0, right 20 % confident in class 0 (lane 2 of 3).
     f = fuse_heads(ONE_HOT[0], ONE_HOT[0], 0.2, 0.8, 3)
-    # left: 0.8 on lane 0 + 0.2/3 each; right: 0.2 on lane 2 + 0.8/3 each; averaged.
-    np.testing.assert_allclose(f, [(0.8 + 1 / 3) / 2, (1 / 3) / 2, (0.2 + 1 / 3) / 2])
+    # left: 0.8 on lane 0 + 0.2/3 each; right: 0.2 on lane 2 + 0.8/3 each; averaged
+    # with weights 1 - u + 0.01 (0.81 and 0.21).
+    left = np.array([0.8 + 0.2 / 3, 0.2 / 3, 0.2 / 3])
+    right = np.array([0.8 / 3, 0.8 / 3, 0.2 + 0.8 / 3])
+    np.testing.assert_allclose(f, (0.81 * left + 0.21 * right) / 1.02)
+
+
+def test_fuse_heads__confident_head_outvotes_uncertain_one():
+    # 4 lanes, ego in lane 1: the left head is sure (u 0.1); the right head is unsure
+    # (u 0.9, e.g. its side is occluded) and its leftover mass points at lane 0.
+    f = fuse_heads([0.1, 0.8, 0.1], [0.1, 0.1, 0.8], 0.1, 0.9, 4)
+    assert int(f.argmax()) == 1
 
 
 def test_fuse_heads__classes_beyond_lane_count_become_leftover():
     # 2 lanes; left head (u=0) puts 0.5 on class 2, which names no lane of this road.
     f = fuse_heads([0.5, 0.0, 0.5], [1 / 3, 1 / 3, 1 / 3], 0.0, 1.0, 2)
-    # left: lane0 0.5 + 0.25, lane1 0.25; right: uniform 0.5/0.5 -> averaged.
-    np.testing.assert_allclose(f, [0.625, 0.375])
+    # left: lane0 0.5 + 0.25, lane1 0.25; right: uniform 0.5/0.5; weights 1.01 : 0.01.
+    np.testing.assert_allclose(f, [(1.01 * 0.75 + 0.01 * 0.5) / 1.02, (1.01 * 0.25 + 0.01 * 0.5) / 1.02])
 
 
 def test_fuse_heads__single_lane_and_total_ignorance():

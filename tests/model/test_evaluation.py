@@ -1,0 +1,77 @@
+"""`lanenav eval`: report numbers on hand-made outputs, the command end to end, bad weights."""
+
+import json
+
+import numpy as np
+import pytest
+
+from model.checkpoint import save_checkpoint
+from model.config import ModelConfig
+from model.evaluate import Outputs, split_report, table_one
+from model.network import EgoLaneNet
+from service.cli import main
+
+TINY = ModelConfig.lite(input_width=96, input_height=64, base_width=8, attention_heads=2,
+                        head_dim=8, context_dim=32, mlp_dim=32)
+
+
+def _onehot_outputs(classes_left, classes_right, u_left, u_right):
+    n = len(classes_left)
+    probs = np.full((n, 2, 3), 0.1)
+    probs[np.arange(n), 0, classes_left] = 0.8
+    probs[np.arange(n), 1, classes_right] = 0.8
+    u = np.stack([u_left, u_right], axis=1)
+    return Outputs(probs=probs, uncertainty=u, vp=np.zeros((n, 2)), horizon=np.zeros((n, 2)))
+
+
+def test_split_report__paper_and_fused_absolute_lane():
+    # 4 lanes; truth: lane from left 0,1,2,3 => labels (0,3), (1,2), (2,1), (3,0).
+    labels = np.array([[0, 3], [1, 2], [2, 1], [3, 0]])
+    out = _onehot_outputs([0, 1, 2, 2], [2, 2, 1, 0], np.array([0.1, 0.1, 0.9, 0.9]),
+                          np.array([0.9, 0.9, 0.1, 0.1]))
+    frames = {"labels": labels, "lane_count": np.array([4, 4, 4, 4])}
+    r = split_report(out, frames, threshold=0.5)
+    # Paper decision: left head for 0,1 (correct), right head for 2 (index 1: correct), 3 (0: correct)
+    assert r["f1"] == pytest.approx(1.0) and r["abs_lane_accuracy_paper"] == pytest.approx(1.0)
+    assert r["head_choice_left_share"] == pytest.approx(0.5)
+    assert r["abs_lane_accuracy_fused"] == pytest.approx(1.0)
+    assert np.asarray(r["confusion"]["left"]).sum() == 4
+    assert "F1 @thr" in table_one({"splits": {"s": r}})
+
+
+def test_split_report__rejection_lowers_recall_not_precision():
+    labels = np.array([[0, 1], [1, 0]])
+    out = _onehot_outputs([0, 0], [1, 1], np.array([0.2, 0.8]), np.array([0.9, 0.9]))
+    r = split_report(out, {"labels": labels, "lane_count": np.array([2, 2])}, threshold=0.5)
+    assert r["precision"] == 1.0 and r["recall"] == 0.5
+    assert r["f1_no_rejection"] == pytest.approx(0.5)
+
+
+def test_eval_command__writes_report_and_plots(tmp_path, capsys):
+    w = tmp_path / "w.pt"
+    save_checkpoint(w, EgoLaneNet(TINY), TINY, {"name": "tiny", "threshold": 0.5})
+    rc = main(["eval", "--weights", str(w), "--splits", "mms-urban,phone-tilt", "--count", "4",
+               "--seed", "7", "--out", str(tmp_path / "r.json"), "--plots", str(tmp_path / "p")])
+    assert rc == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert set(report["splits"]) == {"mms-urban", "phone-tilt"}
+    assert 0.0 <= report["splits"]["phone-tilt"]["f1_no_rejection"] <= 1.0
+    assert len(report["lane_change"]["lateral_m"]) == 21
+    assert {p.name for p in (tmp_path / "p").iterdir()} >= {"uncertainty_precision.png", "occlusion.png",
+                                                           "lane_change.png", "confusion.png"}
+    assert "phone-tilt" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("content", [None, b"not a checkpoint"])
+def test_eval_command__missing_or_broken_weights_fail_clearly(tmp_path, capsys, content):
+    w = tmp_path / "w.pt"
+    if content is not None:
+        w.write_bytes(content)
+    assert main(["eval", "--weights", str(w), "--count", "2", "--no-figures"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(w) in err[0]
+
+
+def test_eval_command__unknown_split_is_one_line_error(capsys):
+    assert main(["eval", "--splits", "mms-moon", "--count", "2"]) == 2
+    assert "mms-moon" in capsys.readouterr().err
