@@ -101,8 +101,30 @@ def sample_setup(
     recipe = get_recipe(split)
     ph = sample_photometric(rng, night_share=recipe.night_share, blur_share=recipe.blur_share)
     scene, rf, info = make_scene(rng, recipe.scene, ph)
+    return _with_camera(split, scene, rf, ph, info["offsets_m"], info["sky_bgr"], rng, size_wh)
+
+
+def resample_view(
+    setup: FrameSetup, rng: np.random.Generator, size_wh: tuple[int, int] | None = None
+) -> FrameSetup:
+    """Another view of the same scene and lighting: a new ego lane, lateral position,
+    mount, extrinsics and field of view (cheap: the scene is not regenerated)."""
+    return _with_camera(
+        setup.split,
+        setup.scene,
+        setup.road,
+        setup.photometric,
+        setup.offsets_m,
+        setup.sky_bgr,
+        rng,
+        size_wh,
+    )
+
+
+def _with_camera(split, scene, rf, ph, offsets_m, sky_bgr, rng, size_wh) -> FrameSetup:
+    recipe = get_recipe(split)
     cr = recipe.camera
-    ego, x, straddle = place_lateral(rng, info["offsets_m"], recipe.scene.lane_change_prob)
+    ego, x, straddle = place_lateral(rng, offsets_m, recipe.scene.lane_change_prob)
     aspect = cr.aspects[int(rng.integers(0, len(cr.aspects)))]
     w, h = native_size(cr, aspect, size_wh)
     hfov = hfov_for(cr, float(rng.uniform(*cr.hfov_long_range)), w, h)
@@ -122,7 +144,7 @@ def sample_setup(
         scene=scene,
         road=rf,
         photometric=ph,
-        offsets_m=info["offsets_m"],
+        offsets_m=offsets_m,
         ego_lane=ego,
         lateral_m=x,
         height_m=float(rng.uniform(*cr.height_range_m)),
@@ -136,7 +158,7 @@ def sample_setup(
         cockpit=_cockpit(rng, cr.mount),
         mount=cr.mount,
         orientation=cr.orientation,
-        sky_bgr=info["sky_bgr"],
+        sky_bgr=sky_bgr,
     )
 
 
@@ -293,7 +315,8 @@ class SynthStream(_IterableDataset):
     ``splits``: a split name or ``{name: weight}``; ``part``: train/val/test; each worker
     renders the indices ``worker_id, worker_id + num_workers, ...`` of the stream seeded
     by ``(part, seed, epoch)``, so workers never repeat each other and runs are
-    reproducible. Yields dicts of tensors: ``image`` uint8 (3, H, W) RGB, ``labels`` long
+    reproducible (with ``views_per_scene`` > 1 each generated scene is seen from that
+    many cameras in a row: cheaper, less varied). Yields dicts of tensors: ``image`` uint8 (3, H, W) RGB, ``labels`` long
     (2,), ``vp`` float32 (2,) normalised, ``horizon`` float32 (2,), ``geo_valid`` bool,
     ``lane_count`` long, ``occlusion`` float32. ``length`` bounds the stream (None: endless).
     """
@@ -308,6 +331,7 @@ class SynthStream(_IterableDataset):
         *,
         augment_config: AugmentConfig | None = None,
         length: int | None = None,
+        views_per_scene: int = 1,
     ):
         super().__init__()
         if part not in PARTS:
@@ -319,23 +343,41 @@ class SynthStream(_IterableDataset):
         self.augment = augment
         self.augment_config = augment_config or AugmentConfig()
         self.length = length
+        if views_per_scene < 1:
+            raise SynthError(f"views_per_scene must be at least 1, got {views_per_scene}")
+        self.views_per_scene = int(views_per_scene)
         self.epoch = 0
+        self._last: tuple[int, FrameSetup] | None = None
 
     def set_epoch(self, epoch: int) -> None:
         """Use another stretch of the stream (call between epochs)."""
         self.epoch = int(epoch)
 
     def sample(self, index: int) -> dict[str, np.ndarray]:
-        """Sample ``index`` of the stream as numpy arrays (what ``__iter__`` converts)."""
+        """Sample ``index`` of the stream as numpy arrays (what ``__iter__`` converts).
+
+        Index ``i`` is view ``i % views_per_scene`` of scene ``i // views_per_scene``;
+        view 0 is the scene's own camera, later views redraw the camera only.
+        """
         stream_seed = self.seed * 1_000_003 + self.epoch
-        mix = np.random.default_rng(frame_seed("mixture", self.part, stream_seed, index))
+        scene_idx, view = divmod(int(index), self.views_per_scene)
+        mix = np.random.default_rng(frame_seed("mixture", self.part, stream_seed, scene_idx))
         split = (
             self.names[int(mix.choice(len(self.names), p=self.weights))]
             if len(self.names) > 1
             else self.names[0]
         )
-        rng = frame_rng(split, self.part, stream_seed, index)
-        setup = sample_setup(split, rng, self.input_size)
+        rng = frame_rng(split, self.part, stream_seed, scene_idx)
+        if self._last is not None and self._last[0] == (split, scene_idx):
+            setup = self._last[1]
+        else:
+            setup = sample_setup(split, rng, self.input_size)
+            self._last = ((split, scene_idx), setup)
+        if view > 0:
+            rng = np.random.default_rng(
+                frame_seed(split, self.part, stream_seed, scene_idx * 4096 + view + 1)
+            )
+            setup = resample_view(setup, rng, self.input_size)
         img, lab = render_setup(setup, rng, self.input_size)
         occ = 0.0
         if self.augment:
@@ -347,19 +389,30 @@ class SynthStream(_IterableDataset):
 
         info = torch.utils.data.get_worker_info()
         wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
-        i = wid
-        while self.length is None or i < self.length:
-            s = self.sample(i)
-            yield {
-                "image": torch.from_numpy(s["image"]),
-                "labels": torch.from_numpy(s["labels"]),
-                "vp": torch.from_numpy(s["vp"]),
-                "horizon": torch.from_numpy(s["horizon"]),
-                "geo_valid": torch.tensor(s["geo_valid"]),
-                "lane_count": torch.tensor(int(s["lane_count"]), dtype=torch.long),
-                "occlusion": torch.tensor(float(s["occlusion"]), dtype=torch.float32),
-            }
-            i += nw
+        V = self.views_per_scene
+        k = 0
+        while True:
+            scene_idx = wid + k * nw  # workers own whole scenes, so views reuse them
+            first = scene_idx * V
+            if self.length is not None and first >= self.length:
+                return
+            for i in range(first, first + V):
+                if self.length is not None and i >= self.length:
+                    break
+                yield self._to_torch(self.sample(i), torch)
+            k += 1
+
+    @staticmethod
+    def _to_torch(s: dict, torch) -> dict:
+        return {
+            "image": torch.from_numpy(s["image"]),
+            "labels": torch.from_numpy(s["labels"]),
+            "vp": torch.from_numpy(s["vp"]),
+            "horizon": torch.from_numpy(s["horizon"]),
+            "geo_valid": torch.tensor(s["geo_valid"]),
+            "lane_count": torch.tensor(int(s["lane_count"]), dtype=torch.long),
+            "occlusion": torch.tensor(float(s["occlusion"]), dtype=torch.float32),
+        }
 
 
 def lane_change_sequence(
@@ -431,6 +484,7 @@ __all__ = [
     "render_set",
     "sample_frame",
     "sample_setup",
+    "resample_view",
     "render_setup",
 ]
 _ = math

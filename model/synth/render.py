@@ -25,7 +25,6 @@ from model.synth.camera import Camera, angles_from_rotation
 from model.synth.photometric import Photometric, apply_sensor, smooth_noise
 from model.synth.scene import (
     COLORS_BGR,
-    Billboard,
     Box,
     LaneBoundary,
     Scene,
@@ -321,7 +320,7 @@ def _fill(img: np.ndarray, cam: Camera, pts_world: np.ndarray, color) -> bool:
 
 
 def _fill_quads(img: np.ndarray, cam: Camera, quads: np.ndarray, colors) -> None:
-    """Fill (Q, 4, 3) world quads; ``colors`` one BGR per quad or a single BGR."""
+    """Fill (Q, 4, 3) world quads; ``colors`` (Q, 3) int array or a single BGR tuple."""
     if len(quads) == 0:
         return
     q = quads.shape[0]
@@ -329,24 +328,29 @@ def _fill_quads(img: np.ndarray, cam: Camera, quads: np.ndarray, colors) -> None
     zin = pc[:, :, 2] >= NEAR_M
     all_in = zin.all(1)
     single = not isinstance(colors, np.ndarray)
-    uv = pc[all_in].reshape(-1, 3) @ cam.K.T
-    px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32).reshape(-1, 4, 2)
-    idx_in = np.nonzero(all_in)[0]
-    w, h = img.shape[1] * _SCALE, img.shape[0] * _SCALE
-    for k, poly in zip(idx_in, px, strict=True):
-        if (
-            poly[:, 0].max() < 0
-            or poly[:, 0].min() > w
-            or poly[:, 1].max() < 0
-            or poly[:, 1].min() > h
-        ):
-            continue
-        col = colors if single else tuple(int(v) for v in colors[k])
-        cv2.fillConvexPoly(img, poly, col, lineType=cv2.LINE_8, shift=_SHIFT)
-    for k in np.nonzero(zin.any(1) & ~all_in)[0]:
+    uv = pc @ cam.K.T
+    px = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)
+    h, w = img.shape[:2]
+    onscreen = (
+        (px[..., 0].max(1) >= 0)
+        & (px[..., 0].min(1) <= w)
+        & (px[..., 1].max(1) >= 0)
+        & (px[..., 1].min(1) <= h)
+    )
+    sel = np.flatnonzero(all_in & onscreen)
+    pxi = np.clip(px[sel] * _SCALE, -2e7, 2e7).astype(np.int32)
+    fill = cv2.fillConvexPoly
+    if single:
+        for poly in pxi:
+            fill(img, poly, colors, cv2.LINE_8, _SHIFT)
+    else:
+        cl = colors[sel].tolist()
+        for poly, col in zip(pxi, cl, strict=True):
+            fill(img, poly, col, cv2.LINE_8, _SHIFT)
+    for k in np.flatnonzero(zin.any(1) & ~all_in):
         c = clip_polygon_near(pc[k])
         if c is not None:
-            col = colors if single else tuple(int(v) for v in colors[k])
+            col = colors if single else colors[k].tolist()
             cv2.fillPoly(img, [_to_px(cam, c)], col, lineType=cv2.LINE_8, shift=_SHIFT)
 
 
@@ -477,6 +481,90 @@ def _solid_radius(so) -> float:
     return r
 
 
+class _SolidArrays:
+    """All boxes and billboards of a scene as arrays (built once per scene)."""
+
+    def __init__(self, solids):
+        self.anchors = np.array([so.anchor_m for so in solids], dtype=np.float64).reshape(-1, 3)
+        self.radius = np.array([_solid_radius(so) for so in solids])
+        boxes, bills, b_sol, b_part, l_sol, l_part = [], [], [], [], [], []
+        for si, so in enumerate(solids):
+            for pi, part in enumerate(so.parts):
+                if isinstance(part, Box):
+                    boxes.append(part)
+                    b_sol.append(si)
+                    b_part.append(pi)
+                else:
+                    bills.append(part)
+                    l_sol.append(si)
+                    l_part.append(pi)
+        self.b_sol, self.b_part = np.array(b_sol, dtype=np.int64), np.array(b_part, dtype=np.int64)
+        self.l_sol, self.l_part = np.array(l_sol, dtype=np.int64), np.array(l_part, dtype=np.int64)
+        B = len(boxes)
+        self.B = B
+        if B:
+            C = np.array([b.center_m for b in boxes], dtype=np.float64)
+            S = np.array([b.size_m for b in boxes], dtype=np.float64)
+            hr = np.radians([b.heading_deg for b in boxes])
+            fwd = np.stack([np.sin(hr), np.cos(hr), np.zeros(B)], axis=1)
+            rgt = np.stack([np.cos(hr), -np.sin(hr), np.zeros(B)], axis=1)
+            up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (B, 3))
+            corners = (
+                C[:, None, :]
+                + _LOCAL[None, :, 0:1] * (rgt * S[:, 1:2] / 2)[:, None, :]
+                + _LOCAL[None, :, 1:2] * (fwd * S[:, 0:1] / 2)[:, None, :]
+                + _LOCAL[None, :, 2:3] * (up * S[:, 2:3])[:, None, :]
+            )  # (B, 8, 3)
+            self.C = C
+            self.F = corners[:, _FACE_IDX]  # (B, 5, 4, 3)
+            self.Fmid = self.F.mean(2)
+            self.N = np.stack([fwd, -fwd, rgt, -rgt, up], axis=1)  # (B, 5, 3)
+            base = np.array([b.color_bgr for b in boxes], dtype=np.float64)
+            top = np.array([b.top_color_bgr or b.color_bgr for b in boxes], dtype=np.float64)
+            col = np.repeat(base[:, None, :], 5, axis=1)
+            col[:, 4] = top
+            self.col = col
+            self.bands = np.array([b.window_bands for b in boxes], dtype=np.int64)
+            self.wcol = np.array([b.window_color_bgr for b in boxes], dtype=np.float64)
+        self.L = len(bills)
+        if bills:
+            self.BC = np.array([bb.center_m for bb in bills], dtype=np.float64)
+            self.brad = np.array([bb.radius_m for bb in bills])
+            self.bcol = np.array([bb.color_bgr for bb in bills], dtype=np.float64)
+
+
+_SOLID_CACHE: list = [None, None]  # (solids tuple, _SolidArrays): views of one scene share it
+
+
+def _solid_arrays(solids) -> _SolidArrays:
+    if _SOLID_CACHE[0] is not solids:
+        _SOLID_CACHE[:] = [solids, _SolidArrays(solids)]
+    return _SOLID_CACHE[1]
+
+
+_MARK_CACHE: list = [None, None]
+
+
+def _marking_geometry(scene: Scene) -> list:
+    """Paint of all boundaries of a scene as (strip polygon | None, quads | None, colour,
+    wear), built once per scene (views of one scene share it). The wear pattern is
+    seeded from the boundary's geometry, so it is a property of the scene."""
+    key = (scene.carriageway, scene.other_boundaries)
+    if _MARK_CACHE[0] is not None and _MARK_CACHE[0][0] is key[0] and _MARK_CACHE[0][1] is key[1]:
+        return _MARK_CACHE[1]
+    out = []
+    for b in (*scene.carriageway, *scene.other_boundaries):
+        seed = int(abs(float(b.points_m[:, :2].sum())) * 1000) % (2**32)
+        polys: list[np.ndarray] = []
+        q = marking_quads(b, np.random.default_rng(seed), polys=polys)
+        for poly in polys:
+            out.append((poly, None, b.marking.color, b.marking.wear))
+        if len(q):
+            out.append((None, q, b.marking.color, b.marking.wear))
+    _MARK_CACHE[:] = [key, out]
+    return out
+
+
 def _draw_solids(
     img, cam: Camera, solids, ph: Photometric, haze_color, max_dist_m: float = 400.0
 ) -> None:
@@ -484,9 +572,9 @@ def _draw_solids(
     pos = cam.position_m
     if not solids:
         return
+    sa = _solid_arrays(solids)
     # cull whole solids outside the view frustum by their bounding sphere
-    anchors = np.array([so.anchor_m for so in solids], dtype=np.float64)
-    radius = np.array([_solid_radius(so) for so in solids])
+    anchors, radius = sa.anchors, sa.radius
     pa = (anchors - pos) @ cam.R.T
     fx, fy = cam.K[0, 0], cam.K[1, 1]
     cx, cy = cam.K[0, 2], cam.K[1, 2]
@@ -499,46 +587,25 @@ def _draw_solids(
     inside = (u + ru >= 0) & (u - ru <= cam.width_px) & (v + rv >= 0) & (v - rv <= cam.height_px)
     dist = np.hypot(anchors[:, 0] - pos[0], anchors[:, 1] - pos[1])
     keep &= (near | inside) & (dist < max_dist_m)
-    order = [(float(dist[i]), solids[i]) for i in np.flatnonzero(keep)]
-    order.sort(key=lambda t: -t[0])
-    boxes: list[Box] = []
-    bills: list[Billboard] = []
-    ops: list[tuple[int, int]] = []
-    for _, so in order:
-        for part in so.parts:
-            if isinstance(part, Box):
-                ops.append((0, len(boxes)))
-                boxes.append(part)
-            else:
-                ops.append((1, len(bills)))
-                bills.append(part)
+    # painter's rank: far solids first
+    rank = np.empty(len(dist), dtype=np.int64)
+    rank[np.argsort(-dist, kind="stable")] = np.arange(len(dist))
     hgt_px, wid_px = img.shape[:2]
     lim = np.array([wid_px, hgt_px], dtype=np.float64)
     sun = ph.sun_dir
     hz_col = np.asarray(haze_color, dtype=np.float64)
     box_draw: list = []
+    bsel = np.flatnonzero(keep[sa.b_sol]) if sa.B else np.zeros(0, np.int64)
+    lsel = np.flatnonzero(keep[sa.l_sol]) if sa.L else np.zeros(0, np.int64)
+    box_key = (rank[sa.b_sol[bsel]] * 16 + np.minimum(sa.b_part[bsel], 15)) if len(bsel) else None
+    bill_key = (rank[sa.l_sol[lsel]] * 16 + np.minimum(sa.l_part[lsel], 15)) if len(lsel) else None
+    boxes = len(bsel) > 0
+    bills = len(lsel) > 0
     if boxes:
-        B = len(boxes)
-        C = np.array([b.center_m for b in boxes], dtype=np.float64)
-        S = np.array([b.size_m for b in boxes], dtype=np.float64)
-        hr = np.radians([b.heading_deg for b in boxes])
-        fwd = np.stack([np.sin(hr), np.cos(hr), np.zeros(B)], axis=1)
-        rgt = np.stack([np.cos(hr), -np.sin(hr), np.zeros(B)], axis=1)
-        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (B, 3))
-        corners = (
-            C[:, None, :]
-            + _LOCAL[None, :, 0:1] * (rgt * S[:, 1:2] / 2)[:, None, :]
-            + _LOCAL[None, :, 1:2] * (fwd * S[:, 0:1] / 2)[:, None, :]
-            + _LOCAL[None, :, 2:3] * (up * S[:, 2:3])[:, None, :]
-        )  # (B, 8, 3)
-        F = corners[:, _FACE_IDX]  # (B, 5, 4, 3)
-        N = np.stack([fwd, -fwd, rgt, -rgt, up], axis=1)  # (B, 5, 3)
-        vis = np.einsum("bfk,bfk->bf", N, pos - F.mean(2)) > 0
+        C, F, N = sa.C[bsel], sa.F[bsel], sa.N[bsel]
+        vis = np.einsum("bfk,bfk->bf", N, pos - sa.Fmid[bsel]) > 0
         lam = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
-        base = np.array([b.color_bgr for b in boxes], dtype=np.float64)
-        top = np.array([b.top_color_bgr or b.color_bgr for b in boxes], dtype=np.float64)
-        col = np.repeat(base[:, None, :], 5, axis=1)
-        col[:, 4] = top
+        col = sa.col[bsel]
         dist = np.linalg.norm(C - pos, axis=1)
         hz = (1.0 - np.exp(-dist / ph.haze_m))[:, None, None]
         fcol = np.clip(col * lam[..., None] * (1 - hz) + hz_col * hz, 0, 255).astype(np.int32)
@@ -550,8 +617,8 @@ def _draw_solids(
         inimg = (px.max(2) >= 0).all(-1) & (px.min(2) <= lim).all(-1)
         pxi = np.clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
         # window bands on visible, large side faces
-        bands = np.array([b.window_bands for b in boxes])
-        wcol_base = np.array([b.window_color_bgr for b in boxes], dtype=np.float64)
+        bands = sa.bands[bsel]
+        wcol_base = sa.wcol[bsel]
         wcol = np.clip(
             wcol_base[:, None, :] * lam[:, :4, None] * (1 - hz) + hz_col * hz, 0, 255
         ).astype(np.int32)
@@ -590,9 +657,8 @@ def _draw_solids(
         box_draw = [draw, all_in, pxi, fcol, PC, win, wcol]
     bill_px = None
     if bills:
-        BC = np.array([bb.center_m for bb in bills], dtype=np.float64)
-        bpc = (BC - pos) @ cam.R.T
-        rad = np.array([bb.radius_m for bb in bills])
+        bpc = (sa.BC[lsel] - pos) @ cam.R.T
+        rad = sa.brad[lsel]
         buv = bpc @ cam.K.T
         bxy = buv[:, :2] / np.maximum(buv[:, 2:3], 1e-6)
         br = cam.K[0, 0] * rad / np.maximum(bpc[:, 2], 1e-6)
@@ -605,7 +671,7 @@ def _draw_solids(
         )
         lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
         hzb = (1.0 - np.exp(-np.maximum(bpc[:, 2], 0) / ph.haze_m))[:, None]
-        bcol = np.array([bb.color_bgr for bb in bills], dtype=np.float64)
+        bcol = sa.bcol[lsel]
         bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32).tolist()
         bill_px = (
             ok.tolist(),
@@ -614,31 +680,29 @@ def _draw_solids(
             bcol,
         )
     # one flat, ordered command list: key = (op, face, window band)
-    op_of_box = np.array([i for i, (k, _) in enumerate(ops) if k == 0], dtype=np.int64)
-    op_of_bill = np.array([i for i, (k, _) in enumerate(ops) if k == 1], dtype=np.int64)
     keys, polys, colors, kinds = [], [], [], []
     if boxes:
         draw, all_in, pxi, fcol_a, PC, win, wcol = box_draw
         bi, fi = np.nonzero(draw & all_in)
-        keys.append(op_of_box[bi] * 64 + fi * 12)
+        keys.append(box_key[bi] * 64 + fi * 12)
         polys += list(pxi[bi, fi])
         colors += fcol_a[bi, fi].tolist()
         kinds += [0] * len(bi)
         bi, fi = np.nonzero(draw & ~all_in)
-        keys.append(op_of_box[bi] * 64 + fi * 12)
+        keys.append(box_key[bi] * 64 + fi * 12)
         polys += [PC[b_, f_] for b_, f_ in zip(bi, fi, strict=True)]
         colors += fcol_a[bi, fi].tolist()
         kinds += [2] * len(bi)
         if win is not None:
             bi, fi, ki, wp = win
-            keys.append(op_of_box[bi] * 64 + fi * 12 + 1 + np.minimum(ki, 10))
+            keys.append(box_key[bi] * 64 + fi * 12 + 1 + np.minimum(ki, 10))
             polys += wp
             colors += wcol[bi, fi].tolist()
             kinds += [0] * len(bi)
     if bills:
         ok, xy, rr, bcol = bill_px
         ji = np.flatnonzero(np.asarray(ok))
-        keys.append(op_of_bill[ji] * 64)
+        keys.append(bill_key[ji] * 64)
         polys += [(tuple(xy[j]), rr[j]) for j in ji]
         colors += [bcol[j] for j in ji]
         kinds += [1] * len(ji)
@@ -820,19 +884,20 @@ def render(
         _fill(img, camera, sf.points_m, col)
     asphalt = np.asarray(scene.asphalt_color_bgr, np.float64) * light
     quads, cols = [], []
-    for b in (*scene.carriageway, *scene.other_boundaries):
-        polys: list[np.ndarray] = []
-        q = marking_quads(
-            b, rng, center_m=camera.position_m, max_dist_m=opt.max_dist_m, polys=polys
-        )
-        paint = np.asarray(COLORS_BGR[b.marking.color], np.float64) * light
-        fade = 0.55 * b.marking.wear
+    for poly, q, color, wear in _marking_geometry(scene):
+        paint = np.asarray(COLORS_BGR[color], np.float64) * light
+        fade = 0.55 * wear
         col = np.clip(paint * (1 - fade) + asphalt * fade, 0, 255)
-        for poly in polys:
-            _fill(img, camera, poly, tuple(int(c) for c in col))
-        if len(q):
-            quads.append(q)
-            cols.append(np.broadcast_to(col, (len(q), 3)))
+        if poly is not None:
+            d = np.hypot(poly[:, 0] - camera.position_m[0], poly[:, 1] - camera.position_m[1])
+            if (d <= opt.max_dist_m).any():
+                _fill(img, camera, poly, tuple(int(c) for c in col))
+        if q is not None:
+            d = np.hypot(q[:, 0, 0] - camera.position_m[0], q[:, 0, 1] - camera.position_m[1])
+            q = q[d <= opt.max_dist_m]
+            if len(q):
+                quads.append(q)
+                cols.append(np.broadcast_to(col, (len(q), 3)))
     if quads:
         _fill_quads(img, camera, np.concatenate(quads), np.concatenate(cols).astype(np.int32))
 

@@ -15,6 +15,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", default="384x256,192x128", help="comma-separated WxH list")
     parser.add_argument("--splits", default="mms-urban,phone-horizontal,phone-vertical")
     parser.add_argument("--augment", action="store_true", help="include training augmentation")
+    parser.add_argument(
+        "--views",
+        type=int,
+        default=1,
+        help="views per generated scene (SynthStream views_per_scene)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -26,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     import cv2
 
     from model.synth.augment import augment_frame
-    from model.synth.dataset import render_setup, sample_setup
+    from model.synth.dataset import render_setup, resample_view, sample_setup
     from model.synth.splits import SPLITS, frame_rng
 
     cv2.setNumThreads(1)
@@ -46,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
         if s not in SPLITS:
             print(f"lanenav bench synth: error: unknown split {s!r}", file=sys.stderr)
             return 2
+    if args.views < 1:
+        print("lanenav bench synth: error: --views must be at least 1", file=sys.stderr)
+        return 2
     if args.frames < 1:
         print("lanenav bench synth: error: --frames must be at least 1", file=sys.stderr)
         return 2
@@ -56,9 +65,15 @@ def run(args: argparse.Namespace) -> int:
                 rng = frame_rng(split, "val", 99, i)
                 render_setup(sample_setup(split, rng, size), rng, size)
             c0, w0 = time.process_time(), time.perf_counter()
+            setup = None
             for i in range(args.frames):
                 rng = frame_rng(split, "train", 7, i)
-                img, lab = render_setup(sample_setup(split, rng, size), rng, size)
+                if i % args.views == 0:
+                    setup = sample_setup(split, rng, size)
+                    view = setup
+                else:
+                    view = resample_view(setup, rng, size)
+                img, lab = render_setup(view, rng, size)
                 if args.augment:
                     augment_frame(img, lab, rng)
             cpu = time.process_time() - c0
@@ -68,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
                     "split": split,
                     "size": f"{size[0]}x{size[1]}",
                     "frames": args.frames,
+                    "views_per_scene": args.views,
                     "fps_per_core": round(args.frames / cpu, 1),
                     "fps_wall": round(args.frames / wall, 1),
                     "ms_per_frame_cpu": round(1000 * cpu / args.frames, 2),

@@ -161,3 +161,24 @@ def test_lane_change_sequence__crosses_one_line():
     assert np.all(np.diff(lat) > 0)
     crossed = [x > seq["line_m"] for x in lat]
     assert [lab["left"] - lefts[0] for lab in seq["labels"]] == [int(c) for c in crossed]
+
+
+def test_stream__views_per_scene_reuses_scene_and_stays_reproducible():
+    ds = SynthStream(
+        "phone-horizontal",
+        "val",
+        seed=2,
+        input_size=(W, H),
+        augment=False,
+        length=6,
+        views_per_scene=3,
+    )
+    items = list(ds)
+    assert len(items) == 6
+    assert not torch.equal(items[0]["image"], items[1]["image"])  # another camera
+    fresh = SynthStream(
+        "phone-horizontal", "val", seed=2, input_size=(W, H), augment=False, views_per_scene=3
+    )
+    assert np.array_equal(fresh.sample(4)["image"], items[4]["image"].numpy())
+    with pytest.raises(SynthError):
+        SynthStream("mms-urban", "train", views_per_scene=0)
