@@ -529,6 +529,14 @@ def make_scene(
                 poly[:, 2] += 0.013
                 surfaces.append(Surface(poly, (220, 225, 225), 6, "arrow"))
 
+    # wheel paths: slightly darker bands along each lane
+    if rng.random() < 0.7:
+        dark = _jitter(rng, tuple(max(0, c - 8) for c in asphalt), 3)
+        for i in range(n):
+            c = 0.5 * (offsets[i] + offsets[i + 1])
+            for off in (-0.85, 0.85):
+                strip(c + off - 0.3, c + off + 0.3, dark, 3, "wheel_path", 0.003)
+
     # repair patches on the asphalt
     for _ in range(int(rng.integers(0, 4))):
         st = rng.uniform(5, 120)
@@ -574,7 +582,9 @@ def make_scene(
                     col,
                     top_color_bgr=_jitter(rng, (110, 110, 115)),
                     window_bands=floors,
-                    window_color_bgr=_jitter(rng, (80, 70, 60), 20),
+                    window_color_bgr=_jitter(rng, (90, 190, 235), 25)
+                    if night and rng.random() < 0.6
+                    else _jitter(rng, (80, 70, 60), 20),
                 )
                 solids.append(Solid(c, (b,), kind="building"))
                 sh = _box_shadow(b, sun, 0.55, float(c[2]))
@@ -589,8 +599,21 @@ def make_scene(
             for st in np.arange(rng.uniform(-10, 10), 220, spacing):
                 base = rf.point1(st, edge - side * 0.6)
                 base[2] += 0.12
-                pole = Box(base, (0.18, 0.18, rng.uniform(6, 9)), 0.0, (120, 120, 125))
-                solids.append(Solid(base, (pole,), kind="pole"))
+                ph_m = rng.uniform(6, 9)
+                pole = Box(base, (0.18, 0.18, ph_m), 0.0, (120, 120, 125))
+                lamp_at = base + np.array([0.0, 0.0, ph_m])
+                hh = math.radians(rf.heading_deg(st))
+                lamp_at[:2] += np.array([math.cos(hh), -math.sin(hh)]) * (
+                    -side * 1.2
+                )  # arm over the road
+                lamp = Box(lamp_at, (0.5, 1.6, 0.15), rf.heading_deg(st) + 90.0, (90, 90, 95))
+                parts: tuple = (pole, lamp)
+                if night:
+                    parts = (
+                        *parts,
+                        Billboard(lamp_at - np.array([0.0, 0.0, 0.1]), 0.35, (200, 240, 255)),
+                    )
+                solids.append(Solid(base, parts, kind="pole"))
         if rng.random() < tree_rate:
             step = rng.uniform(8, 30)
             for st in np.arange(rng.uniform(-10, 10), 240, step):
@@ -630,12 +653,14 @@ def make_scene(
         ground_color_bgr=ground,
         asphalt_color_bgr=asphalt,
     )
+    # lanes present at the camera (station 0): a lane that starts ahead is not there yet
+    cam_offsets = offsets[:-1] if (change is not None and not change[1]) else offsets
     return (
         scene,
         rf,
         {
-            "lanes": n,
-            "offsets_m": offsets,
+            "lanes": len(cam_offsets) - 1,
+            "offsets_m": cam_offsets,
             "sky_bgr": sky,
             "in_intersection": inter is not None and inter[0] < 0 < inter[1],
         },

@@ -823,7 +823,7 @@ class RenderOptions:
     asphalt/terrain blotches; ``sky_bgr`` (horizon, zenith) colours."""
 
     max_dist_m: float = 150.0
-    texture: float = 0.08
+    texture: float = 0.05
     sky_bgr: tuple[tuple[int, int, int], tuple[int, int, int]] = ((235, 222, 205), (205, 150, 95))
     extra: dict = field(default_factory=dict)
 
@@ -907,7 +907,7 @@ def render(
         road, np.float32(labels.camera_height_m) * f_px / np.maximum(s, 1e-3), np.float32(1e6)
     )
     haze = np.where(road, 1.0 - np.exp(-dist / np.float32(ph.haze_m)), 0.0).astype(np.float32)
-    tex = smooth_noise(rng, (lw, lh), (max(2, w // 24), max(2, h // 24)))
+    tex = smooth_noise(rng, (lw, lh), (max(2, w // 12), max(2, h // 12)))
     mul = np.where(road, (1.0 + np.float32(opt.texture) * tex) * (1 - haze), 1.0).astype(np.float32)
     add = haze[..., None] * np.asarray(haze_color, np.float32)
     if ph.wet > 0:

@@ -100,7 +100,11 @@ def run(args: argparse.Namespace) -> int:
         else:
             os.replace(tmp, out)
         if args.preview:
-            if not cv2.imwrite(str(args.preview), contact_sheet(tiles, cols=4, tile_w=320)):
+            if not cv2.imwrite(
+                str(args.preview),
+                contact_sheet(tiles, cols=4, tile_w=256),
+                [cv2.IMWRITE_PNG_COMPRESSION, 9],
+            ):
                 return _fail(f"could not write preview {args.preview}")
     except OSError as e:
         shutil.rmtree(tmp, ignore_errors=True)
