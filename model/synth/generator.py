@@ -146,6 +146,9 @@ def _jitter(rng, color, amount=12):
     return tuple(min(255, max(0, int(c) + e)) for c, e in zip(color, d, strict=True))
 
 
+_FOOT = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+
 def _box_shadow(b: Box, sun: np.ndarray, strength: float, ground_z: float) -> Shadow | None:
     """Shadow of a box on flat ground at height ``ground_z`` (convex hull of the
     footprint and the footprint displaced away from the sun)."""
@@ -153,18 +156,17 @@ def _box_shadow(b: Box, sun: np.ndarray, strength: float, ground_z: float) -> Sh
         return None
     L, W, H = b.size_m
     h = math.radians(b.heading_deg)
-    f = np.array([math.sin(h), math.cos(h)])
-    r = np.array([math.cos(h), -math.sin(h)])
-    c = np.asarray(b.center_m)[:2]
-    foot = np.array(
-        [c + sx * r * W / 2 + sy * f * L / 2 for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
-    )
-    disp = -sun[:2] / sun[2] * (b.center_m[2] - ground_z + H)
-    disp = disp * min(1.0, 40.0 / max(np.linalg.norm(disp), 1e-6))
-    pts = np.concatenate([foot, foot + disp]).astype(np.float32)
+    ch, sh = math.cos(h), math.sin(h)
+    axes = np.array([[ch * W / 2, -sh * W / 2], [sh * L / 2, ch * L / 2]])  # right, forward
+    foot = b.center_m[:2] + _FOOT @ axes
+    k = (b.center_m[2] - ground_z + H) / sun[2]
+    dx, dy = -sun[0] * k, -sun[1] * k
+    n = math.hypot(dx, dy)
+    if n > 40.0:  # low sun: cap the length
+        dx, dy = dx * 40.0 / n, dy * 40.0 / n
+    pts = np.concatenate([foot, foot + (dx, dy)]).astype(np.float32)
     hull = cv2.convexHull(pts)[:, 0, :].astype(np.float64)
-    z = ground_z + 0.02
-    return Shadow(np.concatenate([hull, np.full((len(hull), 1), z)], axis=1), strength)
+    return Shadow(np.column_stack([hull, np.full(len(hull), ground_z + 0.02)]), strength)
 
 
 def make_vehicle(

@@ -91,7 +91,7 @@ def sample_photometric(
         noise_sigma=float(rng.uniform(0.5, 6.0)),
         motion_blur_px=int(rng.integers(3, 9)) if blur and rng.random() < 0.5 else 0,
         defocus_px=float(rng.uniform(0.6, 1.8)) if blur and rng.random() < 0.6 else 0.0,
-        jpeg_quality=int(rng.integers(35, 95)) if rng.random() < 0.5 else 0,
+        jpeg_quality=int(rng.integers(35, 95)) if rng.random() < 0.35 else 0,
         wet=float(rng.uniform(0.3, 1.0)) if rng.random() < 0.15 else 0.0,
         glare=float(rng.uniform(0.2, 0.8)) if rng.random() < 0.2 else 0.0,
         haze_m=float(rng.uniform(250, 1500))
@@ -156,12 +156,27 @@ def apply_sensor(
             np.fill_diagonal(k, 1.0)
         f = cv2.filter2D(f, -1, k / k.sum())
     if ph.noise_sigma > 0:
-        f += rng.standard_normal((h, w, 1), dtype=np.float32) * np.float32(ph.noise_sigma)
+        # a random window of a fixed noise bank: per-pixel Gaussian noise without drawing
+        # h*w normals every frame
+        bank = _noise_bank()
+        y0 = int(rng.integers(0, bank.shape[0] - h + 1)) if bank.shape[0] > h else 0
+        x0 = int(rng.integers(0, bank.shape[1] - w + 1)) if bank.shape[1] > w else 0
+        nz = bank[y0 : y0 + h, x0 : x0 + w]
+        if nz.shape != (h, w):
+            nz = rng.standard_normal((h, w), dtype=np.float32)
+        f += (nz * np.float32(ph.noise_sigma))[..., None]
     out = np.clip(f, 0, 255, out=f).astype(np.uint8)
     if ph.jpeg_quality > 0:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(ph.jpeg_quality)])
         if ok:
             out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def _noise_bank() -> np.ndarray:
+    out = np.random.default_rng(20240601).standard_normal((1024, 1024), dtype=np.float32)
+    out.setflags(write=False)
     return out
 
 

@@ -319,6 +319,29 @@ def _fill(img: np.ndarray, cam: Camera, pts_world: np.ndarray, color) -> bool:
     return True
 
 
+def _fill_convex_batch(img: np.ndarray, cam: Camera, polys: list[np.ndarray], colors: list) -> None:
+    """Fill convex world polygons (each (n_i, 3)) in order, projecting them in one go."""
+    if not polys:
+        return
+    lens = [len(p) for p in polys]
+    pc = cam.to_camera(np.concatenate(polys))
+    front = pc[:, 2] >= NEAR_M
+    uv = pc @ cam.K.T
+    px = np.clip(uv[:, :2] / np.maximum(uv[:, 2:3], 1e-6) * _SCALE, -2e7, 2e7).astype(np.int32)
+    start = 0
+    fill = cv2.fillConvexPoly
+    for n, col in zip(lens, colors, strict=True):
+        sl = slice(start, start + n)
+        start += n
+        f = front[sl]
+        if f.all():
+            fill(img, px[sl], col, cv2.LINE_8, _SHIFT)
+        elif f.any():
+            c = clip_polygon_near(pc[sl])
+            if c is not None:
+                cv2.fillPoly(img, [_to_px(cam, c)], col, lineType=cv2.LINE_8, shift=_SHIFT)
+
+
 def _fill_quads(img: np.ndarray, cam: Camera, quads: np.ndarray, colors) -> None:
     """Fill (Q, 4, 3) world quads; ``colors`` (Q, 3) int array or a single BGR tuple."""
     if len(quads) == 0:
@@ -921,8 +944,12 @@ def render(
     add = cv2.resize(add.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
     if scene.shadows and ph.sun_strength > 0.05:
         sh = np.zeros((h, w), np.uint8)
-        for shadow in scene.shadows:
-            _fill(sh, camera, shadow.points_m, int(255 * shadow.strength))
+        _fill_convex_batch(
+            sh,
+            camera,
+            [x.points_m for x in scene.shadows],
+            [int(255 * x.strength) for x in scene.shadows],
+        )
         mul *= 1.0 - sh.astype(np.float32) * np.float32(min(1.0, ph.sun_strength * 1.6) / 255.0)
     img = np.clip(img.astype(np.float32) * mul[..., None] + add, 0, 255).astype(np.uint8)
 
