@@ -97,7 +97,7 @@ def sample_photometric(
         haze_m=float(rng.uniform(250, 1500))
         if cond != "overcast"
         else float(rng.uniform(150, 500)),
-        vignette=float(rng.uniform(0.0, 0.4)),
+        vignette=float(rng.uniform(0.05, 0.4)) if rng.random() < 0.4 else 0.0,
     )
 
 
@@ -130,6 +130,24 @@ def apply_sensor(
     if ph.vignette > 0:
         vig = 1.0 - np.float32(ph.vignette * 0.5) * _radius2(w, h)
         field = vig if field is None else field * vig
+    needs_float = (
+        field is not None
+        or (ph.glare > 0 and sun_px is not None)
+        or ph.defocus_px > 0
+        or ph.motion_blur_px > 1
+    )
+    if not needs_float:
+        # common case, all in uint8 with saturation: tone map, then signed noise
+        out = cv2.transform(img, M)
+        if ph.noise_sigma > 0:
+            pos, neg = _noise_u8(_noise_level(ph.noise_sigma))
+            y0 = int(rng.integers(0, pos.shape[0] - h + 1)) if pos.shape[0] > h else 0
+            x0 = int(rng.integers(0, pos.shape[1] - w + 1)) if pos.shape[1] > w else 0
+            pw, nw = pos[y0 : y0 + h, x0 : x0 + w], neg[y0 : y0 + h, x0 : x0 + w]
+            if pw.shape[:2] == (h, w):
+                cv2.add(out, pw, dst=out)
+                cv2.subtract(out, nw, dst=out)
+        return _jpeg(out, ph.jpeg_quality)
     f = cv2.transform(img.astype(np.float32), M)
     if field is not None:
         f *= field[..., None]
@@ -166,11 +184,37 @@ def apply_sensor(
             nz = rng.standard_normal((h, w), dtype=np.float32)
         f += (nz * np.float32(ph.noise_sigma))[..., None]
     out = np.clip(f, 0, 255, out=f).astype(np.uint8)
-    if ph.jpeg_quality > 0:
-        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(ph.jpeg_quality)])
+    return _jpeg(out, ph.jpeg_quality)
+
+
+def _jpeg(out: np.ndarray, quality: int) -> np.ndarray:
+    if quality > 0:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
         if ok:
-            out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+            return cv2.imdecode(buf, cv2.IMREAD_COLOR)
     return out
+
+
+_NOISE_LEVELS = (1.0, 2.0, 3.0, 4.5, 6.0)
+
+
+def _noise_level(sigma: float) -> float:
+    return min(_NOISE_LEVELS, key=lambda v: abs(v - sigma))
+
+
+@functools.lru_cache(maxsize=len(_NOISE_LEVELS))
+def _noise_u8(sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Positive and negative parts (uint8, 512x512x3) of a Gaussian noise bank."""
+    g = (
+        np.random.default_rng(int(sigma * 1000)).standard_normal((512, 512, 1), dtype=np.float32)
+        * sigma
+    )
+    g = np.repeat(np.round(g), 3, axis=2)
+    pos = np.clip(g, 0, 255).astype(np.uint8)
+    neg = np.clip(-g, 0, 255).astype(np.uint8)
+    pos.setflags(write=False)
+    neg.setflags(write=False)
+    return pos, neg
 
 
 @functools.lru_cache(maxsize=1)

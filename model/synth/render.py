@@ -293,8 +293,8 @@ def clip_polygon_near(pc: np.ndarray, near: float = NEAR_M) -> np.ndarray | None
         return pc
     if not inside.any():
         return None
-    nxt = np.roll(pc, -1, axis=0)
-    nin = np.roll(inside, -1)
+    nxt = np.concatenate([pc[1:], pc[:1]])
+    nin = np.concatenate([inside[1:], inside[:1]])
     cross = inside != nin
     dz = nxt[:, 2] - pc[:, 2]
     t = np.where(cross, (near - pc[:, 2]) / np.where(dz == 0, 1.0, dz), 0.0)
@@ -806,16 +806,16 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
         hood = np.zeros(img.shape[:2], np.uint8)
         col = tuple(int(c * light) for c in ck.hood_color_bgr)
         if _fill(hood, cam, _cockpit_world(cam, poly), 255):
-            m = hood > 0
-            base = np.asarray(col, dtype=np.float32)
-            # sky reflection on the lacquer, strongest towards the front edge
-            rows = np.nonzero(m.any(1))[0]
-            t = np.zeros(img.shape[0], np.float32)
+            rows = np.flatnonzero(hood.any(1))
             if len(rows):
-                t[rows] = np.linspace(0.45, 0.05, len(rows), dtype=np.float32)
-            refl = np.asarray(sky_bgr, np.float32)
-            shade = base[None, :] * (1 - t[:, None]) + refl[None, :] * t[:, None]
-            img[m] = np.broadcast_to(shade[:, None, :], img.shape)[m].astype(np.uint8)
+                r0, r1 = int(rows[0]), int(rows[-1]) + 1
+                # sky reflection on the lacquer, strongest towards the front edge
+                t = np.linspace(0.45, 0.05, r1 - r0, dtype=np.float32)[:, None]
+                base = np.asarray(col, dtype=np.float32)[None, :]
+                refl = np.asarray(sky_bgr, np.float32)[None, :]
+                shade = (base * (1 - t) + refl * t).astype(np.uint8)  # (rows, 3)
+                m = hood[r0:r1, :, None] > 0
+                img[r0:r1] = np.where(m, shade[:, None, :], img[r0:r1])
     for px in ck.pillar_x_m:
         sgn = 1.0 if px > 0 else -1.0
         poly = np.array(
@@ -974,23 +974,24 @@ def render(
 
 
 def distort(img: np.ndarray, K: np.ndarray, k1: float) -> np.ndarray:
-    """Apply radial distortion ``r_d = r (1 + k1 r^2)`` (normalised coordinates)."""
+    """Apply radial distortion ``r_d = r (1 + k1 r^2)`` (normalised coordinates).
+
+    The inverse map is smooth, so it is solved on a 1/4-resolution grid and upsampled.
+    """
     h, w = img.shape[:2]
     f, cx, cy = K[0, 0], K[0, 2], K[1, 2]
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
-    xd, yd = (xs - cx) / f, (ys - cy) / f
-    # invert r_d = r (1 + k1 r^2) with two fixed-point steps (mild distortion only)
+    lw, lh = max(2, w // 4), max(2, h // 4)
+    xs = np.linspace(0, w - 1, lw, dtype=np.float32)[None, :]
+    ys = np.linspace(0, h - 1, lh, dtype=np.float32)[:, None]
+    xd, yd = (xs - cx) / f + 0 * ys, (ys - cy) / f + 0 * xs
+    # invert r_d = r (1 + k1 r^2) by fixed-point steps (mild distortion only)
     xu, yu = xd.copy(), yd.copy()
     for _ in range(3):
         r2 = xu * xu + yu * yu
         xu, yu = xd / (1 + k1 * r2), yd / (1 + k1 * r2)
-    return cv2.remap(
-        img,
-        (xu * f + cx).astype(np.float32),
-        (yu * f + cy).astype(np.float32),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
+    mx = cv2.resize((xu * f + cx).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    my = cv2.resize((yu * f + cy).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def project_boundaries(

@@ -164,3 +164,16 @@ def test_render__constructed_scene_draws_road_and_sky():
     road = img[60, 48].astype(int)
     assert sky.sum() > road.sum() + 150  # bright sky above, dark asphalt below
     assert (lab.left, lab.right) == (1, 1)
+
+
+def test_distort__zero_is_identity_and_barrel_pulls_corners_in():
+    from model.synth.render import distort
+
+    img = np.zeros((64, 96, 3), np.uint8)
+    img[:, ::8] = 255
+    K = intrinsics(96, 64, 80.0)
+    same = distort(img, K, 0.0)
+    assert np.abs(same.astype(int) - img).max() <= 1
+    bent = distort(img, K, -0.05)
+    assert not np.array_equal(bent, img)
+    assert np.array_equal(bent[32, 44:52], img[32, 44:52])  # the centre hardly moves
