@@ -976,21 +976,24 @@ def render(
 def distort(img: np.ndarray, K: np.ndarray, k1: float) -> np.ndarray:
     """Apply radial distortion ``r_d = r (1 + k1 r^2)`` (normalised coordinates).
 
-    The inverse map is smooth, so it is solved on a 1/4-resolution grid and upsampled.
+    The inverse map is ``p_u = c + (p_d - c) * S`` with a smooth scale field ``S``; ``S``
+    is solved on a 1/4-resolution grid and upsampled, the map itself is exact.
     """
     h, w = img.shape[:2]
     f, cx, cy = K[0, 0], K[0, 2], K[1, 2]
     lw, lh = max(2, w // 4), max(2, h // 4)
-    xs = np.linspace(0, w - 1, lw, dtype=np.float32)[None, :]
-    ys = np.linspace(0, h - 1, lh, dtype=np.float32)[:, None]
-    xd, yd = (xs - cx) / f + 0 * ys, (ys - cy) / f + 0 * xs
-    # invert r_d = r (1 + k1 r^2) by fixed-point steps (mild distortion only)
-    xu, yu = xd.copy(), yd.copy()
-    for _ in range(3):
-        r2 = xu * xu + yu * yu
-        xu, yu = xd / (1 + k1 * r2), yd / (1 + k1 * r2)
-    mx = cv2.resize((xu * f + cx).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
-    my = cv2.resize((yu * f + cy).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    xs = (np.arange(lw, dtype=np.float32)[None, :] + 0.5) * np.float32(w / lw) - 0.5
+    ys = (np.arange(lh, dtype=np.float32)[:, None] + 0.5) * np.float32(h / lh) - 0.5
+    xd, yd = (xs - cx) / f, (ys - cy) / f
+    rd2 = xd * xd + yd * yd
+    scale = np.ones_like(rd2)
+    for _ in range(4):  # fixed point of S = 1 / (1 + k1 r_u^2), r_u = r_d S
+        scale = 1.0 / (1.0 + k1 * rd2 * scale * scale)
+    S = cv2.resize(scale.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    X = np.arange(w, dtype=np.float32)[None, :] - np.float32(cx)
+    Y = np.arange(h, dtype=np.float32)[:, None] - np.float32(cy)
+    mx = (np.float32(cx) + X * S).astype(np.float32)
+    my = (np.float32(cy) + Y * S).astype(np.float32)
     return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
