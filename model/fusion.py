@@ -5,22 +5,18 @@ Each head carries one unit of mass:
 * ``(1 - u) * p_m`` goes to the lane class ``m`` names: lane ``m`` counted from the left
   for the left head, lane ``lane_count - 1 - m`` for the right head;
 * the rest, ``u`` plus ``(1 - u) * p_m`` of classes that name no lane of this road
-  (``m >= lane_count``: the head contradicts the map's lane count), is *leftover* mass.
-  It is spread uniformly over the lanes this head's classes cannot reach (``lane_count >
-  M``: from the left, lanes ``M .. lane_count-1``) — a head trained with the KL term is
-  uncertain exactly when the ego lane lies beyond its range, so its uncertainty points
-  there. When the head reaches every lane (``lane_count <= M``) the leftover is spread
-  uniformly over all lanes (plain ignorance).
+  (``m >= lane_count``: the head contradicts the map's lane count), is *leftover* mass,
+  spread uniformly over all lanes (subjective logic's uncertainty mass with a uniform
+  base rate). A head is uncertain when the ego lane lies beyond its range (the KL term
+  trains that) but also when its side is occluded or out of view, so its leftover says
+  nothing about which lane; the other head decides.
 
-The result is the average of the two heads' distributions weighted by their confidence
-``1 - u`` (plus a small floor so two fully uncertain heads still average evenly); it sums
-to 1. Weighting by confidence is the soft form of the paper's decision (trust the head
-with the lower uncertainty): a head can be uncertain for reasons other than range
-(occlusion, a pan that hides one side), and an unweighted average would let its
-leftover mass outvote a confident head. Example with ``lane_count = 5``: a left head with
-``u = 1`` puts 0.5 on lanes 3 and 4; a right head with ``u = 0.2`` sure of class 0 puts
-0.8 on lane 4 and spreads 0.2 over lanes 0 and 1; fused (weights 0.01 : 0.8): lane 4 =
-0.80, lane 3 = 0.006.
+The two heads' distributions are averaged with weights equal to their confidence
+``1 - u`` (plus a small floor so two fully uncertain heads still average evenly): the
+soft form of the paper's decision (trust the head with the lower uncertainty). Example
+with ``lane_count = 5``: a left head with ``u = 1`` is uniform (0.2 each); a right head
+with ``u = 0.2`` sure of class 0 puts 0.8 + 0.04 on lane 4 and 0.04 on the others;
+fused (weights 0.01 : 0.81) lane 4 = 0.832.
 """
 
 from __future__ import annotations
@@ -64,11 +60,7 @@ def _head_distribution(p: np.ndarray, u: float, lane_count: int, from_right: boo
     dist = np.zeros(lane_count)
     reach = min(m, lane_count)
     dist[:reach] = (1.0 - u) * p[:reach]
-    leftover = 1.0 - dist.sum()
-    if lane_count > m:
-        dist[m:] += leftover / (lane_count - m)
-    else:
-        dist += leftover / lane_count
+    dist += (1.0 - dist.sum()) / lane_count
     return dist[::-1] if from_right else dist
 
 

@@ -11,7 +11,8 @@ Steps of :meth:`Localizer.localize`:
    :class:`~model.LanePrediction` is passed in;
 2. carriageway match of the fix (``hdmap.match_with_reason``);
 3. with a road: both heads fused into a distribution over its ``lane_count`` lanes
-   (:func:`model.fusion.fuse_heads`), one HMM step against the prior track
+   (:func:`model.fusion.fuse_heads`), times a weak GNSS lateral likelihood
+   (:func:`gnss_lane_likelihood`), one HMM step against the prior track
    (:func:`service.track.hmm_step`), lane from the left = posterior argmax, then the fix
    snapped onto that lane and guidance towards the target lanes or manoeuvre;
 4. without a road: the network's decision alone, ``position``/``guidance`` None and a
@@ -37,6 +38,32 @@ if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run tim
 
 log = logging.getLogger(__name__)
 
+# Phone GNSS is often biased by metres (multipath in cities), so its lateral term is kept
+# weak: a sigma of at least this many metres, mixed with a uniform share, so a confident
+# image decision is never overruled by the fix, while a rejected (uninformative) image
+# decision falls back to the lane the fix lies in.
+GNSS_SIGMA_FLOOR_M = 3.0
+GNSS_UNIFORM_SHARE = 0.2
+
+
+def gnss_lane_likelihood(
+    lane_widths_m: np.ndarray, nearest_lane_index: int, lateral_offset_m: float, accuracy_m: float
+) -> np.ndarray:
+    """Likelihood of each lane (from the left) given the raw fix's lateral position.
+
+    Lane centres are placed across the carriageway from the widths; the fix lies
+    ``lateral_offset_m`` left of its nearest lane's centre (> 0 = left). A Gaussian of
+    ``sigma = max(accuracy_m, GNSS_SIGMA_FLOOR_M)`` in the lateral distance, mixed with a
+    uniform share of ``GNSS_UNIFORM_SHARE``; normalised to sum to 1.
+    """
+    widths = np.asarray(lane_widths_m, dtype=np.float64)
+    centres = np.cumsum(widths) - widths / 2  # metres right of the left edge
+    x_fix = centres[nearest_lane_index] - lateral_offset_m
+    sigma = max(float(accuracy_m), GNSS_SIGMA_FLOOR_M)
+    gauss = np.exp(-0.5 * ((centres - x_fix) / sigma) ** 2)
+    lik = (1 - GNSS_UNIFORM_SHARE) * gauss / gauss.sum() + GNSS_UNIFORM_SHARE / len(widths)
+    return lik / lik.sum()
+
 Maneuver = Literal["straight", "left", "right"]
 
 
@@ -46,8 +73,10 @@ class LaneEstimate:
 
     ``head``/``index``/``accepted`` are the network's decision (paper: head of least
     uncertainty, its most probable class). ``from_left``/``from_right``/``lane_count``
-    need the map: the argmax of ``probs_from_left`` (fused heads, smoothed by the track).
-    Without a road only the chosen head's side is known (``from_left = index`` for the
+    need the map: the argmax of ``probs_from_left`` (fused heads times the weak GNSS
+    term, smoothed by the track). ``image_probs_from_left`` is the image evidence alone
+    (both heads fused over the map's lane count), for callers that bring their own GNSS
+    and temporal model (offline correction). Without a road only the chosen head's side is known (``from_left = index`` for the
     left head, ``from_right = index`` for the right head), the other side is None.
     """
 
@@ -60,6 +89,7 @@ class LaneEstimate:
     from_left: int | None
     from_right: int | None
     probs_from_left: tuple[float, ...] | None
+    image_probs_from_left: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -192,13 +222,20 @@ class Localizer:
             track = prior
         else:
             n = int(match.lane_count)
-            likelihood = fuse_heads(
+            image_likelihood = fuse_heads(
                 pred.probs["left"],
                 pred.probs["right"],
                 pred.uncertainty["left"],
                 pred.uncertainty["right"],
                 n,
             )
+            likelihood = image_likelihood * gnss_lane_likelihood(
+                np.array([lane.width_m for lane in match.lanes]),
+                int(match.nearest_lane_index),
+                float(match.lateral_offset_m),
+                fix.accuracy_m,
+            )
+            likelihood = likelihood / likelihood.sum()
             prior_probs, dt_s = self._usable_prior(prior, n, t_s, warnings)
             post = hmm_step(prior_probs, likelihood, dt_s, self.tau_s)
             from_left = int(np.argmax(post))
@@ -212,6 +249,7 @@ class Localizer:
                 from_left=from_left,
                 from_right=n - 1 - from_left,
                 probs_from_left=tuple(float(p) for p in post),
+                image_probs_from_left=tuple(float(p) for p in image_likelihood),
             )
             track = LaneTrack(match.road_id, n, lane.probs_from_left, float(t_s), self.map_id)
             position = self.hdmap.snap(match, from_left)

@@ -234,8 +234,11 @@ class DriveCorrector:
                     s.frame_accepted = bool(loc.lane.accepted)
                     s.frame_lane = loc.lane.from_left if loc.match is not None else None
                     s.frame_pos = loc.position
-                    if loc.lane.probs_from_left is not None:
-                        s.fused = np.asarray(loc.lane.probs_from_left, dtype=np.float64)
+                    # Image evidence alone: the HMM brings its own GNSS term and
+                    # temporal model, so the Localizer's GNSS-weighted posterior would
+                    # count the fix twice.
+                    if loc.lane.image_probs_from_left is not None:
+                        s.fused = np.asarray(loc.lane.image_probs_from_left, dtype=np.float64)
                     if loc.match is None:
                         s.notes.extend(w for w in loc.warnings if w.startswith("no road"))
                 bar.update(len(chunk))

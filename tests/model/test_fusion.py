@@ -28,13 +28,13 @@ def test_fuse_heads__confident_heads_agree():
     np.testing.assert_allclose(f, [0, 1, 0, 0])
 
 
-def test_fuse_heads__out_of_range_uncertainty_goes_to_unreached_lanes():
-    # 5 lanes, ego rightmost: the left head cannot count that far (u = 1) and spreads its
-    # mass over lanes 3 and 4, which its classes cannot reach; right head says class 0.
+def test_fuse_heads__out_of_range_head_is_outvoted_by_the_other():
+    # 5 lanes, ego rightmost: the left head cannot count that far (u = 1, uniform over
+    # the 5 lanes); the right head says class 0. Weights 0.01 (floor only) and 1.01.
     f = fuse_heads(np.ones(3) / 3, ONE_HOT[0], 1.0, 0.0, 5)
-    # weights 0.01 (left, u = 1, floor only) and 1.01 (right)
     c_l, c_r = 0.01, 1.01
-    np.testing.assert_allclose(f, [0, 0, 0, 0.5 * c_l / (c_l + c_r), (0.5 * c_l + c_r) / (c_l + c_r)])
+    expected = (c_l * np.full(5, 0.2) + c_r * np.array([0, 0, 0, 0, 1.0])) / (c_l + c_r)
+    np.testing.assert_allclose(f, expected)
     assert int(f.argmax()) == 4
 
 
@@ -50,7 +50,7 @@ def test_fuse_heads__confidence_weighting():
 
 def test_fuse_heads__confident_head_outvotes_uncertain_one():
     # 4 lanes, ego in lane 1: the left head is sure (u 0.1); the right head is unsure
-    # (u 0.9, e.g. its side is occluded) and its leftover mass points at lane 0.
+    # (u 0.9, e.g. its side is occluded).
     f = fuse_heads([0.1, 0.8, 0.1], [0.1, 0.1, 0.8], 0.1, 0.9, 4)
     assert int(f.argmax()) == 1
 
@@ -65,7 +65,7 @@ def test_fuse_heads__classes_beyond_lane_count_become_leftover():
 def test_fuse_heads__single_lane_and_total_ignorance():
     np.testing.assert_allclose(fuse_heads(ONE_HOT[2], ONE_HOT[1], 0.1, 0.1, 1), [1.0])
     np.testing.assert_allclose(fuse_heads(ONE_HOT[0], ONE_HOT[0], 1.0, 1.0, 3), np.ones(3) / 3)
-    # 6 lanes, both heads fully uncertain: each spreads over its 3 unreached lanes.
+    # 6 lanes, both heads fully uncertain: total ignorance is uniform.
     np.testing.assert_allclose(fuse_heads(ONE_HOT[0], ONE_HOT[0], 1.0, 1.0, 6), np.ones(6) / 6)
 
 

@@ -78,3 +78,30 @@ def test_localizer__encoded_frame_times_decode(localizer, jpeg_bytes):
     res = localizer.localize_encoded(jpeg_bytes, _fix(0.0))
     assert res.timings.decode_ms > 0 and res.timings.model_ms > 0
     assert res.timings.total_ms >= res.timings.decode_ms + res.timings.model_ms
+
+
+def test_localizer__uninformative_frame_falls_back_to_the_lane_of_the_fix(localizer):
+    # Both heads fully uncertain: the weak GNSS term decides, the fix lies in lane 1
+    # (the middle lane), so the snap barely moves it.
+    from model import LanePrediction
+
+    flat = (1 / 3, 1 / 3, 1 / 3)
+    pred = LanePrediction("left", 0, {"left": flat, "right": flat}, {"left": 1.0, "right": 1.0},
+                          False, (0.0, 0.0), (0.0, 1.0, -100.0))
+    res = localizer.localize(pred, _fix(0.0))
+    assert res.lane.from_left == 1
+    assert abs(res.position.lateral_correction_m) < 0.3
+    assert res.lane.image_probs_from_left == pytest.approx((1 / 3, 1 / 3, 1 / 3))
+
+
+def test_gnss_lane_likelihood__gaussian_in_lateral_distance_with_uniform_share():
+    import numpy as np
+
+    from service.localize import GNSS_SIGMA_FLOOR_M, GNSS_UNIFORM_SHARE, gnss_lane_likelihood
+
+    # three 3.5 m lanes; the fix 1.75 m right of lane 0's centre = on the 0|1 line.
+    lik = gnss_lane_likelihood(np.array([3.5, 3.5, 3.5]), 0, -1.75, accuracy_m=1.0)
+    assert lik[0] == pytest.approx(lik[1]) and lik[2] < lik[0]
+    g = np.exp(-0.5 * (np.array([1.75, 1.75, 5.25]) / GNSS_SIGMA_FLOOR_M) ** 2)
+    expected = (1 - GNSS_UNIFORM_SHARE) * g / g.sum() + GNSS_UNIFORM_SHARE / 3
+    np.testing.assert_allclose(lik, expected / expected.sum())
