@@ -360,7 +360,12 @@ def _fill_quads(img: np.ndarray, cam: Camera, quads: np.ndarray, colors) -> None
         & (px[..., 1].max(1) >= 0)
         & (px[..., 1].min(1) <= h)
     )
-    sel = np.flatnonzero(all_in & onscreen)
+    # sub-pixel quads (far dashes) are skipped: they would light at most a pixel or two
+    x, y = px[..., 0], px[..., 1]
+    area = 0.5 * np.abs(
+        (x[:, 0] - x[:, 2]) * (y[:, 1] - y[:, 3]) - (x[:, 1] - x[:, 3]) * (y[:, 0] - y[:, 2])
+    )
+    sel = np.flatnonzero(all_in & onscreen & (area >= 0.5))
     pxi = np.clip(px[sel] * _SCALE, -2e7, 2e7).astype(np.int32)
     fill = cv2.fillConvexPoly
     if single:
@@ -650,8 +655,8 @@ def _draw_solids(
             - np.einsum("bfk,bfk->bf", px[..., 1], np.roll(px[..., 0], -1, axis=2))
         )
         # faces under a pixel are skipped (far tail lights) unless cut by the near plane
-        draw = vis & zin.any(-1) & ((inimg & (area > 0.5)) | ~all_in)
-        bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 12.0, bands, 0)
+        draw = vis & zin.any(-1) & ((inimg & (area > 2.0)) | ~all_in)
+        bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 30.0, bands, 0)
         win = None
         sel_b, sel_f = np.nonzero(
             draw[:, :4] & all_in[:, :4] & (area[:, :4] > 150.0) & (bands[:, None] > 0)
