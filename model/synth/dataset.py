@@ -129,11 +129,12 @@ def _with_camera(split, scene, rf, ph, offsets_m, sky_bgr, rng, size_wh) -> Fram
     w, h = native_size(cr, aspect, size_wh)
     hfov = hfov_for(cr, float(rng.uniform(*cr.hfov_long_range)), w, h)
     vyaw = float(
-        rng.normal(0, 1.0) + (rng.choice([-1, 1]) * rng.uniform(2, 6) if straddle else 0.0)
+        rng.normal(0, 1.0)
+        + ((1.0 if rng.random() < 0.5 else -1.0) * rng.uniform(2, 6) if straddle else 0.0)
     )
     myaw = float(rng.normal(0, cr.yaw_sigma))
     if cr.yaw_abs_range[1] > 0:
-        myaw += float(rng.choice([-1, 1]) * rng.uniform(*cr.yaw_abs_range))
+        myaw += float((1.0 if rng.random() < 0.5 else -1.0) * rng.uniform(*cr.yaw_abs_range))
     pitch = float(rng.uniform(*cr.pitch_range))
     roll = float(rng.normal(0, cr.roll_sigma) if cr.roll_sigma > 0 else 0.0)
     if cr.roll_range[1] > cr.roll_range[0]:

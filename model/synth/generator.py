@@ -88,15 +88,19 @@ class RoadFrame:
 
     def __init__(self, s: np.ndarray, xyz: np.ndarray, heading_rad: np.ndarray):
         self.s, self.xyz, self.heading = s, xyz, heading_rad
+        self._table = np.column_stack([xyz, heading_rad])
 
     def point(self, s, lat) -> np.ndarray:
         s = np.atleast_1d(np.asarray(s, dtype=np.float64))
-        lat = np.broadcast_to(np.asarray(lat, dtype=np.float64), s.shape)
-        x = np.interp(s, self.s, self.xyz[:, 0])
-        y = np.interp(s, self.s, self.xyz[:, 1])
-        z = np.interp(s, self.s, self.xyz[:, 2])
-        h = np.interp(s, self.s, self.heading)
-        return np.stack([x + np.cos(h) * lat, y - np.sin(h) * lat, z], axis=1)
+        lat = np.asarray(lat, dtype=np.float64)
+        # one index search for all four interpolated quantities (clamped at the ends)
+        i = np.clip(np.searchsorted(self.s, s) - 1, 0, len(self.s) - 2)
+        t = np.clip((s - self.s[i]) / (self.s[i + 1] - self.s[i]), 0.0, 1.0)[:, None]
+        q = self._table[i] * (1 - t) + self._table[i + 1] * t  # (K, 4): x, y, z, heading
+        out = q[:, :3].copy()
+        out[:, 0] += np.cos(q[:, 3]) * lat
+        out[:, 1] -= np.sin(q[:, 3]) * lat
+        return out
 
     def point1(self, s: float, lat: float) -> np.ndarray:
         """:meth:`point` for one scalar station (fast path), (3,)."""
@@ -142,7 +146,8 @@ def make_reference(
 
 
 def _jitter(rng, color, amount=12):
-    d = rng.integers(-amount, amount + 1, 3).tolist()
+    # rng.random is much cheaper than rng.integers(size=3) for tiny draws
+    d = [int(v * (2 * amount + 1)) - amount for v in rng.random(3).tolist()]
     return tuple(min(255, max(0, int(c) + e)) for c, e in zip(color, d, strict=True))
 
 
@@ -175,7 +180,7 @@ def make_vehicle(
     """A car, van, truck or bus on the road at station ``s``, lateral ``lat``."""
     p = rf.point1(s, lat)
     head = rf.heading_deg(s) + (180.0 if oncoming else 0.0) + rng.normal(0, 1.5)
-    kind = rng.choice(["car", "car", "car", "suv", "van", "truck", "bus"])
+    kind = ("car", "car", "car", "suv", "van", "truck", "bus")[int(rng.integers(0, 7))]
     body_col = _jitter(
         rng,
         [
