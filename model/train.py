@@ -12,6 +12,7 @@ as any other run resumed at the same step.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -53,7 +54,12 @@ def make_stream(run: RunConfig, step: int):
 
     cfg, tc = run.model, run.train
     size = (cfg.input_width, cfg.input_height)
-    synth = SynthStream(dict(tc.splits), "train", data_seed(tc.seed, step), size, tc.augment)
+    from model.synth.augment import AugmentConfig
+
+    aug_cfg = dataclasses.replace(AugmentConfig(), **tc.augment_overrides)
+    synth = SynthStream(
+        dict(tc.splits), "train", data_seed(tc.seed, step), size, tc.augment, augment_config=aug_cfg
+    )
     if not tc.real_data:
         return synth
     from model.labelled_folder import LabelledFolderStream, MixedStream

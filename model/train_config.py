@@ -41,6 +41,10 @@ class TrainConfig:
     min_lr_ratio: float = 0.02
     grad_clip: float = 5.0
     augment: bool = True
+    # Overrides of model.synth.augment.AugmentConfig fields (e.g. occlusion_prob): the
+    # paper's masks make early training from scratch much harder, so the CPU recipe
+    # uses them sparingly.
+    augment_overrides: dict[str, float] = field(default_factory=dict)
     val_every: int = 500
     val_count: int = 256
     val_splits: tuple[str, ...] = ()
@@ -73,6 +77,12 @@ class TrainConfig:
             raise ConfigError("train.real_ratio > 0 needs train.real_data folders")
         if not 0.0 < self.threshold <= 1.0:
             raise ConfigError(f"train.threshold must be in (0, 1], got {self.threshold}")
+        from model.synth.augment import AugmentConfig
+
+        known = {f.name for f in dataclasses.fields(AugmentConfig)}
+        bad = sorted(set(self.augment_overrides) - known)
+        if bad:
+            raise ConfigError(f"unknown train.augment_overrides keys: {', '.join(bad)}")
         if self.workers < 0 or self.threads < 0:
             raise ConfigError("train.workers and train.threads must be >= 0")
 
