@@ -20,6 +20,7 @@ Matching (``match``/``match_batch``), per fix:
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
 from collections.abc import Sequence
@@ -29,7 +30,8 @@ import shapely
 
 from mapmatch.errors import MapLoadError, MapMatchError
 from mapmatch.frame import LocalFrame
-from mapmatch.lanegraph import Lane, LaneGraph, heading_deg_of
+from mapmatch.lanegraph import Lane, LaneGraph
+from mapmatch.segments import group_starts
 from mapmatch.types import GnssFix, Guidance, LaneGeometry, LaneInfo, RoadMatch, SnappedPosition
 
 log = logging.getLogger(__name__)
@@ -54,7 +56,10 @@ class HDMap:
         self.bounds_deg: tuple[float, float, float, float] = tuple(bounds_deg)
         self.warnings: tuple[str, ...] = tuple(graph.warnings)
         self._xs_cache: dict[int, tuple[int, ...]] = {}
-        self._info_cache: dict[tuple, LaneInfo] = {}
+        self._info_cache: dict[int, LaneInfo] = {}
+        self._index_of = {ln.id: ln.index for ln in graph.lanes}
+        self._lane_ids = [ln.id for ln in graph.lanes]
+        self._road_ids = [ln.road_id for ln in graph.lanes]
         self.max_lane_count = max(
             (len(self._cross_section_mid(ln)) for ln in graph.lanes), default=0
         )
@@ -165,17 +170,24 @@ class HDMap:
         idx = self._g.tree.query(shapely.Point(x_m, y_m), predicate="dwithin", distance=radius_m)
         return tuple(self._g.lanes[int(i)].id for i in np.sort(idx))
 
-    def _info(self, ln: Lane, width_m: float, has_left: bool, has_right: bool) -> LaneInfo:
-        # LaneInfo is immutable: reuse one per (lane, sides, width to the cm).
-        key = (ln.index, has_left, has_right, round(width_m, 2))
-        hit = self._info_cache.get(key)
-        if hit is not None:
-            return hit
+    # LaneInfo is immutable: one per (lane, has a left lane, has a right lane, width in cm),
+    # packed into one int key so that the batch path can compute keys in numpy.
+    @staticmethod
+    def _info_keys(lane_idx, width_m, has_left, has_right) -> np.ndarray:
+        cm = np.rint(np.asarray(width_m, float) * 100.0).astype(np.int64)
+        side = np.asarray(has_left, np.int64) * 2 + np.asarray(has_right, np.int64)
+        return ((np.asarray(lane_idx, np.int64) * 4 + side) << 24) | np.minimum(
+            np.maximum(cm, 0), (1 << 24) - 1
+        )
+
+    def _info_from_key(self, key: int) -> LaneInfo:
         if len(self._info_cache) > 200_000:
             self._info_cache.clear()
+        ln = self._g.lanes[key >> 26]
+        has_left, has_right = bool(key >> 25 & 1), bool(key >> 24 & 1)
         info = self._info_cache[key] = LaneInfo(
             id=ln.id,
-            width_m=round(width_m, 2),
+            width_m=(key & 0xFFFFFF) / 100.0,
             can_change_left=ln.raw.change_left and has_left,
             can_change_right=ln.raw.change_right and has_right,
             successors=tuple(ln.successors),
@@ -185,6 +197,10 @@ class HDMap:
             turn_direction=ln.turn_direction,
         )
         return info
+
+    def _info(self, ln: Lane, width_m: float, has_left: bool, has_right: bool) -> LaneInfo:
+        key = int(self._info_keys(ln.index, width_m, has_left, has_right))
+        return self._info_cache.get(key) or self._info_from_key(key)
 
     def _cross_section_mid(self, ln: Lane) -> list[Lane]:
         x, y = ln.centerline[len(ln.centerline) // 2]
@@ -231,43 +247,39 @@ class HDMap:
         hdg = np.fromiter(
             (np.nan if f.heading_deg is None else f.heading_deg for f in fixes), float, n
         )
+        # One pyproj call for all fixes.
         x, y = self._frame.to_local(lat, lon)
         x, y = np.asarray(x, float).reshape(n), np.asarray(y, float).reshape(n)
         g = self._g
-        pts = shapely.points(x, y)
+        segs = g.segments
         radius = _radius_m(acc)
-        qi, lj = g.tree.query(pts, predicate="dwithin", distance=radius)
+        # Candidates: (fix, lane) rows sorted by fix then lane, with distance and foot point.
+        c = segs.near(x, y, radius)
+        qi, lj = c.fix, c.lane
         matches: list[RoadMatch | None] = [None] * n
         reasons: list[str | None] = [None] * n
-        if len(qi):
-            d = shapely.distance(pts[qi], g.lines[lj])
-            s = shapely.line_locate_point(g.lines[lj], pts[qi])
-            _, tan, _ = g.local_frame_at(lj, s)
-            lane_h = heading_deg_of(tan[:, 0], tan[:, 1])
-            sigma = np.maximum(acc[qi], 0.5)
-            ll = -0.5 * (d / sigma) ** 2
-            h = hdg[qi]
-            has_h = ~np.isnan(h)
-            dh = np.where(has_h, (lane_h - np.nan_to_num(h) + 180.0) % 360.0 - 180.0, 0.0)
-            ll = ll + np.where(has_h, KAPPA * (np.cos(np.radians(dh)) - 1.0), 0.0)
-            # Lengthwise neighbours (predecessor/successor) are as close as the lane itself
-            # near its ends; the lane whose area holds the fix is preferred.
-            inside_area = shapely.contains_xy(g.polygons[lj], x[qi], y[qi])
-            ll = ll - np.where(inside_area, 0.0, OUTSIDE_PENALTY)
-            ok = ~has_h | (np.abs(dh) <= HEADING_GATE_DEG)
-            qv, lv, llv = qi[ok], lj[ok], ll[ok]
-            order = np.lexsort((-llv, qv))
-            qv, lv, llv = qv[order], lv[order], llv[order]
-            first = np.r_[True, qv[1:] != qv[:-1]] if len(qv) else np.zeros(0, bool)
-            best_q, best_l, best_ll = qv[first], lv[first], llv[first]
-        else:
-            best_q = best_l = np.zeros(0, np.int64)
-            best_ll = np.zeros(0)
+        lane_h = g.seg_heading_deg[c.seg]
+        sigma = np.maximum(acc[qi], 0.5)
+        ll = -0.5 * (c.dist_m / sigma) ** 2
+        h = hdg[qi]
+        has_h = ~np.isnan(h)
+        dh = np.where(has_h, (lane_h - np.where(has_h, h, 0.0) + 180.0) % 360.0 - 180.0, 0.0)
+        ll = ll + np.where(has_h, KAPPA * (np.cos(np.radians(dh)) - 1.0), 0.0)
+        # Lengthwise neighbours (predecessor/successor) are as close as the lane itself near
+        # its ends; the lane whose area holds the fix is preferred.
+        inside_area = shapely.contains_xy(g.polygons[lj], x[qi], y[qi])
+        ll = ll - np.where(inside_area, 0.0, OUTSIDE_PENALTY)
+        ok = ~has_h | (np.abs(dh) <= HEADING_GATE_DEG)
+        qv, lv, llv = qi[ok], lj[ok], ll[ok]
+        # Best lane per fix; lexsort is stable, so equal scores go to the lower lane index.
+        order = np.lexsort((-llv, qv))
+        qv, lv, llv = qv[order], lv[order], llv[order]
+        first = group_starts(qv)
+        best_q, best_l, best_ll = qv[first], lv[first], llv[first]
         has_cand = np.zeros(n, bool)
         has_cand[qi] = True
-        for i in range(n):
-            if not has_cand[i]:
-                reasons[i] = f"no lane within {radius[i]:.0f} m of the fix"
+        for i in np.flatnonzero(~has_cand):
+            reasons[i] = f"no lane within {radius[i]:.0f} m of the fix"
         matched = np.zeros(n, bool)
         matched[best_q] = True
         for i in np.flatnonzero(has_cand & ~matched):
@@ -275,44 +287,74 @@ class HDMap:
                 f"no lane within {radius[i]:.0f} m runs within {HEADING_GATE_DEG:.0f} deg "
                 f"of the fix heading {hdg[i]:.0f} deg"
             )
-        if len(best_q) == 0:
+        nb = len(best_q)
+        if nb == 0:
             return matches, reasons
-        # Cross-sections of the winners, then offsets of the fix from every lane in them.
-        xs_list = [
-            self._cross_section(g.lanes[int(l_)], x[q], y[q])
-            for q, l_ in zip(best_q, best_l, strict=True)
-        ]
-        sizes = np.fromiter((len(t) for t in xs_list), np.int64, len(xs_list))
-        pair_fix = np.repeat(best_q, sizes)
-        pair_lane = np.fromiter((i for t in xs_list for i in t), np.int64, int(sizes.sum()))
-        s2 = shapely.line_locate_point(g.lines[pair_lane], pts[pair_fix])
-        d2 = shapely.distance(pts[pair_fix], g.lines[pair_lane])
-        foot, tan, w = g.local_frame_at(pair_lane, s2)
-        px, py = x[pair_fix], y[pair_fix]
-        offset = tan[:, 0] * (py - foot[:, 1]) - tan[:, 1] * (px - foot[:, 0])
-        inside = d2 - 0.5 * w
-        heads = heading_deg_of(tan[:, 0], tan[:, 1])
-        start = np.r_[0, np.cumsum(sizes)[:-1]]
+        # Cross-sections of the winners, then the fix projected on every lane in them.
         lanes = g.lanes
-        for k, q in enumerate(best_q):
-            a, b = int(start[k]), int(start[k] + sizes[k])
-            j = a + int(np.argmin(inside[a:b]))
-            nl = b - a
-            infos = tuple(
-                self._info(lanes[int(pair_lane[t])], float(w[t]), t > a, t < b - 1)
-                for t in range(a, b)
-            )
-            matches[int(q)] = RoadMatch(
-                road_id=lanes[int(best_l[k])].road_id,
-                lanes=infos,
-                lane_count=nl,
-                station_m=float(s2[j]),
-                nearest_lane_index=j - a,
-                heading_deg=float(heads[j]),
-                lateral_offset_m=float(offset[j]),
-                fix_x_m=float(x[q]),
-                fix_y_m=float(y[q]),
-                log_likelihood=float(best_ll[k]),
+        bq, bl = best_q.tolist(), best_l.tolist()
+        xl, yl = x.tolist(), y.tolist()
+        xs_cache = self._xs_cache
+        xs_list = [
+            xs_cache.get(l_) or self._cross_section(lanes[l_], xl[q], yl[q])
+            for q, l_ in zip(bq, bl, strict=True)
+        ]
+        sizes = np.fromiter(map(len, xs_list), np.int64, nb)
+        total = int(sizes.sum())
+        start = np.cumsum(sizes) - sizes
+        pair_fix = np.repeat(best_q, sizes)
+        pair_lane = np.fromiter(itertools.chain.from_iterable(xs_list), np.int64, total)
+        # Most cross-section lanes are candidates already; the others (beyond the search
+        # radius) are projected over all their segments.
+        nl = segs.lane_count
+        ckey = qi * nl + lj  # sorted: candidates come sorted by fix, then lane
+        pkey = pair_fix * nl + pair_lane
+        pos = np.minimum(np.searchsorted(ckey, pkey), len(ckey) - 1)
+        hit = ckey[pos] == pkey
+        pos = pos[hit]
+        d2 = np.empty(total)
+        s2 = np.empty(total)
+        seg2 = np.empty(total, np.int64)
+        foot = np.empty((total, 2))
+        d2[hit], s2[hit], seg2[hit], foot[hit] = (
+            c.dist_m[pos],
+            c.station_m[pos],
+            c.seg[pos],
+            c.foot_m[pos],
+        )
+        miss = ~hit
+        if miss.any():
+            o = segs.onto(x[pair_fix[miss]], y[pair_fix[miss]], pair_lane[miss])
+            d2[miss], s2[miss], seg2[miss], foot[miss] = o.dist_m, o.station_m, o.seg, o.foot_m
+        w = g.width_at(pair_lane, s2)
+        tan = segs.tan[seg2]
+        offset = tan[:, 0] * (y[pair_fix] - foot[:, 1]) - tan[:, 1] * (x[pair_fix] - foot[:, 0])
+        inside = d2 - 0.5 * w
+        # The lane holding the raw fix: smallest inside per cross-section, the first on ties.
+        grp = np.repeat(np.arange(nb), sizes)
+        j = np.lexsort((inside, grp))[start]
+        pos_in = np.arange(total) - np.repeat(start, sizes)
+        info_key = self._info_keys(pair_lane, w, pos_in > 0, pos_in < np.repeat(sizes, sizes) - 1)
+        cache = self._info_cache
+        infos = [cache.get(k) or self._info_from_key(k) for k in info_key.tolist()]
+        road_ids = self._road_ids
+        startl, endl = start.tolist(), (start + sizes).tolist()
+        s_j, head_j = s2[j].tolist(), g.seg_heading_deg[seg2[j]].tolist()
+        off_j, near_j = offset[j].tolist(), (j - start).tolist()
+        ll_b = best_ll.tolist()
+        for k, q in enumerate(bq):
+            a, b = startl[k], endl[k]
+            matches[q] = RoadMatch(
+                road_id=road_ids[bl[k]],
+                lanes=tuple(infos[a:b]),
+                lane_count=b - a,
+                station_m=s_j[k],
+                nearest_lane_index=near_j[k],
+                heading_deg=head_j[k],
+                lateral_offset_m=off_j[k],
+                fix_x_m=xl[q],
+                fix_y_m=yl[q],
+                log_likelihood=ll_b[k],
             )
         return matches, reasons
 
@@ -334,6 +376,7 @@ class HDMap:
         n = len(matches)
         if n == 0:
             return []
+        index_of = self._index_of
         idx = np.empty(n, np.int64)
         for i, (m, k) in enumerate(zip(matches, lanes_from_left, strict=True)):
             if (
@@ -342,25 +385,30 @@ class HDMap:
                 or not 0 <= k < m.lane_count
             ):
                 raise ValueError(f"lane_from_left must be an int in [0, {m.lane_count}), got {k!r}")
-            idx[i] = self._lane(m.lanes[int(k)].id).index
+            lid = m.lanes[int(k)].id
+            if lid not in index_of:
+                raise MapMatchError(f"unknown lane id {lid!r}")
+            idx[i] = index_of[lid]
         g = self._g
         x = np.fromiter((m.fix_x_m for m in matches), float, n)
         y = np.fromiter((m.fix_y_m for m in matches), float, n)
-        pts = shapely.points(x, y)
-        s = shapely.line_locate_point(g.lines[idx], pts)
-        foot, tan, _ = g.local_frame_at(idx, s)
+        p = g.segments.onto(x, y, idx)
+        foot = p.foot_m
+        tan = g.segments.tan[p.seg]
         corr = tan[:, 0] * (foot[:, 1] - y) - tan[:, 1] * (foot[:, 0] - x)
         lat, lon = self._frame.to_wgs84(foot[:, 0], foot[:, 1])
-        lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
-        heads = heading_deg_of(tan[:, 0], tan[:, 1])
+        lat, lon = np.atleast_1d(lat).tolist(), np.atleast_1d(lon).tolist()
+        heads = g.seg_heading_deg[p.seg].tolist()
+        corr = corr.tolist()
+        lane_ids = self._lane_ids
         return [
             SnappedPosition(
-                lat_deg=float(lat[i]),
-                lon_deg=float(lon[i]),
-                lane_id=g.lanes[int(idx[i])].id,
+                lat_deg=lat[i],
+                lon_deg=lon[i],
+                lane_id=lane_ids[int(idx[i])],
                 road_id=matches[i].road_id,
-                lateral_correction_m=float(corr[i]),
-                heading_deg=float(heads[i]),
+                lateral_correction_m=corr[i],
+                heading_deg=heads[i],
             )
             for i in range(n)
         ]

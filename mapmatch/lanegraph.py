@@ -18,6 +18,7 @@ import numpy as np
 import shapely
 
 from mapmatch.raw import RawLane, RawMap
+from mapmatch.segments import SegmentIndex
 
 NEIGHBOUR_GAP_M = 0.5  # facing boundaries closer than this are one line drawn twice
 SUCCESSOR_GAP_M = 1.0  # centerline end -> start gap that still counts as a connection
@@ -363,6 +364,14 @@ class LaneGraph:
             dtype=object,
         )
         shapely.prepare(self.polygons)
+        self.segments = SegmentIndex([np.asarray(ln.line.coords) for ln in self.lanes])
+        self.seg_heading_deg = heading_deg_of(self.segments.tan[:, 0], self.segments.tan[:, 1])
+        self.lane_length_m = np.array([ln.length_m for ln in self.lanes])
+
+    def width_at(self, lane_idx: np.ndarray, s_m: np.ndarray) -> np.ndarray:
+        """Vectorised lane width (m) at stations ``s_m`` (clipped to the lane) of lanes."""
+        s = np.minimum(np.maximum(s_m, 0.0), self.lane_length_m[lane_idx])
+        return np.interp(self.lane_base_s[lane_idx] + s, self.all_s, self.all_w)
 
     def local_frame_at(self, lane_idx: np.ndarray, s_m: np.ndarray):
         """Vectorised: (foot point (K,2), unit tangent (K,2), width (K,)) of lanes at stations."""

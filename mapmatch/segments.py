@@ -1,0 +1,152 @@
+"""Flat arrays of every centerline segment of a map, and vectorised point projection on them.
+
+Matching many fixes spends its time finding, for each (fix, candidate lane), the distance to
+the lane's centerline and the arc length of the foot point. ``shapely.distance`` and
+``shapely.line_locate_point`` do that one pair at a time in GEOS and walk every segment of
+the lane twice. Here the segments of all lanes are stored once as arrays (start point,
+direction, length, arc length at the start, lane), an ``STRtree`` over the segments finds
+the ones whose bounding box meets each fix's search box (envelope tests only, one call for
+all fixes), and the projections of all (fix, segment) pairs are computed at once in numpy.
+The nearest segment of each (fix, lane) pair then gives the lane's distance and station —
+the same answer as GEOS: the closest point, the first segment winning exact ties.
+
+Units: local metres of the map frame (x east, y north); stations are metres of arc length
+from the start of the lane's centerline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Projections:
+    """The foot point of fix ``fix[k]`` on lane ``lane[k]``'s centerline, one row per pair.
+
+    ``dist_m`` is the distance from the fix to the centerline, ``station_m`` the arc length
+    of the foot point, ``seg`` the segment it lies on (row of ``SegmentIndex`` arrays; on a
+    vertex, the segment that starts there) and ``foot_m`` ``(K, 2)`` the foot point itself.
+    """
+
+    fix: np.ndarray
+    lane: np.ndarray
+    dist_m: np.ndarray
+    station_m: np.ndarray
+    seg: np.ndarray
+    foot_m: np.ndarray
+
+
+def group_starts(key: np.ndarray) -> np.ndarray:
+    """Indices where a run of equal values in ``key`` starts."""
+    change = np.empty(len(key), bool)
+    change[:1] = True
+    np.not_equal(key[1:], key[:-1], out=change[1:])
+    return change.nonzero()[0]
+
+
+class SegmentIndex:
+    """All segments of ``lines`` (one ``(N_i, 2)`` polyline per lane, in lane order)."""
+
+    def __init__(self, lines: list[np.ndarray]) -> None:
+        counts = np.array([len(p) - 1 for p in lines], dtype=np.int64)
+        self.lane_count = len(lines)
+        self.lane_seg_first = np.r_[0, np.cumsum(counts)[:-1]].astype(np.int64)
+        self.lane_seg_count = counts
+        a = np.vstack([p[:-1] for p in lines])
+        b = np.vstack([p[1:] for p in lines])
+        d = b - a
+        length = np.hypot(d[:, 0], d[:, 1])
+        self.a = a  # (S, 2) segment start
+        self.d = d  # (S, 2) segment vector
+        self.len2 = length * length
+        # Zero-length segments project onto their start point (GEOS does the same).
+        self.inv_len2 = np.where(self.len2 > 0, 1.0 / np.where(self.len2 > 0, self.len2, 1.0), 0.0)
+        self.length = length
+        # Contiguous coordinate columns: the per-pair gathers below are the hot loop.
+        self.ax, self.ay = a[:, 0].copy(), a[:, 1].copy()
+        self.dx, self.dy = d[:, 0].copy(), d[:, 1].copy()
+        self.tan = d / np.where(length > 0, length, 1.0)[:, None]  # (S, 2) unit tangent
+        self.lane = np.repeat(np.arange(len(lines), dtype=np.int64), counts)
+        s0 = np.zeros(len(a))
+        for first, n, p in zip(self.lane_seg_first, counts, lines, strict=True):
+            seg = np.hypot(*np.diff(p, axis=0).T)
+            s0[first : first + n] = np.r_[0.0, np.cumsum(seg)[:-1]]
+        self.s0 = s0  # (S,) arc length at the segment start within its lane
+        self.tree = shapely.STRtree(shapely.linestrings(np.stack([a, b], axis=1)))
+
+    def _project(self, fix: np.ndarray, seg: np.ndarray, x: np.ndarray, y: np.ndarray):
+        """Distance, foot parameter t in [0, 1] and foot point of fixes on segments."""
+        ax, ay, dx, dy = self.ax[seg], self.ay[seg], self.dx[seg], self.dy[seg]
+        xf, yf = x[fix], y[fix]
+        t = (xf - ax) * dx
+        t += (yf - ay) * dy
+        t *= self.inv_len2[seg]
+        np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
+        fx, fy = ax + t * dx, ay + t * dy
+        dist = np.hypot(xf - fx, yf - fy)
+        return dist, t, fx, fy
+
+    def _reduce(self, key, fix, seg, dist, t, fx, fy, grouped: bool = False) -> Projections:
+        """Keep, per key (a fix-lane pair), the nearest segment; the first one on exact ties.
+
+        ``grouped``: rows already come sorted by key, then segment (skips the sort).
+        """
+        if not grouped:
+            # key and segment in one int64 (keys < 2**31 and segments < 2**31 in practice).
+            order = np.argsort(key * len(self.lane) + seg)
+            key, fix, seg = key[order], fix[order], seg[order]
+            dist, t, fx, fy = dist[order], t[order], fx[order], fy[order]
+        start = group_starts(key)
+        counts = np.empty_like(start)
+        np.subtract(start[1:], start[:-1], out=counts[:-1])
+        counts[-1:] = len(key) - start[-1:]
+        gmin = np.minimum.reduceat(dist, start) if len(key) else dist
+        # First row of each group that attains the group's minimum.
+        best = (dist == np.repeat(gmin, counts)).nonzero()[0]
+        best = best[group_starts(key[best])]
+        seg, t = seg[best], t[best]
+        # A foot point on a vertex belongs to the segment leaving it (the lane's direction
+        # from there on), except at the lane's end.
+        # (Within a nanometre: the tie with the next segment's start is decided by rounding.)
+        nxt = ((1.0 - t) * self.length[seg] < 1e-9) & (seg + 1 < len(self.lane))
+        nxt[nxt] = self.lane[seg[nxt] + 1] == self.lane[seg[nxt]]
+        station = self.s0[seg] + t * self.length[seg]
+        seg = np.where(nxt, seg + 1, seg)
+        return Projections(
+            fix=fix[best],
+            lane=self.lane[seg],
+            dist_m=dist[best],
+            station_m=station,
+            seg=seg,
+            foot_m=np.column_stack([fx[best], fy[best]]),
+        )
+
+    def near(self, x: np.ndarray, y: np.ndarray, radius_m: np.ndarray) -> Projections:
+        """Every lane whose centerline passes within ``radius_m[i]`` of fix ``(x[i], y[i])``.
+
+        Rows are sorted by fix, then lane index; ``dist_m <= radius_m`` (as shapely's
+        ``dwithin``).
+        """
+        boxes = shapely.box(x - radius_m, y - radius_m, x + radius_m, y + radius_m)
+        fix, seg = self.tree.query(boxes)
+        dist, t, fx, fy = self._project(fix, seg, x, y)
+        # A lane is within the radius iff its nearest segment is, so the rows further away
+        # can go before the reduction without changing any kept lane's minimum.
+        ok = dist <= radius_m[fix]
+        fix, seg = fix[ok], seg[ok]
+        key = fix * self.lane_count + self.lane[seg]
+        return self._reduce(key, fix, seg, dist[ok], t[ok], fx[ok], fy[ok])
+
+    def onto(self, x: np.ndarray, y: np.ndarray, lane: np.ndarray) -> Projections:
+        """Project point ``(x[k], y[k])`` onto lane ``lane[k]`` (all its segments), row k."""
+        k = len(lane)
+        counts = self.lane_seg_count[lane]
+        row = np.repeat(np.arange(k, dtype=np.int64), counts)
+        # Segment ids: each row's first segment plus 0..count-1.
+        within = np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
+        seg = self.lane_seg_first[lane][row] + within
+        dist, t, fx, fy = self._project(row, seg, x, y)
+        return self._reduce(row, row, seg, dist, t, fx, fy, grouped=True)
