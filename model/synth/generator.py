@@ -10,6 +10,7 @@ and heading noise, and a share of frames straddling a lane line.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -89,13 +90,19 @@ class RoadFrame:
     def __init__(self, s: np.ndarray, xyz: np.ndarray, heading_rad: np.ndarray):
         self.s, self.xyz, self.heading = s, xyz, heading_rad
         self._table = np.column_stack([xyz, heading_rad])
+        # plain-float copies for the scalar paths (numpy calls cost microseconds each)
+        self._s_list = s.tolist()
+        self._xyz_list = xyz.tolist()
+        self._h_list = heading_rad.tolist()
 
     def point(self, s, lat) -> np.ndarray:
         s = np.atleast_1d(np.asarray(s, dtype=np.float64))
         lat = np.asarray(lat, dtype=np.float64)
         # one index search for all four interpolated quantities (clamped at the ends)
-        i = np.clip(np.searchsorted(self.s, s) - 1, 0, len(self.s) - 2)
-        t = np.clip((s - self.s[i]) / (self.s[i + 1] - self.s[i]), 0.0, 1.0)[:, None]
+        # (np.minimum/np.maximum: np.clip's Python dispatch costs more than the work here)
+        i = np.minimum(np.maximum(self.s.searchsorted(s) - 1, 0), len(self.s) - 2)
+        t = np.minimum(np.maximum((s - self.s[i]) / (self.s[i + 1] - self.s[i]), 0.0), 1.0)
+        t = t[:, None]
         q = self._table[i] * (1 - t) + self._table[i + 1] * t  # (K, 4): x, y, z, heading
         out = q[:, :3].copy()
         out[:, 0] += np.cos(q[:, 3]) * lat
@@ -104,14 +111,33 @@ class RoadFrame:
 
     def point1(self, s: float, lat: float) -> np.ndarray:
         """:meth:`point` for one scalar station (fast path), (3,)."""
-        i = min(len(self.s) - 2, max(0, int(np.searchsorted(self.s, s)) - 1))
-        t = min(1.0, max(0.0, (s - self.s[i]) / (self.s[i + 1] - self.s[i])))
-        p = self.xyz[i] + t * (self.xyz[i + 1] - self.xyz[i])
-        h = self.heading[i] + t * (self.heading[i + 1] - self.heading[i])
-        return np.array([p[0] + math.cos(h) * lat, p[1] - math.sin(h) * lat, p[2]])
+        sl = self._s_list
+        i = min(len(sl) - 2, max(0, bisect.bisect_left(sl, s) - 1))
+        t = min(1.0, max(0.0, (s - sl[i]) / (sl[i + 1] - sl[i])))
+        p0, p1 = self._xyz_list[i], self._xyz_list[i + 1]
+        h0, h1 = self._h_list[i], self._h_list[i + 1]
+        h = h0 + t * (h1 - h0)
+        return np.array(
+            [
+                p0[0] + t * (p1[0] - p0[0]) + math.cos(h) * lat,
+                p0[1] + t * (p1[1] - p0[1]) - math.sin(h) * lat,
+                p0[2] + t * (p1[2] - p0[2]),
+            ]
+        )
 
     def heading_deg(self, s: float) -> float:
-        return math.degrees(float(np.interp(s, self.s, self.heading)))
+        """Heading (degrees clockwise from ``+y``) at station ``s``, as ``np.interp``."""
+        xs, fs = self._s_list, self._h_list
+        s = float(s)
+        if s <= xs[0]:
+            return math.degrees(fs[0])
+        if s >= xs[-1]:
+            return math.degrees(fs[-1])
+        j = bisect.bisect_right(xs, s) - 1
+        if xs[j] == s:
+            return math.degrees(fs[j])
+        slope = (fs[j + 1] - fs[j]) / (xs[j + 1] - xs[j])
+        return math.degrees(slope * (s - xs[j]) + fs[j])
 
 
 def make_reference(
@@ -423,7 +449,8 @@ def make_scene(
         b = rf.point(ss, l1)
         a[:, 2] += dz
         b[:, 2] += dz
-        surfaces.append(Surface(strip_polygon(a, b), color, layer, kind))
+        # both sides are finite (N, 3) float arrays already: no need for strip_polygon's checks
+        surfaces.append(Surface(np.concatenate([a, b[::-1]]), color, layer, kind))
 
     re = right_edge(ss)
     strip(left_edge - shoulder, re + shoulder, asphalt, 2, "road")

@@ -150,7 +150,7 @@ def apply_sensor(
         return _jpeg(out, ph.jpeg_quality)
     f = cv2.transform(img.astype(np.float32), M)
     if field is not None:
-        f *= field[..., None]
+        f *= cv2.merge((field, field, field))
     if ph.glare > 0 and sun_px is not None:
         lw, lh = max(2, w // 8), max(2, h // 8)
         yy = (np.arange(lh, dtype=np.float32)[:, None] + 0.5) * np.float32(h / lh) - np.float32(
@@ -175,15 +175,17 @@ def apply_sensor(
         f = cv2.filter2D(f, -1, k / k.sum())
     if ph.noise_sigma > 0:
         # a random window of a fixed noise bank: per-pixel Gaussian noise without drawing
-        # h*w normals every frame
-        bank = _noise_bank()
+        # h*w normals every frame; the same value on all channels (luma noise). Added and
+        # saturated to uint8 in one pass.
+        bank = _noise_bank3()
         y0 = int(rng.integers(0, bank.shape[0] - h + 1)) if bank.shape[0] > h else 0
         x0 = int(rng.integers(0, bank.shape[1] - w + 1)) if bank.shape[1] > w else 0
         nz = bank[y0 : y0 + h, x0 : x0 + w]
-        if nz.shape != (h, w):
-            nz = rng.standard_normal((h, w), dtype=np.float32)
-        f += (nz * np.float32(ph.noise_sigma))[..., None]
-    out = np.clip(f, 0, 255, out=f).astype(np.uint8)
+        if nz.shape[:2] != (h, w):
+            nz = np.repeat(rng.standard_normal((h, w, 1), dtype=np.float32), 3, axis=2)
+        out = cv2.addWeighted(f, 1.0, nz, float(ph.noise_sigma), 0.0, dtype=cv2.CV_8U)
+    else:
+        out = np.clip(f, 0, 255, out=f).astype(np.uint8)
     return _jpeg(out, ph.jpeg_quality)
 
 
@@ -218,8 +220,10 @@ def _noise_u8(sigma: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 @functools.lru_cache(maxsize=1)
-def _noise_bank() -> np.ndarray:
-    out = np.random.default_rng(20240601).standard_normal((1024, 1024), dtype=np.float32)
+def _noise_bank3() -> np.ndarray:
+    """Unit Gaussian noise (1024, 1024, 3) float32, equal on the three channels."""
+    g = np.random.default_rng(20240601).standard_normal((1024, 1024, 1), dtype=np.float32)
+    out = np.ascontiguousarray(np.repeat(g, 3, axis=2))
     out.setflags(write=False)
     return out
 

@@ -342,57 +342,17 @@ def _fill_convex_batch(img: np.ndarray, cam: Camera, polys: list[np.ndarray], co
                 cv2.fillPoly(img, [_to_px(cam, c)], col, lineType=cv2.LINE_8, shift=_SHIFT)
 
 
-def _fill_quads(img: np.ndarray, cam: Camera, quads: np.ndarray, colors) -> None:
-    """Fill (Q, 4, 3) world quads; ``colors`` (Q, 3) int array or a single BGR tuple."""
-    if len(quads) == 0:
-        return
-    q = quads.shape[0]
-    pc = cam.to_camera(quads.reshape(-1, 3)).reshape(q, 4, 3)
-    zin = pc[:, :, 2] >= NEAR_M
-    all_in = zin.all(1)
-    single = not isinstance(colors, np.ndarray)
-    uv = pc @ cam.K.T
-    px = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)
-    h, w = img.shape[:2]
-    onscreen = (
-        (px[..., 0].max(1) >= 0)
-        & (px[..., 0].min(1) <= w)
-        & (px[..., 1].max(1) >= 0)
-        & (px[..., 1].min(1) <= h)
-    )
-    # sub-pixel quads (far dashes) are skipped: they would light at most a pixel or two
-    x, y = px[..., 0], px[..., 1]
-    area = 0.5 * np.abs(
-        (x[:, 0] - x[:, 2]) * (y[:, 1] - y[:, 3]) - (x[:, 1] - x[:, 3]) * (y[:, 0] - y[:, 2])
-    )
-    sel = np.flatnonzero(all_in & onscreen & (area >= 0.5))
-    pxi = np.clip(px[sel] * _SCALE, -2e7, 2e7).astype(np.int32)
-    fill = cv2.fillConvexPoly
-    if single:
-        for poly in pxi:
-            fill(img, poly, colors, cv2.LINE_8, _SHIFT)
-    else:
-        cl = colors[sel].tolist()
-        for poly, col in zip(pxi, cl, strict=True):
-            fill(img, poly, col, cv2.LINE_8, _SHIFT)
-    for k in np.flatnonzero(zin.any(1) & ~all_in):
-        c = clip_polygon_near(pc[k])
-        if c is not None:
-            col = colors if single else colors[k].tolist()
-            cv2.fillPoly(img, [_to_px(cam, c)], col, lineType=cv2.LINE_8, shift=_SHIFT)
-
-
 # --------------------------------------------------------------------------------------
 # markings
 
 
-def _resample_at(points: np.ndarray, s: np.ndarray, at: np.ndarray):
-    """Points (K, 3) and right normals (K, 2) at arc lengths ``at`` along a polyline."""
-    p = np.stack([np.interp(at, s, points[:, i]) for i in range(3)], axis=1)
-    nrm = polyline_normals(points)
-    n = np.stack([np.interp(at, s, nrm[:, 0]), np.interp(at, s, nrm[:, 1])], axis=1)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    return p, n
+def _resample_at(table: np.ndarray, s: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Rows of ``table`` (N, C), given at arc lengths ``s`` (N,), linearly interpolated
+    at the arc lengths ``at`` (K,) (clamped to the ends), (K, C)."""
+    i = np.clip(np.searchsorted(s, at, side="right") - 1, 0, len(s) - 2)
+    ds = np.maximum(s[i + 1] - s[i], 1e-12)
+    t = np.clip((at - s[i]) / ds, 0.0, 1.0)[:, None]
+    return table[i] + t * (table[i + 1] - table[i])
 
 
 def marking_quads(
@@ -416,6 +376,7 @@ def marking_quads(
     pts = boundary.points_m
     s = arc_length(pts)
     total = s[-1]
+    nrm = polyline_normals(pts)
     if m.kind == "double_solid":
         stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "solid")]
     elif m.kind == "solid_dashed":
@@ -424,10 +385,10 @@ def marking_quads(
         stripes = [(-m.gap_double_m / 2, "dashed"), (m.gap_double_m / 2, "solid")]
     else:
         stripes = [(0.0, m.kind)]
+    table = None
     out = []
     for off, kind in stripes:
         if kind == "solid" and m.wear == 0 and polys is not None:
-            nrm = polyline_normals(pts)
             keep = np.ones(len(pts), bool)
             if center_m is not None:
                 keep = np.linalg.norm(pts[:, :2] - center_m[:2], axis=1) <= max_dist_m
@@ -459,13 +420,18 @@ def marking_quads(
             starts, ends = starts[keep], ends[keep]
         if not len(starts):
             continue
-        pa, na = _resample_at(pts, s, starts)
-        pb, nb = _resample_at(pts, s, ends)
+        if table is None:
+            table = np.concatenate([pts, nrm], axis=1)  # x, y, z, nx, ny
+        k = len(starts)
+        r = _resample_at(table, s, np.concatenate([starts, ends]))
+        pz = r[:, 2] + 0.01
+        nn = r[:, 3:5] / np.maximum(np.linalg.norm(r[:, 3:5], axis=1, keepdims=True), 1e-12)
         hw = m.width_m / 2
-        q = np.empty((len(starts), 4, 3))
-        for j, (p, nn, sgn) in enumerate(((pa, na, -1), (pb, nb, -1), (pb, nb, 1), (pa, na, 1))):
-            q[:, j, :2] = p[:, :2] + nn * (off + sgn * hw)
-            q[:, j, 2] = p[:, 2] + 0.01
+        lo = r[:, :2] + nn * (off - hw)
+        hi = r[:, :2] + nn * (off + hw)
+        q = np.empty((k, 4, 3))
+        q[:, 0, :2], q[:, 1, :2], q[:, 2, :2], q[:, 3, :2] = lo[:k], lo[k:], hi[k:], hi[:k]
+        q[:, 0, 2], q[:, 1, 2], q[:, 2, 2], q[:, 3, 2] = pz[:k], pz[k:], pz[k:], pz[:k]
         out.append(q)
     if not out:
         return np.zeros((0, 4, 3))
@@ -474,6 +440,244 @@ def marking_quads(
         d = np.linalg.norm(q[:, 0, :2] - center_m[:2], axis=1)
         q = q[d <= max_dist_m]
     return q
+
+
+def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
+    """Paint of all ``boundaries`` at once, as :func:`marking_quads` draws each of them.
+
+    Returns unworn solid stripes as ``[(polygon (n, 3), colour, fade)]`` and all dashes
+    and worn pieces as quads (Q, 4, 3) with paint colours (Q, 3) and fades (Q,). Arc
+    lengths, normals and the resampling of all pieces are computed in a few array
+    operations over the concatenated polylines. The wear pattern of a boundary is seeded
+    from its geometry, so it is a property of the scene.
+    """
+    bs = [b for b in boundaries if b.marking.kind != "none"]
+    if not bs:
+        return [], np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0)
+    lens = np.array([len(b.points_m) for b in bs], dtype=np.int64)
+    first = np.concatenate([[0], np.cumsum(lens)[:-1]])
+    last = first + lens - 1
+    P = np.concatenate([np.asarray(b.points_m, dtype=np.float64) for b in bs])
+    d = np.diff(P[:, :2], axis=0)
+    seg = np.sqrt((d * d).sum(1))
+    seg[last[:-1]] = 0.0  # no segment joins two boundaries
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    bid = np.repeat(np.arange(len(bs)), lens)
+    s_loc = cum - cum[first][bid]
+    totals = s_loc[last].tolist()
+    # right normals, averaged at interior vertices (as scene.polyline_normals)
+    d = d / np.maximum(seg, 1e-12)[:, None]
+    dprev = np.concatenate([d[:1], d])
+    dnext = np.concatenate([d, d[-1:]])
+    t = dprev + dnext
+    t[first] = dnext[first]
+    t[last] = dprev[last]
+    t /= np.maximum(np.sqrt((t * t).sum(1)), 1e-12)[:, None]
+    nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
+    strips: list = []
+    at0, at1, offs, hws, cols, fades = [], [], [], [], [], []
+    for k, b in enumerate(bs):
+        m = b.marking
+        col = COLORS_BGR[m.color]
+        fade = 0.55 * m.wear
+        total = totals[k]
+        if m.kind == "double_solid":
+            stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "solid")]
+        elif m.kind == "solid_dashed":
+            stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "dashed")]
+        elif m.kind == "dashed_solid":
+            stripes = [(-m.gap_double_m / 2, "dashed"), (m.gap_double_m / 2, "solid")]
+        else:
+            stripes = [(0.0, m.kind)]
+        rng = None
+        for off, kind in stripes:
+            if kind == "solid" and m.wear == 0:
+                sl = slice(first[k], last[k] + 1)
+                a = P[sl].copy()
+                c = P[sl].copy()
+                a[:, :2] += nrm[sl] * (off - m.width_m / 2)
+                c[:, :2] += nrm[sl] * (off + m.width_m / 2)
+                a[:, 2] += 0.01
+                c[:, 2] += 0.01
+                strips.append((np.concatenate([a, c[::-1]]), col, fade))
+                continue
+            if kind == "dashed":
+                period = m.dash_m + m.gap_m
+                k0 = math.floor(-m.phase_m / period)
+                starts = m.phase_m + period * np.arange(k0, k0 + int(total / period) + 2)
+                ends = np.minimum(starts + m.dash_m, total)
+                starts = np.minimum(np.maximum(starts, 0.0), total)
+                ends = np.maximum(ends, 0.0)
+            else:
+                n = max(1, int(math.ceil(total / 4.0)))
+                edges = np.linspace(0.0, total, n + 1)
+                starts, ends = edges[:-1], edges[1:]
+            ok = ends - starts > 0.05
+            starts, ends = starts[ok], ends[ok]
+            if m.wear > 0 and len(starts):
+                if rng is None:
+                    seed = int(abs(float(b.points_m[:, :2].sum())) * 1000) % (2**32)
+                    rng = np.random.default_rng(seed)
+                keep = rng.random(len(starts)) >= 0.6 * m.wear
+                starts, ends = starts[keep], ends[keep]
+            if not len(starts):
+                continue
+            # global arc length: boundary k's stations shifted by k * 1e6 m
+            at0.append(starts + k * 1e6)
+            at1.append(ends + k * 1e6)
+            offs.append(np.full(len(starts), off))
+            hws.append(np.full(len(starts), m.width_m / 2))
+            cols.append(np.broadcast_to(np.asarray(col, np.float64), (len(starts), 3)))
+            fades.append(np.full(len(starts), fade))
+    if not at0:
+        return strips, np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0)
+    s_glob = s_loc + bid * 1e6
+    k = sum(len(a) for a in at0)
+    r = _resample_at(
+        np.concatenate([P, nrm], axis=1), s_glob, np.concatenate([*at0, *at1])
+    )  # x, y, z, nx, ny at all starts, then all ends
+    pz = r[:, 2] + 0.01
+    nn = r[:, 3:5] / np.maximum(np.sqrt((r[:, 3:5] ** 2).sum(1)), 1e-12)[:, None]
+    off = np.concatenate(offs)
+    hw = np.concatenate(hws)
+    lo = r[:, :2] + nn * np.tile(off - hw, 2)[:, None]
+    hi = r[:, :2] + nn * np.tile(off + hw, 2)[:, None]
+    q = np.empty((k, 4, 3))
+    q[:, 0, :2], q[:, 1, :2], q[:, 2, :2], q[:, 3, :2] = lo[:k], lo[k:], hi[k:], hi[:k]
+    q[:, 0, 2], q[:, 1, 2], q[:, 2, 2], q[:, 3, 2] = pz[:k], pz[k:], pz[k:], pz[:k]
+    return strips, q, np.concatenate(cols), np.concatenate(fades)
+
+
+class _GroundArrays:
+    """Ground polygons and paint of a scene as arrays (built once per scene).
+
+    ``pts`` (N, 3) holds the vertices of all ground polygons in drawing order (surfaces
+    by layer, then unworn solid stripes), ``starts`` where each begins and ``nxt`` each
+    vertex's successor in its polygon (for clipping all of them in one go). Dashes and
+    worn pieces are ``quads`` (Q, 4, 3) with their paint colour and fade.
+    """
+
+    def __init__(self, scene: Scene):
+        polys, base, is_mark, paint, fade = [], [], [], [], []
+        for sf in sorted(scene.surfaces, key=lambda x: x.layer):
+            polys.append(np.asarray(sf.points_m, dtype=np.float64))
+            base.append(sf.color_bgr)
+            is_mark.append(False)
+            paint.append((0.0, 0.0, 0.0))
+            fade.append(0.0)
+        strips, quads, qpaint, qfade = _scene_paint((*scene.carriageway, *scene.other_boundaries))
+        for poly, col, fd in strips:
+            polys.append(poly)
+            base.append((0, 0, 0))
+            is_mark.append(True)
+            paint.append(col)
+            fade.append(fd)
+        lens = np.array([len(p) for p in polys], dtype=np.int64)
+        self.n = len(polys)
+        self.pts = np.concatenate(polys) if polys else np.zeros((0, 3))
+        self.starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        nxt = np.arange(1, len(self.pts) + 1)
+        nxt[np.cumsum(lens) - 1] = self.starts  # last vertex wraps to the first
+        self.nxt = nxt
+        self.base = np.array(base, dtype=np.float64).reshape(-1, 3)
+        self.is_mark = np.array(is_mark, dtype=bool)
+        self.paint = np.array(paint, dtype=np.float64).reshape(-1, 3)
+        self.fade = np.array(fade, dtype=np.float64)
+        self.quads, self.qpaint, self.qfade = quads, qpaint, qfade
+
+
+_GROUND_CACHE: list = [None, None]  # (key tuple, _GroundArrays): views of one scene share it
+
+
+def _ground_arrays(scene: Scene) -> _GroundArrays:
+    key = (scene.surfaces, scene.carriageway, scene.other_boundaries)
+    old = _GROUND_CACHE[0]
+    if old is None or any(a is not b for a, b in zip(old, key, strict=True)):
+        _GROUND_CACHE[:] = [key, _GroundArrays(scene)]
+    return _GROUND_CACHE[1]
+
+
+def _paint_colors(paint, fade, asphalt, light) -> np.ndarray:
+    """Worn paint: fades towards the asphalt, (K, 3) int."""
+    f = fade[:, None]
+    return np.clip(paint * light * (1 - f) + asphalt * f, 0, 255).astype(np.int64)
+
+
+def _draw_ground(
+    img: np.ndarray,
+    cam: Camera,
+    scene: Scene,
+    light: float,
+    max_dist_m: float,
+) -> None:
+    """Ground surfaces by layer, then all paint (markings within ``max_dist_m``)."""
+    ga = _ground_arrays(scene)
+    pos = cam.position_m
+    Rt, Kt = cam.R.T, cam.K.T
+    asphalt = np.asarray(scene.asphalt_color_bgr, np.float64) * light
+    line8 = cv2.LINE_8
+    if ga.n:
+        # near-plane clip of all polygons at once (Sutherland-Hodgman, one plane)
+        pc = (ga.pts - pos) @ Rt
+        z = pc[:, 2]
+        inside = z >= NEAR_M
+        nxt = pc[ga.nxt]
+        cross = inside != inside[ga.nxt]
+        dz = nxt[:, 2] - z
+        t = np.where(cross, (NEAR_M - z) / np.where(dz == 0, 1.0, dz), 0.0)
+        inter = pc + t[:, None] * (nxt - pc)
+        keep = np.stack([inside, cross], axis=1)
+        cnt = np.add.reduceat(keep.sum(1), ga.starts)
+        kept = np.stack([pc, inter], axis=1)[keep]
+        uv = kept @ Kt
+        px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32)
+        polys = np.split(px, np.cumsum(cnt)[:-1])
+        cols = np.minimum(255, ga.base * light).astype(np.int64)
+        draw = cnt >= 3
+        if ga.is_mark.any():
+            m = ga.is_mark
+            cols[m] = _paint_colors(ga.paint[m], ga.fade[m], asphalt, light)
+            d = np.hypot(ga.pts[:, 0] - pos[0], ga.pts[:, 1] - pos[1]) <= max_dist_m
+            draw &= ~m | np.logical_or.reduceat(d, ga.starts)
+        cols = cols.tolist()
+        fill = cv2.fillPoly
+        for i in np.flatnonzero(draw).tolist():
+            fill(img, [polys[i]], cols[i], line8, _SHIFT)
+    if not len(ga.quads):
+        return
+    d = np.hypot(ga.quads[:, 0, 0] - pos[0], ga.quads[:, 0, 1] - pos[1])
+    sel = np.flatnonzero(d <= max_dist_m)
+    quads = ga.quads[sel]
+    q = len(quads)
+    pc = ((quads.reshape(-1, 3) - pos) @ Rt).reshape(q, 4, 3)
+    zin = pc[:, :, 2] >= NEAR_M
+    all_in = zin.all(1)
+    uv = pc @ Kt
+    px = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)
+    h, w = img.shape[:2]
+    x, y = px[..., 0], px[..., 1]
+    onscreen = (x.max(1) >= 0) & (x.min(1) <= w) & (y.max(1) >= 0) & (y.min(1) <= h)
+    # sub-pixel quads (far dashes) are skipped: they would light at most a pixel or two
+    area = 0.5 * np.abs(
+        (x[:, 0] - x[:, 2]) * (y[:, 1] - y[:, 3]) - (x[:, 1] - x[:, 3]) * (y[:, 0] - y[:, 2])
+    )
+    cols = _paint_colors(ga.qpaint[sel], ga.qfade[sel], asphalt, light)
+    ok = all_in & onscreen & (area >= 0.5)
+    if ok.any():
+        # one fillPoly per paint colour: pieces of paint never overlap, so the even-odd
+        # fill of several contours equals drawing them one by one
+        pxi = np.clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
+        ck = (cols[:, 0] << 16) | (cols[:, 1] << 8) | cols[:, 2]
+        ck_ok = ck[ok]
+        pxi_ok = pxi[ok]
+        for key in np.unique(ck_ok).tolist():
+            mine = pxi_ok[ck_ok == key]
+            col = [(key >> 16) & 255, (key >> 8) & 255, key & 255]
+            cv2.fillPoly(img, list(mine), col, line8, _SHIFT)
+    for k in np.flatnonzero(zin.any(1) & ~all_in).tolist():
+        c = clip_polygon_near(pc[k])
+        if c is not None:
+            cv2.fillPoly(img, [_to_px(cam, c)], cols[k].tolist(), line8, _SHIFT)
 
 
 # --------------------------------------------------------------------------------------
@@ -496,25 +700,11 @@ _LOCAL = np.array(
 )
 
 
-def _solid_radius(so) -> float:
-    a = np.asarray(so.anchor_m, dtype=np.float64)
-    r = 0.0
-    for p in so.parts:
-        d = float(np.linalg.norm(np.asarray(p.center_m, dtype=np.float64) - a))
-        if isinstance(p, Box):
-            L, W, H = p.size_m
-            r = max(r, d + 0.5 * math.sqrt(L * L + W * W) + H)
-        else:
-            r = max(r, d + p.radius_m)
-    return r
-
-
 class _SolidArrays:
     """All boxes and billboards of a scene as arrays (built once per scene)."""
 
     def __init__(self, solids):
         self.anchors = np.array([so.anchor_m for so in solids], dtype=np.float64).reshape(-1, 3)
-        self.radius = np.array([_solid_radius(so) for so in solids])
         boxes, bills, b_sol, b_part, l_sol, l_part = [], [], [], [], [], []
         for si, so in enumerate(solids):
             for pi, part in enumerate(so.parts):
@@ -528,6 +718,8 @@ class _SolidArrays:
                     l_part.append(pi)
         self.b_sol, self.b_part = np.array(b_sol, dtype=np.int64), np.array(b_part, dtype=np.int64)
         self.l_sol, self.l_part = np.array(l_sol, dtype=np.int64), np.array(l_part, dtype=np.int64)
+        # bounding-sphere radius of each solid about its anchor (max over its parts)
+        self.radius = np.zeros(len(solids))
         B = len(boxes)
         self.B = B
         if B:
@@ -544,6 +736,7 @@ class _SolidArrays:
                 + _LOCAL[None, :, 2:3] * (up * S[:, 2:3])[:, None, :]
             )  # (B, 8, 3)
             self.C = C
+            self.corners = corners
             self.F = corners[:, _FACE_IDX]  # (B, 5, 4, 3)
             self.Fmid = self.F.mean(2)
             self.N = np.stack([fwd, -fwd, rgt, -rgt, up], axis=1)  # (B, 5, 3)
@@ -554,11 +747,16 @@ class _SolidArrays:
             self.col = col
             self.bands = np.array([b.window_bands for b in boxes], dtype=np.int64)
             self.wcol = np.array([b.window_color_bgr for b in boxes], dtype=np.float64)
+            d = np.linalg.norm(C - self.anchors[self.b_sol], axis=1)
+            r = d + 0.5 * np.hypot(S[:, 0], S[:, 1]) + S[:, 2]
+            np.maximum.at(self.radius, self.b_sol, r)
         self.L = len(bills)
         if bills:
             self.BC = np.array([bb.center_m for bb in bills], dtype=np.float64)
-            self.brad = np.array([bb.radius_m for bb in bills])
+            self.brad = np.array([bb.radius_m for bb in bills], dtype=np.float64)
             self.bcol = np.array([bb.color_bgr for bb in bills], dtype=np.float64)
+            d = np.linalg.norm(self.BC - self.anchors[self.l_sol], axis=1)
+            np.maximum.at(self.radius, self.l_sol, d + self.brad)
 
 
 _SOLID_CACHE: list = [None, None]  # (solids tuple, _SolidArrays): views of one scene share it
@@ -570,40 +768,22 @@ def _solid_arrays(solids) -> _SolidArrays:
     return _SOLID_CACHE[1]
 
 
-_MARK_CACHE: list = [None, None]
-
-
-def _marking_geometry(scene: Scene) -> list:
-    """Paint of all boundaries of a scene as (strip polygon | None, quads | None, colour,
-    wear), built once per scene (views of one scene share it). The wear pattern is
-    seeded from the boundary's geometry, so it is a property of the scene."""
-    key = (scene.carriageway, scene.other_boundaries)
-    if _MARK_CACHE[0] is not None and _MARK_CACHE[0][0] is key[0] and _MARK_CACHE[0][1] is key[1]:
-        return _MARK_CACHE[1]
-    out = []
-    for b in (*scene.carriageway, *scene.other_boundaries):
-        seed = int(abs(float(b.points_m[:, :2].sum())) * 1000) % (2**32)
-        polys: list[np.ndarray] = []
-        q = marking_quads(b, np.random.default_rng(seed), polys=polys)
-        for poly in polys:
-            out.append((poly, None, b.marking.color, b.marking.wear))
-        if len(q):
-            out.append((None, q, b.marking.color, b.marking.wear))
-    _MARK_CACHE[:] = [key, out]
-    return out
-
-
 def _draw_solids(
     img, cam: Camera, solids, ph: Photometric, haze_color, max_dist_m: float = 400.0
 ) -> None:
-    """Draw solids far to near; within a solid its parts in order, box faces back-culled."""
+    """Draw solids far to near; within a solid its parts in order, box faces back-culled.
+
+    Everything is projected in a few array operations per frame; what is left in Python
+    is one OpenCV call per drawn face, window row set or disc, in painter's order.
+    """
     pos = cam.position_m
     if not solids:
         return
     sa = _solid_arrays(solids)
+    Rt, Kt = cam.R.T, cam.K.T
     # cull whole solids outside the view frustum by their bounding sphere
     anchors, radius = sa.anchors, sa.radius
-    pa = (anchors - pos) @ cam.R.T
+    pa = (anchors - pos) @ Rt
     fx, fy = cam.K[0, 0], cam.K[1, 1]
     cx, cy = cam.K[0, 2], cam.K[1, 2]
     zc = np.maximum(pa[:, 2], 1e-6)
@@ -619,75 +799,89 @@ def _draw_solids(
     rank = np.empty(len(dist), dtype=np.int64)
     rank[np.argsort(-dist, kind="stable")] = np.arange(len(dist))
     hgt_px, wid_px = img.shape[:2]
-    lim = np.array([wid_px, hgt_px], dtype=np.float64)
     sun = ph.sun_dir
     hz_col = np.asarray(haze_color, dtype=np.float64)
-    box_draw: list = []
     bsel = np.flatnonzero(keep[sa.b_sol]) if sa.B else np.zeros(0, np.int64)
     lsel = np.flatnonzero(keep[sa.l_sol]) if sa.L else np.zeros(0, np.int64)
-    box_key = (rank[sa.b_sol[bsel]] * 16 + np.minimum(sa.b_part[bsel], 15)) if len(bsel) else None
-    bill_key = (rank[sa.l_sol[lsel]] * 16 + np.minimum(sa.l_part[lsel], 15)) if len(lsel) else None
-    boxes = len(bsel) > 0
-    bills = len(lsel) > 0
-    if boxes:
-        C, F, N = sa.C[bsel], sa.F[bsel], sa.N[bsel]
+    # one flat command list; sort key = ((rank * 16 + part) * 64 + face * 12 + band set)
+    keys: list[np.ndarray] = []
+    cmds: list[tuple] = []
+    if len(bsel):
+        box_key = rank[sa.b_sol[bsel]] * 16 + np.minimum(sa.b_part[bsel], 15)
+        N = sa.N[bsel]
         vis = np.einsum("bfk,bfk->bf", N, pos - sa.Fmid[bsel]) > 0
-        lam = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
-        col = sa.col[bsel]
-        dist = np.linalg.norm(C - pos, axis=1)
-        hz = (1.0 - np.exp(-dist / ph.haze_m))[:, None, None]
-        fcol = np.clip(col * lam[..., None] * (1 - hz) + hz_col * hz, 0, 255).astype(np.int32)
-        PC = (F - pos) @ cam.R.T  # (B, 5, 4, 3)
-        zin = PC[..., 2] >= NEAR_M
+        # project the 8 corners of each box once; faces gather them
+        P = (sa.corners[bsel] - pos) @ Rt  # (B, 8, 3)
+        uv = P @ Kt
+        pxc = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)  # (B, 8, 2)
+        px = pxc[:, _FACE_IDX]  # (B, 5, 4, 2)
+        zin = P[..., 2][:, _FACE_IDX] >= NEAR_M  # (B, 5, 4)
         all_in = zin.all(-1)
-        uv = PC @ cam.K.T
-        px = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)
-        inimg = (px.max(2) >= 0).all(-1) & (px.min(2) <= lim).all(-1)
-        pxi = np.clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
-        # window bands on visible, large side faces
-        bands = sa.bands[bsel]
-        wcol_base = sa.wcol[bsel]
-        wcol = np.clip(
-            wcol_base[:, None, :] * lam[:, :4, None] * (1 - hz) + hz_col * hz, 0, 255
-        ).astype(np.int32)
+        x, y = px[..., 0], px[..., 1]
+        inimg = (x.max(-1) >= 0) & (y.max(-1) >= 0) & (x.min(-1) <= wid_px) & (y.min(-1) <= hgt_px)
         area = 0.5 * np.abs(
-            np.einsum("bfk,bfk->bf", px[..., 0], np.roll(px[..., 1], -1, axis=2))
-            - np.einsum("bfk,bfk->bf", px[..., 1], np.roll(px[..., 0], -1, axis=2))
+            (x[..., 0] - x[..., 2]) * (y[..., 1] - y[..., 3])
+            - (x[..., 1] - x[..., 3]) * (y[..., 0] - y[..., 2])
         )
         # faces under a pixel are skipped (far tail lights) unless cut by the near plane
         draw = vis & zin.any(-1) & ((inimg & (area > 2.0)) | ~all_in)
+        bi, fi = np.nonzero(draw)
+        if len(bi):
+            lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
+            hz = 1.0 - np.exp(-np.linalg.norm(sa.C[bsel] - pos, axis=1) / ph.haze_m)  # (B,)
+            lam, h1 = lam_all[bi, fi][:, None], hz[bi][:, None]
+            fcol = np.clip(sa.col[bsel[bi], fi] * lam * (1 - h1) + hz_col * h1, 0, 255)
+            fcol = fcol.astype(np.int32).tolist()
+            pxi = np.clip(px[bi, fi] * _SCALE, -2e7, 2e7).astype(np.int32)
+            ain = all_in[bi, fi].tolist()
+            keys.append(box_key[bi] * 64 + fi * 12)
+            for k, ok in enumerate(ain):
+                if ok:
+                    cmds.append((0, pxi[k], fcol[k]))
+                else:  # cut by the near plane: clip in camera coordinates
+                    pc = (sa.F[bsel[bi[k]], fi[k]] - pos) @ Rt
+                    cmds.append((2, pc, fcol[k]))
+        # window bands on visible, large side faces: all bands of a face in one call
+        bands = sa.bands[bsel]
         bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 30.0, bands, 0)
-        win = None
         sel_b, sel_f = np.nonzero(
             draw[:, :4] & all_in[:, :4] & (area[:, :4] > 150.0) & (bands[:, None] > 0)
         )
         if len(sel_b):
-            K = int(bands[sel_b].max())
-            j = np.arange(K)
             nb = bands[sel_b][:, None]
+            Kb = int(nb.max())
+            j = np.arange(Kb)
             z0 = (j[None, :] + 0.35) / nb  # (M, K)
             z1 = (j[None, :] + 0.8) / nb
-            Fs = F[sel_b, sel_f]  # (M, 4, 3)
-            b0 = Fs[:, 0]
-            span = Fs[:, 1] - b0
-            hv = Fs[:, 3] - b0
-            q = np.empty((len(sel_b), K, 4, 3))
-            for c_, (u, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
-                q[:, :, c_] = (b0 + u * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
-            qc = (q - pos) @ cam.R.T
-            quv = qc @ cam.K.T
+            # band corners are affine in the face's corners, so combine in camera space
+            Fc = P[sel_b[:, None], _FACE_IDX[sel_f]]  # (M, 4, 3)
+            b0 = Fc[:, 0]
+            span = Fc[:, 1] - b0
+            hv = Fc[:, 3] - b0
+            q = np.empty((len(sel_b), Kb, 4, 3))
+            for c_, (uu, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
+                q[:, :, c_] = (b0 + uu * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
+            quv = q @ Kt
             wpx = np.clip(
                 quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7
             ).astype(np.int32)
-            ok = (j[None, :] < nb) & (qc[..., 2] >= NEAR_M).all(-1)
-            mi, ki = np.nonzero(ok)
-            win = (sel_b[mi], sel_f[mi], ki, list(wpx[mi, ki]))
-        box_draw = [draw, all_in, pxi, fcol, PC, win, wcol]
-    bill_px = None
-    if bills:
-        bpc = (sa.BC[lsel] - pos) @ cam.R.T
+            lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
+            hz = (1.0 - np.exp(-np.linalg.norm(sa.C[bsel[sel_b]] - pos, axis=1) / ph.haze_m))[
+                :, None
+            ]
+            wcol = np.clip(
+                sa.wcol[bsel[sel_b]] * lam_all[sel_b, sel_f][:, None] * (1 - hz) + hz_col * hz,
+                0,
+                255,
+            )
+            wcol = wcol.astype(np.int32).tolist()
+            keys.append(box_key[sel_b] * 64 + sel_f * 12 + 1)
+            for m, n_ in enumerate(bands[sel_b].tolist()):
+                cmds.append((3, list(wpx[m, :n_]), wcol[m]))
+    if len(lsel):
+        bpc = (sa.BC[lsel] - pos) @ Rt
         rad = sa.brad[lsel]
-        buv = bpc @ cam.K.T
+        buv = bpc @ Kt
         bxy = buv[:, :2] / np.maximum(buv[:, 2:3], 1e-6)
         br = cam.K[0, 0] * rad / np.maximum(bpc[:, 2], 1e-6)
         ok = (
@@ -697,57 +891,32 @@ def _draw_solids(
             & (bxy[:, 1] + br >= 0)
             & (bxy[:, 1] - br <= hgt_px)
         )
-        lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
-        hzb = (1.0 - np.exp(-np.maximum(bpc[:, 2], 0) / ph.haze_m))[:, None]
-        bcol = sa.bcol[lsel]
-        bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32).tolist()
-        bill_px = (
-            ok.tolist(),
-            np.round(bxy * _SCALE).astype(np.int64).clip(-(2**30), 2**30).tolist(),
-            np.maximum(1, br * _SCALE).clip(1, 2**30).astype(np.int64).tolist(),
-            bcol,
-        )
-    # one flat, ordered command list: key = (op, face, window band)
-    keys, polys, colors, kinds = [], [], [], []
-    if boxes:
-        draw, all_in, pxi, fcol_a, PC, win, wcol = box_draw
-        bi, fi = np.nonzero(draw & all_in)
-        keys.append(box_key[bi] * 64 + fi * 12)
-        polys += list(pxi[bi, fi])
-        colors += fcol_a[bi, fi].tolist()
-        kinds += [0] * len(bi)
-        bi, fi = np.nonzero(draw & ~all_in)
-        keys.append(box_key[bi] * 64 + fi * 12)
-        polys += [PC[b_, f_] for b_, f_ in zip(bi, fi, strict=True)]
-        colors += fcol_a[bi, fi].tolist()
-        kinds += [2] * len(bi)
-        if win is not None:
-            bi, fi, ki, wp = win
-            keys.append(box_key[bi] * 64 + fi * 12 + 1 + np.minimum(ki, 10))
-            polys += wp
-            colors += wcol[bi, fi].tolist()
-            kinds += [0] * len(bi)
-    if bills:
-        ok, xy, rr, bcol = bill_px
-        ji = np.flatnonzero(np.asarray(ok))
-        keys.append(bill_key[ji] * 64)
-        polys += [(tuple(xy[j]), rr[j]) for j in ji]
-        colors += [bcol[j] for j in ji]
-        kinds += [1] * len(ji)
-    if not kinds:
+        ji = np.flatnonzero(ok)
+        if len(ji):
+            lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
+            hzb = (1.0 - np.exp(-bpc[ji, 2] / ph.haze_m))[:, None]
+            bcol = sa.bcol[lsel[ji]]
+            bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32)
+            xy = np.round(bxy[ji] * _SCALE).clip(-(2**30), 2**30).astype(np.int64).tolist()
+            rr = np.maximum(1, br[ji] * _SCALE).clip(1, 2**30).astype(np.int64).tolist()
+            keys.append(rank[sa.l_sol[lsel[ji]]] * 1024 + np.minimum(sa.l_part[lsel[ji]], 15) * 64)
+            cmds += [(1, (tuple(p), r), c) for p, r, c in zip(xy, rr, bcol.tolist(), strict=True)]
+    if not cmds:
         return
-    order_idx = np.argsort(np.concatenate(keys), kind="stable")
-    fill_convex = cv2.fillConvexPoly
-    for j in order_idx.tolist():
-        kd = kinds[j]
+    fill_convex, fill_poly, circle = cv2.fillConvexPoly, cv2.fillPoly, cv2.circle
+    line8 = cv2.LINE_8
+    for j in np.argsort(np.concatenate(keys), kind="stable").tolist():
+        kd, geo, col = cmds[j]
         if kd == 0:
-            fill_convex(img, polys[j], colors[j], cv2.LINE_8, _SHIFT)
+            fill_convex(img, geo, col, line8, _SHIFT)
+        elif kd == 3:
+            fill_poly(img, geo, col, line8, _SHIFT)
         elif kd == 1:
-            cv2.circle(img, polys[j][0], polys[j][1], colors[j], -1, cv2.LINE_8, _SHIFT)
+            circle(img, geo[0], geo[1], col, -1, line8, _SHIFT)
         else:
-            c = clip_polygon_near(polys[j])
+            c = clip_polygon_near(geo)
             if c is not None:
-                cv2.fillPoly(img, [_to_px(cam, c)], colors[j], lineType=cv2.LINE_8, shift=_SHIFT)
+                fill_poly(img, [_to_px(cam, c)], col, line8, _SHIFT)
 
 
 # --------------------------------------------------------------------------------------
@@ -905,29 +1074,9 @@ def render(
     bg[road] = ground_far * 0.55 + sky_h * 0.45
     img = cv2.resize(np.clip(bg, 0, 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_LINEAR)
 
-    # ground in layer order, then all paint in one batch
+    # ground in layer order, then all paint
     light = ph.ambient + ph.sun_strength * max(0.0, float(ph.sun_dir[2]))
-    for sf in sorted(scene.surfaces, key=lambda x: x.layer):
-        col = tuple(int(min(255, c * light)) for c in sf.color_bgr)
-        _fill(img, camera, sf.points_m, col)
-    asphalt = np.asarray(scene.asphalt_color_bgr, np.float64) * light
-    quads, cols = [], []
-    for poly, q, color, wear in _marking_geometry(scene):
-        paint = np.asarray(COLORS_BGR[color], np.float64) * light
-        fade = 0.55 * wear
-        col = np.clip(paint * (1 - fade) + asphalt * fade, 0, 255)
-        if poly is not None:
-            d = np.hypot(poly[:, 0] - camera.position_m[0], poly[:, 1] - camera.position_m[1])
-            if (d <= opt.max_dist_m).any():
-                _fill(img, camera, poly, tuple(int(c) for c in col))
-        if q is not None:
-            d = np.hypot(q[:, 0, 0] - camera.position_m[0], q[:, 0, 1] - camera.position_m[1])
-            q = q[d <= opt.max_dist_m]
-            if len(q):
-                quads.append(q)
-                cols.append(np.broadcast_to(col, (len(q), 3)))
-    if quads:
-        _fill_quads(img, camera, np.concatenate(quads), np.concatenate(cols).astype(np.int32))
+    _draw_ground(img, camera, scene, light, opt.max_dist_m)
 
     # ground modulation: texture, haze, wet sheen (low-res), shadows (full-res)
     f_px = np.float32(camera.K[0, 0])
@@ -945,7 +1094,9 @@ def render(
         sheen = sheen.astype(np.float32)
         mul *= 1 - sheen
         add = add * (1 - sheen[..., None]) + sky_h * sheen[..., None]
-    mul = cv2.resize(mul, (w, h), interpolation=cv2.INTER_LINEAR)
+    # 3-channel fields from the start: the full-resolution passes below are then plain
+    # per-element OpenCV ops without broadcasting
+    mul = cv2.resize(cv2.merge((mul, mul, mul)), (w, h), interpolation=cv2.INTER_LINEAR)
     add = cv2.resize(add.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
     if scene.shadows and ph.sun_strength > 0.05:
         sh = np.zeros((h, w), np.uint8)
@@ -955,8 +1106,14 @@ def render(
             [x.points_m for x in scene.shadows],
             [int(255 * x.strength) for x in scene.shadows],
         )
-        mul *= 1.0 - sh.astype(np.float32) * np.float32(min(1.0, ph.sun_strength * 1.6) / 255.0)
-    img = np.clip(img.astype(np.float32) * mul[..., None] + add, 0, 255).astype(np.uint8)
+        k = np.float32(min(1.0, ph.sun_strength * 1.6) / 255.0)
+        lut = (1.0 - np.arange(256, dtype=np.float32) * k).astype(np.float32)
+        shade = lut[sh]  # (H, W) float32 factor, 1 outside shadows
+        mul *= shade[..., None]
+    # img * mul + add, saturated to uint8 in one pass (OpenCV rounds to nearest)
+    f = img.astype(np.float32)
+    cv2.multiply(f, mul, dst=f)
+    img = cv2.add(f, add, dtype=cv2.CV_8U)
 
     _draw_solids(img, camera, scene.solids, ph, haze_color)
     if cockpit is not None:
