@@ -1,8 +1,8 @@
 """Lane graph: centerlines, widths, successors, left/right neighbours, carriageways.
 
-All geometry is in the map's local metres. A lane's centerline is the midline of its two
-boundaries resampled at equal fractions of their arc lengths (about one point per metre);
-its width at each point is the sum of the distances to the two boundaries. Neighbours come
+All geometry is in the map's local metres. A lane's centerline is built from its two
+boundaries as Lanelet2 builds it (``zip_centerline``), then densified to about one point per
+metre; its width at each point is the sum of the distances to the two boundaries. Neighbours come
 from shared boundary ways (Lanelet2) or layout hints (GeoJSON), and — in maps that do not
 share boundary ways (fewer than 5 % of lanes have a shared-way neighbour), or when asked —
 from geometry: the neighbour's facing boundary runs parallel within ``NEIGHBOUR_GAP_M``
@@ -24,6 +24,7 @@ NEIGHBOUR_GAP_M = 0.5  # facing boundaries closer than this are one line drawn t
 SUCCESSOR_GAP_M = 1.0  # centerline end -> start gap that still counts as a connection
 TURN_THRESHOLD_DEG = 30.0  # heading change over a successor that makes it a turn
 _SAMPLE_STEP_M = 1.0
+CENTERLINE_EPS_M = 1e-9  # see _seg_hits
 
 
 def polyline_length(p: np.ndarray) -> float:
@@ -39,34 +40,132 @@ def resample(p: np.ndarray, n: int) -> np.ndarray:
     return np.column_stack([np.interp(t, cum, p[:, 0]), np.interp(t, cum, p[:, 1])])
 
 
-def zip_centerline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """Midpoints of boundary vertex pairs, advancing greedily along the bounds.
+def _orient(ax, ay, bx, by, cx, cy):
+    """Twice the signed area of triangle (a, b, c); > 0 when c lies left of a -> b."""
+    return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
 
-    This is Lanelet2's centerline construction (``LaneletGeometry.cpp``) without its
-    intersection checks: from the current pair, the next point is taken on whichever bound
-    has a later vertex closest to the current vertex on the other bound. Keeping the same
-    construction makes our centerlines agree with Lanelet2's (the cross-check asks for
-    10 cm); on curves a pure equal-fraction midline differs by up to 2 m.
+
+def _side(d: float, length: float) -> int:
+    """-1, 0, +1: a point's side of a line from twice the triangle area ``d`` and the
+    line's ``length``; within ``CENTERLINE_EPS_M`` of the line counts as on it."""
+    dist = d / length if length > 0 else d
+    if dist > CENTERLINE_EPS_M:
+        return 1
+    return -1 if dist < -CENTERLINE_EPS_M else 0
+
+
+def _between(v: float, a: float, b: float) -> bool:
+    e = CENTERLINE_EPS_M
+    return (a if a < b else b) - e <= v <= (b if a < b else a) + e
+
+
+def _seg_meets(ax, ay, bx, by, px, py, qx, qy) -> bool:
+    """Whether segments a-b and p-q meet (touching and overlap count).
+
+    Points within ``CENTERLINE_EPS_M`` of a line count as on it: the first centerline step
+    starts on the entry line and the last ends on the exit line by construction, and
+    whether rounding puts such a midpoint a femtometre to one side must not decide the
+    centerline (it did for lanelets 45566, 45312, 45256 and 45334 of mapping_example.osm).
     """
+    lpq = math.hypot(qx - px, qy - py)
+    lab = math.hypot(bx - ax, by - ay)
+    s1 = _side(_orient(px, py, qx, qy, ax, ay), lpq)
+    s2 = _side(_orient(px, py, qx, qy, bx, by), lpq)
+    s3 = _side(_orient(ax, ay, bx, by, px, py), lab)
+    s4 = _side(_orient(ax, ay, bx, by, qx, qy), lab)
+    if s1 * s2 < 0 and s3 * s4 < 0:
+        return True
+    return (
+        (s1 == 0 and _between(ax, px, qx) and _between(ay, py, qy))
+        or (s2 == 0 and _between(bx, px, qx) and _between(by, py, qy))
+        or (s3 == 0 and _between(px, ax, bx) and _between(py, ay, by))
+        or (s4 == 0 and _between(qx, ax, bx) and _between(qy, ay, by))
+    )
+
+
+class _Bounds:
+    """Lanelet2's validity tests for centerline steps (``BoundChecker`` in Lanelet.cpp).
+
+    Rows: all segments of the left bound, then of the right bound, then the entry (right
+    start -> left start) and exit (left end -> right end) lines. A bounding-box test in
+    numpy picks the few rows near a query segment; the exact test runs on those only.
+    """
+
+    def __init__(self, left: np.ndarray, right: np.ndarray) -> None:
+        self.nl = len(left) - 1
+        self.nb = self.nl + len(right) - 1
+        p = np.vstack([left[:-1], right[:-1], right[:1], left[-1:]])
+        q = np.vstack([left[1:], right[1:], left[:1], right[-1:]])
+        e = CENTERLINE_EPS_M
+        self.lo = np.minimum(p, q) - e
+        self.hi = np.maximum(p, q) + e
+        self.rows = [(*a, *b) for a, b in zip(p.tolist(), q.tolist(), strict=True)]
+
+    def _near(self, a: np.ndarray, b: np.ndarray, stop: int) -> list[int]:
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        m = (self.lo[:stop] <= hi).all(axis=1) & (self.hi[:stop] >= lo).all(axis=1)
+        return m.nonzero()[0].tolist()
+
+    def step_blocked(self, a: np.ndarray, b: np.ndarray) -> bool:
+        """A centerline step a -> b meets a bound, or leaves through the entry or exit."""
+        ax, ay, bx, by = float(a[0]), float(a[1]), float(b[0]), float(b[1])
+        for k in self._near(a, b, len(self.rows)):
+            px, py, qx, qy = self.rows[k]
+            if not _seg_meets(ax, ay, bx, by, px, py, qx, qy):
+                continue
+            if k < self.nb:
+                # A bound segment starting where the step starts does not count.
+                if not (px == ax and py == ay):
+                    return True
+            # Leaving means ending strictly left of the entry/exit line.
+            elif _side(_orient(px, py, qx, qy, bx, by), math.hypot(qx - px, qy - py)) > 0:
+                return True
+        return False
+
+    def connection_blocked(self, other: np.ndarray, cand: np.ndarray, cand_left: bool) -> bool:
+        """The connection between vertex ``cand`` (on the left bound if ``cand_left``) and
+        ``other`` on the opposite bound meets a bound away from its own two end points."""
+        ox, oy, cx, cy = float(other[0]), float(other[1]), float(cand[0]), float(cand[1])
+        for k in self._near(other, cand, self.nb):
+            px, py, qx, qy = self.rows[k]
+            ex, ey = (cx, cy) if (k < self.nl) == cand_left else (ox, oy)
+            if (px == ex and py == ey) or (qx == ex and qy == ey):
+                continue
+            if _seg_meets(ox, oy, cx, cy, px, py, qx, qy):
+                return True
+        return False
+
+
+def zip_centerline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Lanelet2's centerline of a lanelet (``calculateCenterline`` in ``Lanelet.cpp``).
+
+    Midpoints of boundary vertex pairs, advancing along the bounds: from the current pair
+    (i on the left, j on the right), the candidate on each bound is its nearest later vertex
+    to the current vertex on the other bound such that (1) the step from the last
+    centerline point to the new midpoint meets neither bound nor leaves through the
+    entry or exit line and (2) the connection between the two vertices meets neither bound
+    except next to its own end points; the nearer of the two candidates wins (left on
+    ties). The midpoint of the two end vertices closes the line. Keeping Lanelet2's
+    construction makes our centerlines agree with Lanelet2's (the cross-check asks for
+    10 cm); on curves an equal-fraction midline differs by up to 2 m.
+    """
+    bounds = _Bounds(left, right)
     out = [0.5 * (left[0] + right[0])]
     i = j = 0
     if np.array_equal(left[0], right[0]):
         i = 1
     nl, nr = len(left), len(right)
-    lline, rline = shapely.LineString(left), shapely.LineString(right)
 
     def candidate(bound: np.ndarray, cur: int, other_pt: np.ndarray, is_left: bool):
         if cur + 1 >= len(bound):
             return None, None
-        d = np.linalg.norm(bound[cur + 1 :] - other_pt, axis=1)
+        d = np.hypot(*(bound[cur + 1 :] - other_pt).T)
+        last = out[-1]
         for k in np.argsort(d, kind="stable"):
             c = bound[cur + 1 + k]
-            mid = 0.5 * (c + other_pt)
-            step = shapely.LineString([out[-1], mid]) if not np.array_equal(out[-1], mid) else None
-            conn = shapely.LineString([other_pt, c])
-            if step is not None and (step.crosses(lline) or step.crosses(rline)):
+            if bounds.step_blocked(last, 0.5 * (c + other_pt)):
                 continue
-            if conn.crosses(lline) or conn.crosses(rline):
+            if bounds.connection_blocked(other_pt, c, is_left):
                 continue
             return cur + 1 + int(k), float(d[k])
         return None, None

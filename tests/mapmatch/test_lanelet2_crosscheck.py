@@ -56,21 +56,50 @@ def test_crosscheck__same_road_lanelet_set(example_map, l2):
     assert ours == theirs
 
 
-def test_crosscheck__centerlines_within_10cm(example_map, l2):
-    lmap, proj, rules, _ = l2
-    worst = []
-    for lid, ll in _l2_road_lanelets(lmap, rules).items():
+def _centerline_deviation(example_map, lmap, proj, ids) -> dict[int, float]:
+    """Per lanelet: the largest distance (m) of our centerline points from Lanelet2's."""
+    out = {}
+    for lid in ids:
         geom = example_map.lane_geometry(str(lid))
         mine = _l2_xy(proj, example_map, geom.centerline_m[:: max(1, len(geom.centerline_m) // 20)])
-        ref = shapely.LineString(_centerline(ll))
-        d = shapely.distance(shapely.points(mine), ref).max()
-        worst.append(float(d))
-    worst = np.array(worst)
-    # Two lanelets (45566, whose left bound doubles back, and 45032) differ by 0.9 / 0.4 m
-    # where Lanelet2's bound-intersection checks pick other vertex pairs than ours; every
-    # other lanelet agrees within 10 cm.
+        ref = shapely.LineString(_centerline(lmap.laneletLayer[lid]))
+        out[lid] = float(shapely.distance(shapely.points(mine), ref).max())
+    return out
+
+
+def test_crosscheck__centerlines_within_10cm(example_map, l2):
+    lmap, proj, rules, _ = l2
+    worst = np.array(
+        list(
+            _centerline_deviation(example_map, lmap, proj, _l2_road_lanelets(lmap, rules)).values()
+        )
+    )
+    # Two lanelets (45032: 0.42 m, 45398: 0.18 m) differ: there Lanelet2's choice hangs on
+    # whether rounding puts a midpoint that lies exactly on the exit line or a bound a
+    # femtometre to one side, and its own centerline moves by as much with the projection
+    # origin (see the next test). Every other lanelet agrees within 10 cm.
     assert (worst < 0.1).mean() >= 0.99
-    assert 0.0 < worst.max() < 1.0
+    assert (worst >= 0.1).sum() <= 2
+    assert 0.0 < worst.max() < 0.5
+
+
+def test_crosscheck__centerlines_within_10cm_of_lanelet2_at_some_origin(example_map, l2):
+    # Lanelet2's centerline of a few degenerate lanelets depends on its projection origin
+    # (45566 moves 0.94 m, 45096 1.14 m between these origins): each of our centerlines
+    # must be within the issue's 10 cm of Lanelet2's in at least one of three frames.
+    from lanelet2.io import Origin
+    from lanelet2.projection import LocalCartesianProjector
+
+    lmap, proj, rules, _ = l2
+    ids = list(_l2_road_lanelets(lmap, rules))
+    best = _centerline_deviation(example_map, lmap, proj, ids)
+    for origin in ((49.0, 8.4), (49.01, 8.42)):
+        p2 = LocalCartesianProjector(Origin(*origin))
+        m2, _ = lanelet2.io.loadRobust(str(need(MAPPING_EXAMPLE)), p2)
+        for lid, d in _centerline_deviation(example_map, m2, p2, ids).items():
+            best[lid] = min(best[lid], d)
+    worst = max(best.values())
+    assert 0.0 < worst < 0.1, sorted(best.items(), key=lambda kv: -kv[1])[:3]
 
 
 def _samples(l2, example_map):
@@ -163,7 +192,7 @@ def test_crosscheck__sideways_point_snaps_back(example_map, l2):
         ]
         errs.append(np.linalg.norm(back - np.array([p.x, p.y])))
         corr.append(sp.lateral_correction_m)
-    assert len(errs) > 30 and missed <= 0.1 * len(errs)
-    # Where our centerline deviates from Lanelet2's (see above) the snap lands on ours.
-    assert np.quantile(errs, 0.95) < 0.05 and max(errs) < 0.5
-    assert np.quantile(np.abs(np.array(corr) + 1.2), 0.95) < 0.05
+    # One sample (42440) lies inside an overlapping junction lanelet that wins the match.
+    assert len(errs) > 30 and missed <= 0.05 * len(errs)
+    assert max(errs) < 0.05
+    assert np.abs(np.array(corr) + 1.2).max() < 0.05
