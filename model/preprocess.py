@@ -25,6 +25,10 @@ from model.config import ModelConfig
 from model.errors import ImageDecodeError, ImageTooLargeError, UnsupportedImageError
 from model.geometry import crop_box_3x2, crop_resize
 
+# What one request may decode to: a PNG (no reduced decode) or a JPEG after DCT scaling.
+# Far above what the model needs (it sees 384x256 at most) and small enough that a 10 MB
+# highly compressible PNG cannot make a worker allocate gigabytes.
+MAX_DECODED_PIXELS = 40_000_000
 MAX_PIXELS = 100_000_000  # 100 MP: above every phone camera in use, 1/9 of 30000^2
 MAX_SIDE_PX = 30_000
 MIN_SIDE_PX = 16  # a 16 px side is already upscaled >= 8x into the paper's input
@@ -183,6 +187,11 @@ def decode_image_scaled(
         factor = _reduction(*shown_wh, min_size_wh)
     elif b"IEND" not in data[-16:]:
         raise ImageDecodeError("truncated PNG: no IEND chunk")
+    if width * height / factor**2 > MAX_DECODED_PIXELS:
+        raise ImageTooLargeError(
+            f"{fmt.upper()} of {width}x{height} px would decode to more than "
+            f"{MAX_DECODED_PIXELS // 1_000_000} MP"
+        )
     try:
         img = cv2.imdecode(np.frombuffer(data, np.uint8), _REDUCED[factor])
     except cv2.error as e:

@@ -411,16 +411,20 @@ async def localize(
         accuracy_m=accuracy if accuracy is not None else 5.0,
         t_s=timestamp,
     )
-    result = await state.pool.run(
-        state.localizer.localize_encoded,
-        data,
-        fix,
-        timeout_s=state.settings.request_timeout_s,
-        target_lane=target_lane,
-        maneuver=maneuver,
-        prior=prior,
-        t_s=now_s,
-    )
+    try:
+        result = await state.pool.run(
+            state.localizer.localize_encoded,
+            data,
+            fix,
+            timeout_s=state.settings.request_timeout_s,
+            target_lane=target_lane,
+            maneuver=maneuver,
+            prior=prior,
+            t_s=now_s,
+        )
+    except Overloaded:
+        state.metrics.observe_overload()
+        raise
     state.metrics.observe_stages(result.timings.as_dict())
     state.metrics.observe_decision(result.lane.accepted)
     token = state.codec.encode(result.track) if result.track is not None else None

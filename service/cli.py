@@ -21,6 +21,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("synth", "synth", "render a synthetic split to JPEG frames + labels.jsonl"),
     ("train", "train", "train EgoLaneNet from a TOML config"),
     ("eval", "evaluate", "evaluate weights on the synthetic splits (Table I)"),
+    ("eval-real", "eval_real", "sanity-check weights on real frames with lane-line labels"),
     ("demo-map", "demo_map", "write the deterministic Lanelet2 demo map"),
     ("simulate-drive", "simulate_drive", "render a simulated drive on an HD map"),
     ("correct", "correct", "correct a recorded drive offline (HMM over lanes)"),

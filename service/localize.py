@@ -12,7 +12,8 @@ Steps of :meth:`Localizer.localize`:
 2. carriageway match of the fix (``hdmap.match_with_reason``);
 3. with a road: both heads fused into a distribution over its ``lane_count`` lanes
    (:func:`model.fusion.fuse_heads`), times a weak GNSS lateral likelihood
-   (:func:`gnss_lane_likelihood`), one HMM step against the prior track
+   (:func:`gnss_lane_likelihood`) when the decision is rejected, one HMM step against
+   the prior track
    (:func:`service.track.hmm_step`), lane from the left = posterior argmax, then the fix
    snapped onto that lane and guidance towards the target lanes or manoeuvre;
 4. without a road: the network's decision alone, ``position``/``guidance`` None and a
@@ -30,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from model.fusion import fuse_heads
-from model.preprocess import decode_image
+from model.preprocess import decode_image_scaled
 from service.track import LaneTrack, hmm_step, map_fingerprint
 
 if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run time
@@ -39,9 +40,9 @@ if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run tim
 log = logging.getLogger(__name__)
 
 # Phone GNSS is often biased by metres (multipath in cities), so its lateral term is kept
-# weak: a sigma of at least this many metres, mixed with a uniform share, so a confident
-# image decision is never overruled by the fix, while a rejected (uninformative) image
-# decision falls back to the lane the fix lies in.
+# weak (a sigma of at least this many metres, mixed with a uniform share) and only used
+# when the network's decision is rejected: an accepted image decision is never overruled
+# by the fix, a rejected (uninformative) one falls back towards the lane the fix lies in.
 GNSS_SIGMA_FLOOR_M = 3.0
 GNSS_UNIFORM_SHARE = 0.2
 
@@ -73,8 +74,8 @@ class LaneEstimate:
 
     ``head``/``index``/``accepted`` are the network's decision (paper: head of least
     uncertainty, its most probable class). ``from_left``/``from_right``/``lane_count``
-    need the map: the argmax of ``probs_from_left`` (fused heads times the weak GNSS
-    term, smoothed by the track). ``image_probs_from_left`` is the image evidence alone
+    need the map: the argmax of ``probs_from_left`` (fused heads, times the weak GNSS
+    term when the decision is rejected, smoothed by the track). ``image_probs_from_left`` is the image evidence alone
     (both heads fused over the map's lane count), for callers that bring their own GNSS
     and temporal model (offline correction). Without a road only the chosen head's side is known (``from_left = index`` for the
     left head, ``from_right = index`` for the right head), the other side is None.
@@ -152,9 +153,9 @@ class Localizer:
         ``UnsupportedImageError`` for bad bytes.
         """
         t0 = time.perf_counter()
-        image = decode_image(data, min_size_wh=self._min_size_wh)
+        image, size_wh = decode_image_scaled(data, min_size_wh=self._min_size_wh)
         decode_ms = (time.perf_counter() - t0) * 1e3
-        return self.localize(image, fix, decode_ms=decode_ms, **kwargs)
+        return self.localize(image, fix, decode_ms=decode_ms, original_size_wh=size_wh, **kwargs)
 
     def localize(
         self,
@@ -166,6 +167,7 @@ class Localizer:
         prior: LaneTrack | None = None,
         t_s: float | None = None,
         decode_ms: float = 0.0,
+        original_size_wh: tuple[int, int] | None = None,
         clock: Callable[[], float] = time.time,
     ) -> Localization:
         """Lane, position and guidance for one frame.
@@ -180,6 +182,8 @@ class Localizer:
             t_s: time of the frame, seconds (default ``fix.t_s``, else ``clock()``); the
                 HMM step uses ``t_s - prior.t_s``.
             decode_ms: time already spent decoding, reported in the timings.
+            original_size_wh: full-resolution size of a frame decoded at reduced scale, so
+                the vanishing point and horizon are reported in its pixels.
         """
         if target_lane is not None and maneuver is not None:
             raise ValueError("give target_lane or maneuver, not both")
@@ -189,7 +193,7 @@ class Localizer:
         warnings: list[str] = []
 
         if isinstance(image, np.ndarray):
-            pred = self.predictor.predict(image)
+            pred = self.predictor.predict(image, original_size_wh=original_size_wh)
         else:
             pred = image
         t_model = time.perf_counter()
@@ -229,13 +233,15 @@ class Localizer:
                 pred.uncertainty["right"],
                 n,
             )
-            likelihood = image_likelihood * gnss_lane_likelihood(
-                np.array([lane.width_m for lane in match.lanes]),
-                int(match.nearest_lane_index),
-                float(match.lateral_offset_m),
-                fix.accuracy_m,
-            )
-            likelihood = likelihood / likelihood.sum()
+            likelihood = image_likelihood
+            if not pred.accepted:
+                likelihood = likelihood * gnss_lane_likelihood(
+                    np.array([lane.width_m for lane in match.lanes]),
+                    int(match.nearest_lane_index),
+                    float(match.lateral_offset_m),
+                    fix.accuracy_m,
+                )
+                likelihood = likelihood / likelihood.sum()
             prior_probs, dt_s = self._usable_prior(prior, n, t_s, warnings)
             post = hmm_step(prior_probs, likelihood, dt_s, self.tau_s)
             from_left = int(np.argmax(post))

@@ -150,7 +150,8 @@ class TrackCodec:
     def decode(self, token: str, now_s: float) -> tuple[LaneTrack | None, str | None]:
         """The track in ``token`` at time ``now_s``, or ``(None, reason)`` to start afresh."""
         parts = token.strip().split(".")
-        if len(parts) != 3 or parts[0] != TOKEN_VERSION:
+        # compare_digest raises TypeError on non-ASCII str; such a token is malformed anyway
+        if not token.isascii() or len(parts) != 3 or parts[0] != TOKEN_VERSION:
             return None, "track token ignored: malformed"
         _, body, sig = parts
         if not hmac.compare_digest(sig, self._sign(body)):

@@ -375,11 +375,14 @@ def simulate_drive(
         )
         if m is not None:
             img, _ = render(sim.scene_at(pose, m), cam, rng, ph, cockpit=cockpit, mount=mount)
-            lane_from_left, count, lane_id = (
-                m.nearest_lane_index,
-                m.lane_count,
-                m.lanes[m.nearest_lane_index].id,
-            )
+            # Truth is the lane the planner drove in, located in the carriageway's
+            # left-to-right order; it does not come from the matcher's nearest lane, so a
+            # cross-section bug in mapmatch cannot move the truth along with the output.
+            ids = [lane.id for lane in m.lanes]
+            if pose.lane_id in ids:
+                lane_from_left, count, lane_id = ids.index(pose.lane_id), m.lane_count, pose.lane_id
+            else:  # the planned lane is not in the matched cross-section (junction overlap)
+                lane_from_left, count, lane_id = None, None, pose.lane_id
         else:  # off the lane graph (a junction gap): render nothing but keep the time
             unmatched += 1
             img = np.full((size_wh[1], size_wh[0], 3), 90, np.uint8)

@@ -163,6 +163,15 @@ def test_decode_image__30000x30000_png_header_refused():
         decode_image(bytes(data))
 
 
+def test_decode_image__png_bomb_refused_by_decoded_size():
+    # 8000x6000 = 48 MP: under the header limit, but a PNG has no reduced decode, so it
+    # would decode in full (a 10 MB body can hold such a PNG when it is flat).
+    data = bytearray(_png(np.zeros((64, 96, 3), np.uint8)))
+    data[16:24] = struct.pack(">II", 8000, 6000)
+    with pytest.raises(ImageTooLargeError, match="would decode to more than 40 MP"):
+        decode_image(bytes(data))
+
+
 def test_decode_image__errors_share_the_model_base():
     for bad in (b"", b"hello", b"\xff\xd8\xff\xe0"):
         with pytest.raises(ModelError):

@@ -87,6 +87,9 @@ def test_localize__track_token_round_trip_and_forgery_is_a_warning(client, jpeg_
     assert any("bad signature" in w for w in third.json()["warnings"])
     expired = _post(client, jpeg_bytes, timestamp=5000.0, track=first["track"])
     assert any("expired" in w for w in expired.json()["warnings"])
+    non_ascii = _post(client, jpeg_bytes, timestamp=1001.0, track="t1.a.\u00e9")
+    assert non_ascii.status_code == 200
+    assert any("malformed" in w for w in non_ascii.json()["warnings"])
 
 
 def test_localize__same_frames_converge_through_the_track(client, jpeg_bytes):
@@ -279,12 +282,12 @@ class _Blocking:
         self.name, self.version, self.threshold = inner.name, inner.version, inner.threshold
         self.config = inner.config
 
-    def predict(self, image):
+    def predict(self, image, original_size_wh=None):
         self.started.release()
         self.release.wait(10)
         if self.fail:
             raise RuntimeError("secret internal detail /etc/passwd")
-        return self.inner.predict(image)
+        return self.inner.predict(image, original_size_wh=original_size_wh)
 
 
 def test_backpressure__full_queue_is_503_with_retry_after(predictor, hdmap, jpeg_bytes):
@@ -306,7 +309,7 @@ def test_backpressure__full_queue_is_503_with_retry_after(predictor, hdmap, jpeg
         release.set()
         t.join(10)
         assert results["first"].status_code == 200
-        assert "lanenav_overloaded_total" in c.get("/metrics").text
+        assert "lanenav_overloaded_total 1" in c.get("/metrics").text
 
 
 def test_backpressure__deadline_is_503(predictor, hdmap, jpeg_bytes):

@@ -105,3 +105,10 @@ def test_gnss_lane_likelihood__gaussian_in_lateral_distance_with_uniform_share()
     g = np.exp(-0.5 * (np.array([1.75, 1.75, 5.25]) / GNSS_SIGMA_FLOOR_M) ** 2)
     expected = (1 - GNSS_UNIFORM_SHARE) * g / g.sum() + GNSS_UNIFORM_SHARE / 3
     np.testing.assert_allclose(lik, expected / expected.sum())
+
+
+def test_localizer__accepted_image_decision_is_not_overruled_by_the_fix(localizer):
+    # The fix lies on the middle lane, the network is sure of the rightmost lane (u 0.3,
+    # accepted): the answer follows the image, the GNSS term only helps rejected frames.
+    res = localizer.localize(_prediction("right", 0, u=0.3), _fix(0.0))
+    assert res.lane.accepted and res.lane.from_left == 2
