@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 HEADING_GATE_DEG = 70.0
 KAPPA = 8.0
 MAX_RADIUS_M = 100.0
+BATCH_CHUNK = 2048  # fixes per vectorised pass
 OUTSIDE_PENALTY = 2.0  # nats off the log-likelihood of a lane whose area does not hold the fix
 
 
@@ -241,6 +242,16 @@ class HDMap:
         n = len(fixes)
         if n == 0:
             return [], []
+        if n > BATCH_CHUNK:
+            # Chunks keep the (fix, segment) temporaries (~85 rows a fix) in cache; one
+            # pass over 20 000 fixes spends more time faulting in fresh pages than computing.
+            matches: list[RoadMatch | None] = []
+            reasons: list[str | None] = []
+            for a in range(0, n, BATCH_CHUNK):
+                m, r = self._match_arrays(fixes[a : a + BATCH_CHUNK])
+                matches += m
+                reasons += r
+            return matches, reasons
         lat = np.fromiter((f.lat_deg for f in fixes), float, n)
         lon = np.fromiter((f.lon_deg for f in fixes), float, n)
         acc = np.fromiter((f.accuracy_m for f in fixes), float, n)
@@ -376,6 +387,14 @@ class HDMap:
         n = len(matches)
         if n == 0:
             return []
+        if n > BATCH_CHUNK:
+            return [
+                s
+                for a in range(0, n, BATCH_CHUNK)
+                for s in self.snap_batch(
+                    matches[a : a + BATCH_CHUNK], lanes_from_left[a : a + BATCH_CHUNK]
+                )
+            ]
         index_of = self._index_of
         idx = np.empty(n, np.int64)
         for i, (m, k) in enumerate(zip(matches, lanes_from_left, strict=True)):

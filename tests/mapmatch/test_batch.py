@@ -148,3 +148,16 @@ def test_snap_batch__moves_across_by_the_lane_offset():
         corr, [3 * LANE_W - 0.8, 2 * LANE_W - 0.8, LANE_W - 0.8, -0.8], atol=0.01
     )
     assert len({s.lane_id for s in snaps}) == 4
+
+
+def test_match_batch__chunks_give_the_same_answer(monkeypatch):
+    import mapmatch.hdmap as hdmap_mod
+
+    hdmap = HDMap.load(demo_map_path())
+    fixes = _random_fixes(hdmap, 200, np.random.default_rng(13))
+    whole = hdmap.match_batch_with_reasons(fixes)
+    monkeypatch.setattr(hdmap_mod, "BATCH_CHUNK", 7)
+    chunked = hdmap.match_batch_with_reasons(fixes)
+    assert chunked == whole
+    good = [m for m in whole[0] if m is not None]
+    assert hdmap.snap_batch(good, [0] * len(good)) == [hdmap.snap(m, 0) for m in good]
