@@ -158,7 +158,9 @@ def augment_sample(sample: dict[str, Any], rng: np.random.Generator) -> dict[str
     if not np.allclose(H, np.eye(3)):
         img = aug.warp(img, H, w, h)
         if bool(sample["geo_valid"]):
-            vp_px = np.array([(float(sample["vp"][0]) + 1) / 2 * w, (float(sample["vp"][1]) + 1) / 2 * h])
+            vp_px = np.array(
+                [(float(sample["vp"][0]) + 1) / 2 * w, (float(sample["vp"][1]) + 1) / 2 * h]
+            )
             a, b = (float(v) for v in sample["horizon"])
             line = np.array([a, b, -(a * vp_px[0] + b * vp_px[1])])
             vp_new = transform_point(H, vp_px)
@@ -168,7 +170,9 @@ def augment_sample(sample: dict[str, Any], rng: np.random.Generator) -> dict[str
             out["labels"] = sample["labels"].flip(0)
     occ = 0.0
     if rng.random() < cfg.rect_prob:
-        img, occ = aug.apply_mask(img, aug.random_rectangles(rng, (w, h), cfg.rect_max, cfg.rect_max_frac))
+        img, occ = aug.apply_mask(
+            img, aug.random_rectangles(rng, (w, h), cfg.rect_max, cfg.rect_max_frac)
+        )
     out["image"] = torch.from_numpy(np.ascontiguousarray(img[:, :, ::-1].transpose(2, 0, 1)))
     out["occlusion"] = torch.tensor(float(occ))
     return out

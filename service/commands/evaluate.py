@@ -13,11 +13,40 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--splits", default="all", help="'all' or a comma-separated list of split names")
     p.add_argument("--count", type=int, default=500, help="test frames per split (default 500)")
     p.add_argument("--seed", type=int, default=1000, help="test seed (default 1000)")
-    p.add_argument("--threshold", type=float, default=None,
-                   help="uncertainty threshold (default: the checkpoint's)")
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="uncertainty threshold (default: the checkpoint's)",
+    )
     p.add_argument("--out", default=None, help="write the report as JSON here")
     p.add_argument("--plots", default=None, help="write PNG figures into this folder")
-    p.add_argument("--no-figures", action="store_true", help="skip the occlusion and lane-change runs")
+    p.add_argument(
+        "--no-figures", action="store_true", help="skip the occlusion and lane-change runs"
+    )
+    p.add_argument(
+        "--part",
+        choices=("test", "val"),
+        default="test",
+        help="seed partition to render (test: never seen in training; val: for choosing "
+        "the threshold)",
+    )
+    p.add_argument(
+        "--choose-threshold",
+        action="store_true",
+        help="print mean F1 over the splits for each uncertainty threshold and the best one "
+        "(run it on --part val)",
+    )
+
+
+def choose_threshold(report: dict) -> dict:
+    """Mean F1 over the report's splits at each threshold of its uncertainty-precision
+    curves, and the threshold that maximises it."""
+    curves = [r["uncertainty_precision"] for r in report["splits"].values()]
+    thresholds = curves[0]["threshold"]
+    mean_f1 = [sum(c["f1"][i] for c in curves) / len(curves) for i in range(len(thresholds))]
+    best = thresholds[max(range(len(thresholds)), key=lambda i: mean_f1[i])]
+    return {"threshold": thresholds, "mean_f1": mean_f1, "best": best}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,10 +59,17 @@ def run(args: argparse.Namespace) -> int:
     if args.count < 1:
         print("lanenav eval: --count must be >= 1", file=sys.stderr)
         return 2
-    splits = list(SPLITS) if args.splits == "all" else [s.strip() for s in args.splits.split(",") if s.strip()]
+    splits = (
+        list(SPLITS)
+        if args.splits == "all"
+        else [s.strip() for s in args.splits.split(",") if s.strip()]
+    )
     unknown = [s for s in splits if s not in SPLITS]
     if unknown or not splits:
-        print(f"lanenav eval: unknown split(s) {unknown}; choose from {', '.join(SPLITS)}", file=sys.stderr)
+        print(
+            f"lanenav eval: unknown split(s) {unknown}; choose from {', '.join(SPLITS)}",
+            file=sys.stderr,
+        )
         return 2
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
     if not weights.is_file():
@@ -47,12 +83,32 @@ def run(args: argparse.Namespace) -> int:
     threshold = args.threshold
     if threshold is None:
         threshold = float(meta.get("threshold", DEFAULT_THRESHOLD))
-    report = evaluate(net, splits, args.count, args.seed, threshold,
-                      (cfg.input_width, cfg.input_height), figures=not args.no_figures)
+    report = evaluate(
+        net,
+        splits,
+        args.count,
+        args.seed,
+        threshold,
+        (cfg.input_width, cfg.input_height),
+        figures=not args.no_figures,
+        part=args.part,
+    )
     report["weights"] = str(weights)
-    report["model"] = {"name": meta.get("name"), "version": meta.get("version"),
-                       "config": cfg.to_dict()}
+    report["model"] = {
+        "name": meta.get("name"),
+        "version": meta.get("version"),
+        "config": cfg.to_dict(),
+    }
     print(table_one(report))
+    if args.choose_threshold:
+        report["threshold_choice"] = choose_threshold(report)
+        for t, f in zip(
+            report["threshold_choice"]["threshold"],
+            report["threshold_choice"]["mean_f1"],
+            strict=True,
+        ):
+            print(f"threshold {t:.2f}: mean F1 over splits {100 * f:.1f}")
+        print(f"best threshold by mean F1 on {args.part}: {report['threshold_choice']['best']:.2f}")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=2) + "\n")

@@ -11,8 +11,15 @@ from model.evaluate import Outputs, split_report, table_one
 from model.network import EgoLaneNet
 from service.cli import main
 
-TINY = ModelConfig.lite(input_width=96, input_height=64, base_width=8, attention_heads=2,
-                        head_dim=8, context_dim=32, mlp_dim=32)
+TINY = ModelConfig.lite(
+    input_width=96,
+    input_height=64,
+    base_width=8,
+    attention_heads=2,
+    head_dim=8,
+    context_dim=32,
+    mlp_dim=32,
+)
 
 
 def _onehot_outputs(classes_left, classes_right, u_left, u_right):
@@ -27,8 +34,9 @@ def _onehot_outputs(classes_left, classes_right, u_left, u_right):
 def test_split_report__paper_and_fused_absolute_lane():
     # 4 lanes; truth: lane from left 0,1,2,3 => labels (0,3), (1,2), (2,1), (3,0).
     labels = np.array([[0, 3], [1, 2], [2, 1], [3, 0]])
-    out = _onehot_outputs([0, 1, 2, 2], [2, 2, 1, 0], np.array([0.1, 0.1, 0.9, 0.9]),
-                          np.array([0.9, 0.9, 0.1, 0.1]))
+    out = _onehot_outputs(
+        [0, 1, 2, 2], [2, 2, 1, 0], np.array([0.1, 0.1, 0.9, 0.9]), np.array([0.9, 0.9, 0.1, 0.1])
+    )
     frames = {"labels": labels, "lane_count": np.array([4, 4, 4, 4])}
     r = split_report(out, frames, threshold=0.5)
     # Paper decision: left head for 0,1 (correct), right head for 2 (index 1: correct), 3 (0: correct)
@@ -50,15 +58,34 @@ def test_split_report__rejection_lowers_recall_not_precision():
 def test_eval_command__writes_report_and_plots(tmp_path, capsys):
     w = tmp_path / "w.pt"
     save_checkpoint(w, EgoLaneNet(TINY), TINY, {"name": "tiny", "threshold": 0.5})
-    rc = main(["eval", "--weights", str(w), "--splits", "mms-urban,phone-tilt", "--count", "4",
-               "--seed", "7", "--out", str(tmp_path / "r.json"), "--plots", str(tmp_path / "p")])
+    rc = main(
+        [
+            "eval",
+            "--weights",
+            str(w),
+            "--splits",
+            "mms-urban,phone-tilt",
+            "--count",
+            "4",
+            "--seed",
+            "7",
+            "--out",
+            str(tmp_path / "r.json"),
+            "--plots",
+            str(tmp_path / "p"),
+        ]
+    )
     assert rc == 0
     report = json.loads((tmp_path / "r.json").read_text())
     assert set(report["splits"]) == {"mms-urban", "phone-tilt"}
     assert 0.0 <= report["splits"]["phone-tilt"]["f1_no_rejection"] <= 1.0
     assert len(report["lane_change"]["lateral_m"]) == 21
-    assert {p.name for p in (tmp_path / "p").iterdir()} >= {"uncertainty_precision.png", "occlusion.png",
-                                                           "lane_change.png", "confusion.png"}
+    assert {p.name for p in (tmp_path / "p").iterdir()} >= {
+        "uncertainty_precision.png",
+        "occlusion.png",
+        "lane_change.png",
+        "confusion.png",
+    }
     assert "phone-tilt" in capsys.readouterr().out
 
 
@@ -75,3 +102,16 @@ def test_eval_command__missing_or_broken_weights_fail_clearly(tmp_path, capsys, 
 def test_eval_command__unknown_split_is_one_line_error(capsys):
     assert main(["eval", "--splits", "mms-moon", "--count", "2"]) == 2
     assert "mms-moon" in capsys.readouterr().err
+
+
+def test_choose_threshold__argmax_of_mean_f1():
+    from service.commands.evaluate import choose_threshold
+
+    rep = {
+        "splits": {
+            "a": {"uncertainty_precision": {"threshold": [0.3, 0.6, 1.0], "f1": [0.5, 0.8, 0.7]}},
+            "b": {"uncertainty_precision": {"threshold": [0.3, 0.6, 1.0], "f1": [0.6, 0.6, 0.9]}},
+        }
+    }
+    c = choose_threshold(rep)
+    assert c["mean_f1"] == pytest.approx([0.55, 0.7, 0.8]) and c["best"] == 1.0

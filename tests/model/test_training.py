@@ -13,9 +13,15 @@ from model.train import lr_lambda, train
 from model.train_config import ConfigError, load_run_config
 
 TINY_MODEL = [
-    "model.input_width=96", "model.input_height=64", "model.base_width=8",
-    "model.attention_heads=2", "model.head_dim=8", "model.context_dim=32",
-    "model.mlp_dim=32", "model.dropout=0.0", 'model.evidence="softplus"',
+    "model.input_width=96",
+    "model.input_height=64",
+    "model.base_width=8",
+    "model.attention_heads=2",
+    "model.head_dim=8",
+    "model.context_dim=32",
+    "model.mlp_dim=32",
+    "model.dropout=0.0",
+    'model.evidence="softplus"',
 ]
 
 
@@ -35,12 +41,24 @@ def frames_dir(tmp_path_factory):
 
 
 def _run_cfg(frames_dir, *extra):
-    return load_run_config(None, [
-        *TINY_MODEL, "train.splits={ mms-urban = 1.0 }", f'train.real_data=["{frames_dir}"]',
-        "train.real_ratio=1.0", "train.augment=false", "train.batch_size=8", "train.lr=3e-3",
-        "train.warmup_steps=2", "train.val_count=4", "train.workers=0", "train.threads=1",
-        "train.log_every=5", *extra,
-    ])
+    return load_run_config(
+        None,
+        [
+            *TINY_MODEL,
+            "train.splits={ mms-urban = 1.0 }",
+            f'train.real_data=["{frames_dir}"]',
+            "train.real_ratio=1.0",
+            "train.augment=false",
+            "train.batch_size=8",
+            "train.lr=3e-3",
+            "train.warmup_steps=2",
+            "train.val_count=4",
+            "train.workers=0",
+            "train.threads=1",
+            "train.log_every=5",
+            *extra,
+        ],
+    )
 
 
 def test_train__loss_falls_on_a_handful_of_frames(frames_dir, tmp_path):
@@ -105,7 +123,9 @@ def test_lr_lambda__warmup_then_cosine_to_floor():
 
 
 def test_read_labels__reports_every_bad_line(tmp_path):
-    (tmp_path / "a.jpg").write_bytes(cv2.imencode(".jpg", np.zeros((8, 12, 3), np.uint8))[1].tobytes())
+    (tmp_path / "a.jpg").write_bytes(
+        cv2.imencode(".jpg", np.zeros((8, 12, 3), np.uint8))[1].tobytes()
+    )
     (tmp_path / "labels.jsonl").write_text(
         '{"file": "a.jpg", "left": 1, "right": 0}\n{"file": "missing.jpg", "left": 0, "right": 0}\n'
         '{"file": "a.jpg"}\nnot json\n'
