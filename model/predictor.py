@@ -103,7 +103,11 @@ class EgoLanePredictor:
         self.name = str(meta.get("name", "egolanenet"))
         self.version = str(meta.get("version", "unversioned"))
         # None: the checkpoint's own decision threshold (chosen at training), else the default
-        t = float(meta.get("threshold", DEFAULT_THRESHOLD)) if threshold is None else float(threshold)
+        t = (
+            float(meta.get("threshold", DEFAULT_THRESHOLD))
+            if threshold is None
+            else float(threshold)
+        )
         if not 0.0 <= t <= 1.0:
             raise ValueError(f"threshold must be in [0, 1], got {t}")
         self.threshold = t

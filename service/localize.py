@@ -65,6 +65,7 @@ def gnss_lane_likelihood(
     lik = (1 - GNSS_UNIFORM_SHARE) * gauss / gauss.sum() + GNSS_UNIFORM_SHARE / len(widths)
     return lik / lik.sum()
 
+
 Maneuver = Literal["straight", "left", "right"]
 
 

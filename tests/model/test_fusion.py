@@ -59,7 +59,9 @@ def test_fuse_heads__classes_beyond_lane_count_become_leftover():
     # 2 lanes; left head (u=0) puts 0.5 on class 2, which names no lane of this road.
     f = fuse_heads([0.5, 0.0, 0.5], [1 / 3, 1 / 3, 1 / 3], 0.0, 1.0, 2)
     # left: lane0 0.5 + 0.25, lane1 0.25; right: uniform 0.5/0.5; weights 1.01 : 0.01.
-    np.testing.assert_allclose(f, [(1.01 * 0.75 + 0.01 * 0.5) / 1.02, (1.01 * 0.25 + 0.01 * 0.5) / 1.02])
+    np.testing.assert_allclose(
+        f, [(1.01 * 0.75 + 0.01 * 0.5) / 1.02, (1.01 * 0.25 + 0.01 * 0.5) / 1.02]
+    )
 
 
 def test_fuse_heads__single_lane_and_total_ignorance():

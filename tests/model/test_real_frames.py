@@ -36,6 +36,6 @@ def test_collect_frames__finds_tusimple_and_culane_labels():
     labelled = [(p, lines) for p, lines in frames if lines]
     assert len(labelled) >= 20
     # TuSimple sample 0313-1/14900: the manifest's proxy says L=2, R=2.
-    (p, lines), = [(p, lines) for p, lines in labelled if "0313-1/14900" in str(p)]
+    ((p, lines),) = [(p, lines) for p, lines in labelled if "0313-1/14900" in str(p)]
     b = line_bounds(lines, 512, 288)
     assert (b.left_lines, b.right_lines) == (2, 2)

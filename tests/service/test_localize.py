@@ -86,8 +86,15 @@ def test_localizer__uninformative_frame_falls_back_to_the_lane_of_the_fix(locali
     from model import LanePrediction
 
     flat = (1 / 3, 1 / 3, 1 / 3)
-    pred = LanePrediction("left", 0, {"left": flat, "right": flat}, {"left": 1.0, "right": 1.0},
-                          False, (0.0, 0.0), (0.0, 1.0, -100.0))
+    pred = LanePrediction(
+        "left",
+        0,
+        {"left": flat, "right": flat},
+        {"left": 1.0, "right": 1.0},
+        False,
+        (0.0, 0.0),
+        (0.0, 1.0, -100.0),
+    )
     res = localizer.localize(pred, _fix(0.0))
     assert res.lane.from_left == 1
     assert abs(res.position.lateral_correction_m) < 0.3
