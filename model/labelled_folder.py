@@ -107,11 +107,19 @@ def load_sample(frame: LabelledFrame, input_size: tuple[int, int]) -> dict[str, 
 class LabelledFolderStream(IterableDataset):
     """Endless shuffled stream over one or more labelled folders (seeded per worker)."""
 
-    def __init__(self, folders: list[str], input_size: tuple[int, int], augment: bool, seed: int):
+    def __init__(
+        self,
+        folders: list[str],
+        input_size: tuple[int, int],
+        augment: bool,
+        seed: int,
+        augment_config: Any | None = None,
+    ):
         self.frames = [f for folder in folders for f in read_labels(folder)]
         self.input_size = input_size
         self.augment = augment
         self.seed = seed
+        self.augment_config = augment_config
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         info = get_worker_info()
@@ -120,7 +128,7 @@ class LabelledFolderStream(IterableDataset):
             for i in rng.permutation(len(self.frames)):
                 sample = load_sample(self.frames[i], self.input_size)
                 if self.augment:
-                    sample = augment_sample(sample, rng)
+                    sample = augment_sample(sample, rng, self.augment_config)
                 yield sample
 
 
@@ -138,13 +146,15 @@ class MixedStream(IterableDataset):
             yield next(real) if rng.random() < self.real_ratio else next(synth)
 
 
-def augment_sample(sample: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+def augment_sample(
+    sample: dict[str, Any], rng: np.random.Generator, cfg: Any | None = None
+) -> dict[str, Any]:
     """The renderer's training augmentations (colour jitter, homography, mirror, masks)
     applied to a loaded sample, with the labels moved along (``vp' = H vp``,
     ``horizon' = H^-T horizon``, mirror swaps left and right)."""
     from model.synth import augment as aug
 
-    cfg = aug.AugmentConfig()
+    cfg = cfg or aug.AugmentConfig()
     img = np.ascontiguousarray(sample["image"].numpy().transpose(1, 2, 0)[:, :, ::-1])  # BGR
     h, w = img.shape[:2]
     img = aug.color_jitter(img, rng, cfg.jitter * rng.random())

@@ -20,6 +20,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from model.evidential import decide
+
 HEADS = ("left", "right")
 
 
@@ -42,7 +44,7 @@ class F1Score:
 def decisions(
     probs: np.ndarray, uncertainty: np.ndarray, threshold: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The paper's decision, vectorised.
+    """The paper's decision (:func:`model.evidential.decide`) as plain numpy arrays.
 
     Args:
         probs: ``(N, 2, M)`` expected probabilities, head 0 = left, head 1 = right.
@@ -52,13 +54,10 @@ def decisions(
     Returns:
         ``head (N,)`` (0 left, 1 right; ties go left), ``index (N,)``, ``accepted (N,)``.
     """
-    probs = np.asarray(probs, dtype=np.float64)
-    uncertainty = np.asarray(uncertainty, dtype=np.float64)
-    head = np.where(uncertainty[:, 1] < uncertainty[:, 0], 1, 0)
-    rows = np.arange(len(head))
-    index = probs[rows, head].argmax(axis=-1)
-    accepted = uncertainty[rows, head] <= threshold
-    return head, index, accepted
+    d = decide(
+        np.asarray(probs, dtype=np.float64), np.asarray(uncertainty, dtype=np.float64), threshold
+    )
+    return d.head, d.index, d.accepted
 
 
 def f1_score(

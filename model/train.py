@@ -64,7 +64,9 @@ def make_stream(run: RunConfig, step: int):
         return synth
     from model.labelled_folder import LabelledFolderStream, MixedStream
 
-    real = LabelledFolderStream(list(tc.real_data), size, tc.augment, data_seed(tc.seed, step))
+    real = LabelledFolderStream(
+        list(tc.real_data), size, tc.augment, data_seed(tc.seed, step), augment_config=aug_cfg
+    )
     if tc.real_ratio >= 1.0:
         return real
     return MixedStream(synth, real, tc.real_ratio, data_seed(tc.seed, step))
