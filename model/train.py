@@ -129,7 +129,7 @@ def plot_curves(metrics_path: Path, out_png: Path) -> None:
     axes[0].set_title("training loss")
     axes[0].legend(fontsize=7)
     axes[1].plot(steps, [r.get("zero_evidence", float("nan")) for r in train], lw=1)
-    axes[1].set_ylim(0, 1)
+    axes[1].set_ylim(-0.02, 1.02)
     axes[1].set_title("share of heads with zero total evidence")
     if val:
         vs = [r["step"] for r in val]
