@@ -116,7 +116,7 @@ class ModelConfig:
         0.80 GFLOP per frame against 12.34 GFLOP for ``paper()`` (~15x less), 3.2 M
         parameters against 12.8 M. On the shared 2-core CPU a training step runs at about
         20-60 samples/s at batch 32 (load-dependent) and batch-1 inference takes 3-10 ms
-        (figures and commands in ``docs/bench/model.md``).
+        (figures and commands in ``docs/BENCHMARKS.md``).
         """
         base = cls(
             input_width=192,

@@ -132,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
     from mapmatch import HDMap, MapMatchError
     from model import EgoLaneNet, EgoLanePredictor, ModelConfig, ModelError, decode_image
     from model.checkpoint import save_checkpoint
+    from model.predictor import DEFAULT_WEIGHTS
     from service.settings import DEFAULT_MAP_PATH, default_workers
 
     map_path = args.map or DEFAULT_MAP_PATH
@@ -146,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     if weights is None:
         try:
             EgoLanePredictor.from_pretrained(None)
+            weights = DEFAULT_WEIGHTS
         except ModelError:
             torch.manual_seed(0)
             cfg = ModelConfig.lite() if args.config == "lite" else ModelConfig.paper()
