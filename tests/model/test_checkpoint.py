@@ -9,19 +9,11 @@ from model.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from model.config import ModelConfig
 from model.errors import CheckpointError, WeightsNotFoundError
 from model.network import EgoLaneNet
+from tests.model.tiny import tiny_config
 
 torch.set_num_threads(1)
 
-TINY = ModelConfig(
-    input_width=96,
-    input_height=64,
-    base_width=8,
-    attention_heads=2,
-    head_dim=8,
-    context_dim=16,
-    mlp_dim=16,
-    evidence="softplus",
-)
+TINY = tiny_config(evidence="softplus")
 META = {"name": "tiny", "version": "1.2", "data": "unit test", "metrics": {"f1": 0.5}}
 
 

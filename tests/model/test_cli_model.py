@@ -11,19 +11,11 @@ import pytest
 import torch
 
 from model.checkpoint import save_checkpoint
-from model.config import ModelConfig
 from model.network import EgoLaneNet
 from service.cli import main
+from tests.model.tiny import tiny_config
 
-TINY = ModelConfig(
-    input_width=96,
-    input_height=64,
-    base_width=8,
-    attention_heads=2,
-    head_dim=8,
-    context_dim=16,
-    mlp_dim=16,
-)
+TINY = tiny_config()
 
 
 @pytest.fixture(scope="module")

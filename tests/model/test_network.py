@@ -10,23 +10,14 @@ import torch
 from model.backbone import ResNet18
 from model.config import ModelConfig
 from model.network import EgoLaneNet
+from tests.model.tiny import tiny_config
 
 torch.set_num_threads(1)
 
 
 def tiny(**kw) -> ModelConfig:
     """A config small enough for millisecond forward passes."""
-    base = dict(
-        input_width=96,
-        input_height=64,
-        base_width=8,
-        attention_heads=2,
-        head_dim=8,
-        context_dim=16,
-        mlp_dim=16,
-    )
-    base.update(kw)
-    return ModelConfig(**base)
+    return tiny_config(**kw)
 
 
 def test_backbone__paper_feature_map_is_512x16x24():

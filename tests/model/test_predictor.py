@@ -14,19 +14,11 @@ from model.errors import CheckpointError, UnsupportedImageError, WeightsNotFound
 from model.network import EgoLaneNet
 from model.onnx_backend import OnnxBackend, export_onnx, export_onnx_bytes
 from model.predictor import DEFAULT_WEIGHTS, EgoLanePredictor, LanePrediction
+from tests.model.tiny import tiny_config
 
 torch.set_num_threads(1)
 
-TINY = ModelConfig(
-    input_width=96,
-    input_height=64,
-    base_width=8,
-    attention_heads=2,
-    head_dim=8,
-    context_dim=16,
-    mlp_dim=16,
-    evidence="softplus",
-)
+TINY = tiny_config(evidence="softplus")
 
 
 def _net(cfg: ModelConfig = TINY, seed: int = 0, vp_bias=(0.2, -0.4), normal=(0.3, 1.0)):
