@@ -26,10 +26,8 @@ from model.synth.photometric import Photometric, apply_sensor, smooth_noise
 from model.synth.scene import (
     COLORS_BGR,
     Box,
-    LaneBoundary,
     Scene,
     arc_length,
-    polyline_normals,
 )
 
 NEAR_M = 0.25
@@ -355,95 +353,20 @@ def _resample_at(table: np.ndarray, s: np.ndarray, at: np.ndarray) -> np.ndarray
     return table[i] + t * (table[i + 1] - table[i])
 
 
-def marking_quads(
-    boundary: LaneBoundary,
-    rng: np.random.Generator,
-    *,
-    center_m: np.ndarray | None = None,
-    max_dist_m: float = 220.0,
-    solid_piece_m: float = 4.0,
-    polys: list | None = None,
-) -> np.ndarray:
-    """Paint of one boundary as ground quads (Q, 4, 3), lifted 1 cm above the road.
-
-    Worn solid stripes are cut in pieces of ``solid_piece_m`` (so that wear can remove
-    some); unworn solid stripes go to ``polys`` as whole strip polygons when that list is
-    given. Only pieces within ``max_dist_m`` of ``center_m`` are kept.
-    """
-    m = boundary.marking
-    if m.kind == "none":
-        return np.zeros((0, 4, 3))
-    pts = boundary.points_m
-    s = arc_length(pts)
-    total = s[-1]
-    nrm = polyline_normals(pts)
+def _stripes(m) -> list[tuple[float, str]]:
+    """The painted stripes of a marking: ``(lateral offset in m, "solid" | "dashed")``."""
+    half = m.gap_double_m / 2
     if m.kind == "double_solid":
-        stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "solid")]
-    elif m.kind == "solid_dashed":
-        stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "dashed")]
-    elif m.kind == "dashed_solid":
-        stripes = [(-m.gap_double_m / 2, "dashed"), (m.gap_double_m / 2, "solid")]
-    else:
-        stripes = [(0.0, m.kind)]
-    table = None
-    out = []
-    for off, kind in stripes:
-        if kind == "solid" and m.wear == 0 and polys is not None:
-            keep = np.ones(len(pts), bool)
-            if center_m is not None:
-                keep = np.linalg.norm(pts[:, :2] - center_m[:2], axis=1) <= max_dist_m
-            if keep.sum() >= 2:
-                p = pts[keep]
-                n2 = nrm[keep]
-                a = p.copy()
-                b = p.copy()
-                a[:, :2] += n2 * (off - m.width_m / 2)
-                b[:, :2] += n2 * (off + m.width_m / 2)
-                a[:, 2] += 0.01
-                b[:, 2] += 0.01
-                polys.append(np.concatenate([a, b[::-1]]))
-            continue
-        if kind == "dashed":
-            period = m.dash_m + m.gap_m
-            k0 = math.floor(-m.phase_m / period)
-            starts = m.phase_m + period * np.arange(k0, k0 + int(total / period) + 2)
-            ends = starts + m.dash_m
-            starts, ends = np.clip(starts, 0, total), np.clip(ends, 0, total)
-        else:
-            n = max(1, int(math.ceil(total / solid_piece_m)))
-            edges = np.linspace(0.0, total, n + 1)
-            starts, ends = edges[:-1], edges[1:]
-        ok = ends - starts > 0.05
-        starts, ends = starts[ok], ends[ok]
-        if m.wear > 0 and len(starts):
-            keep = rng.random(len(starts)) >= 0.6 * m.wear
-            starts, ends = starts[keep], ends[keep]
-        if not len(starts):
-            continue
-        if table is None:
-            table = np.concatenate([pts, nrm], axis=1)  # x, y, z, nx, ny
-        k = len(starts)
-        r = _resample_at(table, s, np.concatenate([starts, ends]))
-        pz = r[:, 2] + 0.01
-        nn = r[:, 3:5] / np.maximum(np.linalg.norm(r[:, 3:5], axis=1, keepdims=True), 1e-12)
-        hw = m.width_m / 2
-        lo = r[:, :2] + nn * (off - hw)
-        hi = r[:, :2] + nn * (off + hw)
-        q = np.empty((k, 4, 3))
-        q[:, 0, :2], q[:, 1, :2], q[:, 2, :2], q[:, 3, :2] = lo[:k], lo[k:], hi[k:], hi[:k]
-        q[:, 0, 2], q[:, 1, 2], q[:, 2, 2], q[:, 3, 2] = pz[:k], pz[k:], pz[k:], pz[:k]
-        out.append(q)
-    if not out:
-        return np.zeros((0, 4, 3))
-    q = np.concatenate(out)
-    if center_m is not None:
-        d = np.linalg.norm(q[:, 0, :2] - center_m[:2], axis=1)
-        q = q[d <= max_dist_m]
-    return q
+        return [(-half, "solid"), (half, "solid")]
+    if m.kind == "solid_dashed":
+        return [(-half, "solid"), (half, "dashed")]
+    if m.kind == "dashed_solid":
+        return [(-half, "dashed"), (half, "solid")]
+    return [(0.0, m.kind)]
 
 
 def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
-    """Paint of all ``boundaries`` at once, as :func:`marking_quads` draws each of them.
+    """Paint of all ``boundaries`` at once, as ground quads lifted 1 cm above the road.
 
     Returns unworn solid stripes as ``[(polygon (n, 3), colour, fade)]`` and all dashes
     and worn pieces as quads (Q, 4, 3) with paint colours (Q, 3) and fades (Q,). Arc
@@ -481,14 +404,7 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
         col = COLORS_BGR[m.color]
         fade = 0.55 * m.wear
         total = totals[k]
-        if m.kind == "double_solid":
-            stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "solid")]
-        elif m.kind == "solid_dashed":
-            stripes = [(-m.gap_double_m / 2, "solid"), (m.gap_double_m / 2, "dashed")]
-        elif m.kind == "dashed_solid":
-            stripes = [(-m.gap_double_m / 2, "dashed"), (m.gap_double_m / 2, "solid")]
-        else:
-            stripes = [(0.0, m.kind)]
+        stripes = _stripes(m)
         rng = None
         for off, kind in stripes:
             if kind == "solid" and m.wear == 0:

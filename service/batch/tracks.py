@@ -119,6 +119,20 @@ def _float(text: str | None) -> float | None:
     return v
 
 
+def _coordinate(value, limit: float, name: str, problems: list[str]) -> float | None:
+    """A latitude/longitude in ``[-limit, limit]`` degrees, or None with a problem noted."""
+    try:
+        deg = _float(value)
+        if deg is None:
+            raise ValueError("missing")
+        if not -limit <= deg <= limit:
+            raise ValueError(f"{deg} out of [{-limit:g}, {limit:g}]")
+    except ValueError as e:
+        problems.append(f"bad {name} ({e})")
+        return None
+    return deg
+
+
 def _make_fix(
     row: int,
     where: str,
@@ -139,24 +153,8 @@ def _make_fix(
         t_s = parse_time_s(t)
     except ValueError as e:
         problems.append(f"unparseable timestamp ({e})")
-    try:
-        lat_deg = _float(lat)
-        if lat_deg is None:
-            raise ValueError("missing")
-        if not -90.0 <= lat_deg <= 90.0:
-            raise ValueError(f"{lat_deg} out of [-90, 90]")
-    except ValueError as e:
-        lat_deg = None
-        problems.append(f"bad latitude ({e})")
-    try:
-        lon_deg = _float(lon)
-        if lon_deg is None:
-            raise ValueError("missing")
-        if not -180.0 <= lon_deg <= 180.0:
-            raise ValueError(f"{lon_deg} out of [-180, 180]")
-    except ValueError as e:
-        lon_deg = None
-        problems.append(f"bad longitude ({e})")
+    lat_deg = _coordinate(lat, 90.0, "latitude", problems)
+    lon_deg = _coordinate(lon, 180.0, "longitude", problems)
     try:
         heading_deg = _float(heading)
         if heading_deg is not None:

@@ -6,20 +6,12 @@ import numpy as np
 import pytest
 
 from model.checkpoint import save_checkpoint
-from model.config import ModelConfig
 from model.evaluate import Outputs, split_report, table_one
 from model.network import EgoLaneNet
 from service.cli import main
+from tests.model.tiny import tiny_config
 
-TINY = ModelConfig.lite(
-    input_width=96,
-    input_height=64,
-    base_width=8,
-    attention_heads=2,
-    head_dim=8,
-    context_dim=32,
-    mlp_dim=32,
-)
+TINY = tiny_config(context_dim=32, mlp_dim=32)
 
 
 def _onehot_outputs(classes_left, classes_right, u_left, u_right):
