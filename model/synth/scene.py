@@ -169,6 +169,40 @@ class Scene:
     asphalt_color_bgr: tuple[int, int, int] = (88, 88, 90)
 
 
+@dataclass(frozen=True, slots=True)
+class RoadStretch:
+    """A carriageway of a real HD map around a camera pose, as plain arrays.
+
+    Produced outside ``model`` (``service/map_scenes.py`` reads the map through
+    ``mapmatch``; ``model`` never imports it) and turned into a :class:`Scene` plus a
+    camera by :func:`model.synth.dataset.sample_map_setup`. All in the map's local metric
+    frame (``x`` east, ``y`` north, metres).
+
+    ``boundaries_m``: the travel direction's lane boundaries (N_i, 2) or (N_i, 3), left to
+    right, each running in the direction of travel (``lane_count + 1`` at the pose; a lane
+    that starts or ends is a boundary covering part of the stretch). ``markings``: a kind
+    of :data:`MARKING_KINDS` per boundary (from the map's line types). ``position_m``
+    (2,): the ego lane's centreline point at the pose; ``heading_deg``: the lane direction
+    there, clockwise from north; ``ego_lane``: the ego lane from the left (0-based) and
+    ``lane_count`` the map's lane count there; ``lane_id`` the map's lane id;
+    ``lat_deg``/``lon_deg`` of ``position_m``. ``other_boundaries_m``: painted lines
+    that do not count (the opposite carriageway), with ``other_markings``.
+    """
+
+    boundaries_m: tuple[np.ndarray, ...]
+    markings: tuple[str, ...]
+    position_m: np.ndarray
+    heading_deg: float
+    ego_lane: int
+    lane_count: int
+    lane_id: str = ""
+    lat_deg: float = float("nan")
+    lon_deg: float = float("nan")
+    map_name: str = ""
+    other_boundaries_m: tuple[np.ndarray, ...] = ()
+    other_markings: tuple[str, ...] = ()
+
+
 def as_points3(points: np.ndarray, z_m: float = 0.0) -> np.ndarray:
     """(N, 2) or (N, 3) array-like to float64 (N, 3); missing heights become ``z_m``."""
     p = np.asarray(points, dtype=np.float64)
