@@ -12,6 +12,13 @@ import argparse
 import importlib
 import logging
 import sys
+from importlib import metadata
+
+DESCRIPTION = (
+    "lanenav: lane-level navigation from one camera frame and a coarse GNSS fix "
+    "(ego-lane network + vector HD map). Run `lanenav COMMAND --help` for the options "
+    "of one command; the README's quick start shows a first session."
+)
 
 # (subcommand, module under service.commands, one-line help)
 COMMANDS: list[tuple[str, str, str]] = [
@@ -41,9 +48,48 @@ def _load(module: str):
     return importlib.import_module(f"service.commands.{module}")
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Appends ``(default: X)`` to an option's help, like
+    ``argparse.ArgumentDefaultsHelpFormatter``, but only where it tells something:
+    not for ``None`` (the help says what "not given" means), not for flags, and not when
+    the help already names its default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        help_text = action.help or ""
+        default = action.default
+        if (
+            "default" in help_text
+            or default is None
+            or default is argparse.SUPPRESS
+            or isinstance(default, bool)
+            or default == []
+            or not (action.option_strings or action.nargs in ("?", "*"))
+        ):
+            return help_text
+        if isinstance(default, tuple) and len(default) == 2 and action.metavar == "WxH":
+            return f"{help_text} (default: {default[0]}x{default[1]})"
+        return f"{help_text} (default: %(default)s)"
+
+
+def _version() -> str:
+    try:
+        return metadata.version("lanenav")
+    except metadata.PackageNotFoundError:  # running from a tree that was never installed
+        return "unknown (not installed)"
+
+
+def _add_command(sub, name: str, help_text: str, mod) -> None:
+    p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
+    mod.add_arguments(p)
+    p.set_defaults(_run=mod.run)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="lanenav", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="lanenav", description=DESCRIPTION, formatter_class=HelpFormatter
+    )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module, help_text in COMMANDS:
         try:
@@ -52,10 +98,13 @@ def build_parser() -> argparse.ArgumentParser:
             if e.name != f"service.commands.{module}":
                 raise
             continue  # not built yet
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
-    bench = sub.add_parser("bench", help="benchmarks (figures go to docs/BENCHMARKS.md)")
+        _add_command(sub, name, help_text, mod)
+    bench = sub.add_parser(
+        "bench",
+        help="benchmarks (figures go to docs/BENCHMARKS.md)",
+        description="benchmarks (figures go to docs/BENCHMARKS.md)",
+        formatter_class=HelpFormatter,
+    )
     bench_sub = bench.add_subparsers(dest="target", required=True, metavar="TARGET")
     for target, help_text in BENCH_TARGETS:
         try:
@@ -64,9 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
             if e.name != f"service.commands.bench_{target}":
                 raise
             continue
-        p = bench_sub.add_parser(target, help=help_text, description=help_text)
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        _add_command(bench_sub, target, help_text, mod)
     return parser
 
 

@@ -8,13 +8,16 @@ import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--fixes", type=int, default=20000, help="fixes per map (default 20000)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--fixes", type=int, default=20000, help="random fixes matched and snapped per map"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random fixes")
     parser.add_argument(
         "--map",
         action="append",
         default=None,
-        help="map file(s); default: the demo map and ../shared mapping_example.osm if present",
+        help="HD map file, repeatable (default: the demo map, and ../shared mapping_example.osm "
+        "if present)",
     )
 
 

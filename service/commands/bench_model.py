@@ -16,13 +16,31 @@ import sys
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--weights", default=None, help="checkpoint to time (default: random init)")
-    src.add_argument("--config", choices=("lite", "paper"), default="lite")
-    parser.add_argument("--runs", type=int, default=50, help="timed frames per backend")
-    parser.add_argument("--warmup", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=None, help="torch/ORT threads")
-    parser.add_argument("--backends", default="torch,onnx")
+    src.add_argument(
+        "--config",
+        choices=("lite", "paper"),
+        default="lite",
+        help="network size of the random-init model timed when --weights is not given",
+    )
+    parser.add_argument("--runs", type=int, default=50, help="timed frames (batch 1) per backend")
     parser.add_argument(
-        "--train", type=int, default=0, metavar="BATCH", help="also time training steps"
+        "--warmup", type=int, default=5, help="untimed frames per backend before timing"
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch / ONNX Runtime threads (default: their own choice)",
+    )
+    parser.add_argument(
+        "--backends", default="torch,onnx", help="comma-separated backends to time: torch, onnx"
+    )
+    parser.add_argument(
+        "--train",
+        type=int,
+        default=0,
+        metavar="BATCH",
+        help="also time training steps of this batch size (0: no)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 

@@ -43,15 +43,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--lon", type=float, default=None, help="fix longitude (default: centre of the map)"
     )
     parser.add_argument("--requests", type=int, default=200, help="requests per concurrency level")
-    parser.add_argument("--concurrency", default="1,4,16", help="comma-separated client counts")
-    parser.add_argument("--workers", type=int, default=None, help="server inference threads")
+    parser.add_argument(
+        "--concurrency", default="1,4,16", help="comma-separated numbers of concurrent clients"
+    )
+    parser.add_argument(
+        "--workers", type=int, default=None, help="server inference threads (default: one per core)"
+    )
     parser.add_argument(
         "--config",
         choices=("lite", "paper"),
         default="lite",
         help="network of the random-init checkpoint used when no trained weights exist",
     )
-    parser.add_argument("--predict-runs", type=int, default=50, help="direct predict repetitions")
+    parser.add_argument(
+        "--predict-runs", type=int, default=50, help="timed direct predictor calls (no HTTP)"
+    )
 
 
 def _free_port() -> int:

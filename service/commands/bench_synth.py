@@ -11,10 +11,20 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--frames", type=int, default=200, help="frames per size and split")
-    parser.add_argument("--sizes", default="384x256,192x128", help="comma-separated WxH list")
-    parser.add_argument("--splits", default="mms-urban,phone-horizontal,phone-vertical")
-    parser.add_argument("--augment", action="store_true", help="include training augmentation")
+    parser.add_argument(
+        "--frames", type=int, default=200, help="frames rendered per size and split"
+    )
+    parser.add_argument(
+        "--sizes", default="384x256,192x128", help="comma-separated frame sizes WxH, pixels"
+    )
+    parser.add_argument(
+        "--splits",
+        default="mms-urban,phone-horizontal,phone-vertical",
+        help="comma-separated split names (see `lanenav synth --help`)",
+    )
+    parser.add_argument(
+        "--augment", action="store_true", help="include the training augmentation in the timing"
+    )
     parser.add_argument(
         "--views",
         type=int,

@@ -11,8 +11,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "track",
         type=Path,
-        help="track (CSV: timestamp, lat, lon [, heading, accuracy, image]; or GPX/GeoJSON), "
-        "or a folder of drives (sub-folders with track.csv)",
+        help="track file, or a folder of drives (sub-folders with track.csv). CSV with a header: "
+        "timestamp (ISO 8601, or seconds such as Unix time), lat, lon (degrees) and optionally "
+        "heading (degrees clockwise from north), accuracy (metres, the 68 %% horizontal radius phones report), image "
+        "(frame file); aliases such as time, latitude, lng, course, hacc, frame are accepted. "
+        "Or GPX (trkpt with time, course, hdop) or GeoJSON points; see docs/TRACKS.md",
     )
     parser.add_argument(
         "--map", type=Path, default=None, help="HD map (default: the bundled demo map)"
@@ -22,7 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     src = parser.add_mutually_exclusive_group()
     src.add_argument(
-        "--images", type=Path, help="folder of frames (named by the track, or by time)"
+        "--images",
+        type=Path,
+        help="folder of frames: the files the track's image column names, or, without that "
+        "column, frames named by their time in seconds (1714564800.250.jpg)",
     )
     src.add_argument("--video", type=Path, help="video whose frames are sampled at the fix times")
     parser.add_argument(
@@ -30,17 +36,39 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar="S",
-        help="seconds into the video at which the first fix was taken (default 0)",
+        help="seconds into the video at which the first fix was taken",
     )
     parser.add_argument("--geojson", type=Path, help="also write raw + corrected tracks as GeoJSON")
     parser.add_argument("--gpx", type=Path, help="also write raw + corrected tracks as GPX")
     parser.add_argument("--plot", type=Path, help="also write a PNG of the lanes and both tracks")
-    parser.add_argument("--engine", choices=("local", "ray"), default="local")
-    parser.add_argument("--weights", type=Path, default=None, help="checkpoint (default: shipped)")
-    parser.add_argument("--threshold", type=float, default=None, help="decision threshold")
-    parser.add_argument("--batch-size", type=int, default=16, help="frames per model call")
-    parser.add_argument("--actors", type=int, default=2, help="Ray actors (one model each)")
-    parser.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    parser.add_argument(
+        "--engine",
+        choices=("local", "ray"),
+        default="local",
+        help="local: this process; ray: Ray actors (needs pip install -e '.[ray]')",
+    )
+    parser.add_argument(
+        "--weights", type=Path, default=None, help="checkpoint .pt (default: the shipped model)"
+    )
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="uncertainty threshold in [0, 1]: a frame's lane is accepted when the chosen "
+        "head's uncertainty is <= it (default: the checkpoint's, 0.5 for the shipped model)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=16,
+        help="frames per model call (larger: faster, more memory)",
+    )
+    parser.add_argument(
+        "--actors", type=int, default=2, help="Ray actors, one model each (--engine ray)"
+    )
+    parser.add_argument(
+        "--ray-address", default=None, help="Ray cluster address (default: start a local Ray)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

@@ -7,7 +7,7 @@ import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output .osm file")
+    parser.add_argument("--out", required=True, help="output Lanelet2 .osm file (overwritten)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -10,14 +10,18 @@ from pathlib import Path
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=None, help="checkpoint (default: the shipped model)")
-    p.add_argument("--splits", default="all", help="'all' or a comma-separated list of split names")
-    p.add_argument("--count", type=int, default=500, help="test frames per split (default 500)")
-    p.add_argument("--seed", type=int, default=1000, help="test seed (default 1000)")
+    p.add_argument(
+        "--splits",
+        default="all",
+        help="'all' or a comma-separated list of split names (see `lanenav synth --help`)",
+    )
+    p.add_argument("--count", type=int, default=500, help="frames rendered per split")
+    p.add_argument("--seed", type=int, default=1000, help="stream seed of the rendered frames")
     p.add_argument(
         "--threshold",
         type=float,
         default=None,
-        help="uncertainty threshold (default: the checkpoint's)",
+        help="uncertainty threshold in [0, 1] (default: the checkpoint's)",
     )
     p.add_argument("--out", default=None, help="write the report as JSON here")
     p.add_argument("--plots", default=None, help="write PNG figures into this folder")

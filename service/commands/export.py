@@ -7,8 +7,10 @@ import sys
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--format", choices=("onnx",), default="onnx")
-    parser.add_argument("--out", required=True, help="output .onnx file")
+    parser.add_argument(
+        "--format", choices=("onnx",), default="onnx", help="export format (only ONNX)"
+    )
+    parser.add_argument("--out", required=True, help="output .onnx file (overwritten)")
     src = parser.add_mutually_exclusive_group()
     src.add_argument(
         "--weights", default=None, help="checkpoint (default: model/weights/default.pt)"
@@ -19,10 +21,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="export an untrained network (for tests and timing only)",
     )
     parser.add_argument(
-        "--config", choices=("lite", "paper"), default="lite", help="with --random-init"
+        "--config",
+        choices=("lite", "paper"),
+        default="lite",
+        help="network size, with --random-init",
     )
-    parser.add_argument("--opset", type=int, default=17)
-    parser.add_argument("--seed", type=int, default=0, help="with --random-init")
+    parser.add_argument("--opset", type=int, default=17, help="ONNX operator-set version")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="torch seed of the weights, with --random-init"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

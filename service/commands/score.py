@@ -10,8 +10,12 @@ from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--truth", type=Path, required=True, help="truth.csv of simulate-drive")
-    parser.add_argument("--corrected", type=Path, required=True, help="output CSV of correct")
+    parser.add_argument(
+        "--truth", type=Path, required=True, help="truth.csv written by lanenav simulate-drive"
+    )
+    parser.add_argument(
+        "--corrected", type=Path, required=True, help="output CSV of lanenav correct"
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 

@@ -16,24 +16,38 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=None, help="TCP port (default 8000)")
     parser.add_argument(
-        "--map", type=Path, default=None, help="HD map (default mapmatch/data/demo_city.osm)"
+        "--host", default=None, help="bind address (default: LANENAV_HOST, else 127.0.0.1)"
+    )
+    parser.add_argument(
+        "--port", type=int, default=None, help="TCP port (default: LANENAV_PORT, else 8000)"
+    )
+    parser.add_argument(
+        "--map",
+        type=Path,
+        default=None,
+        help="HD map, Lanelet2 .osm or GeoJSON lanes (default: LANENAV_MAP_PATH, else "
+        "mapmatch/data/demo_city.osm)",
     )
     parser.add_argument(
         "--weights",
         type=Path,
         default=None,
-        help="checkpoint .pt or .onnx (default model/weights/default.pt)",
+        help="checkpoint .pt or .onnx (default: LANENAV_WEIGHTS_PATH, else "
+        "model/weights/default.pt)",
     )
     parser.add_argument(
         "--workers",
         type=int,
         default=None,
-        help="inference threads in this one process (default: one per core)",
+        help="inference threads in this one process (default: LANENAV_WORKERS, else one per core)",
     )
-    parser.add_argument("--backend", choices=("torch", "onnx"), default=None)
+    parser.add_argument(
+        "--backend",
+        choices=("torch", "onnx"),
+        default=None,
+        help="inference runtime: torch or ONNX Runtime (default: LANENAV_BACKEND, else torch)",
+    )
 
 
 def _fail(what: str, exc: BaseException) -> int:

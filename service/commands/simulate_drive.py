@@ -18,15 +18,39 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--map", type=Path, default=None, help="HD map (default: the demo map)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder")
-    parser.add_argument("--seconds", type=float, default=30.0, help="drive length (s)")
-    parser.add_argument("--hz", type=float, default=5.0, help="frames and fixes per second")
-    parser.add_argument("--seed", type=int, default=0, help="seed of route, GNSS and rendering")
-    parser.add_argument("--mount", choices=("roof", "dashboard", "windscreen"), default="roof")
-    parser.add_argument("--size", type=_size, default=(384, 256), metavar="WxH", help="frame size")
-    parser.add_argument("--speed", type=float, default=12.0, help="vehicle speed (m/s)")
-    parser.add_argument("--no-video", action="store_true", help="skip drive.mp4")
+    parser.add_argument(
+        "--map",
+        type=Path,
+        default=None,
+        help="HD map, Lanelet2 .osm or GeoJSON lanes (default: the demo map)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="output folder (track.csv, truth.csv, frames/, drive.mp4)",
+    )
+    parser.add_argument("--seconds", type=float, default=30.0, help="drive length, seconds")
+    parser.add_argument(
+        "--hz", type=float, default=5.0, help="frames and GNSS fixes per second, Hz"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the route, the GNSS noise and the rendering"
+    )
+    parser.add_argument(
+        "--mount",
+        choices=("roof", "dashboard", "windscreen"),
+        default="roof",
+        help="camera mount: roof (2.2 m high), dashboard phone (1.25 m, hood in view), "
+        "windscreen phone (1.35 m)",
+    )
+    parser.add_argument(
+        "--size", type=_size, default=(384, 256), metavar="WxH", help="frame size, pixels"
+    )
+    parser.add_argument("--speed", type=float, default=12.0, help="vehicle speed, m/s")
+    parser.add_argument(
+        "--no-video", action="store_true", help="do not write drive.mp4 (frames and CSVs only)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,19 +16,35 @@ def _size(text: str) -> tuple[int, int] | None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--split", required=True, help="one of the eight splits of DESIGN.md")
-    parser.add_argument("--count", type=int, required=True, help="number of frames (>= 1)")
-    parser.add_argument("--seed", type=int, default=0, help="stream seed")
     parser.add_argument(
-        "--out", required=True, help="output folder (created; must not hold labels.jsonl)"
+        "--split",
+        required=True,
+        help="split: mms-urban, mms-suburban, mms-rural (roof camera), phone-horizontal, "
+        "phone-vertical, phone-front, phone-pan, phone-tilt (phone cameras)",
+    )
+    parser.add_argument("--count", type=int, required=True, help="number of frames, at least 1")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="stream seed (same split, part, seed: same frames)"
+    )
+    parser.add_argument(
+        "--out",
+        required=True,
+        help="output folder (created; refused if it already holds labels.jsonl)",
     )
     parser.add_argument(
         "--size",
         default=None,
-        help="WxH: write model-input frames (3:2 crop + resize); default native",
+        help="WxH in pixels: write model-input frames (3:2 crop + resize) (default: the "
+        "camera's native size)",
     )
-    parser.add_argument("--part", choices=("train", "val", "test"), default="test")
-    parser.add_argument("--quality", type=int, default=92, help="JPEG quality")
+    parser.add_argument(
+        "--part",
+        choices=("train", "val", "test"),
+        default="test",
+        help="seed partition: train (training draws), val (validation, threshold choice), "
+        "test (never seen in training)",
+    )
+    parser.add_argument("--quality", type=int, default=92, help="JPEG quality, 1-100")
     parser.add_argument(
         "--preview", default=None, help="also write a contact sheet PNG of the first frames"
     )

@@ -17,7 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="override a config value, e.g. --set train.steps=500 (repeatable)",
     )
     p.add_argument("--resume", default=None, help="resume exactly from a last.pt checkpoint")
-    p.add_argument("--out", default="runs/train", help="output folder (default runs/train)")
+    p.add_argument("--out", default="runs/train", help="output folder (checkpoints, metrics.jsonl)")
     p.add_argument("--device", default=None, help="torch device (default: cuda if available)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
