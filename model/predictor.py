@@ -139,14 +139,17 @@ class EgoLanePredictor:
         path = Path(path)
         if not path.is_file():
             raise WeightsNotFoundError(f"no weights file at {path}")
+        from model.calibration import attach
         from model.onnx_backend import OnnxBackend, export_onnx_bytes
 
+        # the lane-likelihood calibration fitted for these weights (sidecar), if any
         if path.suffix == ".onnx":
             if backend != "onnx":
                 raise ValueError("an .onnx file needs backend='onnx'")
             ort = OnnxBackend(path, intra_op_threads)
-            return cls(ort, ort.config, ort.meta, "onnx", threshold)
+            return cls(ort, ort.config, attach(ort.meta, path), "onnx", threshold)
         net, cfg, meta = load_checkpoint(path)
+        meta = attach(meta, path)
         if backend == "onnx":
             ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads)
             return cls(ort, cfg, meta, "onnx", threshold)

@@ -40,8 +40,8 @@ def test_predict_cli__prints_json(weights, jpeg, capsys, backend):
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
     assert out["model"] == {"name": "tiny", "version": "9", "backend": backend}
-    assert out["head"] in ("left", "right") and out["threshold"] == 0.8
-    assert len(out["probs"]["left"]) == 3 and len(out["horizon"]) == 3
+    assert out["lane"]["head"] in ("left", "right") and out["threshold"] == 0.8
+    assert len(out["lane"]["probabilities"]["left"]) == 3 and len(out["horizon"]) == 3
     assert out["image_size_wh"] == [320, 240] and out["decoded_size_wh"] == [160, 120]
 
 

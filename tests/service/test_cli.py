@@ -1,0 +1,60 @@
+"""The ``lanenav`` parser: plain-text help, ``--version``, a help line on every option."""
+
+from __future__ import annotations
+
+import argparse
+from importlib import metadata
+
+import pytest
+
+from service.cli import build_parser, main
+
+
+def _subparsers(parser: argparse.ArgumentParser, path: str = "lanenav"):
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _subparsers(sub, f"{path} {name}")
+
+
+def test_cli__version_prints_the_installed_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"lanenav {metadata.version('lanenav')}"
+
+
+def test_cli__top_level_help_is_plain_text():
+    text = build_parser().format_help()
+    assert "``" not in text and ":class:" not in text
+    assert "--version" in text
+
+
+def test_cli__every_option_of_every_command_has_a_help_line():
+    missing = []
+    for path, parser in _subparsers(build_parser()):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction | argparse._HelpAction):
+                continue
+            if not (action.help or "").strip():
+                missing.append(f"{path} {'/'.join(action.option_strings) or action.dest}")
+    assert not missing, "options without help: " + ", ".join(missing)
+
+
+def test_cli__help_shows_defaults_and_renders_for_every_command():
+    for path, parser in _subparsers(build_parser()):
+        text = parser.format_help()  # raises on a bad %-placeholder in a help string
+        assert "(default: None)" not in text, path
+    sim = dict(_subparsers(build_parser()))["lanenav simulate-drive"].format_help()
+    assert "(default: 384x256)" in sim and "(default: 30.0)" in sim
+
+
+def test_cli__synth_split_help_lists_the_split_names():
+    from model.synth import SPLITS
+
+    synth = dict(_subparsers(build_parser()))["lanenav synth"]
+    (split,) = [a for a in synth._actions if "--split" in a.option_strings]
+    assert "DESIGN.md" not in split.help
+    # the help text itself: argparse wraps lines at hyphens
+    assert [n for n in SPLITS if n not in split.help] == []

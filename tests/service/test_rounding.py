@@ -1,0 +1,48 @@
+"""``service.rounding``: decimals per quantity, floats stay floats, edge values pass."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from service import rounding
+
+
+def test_rounding__coordinate_keeps_1e7_degrees():
+    assert rounding.coordinate_deg(50.937481234567891) == 50.9374812
+    assert rounding.coordinate_deg(-6.96186049) == -6.9618605
+    # 1e-7 deg of latitude is about 1.1 cm: the rounding moves a point by at most 0.56 cm
+    err_m = abs(rounding.coordinate_deg(50.93748125) - 50.93748125) * 111_320
+    assert err_m <= 0.0056
+
+
+def test_rounding__metres_to_millimetres_and_heading_to_hundredths():
+    assert rounding.metres(-1.23456789) == -1.235
+    assert rounding.metres(0.0004) == 0.0
+    assert rounding.heading_deg(359.987654) == 359.99
+
+
+def test_rounding__probabilities_four_decimals_and_still_floats():
+    p = rounding.probabilities([0.123456, 0.876544, 1e-9])
+    assert p == [0.1235, 0.8765, 0.0]
+    assert all(type(x) is float for x in p)
+    assert abs(sum(p) - 1.0) <= 5e-4
+    assert rounding.probability(0.99995) == 1.0  # half-to-even edge still inside [0, 1]
+
+
+def test_rounding__no_negative_zero_and_none_nan_pass_through():
+    assert json.dumps(rounding.metres(-0.0001)) == "0.0"
+    assert rounding.metres(None) is None
+    assert math.isnan(rounding.probability(float("nan")))
+    assert rounding.metres(float("inf")) == float("inf")
+
+
+def test_rounding__image_line_rounds_normal_and_offset_separately():
+    a, b, c = rounding.image_line((0.0123456789, 0.99992378, -361.23456))
+    assert (a, b, c) == (0.012346, 0.999924, -361.23)
+    assert rounding.pixels([640.0049, 359.996]) == [640.0, 360.0]
+
+
+def test_rounding__json_is_short():
+    text = json.dumps([rounding.coordinate_deg(50.93748000000001), rounding.probability(1 / 3)])
+    assert text == "[50.93748, 0.3333]"
