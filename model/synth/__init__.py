@@ -14,8 +14,10 @@ from model.synth.dataset import (
     render_set,
     sample_frame,
 )
+from model.synth.labels import FrameLabels, frame_labels, project_boundaries
+from model.synth.look import HELD_OUT_LOOK, LOOK_FAMILIES, TRAIN_LOOKS, Look
 from model.synth.photometric import Photometric
-from model.synth.render import Cockpit, FrameLabels, frame_labels, project_boundaries, render
+from model.synth.render import Cockpit, render
 from model.synth.scene import (
     Billboard,
     Box,
@@ -31,7 +33,11 @@ from model.synth.scene import (
 from model.synth.splits import SPLITS
 
 __all__ = [
+    "HELD_OUT_LOOK",
+    "LOOK_FAMILIES",
     "SPLITS",
+    "TRAIN_LOOKS",
+    "Look",
     "Billboard",
     "Box",
     "Camera",

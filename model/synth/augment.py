@@ -8,12 +8,12 @@ All geometric changes are homographies ``H`` on the input image, with ``vp' = H 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
-from model.synth.render import FrameLabels
+from model.synth.labels import LANE_OFF, FrameLabels
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,4 +151,8 @@ def augment_frame(
     if mask.any():
         fill = (0, 0, 0) if rng.random() < 0.6 else tuple(int(v) for v in rng.integers(0, 256, 3))
         img, occ = apply_mask(img, mask, fill)
+        if labels.lane_map is not None:  # what is masked is not visible
+            lane_map = labels.lane_map.copy()
+            lane_map[mask] = LANE_OFF
+            labels = replace(labels, lane_map=lane_map)
     return img, labels, occ

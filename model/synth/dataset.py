@@ -9,18 +9,26 @@ the input size, then cropped and resized; labels follow by the crop/resize homog
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 
 from model.geometry import crop_resize, crop_resize_homography, to_normalized
 from model.synth.augment import AugmentConfig, augment_frame
 from model.synth.camera import Camera
-from model.synth.generator import RoadFrame, make_scene, place_lateral
-from model.synth.photometric import Photometric, sample_photometric
-from model.synth.render import Cockpit, FrameLabels, RenderOptions, project_boundaries, render
-from model.synth.scene import Scene, SynthError
+from model.synth.generator import (
+    GeneratedScene,
+    RoadFrame,
+    make_map_scene,
+    make_scene,
+    place_lateral,
+)
+from model.synth.labels import LANE_EGO, LANE_MARK, LANE_MAX_OFFSET, FrameLabels, frame_labels
+from model.synth.look import LOOK_FAMILIES, TRAIN_LOOKS, Look, check_look, sample_look
+from model.synth.photometric import Photometric
+from model.synth.render import Cockpit, RenderOptions, project_boundaries, render
+from model.synth.scene import RoadStretch, Scene, SynthError
 from model.synth.splits import (
     PARTS,
     SPLITS,
@@ -41,7 +49,7 @@ class FrameSetup:
     split: str
     scene: Scene
     road: RoadFrame
-    photometric: Photometric
+    look: Look
     offsets_m: np.ndarray
     ego_lane: int
     lateral_m: float
@@ -56,7 +64,11 @@ class FrameSetup:
     cockpit: Cockpit | None
     mount: str
     orientation: str
-    sky_bgr: tuple
+    stretch: RoadStretch | None = None
+
+    @property
+    def photometric(self) -> Photometric:
+        return self.look.photometric
 
 
 def _cockpit(rng: np.random.Generator, mount: str) -> Cockpit | None:
@@ -95,36 +107,60 @@ def _cockpit(rng: np.random.Generator, mount: str) -> Cockpit | None:
 
 
 def sample_setup(
-    split: str, rng: np.random.Generator, size_wh: tuple[int, int] | None = None
+    split: str,
+    rng: np.random.Generator,
+    size_wh: tuple[int, int] | None = None,
+    *,
+    look: str | None = None,
 ) -> FrameSetup:
-    """Draw scene, camera and lighting of one frame of ``split``."""
+    """Draw the look, scene and camera of one frame of ``split`` (``look``: a family of
+    :data:`~model.synth.look.LOOK_FAMILIES`, None mixes the training families)."""
     recipe = get_recipe(split)
-    ph = sample_photometric(rng, night_share=recipe.night_share, blur_share=recipe.blur_share)
-    scene, rf, info = make_scene(rng, recipe.scene, ph)
-    return _with_camera(split, scene, rf, ph, info["offsets_m"], info["sky_bgr"], rng, size_wh)
+    lk = sample_look(look, rng, recipe.scene)
+    gen = make_scene(rng, recipe.scene, lk)
+    return _with_camera(split, gen, lk, rng, size_wh)
+
+
+def sample_map_setup(
+    stretch: RoadStretch,
+    split: str,
+    rng: np.random.Generator,
+    size_wh: tuple[int, int] | None = None,
+    *,
+    look: str | None = None,
+) -> FrameSetup:
+    """A frame on a real map's carriageway: ``stretch``'s geometry and ego lane, the
+    camera of ``split``'s recipe, a look of ``look`` (None: mixed training families)."""
+    recipe = get_recipe(split)
+    lk = sample_look(look, rng, recipe.scene)
+    gen = make_map_scene(rng, recipe.scene, lk, stretch)
+    return _with_camera(split, gen, lk, rng, size_wh, ego=stretch.ego_lane, stretch=stretch)
 
 
 def resample_view(
     setup: FrameSetup, rng: np.random.Generator, size_wh: tuple[int, int] | None = None
 ) -> FrameSetup:
-    """Another view of the same scene and lighting: a new ego lane, lateral position,
+    """Another view of the same scene and look: a new ego lane, lateral position,
     mount, extrinsics and field of view (cheap: the scene is not regenerated)."""
-    return _with_camera(
-        setup.split,
-        setup.scene,
-        setup.road,
-        setup.photometric,
-        setup.offsets_m,
-        setup.sky_bgr,
-        rng,
-        size_wh,
-    )
+    gen = GeneratedScene(setup.scene, setup.road, setup.offsets_m, setup.look.sky_bgr, False)
+    ego = setup.stretch.ego_lane if setup.stretch is not None else None
+    return _with_camera(setup.split, gen, setup.look, rng, size_wh, ego=ego, stretch=setup.stretch)
 
 
-def _with_camera(split, scene, rf, ph, offsets_m, sky_bgr, rng, size_wh) -> FrameSetup:
+def _with_camera(
+    split: str,
+    gen: GeneratedScene,
+    look: Look,
+    rng: np.random.Generator,
+    size_wh,
+    *,
+    ego: int | None = None,
+    stretch: RoadStretch | None = None,
+) -> FrameSetup:
     recipe = get_recipe(split)
     cr = recipe.camera
-    ego, x, straddle = place_lateral(rng, offsets_m, recipe.scene.lane_change_prob)
+    offsets_m = gen.offsets_m
+    ego, x, straddle = place_lateral(rng, offsets_m, recipe.scene.lane_change_prob, ego=ego)
     aspect = cr.aspects[int(rng.integers(0, len(cr.aspects)))]
     w, h = native_size(cr, aspect, size_wh)
     hfov = hfov_for(cr, float(rng.uniform(*cr.hfov_long_range)), w, h)
@@ -142,9 +178,9 @@ def _with_camera(split, scene, rf, ph, offsets_m, sky_bgr, rng, size_wh) -> Fram
     k1 = float(rng.uniform(*cr.k1_range)) if rng.random() < 0.5 else 0.0
     return FrameSetup(
         split=split,
-        scene=scene,
-        road=rf,
-        photometric=ph,
+        scene=gen.scene,
+        road=gen.road,
+        look=look,
         offsets_m=offsets_m,
         ego_lane=ego,
         lateral_m=x,
@@ -159,7 +195,7 @@ def _with_camera(split, scene, rf, ph, offsets_m, sky_bgr, rng, size_wh) -> Fram
         cockpit=_cockpit(rng, cr.mount),
         mount=cr.mount,
         orientation=cr.orientation,
-        sky_bgr=sky_bgr,
+        stretch=stretch,
     )
 
 
@@ -187,9 +223,11 @@ def render_setup(
     lateral_m: float | None = None,
     with_lines: bool = False,
     via_native: bool = False,
+    dense: bool = False,
 ):
     """Render a setup: ``(image_bgr, FrameLabels)`` in pixels of the returned image,
-    plus projected carriageway lines when ``with_lines``.
+    plus projected carriageway lines when ``with_lines``; ``dense`` fills
+    ``FrameLabels.lane_map``.
 
     With ``size_wh`` the result is the model-input view: the native frame's 3:2 centre
     crop resized to ``size_wh`` (``model.geometry.crop_resize_homography``). By default
@@ -212,7 +250,8 @@ def render_setup(
         cockpit=setup.cockpit,
         mount=setup.mount,
         orientation=setup.orientation,
-        options=RenderOptions(sky_bgr=setup.sky_bgr),
+        options=RenderOptions.from_look(setup.look),
+        dense=dense,
     )
     if size_wh is not None and via_native:
         img, H2 = crop_resize(img, ow, oh)
@@ -236,7 +275,13 @@ def _check_size(size_wh) -> tuple[int, int] | None:
     return w, h
 
 
-def sample_frame(split: str, rng: np.random.Generator, size_wh: tuple[int, int] | None = None):
+def sample_frame(
+    split: str,
+    rng: np.random.Generator,
+    size_wh: tuple[int, int] | None = None,
+    *,
+    look: str | None = None,
+):
     """One frame of ``split``: ``(image_bgr HxWx3 uint8, labels dict)``.
 
     Without ``size_wh`` the camera frame is returned at its native size (its own aspect,
@@ -244,25 +289,80 @@ def sample_frame(split: str, rng: np.random.Generator, size_wh: tuple[int, int] 
     as the model's preprocessing does. Labels are those of ``labels.jsonl``.
     """
     size_wh = _check_size(size_wh)
-    setup = sample_setup(split, rng, size_wh)
+    setup = sample_setup(split, rng, size_wh, look=check_look(look))
     img, lab = render_setup(setup, rng, size_wh)
     return img, lab.to_dict()
 
 
 def render_frame(
-    split: str, part: str, seed: int, index: int, size_wh=None, *, with_lines: bool = False
+    split: str,
+    part: str,
+    seed: int,
+    index: int,
+    size_wh=None,
+    *,
+    with_lines: bool = False,
+    look: str | None = None,
+    dense: bool = False,
 ):
-    """Frame ``index`` of ``(split, part, seed)``: reproducible, byte-identical."""
+    """Frame ``index`` of ``(split, part, seed)`` in ``look`` (None: the training mix):
+    reproducible, byte-identical. Returns what :func:`render_setup` returns."""
     size_wh = _check_size(size_wh)
-    rng = frame_rng(split, part, seed, index)
-    setup = sample_setup(split, rng, size_wh)
-    return render_setup(setup, rng, size_wh, with_lines=with_lines)
+    rng = frame_rng(split if look is None else f"{split}|{check_look(look)}", part, seed, index)
+    setup = sample_setup(split, rng, size_wh, look=look)
+    return render_setup(setup, rng, size_wh, with_lines=with_lines, dense=dense)
 
 
-def _sample_fields(img_bgr: np.ndarray, lab: FrameLabels, occlusion: float) -> dict:
+def render_map_frame(
+    stretch: RoadStretch,
+    split: str,
+    rng: np.random.Generator,
+    size_wh=None,
+    *,
+    with_lines: bool = False,
+    look: str | None = None,
+    dense: bool = False,
+):
+    """A frame on a map stretch with ``split``'s camera in ``look``; as :func:`render_frame`."""
+    size_wh = _check_size(size_wh)
+    setup = sample_map_setup(stretch, split, rng, size_wh, look=check_look(look))
+    return render_setup(setup, rng, size_wh, with_lines=with_lines, dense=dense)
+
+
+DENSE_CLASSES = 2 * LANE_MAX_OFFSET + 2
+"""Classes of the dense lane target: ``k + 5`` for the lane ``k`` = -5..5 right of the ego
+lane, and ``DENSE_CLASSES - 1`` for off the carriageway; -1 is ignored (markings, and
+every cell of a frame whose ego lane is unknown)."""
+
+
+def dense_targets(lane_map: np.ndarray, stride: int, known: bool) -> dict[str, np.ndarray]:
+    """Training targets of a lane map at output ``stride``: ``dense_lane`` int64
+    (H/s, W/s) classes (:data:`DENSE_CLASSES`), ``dense_mark`` float32 (H/s, W/s) the
+    share of marking pixels in each cell."""
+    h, w = lane_map.shape
+    oh, ow = max(1, h // stride), max(1, w // stride)
+    mark = cv2.resize(
+        (lane_map == LANE_MARK).astype(np.float32), (ow, oh), interpolation=cv2.INTER_AREA
+    )
+    if not known:
+        lane = np.full((oh, ow), -1, np.int64)
+    else:
+        near = cv2.resize(lane_map, (ow, oh), interpolation=cv2.INTER_NEAREST).astype(np.int64)
+        lane = np.where(
+            np.abs(near - LANE_EGO) <= LANE_MAX_OFFSET,
+            near - LANE_EGO + LANE_MAX_OFFSET,
+            DENSE_CLASSES - 1,
+        )
+        lane[near == LANE_MARK] = -1
+    return {"dense_lane": lane, "dense_mark": mark.astype(np.float32)}
+
+
+def _sample_fields(
+    img_bgr: np.ndarray, lab: FrameLabels, occlusion: float, dense_stride: int | None = None
+) -> dict:
     h, w = img_bgr.shape[:2]
     known = lab.left >= 0 and lab.right >= 0
-    return {
+    out = {
         "image": np.ascontiguousarray(img_bgr[..., ::-1].transpose(2, 0, 1)),
         "labels": np.array([lab.left, lab.right] if known else [-1, -1], dtype=np.int64),
         "vp": to_normalized(np.asarray(lab.vp_px), w, h).astype(np.float32),
@@ -271,13 +371,27 @@ def _sample_fields(img_bgr: np.ndarray, lab: FrameLabels, occlusion: float) -> d
         "lane_count": np.int64(lab.lane_count),
         "occlusion": np.float32(occlusion),
     }
+    if dense_stride is not None:
+        if lab.lane_map is None:
+            raise SynthError("dense targets asked for but the frame has no lane map")
+        out.update(dense_targets(lab.lane_map, dense_stride, known))
+    return out
 
 
 def render_set(
-    split: str, part: str, seed: int, count: int, input_size=(384, 256)
+    split: str,
+    part: str,
+    seed: int,
+    count: int,
+    input_size=(384, 256),
+    *,
+    look: str | None = None,
+    stretches: list[RoadStretch] | None = None,
 ) -> dict[str, np.ndarray]:
     """``count`` frames of a split at the model input size, stacked (no augmentation).
 
+    ``look`` renders one look family (None: the training mix); ``stretches`` puts frame
+    ``i`` on map stretch ``i % len(stretches)`` with the split's camera.
     Returns ``image`` uint8 (N, 3, H, W) RGB, ``labels`` int64 (N, 2), ``vp`` float32
     (N, 2) normalised, ``horizon`` float32 (N, 2) unit normal in input pixels,
     ``geo_valid`` bool (N,), ``lane_count`` int64 (N,), ``occlusion`` float32 (N,).
@@ -287,20 +401,24 @@ def render_set(
     size = _check_size(input_size)
     rows = []
     for i in range(count):
-        img, lab = render_frame(split, part, seed, i, size)
+        if stretches:
+            rng = frame_rng(f"map|{split}|{look}", part, seed, i)
+            img, lab = render_map_frame(stretches[i % len(stretches)], split, rng, size, look=look)
+        else:
+            img, lab = render_frame(split, part, seed, i, size, look=look)
         rows.append(_sample_fields(img, lab, 0.0))
     return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
 
 
-def _mixture(splits: str | dict[str, float]) -> tuple[list[str], np.ndarray]:
+def _mixture(splits: str | dict[str, float], check=get_recipe) -> tuple[list[str], np.ndarray]:
     if isinstance(splits, str):
         splits = {splits: 1.0}
     names = list(splits)
     for n in names:
-        get_recipe(n)
+        check(n)
     w = np.array([float(splits[n]) for n in names])
     if not len(w) or np.any(w < 0) or w.sum() <= 0:
-        raise SynthError(f"split weights must be non-negative with a positive sum, got {splits!r}")
+        raise SynthError(f"weights must be non-negative with a positive sum, got {splits!r}")
     return names, w / w.sum()
 
 
@@ -313,13 +431,19 @@ except ImportError:  # pragma: no cover
 class SynthStream(_IterableDataset):
     """Endless stream of rendered training samples (``torch.utils.data.IterableDataset``).
 
-    ``splits``: a split name or ``{name: weight}``; ``part``: train/val/test; each worker
-    renders the indices ``worker_id, worker_id + num_workers, ...`` of the stream seeded
-    by ``(part, seed, epoch)``, so workers never repeat each other and runs are
-    reproducible (with ``views_per_scene`` > 1 each generated scene is seen from that
-    many cameras in a row: cheaper, less varied). Yields dicts of tensors: ``image`` uint8 (3, H, W) RGB, ``labels`` long
-    (2,), ``vp`` float32 (2,) normalised, ``horizon`` float32 (2,), ``geo_valid`` bool,
-    ``lane_count`` long, ``occlusion`` float32. ``length`` bounds the stream (None: endless).
+    ``splits``: a split name or ``{name: weight}`` (the camera and scene recipes);
+    ``looks``: a look family or ``{family: weight}`` (None: the training families of
+    :data:`~model.synth.look.TRAIN_LOOKS`, uniformly); ``stretches`` and ``map_share``:
+    that share of samples is drawn on a random real-map stretch instead of a generated
+    road (with a split's camera and a look as above); ``part``: train/val/test; each
+    worker renders the indices ``worker_id, worker_id + num_workers, ...`` of the stream
+    seeded by ``(part, seed, epoch)``, so workers never repeat each other and runs are
+    reproducible (with ``views_per_scene`` > 1 each scene is seen from that many cameras
+    in a row: cheaper, less varied). ``dense_stride``: also yield the dense targets of
+    :func:`dense_targets` at that output stride. Yields dicts of tensors: ``image`` uint8
+    (3, H, W) RGB, ``labels`` long (2,), ``vp`` float32 (2,) normalised, ``horizon``
+    float32 (2,), ``geo_valid`` bool, ``lane_count`` long, ``occlusion`` float32 (and
+    ``dense_lane`` long, ``dense_mark`` float32). ``length`` bounds the stream.
     """
 
     def __init__(
@@ -333,11 +457,24 @@ class SynthStream(_IterableDataset):
         augment_config: AugmentConfig | None = None,
         length: int | None = None,
         views_per_scene: int = 1,
+        looks: str | dict[str, float] | None = None,
+        stretches: list[RoadStretch] | None = None,
+        map_share: float = 0.0,
+        dense_stride: int | None = None,
     ):
         super().__init__()
         if part not in PARTS:
             raise SynthError(f"unknown part {part!r}; expected one of {', '.join(PARTS)}")
         self.names, self.weights = _mixture(splits)
+        self.look_names, self.look_weights = _mixture(
+            {f: 1.0 for f in TRAIN_LOOKS} if looks is None else looks, check=_check_family
+        )
+        if not 0.0 <= map_share <= 1.0:
+            raise SynthError(f"map_share must be in [0, 1], got {map_share}")
+        if map_share > 0 and not stretches:
+            raise SynthError("map_share > 0 needs map stretches")
+        self.stretches = list(stretches or [])
+        self.map_share = float(map_share)
         self.part = part
         self.seed = int(seed)
         self.input_size = _check_size(input_size)
@@ -347,8 +484,11 @@ class SynthStream(_IterableDataset):
         if views_per_scene < 1:
             raise SynthError(f"views_per_scene must be at least 1, got {views_per_scene}")
         self.views_per_scene = int(views_per_scene)
+        if dense_stride is not None and dense_stride < 1:
+            raise SynthError(f"dense_stride must be at least 1, got {dense_stride}")
+        self.dense_stride = dense_stride
         self.epoch = 0
-        self._last: tuple[int, FrameSetup] | None = None
+        self._last: tuple | None = None
 
     def set_epoch(self, epoch: int) -> None:
         """Use another stretch of the stream (call between epochs)."""
@@ -363,27 +503,31 @@ class SynthStream(_IterableDataset):
         stream_seed = self.seed * 1_000_003 + self.epoch
         scene_idx, view = divmod(int(index), self.views_per_scene)
         mix = np.random.default_rng(frame_seed("mixture", self.part, stream_seed, scene_idx))
-        split = (
-            self.names[int(mix.choice(len(self.names), p=self.weights))]
-            if len(self.names) > 1
-            else self.names[0]
-        )
-        rng = frame_rng(split, self.part, stream_seed, scene_idx)
-        if self._last is not None and self._last[0] == (split, scene_idx):
+        split = self.names[int(mix.choice(len(self.names), p=self.weights))]
+        look = self.look_names[int(mix.choice(len(self.look_names), p=self.look_weights))]
+        on_map = self.map_share > 0 and mix.random() < self.map_share
+        key = (split, look, on_map, scene_idx)
+        rng = frame_rng(f"{split}|{look}|{int(on_map)}", self.part, stream_seed, scene_idx)
+        if self._last is not None and self._last[0] == key:
             setup = self._last[1]
         else:
-            setup = sample_setup(split, rng, self.input_size)
-            self._last = ((split, scene_idx), setup)
+            if on_map:
+                stretch = self.stretches[int(mix.integers(0, len(self.stretches)))]
+                setup = sample_map_setup(stretch, split, rng, self.input_size, look=look)
+            else:
+                setup = sample_setup(split, rng, self.input_size, look=look)
+            self._last = (key, setup)
         if view > 0:
             rng = np.random.default_rng(
                 frame_seed(split, self.part, stream_seed, scene_idx * 4096 + view + 1)
             )
             setup = resample_view(setup, rng, self.input_size)
-        img, lab = render_setup(setup, rng, self.input_size)
+        dense = self.dense_stride is not None
+        img, lab = render_setup(setup, rng, self.input_size, dense=dense)
         occ = 0.0
         if self.augment:
             img, lab, occ = augment_frame(img, lab, rng, self.augment_config)
-        return _sample_fields(img, lab, occ)
+        return _sample_fields(img, lab, occ, self.dense_stride)
 
     def __iter__(self):
         import torch
@@ -405,7 +549,7 @@ class SynthStream(_IterableDataset):
 
     @staticmethod
     def _to_torch(s: dict, torch) -> dict:
-        return {
+        out = {
             "image": torch.from_numpy(s["image"]),
             "labels": torch.from_numpy(s["labels"]),
             "vp": torch.from_numpy(s["vp"]),
@@ -414,6 +558,15 @@ class SynthStream(_IterableDataset):
             "lane_count": torch.tensor(int(s["lane_count"]), dtype=torch.long),
             "occlusion": torch.tensor(float(s["occlusion"]), dtype=torch.float32),
         }
+        if "dense_lane" in s:
+            out["dense_lane"] = torch.from_numpy(s["dense_lane"])
+            out["dense_mark"] = torch.from_numpy(s["dense_mark"])
+        return out
+
+
+def _check_family(name: str) -> None:
+    if name not in LOOK_FAMILIES:
+        raise SynthError(f"unknown look {name!r}; expected one of {', '.join(LOOK_FAMILIES)}")
 
 
 def lane_change_sequence(
@@ -439,8 +592,6 @@ def lane_change_sequence(
     for attempt in range(1000):
         rng = frame_rng(split, part, seed, 10_000_000 + attempt)
         setup = sample_setup(split, rng, size_wh)
-        labs = [lb for lb in (setup.scene.carriageway,)]
-        del labs
         n = len(setup.offsets_m) - 1
         if n < 2:
             continue
@@ -450,8 +601,6 @@ def lane_change_sequence(
         start = 0.5 * (setup.offsets_m[ego] + setup.offsets_m[ego + 1])
         tgt = 0.5 * (setup.offsets_m[ego + direction] + setup.offsets_m[ego + direction + 1])
         probe = camera_of(setup, start)
-        from model.synth.render import frame_labels
-
         if frame_labels(setup.scene, probe).lane_count != n:
             continue  # an intersection at the camera: no sequence here
         break
@@ -482,10 +631,11 @@ __all__ = [
     "SynthStream",
     "lane_change_sequence",
     "render_frame",
+    "render_map_frame",
     "render_set",
+    "sample_map_setup",
     "sample_frame",
     "sample_setup",
     "resample_view",
     "render_setup",
 ]
-_ = math

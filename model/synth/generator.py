@@ -12,21 +12,26 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
-from model.synth.photometric import Photometric
+from model.synth.look import Look
 from model.synth.scene import (
+    COLORS_BGR,
     Billboard,
     Box,
+    LaneArea,
     LaneBoundary,
     Marking,
+    RoadStretch,
     Scene,
     Shadow,
     Solid,
     Surface,
+    as_points3,
+    offset_polyline,
     strip_polygon,
 )
 
@@ -298,29 +303,75 @@ def make_tree(
     return Solid(base, tuple(parts), kind="tree"), shadows
 
 
-def make_scene(
-    rng: np.random.Generator, recipe: SceneRecipe, ph: Photometric
-) -> tuple[Scene, RoadFrame, dict]:
-    """Random scene and the facts the camera placement needs.
+@dataclass(frozen=True, slots=True)
+class GeneratedScene:
+    """A generated scene and the facts the camera placement needs.
 
-    Returns ``(scene, road_frame, info)`` with ``info``: ``lanes`` (count at the camera),
-    ``offsets_m`` (lateral positions of the carriageway boundaries at the camera, left
-    to right), ``sky_bgr``.
+    ``offsets_m``: lateral positions of the carriageway boundaries at the camera (station
+    0), left to right (a lane that starts ahead is not there yet); ``sky_bgr``: (horizon,
+    zenith) colours; ``in_intersection``: the camera stands where markings stop.
     """
-    rf = make_reference(rng, recipe)
-    sun = ph.sun_dir
-    night = ph.condition == "night"
+
+    scene: Scene
+    road: RoadFrame
+    offsets_m: np.ndarray
+    sky_bgr: tuple
+    in_intersection: bool
+
+    @property
+    def lanes(self) -> int:
+        return len(self.offsets_m) - 1
+
+
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """The carriageway's cross-section along the road: ``n`` lanes of ``widths`` with
+    boundaries at ``offsets`` (lateral, m, from the left edge), an optional intersection
+    ``inter`` (start, end stations) where markings stop, an optional lane-count change
+    ``change`` (station, True = the rightmost lane ends), and the opposite carriageway."""
+
+    n: int
+    widths: np.ndarray
+    offsets: np.ndarray
+    inter: tuple[float, float] | None
+    change: tuple[float, bool] | None
+    opposite_lanes: int
+    opposite_width: float
+    median: float
+
+    @property
+    def left_edge(self) -> float:
+        if self.opposite_lanes == 0:
+            return 0.0
+        return -self.median - self.opposite_lanes * self.opposite_width
+
+    def right_edge(self, ss: np.ndarray) -> np.ndarray:
+        base = np.full_like(ss, self.offsets[-1])
+        if self.change is None:
+            return base
+        sc, ends = self.change
+        t = np.clip((ss - sc) / 40.0, 0, 1)
+        share = 1 - t if ends else t
+        return self.offsets[-2] + self.widths[-1] * share
+
+    def pieces(self, lo: float, hi: float) -> list[tuple[float, float]]:
+        """Station intervals of ``[lo, hi]`` outside the intersection (markings)."""
+        if self.inter is None:
+            return [(lo, hi)]
+        out = []
+        if self.inter[0] > lo:
+            out.append((lo, min(hi, self.inter[0])))
+        if self.inter[1] < hi:
+            out.append((max(lo, self.inter[1]), hi))
+        return [(a, b) for a, b in out if b - a > 2.0]
+
+
+def _layout(rng: np.random.Generator, recipe: SceneRecipe) -> _Layout:
     n = int(rng.integers(recipe.lanes_range[0], recipe.lanes_range[1] + 1))
     widths = rng.uniform(*recipe.lane_width_range_m, size=n)
     if rng.random() < 0.6:
         widths[:] = widths[0]
     offsets = np.concatenate([[0.0], np.cumsum(widths)])
-    s_all = rf.s
-    wear = float(rng.uniform(*recipe.wear_range))
-    dash, gap = recipe.dash_gap_options_m[int(rng.integers(0, len(recipe.dash_gap_options_m)))]
-    phase = float(rng.uniform(0, dash + gap))
-
-    # intersection where markings stop (possibly around the camera: unknown labels)
     inter = None
     if rng.random() < recipe.in_intersection_prob:
         a = rng.uniform(-22, -3)
@@ -328,273 +379,337 @@ def make_scene(
     elif rng.random() < recipe.intersection_prob:
         a = rng.uniform(25, 140)
         inter = (a, a + rng.uniform(20, 35))
-
-    def pieces(lo: float, hi: float) -> list[tuple[float, float]]:
-        if inter is None:
-            return [(lo, hi)]
-        out = []
-        if inter[0] > lo:
-            out.append((lo, min(hi, inter[0])))
-        if inter[1] < hi:
-            out.append((max(lo, inter[1]), hi))
-        return [(a, b) for a, b in out if b - a > 2.0]
-
-    def line(l_of_s, lo, hi, marking: Marking) -> list[LaneBoundary]:
-        out = []
-        for a, b in pieces(lo, hi):
-            ss = np.concatenate([[a], s_all[(s_all > a) & (s_all < b)], [b]])
-            ll = l_of_s(ss)
-            out.append(LaneBoundary(rf.point(ss, ll), marking))
-        return out
-
-    # lane count change: the rightmost lane starts or ends ahead
-    lo_s, hi_s = float(s_all[0]), float(s_all[-1])
     change = None
     if n >= 2 and rng.random() < recipe.lane_count_change_prob:
-        sc = rng.uniform(25, 130)
-        change = (sc, rng.random() < 0.5)  # (station, True = lane ends there)
-
-    def right_edge(ss):
-        base = np.full_like(ss, offsets[-1])
-        if change is None:
-            return base
-        sc, ends = change
-        t = np.clip((ss - sc) / 40.0, 0, 1)
-        share = 1 - t if ends else t
-        return offsets[-2] + widths[-1] * share
-
-    yellow = rng.random() < recipe.centre_yellow_prob
-    opposite = rng.random() < recipe.opposite_prob
-    centre_kind = (
-        recipe.centre_line[int(rng.integers(0, len(recipe.centre_line)))] if opposite else "solid"
-    )
-    bounds: list[LaneBoundary] = []
-    mk = {"wear": wear, "phase_m": phase}
-    bounds += line(
-        lambda ss: np.zeros_like(ss),
-        lo_s,
-        hi_s,
-        Marking(
-            kind=centre_kind,
-            color="yellow" if (opposite and yellow) else "white",
-            dash_m=dash,
-            gap_m=gap,
-            **mk,
-        ),
-    )
-    for i in range(1, n):
-        lo, hi = lo_s, hi_s
-        if i == n - 1 and change is not None:
-            sc, ends = change
-            lo, hi = (lo_s, sc + 20) if ends else (sc + 20, hi_s)
-        kind = "dashed"
-        bounds += line(
-            lambda ss, o=offsets[i]: np.full_like(ss, o),
-            lo,
-            hi,
-            Marking(kind=kind, dash_m=dash, gap_m=gap, **mk),
-        )
-    edge_kind = "solid" if rng.random() < 0.85 else "none"
-    bounds += line(right_edge, lo_s, hi_s, Marking(kind=edge_kind, width_m=0.2, **mk))
-    # sort carriageway so boundary pieces keep left-to-right order (labels do not need it)
-
-    others: list[LaneBoundary] = []
-    left_edge = 0.0
-    median = 0.0
-    solids: list[Solid] = []
-    shadows: list[Shadow] = []
-    surfaces: list[Surface] = []
-    m_opp = 0
-    opp_w = float(widths.mean())
-    if opposite:
+        change = (rng.uniform(25, 130), rng.random() < 0.5)
+    m_opp, median = 0, 0.0
+    if rng.random() < recipe.opposite_prob:
         m_opp = int(
             rng.integers(recipe.opposite_lanes_range[0], recipe.opposite_lanes_range[1] + 1)
         )
         if rng.random() < 0.3 and recipe.env != "rural":
             median = float(rng.uniform(1.0, 4.0))
-        for j in range(1, m_opp):
-            o = -median - j * opp_w
-            others += line(
-                lambda ss, o=o: np.full_like(ss, o),
-                lo_s,
-                hi_s,
-                Marking(kind="dashed", dash_m=dash, gap_m=gap, **mk),
-            )
-        o = -median - m_opp * opp_w
-        others += line(
-            lambda ss, o=o: np.full_like(ss, o),
-            lo_s,
-            hi_s,
-            Marking(kind="solid", width_m=0.2, **mk),
-        )
-        if median > 0:
-            others += line(
-                lambda ss: np.full_like(ss, -median),
-                lo_s,
-                hi_s,
-                Marking(kind="solid", color="yellow" if yellow else "white", **mk),
-            )
-        left_edge = -median - m_opp * opp_w
-    asphalt = _jitter(
-        rng, recipe.asphalt_palette[int(rng.integers(0, len(recipe.asphalt_palette)))], 6
-    )
-    ground = _jitter(
-        rng, recipe.ground_palette[int(rng.integers(0, len(recipe.ground_palette)))], 10
-    )
-    shoulder = 0.3 if recipe.env == "urban" else float(rng.uniform(0.5, 2.5))
-    ss = s_all
+    return _Layout(n, widths, offsets, inter, change, m_opp, float(widths.mean()), median)
 
-    def strip(l0, l1, color, layer, kind, dz=0.0):
-        a = rf.point(ss, l0)
-        b = rf.point(ss, l1)
+
+class _SceneBuilder:
+    """Collects the parts of one generated scene; one method per kind of part."""
+
+    def __init__(self, rng, recipe: SceneRecipe, look: Look, rf: RoadFrame, lay: _Layout):
+        self.rng, self.recipe, self.look, self.rf, self.lay = rng, recipe, look, rf, lay
+        self.ph = look.photometric
+        self.sun = self.ph.sun_dir
+        self.night = self.ph.condition == "night"
+        self.bounds: list[LaneBoundary] = []
+        self.others: list[LaneBoundary] = []
+        self.surfaces: list[Surface] = []
+        self.shadows: list[Shadow] = []
+        self.solids: list[Solid] = []
+        self.lanes: list[LaneArea] = []
+        self.tunnel_height_m = float(rng.uniform(4.5, 6.5))
+        self.asphalt = _jitter(rng, look.asphalt_bgr, 6)
+        self.ground = _jitter(rng, look.ground_bgr, 10)
+        self.mk = {
+            "wear": look.wear,
+            "phase_m": float(rng.uniform(0, look.dash_m + look.gap_m)),
+            "dash_m": look.dash_m,
+            "gap_m": look.gap_m,
+            "contrast": look.contrast,
+        }
+
+    # -- geometry helpers
+    def line(self, l_of_s, lo, hi, marking: Marking) -> list[LaneBoundary]:
+        s_all = self.rf.s
+        out = []
+        for a, b in self.lay.pieces(lo, hi):
+            ss = np.concatenate([[a], s_all[(s_all > a) & (s_all < b)], [b]])
+            out.append(LaneBoundary(self.rf.point(ss, l_of_s(ss)), marking))
+        return out
+
+    def strip(self, l0, l1, color, layer, kind, dz=0.0, ss=None):
+        ss = self.rf.s if ss is None else ss
+        a = self.rf.point(ss, l0)
+        b = self.rf.point(ss, l1)
         a[:, 2] += dz
         b[:, 2] += dz
         # both sides are finite (N, 3) float arrays already: no need for strip_polygon's checks
-        surfaces.append(Surface(np.concatenate([a, b[::-1]]), color, layer, kind))
+        self.surfaces.append(Surface(np.concatenate([a, b[::-1]]), color, layer, kind))
 
-    re = right_edge(ss)
-    strip(left_edge - shoulder, re + shoulder, asphalt, 2, "road")
-    if median > 0:
-        strip(
-            -median + 0.3,
-            -0.3,
-            _jitter(rng, (150, 150, 150) if rng.random() < 0.5 else ground, 8),
-            3,
-            "median",
-            0.15,
-        )
-    # sides: kerb + sidewalk (urban), verge (suburban/rural); far terrain strip beyond
-    sidewalk = {"urban": rng.uniform(2.5, 6.0), "suburban": rng.uniform(1.5, 3.0), "rural": 0.0}[
-        recipe.env
-    ]
-    walk_col = _jitter(
-        rng, [(150, 155, 160), (120, 130, 150), (170, 170, 165)][rng.integers(0, 3)], 10
-    )
-    kerb_col = _jitter(rng, (185, 185, 185), 10)
-    L_out = left_edge - shoulder
-    R_out = re + shoulder
-    if recipe.env == "rural":
-        gravel = _jitter(rng, (110, 125, 135), 10)
-        strip(L_out - 1.2, L_out, gravel, 1, "gravel")
-        strip(R_out, R_out + 1.2, gravel, 1, "gravel")
-        strip(L_out - 60, L_out - 1.2, ground, 0, "verge")
-        strip(R_out + 1.2, R_out + 60, ground, 0, "verge")
-        side_l, side_r = L_out - 1.2, R_out + 1.2
-    else:
-        verge = 0.0 if recipe.env == "urban" else float(rng.uniform(1.0, 4.0))
-        strip(L_out - 0.25, L_out, kerb_col, 4, "kerb", 0.05)
-        strip(R_out, R_out + 0.25, kerb_col, 4, "kerb", 0.05)
-        if verge > 0:
-            strip(L_out - 0.25 - verge, L_out - 0.25, ground, 1, "verge", 0.12)
-            strip(R_out + 0.25, R_out + 0.25 + verge, ground, 1, "verge", 0.12)
-        strip(L_out - 0.25 - verge - sidewalk, L_out - 0.25 - verge, walk_col, 1, "sidewalk", 0.12)
-        strip(R_out + 0.25 + verge, R_out + 0.25 + verge + sidewalk, walk_col, 1, "sidewalk", 0.12)
-        side_l = L_out - 0.25 - verge - sidewalk
-        side_r = R_out + 0.25 + verge + sidewalk
-        strip(side_l - 40, side_l, ground, 0, "terrain", 0.12)
-        strip(side_r, side_r + 40, ground, 0, "terrain", 0.12)
-        if recipe.env == "suburban":
-            for side, edge in (
-                (-1, L_out - 0.25 - verge / 2),
-                (1, float(np.max(R_out)) + 0.25 + verge / 2),
-            ):
-                if verge < 1.2:
-                    continue
-                for st in np.arange(rng.uniform(-10, 10), 220, rng.uniform(12, 25)):
-                    base = rf.point1(st, edge + side * rng.normal(0, 0.2))
-                    base[2] += 0.12
-                    t, shs = make_tree(rng, base, sun, big=rng.random() < 0.8)
-                    solids.append(t)
-                    shadows += shs
-
-    # objects are placed against the widest extent of the (possibly tapering) right edge
-    R_out = float(np.max(R_out))
-    side_r = float(np.max(side_r))
-
-    # crossing road at an intersection
-    if inter is not None:
-        a, b = inter
-        mid = 0.5 * (a + b)
-        for side_sign, l0, l1 in ((-1, side_l - 60, L_out), (1, R_out, side_r + 60)):
-            pa = rf.point(np.full(2, a + 2), np.array([l0, l1]))
-            pb = rf.point(np.full(2, b - 2), np.array([l0, l1]))
-            poly = np.stack([pa[0], pa[1], pb[1], pb[0]])
-            poly[:, 2] += 0.13
-            surfaces.append(Surface(poly, asphalt, 5, "crossing"))
-            del side_sign
-        del mid
-        # stop line + crosswalk before the intersection
-        if a > 3:
-            sl = strip_polygon(
-                rf.point(np.full(2, a - 4.4), np.array([0.2, re[0] - 0.1])),
-                rf.point(np.full(2, a - 4.0), np.array([0.2, re[0] - 0.1])),
-            )
-            sl[:, 2] += 0.012
-            surfaces.append(Surface(sl, (225, 228, 228), 6, "stop_line"))
-    if (
-        inter is not None and inter[0] > 3 and rng.random() < 0.8
-    ) or rng.random() < recipe.crosswalk_prob:
-        st = inter[0] - 3.5 if inter is not None and inter[0] > 3 else rng.uniform(15, 120)
-        stripe_w = 0.5
-        for l0 in np.arange(left_edge + 0.3, offsets[-1] - 0.3, 1.0):
-            q = strip_polygon(
-                rf.point(np.array([st - 3.5, st]), np.full(2, l0)),
-                rf.point(np.array([st - 3.5, st]), np.full(2, l0 + stripe_w)),
-            )
-            q[:, 2] += 0.013
-            surfaces.append(Surface(q, (220, 225, 225), 6, "crosswalk"))
-    if rng.random() < recipe.arrow_prob:
-        st = rng.uniform(12, 60)
-        for i in range(n):
-            c = 0.5 * (offsets[i] + offsets[i + 1])
-            shaft = strip_polygon(
-                rf.point(np.array([st, st + 3.0]), np.full(2, c - 0.08)),
-                rf.point(np.array([st, st + 3.0]), np.full(2, c + 0.08)),
-            )
-            head = np.stack(
-                [
-                    rf.point(st + 3.0, c - 0.45)[0],
-                    rf.point(st + 4.6, c)[0],
-                    rf.point(st + 3.0, c + 0.45)[0],
-                ]
-            )
-            for poly in (shaft, head):
-                poly = poly.copy()
-                poly[:, 2] += 0.013
-                surfaces.append(Surface(poly, (220, 225, 225), 6, "arrow"))
-
-    # wheel paths: slightly darker bands along each lane
-    if rng.random() < 0.7:
-        dark = _jitter(rng, tuple(max(0, c - 8) for c in asphalt), 3)
-        for i in range(n):
-            c = 0.5 * (offsets[i] + offsets[i + 1])
-            for off in (-0.85, 0.85):
-                strip(c + off - 0.3, c + off + 0.3, dark, 3, "wheel_path", 0.003)
-
-    # repair patches on the asphalt
-    for _ in range(int(rng.integers(0, 4))):
-        st = rng.uniform(5, 120)
-        l0 = rng.uniform(left_edge, offsets[-1] - 1)
+    def station_poly(self, s0, s1, l0, l1, dz) -> np.ndarray:
         poly = strip_polygon(
-            rf.point(np.array([st, st + rng.uniform(2, 15)]), np.full(2, l0)),
-            rf.point(np.array([st, st + rng.uniform(2, 15)]), np.full(2, l0 + rng.uniform(0.6, 3))),
+            self.rf.point(np.array([s0, s1]), np.full(2, l0)),
+            self.rf.point(np.array([s0, s1]), np.full(2, l1)),
         )
-        poly[:, 2] += 0.005
-        surfaces.append(Surface(poly, _jitter(rng, asphalt, 14), 3, "patch"))
+        poly[:, 2] += dz
+        return poly
 
-    # buildings
-    palette = recipe.building_palette
-    if recipe.env != "rural" or rng.random() < 0.3:
-        setback_range = {"urban": (0.0, 2.0), "suburban": (4.0, 15.0), "rural": (10.0, 40.0)}[
-            recipe.env
-        ]
-        height_range = {"urban": (8.0, 60.0), "suburban": (4.0, 10.0), "rural": (3.0, 7.0)}[
-            recipe.env
-        ]
-        gap_range = {"urban": (0.0, 3.0), "suburban": (4.0, 20.0), "rural": (20.0, 80.0)}[
-            recipe.env
-        ]
-        for side, edge in ((-1, side_l), (1, side_r)):
+    # -- the travel carriageway
+    def markings(self) -> None:
+        lay, look, rng, mk = self.lay, self.look, self.rng, self.mk
+        s_all = self.rf.s
+        lo_s, hi_s = float(s_all[0]), float(s_all[-1])
+        opposite = lay.opposite_lanes > 0
+        centre_kind = _pick(rng, look.centre_kinds) if opposite else "solid"
+        if not opposite and not look.edge_line:
+            centre_kind = "none"
+        self.bounds += self.line(
+            np.zeros_like,
+            lo_s,
+            hi_s,
+            Marking(
+                kind=centre_kind,
+                color=look.centre_color if opposite else look.line_color,
+                width_m=look.line_width_m,
+                **mk,
+            ),
+        )
+        for i in range(1, lay.n):
+            lo, hi = lo_s, hi_s
+            if i == lay.n - 1 and lay.change is not None:
+                sc, ends = lay.change
+                lo, hi = (lo_s, sc + 20) if ends else (sc + 20, hi_s)
+            self.bounds += self.line(
+                lambda ss, o=lay.offsets[i]: np.full_like(ss, o),
+                lo,
+                hi,
+                Marking(kind="dashed", color=look.line_color, width_m=look.line_width_m, **mk),
+            )
+        edge_kind = "solid" if look.edge_line else "none"
+        self.bounds += self.line(
+            lay.right_edge,
+            lo_s,
+            hi_s,
+            Marking(kind=edge_kind, color=look.line_color, width_m=look.edge_width_m, **mk),
+        )
+        # lane areas for the dense lane map (cut at the intersection like the markings)
+        for i in range(lay.n):
+            for a, b in lay.pieces(lo_s, hi_s):
+                ss = np.concatenate([[a], s_all[(s_all > a) & (s_all < b)], [b]])
+                left = self.rf.point(ss, np.full_like(ss, lay.offsets[i]))
+                right_l = (
+                    lay.right_edge(ss) if i == lay.n - 1 else np.full_like(ss, lay.offsets[i + 1])
+                )
+                right = self.rf.point(ss, right_l)
+                self.lanes.append(LaneArea(np.concatenate([left, right[::-1]]), i))
+
+    def opposite(self) -> None:
+        lay, look, mk = self.lay, self.look, self.mk
+        if lay.opposite_lanes == 0:
+            return
+        lo_s, hi_s = float(self.rf.s[0]), float(self.rf.s[-1])
+        for j in range(1, lay.opposite_lanes):
+            o = -lay.median - j * lay.opposite_width
+            self.others += self.line(
+                lambda ss, o=o: np.full_like(ss, o),
+                lo_s,
+                hi_s,
+                Marking(kind="dashed", color=look.line_color, width_m=look.line_width_m, **mk),
+            )
+        o = lay.left_edge
+        self.others += self.line(
+            lambda ss, o=o: np.full_like(ss, o),
+            lo_s,
+            hi_s,
+            Marking(
+                kind="solid" if look.edge_line else "none",
+                color=look.line_color,
+                width_m=look.edge_width_m,
+                **mk,
+            ),
+        )
+        if lay.median > 0:
+            self.others += self.line(
+                lambda ss: np.full_like(ss, -lay.median),
+                lo_s,
+                hi_s,
+                Marking(kind="solid", color=look.centre_color, width_m=look.line_width_m, **mk),
+            )
+
+    def road_surface(self) -> None:
+        lay, rng = self.lay, self.rng
+        self.shoulder = 0.3 if self.recipe.env == "urban" else float(rng.uniform(0.5, 2.5))
+        re = lay.right_edge(self.rf.s)
+        self.strip(lay.left_edge - self.shoulder, re + self.shoulder, self.asphalt, 2, "road")
+        if lay.median > 0:
+            col = (150, 150, 150) if rng.random() < 0.5 else self.ground
+            self.strip(-lay.median + 0.3, -0.3, _jitter(rng, col, 8), 3, "median", 0.15)
+        self.L_out = lay.left_edge - self.shoulder
+        self.R_out = re + self.shoulder
+
+    # -- beside the road
+    def roadside(self) -> None:
+        """Kerbs, sidewalks, verges, gravel, barriers, guard rails or walls, then terrain.
+        Sets ``side_l``/``side_r``: the lateral limits of the roadside (objects beyond)."""
+        style = self.look.roadside
+        if style == "env":
+            style = {"urban": "curb", "suburban": "suburb", "rural": "gravel"}[self.recipe.env]
+        rng, L, R = self.rng, self.L_out, self.R_out
+        ground = self.ground
+        if style in ("curb", "suburb"):
+            sidewalk = rng.uniform(2.5, 6.0) if style == "curb" else rng.uniform(1.5, 3.0)
+            verge = 0.0 if style == "curb" else float(rng.uniform(1.0, 4.0))
+            walk_col = _jitter(
+                rng, [(150, 155, 160), (120, 130, 150), (170, 170, 165)][rng.integers(0, 3)], 10
+            )
+            kerb_col = _jitter(rng, (185, 185, 185), 10)
+            self.strip(L - 0.25, L, kerb_col, 4, "kerb", 0.05)
+            self.strip(R, R + 0.25, kerb_col, 4, "kerb", 0.05)
+            if verge > 0:
+                self.strip(L - 0.25 - verge, L - 0.25, ground, 1, "verge", 0.12)
+                self.strip(R + 0.25, R + 0.25 + verge, ground, 1, "verge", 0.12)
+            self.strip(L - 0.25 - verge - sidewalk, L - 0.25 - verge, walk_col, 1, "sidewalk", 0.12)
+            self.strip(R + 0.25 + verge, R + 0.25 + verge + sidewalk, walk_col, 1, "sidewalk", 0.12)
+            self.side_l = L - 0.25 - verge - sidewalk
+            self.side_r = R + 0.25 + verge + sidewalk
+            self.strip(self.side_l - 40, self.side_l, ground, 0, "terrain", 0.12)
+            self.strip(self.side_r, self.side_r + 40, ground, 0, "terrain", 0.12)
+            if style == "suburb" and verge >= 1.2:
+                self._verge_trees(L - 0.25 - verge / 2, float(np.max(R)) + 0.25 + verge / 2)
+        elif style == "gravel":
+            gravel = _jitter(rng, (110, 125, 135), 10)
+            self.strip(L - 1.2, L, gravel, 1, "gravel")
+            self.strip(R, R + 1.2, gravel, 1, "gravel")
+            self.strip(L - 60, L - 1.2, ground, 0, "verge")
+            self.strip(R + 1.2, R + 60, ground, 0, "verge")
+            self.side_l, self.side_r = L - 1.2, R + 1.2
+        else:  # grass, bare, barrier, guardrail, wall: ground right at the road's edge
+            self.strip(L - 60, L, ground, 0, "verge")
+            self.strip(R, R + 60, ground, 0, "verge")
+            self.side_l, self.side_r = L - 0.5, R + 0.5
+            if style in ("barrier", "guardrail", "wall"):
+                self._rails(style)
+        self.R_out = float(np.max(self.R_out))
+        self.side_r = float(np.max(self.side_r))
+
+    def _verge_trees(self, left_m: float, right_m: float) -> None:
+        rng = self.rng
+        for side, edge in ((-1, left_m), (1, right_m)):
+            for st in np.arange(rng.uniform(-10, 10), 220, rng.uniform(12, 25)):
+                base = self.rf.point1(st, edge + side * rng.normal(0, 0.2))
+                base[2] += 0.12
+                t, shs = make_tree(rng, base, self.sun, big=rng.random() < 0.8)
+                self.solids.append(t)
+                self.shadows += shs
+
+    def _rails(self, style: str) -> None:
+        """Concrete barriers, guard rails or walls along both road edges, in pieces that
+        follow the curve (one box per piece, so painter's order stays right)."""
+        rng = self.rng
+        col = {
+            "barrier": _jitter(rng, (165, 168, 170), 20),
+            "guardrail": _jitter(rng, (175, 178, 180), 15),
+            "wall": _jitter(rng, tuple(int(v) for v in rng.integers(70, 200, 3)), 10),
+        }[style]
+        wall_h = self.tunnel_height_m if self.look.tunnel else float(rng.uniform(2.5, 6.0))
+        height = {"barrier": 0.8, "guardrail": 0.3, "wall": wall_h}[style]
+        lift = 0.45 if style == "guardrail" else 0.0
+        thick = {"barrier": 0.5, "guardrail": 0.08, "wall": 0.4}[style]
+        piece = 6.0 if style != "wall" else 8.0
+        sides = [(-1, self.L_out - 0.3), (1, float(np.max(self.R_out)) + 0.3)]
+        if self.lay.opposite_lanes and rng.random() < 0.5:
+            sides = sides[1:]  # only the right edge: the left one is the opposite carriageway
+        for side, edge in sides:
+            for st in np.arange(-10.0, 160.0, piece):
+                c = self.rf.point1(st + piece / 2, edge + side * thick / 2)
+                c[2] += lift
+                head = self.rf.heading_deg(st + piece / 2)
+                parts: tuple = (Box(c, (piece + 0.05, thick, height), head, col),)
+                if style == "guardrail":
+                    post = self.rf.point1(st, edge + side * 0.1)
+                    parts = (Box(post, (0.1, 0.1, 0.75), head, (90, 90, 95)), *parts)
+                self.solids.append(Solid(c, parts, kind=style))
+        if style == "wall":
+            self.side_l, self.side_r = self.L_out - 0.7, float(np.max(self.R_out)) + 0.7
+
+    # -- on the road
+    def road_details(self) -> None:
+        lay, rng, rf, look = self.lay, self.rng, self.rf, self.look
+        paint = COLORS_BGR[look.line_color]
+        inter = lay.inter
+        if inter is not None:
+            a, b = inter
+            for l0, l1 in ((self.side_l - 60, self.L_out), (self.R_out, self.side_r + 60)):
+                pa = rf.point(np.full(2, a + 2), np.array([l0, l1]))
+                pb = rf.point(np.full(2, b - 2), np.array([l0, l1]))
+                poly = np.stack([pa[0], pa[1], pb[1], pb[0]])
+                poly[:, 2] += 0.13
+                self.surfaces.append(Surface(poly, self.asphalt, 5, "crossing"))
+            if a > 3:  # stop line before the intersection
+                re0 = float(lay.right_edge(np.zeros(1))[0])
+                sl = self.station_poly(a - 4.4, a - 4.0, 0.2, re0 - 0.1, 0.012)
+                self.surfaces.append(Surface(sl, paint, 6, "stop_line"))
+        if (inter is not None and inter[0] > 3 and rng.random() < 0.8) or (
+            rng.random() < self.recipe.crosswalk_prob
+        ):
+            st = inter[0] - 3.5 if inter is not None and inter[0] > 3 else rng.uniform(15, 120)
+            for l0 in np.arange(lay.left_edge + 0.3, lay.offsets[-1] - 0.3, 1.0):
+                q = self.station_poly(st - 3.5, st, l0, l0 + 0.5, 0.013)
+                self.surfaces.append(Surface(q, paint, 6, "crosswalk"))
+        if rng.random() < self.recipe.arrow_prob:
+            st = rng.uniform(12, 60)
+            for i in range(lay.n):
+                c = 0.5 * (lay.offsets[i] + lay.offsets[i + 1])
+                shaft = self.station_poly(st, st + 3.0, c - 0.08, c + 0.08, 0.013)
+                head = np.stack(
+                    [
+                        rf.point(st + 3.0, c - 0.45)[0],
+                        rf.point(st + 4.6, c)[0],
+                        rf.point(st + 3.0, c + 0.45)[0],
+                    ]
+                )
+                head[:, 2] += 0.013
+                for poly in (shaft, head):
+                    self.surfaces.append(Surface(poly, paint, 6, "arrow"))
+        if look.tyre_tracks > 0:  # wheel paths: darker (or polished) bands along each lane
+            d = int(look.tyre_tracks) * (1 if rng.random() < 0.8 else -1)
+            dark = _jitter(rng, tuple(int(np.clip(c - d, 0, 255)) for c in self.asphalt), 3)
+            for i in range(lay.n):
+                c = 0.5 * (lay.offsets[i] + lay.offsets[i + 1])
+                for off in (-0.85, 0.85):
+                    self.strip(c + off - 0.3, c + off + 0.3, dark, 3, "wheel_path", 0.003)
+        for _ in range(look.patches):  # repair patches
+            st = rng.uniform(5, 120)
+            l0 = rng.uniform(lay.left_edge, lay.offsets[-1] - 1)
+            poly = strip_polygon(
+                rf.point(np.array([st, st + rng.uniform(2, 15)]), np.full(2, l0)),
+                rf.point(
+                    np.array([st, st + rng.uniform(2, 15)]), np.full(2, l0 + rng.uniform(0.6, 3))
+                ),
+            )
+            poly[:, 2] += 0.005
+            self.surfaces.append(Surface(poly, _jitter(rng, self.asphalt, 20), 3, "patch"))
+        if look.slab_m > 0:  # concrete slab joints across the carriageway
+            joint = tuple(int(c * 0.6) for c in self.asphalt)
+            re0 = float(np.max(self.R_out))
+            for st in np.arange(rng.uniform(0, look.slab_m), 120.0, look.slab_m):
+                q = self.station_poly(st, st + 0.04, self.L_out, re0, 0.004)
+                self.surfaces.append(Surface(q, joint, 3, "joint"))
+
+    # -- surroundings
+    def surroundings(self) -> None:
+        mode = self.look.surroundings
+        if self.look.tunnel:
+            self._tunnel()
+            return
+        if mode == "none":
+            return
+        if mode == "distractors":
+            self._distractors()
+            if self.rng.random() < 0.5:
+                self._trees_poles()
+            return
+        self._buildings()
+        self._trees_poles()
+
+    def _buildings(self) -> None:
+        rng, rf, env = self.rng, self.rf, self.recipe.env
+        palette = self.look.building_palette
+        if env == "rural" and rng.random() >= 0.3:
+            return
+        setback_range = {"urban": (0.0, 2.0), "suburban": (4.0, 15.0), "rural": (10.0, 40.0)}[env]
+        height_range = {"urban": (8.0, 60.0), "suburban": (4.0, 10.0), "rural": (3.0, 7.0)}[env]
+        gap_range = {"urban": (0.0, 3.0), "suburban": (4.0, 20.0), "rural": (20.0, 80.0)}[env]
+        for side, edge in ((-1, self.side_l), (1, self.side_r)):
             st = rng.uniform(-25, 0)
             while st < 200:
                 front = rng.uniform(8, 30)
@@ -603,12 +718,11 @@ def make_scene(
                 setback = rng.uniform(*setback_range)
                 c = rf.point1(st + front / 2, edge + side * (setback + depth / 2))
                 head = rf.heading_deg(st + front / 2)
-                col = _jitter(rng, palette[int(rng.integers(0, len(palette)))], 15)
+                col = _jitter(rng, _pick(rng, palette), 15)
                 floors = (
-                    int(min(14, max(1, hgt / 3.3)))
-                    if recipe.env == "urban"
-                    else int(rng.integers(1, 3))
+                    int(min(14, max(1, hgt / 3.3))) if env == "urban" else int(rng.integers(1, 3))
                 )
+                lit = self.night and rng.random() < 0.6
                 b = Box(
                     c,
                     (front, depth, hgt),
@@ -617,97 +731,190 @@ def make_scene(
                     top_color_bgr=_jitter(rng, (110, 110, 115)),
                     window_bands=floors,
                     window_color_bgr=_jitter(rng, (90, 190, 235), 25)
-                    if night and rng.random() < 0.6
+                    if lit
                     else _jitter(rng, (80, 70, 60), 20),
                 )
-                solids.append(Solid(c, (b,), kind="building"))
-                sh = _box_shadow(b, sun, 0.55, float(c[2]))
+                self.solids.append(Solid(c, (b,), kind="building"))
+                sh = _box_shadow(b, self.sun, 0.55, float(c[2]))
                 if sh is not None:
-                    shadows.append(sh)
+                    self.shadows.append(sh)
                 st += front + rng.uniform(*gap_range)
-    # trees, poles
-    tree_rate = {"urban": 0.3, "suburban": 0.5, "rural": 0.6}[recipe.env]
-    for side, edge in ((-1, side_l), (1, side_r)):
-        if recipe.env == "urban":
-            spacing = rng.uniform(20, 40)
-            for st in np.arange(rng.uniform(-10, 10), 220, spacing):
-                base = rf.point1(st, edge - side * 0.6)
-                base[2] += 0.12
-                ph_m = rng.uniform(6, 9)
-                pole = Box(base, (0.18, 0.18, ph_m), 0.0, (120, 120, 125))
-                lamp_at = base + np.array([0.0, 0.0, ph_m])
-                hh = math.radians(rf.heading_deg(st))
-                lamp_at[:2] += np.array([math.cos(hh), -math.sin(hh)]) * (
-                    -side * 1.2
-                )  # arm over the road
-                lamp = Box(lamp_at, (0.5, 1.6, 0.15), rf.heading_deg(st) + 90.0, (90, 90, 95))
-                parts: tuple = (pole, lamp)
-                if night:
-                    parts = (
-                        *parts,
-                        Billboard(lamp_at - np.array([0.0, 0.0, 0.1]), 0.35, (200, 240, 255)),
-                    )
-                solids.append(Solid(base, parts, kind="pole"))
-        if rng.random() < tree_rate:
-            step = rng.uniform(8, 30)
-            for st in np.arange(rng.uniform(-10, 10), 240, step):
-                if rng.random() < 0.3:
-                    continue
-                lat = edge + side * rng.uniform(0.5, 8.0 if recipe.env != "urban" else 1.0)
-                base = rf.point1(st, lat)
-                t, shs = make_tree(rng, base, sun)
-                solids.append(t)
-                shadows += shs
-    # traffic
-    for i in range(n):
-        c = 0.5 * (offsets[i] + offsets[i + 1])
-        st = rng.uniform(8, 40) / max(recipe.traffic_density, 1e-3) ** 0.5
-        while st < 130 and recipe.traffic_density > 0:
-            if not (inter is not None and inter[0] - 2 < st < inter[1]):
-                v, shs = make_vehicle(rng, rf, st, c + rng.normal(0, 0.2), False, sun, night)
-                solids.append(v)
-                shadows += shs
-            st += rng.exponential(25.0 / recipe.traffic_density) + 7
-    for j in range(m_opp):
-        c = -median - (j + 0.5) * opp_w
-        st = rng.uniform(5, 60)
-        while st < 160 and recipe.traffic_density > 0:
-            v, shs = make_vehicle(rng, rf, st, c + rng.normal(0, 0.2), True, sun, night)
-            solids.append(v)
-            shadows += shs
-            st += rng.exponential(30.0 / recipe.traffic_density) + 8
 
-    sky = recipe.sky_palette[int(rng.integers(0, len(recipe.sky_palette)))]
-    scene = Scene(
-        carriageway=tuple(bounds),
-        other_boundaries=tuple(others),
-        surfaces=tuple(surfaces),
-        shadows=tuple(shadows),
-        solids=tuple(solids),
-        ground_color_bgr=ground,
-        asphalt_color_bgr=asphalt,
-    )
+    def _trees_poles(self) -> None:
+        rng, rf, env = self.rng, self.rf, self.recipe.env
+        tree_rate = {"urban": 0.3, "suburban": 0.5, "rural": 0.6}[env]
+        for side, edge in ((-1, self.side_l), (1, self.side_r)):
+            if env == "urban":
+                spacing = rng.uniform(20, 40)
+                for st in np.arange(rng.uniform(-10, 10), 220, spacing):
+                    base = rf.point1(st, edge - side * 0.6)
+                    base[2] += 0.12
+                    ph_m = rng.uniform(6, 9)
+                    head = rf.heading_deg(st)
+                    pole = Box(base, (0.18, 0.18, ph_m), 0.0, (120, 120, 125))
+                    lamp_at = base + np.array([0.0, 0.0, ph_m])
+                    hh = math.radians(head)
+                    lamp_at[:2] += np.array([math.cos(hh), -math.sin(hh)]) * (-side * 1.2)
+                    lamp = Box(lamp_at, (0.5, 1.6, 0.15), head + 90.0, (90, 90, 95))
+                    parts: tuple = (pole, lamp)
+                    if self.night:
+                        glow = Billboard(lamp_at - np.array([0.0, 0.0, 0.1]), 0.35, (200, 240, 255))
+                        parts = (*parts, glow)
+                    self.solids.append(Solid(base, parts, kind="pole"))
+            if rng.random() < tree_rate:
+                step = rng.uniform(8, 30)
+                for st in np.arange(rng.uniform(-10, 10), 240, step):
+                    if rng.random() < 0.3:
+                        continue
+                    lat = edge + side * rng.uniform(0.5, 8.0 if env != "urban" else 1.0)
+                    t, shs = make_tree(rng, rf.point1(st, lat), self.sun)
+                    self.solids.append(t)
+                    self.shadows += shs
+
+    def _distractors(self) -> None:
+        """Random boxes, discs and ground shapes of any colour off the road: things a
+        model must learn to ignore (signs, hoardings, parked things, crops, graffiti)."""
+        rng, rf = self.rng, self.rf
+        for _ in range(self.look.distractors):
+            side = -1 if rng.random() < 0.5 else 1
+            edge = self.side_l if side < 0 else self.side_r
+            st = float(rng.uniform(-5, 150))
+            lat = edge + side * float(rng.uniform(0.5, 25.0))
+            col = tuple(int(v) for v in rng.integers(0, 256, 3))
+            base = rf.point1(st, lat)
+            u = rng.random()
+            if u < 0.45:
+                size = (
+                    float(rng.uniform(0.3, 12)),
+                    float(rng.uniform(0.2, 6)),
+                    float(rng.uniform(0.3, 9)),
+                )
+                lift = float(rng.uniform(0, 3)) if rng.random() < 0.3 else 0.0
+                c = base + np.array([0.0, 0.0, lift])
+                head = rf.heading_deg(st) + float(rng.uniform(-90, 90))
+                self.solids.append(
+                    Solid(
+                        c,
+                        (Box(c, size, head, col, window_bands=int(rng.integers(0, 4))),),
+                        kind="distractor",
+                    )
+                )
+            elif u < 0.75:
+                r = float(rng.uniform(0.3, 4.0))
+                c = base + np.array([0.0, 0.0, r + float(rng.uniform(0, 4))])
+                self.solids.append(Solid(c, (Billboard(c, r, col),), kind="distractor"))
+            else:  # a ground shape (crop field, car park, graffiti on the verge)
+                k = int(rng.integers(3, 7))
+                ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+                rad = rng.uniform(1.0, 12.0, k)
+                poly = np.stack(
+                    [
+                        base[0] + rad * np.cos(ang),
+                        base[1] + rad * np.sin(ang),
+                        np.full(k, base[2] + 0.02),
+                    ],
+                    axis=1,
+                )
+                self.surfaces.append(Surface(poly, col, 1, "distractor"))
+
+    def _tunnel(self) -> None:
+        """Walls (from :meth:`roadside`, forced by the look), a ceiling and lamps."""
+        rng, rf = self.rng, self.rf
+        L, R = self.L_out - 0.5, float(np.max(self.R_out)) + 0.5
+        h = self.tunnel_height_m
+        ceil = _jitter(rng, (55, 55, 60), 15)
+        ss = np.arange(-10.0, 200.0, 4.0)
+        a, b = rf.point(ss, np.full_like(ss, L)), rf.point(ss, np.full_like(ss, R))
+        a[:, 2] += h
+        b[:, 2] += h
+        self.surfaces.append(Surface(np.concatenate([a, b[::-1]]), ceil, 9, "ceiling"))
+        lamp_lat = float(rng.uniform(L + 0.5, R - 0.5))
+        col = (180, 230, 255) if rng.random() < 0.6 else (240, 240, 240)
+        for st in np.arange(rng.uniform(0, 6), 200.0, float(rng.uniform(6, 15))):
+            c = rf.point1(st, lamp_lat)
+            c[2] += h - 0.1
+            self.solids.append(
+                Solid(c, (Box(c, (1.2, 0.25, 0.08), rf.heading_deg(st), col),), kind="lamp")
+            )
+
+    def traffic(self) -> None:
+        rng, lay, dens = self.rng, self.lay, self.recipe.traffic_density
+        inter = lay.inter
+        for i in range(lay.n):
+            c = 0.5 * (lay.offsets[i] + lay.offsets[i + 1])
+            st = rng.uniform(8, 40) / max(dens, 1e-3) ** 0.5
+            while st < 130 and dens > 0:
+                if not (inter is not None and inter[0] - 2 < st < inter[1]):
+                    v, shs = make_vehicle(
+                        rng, self.rf, st, c + rng.normal(0, 0.2), False, self.sun, self.night
+                    )
+                    self.solids.append(v)
+                    self.shadows += shs
+                st += rng.exponential(25.0 / dens) + 7
+        for j in range(lay.opposite_lanes):
+            c = -lay.median - (j + 0.5) * lay.opposite_width
+            st = rng.uniform(5, 60)
+            while st < 160 and dens > 0:
+                v, shs = make_vehicle(
+                    rng, self.rf, st, c + rng.normal(0, 0.2), True, self.sun, self.night
+                )
+                self.solids.append(v)
+                self.shadows += shs
+                st += rng.exponential(30.0 / dens) + 8
+
+    def scene(self) -> Scene:
+        return Scene(
+            carriageway=tuple(self.bounds),
+            other_boundaries=tuple(self.others),
+            surfaces=tuple(self.surfaces),
+            shadows=tuple(self.shadows),
+            solids=tuple(self.solids),
+            ground_color_bgr=self.ground,
+            asphalt_color_bgr=self.asphalt,
+            lanes=tuple(self.lanes),
+        )
+
+
+def make_scene(rng: np.random.Generator, recipe: SceneRecipe, look: Look) -> GeneratedScene:
+    """A random scene of ``recipe`` painted in ``look`` (see the module docstring)."""
+    rf = make_reference(rng, recipe)
+    lay = _layout(rng, recipe)
+    b = _SceneBuilder(rng, recipe, look, rf, lay)
+    b.markings()
+    b.opposite()
+    b.road_surface()
+    b.roadside()
+    b.road_details()
+    b.surroundings()
+    b.traffic()
     # lanes present at the camera (station 0): a lane that starts ahead is not there yet
-    cam_offsets = offsets[:-1] if (change is not None and not change[1]) else offsets
-    return (
-        scene,
-        rf,
-        {
-            "lanes": len(cam_offsets) - 1,
-            "offsets_m": cam_offsets,
-            "sky_bgr": sky,
-            "in_intersection": inter is not None and inter[0] < 0 < inter[1],
-        },
+    starts_ahead = lay.change is not None and not lay.change[1]
+    cam_offsets = lay.offsets[:-1] if starts_ahead else lay.offsets
+    return GeneratedScene(
+        scene=b.scene(),
+        road=rf,
+        offsets_m=cam_offsets,
+        sky_bgr=look.sky_bgr,
+        in_intersection=lay.inter is not None and lay.inter[0] < 0 < lay.inter[1],
     )
+
+
+def _pick(rng, seq):
+    return seq[int(rng.integers(0, len(seq)))]
 
 
 def place_lateral(
-    rng: np.random.Generator, offsets_m: np.ndarray, lane_change_prob: float
+    rng: np.random.Generator,
+    offsets_m: np.ndarray,
+    lane_change_prob: float,
+    *,
+    ego: int | None = None,
 ) -> tuple[int, float, bool]:
-    """Ego lane (uniform), the camera's lateral position (m, right of the left edge) and
-    whether the frame straddles a lane line (the camera centre stays in the ego lane)."""
+    """Ego lane (uniform unless ``ego`` is given), the camera's lateral position (m, right
+    of the left edge) and whether the frame straddles a lane line (the camera centre
+    stays in the ego lane)."""
     n = len(offsets_m) - 1
-    ego = int(rng.integers(0, n))
+    ego = int(rng.integers(0, n)) if ego is None else int(np.clip(ego, 0, n - 1))
     lo, hi = offsets_m[ego], offsets_m[ego + 1]
     w = hi - lo
     straddle = rng.random() < lane_change_prob and n > 1
@@ -720,3 +927,105 @@ def place_lateral(
     else:
         x = lo + w / 2 + rng.uniform(-0.3, 0.3) * w
     return ego, float(x), straddle
+
+
+def road_frame_along(points_m: np.ndarray, origin_m: np.ndarray) -> RoadFrame:
+    """A :class:`RoadFrame` along a polyline (N, 2|3), station 0 at the foot of
+    ``origin_m`` (2,) on it; headings clockwise from ``+y`` (north in a map frame)."""
+    p = np.asarray(points_m, dtype=np.float64)
+    if p.shape[1] == 2:
+        p = np.column_stack([p, np.zeros(len(p))])
+    d = np.diff(p[:, :2], axis=0)
+    seg = np.linalg.norm(d, axis=1)
+    ok = np.concatenate([[True], seg > 1e-6])
+    p = p[ok]
+    d = np.diff(p[:, :2], axis=0)
+    seg = np.linalg.norm(d, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    head = np.arctan2(d[:, 0], d[:, 1])
+    head = np.unwrap(np.concatenate([head, head[-1:]]))
+    # station of the origin's foot point
+    a, b = p[:-1, :2], p[1:, :2]
+    ab = b - a
+    t = np.clip(
+        np.einsum("ij,ij->i", origin_m[:2] - a, ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1
+    )
+    dist = np.linalg.norm(a + ab * t[:, None] - origin_m[:2], axis=1)
+    k = int(np.argmin(dist))
+    s0 = s[k] + t[k] * seg[k]
+    return RoadFrame(s - s0, p, head)
+
+
+def _lateral_at(rf: RoadFrame, points_m: np.ndarray) -> float:
+    """Signed lateral offset (m, > 0 right of travel) at station 0 of ``rf`` where the
+    polyline ``points_m`` crosses the cross-section there (nearest point if it does not)."""
+    c = rf.point1(0.0, 0.0)[:2]
+    h = math.radians(rf.heading_deg(0.0))
+    d = np.array([math.sin(h), math.cos(h)])
+    r = np.array([math.cos(h), -math.sin(h)])
+    rel = np.asarray(points_m, dtype=np.float64)[:, :2] - c
+    along, lat = rel @ d, rel @ r
+    idx = np.nonzero((along[:-1] <= 0) & (along[1:] > 0))[0]
+    if len(idx):
+        i = int(idx[np.argmin(np.abs(lat[idx]))])
+        t = -along[i] / (along[i + 1] - along[i])
+        return float(lat[i] + t * (lat[i + 1] - lat[i]))
+    return float(lat[int(np.argmin(np.hypot(along, lat)))])
+
+
+def make_map_scene(
+    rng: np.random.Generator, recipe: SceneRecipe, look: Look, stretch: RoadStretch
+) -> GeneratedScene:
+    """A scene of a real map's carriageway (``stretch``) painted in ``look``.
+
+    The carriageway (boundaries, their marking kinds, lane areas) and the road surface
+    follow the map's polylines exactly; the markings take the look's colours, widths,
+    dash pattern, wear and contrast. Roadside, surroundings and traffic are laid along a
+    road frame that follows the left boundary, at the lateral offsets found at the pose.
+    ``offsets_m`` are the boundaries' offsets at the pose from the left boundary.
+    """
+    bounds_pts = [as_points3(b) for b in stretch.boundaries_m]
+    rf = road_frame_along(bounds_pts[0], np.asarray(stretch.position_m, dtype=np.float64))
+    offsets = np.array([_lateral_at(rf, b) for b in bounds_pts])
+    offsets = np.maximum.accumulate(offsets - offsets[0])
+    widths = np.maximum(np.diff(offsets), 2.0)
+    offsets = np.concatenate([[0.0], np.cumsum(widths)])
+    lay = _Layout(len(widths), widths, offsets, None, None, 0, float(widths.mean()), 0.0)
+    b = _SceneBuilder(
+        rng, replace(recipe, traffic_density=recipe.traffic_density * 0.5), look, rf, lay
+    )
+    mk = b.mk
+    n = len(bounds_pts)
+    for i, (pts, kind) in enumerate(zip(bounds_pts, stretch.markings, strict=True)):
+        edge = i in (0, n - 1)
+        if edge and not look.edge_line and kind == "solid":
+            kind = "none"
+        color = look.centre_color if (i == 0 and stretch.other_boundaries_m) else look.line_color
+        width = look.edge_width_m if edge else look.line_width_m
+        b.bounds.append(LaneBoundary(pts, Marking(kind=kind, color=color, width_m=width, **mk)))
+    for pts, kind in zip(stretch.other_boundaries_m, stretch.other_markings, strict=False):
+        b.others.append(
+            LaneBoundary(
+                as_points3(pts),
+                Marking(kind=kind, color=look.line_color, width_m=look.line_width_m, **mk),
+            )
+        )
+    for i in range(n - 1):
+        b.lanes.append(LaneArea(strip_polygon(bounds_pts[i], bounds_pts[i + 1]), i))
+    b.shoulder = float(rng.uniform(0.3, 1.5))
+    left_s = offset_polyline(bounds_pts[0], -b.shoulder)
+    right_s = offset_polyline(bounds_pts[-1], b.shoulder)
+    b.surfaces.append(Surface(strip_polygon(left_s, right_s), b.asphalt, 2, "road"))
+    b.L_out = -b.shoulder
+    b.R_out = np.full_like(rf.s, offsets[-1] + b.shoulder)
+    b.roadside()
+    b.road_details()
+    b.surroundings()
+    b.traffic()
+    return GeneratedScene(
+        scene=b.scene(),
+        road=rf,
+        offsets_m=offsets,
+        sky_bgr=look.sky_bgr,
+        in_intersection=False,
+    )

@@ -13,8 +13,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-CONDITIONS = ("day", "overcast", "dusk", "night")
-
 
 @dataclass(frozen=True, slots=True)
 class Photometric:
@@ -177,12 +175,7 @@ def apply_sensor(
         # a random window of a fixed noise bank: per-pixel Gaussian noise without drawing
         # h*w normals every frame; the same value on all channels (luma noise). Added and
         # saturated to uint8 in one pass.
-        bank = _noise_bank3()
-        y0 = int(rng.integers(0, bank.shape[0] - h + 1)) if bank.shape[0] > h else 0
-        x0 = int(rng.integers(0, bank.shape[1] - w + 1)) if bank.shape[1] > w else 0
-        nz = bank[y0 : y0 + h, x0 : x0 + w]
-        if nz.shape[:2] != (h, w):
-            nz = np.repeat(rng.standard_normal((h, w, 1), dtype=np.float32), 3, axis=2)
+        nz = noise_window(rng, w, h)
         out = cv2.addWeighted(f, 1.0, nz, float(ph.noise_sigma), 0.0, dtype=cv2.CV_8U)
     else:
         out = np.clip(f, 0, 255, out=f).astype(np.uint8)
@@ -226,6 +219,17 @@ def _noise_bank3() -> np.ndarray:
     out = np.ascontiguousarray(np.repeat(g, 3, axis=2))
     out.setflags(write=False)
     return out
+
+
+def noise_window(rng: np.random.Generator, w: int, h: int) -> np.ndarray:
+    """Unit Gaussian noise (h, w, 3) float32, equal on the channels: a random window of a
+    fixed bank (no h*w normals drawn per frame), fresh normals for frames larger than it."""
+    bank = _noise_bank3()
+    if bank.shape[0] < h or bank.shape[1] < w:
+        return np.repeat(rng.standard_normal((h, w, 1), dtype=np.float32), 3, axis=2)
+    y0 = int(rng.integers(0, bank.shape[0] - h + 1))
+    x0 = int(rng.integers(0, bank.shape[1] - w + 1))
+    return bank[y0 : y0 + h, x0 : x0 + w]
 
 
 @functools.lru_cache(maxsize=16)

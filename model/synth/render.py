@@ -1,4 +1,4 @@
-"""Rasteriser for :class:`~model.synth.scene.Scene` and exact labels from its geometry.
+"""Rasteriser for :class:`~model.synth.scene.Scene`.
 
 Approach (fast on one CPU core): ground polygons are clipped against the near plane,
 projected with the pinhole model and filled with ``cv2.fillPoly`` in layer order;
@@ -6,124 +6,34 @@ markings become thin ground quads; solids are drawn far to near (painter's order
 back-face-culled, sun-shaded box faces and camera-facing discs; lighting and sensor
 effects are applied vectorised on the whole frame (:mod:`model.synth.photometric`).
 
-Labels (``../shared/DESIGN.md``): the *label frame* has ``y`` along the ego lane at the
-camera (3-D, following grade), ``z`` the road normal there and ``x = y x z`` to the right.
-``R`` in the labels maps that frame to the camera, so ``vp ~ K R (0, 1, 0)`` and
-``horizon ~ -K^-T R (0, 0, 1)`` with ``(a, b)`` a unit vector pointing to the road side.
+Labels come from the geometry (:mod:`model.synth.labels`); with ``dense=True`` the
+same pass also draws the dense lane map into the labels (lane areas, then markings,
+then objects and the car's body as occluders), so it matches the image pixel for pixel.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
-from model.geometry import normalize_horizon, transform_line, transform_point
-from model.synth.camera import Camera, angles_from_rotation
-from model.synth.photometric import Photometric, apply_sensor, smooth_noise
-from model.synth.scene import (
-    COLORS_BGR,
-    Box,
-    Scene,
-    arc_length,
+from model.synth.camera import Camera
+from model.synth.labels import (
+    LANE_MARK,
+    LANE_OFF,
+    FrameLabels,
+    frame_labels,
+    lane_value,
+    project_boundaries,
 )
+from model.synth.photometric import Photometric, apply_sensor, noise_window, smooth_noise
+from model.synth.scene import COLORS_BGR, Box, Scene
 
 NEAR_M = 0.25
 _SHIFT = 4  # cv2 sub-pixel bits
 _SCALE = float(1 << _SHIFT)
-
-
-@dataclass(frozen=True, slots=True)
-class FrameLabels:
-    """Labels of one frame, in pixels of the image they belong to.
-
-    ``left``/``right``: lanes between the ego lane and the carriageway's left/right
-    boundary (-1 = unknown, then ``lane_count`` is -1 too). ``vp_px`` (x, y),
-    ``horizon`` (a, b, c) with (a, b) unit and pointing to the road side. ``K`` (3, 3),
-    ``R`` (3, 3) label frame to camera. Angles in degrees relative to the lane at the
-    camera (``yaw_deg`` > 0: looking right of the lane; ``pitch_deg`` > 0: down;
-    ``roll_deg`` see :mod:`model.synth.camera`). ``lateral_m``: camera position to the
-    right of the ego lane's left boundary; ``lane_width_m`` of the ego lane.
-    """
-
-    left: int
-    right: int
-    lane_count: int
-    vp_px: tuple[float, float]
-    horizon: tuple[float, float, float]
-    K: np.ndarray
-    R: np.ndarray
-    camera_height_m: float
-    hfov_deg: float
-    yaw_deg: float
-    pitch_deg: float
-    roll_deg: float
-    mount: str = "roof"
-    orientation: str = "landscape"
-    lateral_m: float = float("nan")
-    lane_width_m: float = float("nan")
-    geo_valid: bool = True
-    width_px: int = 0
-    height_px: int = 0
-
-    def transformed(self, H: np.ndarray, width_px: int, height_px: int) -> FrameLabels:
-        """Labels after the image homography ``H`` (crop, resize, warp, mirror).
-
-        ``K`` becomes ``H K`` so that ``vp ~ K R (0,1,0)`` still holds; a mirror (det < 0)
-        swaps ``left`` and ``right``. The horizon keeps its road-side orientation.
-        """
-        H = np.asarray(H, dtype=np.float64)
-        vp = transform_point(H, np.asarray(self.vp_px))
-        hz = transform_line(H, np.asarray(self.horizon))
-        mirrored = np.linalg.det(H[:2, :2]) < 0
-        left, right = (self.right, self.left) if mirrored else (self.left, self.right)
-        return FrameLabels(
-            left=left,
-            right=right,
-            lane_count=self.lane_count,
-            vp_px=(float(vp[0]), float(vp[1])),
-            horizon=tuple(float(v) for v in hz),
-            K=H @ self.K,
-            R=self.R,
-            camera_height_m=self.camera_height_m,
-            hfov_deg=self.hfov_deg,
-            yaw_deg=-self.yaw_deg if mirrored else self.yaw_deg,
-            pitch_deg=self.pitch_deg,
-            roll_deg=-self.roll_deg if mirrored else self.roll_deg,
-            mount=self.mount,
-            orientation=self.orientation,
-            lateral_m=self.lateral_m,
-            lane_width_m=self.lane_width_m,
-            geo_valid=self.geo_valid,
-            width_px=width_px,
-            height_px=height_px,
-        )
-
-    def to_dict(self) -> dict:
-        """JSON-ready dict (plain floats and lists), as written to ``labels.jsonl``."""
-        return {
-            "left": int(self.left),
-            "right": int(self.right),
-            "lane_count": int(self.lane_count),
-            "vp": [float(self.vp_px[0]), float(self.vp_px[1])],
-            "horizon": [float(v) for v in self.horizon],
-            "K": np.asarray(self.K, dtype=float).tolist(),
-            "R": np.asarray(self.R, dtype=float).tolist(),
-            "camera_height_m": float(self.camera_height_m),
-            "hfov_deg": float(self.hfov_deg),
-            "yaw_deg": float(self.yaw_deg),
-            "pitch_deg": float(self.pitch_deg),
-            "roll_deg": float(self.roll_deg),
-            "mount": self.mount,
-            "orientation": self.orientation,
-            "lateral_m": float(self.lateral_m),
-            "lane_width_m": float(self.lane_width_m),
-            "geo_valid": bool(self.geo_valid),
-            "width": int(self.width_px),
-            "height": int(self.height_px),
-        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,136 +58,6 @@ class Cockpit:
     dash_color_bgr: tuple[int, int, int] = (30, 30, 32)
     top_band_m: float | None = None
     center_x_m: float = 0.0
-
-
-# --------------------------------------------------------------------------------------
-# labels
-
-
-def _crossings(points: np.ndarray, c: np.ndarray, d: np.ndarray, r: np.ndarray):
-    """Where a polyline (N, 3) crosses the line through ``c`` along ``r`` (2-D).
-
-    Returns a list of (lateral_m, point (3,), tangent (3,)) for crossings where the
-    polyline runs forward (along ``d``).
-    """
-    rel = points[:, :2] - c
-    along = rel @ d
-    lat = rel @ r
-    s0, s1 = along[:-1], along[1:]
-    idx = np.nonzero((s0 <= 0) & (s1 > 0))[0]
-    out = []
-    for i in idx:
-        t = -s0[i] / (s1[i] - s0[i])
-        p = points[i] + t * (points[i + 1] - points[i])
-        tan = points[i + 1] - points[i]
-        out.append((float(lat[i] + t * (lat[i + 1] - lat[i])), p, tan / np.linalg.norm(tan)))
-    return out
-
-
-def lane_labels(scene: Scene, camera: Camera, max_lateral_m: float = 40.0) -> dict:
-    """Ego-lane counts and the lane frame at the camera, from geometry only.
-
-    The ego lane is the lane containing the camera centre's ground point (a frame
-    straddling a line takes the side the camera centre is on). The cross-section is the
-    line through that point perpendicular to the nearest boundary; ``left`` counts the
-    carriageway boundaries crossing it left of the camera, minus one, ``right`` likewise.
-    Without a boundary on each side (intersection, off the road) the lane is unknown.
-    Returns ``left, right, lane_count, dir (3,), normal (3,), ground_z, lateral_m,
-    lane_width_m, geo_valid``.
-    """
-    c = camera.position_m[:2]
-    best = None
-    for b in scene.carriageway:
-        p = b.points_m
-        a, bb = p[:-1, :2], p[1:, :2]
-        ab = bb - a
-        t = np.clip(np.einsum("ij,ij->i", c - a, ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
-        q = a + ab * t[:, None]
-        dist = np.linalg.norm(q - c, axis=1)
-        i = int(np.argmin(dist))
-        if best is None or dist[i] < best[0]:
-            tan = p[i + 1] - p[i]
-            best = (
-                float(dist[i]),
-                tan / np.linalg.norm(tan),
-                float(p[i, 2] + t[i] * (p[i + 1, 2] - p[i, 2])),
-            )
-    if best is None:
-        raise ValueError("scene has no carriageway boundaries")
-    d2 = best[1][:2] / np.linalg.norm(best[1][:2])
-    r2 = np.array([d2[1], -d2[0]])
-    hits = []
-    for b in scene.carriageway:
-        cr = [h for h in _crossings(b.points_m, c, d2, r2) if abs(h[0]) <= max_lateral_m]
-        if cr:
-            hits.append(min(cr, key=lambda h: abs(h[0])))
-    hits.sort(key=lambda h: h[0])
-    lats = np.array([h[0] for h in hits])
-    n_left = int((lats < 0).sum())
-    n_right = len(hits) - n_left
-    known = scene.labels_known and n_left >= 1 and n_right >= 1
-    if n_left >= 1 and n_right >= 1:
-        hl, hr = hits[n_left - 1], hits[n_left]
-        tan = hl[2] + hr[2]
-        ground_z = 0.5 * (hl[1][2] + hr[1][2])
-        lateral = -hl[0]
-        width = hr[0] - hl[0]
-    else:
-        tan = best[1]
-        ground_z = best[2]
-        lateral = width = float("nan")
-    d3 = tan / np.linalg.norm(tan)
-    right3 = np.array([d3[1], -d3[0], 0.0])
-    right3 /= np.linalg.norm(right3)
-    n3 = np.cross(right3, d3)
-    n3 /= np.linalg.norm(n3)
-    return {
-        "left": n_left - 1 if known else -1,
-        "right": n_right - 1 if known else -1,
-        "lane_count": len(hits) - 1 if known else -1,
-        "dir": d3,
-        "normal": n3,
-        "ground_z": float(ground_z),
-        "lateral_m": float(lateral),
-        "lane_width_m": float(width),
-        "geo_valid": True,
-    }
-
-
-def frame_labels(
-    scene: Scene, camera: Camera, *, mount: str = "roof", orientation: str = "landscape"
-) -> FrameLabels:
-    """Exact labels of ``camera`` in ``scene`` (pixels of the rendered frame)."""
-    g = lane_labels(scene, camera)
-    d3, n3 = g["dir"], g["normal"]
-    x3 = np.cross(d3, n3)
-    B = np.stack([x3, d3, n3], axis=1)  # label frame -> scene frame (columns)
-    R = camera.R @ B
-    vp_h = camera.K @ R[:, 1]
-    vp = vp_h[:2] / vp_h[2] if abs(vp_h[2]) > 1e-12 else np.array([np.nan, np.nan])
-    hz = normalize_horizon(-np.linalg.inv(camera.K).T @ R[:, 2])
-    yaw, pitch, roll = angles_from_rotation(R)
-    return FrameLabels(
-        left=g["left"],
-        right=g["right"],
-        lane_count=g["lane_count"],
-        vp_px=(float(vp[0]), float(vp[1])),
-        horizon=(float(hz[0]), float(hz[1]), float(hz[2])),
-        K=camera.K.copy(),
-        R=R,
-        camera_height_m=float(camera.position_m[2] - g["ground_z"]),
-        hfov_deg=camera.hfov_deg,
-        yaw_deg=yaw,
-        pitch_deg=pitch,
-        roll_deg=roll,
-        mount=mount,
-        orientation=orientation,
-        lateral_m=g["lateral_m"],
-        lane_width_m=g["lane_width_m"],
-        geo_valid=bool(vp_h[2] > 1e-9),
-        width_px=camera.width_px,
-        height_px=camera.height_px,
-    )
 
 
 # --------------------------------------------------------------------------------------
@@ -402,7 +182,7 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
     for k, b in enumerate(bs):
         m = b.marking
         col = COLORS_BGR[m.color]
-        fade = 0.55 * m.wear
+        fade = 1.0 - (1.0 - 0.55 * m.wear) * m.contrast
         total = totals[k]
         stripes = _stripes(m)
         rng = None
@@ -525,8 +305,17 @@ def _draw_ground(
     scene: Scene,
     light: float,
     max_dist_m: float,
+    label: np.ndarray | None = None,
+    ego: int = -1,
 ) -> None:
-    """Ground surfaces by layer, then all paint (markings within ``max_dist_m``)."""
+    """Ground surfaces by layer, then all paint (markings within ``max_dist_m``).
+
+    With ``label`` (H, W) uint8, also the dense lane map: the carriageway's lane areas
+    (values relative to the ego lane ``ego`` from the left; none when it is unknown),
+    then every painted piece and every unpainted carriageway boundary as ``LANE_MARK``.
+    """
+    if label is not None:
+        _draw_lane_areas(label, cam, scene, ego)
     ga = _ground_arrays(scene)
     pos = cam.position_m
     Rt, Kt = cam.R.T, cam.K.T
@@ -559,6 +348,11 @@ def _draw_ground(
         fill = cv2.fillPoly
         for i in np.flatnonzero(draw).tolist():
             fill(img, [polys[i]], cols[i], line8, _SHIFT)
+        if label is not None:
+            for i in np.flatnonzero(draw & ga.is_mark).tolist():
+                fill(label, [polys[i]], LANE_MARK, line8, _SHIFT)
+    if label is not None:
+        _draw_unpainted_boundaries(label, cam, scene, max_dist_m)
     if not len(ga.quads):
         return
     d = np.hypot(ga.quads[:, 0, 0] - pos[0], ga.quads[:, 0, 1] - pos[1])
@@ -590,10 +384,38 @@ def _draw_ground(
             mine = pxi_ok[ck_ok == key]
             col = [(key >> 16) & 255, (key >> 8) & 255, key & 255]
             cv2.fillPoly(img, list(mine), col, line8, _SHIFT)
+        if label is not None:
+            cv2.fillPoly(label, list(pxi_ok), LANE_MARK, line8, _SHIFT)
     for k in np.flatnonzero(zin.any(1) & ~all_in).tolist():
         c = clip_polygon_near(pc[k])
         if c is not None:
-            cv2.fillPoly(img, [_to_px(cam, c)], cols[k].tolist(), line8, _SHIFT)
+            px_c = _to_px(cam, c)
+            cv2.fillPoly(img, [px_c], cols[k].tolist(), line8, _SHIFT)
+            if label is not None:
+                cv2.fillPoly(label, [px_c], LANE_MARK, line8, _SHIFT)
+
+
+def _draw_lane_areas(label: np.ndarray, cam: Camera, scene: Scene, ego: int) -> None:
+    """Each lane area of the carriageway in its lane-map value (ego lane 100)."""
+    if ego < 0:
+        return
+    for area in scene.lanes:
+        value = lane_value(area.index, ego)
+        if value is not None:
+            _fill(label, cam, area.points_m, value)
+
+
+def _draw_unpainted_boundaries(
+    label: np.ndarray, cam: Camera, scene: Scene, max_dist_m: float
+) -> None:
+    """Carriageway boundaries without paint, as 1-px lines: they bound lanes all the same."""
+    bare = [b for b in scene.carriageway if b.marking.kind == "none"]
+    if not bare:
+        return
+    lines = project_boundaries(Scene(carriageway=tuple(bare)), cam, max_dist_m=max_dist_m)
+    pts = [np.round(p * _SCALE).astype(np.int32) for p in lines if len(p) >= 2]
+    if pts:
+        cv2.polylines(label, pts, False, LANE_MARK, 1, cv2.LINE_8, _SHIFT)
 
 
 # --------------------------------------------------------------------------------------
@@ -685,9 +507,16 @@ def _solid_arrays(solids) -> _SolidArrays:
 
 
 def _draw_solids(
-    img, cam: Camera, solids, ph: Photometric, haze_color, max_dist_m: float = 400.0
+    img,
+    cam: Camera,
+    solids,
+    ph: Photometric,
+    haze_color,
+    max_dist_m: float = 400.0,
+    label: np.ndarray | None = None,
 ) -> None:
     """Draw solids far to near; within a solid its parts in order, box faces back-culled.
+    With ``label``, every drawn face and disc is also drawn there as ``LANE_OFF``.
 
     Everything is projected in a few array operations per frame; what is left in Python
     is one OpenCV call per drawn face, window row set or disc, in painter's order.
@@ -821,29 +650,29 @@ def _draw_solids(
         return
     fill_convex, fill_poly, circle = cv2.fillConvexPoly, cv2.fillPoly, cv2.circle
     line8 = cv2.LINE_8
+    targets = [(img, None)] if label is None else [(img, None), (label, LANE_OFF)]
     for j in np.argsort(np.concatenate(keys), kind="stable").tolist():
         kd, geo, col = cmds[j]
-        if kd == 0:
-            fill_convex(img, geo, col, line8, _SHIFT)
-        elif kd == 3:
-            fill_poly(img, geo, col, line8, _SHIFT)
-        elif kd == 1:
-            circle(img, geo[0], geo[1], col, -1, line8, _SHIFT)
-        else:
+        if kd == 2:
             c = clip_polygon_near(geo)
-            if c is not None:
-                fill_poly(img, [_to_px(cam, c)], col, line8, _SHIFT)
+            if c is None:
+                continue
+            kd, geo = 4, [_to_px(cam, c)]
+        for im, flat in targets:
+            value = col if flat is None else flat
+            if kd == 0:
+                fill_convex(im, geo, value, line8, _SHIFT)
+            elif kd == 1:
+                circle(im, geo[0], geo[1], value, -1, line8, _SHIFT)
+            elif kd == 3:
+                if flat is None:  # window bands lie on a face: nothing new for the label
+                    fill_poly(im, geo, value, line8, _SHIFT)
+            else:
+                fill_poly(im, geo, value, line8, _SHIFT)
 
 
 # --------------------------------------------------------------------------------------
 # background and cockpit
-
-
-def _horizon_distance(cam: Camera, hz: np.ndarray) -> np.ndarray:
-    """Signed distance (H, W) float32 of each pixel from the horizon, > 0 on the road side."""
-    xs = np.arange(cam.width_px, dtype=np.float32)[None, :]
-    ys = np.arange(cam.height_px, dtype=np.float32)[:, None]
-    return np.float32(hz[0]) * xs + np.float32(hz[1]) * ys + np.float32(hz[2])
 
 
 def _cockpit_world(cam: Camera, pts: np.ndarray) -> np.ndarray:
@@ -854,7 +683,17 @@ def _cockpit_world(cam: Camera, pts: np.ndarray) -> np.ndarray:
     return cam.position_m + pts[:, :1] * rgt + pts[:, 1:2] * fwd + pts[:, 2:3] * up
 
 
-def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> None:
+def _draw_cockpit(
+    img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr, label: np.ndarray | None = None
+) -> None:
+    """The car's dashboard, hood, A-pillars and roof lining over the scene (and as
+    ``LANE_OFF`` into ``label``)."""
+
+    def fill(poly_m: np.ndarray, col) -> None:
+        world = _cockpit_world(cam, poly_m)
+        if _fill(img, cam, world, col) and label is not None:
+            _fill(label, cam, world, LANE_OFF)
+
     n = 24
     xs = np.linspace(-1, 1, n)
     light = ph.ambient + 0.5 * ph.sun_strength
@@ -873,7 +712,7 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
             [ck.center_x_m - 3.0, 0.27, base_z - 0.04],
         ]
     )
-    _fill(img, cam, _cockpit_world(cam, poly), dash_col)
+    fill(poly, dash_col)
     if ck.hood_front_m > base_y:
         # hood: curved front edge, rising back to the windscreen base
         front = np.stack(
@@ -906,6 +745,8 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
                 shade = (base * (1 - t) + refl * t).astype(np.uint8)  # (rows, 3)
                 m = hood[r0:r1, :, None] > 0
                 img[r0:r1] = np.where(m, shade[:, None, :], img[r0:r1])
+                if label is not None:
+                    label[r0:r1][m[..., 0]] = LANE_OFF
     for px in ck.pillar_x_m:
         sgn = 1.0 if px > 0 else -1.0
         poly = np.array(
@@ -916,14 +757,14 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
                 [px - sgn * 0.1, base_y - 0.68, 0.75],
             ]
         )
-        _fill(img, cam, _cockpit_world(cam, poly), (22, 22, 24))
+        fill(poly, (22, 22, 24))
     if ck.top_band_m is not None:
         # roof lining: from the windscreen's upper edge up and back over the camera
         e = ck.top_band_m
         poly = np.array(
             [[-3.0, 0.6, e], [3.0, 0.6, e], [3.0, 0.26, e + 1.5], [-3.0, 0.26, e + 1.5]]
         )
-        _fill(img, cam, _cockpit_world(cam, poly), (18, 18, 20))
+        fill(poly, (18, 18, 20))
 
 
 # --------------------------------------------------------------------------------------
@@ -933,12 +774,30 @@ def _draw_cockpit(img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr) -> No
 @dataclass(frozen=True, slots=True)
 class RenderOptions:
     """Renderer knobs: ``max_dist_m`` of drawn markings; ``texture`` strength of the
-    asphalt/terrain blotches; ``sky_bgr`` (horizon, zenith) colours."""
+    asphalt/terrain blotches; ``grain`` high-frequency road grain (8-bit levels);
+    ``sky_bgr`` (horizon, zenith) colours and ``clouds``; ``dirt`` and ``reflection``
+    on the windscreen in [0, 1]. :meth:`from_look` takes them from a
+    :class:`~model.synth.look.Look`."""
 
     max_dist_m: float = 150.0
     texture: float = 0.05
+    grain: float = 0.0
     sky_bgr: tuple[tuple[int, int, int], tuple[int, int, int]] = ((235, 222, 205), (205, 150, 95))
-    extra: dict = field(default_factory=dict)
+    clouds: bool = True
+    dirt: float = 0.0
+    reflection: float = 0.0
+
+    @classmethod
+    def from_look(cls, look, **kw) -> RenderOptions:
+        return cls(
+            texture=look.texture,
+            grain=look.grain,
+            sky_bgr=look.sky_bgr,
+            clouds=look.clouds,
+            dirt=look.dirt,
+            reflection=look.reflection,
+            **kw,
+        )
 
 
 def render(
@@ -951,11 +810,13 @@ def render(
     mount: str = "roof",
     orientation: str = "landscape",
     options: RenderOptions | None = None,
+    dense: bool = False,
 ) -> tuple[np.ndarray, FrameLabels]:
     """Render ``scene`` seen by ``camera``: (HxWx3 uint8 BGR image, :class:`FrameLabels`).
 
     ``rng`` drives only appearance (wear pattern, noise, texture); geometry and labels
-    are fully determined by ``scene`` and ``camera``.
+    are fully determined by ``scene`` and ``camera``. ``dense``: also draw the dense lane
+    map into ``labels.lane_map``.
     """
     ph = photometric or Photometric()
     opt = options or RenderOptions()
@@ -981,7 +842,7 @@ def render(
     road = s > 0
     t = np.clip(-s / np.float32(0.7 * h), 0, 1)[..., None]
     bg = sky_h * (1 - t) + sky_z * t
-    if ph.condition != "night":
+    if ph.condition != "night" and opt.clouds:
         clouds = np.clip(smooth_noise(rng, (lw, lh), (7, 5)), 0, None)[..., None]
         bg += (np.float32(250) - bg) * clouds * np.float32(0.4) * t
     ground_far = np.asarray(scene.ground_color_bgr, np.float32) * np.float32(
@@ -992,7 +853,8 @@ def render(
 
     # ground in layer order, then all paint
     light = ph.ambient + ph.sun_strength * max(0.0, float(ph.sun_dir[2]))
-    _draw_ground(img, camera, scene, light, opt.max_dist_m)
+    label = np.full((h, w), LANE_OFF, np.uint8) if dense else None
+    _draw_ground(img, camera, scene, light, opt.max_dist_m, label, labels.left)
 
     # ground modulation: texture, haze, wet sheen (low-res), shadows (full-res)
     f_px = np.float32(camera.K[0, 0])
@@ -1014,6 +876,11 @@ def render(
     # per-element OpenCV ops without broadcasting
     mul = cv2.resize(cv2.merge((mul, mul, mul)), (w, h), interpolation=cv2.INTER_LINEAR)
     add = cv2.resize(add.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    if opt.grain > 0:
+        # road grain: a random window of the noise bank on the road side of the horizon
+        nz = noise_window(rng, w, h)
+        side = cv2.resize(road.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+        add += nz * (side * np.float32(opt.grain))[..., None]
     if scene.shadows and ph.sun_strength > 0.05:
         sh = np.zeros((h, w), np.uint8)
         _fill_convex_batch(
@@ -1031,9 +898,11 @@ def render(
     cv2.multiply(f, mul, dst=f)
     img = cv2.add(f, add, dtype=cv2.CV_8U)
 
-    _draw_solids(img, camera, scene.solids, ph, haze_color)
+    _draw_solids(img, camera, scene.solids, ph, haze_color, label=label)
+    if opt.dirt > 0 or opt.reflection > 0:
+        img = _windscreen(img, rng, opt.dirt, opt.reflection)
     if cockpit is not None:
-        _draw_cockpit(img, camera, cockpit, ph, tuple(float(v) for v in sky_h))
+        _draw_cockpit(img, camera, cockpit, ph, tuple(float(v) for v in sky_h), label)
 
     sun_px = None
     if ph.sun_elevation_deg > 0:
@@ -1048,10 +917,32 @@ def render(
     img = apply_sensor(img, ph, rng, light_field=light_field, sun_px=sun_px)
     if camera.k1 != 0.0:
         img = distort(img, camera.K, camera.k1)
+        if label is not None:
+            label = distort(label, camera.K, camera.k1, nearest=True)
+    if label is not None:
+        labels = replace(labels, lane_map=label)
     return img, labels
 
 
-def distort(img: np.ndarray, K: np.ndarray, k1: float) -> np.ndarray:
+def _windscreen(img: np.ndarray, rng: np.random.Generator, dirt: float, reflection: float):
+    """Dirt (dark blotches) and a reflection of the dashboard (a faint bright
+    low-frequency veil, stronger low in the frame) on the windscreen."""
+    h, w = img.shape[:2]
+    lw, lh = max(2, w // 4), max(2, h // 4)
+    f = img.astype(np.float32)
+    if dirt > 0:
+        blot = np.clip(smooth_noise(rng, (lw, lh), (9, 6)) - 0.6, 0, None) * np.float32(dirt)
+        a = cv2.resize(np.minimum(blot, 0.9), (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
+        f = f * (1 - a) + np.float32(40.0) * a
+    if reflection > 0:
+        veil = np.clip(smooth_noise(rng, (lw, lh), (4, 3)) * 0.5 + 0.5, 0, 1)
+        ramp = np.linspace(0.3, 1.0, lh, dtype=np.float32)[:, None]
+        veil = cv2.resize(veil * ramp, (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
+        f += np.float32(255.0 * reflection * 0.6) * veil
+    return np.clip(f, 0, 255).astype(np.uint8)
+
+
+def distort(img: np.ndarray, K: np.ndarray, k1: float, *, nearest: bool = False) -> np.ndarray:
     """Apply radial distortion ``r_d = r (1 + k1 r^2)`` (normalised coordinates).
 
     The inverse map is ``p_u = c + (p_d - c) * S`` with a smooth scale field ``S``; ``S``
@@ -1072,35 +963,5 @@ def distort(img: np.ndarray, K: np.ndarray, k1: float) -> np.ndarray:
     Y = np.arange(h, dtype=np.float32)[:, None] - np.float32(cy)
     mx = (np.float32(cx) + X * S).astype(np.float32)
     my = (np.float32(cy) + Y * S).astype(np.float32)
-    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
-def project_boundaries(
-    scene: Scene,
-    camera: Camera,
-    H: np.ndarray | None = None,
-    *,
-    step_m: float = 1.0,
-    max_dist_m: float = 150.0,
-) -> list[np.ndarray]:
-    """Carriageway boundaries as pixel polylines (n_i, 2) of the written image.
-
-    Each boundary is resampled every ``step_m``, points behind the near plane or beyond
-    ``max_dist_m`` are dropped, and ``H`` (crop/resize) is applied when given.
-    """
-    out = []
-    for b in scene.carriageway:
-        s = arc_length(b.points_m)
-        at = np.arange(0.0, s[-1], step_m)
-        p = np.stack([np.interp(at, s, b.points_m[:, i]) for i in range(3)], axis=1)
-        pc = camera.to_camera(p)
-        keep = (pc[:, 2] > 1.0) & (
-            np.linalg.norm(p[:, :2] - camera.position_m[:2], axis=1) < max_dist_m
-        )
-        if keep.sum() < 2:
-            out.append(np.zeros((0, 2)))
-            continue
-        uv = pc[keep] @ camera.K.T
-        px = uv[:, :2] / uv[:, 2:3]
-        out.append(transform_point(H, px) if H is not None else px)
-    return out
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.remap(img, mx, my, interp, borderMode=cv2.BORDER_REPLICATE)

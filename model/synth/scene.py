@@ -54,7 +54,8 @@ class Marking:
     ``width_m`` is one stripe's width; double lines are two stripes ``gap_double_m``
     apart (centre to centre). ``dash_m``/``gap_m`` are the painted and empty lengths of a
     dashed stripe, ``phase_m`` shifts the pattern along the polyline. ``wear`` in [0, 1]
-    fades the paint towards the asphalt and removes that share of the pieces at random.
+    fades the paint towards the asphalt and removes that share of the pieces at random;
+    ``contrast`` in (0, 1] blends the paint towards the asphalt (low-contrast paint).
     """
 
     kind: str = "solid"
@@ -65,6 +66,7 @@ class Marking:
     phase_m: float = 0.0
     wear: float = 0.0
     gap_double_m: float = 0.3
+    contrast: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in MARKING_KINDS:
@@ -149,6 +151,16 @@ class Shadow:
 
 
 @dataclass(frozen=True, slots=True)
+class LaneArea:
+    """The ground of one lane of the carriageway, ``index`` counted from the left (0-based)
+    in the direction of travel: a polygon ``points_m`` (N, 3). Used only for the dense
+    lane map (``<frame>.lanes.png``), never drawn into the image."""
+
+    points_m: np.ndarray
+    index: int
+
+
+@dataclass(frozen=True, slots=True)
 class Scene:
     """Geometry of one road scene (see module docstring).
 
@@ -156,6 +168,7 @@ class Scene:
     intersection without markings); ``unknown_zones_m`` lists (start, end) arc lengths
     along the first carriageway boundary where that is the case.
     ``ground_color_bgr`` fills the ground beyond the modelled geometry up to the horizon.
+    ``lanes``: the carriageway's lane areas, for the dense lane map only.
     """
 
     carriageway: tuple[LaneBoundary, ...]
@@ -167,6 +180,7 @@ class Scene:
     unknown_zones_m: tuple[tuple[float, float], ...] = ()
     ground_color_bgr: tuple[int, int, int] = (90, 110, 100)
     asphalt_color_bgr: tuple[int, int, int] = (88, 88, 90)
+    lanes: tuple[LaneArea, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)

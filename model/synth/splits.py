@@ -44,8 +44,6 @@ class SplitRecipe:
     name: str
     camera: CameraRecipe
     scene: SceneRecipe = field(default_factory=SceneRecipe)
-    night_share: float = 0.1
-    blur_share: float = 0.2
 
 
 _CITY = SceneRecipe()
