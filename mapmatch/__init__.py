@@ -5,6 +5,7 @@ Pure geometry on numpy, shapely and pyproj; never imports ``model`` or ``service
 
 from mapmatch.errors import MapLoadError, MapMatchError
 from mapmatch.hdmap import HDMap
+from mapmatch.loading import SUPPORTED_FORMATS, load_map
 from mapmatch.types import GnssFix, Guidance, LaneGeometry, LaneInfo, RoadMatch, SnappedPosition
 
 __all__ = [
@@ -16,5 +17,7 @@ __all__ = [
     "MapLoadError",
     "MapMatchError",
     "RoadMatch",
+    "SUPPORTED_FORMATS",
     "SnappedPosition",
+    "load_map",
 ]

@@ -20,9 +20,11 @@ PSEUDO_LATLON_LIMIT_DEG = 0.5
 class LocalFrame:
     """Forward/inverse projection between WGS84 and a map's local metres.
 
-    ``kind`` is ``"tmerc"`` (transverse Mercator, scale 1 at ``origin``) or ``"utm31-origin"``
+    ``kind`` is ``"tmerc"`` (transverse Mercator, scale 1 at ``origin``), ``"utm31-origin"``
     (UTM zone 31 shifted so that lat/lon (0, 0) is (0, 0) — the frame of INTERACTION's
-    ``*.osm_xy`` files and tracks).
+    ``*.osm_xy`` files and tracks) or ``"proj"`` (a map's own projection, e.g. an OpenDRIVE
+    ``geoReference``: its metres are the file's coordinates; ``origin`` is then where local
+    (0, 0) lies).
     """
 
     origin_lat_deg: float
@@ -49,6 +51,21 @@ class LocalFrame:
         inv = Transformer.from_crs("EPSG:32631", "EPSG:4326", always_xy=True)
         dx, dy = fwd.transform(0.0, 0.0)
         return cls(0.0, 0.0, "utm31-origin", fwd, inv, float(dx), float(dy))
+
+    @classmethod
+    def from_proj(cls, proj: str) -> LocalFrame:
+        """The frame of a PROJ string (raises pyproj's ``CRSError`` when it is unusable)."""
+        from pyproj import CRS
+
+        crs = CRS.from_proj4(proj)
+        if not crs.is_projected:
+            raise ValueError(f"not a projected CRS: {proj}")
+        fwd = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+        inv = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
+        lon0, lat0 = inv.transform(0.0, 0.0)
+        if not (np.isfinite(lat0) and np.isfinite(lon0)):
+            raise ValueError(f"projection has no inverse at (0, 0): {proj}")
+        return cls(float(lat0), float(lon0), "proj", fwd, inv, 0.0, 0.0)
 
     def to_local(self, lat_deg, lon_deg) -> tuple[np.ndarray, np.ndarray]:
         """WGS84 degrees (scalars or arrays) -> local (x_m, y_m) (float or arrays)."""

@@ -50,11 +50,28 @@ def _radius_m(accuracy_m):
 class HDMap:
     """A loaded map: lanes in one local metric frame, a spatial index, the lane graph."""
 
-    def __init__(self, graph: LaneGraph, frame: LocalFrame, name: str, bounds_deg) -> None:
+    def __init__(
+        self,
+        graph: LaneGraph,
+        frame: LocalFrame,
+        name: str,
+        bounds_deg,
+        map_precision: str = "surveyed",
+    ) -> None:
         self._g = graph
         self._frame = frame
         self.name = name
         self.bounds_deg: tuple[float, float, float, float] = tuple(bounds_deg)
+        #: "surveyed" or "approximate" (OSM lanes); copied into every RoadMatch/SnappedPosition.
+        self.map_precision = map_precision
+        pts = graph.all_pts if graph.lanes else np.zeros((1, 2))
+        #: Local bounding box of every lane's centerline (min_x, min_y, max_x, max_y), metres.
+        self.bounds_m: tuple[float, float, float, float] = (
+            float(pts[:, 0].min()),
+            float(pts[:, 1].min()),
+            float(pts[:, 0].max()),
+            float(pts[:, 1].max()),
+        )
         self.warnings: tuple[str, ...] = tuple(graph.warnings)
         self._xs_cache: dict[int, tuple[int, ...]] = {}
         self._info_cache: dict[int, LaneInfo] = {}
@@ -74,43 +91,25 @@ class HDMap:
         strict: bool = False,
         neighbours_from_geometry: bool | None = None,
     ) -> HDMap:
-        """Load a Lanelet2 ``.osm`` or a GeoJSON lanes file (``.geojson``/``.json``).
+        """Load a map of any supported format (``mapmatch.loading.SUPPORTED_FORMATS``:
+        Lanelet2 ``.osm``/``.osm_xy``, OpenDRIVE ``.xodr``, OpenStreetMap roads ``.osm``/
+        ``.osm.pbf``, GeoJSON lanes); ``mapmatch.load_map`` is the same with ``origin=``.
 
-        ``origin_latlon``: the geographic origin of ``local_x``/``local_y`` node tags
-        (Autoware maps without lat/lon). ``strict``: raise ``MapLoadError`` on any problem
-        instead of dropping the bad lanes with warnings (``HDMap.warnings``).
+        ``origin_latlon``: the geographic origin of maps in local metres without a usable
+        georeference (``local_x``/``local_y`` node tags, OpenDRIVE without or with a placeholder
+        ``geoReference``). ``strict``: raise ``MapLoadError`` on any problem instead of
+        dropping the bad lanes with warnings (``HDMap.warnings``).
         ``neighbours_from_geometry``: infer left/right neighbours from parallel boundaries;
         None (default) does so only for maps that do not share boundary ways.
         """
-        from mapmatch.geojson_lanes import load_geojson_lanes
-        from mapmatch.lanelet2_osm import load_lanelet2_osm
+        from mapmatch.loading import read_raw_map
 
         p = os.fspath(path)
-        ext = os.path.splitext(p)[1].lower()
-        if ext in (".geojson", ".json"):
-            raw = load_geojson_lanes(p, strict=strict)
-        elif ext == ".osm":
-            raw = load_lanelet2_osm(p, origin_latlon=origin_latlon, strict=strict)
-        else:
-            if not os.path.exists(p):
-                raise MapLoadError("no such file", p)
-            try:
-                with open(p, "rb") as f:
-                    head = f.read(256).lstrip()
-            except OSError as e:
-                raise MapLoadError(f"cannot read file ({e.strerror})", p) from e
-            if head.startswith(b"<"):
-                raw = load_lanelet2_osm(p, origin_latlon=origin_latlon, strict=strict)
-            elif head.startswith(b"{"):
-                raw = load_geojson_lanes(p, strict=strict)
-            elif not head:
-                raise MapLoadError("empty file", p)
-            else:
-                raise MapLoadError("unknown map format (expected Lanelet2 .osm or .geojson)", p)
+        raw = read_raw_map(p, origin_latlon=origin_latlon, strict=strict)
         graph = LaneGraph(raw, neighbours_from_geometry)
         if not graph.lanes:
             raise MapLoadError(graph.warnings or ["no usable lanes"], p)
-        m = cls(graph, raw.frame, raw.name, raw.bounds_deg)
+        m = cls(graph, raw.frame, raw.name, raw.bounds_deg, raw.precision)
         log.info("loaded map %s: %d lanes, %d warnings", m.name, len(graph.lanes), len(m.warnings))
         return m
 
@@ -133,6 +132,33 @@ class HDMap:
         """Local metres -> (lat_deg, lon_deg)."""
         lat, lon = self._frame.to_wgs84(x_m, y_m)
         return float(lat), float(lon)
+
+    # -- extent ----------------------------------------------------------------------------
+    def contains(self, lat_deg, lon_deg, margin_m: float = MAX_RADIUS_M):
+        """Whether fixes lie within ``margin_m`` of the map's lane bounding box (local metres).
+
+        Cheap (a projection and four comparisons), scalar or array in, bool or bool array out;
+        a fix outside can never match (the search radius is at most ``MAX_RADIUS_M``), so
+        callers can say "outside the map" instead of "no lane near".
+        """
+        x, y = self._frame.to_local(lat_deg, lon_deg)
+        x0, y0, x1, y1 = self.bounds_m
+        inside = (
+            (np.asarray(x) >= x0 - margin_m)
+            & (np.asarray(x) <= x1 + margin_m)
+            & (np.asarray(y) >= y0 - margin_m)
+            & (np.asarray(y) <= y1 + margin_m)
+        )
+        return bool(inside) if np.ndim(inside) == 0 else inside
+
+    def bounds_text(self) -> str:
+        """The map's extent for messages: lat/lon box and size in metres."""
+        w, s, e, n = self.bounds_deg
+        x0, y0, x1, y1 = self.bounds_m
+        return (
+            f"lat {s:.6f}..{n:.6f}, lon {w:.6f}..{e:.6f} "
+            f"({x1 - x0:.0f} m x {y1 - y0:.0f} m)"
+        )
 
     # -- lane access -----------------------------------------------------------------------
     @property
@@ -366,6 +392,7 @@ class HDMap:
                 fix_x_m=xl[q],
                 fix_y_m=yl[q],
                 log_likelihood=ll_b[k],
+                map_precision=self.map_precision,
             )
         return matches, reasons
 
@@ -428,6 +455,7 @@ class HDMap:
                 road_id=matches[i].road_id,
                 lateral_correction_m=corr[i],
                 heading_deg=heads[i],
+                map_precision=self.map_precision,
             )
             for i in range(n)
         ]

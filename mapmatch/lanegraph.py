@@ -27,19 +27,6 @@ _SAMPLE_STEP_M = 1.0
 CENTERLINE_EPS_M = 1e-9  # see _seg_hits
 
 
-def polyline_length(p: np.ndarray) -> float:
-    """Length in metres of an ``(N, 2)`` polyline in local metres."""
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
-
-
-def resample(p: np.ndarray, n: int) -> np.ndarray:
-    """``n`` points at equal arc-length fractions of polyline ``p`` (``(N, 2)`` metres)."""
-    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    cum = np.r_[0.0, np.cumsum(seg)]
-    t = np.linspace(0.0, cum[-1], n)
-    return np.column_stack([np.interp(t, cum, p[:, 0]), np.interp(t, cum, p[:, 1])])
-
-
 def _orient(ax, ay, bx, by, cx, cy):
     """Twice the signed area of triangle (a, b, c); > 0 when c lies left of a -> b."""
     return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
@@ -192,12 +179,15 @@ def zip_centerline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 
 def densify(p: np.ndarray, step_m: float) -> np.ndarray:
     """Insert points so no segment of ``p`` is longer than ``step_m``; vertices are kept."""
-    out = [p[:1]]
-    for a, b in zip(p[:-1], p[1:], strict=True):
-        k = max(1, math.ceil(float(np.linalg.norm(b - a)) / step_m))
-        t = np.arange(1, k + 1)[:, None] / k
-        out.append(a + (b - a) * t)
-    return np.vstack(out)
+    if len(p) < 2:
+        return p.copy()
+    d = np.diff(p, axis=0)
+    k = np.maximum(1, np.ceil(np.hypot(d[:, 0], d[:, 1]) / step_m).astype(np.int64))
+    seg = np.repeat(np.arange(len(d)), k)
+    # j / k for j = 1..k within each segment
+    j = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k) + 1
+    t = (j / k[seg])[:, None]
+    return np.vstack([p[:1], p[seg] + d[seg] * t])
 
 
 def heading_deg_of(dx, dy):
@@ -234,13 +224,24 @@ class Lane:
         self.id = raw.id
         self.index = index
         self.raw = raw
-        coarse = zip_centerline(raw.left_m, raw.right_m)
-        self.centerline = densify(coarse, _SAMPLE_STEP_M)
-        pts = shapely.points(self.centerline)
-        self.width = shapely.distance(pts, shapely.LineString(raw.left_m)) + shapely.distance(
-            pts, shapely.LineString(raw.right_m)
+        coarse = (
+            zip_centerline(raw.left_m, raw.right_m)
+            if raw.centerline_m is None
+            else np.asarray(raw.centerline_m, float)
         )
+        self.centerline = densify(coarse, _SAMPLE_STEP_M)
         self.cum_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.centerline, axis=0), axis=1))]
+        if raw.width_m is not None and raw.centerline_m is not None:
+            # The format states the width along its centerline (OpenDRIVE, OSM lanes).
+            c_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(raw.centerline_m, axis=0), axis=1))]
+            self.width = np.interp(
+                self.cum_s, c_s, np.asarray(raw.width_m, float)
+            )
+        else:
+            pts = shapely.points(self.centerline)
+            self.width = shapely.distance(
+                pts, shapely.LineString(raw.left_m)
+            ) + shapely.distance(pts, shapely.LineString(raw.right_m))
         self.length_m = float(self.cum_s[-1])
         # Same polyline as ``centerline`` (densifying adds points on it) but fewer vertices,
         # which makes the per-fix distance and projection cheaper.

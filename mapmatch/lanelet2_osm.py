@@ -59,7 +59,7 @@ def _parse_xml(path: str) -> ET.Element:
         raise MapLoadError(f"not an OSM XML file ({e})", path) from e
     except OSError as e:
         raise MapLoadError(f"cannot read file ({e.strerror})", path) from e
-    if root.tag != "osm":
+    if root.tag not in ("osm", "osm_xy"):
         raise MapLoadError(f"not an OSM file (root element <{root.tag}>)", path)
     return root
 
@@ -69,29 +69,44 @@ def _tags(el: ET.Element) -> dict[str, str]:
 
 
 def load_lanelet2_osm(
-    path: str, origin_latlon: tuple[float, float] | None = None, strict: bool = False
+    path: str,
+    origin_latlon: tuple[float, float] | None = None,
+    strict: bool = False,
+    root: ET.Element | None = None,
 ) -> RawMap:
-    """Parse a Lanelet2 OSM file into a ``RawMap`` (boundaries in local metres)."""
+    """Parse a Lanelet2 OSM file into a ``RawMap`` (boundaries in local metres).
+
+    ``root``: the already parsed document (the format dispatcher parses it to sniff).
+    An ``<osm_xy>`` document (INTERACTION) has nodes with ``x``/``y`` in the metres of the
+    UTM-31-from-(0, 0) frame, the frame its ``.osm`` twin and its tracks use.
+    """
     path = os.fspath(path)
-    root = _parse_xml(path)
+    if root is None:
+        root = _parse_xml(path)
     problems: list[str] = []
 
     # --- nodes -------------------------------------------------------------------------
     node_ids: list[str] = []
     lat, lon, lx, ly = [], [], [], []
+    xy_doc = root.tag == "osm_xy"
     for n in root.iter("node"):
         tags = _tags(n)
         node_ids.append(n.get("id", ""))
         lat.append(_float(n.get("lat")))
         lon.append(_float(n.get("lon")))
-        lx.append(_float(tags.get("local_x")))
-        ly.append(_float(tags.get("local_y")))
+        lx.append(_float(n.get("x") if xy_doc else tags.get("local_x")))
+        ly.append(_float(n.get("y") if xy_doc else tags.get("local_y")))
     if not node_ids:
         raise MapLoadError("no nodes: not a Lanelet2 map", path)
     has_ll = all(a is not None and b is not None for a, b in zip(lat, lon, strict=True))
     has_local = all(a is not None and b is not None for a, b in zip(lx, ly, strict=True))
     warnings: list[str] = []
-    if origin_latlon is not None and has_local:
+    if xy_doc:
+        if not has_local:
+            raise MapLoadError("osm_xy nodes need x and y attributes", path)
+        frame = LocalFrame.utm31_origin()
+        xy = np.array([lx, ly], dtype=float).T
+    elif origin_latlon is not None and has_local:
         frame = LocalFrame.tmerc(float(origin_latlon[0]), float(origin_latlon[1]))
         xy = np.array([lx, ly], dtype=float).T
     elif has_ll:

@@ -1,6 +1,6 @@
 """The loaders' common output: lanes as boundary polylines in local metres, before the graph.
 
-Both loaders (Lanelet2 OSM, GeoJSON) produce ``RawMap``; ``lanegraph`` turns it into lanes
+Every loader (Lanelet2 OSM, GeoJSON, OpenDRIVE, OSM lanes) produces ``RawMap``; ``lanegraph`` turns it into lanes
 with centerlines, widths, neighbours and successors.
 """
 
@@ -77,6 +77,11 @@ class RawLane:
     road_hint: str | None = None
     index_hint: int | None = None
     successors_hint: tuple[str, ...] | None = None
+    #: ``(N, 2)`` centerline in travel direction when the format defines it (OpenDRIVE:
+    #: the mid-line at equal s; OSM lanes: the offset way); None: Lanelet2's construction.
+    centerline_m: np.ndarray | None = None
+    #: ``(N,)`` width at each ``centerline_m`` point (only with ``centerline_m``).
+    width_m: np.ndarray | None = None
 
 
 @dataclass(slots=True)
@@ -86,3 +91,5 @@ class RawMap:
     lanes: list[RawLane]
     warnings: list[str] = field(default_factory=list)
     bounds_deg: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    #: "surveyed" (lane geometry drawn in the map) or "approximate" (synthesised lanes).
+    precision: str = "surveyed"

@@ -94,6 +94,9 @@ class RoadMatch:
     ``lateral_offset_m`` the signed distance of the raw fix from its centerline (> 0: left).
     ``fix_x_m``/``fix_y_m`` are the raw fix in the map's local frame (used by ``snap``).
     ``log_likelihood`` is the score of the chosen lane (see ``HDMap.match``).
+    ``map_precision`` is ``"surveyed"`` for lane geometry drawn in the map (Lanelet2,
+    OpenDRIVE, GeoJSON lanes) and ``"approximate"`` for lanes synthesised from a road centre
+    line and its lane count (OpenStreetMap): the snap is then lane-centred, not surveyed.
     """
 
     road_id: str
@@ -106,6 +109,7 @@ class RoadMatch:
     fix_x_m: float = 0.0
     fix_y_m: float = 0.0
     log_likelihood: float = 0.0
+    map_precision: str = "surveyed"
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +118,7 @@ class SnappedPosition:
 
     ``lateral_correction_m > 0`` means the position moved to the left of the travel
     direction. ``heading_deg`` is the lane's travel direction at the snapped point.
+    ``map_precision``: as in ``RoadMatch`` (``"approximate"``: a synthesised lane centre).
     """
 
     lat_deg: float
@@ -122,6 +127,7 @@ class SnappedPosition:
     road_id: str
     lateral_correction_m: float
     heading_deg: float
+    map_precision: str = "surveyed"
 
 
 @dataclass(frozen=True, slots=True)

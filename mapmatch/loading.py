@@ -1,0 +1,114 @@
+"""One entry point for every map format: ``load_map(path, origin=None)``.
+
+The format is told by the extension and, where that is ambiguous (``.osm``, no extension),
+by the content: the XML root (``<osm>``, ``<osm_xy>``, ``<OpenDRIVE>``), whether an ``<osm>``
+document holds Lanelet2 ``lanelet`` relations (else its ``highway=*`` ways are read as
+OpenStreetMap lanes), the PBF magic, or a JSON object. Every refusal lists
+``SUPPORTED_FORMATS`` so a user sees at once what would work. ``docs/MAPS.md`` describes each
+format and its limits.
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+
+from mapmatch.errors import MapLoadError
+from mapmatch.raw import RawMap
+
+#: (name, file names) of every format ``load_map`` reads; used in every refusal.
+SUPPORTED_FORMATS: tuple[tuple[str, str], ...] = (
+    ("Lanelet2 OSM", ".osm"),
+    ("INTERACTION Lanelet2 in metres", ".osm_xy"),
+    ("ASAM OpenDRIVE 1.4-1.8", ".xodr"),
+    ("OpenStreetMap roads with lane tags", ".osm, .osm.pbf"),
+    ("GeoJSON lanes (docs/GEOJSON_LANES.md)", ".geojson, .json"),
+)
+
+
+def supported_formats_text() -> str:
+    return "supported map formats: " + "; ".join(f"{n} ({e})" for n, e in SUPPORTED_FORMATS)
+
+
+def _unsupported(why: str, path: str) -> MapLoadError:
+    return MapLoadError(f"{why}; {supported_formats_text()}", path)
+
+
+def _has_lanelets(root: ET.Element) -> bool:
+    for rel in root.iter("relation"):
+        for t in rel.findall("tag"):
+            if t.get("k") == "type" and t.get("v") == "lanelet":
+                return True
+    return False
+
+
+def _read_xml(path: str, origin_latlon, strict: bool) -> RawMap:
+    from mapmatch.lanelet2_osm import load_lanelet2_osm
+    from mapmatch.opendrive import opendrive_from_root
+
+    kind = {".xodr": "OpenDRIVE", ".osm": "OSM", ".osm_xy": "OSM"}.get(
+        os.path.splitext(path.lower())[1], "XML map"
+    )
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        what = f"an {kind} XML file" if kind != "XML map" else "a readable XML map"
+        raise _unsupported(f"not {what} ({e})", path) from e
+    except OSError as e:
+        raise MapLoadError(f"cannot read file ({e.strerror})", path) from e
+    if root.tag == "OpenDRIVE":
+        return opendrive_from_root(root, path, origin_latlon, strict)
+    if root.tag == "osm_xy":
+        return load_lanelet2_osm(path, origin_latlon, strict, root=root)
+    if root.tag == "osm":
+        if _has_lanelets(root):
+            return load_lanelet2_osm(path, origin_latlon, strict, root=root)
+        from mapmatch.osm_lanes import load_osm_lanes
+
+        # No lanelets: plain OpenStreetMap, read with osmium like a .osm.pbf.
+        return load_osm_lanes(path, strict=strict)
+    raise _unsupported(f"XML root element <{root.tag}> is not a map", path)
+
+
+def read_raw_map(
+    path: str | os.PathLike, origin_latlon: tuple[float, float] | None = None, strict: bool = False
+) -> RawMap:
+    """The loaders' common ``RawMap`` of any supported file (see the module docstring)."""
+    from mapmatch.geojson_lanes import load_geojson_lanes
+
+    p = os.fspath(path)
+    if not os.path.exists(p):
+        raise MapLoadError("no such file", p)
+    if os.path.isdir(p):
+        raise MapLoadError("is a directory, not a map file", p)
+    try:
+        with open(p, "rb") as f:
+            head = f.read(512)
+    except OSError as e:
+        raise MapLoadError(f"cannot read file ({e.strerror})", p) from e
+    if not head.strip():
+        raise _unsupported("empty file", p)
+    low = p.lower()
+    if low.endswith(".pbf") or b"OSMHeader" in head[:32]:
+        from mapmatch.osm_lanes import load_osm_lanes
+
+        return load_osm_lanes(p, strict=strict)
+    ext = os.path.splitext(low)[1]
+    if ext in (".geojson", ".json") or head.lstrip().startswith(b"{"):
+        return load_geojson_lanes(p, strict=strict)
+    if ext in (".osm", ".osm_xy", ".xodr", ".xml") or head.lstrip().startswith(b"<"):
+        return _read_xml(p, origin_latlon, strict)
+    raise _unsupported("unknown map format", p)
+
+
+def load_map(path: str | os.PathLike, origin: tuple[float, float] | None = None, **kwargs):
+    """Load any supported map as an ``HDMap``.
+
+    ``origin``: ``(lat_deg, lon_deg)`` of the file's (0, 0) for maps in local metres without
+    a usable georeference (CARLA/esmini OpenDRIVE, Autoware ``local_x``/``local_y``); the map
+    is then placed with x east, y north, and ``HDMap.warnings`` says so. Other keywords go to
+    ``HDMap.load`` (``strict``, ``neighbours_from_geometry``).
+    """
+    from mapmatch.hdmap import HDMap
+
+    return HDMap.load(path, origin_latlon=origin, **kwargs)
