@@ -4,7 +4,7 @@ Each drive is one row of a Ray dataset; ``map_batches`` with a callable class an
 ``ActorPoolStrategy`` starts ``num_actors`` actors, each of which loads the map and the
 weights once (the same :class:`~service.batch.correct.DriveCorrector` the local engine
 uses) and corrects whole drives, writing their files itself. Ray is an optional extra
-(``pip install 'lanenav[ray]'``); importing this module does not import it.
+(``pip install -e '.[ray]'`` in the repository); importing this module does not import it.
 """
 
 from __future__ import annotations
@@ -82,7 +82,9 @@ def run_ray(
         import ray
         import ray.data
     except ImportError as e:
-        raise BatchError("--engine ray needs Ray: pip install 'lanenav[ray]'") from e
+        raise BatchError(
+            "--engine ray needs Ray: pip install -e '.[ray]' (from the repository root)"
+        ) from e
     started = False
     if not ray.is_initialized():
         if address:
