@@ -330,7 +330,8 @@ def log_transition(
     # a lane continuing beyond the current lanes with no reachable one: spread evenly
     weights = np.where(rows > 0, weights / np.where(rows > 0, rows, 1.0), 1.0 / nb)
     weights = (1.0 - params.jump) * weights + params.jump / nb
-    return np.log(weights)
+    with np.errstate(divide="ignore"):  # jump = 0 leaves impossible moves at -inf
+        return np.log(weights)
 
 
 # ------------------------------------------------------------------ chain algorithms
@@ -469,10 +470,13 @@ class LaneModel:
     def emission(self, obs: LaneObservation) -> np.ndarray:
         return log_emission(obs, self.params)
 
-    def transition(
-        self, prev_ids: Sequence[str], obs: LaneObservation, dt_s: float
-    ) -> np.ndarray:
+    def transition(self, prev_ids: Sequence[str], obs: LaneObservation, dt_s: float) -> np.ndarray:
         return log_transition(prev_ids, obs, dt_s, self.successors, self.params)
+
+    def linked(self, prev_ids: Sequence[str], obs: LaneObservation) -> bool:
+        """Whether the lane graph links any of ``prev_ids`` to ``obs``'s lanes (else the
+        transition is uniform: the same as starting afresh)."""
+        return bool(_continuations(prev_ids, obs.lane_ids, self.successors, self.params.max_hops))
 
     def step(
         self,

@@ -323,7 +323,9 @@ def calibrate(vo: ValidationOutputs) -> tuple[Calibration, dict[str, Any]]:
     reliability tables for the diagram."""
     idx = np.arange(len(vo.true_lane))
     fit_sel, test_sel = idx % 2 == 0, idx % 2 == 1
-    cal = fit(vo.probs[fit_sel], vo.uncertainty[fit_sel], vo.lane_count[fit_sel], vo.true_lane[fit_sel])
+    cal = fit(
+        vo.probs[fit_sel], vo.uncertainty[fit_sel], vo.lane_count[fit_sel], vo.true_lane[fit_sel]
+    )
     ok = test_sel & (vo.lane_count >= 1) & (vo.true_lane >= 0) & (vo.true_lane < vo.lane_count)
     p, u, n, t = vo.probs[ok], vo.uncertainty[ok], vo.lane_count[ok], vo.true_lane[ok]
     before = Calibration()._apply(p, u, n)

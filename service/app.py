@@ -236,7 +236,7 @@ class ServiceState:
         self.predictor = predictor
         self.hdmap = hdmap
         self.metrics = metrics
-        self.localizer = Localizer(predictor, hdmap, tau_s=settings.track_tau_s)
+        self.localizer = Localizer(predictor, hdmap, params=settings.lane_model_params())
         if settings.secret:
             # hashed so that a secret of any length makes a full-size HMAC key
             key = hashlib.sha256(settings.secret.encode()).digest()
@@ -450,6 +450,7 @@ def _response(
             uncertainty=HeadUncertainty(**lane.uncertainty),
             accepted=lane.accepted,
             lane_probabilities=list(lane.probs_from_left) if lane.probs_from_left else None,
+            confidence=lane.confidence,
         ),
         position=None
         if pos is None

@@ -1,23 +1,22 @@
 """Model + map composition: one frame and one GNSS fix -> lane, position, guidance.
 
 :class:`Localizer` knows nothing about HTTP (no status codes, no pydantic, no tokens): the
-web app calls it from an inference thread, and offline batch trajectory correction can
-call it frame by frame, chaining :attr:`Localization.track` into the next call's
-``prior``.
+web app calls it from an inference thread, and offline batch trajectory correction calls
+it frame by frame for the per-frame observations it then decodes as a whole.
 
 Steps of :meth:`Localizer.localize`:
 
 1. the network's two-head decision on the frame (``predictor.predict``), unless a
    :class:`~model.LanePrediction` is passed in;
 2. carriageway match of the fix (``hdmap.match_with_reason``);
-3. with a road: both heads fused into a distribution over its ``lane_count`` lanes
-   (:func:`model.fusion.fuse_heads`), times a weak GNSS lateral likelihood
-   (:func:`gnss_lane_likelihood`) when the decision is rejected, one HMM step against
-   the prior track
-   (:func:`service.track.hmm_step`), lane from the left = posterior argmax, then the fix
+3. with a road: the camera's calibrated lane likelihood over its ``lane_count`` lanes
+   (:meth:`model.calibration.Calibration.lane_likelihood`, both heads, always — a
+   rejected decision is just flat-ish), the GNSS lateral term and the motion since the
+   prior track, all in one forward step of the lane model (:mod:`mapmatch.lanemodel`);
+   lane from the left = posterior maximum, ``confidence`` its probability, then the fix
    snapped onto that lane and guidance towards the target lanes or manoeuvre;
 4. without a road: the network's decision alone, ``position``/``guidance`` None and a
-   warning saying why.
+   warning saying why (outside the map's bounds, or no lane near).
 """
 
 from __future__ import annotations
@@ -30,40 +29,18 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from model.fusion import fuse_heads
+from mapmatch.lanemodel import LaneModel, LaneModelParams, LaneObservation
+from model.calibration import Calibration
 from model.preprocess import decode_image_scaled
-from service.track import LaneTrack, hmm_step, map_fingerprint
+from service.track import LaneTrack, map_fingerprint
 
 if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run time
     from mapmatch import GnssFix, Guidance, HDMap, RoadMatch, SnappedPosition
 
 log = logging.getLogger(__name__)
 
-# Phone GNSS is often biased by metres (multipath in cities), so its lateral term is kept
-# weak (a sigma of at least this many metres, mixed with a uniform share) and only used
-# when the network's decision is rejected: an accepted image decision is never overruled
-# by the fix, a rejected (uninformative) one falls back towards the lane the fix lies in.
-GNSS_SIGMA_FLOOR_M = 3.0
-GNSS_UNIFORM_SHARE = 0.2
-
-
-def gnss_lane_likelihood(
-    lane_widths_m: np.ndarray, nearest_lane_index: int, lateral_offset_m: float, accuracy_m: float
-) -> np.ndarray:
-    """Likelihood of each lane (from the left) given the raw fix's lateral position.
-
-    Lane centres are placed across the carriageway from the widths; the fix lies
-    ``lateral_offset_m`` left of its nearest lane's centre (> 0 = left). A Gaussian of
-    ``sigma = max(accuracy_m, GNSS_SIGMA_FLOOR_M)`` in the lateral distance, mixed with a
-    uniform share of ``GNSS_UNIFORM_SHARE``; normalised to sum to 1.
-    """
-    widths = np.asarray(lane_widths_m, dtype=np.float64)
-    centres = np.cumsum(widths) - widths / 2  # metres right of the left edge
-    x_fix = centres[nearest_lane_index] - lateral_offset_m
-    sigma = max(float(accuracy_m), GNSS_SIGMA_FLOOR_M)
-    gauss = np.exp(-0.5 * ((centres - x_fix) / sigma) ** 2)
-    lik = (1 - GNSS_UNIFORM_SHARE) * gauss / gauss.sum() + GNSS_UNIFORM_SHARE / len(widths)
-    return lik / lik.sum()
+#: A lateral correction beyond this many times the fix's stated accuracy is worth a warning.
+CORRECTION_WARN_FACTOR = 2.0
 
 
 Maneuver = Literal["straight", "left", "right"]
@@ -73,13 +50,14 @@ Maneuver = Literal["straight", "left", "right"]
 class LaneEstimate:
     """Ego lane of one frame.
 
-    ``head``/``index``/``accepted`` are the network's decision (paper: head of least
-    uncertainty, its most probable class). ``from_left``/``from_right``/``lane_count``
-    need the map: the argmax of ``probs_from_left`` (fused heads, times the weak GNSS
-    term when the decision is rejected, smoothed by the track). ``image_probs_from_left`` is the image evidence alone
-    (both heads fused over the map's lane count), for callers that bring their own GNSS
-    and temporal model (offline correction). Without a road only the chosen head's side is known (``from_left = index`` for the
-    left head, ``from_right = index`` for the right head), the other side is None.
+    ``head``/``index``/``accepted``/``probs``/``uncertainty`` are the network's own
+    outputs and decision (paper: head of least uncertainty, its most probable class).
+    ``from_left``/``from_right``/``lane_count`` need the map: ``from_left`` is the maximum
+    of the lane model's posterior ``probs_from_left`` (camera x GNSS x track) and
+    ``confidence`` its probability. ``image_probs_from_left`` is the camera's calibrated
+    likelihood alone (normalised). Without a road only the chosen head's side is known
+    (``from_left = index`` for the left head, ``from_right = index`` for the right head),
+    the other side, the posterior and ``confidence`` are None.
     """
 
     head: str
@@ -92,6 +70,7 @@ class LaneEstimate:
     from_right: int | None
     probs_from_left: tuple[float, ...] | None
     image_probs_from_left: tuple[float, ...] | None = None
+    confidence: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,7 +94,8 @@ class StageTimings:
 @dataclass(frozen=True, slots=True)
 class Localization:
     """Answer for one frame. ``track`` is the state to pass as the next call's ``prior``
-    (None when there was never a road to track)."""
+    (None when there was never a road to track); ``observation`` what this frame told the
+    lane model (None without a road), for callers that decode whole drives."""
 
     lane: LaneEstimate
     position: SnappedPosition | None
@@ -124,22 +104,60 @@ class Localization:
     track: LaneTrack | None
     warnings: tuple[str, ...]
     timings: StageTimings
+    observation: LaneObservation | None = None
+
+
+def successors_lookup(hdmap: Any) -> Callable[[str], tuple[str, ...]]:
+    """``lane_id -> successor ids`` of ``hdmap`` (``()`` for ids the map does not know)."""
+
+    def successors(lane_id: str) -> tuple[str, ...]:
+        try:
+            return tuple(hdmap.lane_info(lane_id).successors)
+        except Exception:  # an unknown id (another map's token) links nothing
+            return ()
+
+    return successors
+
+
+def outside_bounds(hdmap: Any, fix: GnssFix) -> bool:
+    """Whether the fix lies outside the map's ``bounds_deg`` (min_lon, min_lat, max_lon,
+    max_lat)."""
+    min_lon, min_lat, max_lon, max_lat = (float(b) for b in hdmap.bounds_deg)
+    return not (min_lat <= fix.lat_deg <= max_lat and min_lon <= fix.lon_deg <= max_lon)
 
 
 class Localizer:
     """Composes a predictor (``EgoLanePredictor``-like: ``predict(image_bgr) ->
-    LanePrediction``, ``threshold``) and an :class:`~mapmatch.HDMap`.
+    LanePrediction``, ``threshold``, ``meta``) and an :class:`~mapmatch.HDMap` through the
+    lane model.
 
-    Thread-safe as far as its parts are: it keeps no mutable state of its own.
-    ``tau_s`` is the HMM lane-change time constant (see :mod:`service.track`).
+    ``params``: the lane model's parameters (default: :func:`service.settings.
+    default_lane_model_params`, i.e. the settings). ``calibration``: of the camera's lane
+    likelihood (default: the one stored with the predictor's weights, identity if none).
+    Thread-safe as far as its parts are: its only mutable state is a successor cache.
     """
 
-    def __init__(self, predictor: Any, hdmap: HDMap, *, tau_s: float = 8.0) -> None:
-        if tau_s <= 0:
-            raise ValueError(f"tau_s must be > 0, got {tau_s}")
+    def __init__(
+        self,
+        predictor: Any,
+        hdmap: HDMap,
+        *,
+        params: LaneModelParams | None = None,
+        calibration: Calibration | None = None,
+    ) -> None:
+        if params is None:
+            from service.settings import default_lane_model_params
+
+            params = default_lane_model_params()
         self.predictor = predictor
         self.hdmap = hdmap
-        self.tau_s = tau_s
+        self.params = params
+        self.lane_model = LaneModel(params, successors_lookup(hdmap))
+        self.calibration = (
+            calibration
+            if calibration is not None
+            else Calibration.from_meta(getattr(predictor, "meta", None))
+        )
         self.map_id = map_fingerprint(hdmap.name, tuple(hdmap.bounds_deg))
         cfg = getattr(predictor, "config", None)
         # decode JPEGs at reduced DCT scale, but never below what the network needs
@@ -157,6 +175,18 @@ class Localizer:
         image, size_wh = decode_image_scaled(data, min_size_wh=self._min_size_wh)
         decode_ms = (time.perf_counter() - t0) * 1e3
         return self.localize(image, fix, decode_ms=decode_ms, original_size_wh=size_wh, **kwargs)
+
+    def camera_likelihood(self, pred: Any, lane_count: int) -> np.ndarray:
+        """The calibrated camera likelihood ``(lane_count,)`` of a ``LanePrediction``."""
+        return self.calibration.lane_likelihood(pred.probs, pred.uncertainty, lane_count)
+
+    def observe(
+        self, pred: Any | None, fix: GnssFix, match: RoadMatch, t_s: float
+    ) -> LaneObservation:
+        """What one step tells the lane model: the fix's lateral position on ``match``
+        and, with a prediction, the camera's calibrated likelihood."""
+        cam = None if pred is None else self.camera_likelihood(pred, int(match.lane_count))
+        return LaneObservation.from_match(match, fix.accuracy_m, t_s, cam, fix.speed_mps)
 
     def localize(
         self,
@@ -176,12 +206,12 @@ class Localizer:
         Args:
             image: upright ``HxWx3 uint8`` BGR frame, or an already computed
                 ``LanePrediction`` (batch correction re-using stored predictions).
-            fix: the coarse GNSS fix of the frame.
+            fix: the coarse GNSS fix of the frame (``accuracy_m``: 68 % radius).
             target_lane: wanted lane counted from the left (exclusive with ``maneuver``).
             maneuver: next manoeuvre, ``straight``/``left``/``right``.
             prior: the previous frame's :attr:`Localization.track`, if any.
             t_s: time of the frame, seconds (default ``fix.t_s``, else ``clock()``); the
-                HMM step uses ``t_s - prior.t_s``.
+                lane model's step uses ``t_s - prior.t_s``.
             decode_ms: time already spent decoding, reported in the timings.
             original_size_wh: full-resolution size of a frame decoded at reduced scale, so
                 the vanishing point and horizon are reported in its pixels.
@@ -209,57 +239,68 @@ class Localizer:
         position: SnappedPosition | None = None
         guidance: Guidance | None = None
         track: LaneTrack | None = None
+        obs: LaneObservation | None = None
+        head_probs = {k: tuple(float(x) for x in v) for k, v in pred.probs.items()}
+        head_unc = {k: float(v) for k, v in pred.uncertainty.items()}
         if match is None:
+            if outside_bounds(self.hdmap, fix):
+                b = self.hdmap.bounds_deg
+                reason = (
+                    f"the fix lies outside the map's bounds (lat {b[1]:.5f}..{b[3]:.5f}, "
+                    f"lon {b[0]:.5f}..{b[2]:.5f})"
+                )
             warnings.append(f"no road matched: {reason or 'unknown reason'}")
             lane = LaneEstimate(
                 head=pred.head,
                 index=int(pred.index),
                 accepted=bool(pred.accepted),
-                probs={k: tuple(float(x) for x in v) for k, v in pred.probs.items()},
-                uncertainty={k: float(v) for k, v in pred.uncertainty.items()},
+                probs=head_probs,
+                uncertainty=head_unc,
                 lane_count=None,
                 from_left=int(pred.index) if pred.head == "left" else None,
                 from_right=int(pred.index) if pred.head == "right" else None,
                 probs_from_left=None,
             )
             # Keep the previous track (it expires by its own time): a short GNSS excursion
-            # off the map should not throw the smoothing away.
+            # off the map should not throw the smoothing away. The offline decode bridges
+            # such gaps the same way.
             track = prior
         else:
             n = int(match.lane_count)
-            image_likelihood = fuse_heads(
-                pred.probs["left"],
-                pred.probs["right"],
-                pred.uncertainty["left"],
-                pred.uncertainty["right"],
-                n,
+            obs = self.observe(pred, fix, match, float(t_s))
+            prior = self._usable_prior(prior, obs, warnings)
+            post = self.lane_model.step(
+                None if prior is None else prior.probs_from_left,
+                None if prior is None else prior.lane_ids,
+                None if prior is None else prior.t_s,
+                obs,
             )
-            likelihood = image_likelihood
-            if not pred.accepted:
-                likelihood = likelihood * gnss_lane_likelihood(
-                    np.array([lane.width_m for lane in match.lanes]),
-                    int(match.nearest_lane_index),
-                    float(match.lateral_offset_m),
-                    fix.accuracy_m,
-                )
-                likelihood = likelihood / likelihood.sum()
-            prior_probs, dt_s = self._usable_prior(prior, n, t_s, warnings)
-            post = hmm_step(prior_probs, likelihood, dt_s, self.tau_s)
             from_left = int(np.argmax(post))
+            cam = np.asarray(obs.camera_likelihood, dtype=np.float64)
             lane = LaneEstimate(
                 head=pred.head,
                 index=int(pred.index),
                 accepted=bool(pred.accepted),
-                probs={k: tuple(float(x) for x in v) for k, v in pred.probs.items()},
-                uncertainty={k: float(v) for k, v in pred.uncertainty.items()},
+                probs=head_probs,
+                uncertainty=head_unc,
                 lane_count=n,
                 from_left=from_left,
                 from_right=n - 1 - from_left,
                 probs_from_left=tuple(float(p) for p in post),
-                image_probs_from_left=tuple(float(p) for p in image_likelihood),
+                image_probs_from_left=tuple(float(p) for p in cam / cam.sum()),
+                confidence=float(post[from_left]),
             )
-            track = LaneTrack(match.road_id, n, lane.probs_from_left, float(t_s), self.map_id)
+            track = LaneTrack(
+                match.road_id, obs.lane_ids, lane.probs_from_left, float(t_s), self.map_id
+            )
             position = self.hdmap.snap(match, from_left)
+            limit = CORRECTION_WARN_FACTOR * float(fix.accuracy_m)
+            if abs(position.lateral_correction_m) > limit:
+                warnings.append(
+                    f"lateral correction {abs(position.lateral_correction_m):.1f} m is more "
+                    f"than twice the fix's stated accuracy ({fix.accuracy_m:.1f} m): the fix "
+                    "or its accuracy is off, or the lane is wrong"
+                )
             targets: tuple[int, ...] | None = None
             if target_lane is not None:
                 if 0 <= target_lane < n:
@@ -286,26 +327,26 @@ class Localizer:
             track=track,
             warnings=tuple(warnings),
             timings=timings,
+            observation=obs,
         )
 
     def _usable_prior(
-        self, prior: LaneTrack | None, lane_count: int, t_s: float, warnings: list[str]
-    ) -> tuple[np.ndarray | None, float]:
-        """The prior's probabilities and the elapsed time, or ``(None, 0)`` to start afresh.
+        self, prior: LaneTrack | None, obs: LaneObservation, warnings: list[str]
+    ) -> LaneTrack | None:
+        """The prior if the lane model can step from it, else None (with a warning).
 
-        A prior on another road with the same lane count is carried over (lanes from the
-        left continue across segment boundaries); a different lane count cannot be mapped
-        lane for lane, so the track restarts.
+        A prior on another carriageway is carried over through the lane graph (the lane
+        model links lanes by successors, so lane counts may change at merges and
+        splits); one on lanes the graph does not link to these restarts the track.
         """
         if prior is None:
-            return None, 0.0
+            return None
         if prior.map_id != self.map_id:
             warnings.append("track ignored: it belongs to another map")
-            return None, 0.0
-        if prior.lane_count != lane_count or len(prior.probs_from_left) != lane_count:
+            return None
+        if not self.lane_model.linked(prior.lane_ids, obs):
             warnings.append(
-                f"track restarted: the road now has {lane_count} lanes, "
-                f"the track had {prior.lane_count}"
+                "track restarted: its lanes are not linked to this road in the lane graph"
             )
-            return None, 0.0
-        return np.asarray(prior.probs_from_left, dtype=np.float64), max(0.0, t_s - prior.t_s)
+            return None
+        return prior

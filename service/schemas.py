@@ -22,8 +22,9 @@ class HeadUncertainty(BaseModel):
 
 
 class LaneOut(BaseModel):
-    """The ego lane. ``head``/``index`` are the network's own decision (paper); ``from_left``
-    / ``from_right`` are fused over the map's lane count and smoothed by the track."""
+    """The ego lane. ``head``/``index``/``probabilities``/``uncertainty`` are the network's
+    own outputs and decision (paper); ``from_left``/``from_right`` are the maximum of the
+    lane model's posterior and ``confidence`` its probability."""
 
     head: Literal["left", "right"]
     index: int = Field(
@@ -36,7 +37,14 @@ class LaneOut(BaseModel):
     uncertainty: HeadUncertainty
     accepted: bool = Field(description="uncertainty of the chosen head within the threshold")
     lane_probabilities: list[float] | None = Field(
-        description="posterior over lanes from the left (fused heads x track), null without a road"
+        description="the lane model's posterior over lanes from the left (calibrated camera "
+        "x GNSS lateral term x track), null without a road"
+    )
+    confidence: float | None = Field(
+        default=None,
+        ge=0,
+        le=1,
+        description="posterior probability of from_left (null without a road)",
     )
 
 

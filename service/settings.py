@@ -14,6 +14,8 @@ from typing import Annotated
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneModelParams
+
 #: Bundled Lanelet2 demo map (written by ``lanenav demo-map``, shipped as package data).
 DEFAULT_MAP_PATH = Path(__file__).resolve().parent.parent / "mapmatch" / "data" / "demo_city.osm"
 
@@ -60,8 +62,29 @@ class Settings(BaseSettings):
     secret: str | None = None
     #: Track tokens older than this are ignored (with a warning).
     track_ttl_s: float = Field(30.0, gt=0.0)
-    #: Lane-change time constant of the HMM: p_change(dt) = 1 - exp(-dt / tau).
+
+    # --- the lane model (mapmatch.lanemodel), shared by /localize and the batch path ---
+    #: Mean time between lane changes, s: crossings in dt are Poisson(dt / tau).
     track_tau_s: float = Field(8.0, gt=0.0)
+    #: A lane change takes at least this long (s) ...
+    lane_change_min_s: float = Field(2.0, gt=0.0)
+    #: ... and at least this much forward travel (m) when the speed is known.
+    lane_change_min_m: float = Field(25.0, ge=0.0)
+    #: Weight of a move across a boundary the map marks as not crossable.
+    lane_forbidden_factor: float = Field(1e-3, ge=0.0, lt=1.0)
+    #: Share of every transition row spread over all lanes (a wrong match never dead-ends).
+    lane_jump: float = Field(1e-4, ge=0.0, lt=1.0)
+    #: No frame makes a lane impossible: camera likelihood floor (share of a uniform).
+    camera_floor: float = Field(1e-3, ge=0.0, lt=1.0)
+    #: Per-axis GNSS sigma per metre of stated accuracy: accuracy is the 68 % horizontal
+    #: radius (phone platforms), 1.5096 sigma of a circular Gaussian.
+    gnss_radius_to_sigma: float = Field(1.0 / RADIUS68_PER_SIGMA, gt=0.0)
+    #: Smallest per-axis GNSS sigma believed, m (receivers that claim centimetres).
+    gnss_sigma_floor_m: float = Field(0.5, ge=0.0)
+    #: Share of the GNSS lateral term that is a uniform outlier density over the road.
+    gnss_outlier_share: float = Field(0.02, ge=0.0, lt=1.0)
+    #: Successor steps searched to link the lanes of consecutive steps.
+    lane_max_hops: int = Field(4, ge=0, le=64)
 
     @field_validator("api_keys", mode="before")
     @classmethod
@@ -69,3 +92,23 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
+
+    def lane_model_params(self) -> LaneModelParams:
+        """The lane model's parameters (their one home is here)."""
+        return LaneModelParams(
+            lane_change_tau_s=self.track_tau_s,
+            lane_change_min_s=self.lane_change_min_s,
+            lane_change_min_m=self.lane_change_min_m,
+            forbidden_factor=self.lane_forbidden_factor,
+            jump=self.lane_jump,
+            camera_floor=self.camera_floor,
+            gnss_radius_to_sigma=self.gnss_radius_to_sigma,
+            gnss_sigma_floor_m=self.gnss_sigma_floor_m,
+            gnss_outlier_share=self.gnss_outlier_share,
+            max_hops=self.lane_max_hops,
+        )
+
+
+def default_lane_model_params() -> LaneModelParams:
+    """The lane model's parameters from the environment and the defaults above."""
+    return Settings().lane_model_params()

@@ -1,13 +1,14 @@
 """Offline correction of one recorded drive.
 
 Per frame, the service's own composition (:class:`service.localize.Localizer`) gives the
-per-frame decision: the network's two heads (run batched through
+per-frame observation: the network's two heads (run batched through
 ``predictor.predict_batch`` and handed to ``Localizer.localize`` as predictions), the
-carriageway match, the fused distribution over its lanes and the snapped position. The
-offline stage then decodes the whole drive at once with the lane HMM of
-:mod:`service.batch.hmm` — emissions from the fused two-head probabilities and a weak
-GNSS lateral term, transitions that follow the map's successors and lane-change rules —
-by Viterbi, with forward-backward posteriors as the confidence of each decoded lane.
+carriageway match, the camera's calibrated lane likelihood, the GNSS lateral term and
+the snapped position of the frame alone. The offline stage then decodes the whole drive
+at once with the same lane model (:mod:`mapmatch.lanemodel`) the service steps through
+online: Viterbi for the lanes, forward-backward posteriors as their confidence, and the
+forward (filtered) posteriors, which equal what ``/localize`` would have answered with
+the track token.
 
 Fixes without a usable frame are still matched and decoded (GNSS and map only); fixes
 without a road are kept, marked, and bridged by the chain (the transition from the fix
@@ -25,16 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from mapmatch.lanemodel import DecodedChain, LaneObservation
 from service.batch.frames import FrameRef, iter_frames, plan_frames
-from service.batch.hmm import (
-    LaneHmmParams,
-    forward_backward,
-    lane_center_offsets_m,
-    lane_emission,
-    lane_shift,
-    lane_transition,
-    viterbi,
-)
 from service.batch.outputs import CorrectedFix
 from service.batch.tracks import Track, TrackFix, read_track
 
@@ -73,8 +66,14 @@ class CorrectionSummary:
 
 @dataclass(frozen=True, slots=True)
 class CorrectionResult:
+    """``rows``: one per fix of the track. ``filtered`` / ``smoothed``: the lane model's
+    forward and forward-backward posteriors over the lanes (from the left) of each
+    matched fix, keyed by the fix's index in ``track.fixes``."""
+
     rows: tuple[CorrectedFix, ...]
     summary: CorrectionSummary
+    filtered: dict[int, tuple[float, ...]] = field(default_factory=dict)
+    smoothed: dict[int, tuple[float, ...]] = field(default_factory=dict)
 
 
 @dataclass(slots=True)
@@ -84,7 +83,7 @@ class _Step:
     k: int  # index into track.fixes
     fix: Any  # mapmatch.GnssFix
     match: Any = None  # RoadMatch | None
-    fused: np.ndarray | None = None
+    obs: LaneObservation | None = None
     frame_lane: int | None = None
     frame_pos: Any = None  # SnappedPosition | None
     frame_accepted: bool | None = None
@@ -99,7 +98,6 @@ class DriveCorrector:
         self,
         localizer: Any,
         *,
-        params: LaneHmmParams | None = None,
         batch_size: int = 16,
         accept_threshold: float = 0.6,
     ) -> None:
@@ -108,10 +106,9 @@ class DriveCorrector:
         self.localizer = localizer
         self.hdmap = localizer.hdmap
         self.predictor = localizer.predictor
-        self.params = params or LaneHmmParams(tau_s=float(getattr(localizer, "tau_s", 8.0)))
+        self.lane_model = localizer.lane_model
         self.batch_size = batch_size
         self.accept_threshold = accept_threshold
-        self._succ_cache: dict[str, tuple[str, ...]] = {}
 
     @classmethod
     def from_paths(
@@ -129,6 +126,7 @@ class DriveCorrector:
         from service.localize import Localizer
 
         predictor = EgoLanePredictor.from_pretrained(weights, backend=backend, threshold=threshold)
+        # lane model parameters from the settings (environment), as the service does
         return cls(Localizer(predictor, HDMap.load(map_path)), **kwargs)
 
     # -------------------------------------------------------------------------------------
@@ -185,8 +183,8 @@ class DriveCorrector:
                 continue
             steps.append(_Step(k=k, fix=gf))
         self._per_frame(steps, refs, video, progress, len(track.fixes))
-        decoded = self._decode(steps)
-        return self._rows(track, refs, steps, decoded, pre_notes)
+        chain, decoded = self._decode(steps)
+        return self._rows(track, refs, steps, chain, decoded, pre_notes)
 
     # -------------------------------------------------------------------------------------
     def _frames(
@@ -223,22 +221,21 @@ class DriveCorrector:
                 have = {id(s): p for s, p in zip(which, preds, strict=True)}
                 for s in chunk:
                     pred = have.get(id(s))
+                    t_s = float(s.fix.t_s)
                     if pred is None:
                         s.match, reason = self.hdmap.match_with_reason(s.fix)
                         if s.match is None:
                             s.notes.append(f"no road matched: {reason or 'unknown reason'}")
+                        else:  # GNSS and map only
+                            s.obs = self.localizer.observe(None, s.fix, s.match, t_s)
                         continue
                     # per-frame decision: the service's composition, no prior (no smoothing)
-                    loc = self.localizer.localize(pred, s.fix, t_s=s.fix.t_s)
+                    loc = self.localizer.localize(pred, s.fix, t_s=t_s)
                     s.match = loc.match
+                    s.obs = loc.observation
                     s.frame_accepted = bool(loc.lane.accepted)
                     s.frame_lane = loc.lane.from_left if loc.match is not None else None
                     s.frame_pos = loc.position
-                    # Image evidence alone: the HMM brings its own GNSS term and
-                    # temporal model, so the Localizer's GNSS-weighted posterior would
-                    # count the fix twice.
-                    if loc.lane.image_probs_from_left is not None:
-                        s.fused = np.asarray(loc.lane.image_probs_from_left, dtype=np.float64)
                     if loc.match is None:
                         s.notes.extend(w for w in loc.warnings if w.startswith("no road"))
                 bar.update(len(chunk))
@@ -246,48 +243,28 @@ class DriveCorrector:
             bar.close()
             frames.close()
 
-    def _successors(self, lane_id: str) -> tuple[str, ...]:
-        hit = self._succ_cache.get(lane_id)
-        if hit is None:
-            try:
-                hit = tuple(self.hdmap.lane_info(lane_id).successors)
-            except Exception:  # an id the map does not know links nothing
-                hit = ()
-            self._succ_cache[lane_id] = hit
-        return hit
-
-    def _decode(self, steps: list[_Step]) -> dict[int, tuple[int, float]]:
-        """Decoded lane index and its posterior for each matched step (by ``k``)."""
-        chain = [s for s in steps if s.match is not None]
+    def _decode(self, steps: list[_Step]) -> tuple[list[_Step], DecodedChain | None]:
+        """The matched steps and the lane model's decode of their chain."""
+        chain = [s for s in steps if s.obs is not None]
         if not chain:
-            return {}
-        emit, trans = [], []
-        for n, s in enumerate(chain):
-            m = s.match
-            offs = lane_center_offsets_m(
-                [ln.width_m for ln in m.lanes], m.nearest_lane_index, m.lateral_offset_m
-            )
-            emit.append(lane_emission(s.fused, offs, s.fix.accuracy_m, self.params))
-            if n:
-                prev = chain[n - 1]
-                dt = max(0.0, float(s.fix.t_s) - float(prev.fix.t_s))
-                trans.append(
-                    lane_transition(prev.match.lanes, m.lanes, dt, self.params, self._successors)
-                )
-        path, _ = viterbi(emit, trans)
-        post, _ = forward_backward(emit, trans)
-        return {s.k: (int(path[n]), float(post[n][path[n]])) for n, s in enumerate(chain)}
+            return chain, None
+        return chain, self.lane_model.decode([s.obs for s in chain])
 
     def _rows(
         self,
         track: Track,
         refs: Sequence[FrameRef],
         steps: list[_Step],
-        decoded: dict[int, tuple[int, float]],
+        chain: list[_Step],
+        dc: DecodedChain | None,
         pre_notes: dict[int, list[str]],
     ) -> CorrectionResult:
         by_k = {s.k: s for s in steps}
-        chain = [s for s in steps if s.k in decoded]
+        decoded: dict[int, tuple[int, float]] = {}
+        if dc is not None:
+            decoded = {
+                s.k: (dc.path[n], float(dc.smoothed[n][dc.path[n]])) for n, s in enumerate(chain)
+            }
         snapped = self.hdmap.snap_batch([s.match for s in chain], [decoded[s.k][0] for s in chain])
         snap_by_k = {s.k: p for s, p in zip(chain, snapped, strict=True)}
         rows: list[CorrectedFix] = []
@@ -327,28 +304,28 @@ class DriveCorrector:
             )
         lane_changes = 0
         for a, b in zip(chain, chain[1:], strict=False):
-            shift = lane_shift(
-                a.match.lanes,
-                b.match.lanes,
-                decoded[a.k][0],
-                decoded[b.k][0],
-                self.params,
-                self._successors,
-            )
+            shift = self.lane_model.shift(a.obs, b.obs, decoded[a.k][0], decoded[b.k][0])
             lane_changes += int(shift is not None and shift != 0)
         corr = [abs(r.lateral_correction_m) for r in rows if r.lateral_correction_m is not None]
         summary = CorrectionSummary(
             track=track.path,
             fixes=len(track.fixes),
             usable=len(steps),
-            with_frame=sum(1 for s in steps if s.fused is not None or s.frame_accepted is not None),
+            with_frame=sum(1 for s in steps if s.frame_accepted is not None),
             matched=len(chain),
             accepted=sum(1 for r in rows if r.accepted),
             lane_changes=lane_changes,
             mean_abs_lateral_correction_m=float(np.mean(corr)) if corr else math.nan,
             warnings=track.warnings,
         )
-        return CorrectionResult(rows=tuple(rows), summary=summary)
+        filtered, smoothed = {}, {}
+        if dc is not None:
+            for n, s in enumerate(chain):
+                filtered[s.k] = tuple(float(x) for x in dc.filtered[n])
+                smoothed[s.k] = tuple(float(x) for x in dc.smoothed[n])
+        return CorrectionResult(
+            rows=tuple(rows), summary=summary, filtered=filtered, smoothed=smoothed
+        )
 
 
 def lane_polylines_near(

@@ -1,43 +1,26 @@
-"""Exact local metric coordinates for tracks without a map (pure NumPy).
+"""Local metric coordinates for tracks without a map: ``mapmatch``'s local frame.
 
-Scoring and heading derivation need metres but must not depend on a map. WGS84 points
-go to ECEF and then to the East-North-Up frame at a reference point: a rigid rotation,
-so distances in it are true chord lengths (no projection scale error; the up component,
-dropped here, is below 1 cm for points 1 km apart). Never degrees, never Web Mercator.
+Scoring and heading derivation need metres but must not depend on a map. They measure in
+the same frame the maps do (:class:`mapmatch.frame.LocalFrame`, transverse Mercator with
+scale 1 at a reference point; within 10 km of it lengths are true to about 1e-6), so the
+batch path has one metric frame. Never degrees, never Web Mercator.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-_A_M = 6_378_137.0  # WGS84 semi-major axis
-_F = 1.0 / 298.257223563
-_E2 = _F * (2.0 - _F)
-
-
-def _ecef(lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
-    lat = np.radians(np.asarray(lat_deg, dtype=np.float64))
-    lon = np.radians(np.asarray(lon_deg, dtype=np.float64))
-    n = _A_M / np.sqrt(1.0 - _E2 * np.sin(lat) ** 2)
-    return np.stack(
-        [n * np.cos(lat) * np.cos(lon), n * np.cos(lat) * np.sin(lon), n * (1 - _E2) * np.sin(lat)],
-        axis=-1,
-    )
+from mapmatch.frame import LocalFrame
 
 
 def enu_m(
     lat_deg: np.ndarray, lon_deg: np.ndarray, lat0_deg: float, lon0_deg: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """East and north (metres) of points on the ellipsoid, relative to ``(lat0, lon0)``."""
-    d = _ecef(lat_deg, lon_deg) - _ecef(np.array(lat0_deg), np.array(lon0_deg))
-    la, lo = np.radians(lat0_deg), np.radians(lon0_deg)
-    east = -np.sin(lo) * d[..., 0] + np.cos(lo) * d[..., 1]
-    north = (
-        -np.sin(la) * np.cos(lo) * d[..., 0]
-        - np.sin(la) * np.sin(lo) * d[..., 1]
-        + np.cos(la) * d[..., 2]
+    """East and north (metres) of WGS84 points in the local frame at ``(lat0, lon0)``."""
+    x, y = LocalFrame.tmerc(float(lat0_deg), float(lon0_deg)).to_local(
+        np.asarray(lat_deg, dtype=np.float64), np.asarray(lon_deg, dtype=np.float64)
     )
-    return east, north
+    return np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
 
 
 def headings_deg(east_m: np.ndarray, north_m: np.ndarray, min_step_m: float = 0.5) -> np.ndarray:

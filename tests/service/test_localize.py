@@ -28,14 +28,14 @@ def _prediction(head: str, index: int, u: float = 0.1):
 def localizer(predictor, hdmap):
     from service.localize import Localizer
 
-    return Localizer(predictor, hdmap, tau_s=8.0)
+    return Localizer(predictor, hdmap)
 
 
-def _fix(t_s: float):
+def _fix(t_s: float, accuracy_m: float = 5.0, east_m: float = 0.0):
     from mapmatch import GnssFix
 
-    lat, lon = offset_deg(0.0, 200.0)  # on the middle lane's centerline
-    return GnssFix(lat, lon, heading_deg=0.0, t_s=t_s)
+    lat, lon = offset_deg(east_m, 200.0)  # default: on the middle lane's centerline
+    return GnssFix(lat, lon, heading_deg=0.0, accuracy_m=accuracy_m, t_s=t_s)
 
 
 def test_localizer__confident_right_head_picks_rightmost_lane(localizer):
@@ -101,21 +101,55 @@ def test_localizer__uninformative_frame_falls_back_to_the_lane_of_the_fix(locali
     assert res.lane.image_probs_from_left == pytest.approx((1 / 3, 1 / 3, 1 / 3))
 
 
-def test_gnss_lane_likelihood__gaussian_in_lateral_distance_with_uniform_share():
-    import numpy as np
-
-    from service.localize import GNSS_SIGMA_FLOOR_M, GNSS_UNIFORM_SHARE, gnss_lane_likelihood
-
-    # three 3.5 m lanes; the fix 1.75 m right of lane 0's centre = on the 0|1 line.
-    lik = gnss_lane_likelihood(np.array([3.5, 3.5, 3.5]), 0, -1.75, accuracy_m=1.0)
-    assert lik[0] == pytest.approx(lik[1]) and lik[2] < lik[0]
-    g = np.exp(-0.5 * (np.array([1.75, 1.75, 5.25]) / GNSS_SIGMA_FLOOR_M) ** 2)
-    expected = (1 - GNSS_UNIFORM_SHARE) * g / g.sum() + GNSS_UNIFORM_SHARE / 3
-    np.testing.assert_allclose(lik, expected / expected.sum())
+def test_localizer__good_fix_corrects_a_confidently_wrong_camera(localizer):
+    # The network is sure of the rightmost lane (u 0.3, accepted) while a 1 m fix lies on
+    # the middle lane's centreline: the posterior follows the better source, the fix.
+    res = localizer.localize(_prediction("right", 0, u=0.3), _fix(0.0, accuracy_m=1.0))
+    assert res.lane.accepted and res.lane.from_left == 1
+    assert res.lane.image_probs_from_left[2] > 0.65  # the camera alone said lane 2
+    # a 20 m fix says little: the camera decides
+    res = localizer.localize(_prediction("right", 0, u=0.3), _fix(0.0, accuracy_m=20.0))
+    assert res.lane.from_left == 2
 
 
-def test_localizer__accepted_image_decision_is_not_overruled_by_the_fix(localizer):
-    # The fix lies on the middle lane, the network is sure of the rightmost lane (u 0.3,
-    # accepted): the answer follows the image, the GNSS term only helps rejected frames.
-    res = localizer.localize(_prediction("right", 0, u=0.3), _fix(0.0))
-    assert res.lane.accepted and res.lane.from_left == 2
+def test_localizer__confidence_is_the_posterior_of_the_answer(localizer):
+    res = localizer.localize(_prediction("left", 0), _fix(0.0))
+    assert res.lane.confidence == pytest.approx(max(res.lane.probs_from_left))
+    assert res.lane.confidence == res.lane.probs_from_left[res.lane.from_left]
+    assert res.observation is not None and res.observation.lane_ids == res.track.lane_ids
+
+
+def test_localizer__correction_beyond_twice_the_accuracy_is_a_warning(localizer):
+    # the camera agrees with the fix's lane: no warning
+    calm = localizer.localize(_prediction("left", 1), _fix(0.0, accuracy_m=1.7))
+    assert calm.lane.from_left == 1 and not any("twice" in w for w in calm.warnings)
+    # a camera all but certain of lane 0 outweighs a 1.7 m fix on lane 1 (sigma 1.13 m,
+    # 3.1 sigma away): the snap moves 3.5 m > 2 x 1.7 m, which the answer points out
+    from model import LanePrediction
+
+    both = LanePrediction(
+        "left",
+        0,
+        {"left": (1.0, 0.0, 0.0), "right": (0.0, 0.0, 1.0)},  # both heads: lane 0 of 3
+        {"left": 0.01, "right": 0.01},
+        True,
+        (0.0, 0.0),
+        (0.0, 1.0, -100.0),
+    )
+    res = localizer.localize(both, _fix(0.0, accuracy_m=1.7))
+    assert res.lane.from_left == 0
+    assert res.position.lateral_correction_m == pytest.approx(3.5, abs=0.3)
+    assert any("twice the fix's stated accuracy (1.7 m)" in w for w in res.warnings)
+
+
+def test_localizer__fix_outside_the_map_bounds_says_so(localizer):
+    from mapmatch import GnssFix
+
+    res = localizer.localize(_prediction("left", 0), GnssFix(10.0, 10.0, accuracy_m=5.0, t_s=0.0))
+    assert res.position is None and res.lane.confidence is None
+    assert any("outside the map's bounds" in w for w in res.warnings)
+    # inside the bounds but off the road: the matcher's own reason
+    near = offset_deg(0.0, -60.0)
+    res = localizer.localize(_prediction("left", 0), GnssFix(*near, accuracy_m=1.0, t_s=0.0))
+    assert res.position is None
+    assert any("no road matched" in w for w in res.warnings)

@@ -1,96 +1,47 @@
-"""Track token (HMAC) and the one-step lane HMM, with closed-form values."""
+"""Track token (HMAC): exact round trip, every bad token ignored with a reason."""
 
 from __future__ import annotations
 
 import base64
 import json
-import math
 
-import numpy as np
 import pytest
 
-from service.track import LaneTrack, TrackCodec, hmm_step, map_fingerprint, transition_matrix
+from service.track import LaneTrack, TrackCodec, map_fingerprint
 
 SECRET = b"0123456789abcdef0123456789abcdef"
 
 
-def test_transition_matrix__half_change_probability_closed_form():
-    tau = 4.0
-    dt = tau * math.log(2.0)  # p_change = 1 - exp(-ln 2) = 0.5
-    t = transition_matrix(3, dt, tau)
-    expected = np.array(
-        [
-            [0.75, 0.25, 0.0],  # edge: the missing left neighbour's share stays
-            [0.25, 0.50, 0.25],
-            [0.0, 0.25, 0.75],
-        ]
-    )
-    np.testing.assert_allclose(t, expected, atol=1e-12)
-    np.testing.assert_allclose(t.sum(axis=1), 1.0)
-
-
-def test_transition_matrix__zero_dt_is_identity_and_one_lane_is_one():
-    np.testing.assert_allclose(transition_matrix(4, 0.0, 8.0), np.eye(4))
-    np.testing.assert_allclose(transition_matrix(4, -3.0, 8.0), np.eye(4))
-    np.testing.assert_allclose(transition_matrix(1, 100.0, 8.0), [[1.0]])
-
-
-def test_transition_matrix__long_gap_moves_at_most_one_lane():
-    t = transition_matrix(5, 1e6, 1.0)  # p_change -> 1
-    np.testing.assert_allclose(t[2], [0.0, 0.5, 0.0, 0.5, 0.0], atol=1e-9)
-    assert t[0, 2] == 0.0
-
-
-def test_hmm_step__closed_form_posterior():
-    tau = 4.0
-    dt = tau * math.log(2.0)
-    prior = np.array([1.0, 0.0, 0.0])
-    lik = np.array([0.2, 0.8, 0.0])
-    # predicted = [0.75, 0.25, 0]; floored lik = f + (1-f) lik
-    f = 1e-3
-    fl = f + (1 - f) * lik
-    unnorm = np.array([0.75, 0.25, 0.0]) * fl
-    post = hmm_step(prior, lik, dt, tau, floor=f)
-    np.testing.assert_allclose(post, unnorm / unnorm.sum(), rtol=1e-12)
-    assert post[0] == pytest.approx(
-        0.75 * (f + 0.999 * 0.2) / (0.75 * (f + 0.999 * 0.2) + 0.25 * (f + 0.999 * 0.8))
-    )
-
-
-def test_hmm_step__single_bad_frame_does_not_flip_the_lane():
-    tau = 8.0
-    prior = np.array([0.0, 0.98, 0.02])
-    bad = np.array([0.0, 0.05, 0.95])  # one confident wrong frame, 0.1 s later
-    post = hmm_step(prior, bad, 0.1, tau)
-    assert int(np.argmax(post)) == 1
-    # ... but after a long gap the frame decides
-    post_late = hmm_step(prior, bad, 60.0, tau)
-    assert int(np.argmax(post_late)) == 2
-
-
-def test_hmm_step__no_prior_is_floored_likelihood():
-    post = hmm_step(None, np.array([0.0, 1.0]), 1.0, 8.0, floor=0.01)
-    np.testing.assert_allclose(post, [0.01, 1.0] / np.sum([0.01, 1.0]))
-
-
-def test_hmm_step__rejects_mismatched_prior():
-    with pytest.raises(ValueError):
-        hmm_step(np.array([0.5, 0.5]), np.array([0.2, 0.3, 0.5]), 1.0, 8.0)
-
-
 def _track(t_s: float = 100.0, map_id: str = "m1") -> LaneTrack:
-    return LaneTrack("road-7", 3, (0.1, 0.7, 0.2), t_s, map_id)
+    return LaneTrack("road-7", ("11", "12", "13:inv"), (0.1, 0.7, 0.2), t_s, map_id)
 
 
-def test_track_codec__round_trip():
+def _payload(token: str) -> dict:
+    body = token.split(".")[1]
+    return json.loads(base64.urlsafe_b64decode(body + "=" * (-len(body) % 4)))
+
+
+def _signed(codec: TrackCodec, payload: dict) -> str:
+    """A correctly signed token of any payload (what only the server's key can mint)."""
+    return _seal_raw(codec, json.dumps(payload, separators=(",", ":")).encode())
+
+
+def _seal_raw(codec: TrackCodec, raw: bytes) -> str:
+    body = base64.urlsafe_b64encode(raw).rstrip(b"=").decode()
+    return f"t2.{body}.{codec._sign(body)}"
+
+
+def test_track_codec__round_trip_is_exact():
     codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
-    token = codec.encode(_track())
-    assert len(token) < 200 and token.startswith("t1.")
+    probs = (0.1234567890123456, 0.6543210987654321, 1 - 0.1234567890123456 - 0.6543210987654321)
+    token = codec.encode(LaneTrack("road-7", ("11", "12", "13:inv"), probs, 100.25, "m1"))
+    assert len(token) < 300 and token.startswith("t2.")
     got, warning = codec.decode(token, now_s=101.0)
-    assert warning is None
-    assert got is not None
-    assert got.road_id == "road-7" and got.lane_count == 3 and got.t_s == 100.0
-    np.testing.assert_allclose(got.probs_from_left, (0.1, 0.7, 0.2), atol=1e-4)
+    assert warning is None and got is not None
+    assert got.road_id == "road-7" and got.lane_ids == ("11", "12", "13:inv")
+    assert got.lane_count == 3 and got.t_s == 100.25
+    # floats travel as JSON repr: bit-exact after renormalising a sum that is already 1
+    assert got.probs_from_left == pytest.approx(probs, rel=1e-15, abs=0)
 
 
 def _tamper(token: str, **changes: object) -> str:
@@ -104,11 +55,12 @@ def _tamper(token: str, **changes: object) -> str:
 @pytest.mark.parametrize(
     ("make", "reason"),
     [
-        (lambda c: _tamper(c.encode(_track()), p=[0, 0, 10000]), "bad signature"),
+        (lambda c: _tamper(c.encode(_track()), p=[0, 0, 1]), "bad signature"),
         (lambda c: TrackCodec(b"x" * 32, "m1", 30.0).encode(_track()), "bad signature"),
         (lambda c: c.encode(_track()) + "x", "bad signature"),
         (lambda c: "garbage", "malformed"),
-        (lambda c: "t1..", "bad signature"),
+        (lambda c: "t2..", "bad signature"),
+        (lambda c: "t1.e30.abc", "version"),
         (lambda c: c.encode(_track(t_s=10.0)), "expired"),
         (lambda c: c.encode(_track(t_s=200.0)), "after the request"),
         (lambda c: c.encode(_track(map_id="other")), "another map"),
@@ -119,6 +71,56 @@ def test_track_codec__bad_tokens_are_ignored_with_a_reason(make, reason):
     got, warning = codec.decode(make(codec), now_s=101.0)
     assert got is None
     assert warning is not None and reason in warning
+
+
+GOOD = {"m": "m1", "r": "road-7", "l": ["11", "12", "13", "14"], "p": [0.25] * 4, "t": 100.0}
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"p": [1e308] * 4},  # huge: used to reach int(NaN) in encode -> 500
+        {"p": [0.0] * 4},
+        {"p": [0.5, 0.5, 0.5, -0.5]},
+        {"p": [0.25, 0.25, 0.25]},  # count differs from the lanes
+        {"p": ["0.25"] * 4},
+        {"p": [True, False, False, False]},
+        {"p": 0.25},
+        {"l": []},
+        {"l": [1, 2, 3, 4]},
+        {"l": ["x" * 500] * 4},
+        {"l": [str(i) for i in range(100)], "p": [0.01] * 100},
+        {"m": 5},
+        {"r": None},
+        {"r": ""},
+        {"t": "100"},
+        {"t": 1e300},
+        {"t": 10**400},
+        {"t": True},
+    ],
+)
+def test_track_codec__signed_token_with_a_field_out_of_range_is_ignored(changes):
+    codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
+    good, warning = codec.decode(_signed(codec, GOOD), now_s=101.0)
+    assert good is not None and warning is None  # the reference payload is accepted
+    got, warning = codec.decode(_signed(codec, {**GOOD, **changes}), now_s=101.0)
+    assert got is None and warning == "track token ignored: malformed"
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [b"[]", b"null", b'{"p": NaN}', b'{"p": [Infinity]}', b"\xff\xfe", b"[" * 5000 + b"]" * 5000],
+)
+def test_track_codec__signed_odd_json_is_ignored(raw):
+    codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
+    got, warning = codec.decode(_seal_raw(codec, raw), now_s=101.0)
+    assert got is None and warning == "track token ignored: malformed"
+
+
+def test_track_codec__encode_refuses_what_decode_would():
+    codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
+    with pytest.raises(ValueError):
+        codec.encode(LaneTrack("r", ("a", "b"), (float("nan"), 0.5), 1.0, "m1"))
 
 
 def test_map_fingerprint__differs_between_maps():

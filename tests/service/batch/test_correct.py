@@ -29,8 +29,10 @@ def test_correct__hmm_beats_noisy_per_frame_decisions(
     frame = np.array([r.frame_lane_from_left for r in res.rows])
     acc_hmm = np.mean(hmm == d.lanes)
     acc_frame = np.mean(frame == d.lanes)
-    assert acc_frame < 0.85  # the oracle is wrong on ~30 % of frames
-    assert acc_hmm >= 0.9 and acc_hmm > acc_frame + 0.1
+    # the oracle is wrong on ~30 % of frames; the single-frame answer (camera x GNSS)
+    # repairs some, the decoded drive nearly all
+    assert acc_frame < 0.9
+    assert acc_hmm >= 0.95 and acc_hmm > acc_frame + 0.05
     assert res.summary.lane_changes == 1
     # snapping moved the fixes west (the GNSS bias is 1.5 m east): left of north travel
     corr = [r.lateral_correction_m for r in res.rows if r.lane_from_left == d.lanes[0]]
