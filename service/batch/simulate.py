@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 
 from service.batch.errors import BatchError
+from service.map_scenes import Centerline as _Centerline
+from service.map_scenes import carriageway_polylines
 
 log = logging.getLogger(__name__)
 
@@ -77,34 +79,6 @@ class TruePose:
     y_m: float
     heading_deg: float
     lane_id: str
-
-
-class _Centerline:
-    def __init__(self, pts: np.ndarray) -> None:
-        self.p = np.asarray(pts, dtype=np.float64)
-        d = np.linalg.norm(np.diff(self.p, axis=0), axis=1)
-        self.s = np.concatenate([[0.0], np.cumsum(d)])
-        self.length = float(self.s[-1])
-
-    def at(self, s: float) -> tuple[np.ndarray, float]:
-        s = min(max(s, 0.0), self.length)
-        x = np.interp(s, self.s, self.p[:, 0])
-        y = np.interp(s, self.s, self.p[:, 1])
-        k = int(np.clip(np.searchsorted(self.s, s) - 1, 0, len(self.p) - 2))
-        dx, dy = self.p[k + 1] - self.p[k]
-        return np.array([x, y]), math.degrees(math.atan2(dx, dy)) % 360.0
-
-    def project(self, q: np.ndarray) -> float:
-        a, b = self.p[:-1], self.p[1:]
-        ab = b - a
-        t = np.clip(
-            np.einsum("ij,ij->i", q - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12),
-            0,
-            1,
-        )
-        foot = a + t[:, None] * ab
-        k = int(np.argmin(np.linalg.norm(foot - q, axis=1)))
-        return float(self.s[k] + t[k] * np.linalg.norm(ab[k]))
 
 
 class DriveSimulator:
@@ -194,75 +168,18 @@ class DriveSimulator:
     # ------------------------------------------------------------------ rendering
     def scene_at(self, pose: TruePose, match: Any, ahead_m: float = 150.0, behind_m: float = 5.0):
         """A synthetic :class:`~model.synth.scene.Scene` of the carriageway at ``pose``:
-        each lane of ``match`` followed along its successors ``ahead_m`` forward."""
+        each lane of ``match`` followed along the lane graph (see
+        :func:`service.map_scenes.carriageway_polylines`)."""
         from model.synth.scene import scene_from_polylines
 
-        lefts, rights, lmarks, rmarks = [], [], [], []
-        for lane in match.lanes:
-            chain_l, chain_r = [], []
-            cur: str | None = lane.id
-            g = self.hdmap.lane_geometry(lane.id)
-            start = _Centerline(g.centerline_m).project(np.array([pose.x_m, pose.y_m]))
-            covered = -start
-            first = True
-            while cur is not None and covered < ahead_m:
-                g = self.hdmap.lane_geometry(cur)
-                chain_l.append(g.left_m if first else g.left_m[1:])
-                chain_r.append(g.right_m if first else g.right_m[1:])
-                if first:
-                    lmarks.append(g.left_marking)
-                    rmarks.append(g.right_marking)
-                first = False
-                covered += _Centerline(g.centerline_m).length
-                succ = g.successors
-                cur = self._straightest(g, succ) if succ else None
-            lefts.append(_clip(np.concatenate(chain_l), start - behind_m, start + ahead_m))
-            rights.append(_clip(np.concatenate(chain_r), start - behind_m, start + ahead_m))
-        bounds = [lefts[0], *rights]
-        marks = [_marking(lmarks[0])] + [_marking(m) for m in rmarks]
+        bounds, marks = carriageway_polylines(
+            self.hdmap,
+            [lane.id for lane in match.lanes],
+            np.array([pose.x_m, pose.y_m]),
+            ahead_m=ahead_m,
+            behind_m=behind_m,
+        )
         return scene_from_polylines(bounds, marks)
-
-    def _straightest(self, g: Any, succ: tuple[str, ...]) -> str:
-        end = g.centerline_m[-1] - g.centerline_m[-2]
-        best, best_cos = succ[0], -2.0
-        for sid in succ:
-            c = self.hdmap.lane_geometry(sid).centerline_m
-            d = c[min(len(c) - 1, 2)] - c[0]
-            cos = float(np.dot(end, d) / max(np.linalg.norm(end) * np.linalg.norm(d), 1e-9))
-            if cos > best_cos:
-                best, best_cos = sid, cos
-        return best
-
-
-def _clip(poly: np.ndarray, s0: float, s1: float) -> np.ndarray:
-    """Part of a polyline between arc lengths ``s0`` and ``s1`` (at least 2 points)."""
-    p = np.asarray(poly, dtype=np.float64)
-    keep = np.ones(len(p), bool)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-    keep = (s >= s0) & (s <= s1)
-    idx = np.flatnonzero(keep)
-    if len(idx) < 2:
-        k = int(np.clip(np.searchsorted(s, max(s0, 0.0)), 1, len(p) - 1))
-        return p[k - 1 : k + 1]
-    lo, hi = max(idx[0] - 1, 0), min(idx[-1] + 1, len(p) - 1)
-    return p[lo : hi + 1]
-
-
-def _marking(m: str) -> str:
-    """Lanelet2 ``type:subtype`` -> a synthetic marking kind."""
-    m = (m or "").lower()
-    if m.startswith(("virtual", "curbstone", "road_border", "guard_rail", "wall", "fence")):
-        return "none"
-    for key, kind in (
-        ("solid_dashed", "solid_dashed"),
-        ("dashed_solid", "dashed_solid"),
-        ("solid_solid", "double_solid"),
-        ("dashed", "dashed"),
-        ("solid", "solid"),
-    ):
-        if key in m:
-            return kind
-    return "solid" if m.startswith(("line_thin", "line_thick")) else "none"
 
 
 def gnss_errors(

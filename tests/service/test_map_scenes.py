@@ -1,0 +1,343 @@
+"""Map stretches for training scenes: held-out maps, stretch invariants, the bank.
+
+The invariants are checked with code independent of ``service.map_scenes`` (shapely foot
+points, a fresh ``HDMap.match``, the model's ``lane_labels``) and, where it can tell, the
+``lanelet2`` library's routing graph.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from service import map_scenes as ms
+
+SMALL_TRAIN = "lanelet2/tactics2d_levelx/H_1_highD_DEU.osm"  # 3 + 3 lane highway, 6 lanelets
+MERGE_TRAIN = "lanelet2/interaction/maps/DR_CHN_Merging_ZS0.osm"  # merges, 2-4 lanes
+RESERVED = "lanelet2/fzi_lanelet2/mapping_example.osm"  # Karlsruhe, junctions, 1-4 lanes
+
+
+def _need(rel: str) -> Path:
+    p = ms.MAPS_ROOT / rel
+    if not p.is_file():
+        pytest.skip(f"{p} not available (../shared absent)")
+    return p
+
+
+_MAPS: dict[str, object] = {}
+
+
+def _map(rel: str):
+    if rel not in _MAPS:
+        _MAPS[rel] = ms.load_map(_need(rel))
+    return _MAPS[rel]
+
+
+def _lane_labels():
+    try:
+        from model.synth.labels import lane_labels
+    except ImportError:
+        from model.synth.render import lane_labels
+    return lane_labels
+
+
+def _angle_deg(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+def _heading_deg(d: np.ndarray) -> float:
+    return math.degrees(math.atan2(d[0], d[1])) % 360.0
+
+
+# ---------------------------------------------------------------- which maps train
+
+
+def test_training_maps__exclude_the_reserved_evaluation_maps() -> None:
+    if not (ms.MAPS_ROOT / "lanelet2").is_dir():
+        pytest.skip("../shared maps absent")
+    names = {ms.map_name(p) for p in ms.TRAINING_MAPS}
+    assert {ms.map_name(p) for p in ms.EVAL_MAPS} == set(ms.RESERVED_FOR_EVAL)
+    assert names.isdisjoint(ms.RESERVED_FOR_EVAL)
+    reserved_bytes = {p.read_bytes() for p in ms.EVAL_MAPS}
+    assert all(p.read_bytes() not in reserved_bytes for p in ms.TRAINING_MAPS)
+    # every other Lanelet2 map trains
+    every = {ms.map_name(p) for p in (ms.MAPS_ROOT / "lanelet2").rglob("*.osm")}
+    assert names == every - set(ms.RESERVED_FOR_EVAL)
+    assert SMALL_TRAIN in names and len(names) >= 30
+
+
+def test_training_maps__renamed_copy_of_a_reserved_map_is_held_out(tmp_path: Path) -> None:
+    def put(rel: str, text: str) -> Path:
+        p = tmp_path / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_text(text)
+        return p
+
+    put(ms.RESERVED_FOR_EVAL[0], "<osm>karlsruhe</osm>")
+    put(ms.RESERVED_FOR_EVAL[1], "<osm>lane change</osm>")
+    put("lanelet2/elsewhere/copy_of_et0.osm", "<osm>lane change</osm>")
+    keep = put("lanelet2/a/train.osm", "<osm>train</osm>")
+    put("lanelet2/a/notes.txt", "not a map")
+    assert ms.training_maps(tmp_path) == (keep,)
+    assert [ms.map_name(p, tmp_path) for p in ms.eval_maps(tmp_path)] == list(
+        ms.RESERVED_FOR_EVAL[:2]
+    )
+    assert ms.training_maps(tmp_path / "absent") == ()
+
+
+# ---------------------------------------------------------------- stretch invariants
+
+
+@pytest.mark.parametrize("rel", [SMALL_TRAIN, MERGE_TRAIN, RESERVED])
+def test_sample_stretches__geometry_and_labels_agree_with_the_map(rel: str) -> None:
+    from mapmatch import GnssFix
+    from model.synth.camera import Camera
+    from model.synth.scene import MARKING_KINDS, scene_from_polylines
+
+    hdmap = _map(rel)
+    stretches = ms.sample_stretches(hdmap, 40, np.random.default_rng(7), name=rel)
+    assert len(stretches) == 40
+    lane_labels = _lane_labels()
+    for st in stretches:
+        assert st.map_name == rel and 0 <= st.ego_lane < st.lane_count
+        assert len(st.boundaries_m) == st.lane_count + 1 == len(st.markings)
+        assert set(st.markings) <= set(MARKING_KINDS)
+        assert len(st.other_boundaries_m) == len(st.other_markings)
+        pos = st.position_m
+        # on the ego lane's centreline, heading along it
+        cl = hdmap.lane_geometry(st.lane_id).centerline_m
+        line = shapely.LineString(cl)
+        assert line.distance(shapely.Point(*pos)) < 1e-6
+        s = line.project(shapely.Point(*pos))
+        a = np.array(line.interpolate(max(s - 0.5, 0.0)).coords[0])
+        b = np.array(line.interpolate(min(s + 0.5, line.length)).coords[0])
+        assert _angle_deg(_heading_deg(b - a), st.heading_deg) < 5.0
+        lat, lon = hdmap.to_wgs84(*pos)
+        assert (lat, lon) == pytest.approx((st.lat_deg, st.lon_deg), abs=1e-9)
+        # left to right: signed offsets (> 0 right of travel) of the boundaries increase,
+        # the ego lane's two boundaries straddle the pose; each boundary runs forward
+        h = math.radians(st.heading_deg)
+        fwd, right = np.array([math.sin(h), math.cos(h)]), np.array([math.cos(h), -math.sin(h)])
+        offs = []
+        for bnd in st.boundaries_m:
+            bl = shapely.LineString(bnd[:, :2])
+            sb = bl.project(shapely.Point(*pos))
+            foot = np.array(bl.interpolate(sb).coords[0])
+            offs.append(float(np.dot(foot - pos, right)))
+            p0 = np.array(bl.interpolate(max(sb - 1.0, 0.0)).coords[0])
+            p1 = np.array(bl.interpolate(min(sb + 1.0, bl.length)).coords[0])
+            assert np.dot(p1 - p0, fwd) > 0.7 * np.linalg.norm(p1 - p0)
+        assert np.all(np.diff(offs) > 1.5), offs
+        assert offs[st.ego_lane] < 0 < offs[st.ego_lane + 1]
+        # the map's cross-section at the pose, asked afresh
+        m = hdmap.match(GnssFix(lat, lon, heading_deg=st.heading_deg, accuracy_m=0.5))
+        ids = [lane.id for lane in m.lanes]
+        assert (ids.index(st.lane_id), m.lane_count) == (st.ego_lane, st.lane_count)
+        # the renderer's own geometric labels on these boundaries
+        scene = scene_from_polylines(list(st.boundaries_m), list(st.markings))
+        cam = Camera.from_pose(np.array([*pos, 1.3]), st.heading_deg, 2.0, 0.0, 70.0, (96, 64))
+        g = lane_labels(scene, cam)
+        assert (g["left"], g["right"]) == (st.ego_lane, st.lane_count - 1 - st.ego_lane)
+        # opposite lines lie outside the carriageway
+        for ob in st.other_boundaries_m:
+            bl = shapely.LineString(ob[:, :2])
+            foot = np.array(bl.interpolate(bl.project(shapely.Point(*pos))).coords[0])
+            o = float(np.dot(foot - pos, right))
+            assert o < offs[0] or o > offs[-1]
+
+
+def test_sample_stretches__multi_lane_roads_give_every_ego_lane() -> None:
+    st = ms.sample_stretches(_map(SMALL_TRAIN), 60, np.random.default_rng(0))
+    assert {s.lane_count for s in st} == {3}
+    assert {s.ego_lane for s in st} == {0, 1, 2}
+    # the other carriageway of the highway is beside every pose
+    assert all(len(s.other_boundaries_m) >= 2 for s in st)
+
+
+def test_sample_stretches__stretch_reaches_ahead_and_behind() -> None:
+    ahead, behind = [], []
+    for st in ms.sample_stretches(_map(SMALL_TRAIN), 10, np.random.default_rng(1)):
+        h = math.radians(st.heading_deg)
+        fwd = np.array([math.sin(h), math.cos(h)])
+        along = [(b[:, :2] - st.position_m) @ fwd for b in st.boundaries_m]
+        # highD boundaries are two vertices ~400 m apart: cut at exactly 150 m ahead and
+        # 10 m behind along the (straight) road, where the map reaches that far
+        assert all(a.max() <= 150.0 + 1e-6 and a.min() >= -10.0 - 1e-6 for a in along)
+        assert all(a.max() > 5.0 and a.min() < -0.5 for a in along)
+        ahead.append(min(a.max() for a in along))
+        behind.append(max(a.min() for a in along))
+    assert max(ahead) == pytest.approx(150.0, abs=1e-6)
+    assert min(behind) == pytest.approx(-10.0, abs=1e-6)
+    assert min(ahead) < 100.0  # poses near the map's end: shorter stretch, not a made-up one
+
+
+def test_sample_stretches__deterministic_for_a_seed() -> None:
+    hdmap = _map(MERGE_TRAIN)
+    a = ms.sample_stretches(hdmap, 15, np.random.default_rng(5))
+    b = ms.sample_stretches(hdmap, 15, np.random.default_rng(5))
+    c = ms.sample_stretches(hdmap, 15, np.random.default_rng(6))
+    assert all(_same(x, y) for x, y in zip(a, b, strict=True))
+    assert not all(_same(x, y) for x, y in zip(a, c, strict=True))
+
+
+def test_sample_stretches__rejections_logged(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.INFO, logger="service.map_scenes"):
+        ms.sample_stretches(_map(RESERVED), 20, np.random.default_rng(0), name="fzi")
+    (line,) = [r.getMessage() for r in caplog.records if r.getMessage().startswith("fzi:")]
+    assert "20 stretches from" in line and "% rejected" in line
+
+
+def test_sample_stretches__bad_count() -> None:
+    with pytest.raises(ValueError, match="count"):
+        ms.sample_stretches(object(), -1, np.random.default_rng(0))
+
+
+# ---------------------------------------------------------------- lanelet2 cross-check
+
+
+def test_sample_stretches__lanelet2_routing_graph_agrees() -> None:
+    lanelet2 = pytest.importorskip("lanelet2")
+    from lanelet2.io import Origin
+    from lanelet2.projection import LocalCartesianProjector
+
+    from mapmatch import GnssFix
+
+    path = _need(RESERVED)
+    hdmap = _map(RESERVED)
+    lmap, _errors = lanelet2.io.loadRobust(
+        str(path), LocalCartesianProjector(Origin(*hdmap.origin_latlon))
+    )
+    rules = lanelet2.traffic_rules.create(
+        lanelet2.traffic_rules.Locations.Germany, lanelet2.traffic_rules.Participants.Vehicle
+    )
+    graph = lanelet2.routing.RoutingGraph(lmap, rules)
+
+    def key(ll) -> str:
+        return f"{ll.id}:inv" if ll.inverted() else str(ll.id)
+
+    full = 0
+    stretches = ms.sample_stretches(hdmap, 80, np.random.default_rng(11))
+    for st in stretches:
+        lid, _, inv = st.lane_id.partition(":")
+        ll = lmap.laneletLayer[int(lid)]
+        ll = ll.invert() if inv else ll
+        row = [key(x) for x in graph.besides(ll)]  # lanelet2's neighbours, left to right
+        e2 = row.index(st.lane_id)
+        m = hdmap.match(GnssFix(st.lat_deg, st.lon_deg, heading_deg=st.heading_deg))
+        ours = [lane.id for lane in m.lanes]
+        # Lanelet2 relates only lanelets that share a whole boundary, so its row is a
+        # contiguous part of our cross-section, aligned at the ego lane ...
+        lo = st.ego_lane - e2
+        assert lo >= 0 and ours[lo : lo + len(row)] == row, (st.lane_id, ours, row)
+        full += (e2, len(row)) == (st.ego_lane, st.lane_count)
+    # ... and all of it on most poses (the rest are neighbours split at other stations).
+    assert full >= 0.6 * len(stretches)
+
+
+# ---------------------------------------------------------------- the bank
+
+
+def _same(a, b) -> bool:
+    arrays = ("position_m",)
+    tuples = ("boundaries_m", "other_boundaries_m")
+    for f in a.__slots__:
+        x, y = getattr(a, f), getattr(b, f)
+        if f in arrays:
+            if x.dtype != y.dtype or not np.array_equal(x, y):
+                return False
+        elif f in tuples:
+            if len(x) != len(y) or not all(
+                u.shape == v.shape and u.dtype == v.dtype and np.array_equal(u, v)
+                for u, v in zip(x, y, strict=True)
+            ):
+                return False
+        elif f in ("lat_deg", "lon_deg") and math.isnan(x) and math.isnan(y):
+            continue
+        elif x != y or type(x) is not type(y):
+            return False
+    return True
+
+
+def test_bank__round_trip_is_exact_without_pickle(tmp_path: Path) -> None:
+    from model.synth.scene import RoadStretch
+
+    rng = np.random.default_rng(0)
+    made = [
+        RoadStretch(
+            boundaries_m=(
+                rng.normal(size=(5, 2)),
+                rng.normal(size=(3, 3)),
+                rng.normal(size=(2, 2)),
+            ),
+            markings=("solid", "dashed", "none"),
+            position_m=rng.normal(size=2),
+            heading_deg=123.456789,
+            ego_lane=1,
+            lane_count=2,
+            lane_id="45404:inv",
+            lat_deg=49.0123456789,
+            lon_deg=8.41,
+            map_name="lanelet2/x/ünïcode.osm",
+            other_boundaries_m=(rng.normal(size=(4, 2)),),
+            other_markings=("double_solid",),
+        ),
+        RoadStretch(
+            boundaries_m=(rng.normal(size=(2, 2)), rng.normal(size=(7, 2))),
+            markings=("solid_dashed", "dashed_solid"),
+            position_m=np.zeros(2),
+            heading_deg=0.0,
+            ego_lane=0,
+            lane_count=1,
+        ),
+    ]
+    ms.save_bank(tmp_path / "b.npz", made)
+    with np.load(tmp_path / "b.npz", allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+    back = ms.load_bank(tmp_path / "b.npz")
+    assert len(back) == 2 and all(_same(a, b) for a, b in zip(made, back, strict=True))
+    ms.save_bank(tmp_path / "empty.npz", [])
+    assert ms.load_bank(tmp_path / "empty.npz") == []
+
+
+def test_bank__real_maps_round_trip_deterministic(tmp_path: Path) -> None:
+    paths = [_need(SMALL_TRAIN), _need(MERGE_TRAIN)]
+    bank = ms.build_stretch_bank(paths, 8, seed=3)
+    assert [s.map_name for s in bank] == [SMALL_TRAIN] * 8 + [MERGE_TRAIN] * 8
+    again = ms.build_stretch_bank(paths, 8, seed=3)
+    assert all(_same(a, b) for a, b in zip(bank, again, strict=True))
+    # a map's stretches do not depend on which other maps are in the bank
+    alone = ms.build_stretch_bank(paths[1:], 8, seed=3)
+    assert all(_same(a, b) for a, b in zip(bank[8:], alone, strict=True))
+    other = ms.build_stretch_bank(paths, 8, seed=4)
+    assert not all(_same(a, b) for a, b in zip(bank, other, strict=True))
+    ms.save_bank(tmp_path / "bank.npz", bank)
+    back = ms.load_bank(tmp_path / "bank.npz")
+    assert len(back) == len(bank) and all(_same(a, b) for a, b in zip(bank, back, strict=True))
+
+
+def test_bank__skips_unloadable_maps(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    bad = tmp_path / "broken.osm"
+    bad.write_text("<osm><node id='1'")
+    with caplog.at_level(logging.WARNING, logger="service.map_scenes"):
+        bank = ms.build_stretch_bank([bad, _need(SMALL_TRAIN)], 3, seed=0)
+    assert [s.map_name for s in bank] == [SMALL_TRAIN] * 3
+    assert any("skipping map broken.osm" in r.getMessage() for r in caplog.records)
+
+
+def test_cached_bank__reuses_and_rebuilds(tmp_path: Path) -> None:
+    paths = [_need(SMALL_TRAIN)]
+    f = tmp_path / "cache" / "bank.npz"
+    first = ms.cached_bank(f, paths, per_map=4, seed=1)
+    stamp = f.stat().st_mtime_ns
+    second = ms.cached_bank(f, paths, per_map=4, seed=1)
+    assert f.stat().st_mtime_ns == stamp  # read, not rebuilt
+    assert all(_same(a, b) for a, b in zip(first, second, strict=True))
+    third = ms.cached_bank(f, paths, per_map=5, seed=1)
+    assert len(third) == 5 and f.stat().st_mtime_ns != stamp
+    f.write_bytes(b"not a bank")
+    assert len(ms.cached_bank(f, paths, per_map=5, seed=1)) == 5
