@@ -1010,8 +1010,7 @@ def make_map_scene(
                 Marking(kind=kind, color=look.line_color, width_m=look.line_width_m, **mk),
             )
         )
-    for i in range(n - 1):
-        b.lanes.append(LaneArea(strip_polygon(bounds_pts[i], bounds_pts[i + 1]), i))
+    b.lanes += [LaneArea(strip_polygon(bounds_pts[i], bounds_pts[i + 1]), i) for i in range(n - 1)]
     b.shoulder = float(rng.uniform(0.3, 1.5))
     left_s = offset_polyline(bounds_pts[0], -b.shoulder)
     right_s = offset_polyline(bounds_pts[-1], b.shoulder)

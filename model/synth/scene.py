@@ -252,7 +252,8 @@ def scene_from_polylines(
     running in the direction of travel. ``markings``: a kind from :data:`MARKING_KINDS`
     or a :class:`Marking` per boundary (default: solid edges, dashed between lanes).
     A road surface is laid between the outermost boundaries (widened by ``shoulder_m``)
-    and a grass verge of ``verge_m`` on each side.
+    and a grass verge of ``verge_m`` on each side; each pair of neighbouring boundaries
+    bounds one lane area (for the dense lane map).
 
     Example::
 
@@ -282,6 +283,10 @@ def scene_from_polylines(
         ),
         Surface(strip_polygon(left_s, right_s), asphalt_color_bgr, 2, "road"),
     )
+    lanes = tuple(
+        LaneArea(strip_polygon(a, b), i)
+        for i, (a, b) in enumerate(zip(pts[:-1], pts[1:], strict=True))
+    )
     return Scene(
         carriageway=bounds,
         other_boundaries=other_boundaries,
@@ -289,6 +294,7 @@ def scene_from_polylines(
         solids=solids,
         asphalt_color_bgr=asphalt_color_bgr,
         ground_color_bgr=ground_color_bgr,
+        lanes=lanes,
     )
 
 
