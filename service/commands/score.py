@@ -28,5 +28,17 @@ def run(args: argparse.Namespace) -> int:
     except BatchError as e:
         print(f"lanenav score: {e}", file=sys.stderr)
         return 2
-    print(json.dumps(asdict(rep)) if args.json else rep.as_text())
+    print(json.dumps(_rounded(asdict(rep))) if args.json else rep.as_text())
     return 0
+
+
+def _rounded(figures: dict) -> dict:
+    """ScoreReport's floats are metres (``*_m``) or shares in [0, 1] (its docstring)."""
+    from service import rounding
+
+    return {
+        k: (rounding.metres(v) if k.endswith("_m") else rounding.probability(v))
+        if isinstance(v, float)
+        else v
+        for k, v in figures.items()
+    }

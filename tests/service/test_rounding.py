@@ -46,3 +46,11 @@ def test_rounding__image_line_rounds_normal_and_offset_separately():
 def test_rounding__json_is_short():
     text = json.dumps([rounding.coordinate_deg(50.93748000000001), rounding.probability(1 / 3)])
     assert text == "[50.93748, 0.3333]"
+
+
+def test_rounding__score_json_rounds_metres_and_shares():
+    from service.commands.score import _rounded
+
+    out = _rounded({"fixes": 49, "lane_accuracy_frame": 0.9795918367346939,
+                    "lateral_rmse_hmm_m": 0.012690601321787775})  # fmt: skip
+    assert out == {"fixes": 49, "lane_accuracy_frame": 0.9796, "lateral_rmse_hmm_m": 0.013}
