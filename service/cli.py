@@ -12,6 +12,7 @@ import argparse
 import importlib
 import logging
 import sys
+import textwrap
 from importlib import metadata
 
 DESCRIPTION = (
@@ -69,6 +70,10 @@ class HelpFormatter(argparse.HelpFormatter):
         if isinstance(default, tuple) and len(default) == 2 and action.metavar == "WxH":
             return f"{help_text} (default: {default[0]}x{default[1]})"
         return f"{help_text} (default: %(default)s)"
+
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        # argparse wraps at hyphens, which splits names such as phone-front
+        return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False)
 
 
 def _version() -> str:
