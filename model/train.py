@@ -48,18 +48,36 @@ def data_seed(seed: int, step: int) -> int:
     return (seed * 1_000_003 + step) % (2**31 - 1)
 
 
-def make_stream(run: RunConfig, step: int):
-    """The training batches' sample stream (synthetic, real, or a mixture)."""
+def make_stream(run: RunConfig, step: int, stretches=None):
+    """The training batches' sample stream (synthetic, real, or a mixture).
+
+    ``stretches``: real-map road stretches (``model.synth.scene.RoadStretch``) for the
+    ``train.map_share`` of synthetic frames; ``model`` cannot read maps itself.
+    """
     from model.synth import SynthStream
 
     cfg, tc = run.model, run.train
     size = (cfg.input_width, cfg.input_height)
+    from model.aux_dense import DENSE_STRIDE
     from model.synth.augment import AugmentConfig
 
     aug_cfg = dataclasses.replace(AugmentConfig(), **tc.augment_overrides)
+    if tc.map_share > 0 and not stretches:
+        raise ValueError("train.map_share > 0 but no map stretches were given")
     synth = SynthStream(
-        dict(tc.splits), "train", data_seed(tc.seed, step), size, tc.augment, augment_config=aug_cfg
+        dict(tc.splits),
+        "train",
+        data_seed(tc.seed, step),
+        size,
+        tc.augment,
+        augment_config=aug_cfg,
+        looks=dict(tc.looks) or None,
+        stretches=list(stretches or []) if tc.map_share > 0 else None,
+        map_share=tc.map_share,
+        dense_stride=DENSE_STRIDE if tc.aux_dense_weight > 0 else None,
     )
+    if tc.aux_dense_weight > 0 and tc.real_data:
+        raise ValueError("train.aux_dense_weight > 0 needs dense labels: not with real_data")
     if not tc.real_data:
         return synth
     from model.labelled_folder import LabelledFolderStream, MixedStream
@@ -154,11 +172,13 @@ def train(
     resume: str | Path | None = None,
     progress: bool = True,
     device: str | None = None,
+    stretches=None,
 ) -> dict[str, Any]:
     """Train, validate and checkpoint into ``out_dir``; return a summary dict.
 
     Files: ``last.pt`` (resumable state), ``best.pt`` (best validation F1),
     ``metrics.jsonl`` (one JSON object per log line), ``curves.png``, ``config.json``.
+    ``stretches``: map stretches for ``train.map_share`` (see :func:`make_stream`).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -168,8 +188,22 @@ def train(
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     torch.manual_seed(tc.seed)
 
-    net = EgoLaneNet(run.model).to(device)
-    opt = torch.optim.Adam(net.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    net = EgoLaneNet(run.model)
+    if tc.init_weights and resume is None:
+        init_net, init_cfg, _ = load_checkpoint(tc.init_weights)
+        if init_cfg != run.model:
+            raise ValueError(f"train.init_weights {tc.init_weights}: another model config")
+        net.load_state_dict(init_net.state_dict())
+        log.info("warm start from %s", tc.init_weights)
+    net = net.to(device)
+    aux = None
+    params = list(net.parameters())
+    if tc.aux_dense_weight > 0:
+        from model.aux_dense import DenseAuxHead
+
+        aux = DenseAuxHead(net).to(device)
+        params += list(aux.parameters())
+    opt = torch.optim.Adam(params, lr=tc.lr, weight_decay=tc.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: lr_lambda(s, tc.warmup_steps, tc.steps, tc.min_lr_ratio)
     )
@@ -182,6 +216,10 @@ def train(
         state = read_checkpoint(resume).get("extra") or {}
         if "optimizer" not in state:
             raise ValueError(f"--resume {resume}: not a resumable checkpoint (no optimiser state)")
+        if aux is not None:
+            if "aux_dense" not in state:
+                raise ValueError(f"--resume {resume}: it was trained without the dense heads")
+            aux.load_state_dict(state["aux_dense"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         step, best_f1 = int(state["step"]), float(state["best_f1"])
@@ -194,7 +232,7 @@ def train(
     )
     val_frames = validation_set(run)
     loader = DataLoader(
-        make_stream(run, step),
+        make_stream(run, step, stretches),
         batch_size=tc.batch_size,
         num_workers=tc.workers,
         persistent_workers=tc.workers > 0,
@@ -216,6 +254,8 @@ def train(
             "name": "egolane-" + ("paper" if run.model.base_width == 64 else "lite"),
             "training_data": {
                 "synthetic_splits": dict(tc.splits),
+                "looks": dict(tc.looks) or "training families, uniform",
+                "map_share": tc.map_share,
                 "part": "train",
                 "real_data": list(tc.real_data),
                 "real_ratio": tc.real_ratio,
@@ -237,6 +277,8 @@ def train(
                 "bad_vals": bad_vals,
                 "elapsed_s": elapsed(),
             }
+            if aux is not None:
+                extra["aux_dense"] = aux.state_dict()
         save_checkpoint(path, net, run.model, meta, extra)
 
     def do_validation() -> dict[str, Any]:
@@ -285,10 +327,22 @@ def train(
         out_net = net(x)
         w = w_schedule(step, tc.steps)
         loss, parts = total_loss(out_net, targets, w, geometry=run.model.use_vpl)
+        if aux is not None:
+            from model.aux_dense import dense_loss
+
+            lane_logits, mark_logits = aux()
+            d_loss, d_parts = dense_loss(
+                lane_logits,
+                mark_logits,
+                batch["dense_lane"].to(device),
+                batch["dense_mark"].to(device),
+            )
+            loss = loss + tc.aux_dense_weight * d_loss
+            parts = {**parts, **d_parts, "loss": float(loss.detach())}
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if tc.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(net.parameters(), tc.grad_clip)
+            torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
         opt.step()
         sched.step()
         step += 1
@@ -314,7 +368,7 @@ def train(
                 bar.set_postfix(
                     loss=f"{row['loss']:.3f}",
                     f1=f"{max(best_f1, 0):.3f}",
-                    zero_ev=f"{row['zero_evidence_share']:.2f}",
+                    zero_ev=f"{row['zero_evidence']:.2f}",
                 )
             acc, n_acc = {}, 0
         if step % tc.val_every == 0 or step == tc.steps:

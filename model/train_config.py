@@ -59,6 +59,18 @@ class TrainConfig:
     # Wall-clock budget in seconds (0 = none): the run validates, checkpoints and stops
     # cleanly when it is spent, so a CPU run fits in the background of a session.
     max_seconds: float = 0.0
+    # Look families of the synthetic frames and their weights (empty: every family but
+    # the held-out one, uniformly). The held-out family is refused: it is the unseen-look
+    # test (model.synth.look.HELD_OUT_LOOK).
+    looks: dict[str, float] = field(default_factory=dict)
+    # Share of synthetic frames drawn on real HD-map geometry, and the stretch bank
+    # (.npz of service.map_scenes, built from the training maps when missing).
+    map_share: float = 0.0
+    map_bank: str = ""
+    # Weight of the auxiliary dense losses (model.aux_dense; 0 = no auxiliary heads).
+    aux_dense_weight: float = 0.0
+    # Warm start: network weights to start from (same architecture), not a resume.
+    init_weights: str = ""
 
     def __post_init__(self) -> None:
         if not self.splits:
@@ -85,6 +97,23 @@ class TrainConfig:
             raise ConfigError(f"unknown train.augment_overrides keys: {', '.join(bad)}")
         if self.workers < 0 or self.threads < 0:
             raise ConfigError("train.workers and train.threads must be >= 0")
+        from model.synth.look import HELD_OUT_LOOK, LOOK_FAMILIES
+
+        for name, w in self.looks.items():
+            if name not in LOOK_FAMILIES:
+                raise ConfigError(f"unknown train.looks family {name!r}; expected {LOOK_FAMILIES}")
+            if name == HELD_OUT_LOOK:
+                raise ConfigError(
+                    f"train.looks: {HELD_OUT_LOOK!r} is held out of training (the unseen-look test)"
+                )
+            if not (w > 0):
+                raise ConfigError(f"train.looks[{name!r}] must be > 0, got {w}")
+        if not 0.0 <= self.map_share <= 1.0:
+            raise ConfigError(f"train.map_share must be in [0, 1], got {self.map_share}")
+        if self.map_share > 0 and not self.map_bank:
+            raise ConfigError("train.map_share > 0 needs train.map_bank (a stretch bank path)")
+        if self.aux_dense_weight < 0:
+            raise ConfigError(f"train.aux_dense_weight must be >= 0, got {self.aux_dense_weight}")
 
     @property
     def validation_splits(self) -> tuple[str, ...]:

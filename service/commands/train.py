@@ -22,6 +22,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def training_stretches(tc):
+    """Map stretches for ``train.map_share`` from the bank at ``train.map_bank`` (built from
+    :data:`service.map_scenes.TRAINING_MAPS` when missing or stale); None without maps.
+    A stretch from a map reserved for evaluation is refused, whatever the bank holds."""
+    if tc.map_share <= 0:
+        return None
+    from service.map_scenes import EVAL_MAPS, cached_bank, map_name
+
+    bank = cached_bank(tc.map_bank)
+    if not bank:
+        raise ValueError(
+            f"train.map_share > 0 but the stretch bank {tc.map_bank} is empty "
+            "(are the maps in ../shared/data/maps/lanelet2 there?)"
+        )
+    reserved = {map_name(p) for p in EVAL_MAPS}
+    leaked = sorted({st.map_name for st in bank} & reserved)
+    if leaked:
+        raise ValueError(f"{tc.map_bank} holds stretches of evaluation maps: {', '.join(leaked)}")
+    return bank
+
+
 def run(args: argparse.Namespace) -> int:
     from model.errors import ModelError
     from model.train import train
@@ -33,8 +54,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"lanenav train: {e}", file=sys.stderr)
         return 2
     try:
+        stretches = training_stretches(run_cfg.train)
         summary = train(
-            run_cfg, args.out, resume=args.resume, progress=not args.no_progress, device=args.device
+            run_cfg,
+            args.out,
+            resume=args.resume,
+            progress=not args.no_progress,
+            device=args.device,
+            stretches=stretches,
         )
     except (ModelError, ValueError, FileNotFoundError) as e:
         print(f"lanenav train: {e}", file=sys.stderr)

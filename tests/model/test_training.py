@@ -133,3 +133,83 @@ def test_read_labels__reports_every_bad_line(tmp_path):
     with pytest.raises(LabelsError) as e:
         read_labels(tmp_path)
     assert "3 bad line(s)" in str(e.value) and "line 2" in str(e.value) and "line 4" in str(e.value)
+
+
+def _synth_cfg(*extra):
+    return load_run_config(
+        None,
+        [
+            *TINY_MODEL,
+            "train.splits={ mms-urban = 1.0 }",
+            "train.batch_size=4",
+            "train.warmup_steps=1",
+            "train.val_count=2",
+            "train.workers=0",
+            "train.threads=1",
+            "train.log_every=1",
+            *extra,
+        ],
+    )
+
+
+def test_train_with_the_progress_bar_on(tmp_path, capsys):
+    """The progress bar reads the logged loss parts (it once asked for a missing key)."""
+    summary = train(_synth_cfg("train.steps=2", "train.val_every=2"), tmp_path, progress=True)
+    assert summary["step"] == 2
+    assert "zero_ev" in capsys.readouterr().err
+
+
+def test_train_with_dense_heads_looks_and_map_stretches(tmp_path):
+    from tests.model.test_synth_looks import _curved_stretch
+
+    run = _synth_cfg(
+        "train.steps=3",
+        "train.val_every=3",
+        "train.aux_dense_weight=0.5",
+        "train.looks={ wild = 1.0, photo = 1.0 }",
+        "train.map_share=0.5",
+        'train.map_bank="unused.npz"',
+    )
+    summary = train(run, tmp_path, progress=False, stretches=[_curved_stretch()])
+    assert summary["step"] == 3
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    train_rows = [r for r in rows if r["kind"] == "train"]
+    assert all("dense_lane" in r and "dense_mark" in r for r in train_rows)
+    # the shipped network stays the two-head network: no decoder weights in best.pt
+    net, _, _ = load_checkpoint(tmp_path / "best.pt")
+    assert not any(k.startswith(("reduce", "fuse", "lane", "mark")) for k in net.state_dict())
+    # the resumable checkpoint keeps the decoder, and a resume continues with it
+    longer = _synth_cfg(
+        "train.steps=4",
+        "train.val_every=4",
+        "train.aux_dense_weight=0.5",
+        "train.looks={ wild = 1.0, photo = 1.0 }",
+        "train.map_share=0.5",
+        'train.map_bank="unused.npz"',
+    )
+    s2 = train(
+        longer, tmp_path, resume=tmp_path / "last.pt", progress=False, stretches=[_curved_stretch()]
+    )
+    assert s2["step"] == 4
+
+
+def test_warm_start_loads_the_given_weights(tmp_path):
+    train(_synth_cfg("train.steps=1", "train.val_every=1"), tmp_path / "a", progress=False)
+    run = _synth_cfg(
+        "train.steps=1",
+        "train.val_every=1",
+        "train.lr=1e-12",
+        f'train.init_weights="{tmp_path / "a" / "best.pt"}"',
+    )
+    train(run, tmp_path / "b", progress=False)
+    a, _, _ = load_checkpoint(tmp_path / "a" / "best.pt")
+    b, _, _ = load_checkpoint(tmp_path / "b" / "best.pt")
+    wa, wb = a.state_dict()["l2.weight"], b.state_dict()["l2.weight"]
+    assert torch.allclose(wa.float(), wb.float(), atol=1e-3)
+
+
+def test_held_out_look_and_map_share_without_bank_are_refused():
+    with pytest.raises(ConfigError, match="held out"):
+        _synth_cfg("train.looks={ plain = 1.0 }")
+    with pytest.raises(ConfigError, match="map_bank"):
+        _synth_cfg("train.map_share=0.3")
