@@ -123,6 +123,9 @@ def test_readme__quick_start_runs_twice_as_pasted(demo_server, tmp_path):
         # what the terminal shows: the pretty-printed answers
         assert r.stdout.count('"lane": {') == 2
         assert time.monotonic() - t0 < 60
+    # the interactive API page the README points to
+    page = httpx.get(f"{demo_server}/docs", timeout=10)
+    assert page.status_code == 200 and "swagger" in page.text.lower()
 
 
 @pytest.mark.slow
