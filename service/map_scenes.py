@@ -316,6 +316,10 @@ def carriageway_polylines(
 #: Narrower than any drivable lane at the pose: a taper where a lane starts or ends, whose
 #: count a camera cannot tell.
 MIN_LANE_WIDTH_M = 2.0
+#: Wider than any lane: a mis-drawn lanelet or a paved area mapped as one lane. A single
+#: circulating lane of a German roundabout is up to ~8.5 m (DR_DEU_Roundabout_OF); the
+#: INTERACTION US roundabouts map 12-18 m wide paved rings as one lanelet.
+MAX_LANE_WIDTH_M = 9.0
 #: Farthest the opposite carriageway's nearest lane centre may lie from the pose.
 OPPOSITE_RADIUS_M = 15.0
 
@@ -329,17 +333,28 @@ def _lane_labels():
     return lane_labels
 
 
-def lateral_offsets_m(polylines: Iterable[np.ndarray], point_m: np.ndarray, heading_deg: float):
-    """Signed offset (m, > 0 right of travel) of each polyline's nearest point from the
-    point, across the heading. Left-to-right boundaries give increasing offsets."""
+def lateral_offsets_m(
+    polylines: Iterable[np.ndarray], point_m: np.ndarray, heading_deg: float
+) -> np.ndarray:
+    """Where each polyline crosses the cross-section through ``point_m`` (2,) square to
+    ``heading_deg``: the signed distance (m, > 0 right of travel) of the crossing nearest
+    the point, NaN for a polyline that does not cross it. Left-to-right boundaries give
+    increasing offsets."""
     h = math.radians(heading_deg)
+    fwd = np.array([math.sin(h), math.cos(h)])
     right = np.array([math.cos(h), -math.sin(h)])
     q = np.asarray(point_m, dtype=np.float64)[:2]
     out = []
     for b in polylines:
-        c = Centerline(np.asarray(b, dtype=np.float64)[:, :2])
-        foot, _ = c.at(c.project(q))
-        out.append(float(np.dot(foot - q, right)))
+        rel = np.asarray(b, dtype=np.float64)[:, :2] - q
+        along, lat = rel @ fwd, rel @ right
+        i = np.flatnonzero((along[:-1] <= 0) != (along[1:] <= 0))
+        if len(i) == 0:
+            out.append(math.nan)
+            continue
+        t = along[i] / (along[i] - along[i + 1])
+        cross = lat[i] + t * (lat[i + 1] - lat[i])
+        out.append(float(cross[np.argmin(np.abs(cross))]))
     return np.array(out)
 
 
@@ -376,6 +391,8 @@ def _opposite(lanes: LaneCache, m, ids, pos, heading, bounds, ahead_m, behind_m)
     )
     ours = lateral_offsets_m([bounds[0], bounds[-1]], pos, heading)
     theirs = lateral_offsets_m(ob, pos, heading)
+    if not np.all(np.isfinite(theirs)):
+        return [], []  # not beside the pose all across
     keep = np.abs(theirs - ours[0]) > 0.3  # a shared centre line is painted once, as ours
     if not (np.all(theirs[keep] < ours[0]) or np.all(theirs[keep] > ours[1])):
         return [], []
@@ -405,8 +422,8 @@ def sample_stretches(
     1. ``hdmap.match`` at the pose with the lane's heading finds a carriageway whose
        left-to-right cross-section holds the lane (else a junction overlap: another
        lane's area wins), and the fix falls in that lane (``nearest_lane_index``);
-    2. every lane of the cross-section is at least :data:`MIN_LANE_WIDTH_M` wide at the
-       pose, and the ``lane_count + 1`` boundaries (each lane followed ``ahead_m`` ahead
+    2. every lane of the cross-section is :data:`MIN_LANE_WIDTH_M` to
+       :data:`MAX_LANE_WIDTH_M` wide at the pose (along the line square to the heading), and the ``lane_count + 1`` boundaries (each lane followed ``ahead_m`` ahead
        and ``behind_m`` behind, :func:`carriageway_polylines`) lie left to right;
     3. the model's own geometric labels for a camera at the pose on that scene
        (``lane_labels`` on ``scene_from_polylines``) equal the map's
@@ -483,8 +500,11 @@ def _stretch_at(lanes, lane_id, pos, heading, fix, m, m_opposite, ahead_m, behin
         lanes.hdmap, ids, pos, ahead_m=ahead_m, behind_m=behind_m, lanes=lanes
     )
     off = lateral_offsets_m(bounds, pos, heading)
-    if not np.all(np.diff(off) >= MIN_LANE_WIDTH_M):
-        return None, "narrow or disordered lanes"
+    widths = np.diff(off)  # NaN (a boundary misses the cross-section) fails both tests
+    if not np.all(widths >= MIN_LANE_WIDTH_M):
+        return None, "narrow, disordered or missing lanes"
+    if not np.all(widths <= MAX_LANE_WIDTH_M):
+        return None, "lane too wide"
     if not _labels_agree(bounds, marks, pos, heading, ego, m.lane_count):
         return None, "labels disagree"
     other, other_marks = _opposite(lanes, m_opposite, ids, pos, heading, bounds, ahead_m, behind_m)

@@ -54,6 +54,16 @@ def _heading_deg(d: np.ndarray) -> float:
     return math.degrees(math.atan2(d[0], d[1])) % 360.0
 
 
+def _crossing_m(line: np.ndarray, pos: np.ndarray, fwd: np.ndarray, right: np.ndarray) -> float:
+    """Signed offset (> 0 right) of the polyline's crossing of the cross-section (50 m to
+    each side of ``pos``) nearest to ``pos``; shapely's intersection, not ours."""
+    xs = shapely.LineString([pos - 50.0 * right, pos + 50.0 * right])
+    hit = shapely.get_coordinates(xs.intersection(shapely.LineString(line[:, :2])))
+    assert len(hit), "boundary does not cross the pose's cross-section"
+    lat = (hit - pos) @ right
+    return float(lat[np.argmin(np.abs(lat))])
+
+
 # ---------------------------------------------------------------- which maps train
 
 
@@ -93,6 +103,67 @@ def test_training_maps__renamed_copy_of_a_reserved_map_is_held_out(tmp_path: Pat
 # ---------------------------------------------------------------- stretch invariants
 
 
+def test_clip_polyline__cuts_long_segments_exactly() -> None:
+    line = np.array([[0.0, 0.0], [0.0, 400.0], [10.0, 400.0]])
+    np.testing.assert_allclose(ms.clip_polyline(line, 100.0, 250.0), [[0, 100], [0, 250]])
+    np.testing.assert_allclose(ms.clip_polyline(line, 390.0, 405.0), [[0, 390], [0, 400], [5, 400]])
+    np.testing.assert_allclose(ms.clip_polyline(line, -50.0, 1e9), line)
+    assert ms.clip_polyline(line, 500.0, 600.0).shape == (2, 2)  # beyond the end
+
+
+def test_lateral_offsets_m__crossings_square_to_the_heading() -> None:
+    east2 = np.array([[2.0, -50.0], [2.0, 50.0]])  # a line 2 m east, running north
+    ahead = np.array([[-3.0, 10.0], [-3.0, 20.0]])  # west, but only ahead of the pose
+    zigzag = np.array([[5.0, -1.0], [-4.0, 0.5], [6.0, 2.0]])  # crosses y = 0 once
+    off = ms.lateral_offsets_m([east2, ahead, zigzag], np.zeros(2), 0.0)
+    assert off[0] == pytest.approx(2.0) and math.isnan(off[1])
+    assert off[2] == pytest.approx(5.0 - 9.0 / 1.5)
+    # heading south: east is to the left
+    assert ms.lateral_offsets_m([east2], np.zeros(2), 180.0)[0] == pytest.approx(-2.0)
+    # heading east (90 deg): a line 3 m south is 3 m to the right
+    south3 = np.array([[-10.0, -3.0], [10.0, -3.0]])
+    assert ms.lateral_offsets_m([south3], np.zeros(2), 90.0)[0] == pytest.approx(3.0)
+
+
+def test_marking_kind__lanelet2_line_types() -> None:
+    cases = {
+        "line_thin:dashed": "dashed",
+        "line_thick:solid": "solid",
+        "line_thin:solid_solid": "double_solid",
+        "line_thin:solid_dashed": "solid_dashed",
+        "line_thin:dashed_solid": "dashed_solid",
+        "line_thin": "solid",
+        "curbstone:high": "none",
+        "road_border": "none",
+        "virtual": "none",
+        "": "none",
+    }
+    assert {k: ms.marking_kind(k) for k in cases} == cases
+
+
+def test_sample_stretches__known_three_lane_road(hdmap) -> None:
+    """The 3-lane, 3.5 m, 400 m road heading north of ``tests/service/conftest.py``."""
+    stretches = ms.sample_stretches(hdmap, 24, np.random.default_rng(2), name="road3")
+    assert len(stretches) == 24
+    assert {st.ego_lane for st in stretches} == {0, 1, 2}
+    centre = hdmap.lane_geometry("2001").centerline_m  # the middle lane's centre
+    x0, (y0, y1) = centre[0, 0], (centre[0, 1], centre[-1, 1])
+    assert y1 - y0 == pytest.approx(400.0, abs=0.5)
+    for st in stretches:
+        x, y = st.position_m - (x0, 0.0)
+        assert st.lane_count == 3 and st.map_name == "road3"
+        assert st.ego_lane == int((x + 5.25) // 3.5)
+        assert x == pytest.approx(-3.5 + 3.5 * st.ego_lane, abs=0.05)
+        assert _angle_deg(st.heading_deg, 0.0) < 0.5
+        assert st.markings == ("solid", "dashed", "dashed", "solid")
+        assert st.other_boundaries_m == ()  # one-way road
+        offs = ms.lateral_offsets_m(st.boundaries_m, st.position_m, st.heading_deg)
+        np.testing.assert_allclose(offs + x, [-5.25, -1.75, 1.75, 5.25], atol=0.05)
+        for b in st.boundaries_m:
+            assert b[0, 1] == pytest.approx(max(y - 10.0, y0), abs=0.05)
+            assert b[-1, 1] == pytest.approx(min(y + 150.0, y1), abs=0.05)
+
+
 @pytest.mark.parametrize("rel", [SMALL_TRAIN, MERGE_TRAIN, RESERVED])
 def test_sample_stretches__geometry_and_labels_agree_with_the_map(rel: str) -> None:
     from mapmatch import GnssFix
@@ -119,21 +190,21 @@ def test_sample_stretches__geometry_and_labels_agree_with_the_map(rel: str) -> N
         assert _angle_deg(_heading_deg(b - a), st.heading_deg) < 5.0
         lat, lon = hdmap.to_wgs84(*pos)
         assert (lat, lon) == pytest.approx((st.lat_deg, st.lon_deg), abs=1e-9)
-        # left to right: signed offsets (> 0 right of travel) of the boundaries increase,
-        # the ego lane's two boundaries straddle the pose; each boundary runs forward
+        # left to right: where the boundaries cross the line square to the heading through
+        # the pose (> 0 right of travel), the offsets increase and the ego lane's two
+        # boundaries straddle the pose; each boundary runs forward there
         h = math.radians(st.heading_deg)
         fwd, right = np.array([math.sin(h), math.cos(h)]), np.array([math.cos(h), -math.sin(h)])
-        offs = []
+        offs = [_crossing_m(bnd, pos, fwd, right) for bnd in st.boundaries_m]
+        assert np.all(np.diff(offs) > 1.5), offs
+        assert np.all(np.diff(offs) < 9.5), offs
+        assert offs[st.ego_lane] < 0 < offs[st.ego_lane + 1]
         for bnd in st.boundaries_m:
             bl = shapely.LineString(bnd[:, :2])
             sb = bl.project(shapely.Point(*pos))
-            foot = np.array(bl.interpolate(sb).coords[0])
-            offs.append(float(np.dot(foot - pos, right)))
             p0 = np.array(bl.interpolate(max(sb - 1.0, 0.0)).coords[0])
             p1 = np.array(bl.interpolate(min(sb + 1.0, bl.length)).coords[0])
             assert np.dot(p1 - p0, fwd) > 0.7 * np.linalg.norm(p1 - p0)
-        assert np.all(np.diff(offs) > 1.5), offs
-        assert offs[st.ego_lane] < 0 < offs[st.ego_lane + 1]
         # the map's cross-section at the pose, asked afresh
         m = hdmap.match(GnssFix(lat, lon, heading_deg=st.heading_deg, accuracy_m=0.5))
         ids = [lane.id for lane in m.lanes]
@@ -143,11 +214,9 @@ def test_sample_stretches__geometry_and_labels_agree_with_the_map(rel: str) -> N
         cam = Camera.from_pose(np.array([*pos, 1.3]), st.heading_deg, 2.0, 0.0, 70.0, (96, 64))
         g = lane_labels(scene, cam)
         assert (g["left"], g["right"]) == (st.ego_lane, st.lane_count - 1 - st.ego_lane)
-        # opposite lines lie outside the carriageway
+        # opposite lines lie beside the carriageway, outside it
         for ob in st.other_boundaries_m:
-            bl = shapely.LineString(ob[:, :2])
-            foot = np.array(bl.interpolate(bl.project(shapely.Point(*pos))).coords[0])
-            o = float(np.dot(foot - pos, right))
+            o = _crossing_m(ob, pos, fwd, right)
             assert o < offs[0] or o > offs[-1]
 
 
