@@ -189,15 +189,59 @@ def evaluate(
     input_size: tuple[int, int],
     figures: bool = True,
     part: str = "test",
+    *,
+    look: str | None = None,
+    stretches: list | None = None,
+    maps_name: str = "maps",
 ) -> dict[str, Any]:
-    """Render ``count`` test frames per split from ``seed`` and evaluate ``net`` on them."""
+    """Render ``count`` test frames per split from ``seed`` and evaluate ``net`` on them.
+
+    Two more columns on request, each of ``count`` frames spread evenly over the cameras
+    of ``splits``: ``look:<look>`` (the splits' scenes in one look family, e.g. the one
+    held out of training) and ``maps_name`` (frames on the real-map ``stretches``, e.g.
+    of the maps reserved for evaluation, in the training looks).
+    """
     from model.synth import render_set
 
     report: dict[str, Any] = {"seed": seed, "part": part, "count_per_split": count, "splits": {}}
     t0 = time.perf_counter()
     first_frames = None
-    for split in splits:
-        frames = render_set(split, part, seed, count, input_size)
+    columns: list[tuple[str, Any]] = [
+        (split, lambda split=split: render_set(split, part, seed, count, input_size))
+        for split in splits
+    ]
+    per = [count // len(splits) + (1 if i < count % len(splits) else 0) for i in range(len(splits))]
+    if look is not None:
+        columns.append(
+            (
+                f"look:{look}",
+                lambda: _concat(
+                    render_set(sp, part, seed, n, input_size, look=look)
+                    for sp, n in zip(splits, per, strict=True)
+                    if n
+                ),
+            )
+        )
+    if stretches:
+        columns.append(
+            (
+                maps_name,
+                lambda: _concat(
+                    render_set(
+                        sp,
+                        part,
+                        seed + k,
+                        n,
+                        input_size,
+                        stretches=stretches[k :: len(splits)] or stretches,
+                    )
+                    for k, (sp, n) in enumerate(zip(splits, per, strict=True))
+                    if n
+                ),
+            )
+        )
+    for split, render_column in columns:
+        frames = render_column()
         outputs = run_network(net, frames["image"])
         report["splits"][split] = split_report(outputs, frames, threshold)
         log.info(
@@ -213,6 +257,11 @@ def evaluate(
         report["lane_change"] = lane_change_curve(net, splits[0], seed, input_size)
     report["seconds"] = round(time.perf_counter() - t0, 1)
     return report
+
+
+def _concat(parts) -> dict[str, np.ndarray]:
+    parts = list(parts)
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def table_one(report: dict[str, Any]) -> str:

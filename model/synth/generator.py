@@ -1000,6 +1000,10 @@ def make_map_scene(
         edge = i in (0, n - 1)
         if edge and not look.edge_line and kind == "solid":
             kind = "none"
+        elif not edge and kind == "none":
+            # maps leave many lane dividers unpainted ("virtual"); a frame whose lanes
+            # cannot be told apart would teach nothing but noise
+            kind = "dashed"
         color = look.centre_color if (i == 0 and stretch.other_boundaries_m) else look.line_color
         width = look.edge_width_m if edge else look.line_width_m
         b.bounds.append(LaneBoundary(pts, Marking(kind=kind, color=color, width_m=width, **mk)))

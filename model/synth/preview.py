@@ -41,6 +41,41 @@ def annotate(img: np.ndarray, labels: dict, lines: list[np.ndarray] | None = Non
     return out
 
 
+# BGR colours of lane offsets k = -5..5 (ego lane green) for :func:`overlay_lanes`
+_LANE_COLORS = np.array(
+    [
+        (120, 40, 160),
+        (160, 40, 120),
+        (200, 60, 60),
+        (220, 120, 30),
+        (230, 180, 40),
+        (60, 200, 60),
+        (40, 200, 230),
+        (30, 140, 240),
+        (40, 80, 230),
+        (90, 40, 200),
+        (140, 30, 160),
+    ],
+    np.uint8,
+)
+
+
+def overlay_lanes(img: np.ndarray, lane_map: np.ndarray, alpha: float = 0.45) -> np.ndarray:
+    """``img`` with a dense lane map over it: the ego lane green, lanes to its left blue
+    to purple, to its right orange to red, markings and boundaries magenta."""
+    from model.synth.labels import LANE_EGO, LANE_MARK, LANE_MAX_OFFSET
+
+    out = img.copy()
+    k = lane_map.astype(np.int16) - LANE_EGO
+    road = np.abs(k) <= LANE_MAX_OFFSET
+    col = np.zeros_like(img)
+    col[road] = _LANE_COLORS[k[road] + LANE_MAX_OFFSET]
+    col[lane_map == LANE_MARK] = (255, 0, 255)
+    m = road | (lane_map == LANE_MARK)
+    out[m] = (img[m] * (1 - alpha) + col[m] * alpha).astype(np.uint8)
+    return out
+
+
 def contact_sheet(tiles: list[np.ndarray], cols: int = 4, tile_w: int = 288) -> np.ndarray:
     """Grid of images scaled to ``tile_w`` wide (each keeps its aspect, padded grey)."""
     scaled = []

@@ -36,6 +36,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "the threshold)",
     )
     p.add_argument(
+        "--look",
+        default=None,
+        choices=("classic", "plain", "photo", "wild"),
+        help="add a column of --count frames in this look family over the splits' cameras "
+        "(plain is held out of training: the unseen-look test)",
+    )
+    p.add_argument(
+        "--map",
+        dest="maps",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="add a 'maps' column of --count frames on these HD maps (repeatable; for the "
+        "unseen-road test use the three maps reserved for evaluation, see --eval-maps)",
+    )
+    p.add_argument(
+        "--eval-maps",
+        action="store_true",
+        help="shorthand for --map with each of the three maps reserved for evaluation",
+    )
+    p.add_argument(
         "--choose-threshold",
         action="store_true",
         help="print mean F1 over the splits for each uncertainty threshold and the best one "
@@ -51,6 +72,33 @@ def choose_threshold(report: dict) -> dict:
     mean_f1 = [sum(c["f1"][i] for c in curves) / len(curves) for i in range(len(thresholds))]
     best = thresholds[max(range(len(thresholds)), key=lambda i: mean_f1[i])]
     return {"threshold": thresholds, "mean_f1": mean_f1, "best": best}
+
+
+def eval_stretches(maps: list[str], count: int, seed: int) -> list:
+    """About ``count`` road stretches spread over ``maps`` (deterministic for ``seed``),
+    interleaved map by map so that any prefix mixes the maps."""
+    import math
+
+    import numpy as np
+
+    from service.map_scenes import load_map, map_name, sample_stretches
+
+    per_map = max(1, math.ceil(count / len(maps)))
+    by_map = []
+    for path in maps:
+        try:
+            hdmap = load_map(path)
+        except Exception as e:  # the loaders name the file and the problem
+            raise ValueError(str(e)) from e
+        rng = np.random.default_rng([seed, len(by_map)])
+        got = sample_stretches(hdmap, per_map, rng, name=map_name(path))
+        if not got:
+            raise ValueError(f"{path}: no carriageway with a well-defined lane count")
+        by_map.append(got)
+    out = []
+    for i in range(max(len(b) for b in by_map)):
+        out += [b[i] for b in by_map if i < len(b)]
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,6 +135,18 @@ def run(args: argparse.Namespace) -> int:
     threshold = args.threshold
     if threshold is None:
         threshold = float(meta.get("threshold", DEFAULT_THRESHOLD))
+    maps = list(args.maps)
+    if args.eval_maps:
+        from service.map_scenes import EVAL_MAPS
+
+        maps += [str(p) for p in EVAL_MAPS]
+    stretches = None
+    if maps:
+        try:
+            stretches = eval_stretches(maps, args.count, args.seed)
+        except ValueError as e:
+            print(f"lanenav eval: {e}", file=sys.stderr)
+            return 2
     report = evaluate(
         net,
         splits,
@@ -96,7 +156,11 @@ def run(args: argparse.Namespace) -> int:
         (cfg.input_width, cfg.input_height),
         figures=not args.no_figures,
         part=args.part,
+        look=args.look,
+        stretches=stretches,
     )
+    if maps:
+        report["maps"] = [Path(m).name for m in maps]
     report["weights"] = str(weights)
     report["model"] = {
         "name": meta.get("name"),

@@ -48,6 +48,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--preview", default=None, help="also write a contact sheet PNG of the first frames"
     )
+    parser.add_argument(
+        "--look",
+        choices=LOOK_CHOICES,
+        default=None,
+        help="render one look family (plain is held out of training: the unseen-look test); "
+        "default: the training families mixed",
+    )
+    parser.add_argument(
+        "--map",
+        default=None,
+        metavar="FILE",
+        help="draw the road geometry from this HD map (any format mapmatch loads) at "
+        "random poses on its lanes, with --split's camera; labels gain map_lane_id, "
+        "lat_deg, lon_deg, heading_deg",
+    )
+    parser.add_argument(
+        "--dense",
+        action="store_true",
+        help="also write <frame>.lanes.png: 255 off-road or sky, 254 marking or boundary, "
+        "100+k the lane k right of the ego lane",
+    )
+
+
+# The look families of model.synth.look.LOOK_FAMILIES (a test keeps them equal): listed
+# here so that `lanenav --help` does not import the renderer.
+LOOK_CHOICES = ("classic", "plain", "photo", "wild")
 
 
 def _fail(msg: str) -> int:
@@ -63,10 +89,11 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import cv2
+    import numpy as np
 
-    from model.synth.dataset import render_frame
-    from model.synth.preview import annotate, contact_sheet
-    from model.synth.splits import SPLITS
+    from model.synth.dataset import camera_of, render_frame, render_setup, sample_map_setup
+    from model.synth.preview import annotate, contact_sheet, overlay_lanes
+    from model.synth.splits import SPLITS, frame_rng
 
     if args.split not in SPLITS:
         return _fail(f"unknown split {args.split!r}; expected one of {', '.join(SPLITS)}")
@@ -80,6 +107,56 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if (out / "labels.jsonl").exists():
         return _fail(f"{out} already holds labels.jsonl; choose an empty folder")
+    hdmap = stretches = None
+    if args.map is not None:
+        from service.map_scenes import load_map, sample_stretches
+
+        try:
+            hdmap = load_map(args.map)
+        except Exception as e:  # the loaders' errors name the file and the problem
+            return _fail(str(e))
+        stretches = sample_stretches(hdmap, args.count, np.random.default_rng(args.seed))
+        if not stretches:
+            return _fail(f"{args.map}: no carriageway with a well-defined lane count found")
+        if len(stretches) < args.count:
+            print(
+                f"lanenav synth: {args.map}: only {len(stretches)} usable poses; "
+                "frames reuse them with other cameras",
+                file=sys.stderr,
+            )
+
+    def frame(i: int):
+        """(image, labels dict, projected lines, lane map or None) of frame ``i``."""
+        if stretches is None:
+            img, lab, lines = render_frame(
+                args.split,
+                args.part,
+                args.seed,
+                i,
+                size,
+                with_lines=True,
+                look=args.look,
+                dense=args.dense,
+            )
+            return img, lab.to_dict(), lines, lab.lane_map
+        st = stretches[i % len(stretches)]
+        rng = frame_rng(f"map|{args.split}|{args.look}", args.part, args.seed, i)
+        setup = sample_map_setup(st, args.split, rng, size, look=args.look)
+        img, lab, lines = render_setup(setup, rng, size, with_lines=True, dense=args.dense)
+        cam = camera_of(setup)
+        lat, lon = hdmap.to_wgs84(float(cam.position_m[0]), float(cam.position_m[1]))
+        d = lab.to_dict()
+        d.update(
+            map=st.map_name or Path(args.map).name,
+            map_lane_id=st.lane_id,
+            lat_deg=lat,
+            lon_deg=lon,
+            heading_deg=float(
+                (setup.road.heading_deg(0.0) + setup.vehicle_yaw_deg + setup.mount_yaw_deg) % 360.0
+            ),
+        )
+        return img, d, lines, lab.lane_map
+
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -89,23 +166,26 @@ def run(args: argparse.Namespace) -> int:
         tiles = []
         lines_out = []
         for i in range(args.count):
-            img, lab, lines = render_frame(
-                args.split, args.part, args.seed, i, size, with_lines=True
-            )
-            name = f"{args.split}_{args.part}_{args.seed}_{i:06d}.jpg"
+            img, labels, lines, lane_map = frame(i)
+            stem = f"{args.split}_{args.part}_{args.seed}_{i:06d}"
+            name = f"{stem}.jpg"
             if not cv2.imwrite(str(tmp / name), img, [cv2.IMWRITE_JPEG_QUALITY, int(args.quality)]):
                 raise OSError(f"could not write {name}")
+            if lane_map is not None and not cv2.imwrite(str(tmp / f"{stem}.lanes.png"), lane_map):
+                raise OSError(f"could not write {stem}.lanes.png")
             d = {
                 "file": name,
                 "split": args.split,
                 "part": args.part,
                 "seed": args.seed,
                 "index": i,
+                "look": args.look or "mixed",
             }
-            d.update(lab.to_dict())
+            d.update(labels)
             lines_out.append(json.dumps(d))
             if args.preview and len(tiles) < 16:
-                tiles.append(annotate(img, d, lines))
+                shown = overlay_lanes(img, lane_map) if lane_map is not None else img
+                tiles.append(annotate(shown, d, lines))
         # labels.jsonl last: a folder with it is complete
         (tmp / "labels.jsonl.part").write_text("\n".join(lines_out) + "\n")
         os.replace(tmp / "labels.jsonl.part", tmp / "labels.jsonl")
