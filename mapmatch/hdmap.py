@@ -155,10 +155,7 @@ class HDMap:
         """The map's extent for messages: lat/lon box and size in metres."""
         w, s, e, n = self.bounds_deg
         x0, y0, x1, y1 = self.bounds_m
-        return (
-            f"lat {s:.6f}..{n:.6f}, lon {w:.6f}..{e:.6f} "
-            f"({x1 - x0:.0f} m x {y1 - y0:.0f} m)"
-        )
+        return f"lat {s:.6f}..{n:.6f}, lon {w:.6f}..{e:.6f} ({x1 - x0:.0f} m x {y1 - y0:.0f} m)"
 
     # -- lane access -----------------------------------------------------------------------
     @property

@@ -234,14 +234,12 @@ class Lane:
         if raw.width_m is not None and raw.centerline_m is not None:
             # The format states the width along its centerline (OpenDRIVE, OSM lanes).
             c_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(raw.centerline_m, axis=0), axis=1))]
-            self.width = np.interp(
-                self.cum_s, c_s, np.asarray(raw.width_m, float)
-            )
+            self.width = np.interp(self.cum_s, c_s, np.asarray(raw.width_m, float))
         else:
             pts = shapely.points(self.centerline)
-            self.width = shapely.distance(
-                pts, shapely.LineString(raw.left_m)
-            ) + shapely.distance(pts, shapely.LineString(raw.right_m))
+            self.width = shapely.distance(pts, shapely.LineString(raw.left_m)) + shapely.distance(
+                pts, shapely.LineString(raw.right_m)
+            )
         self.length_m = float(self.cum_s[-1])
         # Same polyline as ``centerline`` (densifying adds points on it) but fewer vertices,
         # which makes the per-fix distance and projection cheaper.

@@ -429,7 +429,11 @@ def _parse_road(el: ET.Element) -> _Road:
     for which in ("successor", "predecessor"):
         ln = el.find(f"link/{which}")
         if ln is not None and ln.get("elementId") is not None:
-            links[which] = (ln.get("elementType", "road"), ln.get("elementId"), ln.get("contactPoint"))
+            links[which] = (
+                ln.get("elementType", "road"),
+                ln.get("elementId"),
+                ln.get("contactPoint"),
+            )
     return _Road(
         id=rid,
         junction=el.get("junction", "-1"),
@@ -442,7 +446,9 @@ def _parse_road(el: ET.Element) -> _Road:
     )
 
 
-def _borders_t(road: _Road, sec: _Section, s: np.ndarray) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+def _borders_t(
+    road: _Road, sec: _Section, s: np.ndarray
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """(inner t, outer t) of every lane of a section at stations ``s`` (t > 0 left)."""
     base = road.offset(s)
     out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -493,12 +499,18 @@ def _frame(
             except ValueError:
                 return float("nan")
 
-        if proj in ("tmerc", "tm") and num("lat_0") == 0 and num("lon_0") == 0 and num(
-            "x_0"
-        ) == 0 and num("y_0") == 0:
+        if (
+            proj in ("tmerc", "tm")
+            and num("lat_0") == 0
+            and num("lon_0") == 0
+            and num("x_0") == 0
+            and num("y_0") == 0
+        ):
             reason = "its geoReference is a placeholder (tmerc at lat 0, lon 0)"
-        elif proj == "utm" and len(xy_sample) and not (
-            100_000 <= float(np.median(xy_sample[:, 0])) <= 900_000
+        elif (
+            proj == "utm"
+            and len(xy_sample)
+            and not (100_000 <= float(np.median(xy_sample[:, 0])) <= 900_000)
         ):
             reason = "its geoReference is UTM but the coordinates are not UTM eastings"
         else:
@@ -792,4 +804,3 @@ def _link(
     for ln in lanes:
         got = succ.get(ln.id)
         ln.successors_hint = tuple(sorted(set(got))) if got else None
-

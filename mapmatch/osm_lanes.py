@@ -246,9 +246,9 @@ def _lane_layout(w: _Way, where: str, problems: list[str]):
     if m and 1 <= int(m.group(2)) <= nf:
         k = int(m.group(2))
         before = sum(wb) + w_both + sum(wf[: k - 1])
-        left_edge = before + {"left_of": 0.0, "middle_of": wf[k - 1] / 2, "right_of": wf[k - 1]}[
-            m.group(1)
-        ]
+        left_edge = (
+            before + {"left_of": 0.0, "middle_of": wf[k - 1] / 2, "right_of": wf[k - 1]}[m.group(1)]
+        )
     elif pl and pl != "transition":
         problems.append(f"{where}: placement={pl!r} not understood; way taken as the middle")
     return wf, wb, w_both, left_edge, oneway == "-1"
@@ -264,7 +264,9 @@ def _turns(w: _Way, key: str, n: int, where: str, problems: list[str]) -> list[s
         return None
     out = []
     for p in parts:
-        kinds = {_TURN.get(tok.strip(), "straight") for tok in p.split(";") if tok.strip() != "reverse"}
+        kinds = {
+            _TURN.get(tok.strip(), "straight") for tok in p.split(";") if tok.strip() != "reverse"
+        }
         out.append(kinds or {"straight"})
     return out
 
@@ -298,9 +300,11 @@ def load_osm_lanes(path: str, strict: bool = False) -> RawMap:
         wf, wb, w_both, left_edge, reverse = _lane_layout(w, where, problems)
         if reverse:
             w.xy, w.nodes = w.xy[::-1].copy(), w.nodes[::-1]
-        cuts = [0] + [k for k in range(1, len(w.nodes) - 1) if uses[w.nodes[k]] > 1] + [
-            len(w.nodes) - 1
-        ]
+        cuts = (
+            [0]
+            + [k for k in range(1, len(w.nodes) - 1) if uses[w.nodes[k]] > 1]
+            + [len(w.nodes) - 1]
+        )
         pieces = list(zip(cuts[:-1], cuts[1:], strict=True))
         tf = _turns(w, "turn:lanes:forward" if wb else "turn:lanes", len(wf), where, problems)
         if tf is None and not wb:
@@ -322,7 +326,9 @@ def load_osm_lanes(path: str, strict: bool = False) -> RawMap:
                     start_node=w.nodes[a] if forward else w.nodes[b],
                     end_node=w.nodes[b] if forward else w.nodes[a],
                     lanes=[],
-                    turns=(tf if forward else tb) if k_piece == (len(pieces) - 1 if forward else 0) else None,
+                    turns=(tf if forward else tb)
+                    if k_piece == (len(pieces) - 1 if forward else 0)
+                    else None,
                     widths=widths,
                     center=p if forward else p[::-1],
                 )
@@ -396,7 +402,12 @@ def _connector(a: RawLane, b: RawLane, turn: str, name: str, hint: str, idx: int
     L = float(np.linalg.norm(p1 - p0))
     k = max(2, math.ceil(L))
     t = np.linspace(0.0, 1.0, k + 1)[:, None]
-    h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+    h00, h10, h01, h11 = (
+        2 * t**3 - 3 * t**2 + 1,
+        t**3 - 2 * t**2 + t,
+        -2 * t**3 + 3 * t**2,
+        t**3 - t**2,
+    )
     c = h00 * p0 + h10 * L * d0 + h01 * p1 + h11 * L * d1
     w = 0.5 * (float(a.width_m[0]) + float(b.width_m[0]))
     return RawLane(
@@ -426,7 +437,9 @@ def _targets(n_from: int, lanes_out: int, side: str) -> list[int]:
         return [max(lanes_out - n_from + i, 0) for i in range(n_from)]
     if n_from == 1:
         return [0] if lanes_out == 1 else [min(lanes_out - 1, 0)]
-    return [round(i * (lanes_out - 1) / (n_from - 1)) if lanes_out > 1 else 0 for i in range(n_from)]
+    return [
+        round(i * (lanes_out - 1) / (n_from - 1)) if lanes_out > 1 else 0 for i in range(n_from)
+    ]
 
 
 def _sides(ds: list[float], turns: list[set[str]] | None) -> list[str]:
@@ -452,7 +465,13 @@ def _sides(ds: list[float], turns: list[set[str]] | None) -> list[str]:
     for c in present:
         if c in out:
             continue
-        i = idx[0] if c == "left" else idx[-1] if c == "right" else min(idx, key=lambda q: abs(ds[q]))
+        i = (
+            idx[0]
+            if c == "left"
+            else idx[-1]
+            if c == "right"
+            else min(idx, key=lambda q: abs(ds[q]))
+        )
         if out.count(out[i]) > 1 or out[i] not in present:
             out[i] = c
     return out
@@ -516,7 +535,9 @@ def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
                     serve = [i for i in range(n) if side in a.turns[i]]
                 else:
                     # untagged (or a turn the tags do not name): the edge lane on its side
-                    serve = [0] if side == "left" else [n - 1] if side == "right" else list(range(n))
+                    serve = (
+                        [0] if side == "left" else [n - 1] if side == "right" else list(range(n))
+                    )
                 served.update(serve)
                 plan.append((b, side, serve))
             # A lane the tags send nowhere (e.g. "left" with no road to the left) takes the

@@ -1,4 +1,4 @@
-"""Read a recorded GNSS track (CSV, GPX or GeoJSON), validate it row by row.
+"""Read a recorded GNSS track (CSV, GPX, GeoJSON or barefoot JSON), validate it row by row.
 
 A track is kept whole: every input row becomes a :class:`TrackFix`, in time order.
 Rows that cannot be used (no position, unparseable time, a time already seen) carry a
@@ -8,9 +8,22 @@ of range is wrapped, a bad heading or accuracy is replaced (derived from the tra
 the default accuracy).
 
 Times: a number is seconds (Unix time or any other origin, the track's own clock); a
-text is ISO 8601 (``2024-05-01T12:00:00.5Z``; without a zone it is read as UTC).
-Headings are degrees clockwise from north; accuracy is the 1-sigma horizontal error in
-metres.
+``timestamp_ms`` column is milliseconds; a text is ISO 8601 (``2024-05-01T12:00:00.5Z``;
+without a zone it is read as UTC). A track with no time at all (a GPX route, a plain
+``lat,lon`` CSV) is read as ordered points driven at an assumed constant speed
+(``assumed_speed_mps``), and a warning says so; a track where only some points lack a time
+keeps those points marked unusable.
+Headings are degrees clockwise from north (``psi_rad``, INTERACTION's yaw counter-clockwise
+from x east, is converted); accuracy is the 1-sigma horizontal error in metres.
+
+Positions: ``lat``/``lon`` columns (WGS84), or with ``frame="map"`` ``x``/``y`` columns in a
+map's local metres (INTERACTION vehicle tracks), turned into WGS84 by that map's
+``to_wgs84``. A CSV holding several vehicles (a ``track_id`` column, and ``case_id`` in
+INTERACTION's prediction files) needs ``track_id`` to pick one.
+
+A :class:`Track` is path-like (its source file) and :func:`read_track` passes an already read
+track through, so code that takes a track path (``DriveCorrector.correct_file``, jobs) also
+takes a track read with options (a map frame, a vehicle).
 """
 
 from __future__ import annotations
@@ -21,6 +34,7 @@ import logging
 import math
 import re
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -33,17 +47,28 @@ from service.batch.geo import enu_m, headings_deg
 log = logging.getLogger(__name__)
 
 DEFAULT_ACCURACY_M = 5.0
+#: Speed assumed for tracks without any time (m/s): a city drive.
+DEFAULT_ASSUMED_SPEED_MPS = 10.0
 
 # accepted column names (lower case) for each field
 _ALIASES: dict[str, tuple[str, ...]] = {
-    "timestamp": ("timestamp", "time", "t", "t_s", "timestamp_s"),
+    "timestamp": ("timestamp", "time", "t", "t_s", "timestamp_s", "timestamp_ms"),
     "lat": ("lat", "latitude", "lat_deg"),
     "lon": ("lon", "lng", "long", "longitude", "lon_deg"),
     "heading": ("heading", "heading_deg", "course", "bearing"),
     "accuracy": ("accuracy", "accuracy_m", "acc", "hacc", "horizontal_accuracy"),
     "image": ("image", "frame", "file", "filename"),
+    "x": ("x", "x_m", "local_x"),
+    "y": ("y", "y_m", "local_y"),
+    "psi": ("psi_rad", "yaw_rad"),
+    "track_id": ("track_id",),
+    "case_id": ("case_id",),
 }
-REQUIRED = ("timestamp", "lat", "lon")
+FRAMES = ("wgs84", "map")
+
+
+class OffMapError(TrackError):
+    """The track lies outside the map (none of its fixes is within reach of a lane)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,6 +109,16 @@ class Track:
     @property
     def usable(self) -> list[TrackFix]:
         return [f for f in self.fixes if f.usable]
+
+    def __fspath__(self) -> str:
+        return self.path
+
+    def extent_text(self) -> str:
+        """The usable fixes' lat/lon box, for messages."""
+        u = self.usable
+        la = [f.lat_deg for f in u]
+        lo = [f.lon_deg for f in u]
+        return f"lat {min(la):.6f}..{max(la):.6f}, lon {min(lo):.6f}..{max(lo):.6f}"
 
 
 def parse_time_s(text: str) -> float:
@@ -143,16 +178,20 @@ def _make_fix(
     accuracy: str | None,
     image: str | None,
     warnings: list[str],
+    *,
+    need_time: bool = True,
+    t_scale: float = 1.0,
 ) -> TrackFix:
     problems: list[str] = []
     t_s = lat_deg = lon_deg = heading_deg = None
     acc = DEFAULT_ACCURACY_M
-    try:
-        if t is None:
-            raise ValueError("missing")
-        t_s = parse_time_s(t)
-    except ValueError as e:
-        problems.append(f"unparseable timestamp ({e})")
+    if need_time or (t is not None and str(t).strip()):
+        try:
+            if t is None:
+                raise ValueError("missing")
+            t_s = parse_time_s(t) * t_scale
+        except ValueError as e:
+            problems.append(f"unparseable timestamp ({e})")
     lat_deg = _coordinate(lat, 90.0, "latitude", problems)
     lon_deg = _coordinate(lon, 180.0, "longitude", problems)
     try:
@@ -183,7 +222,23 @@ def _make_fix(
     )
 
 
-def _read_csv(path: Path, warnings: list[str]) -> list[TrackFix]:
+@dataclass(frozen=True, slots=True)
+class _Options:
+    frame: str
+    to_wgs84: Callable[[float, float], tuple[float, float]] | None
+    track_id: str | None
+
+
+def _psi_to_heading(text: str | None) -> str | None:
+    """INTERACTION's yaw (rad, counter-clockwise from x east) -> degrees clockwise from north."""
+    try:
+        v = _float(text)
+    except ValueError:
+        return None
+    return None if v is None else str((90.0 - math.degrees(v)) % 360.0)
+
+
+def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
     try:
         text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as e:
@@ -198,39 +253,125 @@ def _read_csv(path: Path, warnings: list[str]) -> list[TrackFix]:
     names = [h.strip().lower() for h in header]
     col: dict[str, int] = {}
     for field, aliases in _ALIASES.items():
-        for i, n in enumerate(names):
-            if n in aliases:
-                col[field] = i
+        for alias in aliases:  # the first alias present wins (timestamp before timestamp_ms)
+            if alias in names:
+                col[field] = names.index(alias)
                 break
-    missing = [f for f in REQUIRED if f not in col]
+    pos = ("x", "y") if opt.frame == "map" else ("lat", "lon")
+    missing = [f for f in pos if f not in col]
     if missing:
+        hint = (
+            "; tracks in a map's local metres (x, y) need --frame map"
+            if opt.frame != "map" and "x" in col and "y" in col
+            else ""
+        )
+        need = "x, y (map metres)" if opt.frame == "map" else "lat, lon [, timestamp]"
         raise TrackError(
             f"{path}: missing column(s) {', '.join(missing)} "
-            f"(header is {', '.join(names) or 'empty'}; need timestamp, lat, lon)"
+            f"(header is {', '.join(names) or 'empty'}; need {need}){hint}"
         )
+    if opt.frame == "map" and opt.to_wgs84 is None:
+        raise TrackError(f"{path}: a track in map metres needs the map to place it")
+    rows = [(n, v) for n, v in enumerate(reader, start=2) if any(x.strip() for x in v)]
+
+    def get(values: list[str], field: str) -> str | None:
+        i = col.get(field)
+        return values[i] if i is not None and i < len(values) else None
+
+    rows = _pick_vehicle(path, rows, col, get, opt, warnings)
+    has_time = "timestamp" in col and any((get(v, "timestamp") or "").strip() for _, v in rows)
+    t_scale = 1e-3 if "timestamp" in col and names[col["timestamp"]] == "timestamp_ms" else 1.0
     fixes = []
-    for line_no, values in enumerate(reader, start=2):
-        if not any(v.strip() for v in values):
-            continue
-
-        def get(field: str, values: list[str] = values) -> str | None:
-            i = col.get(field)
-            return values[i] if i is not None and i < len(values) else None
-
+    for line_no, values in rows:
+        where = f"{path.name} line {line_no}"
+        lat, lon = get(values, "lat"), get(values, "lon")
+        if opt.frame == "map":
+            lat, lon = _map_to_wgs84(get(values, "x"), get(values, "y"), opt)
+        heading = get(values, "heading")
+        if heading is None and "psi" in col:
+            heading = _psi_to_heading(get(values, "psi"))
         fixes.append(
             _make_fix(
                 line_no - 1,
-                f"{path.name} line {line_no}",
-                get("timestamp"),
-                get("lat"),
-                get("lon"),
-                get("heading"),
-                get("accuracy"),
-                get("image"),
+                where,
+                get(values, "timestamp"),
+                lat,
+                lon,
+                heading,
+                get(values, "accuracy"),
+                get(values, "image"),
                 warnings,
+                need_time=has_time,
+                t_scale=t_scale,
             )
         )
     return fixes
+
+
+def _map_to_wgs84(x: str | None, y: str | None, opt: _Options) -> tuple[str | None, str | None]:
+    """Map metres -> lat/lon texts (None where x or y is not a number: the row is marked)."""
+    try:
+        xf, yf = _float(x), _float(y)
+    except ValueError:
+        return None, None
+    if xf is None or yf is None:
+        return None, None
+    lat, lon = opt.to_wgs84(xf, yf)
+    return repr(float(lat)), repr(float(lon))
+
+
+def _pick_vehicle(path, rows, col, get, opt: _Options, warnings: list[str]):
+    """Rows of one vehicle when the file holds several (``track_id``, ``case_id``)."""
+    if "track_id" not in col:
+        if opt.track_id is not None:
+            raise TrackError(f"{path}: --track-id given but the file has no track_id column")
+        return rows
+
+    def key(values) -> str:
+        t = (get(values, "track_id") or "").strip()
+        c = (get(values, "case_id") or "").strip() if "case_id" in col else ""
+        return f"{_num_text(c)}:{_num_text(t)}" if c else _num_text(t)
+
+    keys = [key(v) for _, v in rows]
+    distinct = list(dict.fromkeys(keys))
+    if opt.track_id is None:
+        if len(distinct) == 1:
+            return rows
+        raise TrackError(
+            f"{path}: holds {len(distinct)} vehicles ({_ids_text(distinct)}); "
+            "choose one with --track-id"
+        )
+    want = opt.track_id.strip()
+    hit = [k for k in distinct if k == want or k.split(":")[-1] == _num_text(want)]
+    if not hit:
+        raise TrackError(f"{path}: no vehicle with track_id {want} ({_ids_text(distinct)})")
+    if len(set(hit)) > 1:
+        raise TrackError(
+            f"{path}: track_id {want} occurs in several cases ({_ids_text(hit)}); "
+            "give --track-id CASE:TRACK"
+        )
+    kinds = {
+        (get(v, "agent_type") or "") for (_, v), k in zip(rows, keys, strict=True) if k == hit[0]
+    }
+    warnings.append(
+        f"vehicle {hit[0]} of {len(distinct)} in the file"
+        + (f" (agent type {', '.join(sorted(kinds))})" if kinds - {""} else "")
+    )
+    return [r for r, k in zip(rows, keys, strict=True) if k == hit[0]]
+
+
+def _num_text(s: str) -> str:
+    """'1.0' -> '1' so that case ids written as floats compare with typed ones."""
+    try:
+        v = float(s)
+    except ValueError:
+        return s
+    return str(int(v)) if v.is_integer() else s
+
+
+def _ids_text(ids: list[str]) -> str:
+    head = ", ".join(ids[:5])
+    return f"track_id {head}" + (f", ... ({len(ids) - 5} more)" if len(ids) > 5 else "")
 
 
 def _local(tag: str) -> str:
@@ -246,19 +387,27 @@ def _accuracy_from_hdop(hdop: str | None) -> str | None:
         return None
 
 
-def _read_gpx(path: Path, warnings: list[str]) -> list[TrackFix]:
+def _read_gpx(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
     try:
         root = ET.parse(path).getroot()
     except (OSError, ET.ParseError) as e:
         raise TrackError(f"{path}: not a readable GPX file ({e})") from e
     if _local(root.tag) != "gpx":
         raise TrackError(f"{path}: root element is <{_local(root.tag)}>, not <gpx>")
-    points = [el for el in root.iter() if _local(el.tag) == "trkpt"]
-    if not points:
-        points = [el for el in root.iter() if _local(el.tag) == "rtept"]
+    by_kind = {
+        k: [el for el in root.iter() if _local(el.tag) == k] for k in ("trkpt", "rtept", "wpt")
+    }
+    kind = next((k for k in ("trkpt", "rtept", "wpt") if by_kind[k]), "trkpt")
+    points = by_kind[kind]
+    others = [f"{len(v)} {k}" for k, v in by_kind.items() if v and k != kind]
+    if others:
+        warnings.append(
+            f"{path.name}: read the {len(points)} {kind} points; {' and '.join(others)} not used"
+        )
+    children = [{_local(c.tag): (c.text or "") for c in el.iter() if c is not el} for el in points]
+    has_time = any(c.get("time", "").strip() for c in children)
     fixes = []
-    for i, el in enumerate(points, start=1):
-        child = {_local(c.tag): (c.text or "") for c in el.iter() if c is not el}
+    for i, (el, child) in enumerate(zip(points, children, strict=True), start=1):
         fixes.append(
             _make_fix(
                 i,
@@ -270,84 +419,225 @@ def _read_gpx(path: Path, warnings: list[str]) -> list[TrackFix]:
                 child.get("accuracy") or _accuracy_from_hdop(child.get("hdop")),
                 child.get("image"),
                 warnings,
+                need_time=has_time,
             )
         )
     return fixes
 
 
-def _read_geojson(path: Path, warnings: list[str]) -> list[TrackFix]:
+_WKT_POINT = re.compile(r"^\s*POINT\s*\(\s*(\S+)\s+(\S+)\s*\)\s*$", re.IGNORECASE)
+
+
+def _read_barefoot(path: Path, doc: list, warnings: list[str]) -> list[TrackFix]:
+    """barefoot's trace format: a JSON list of ``{"point": "POINT(lon lat)", "time": ...}``."""
+    has_time = any(isinstance(d, dict) and d.get("time") not in (None, "") for d in doc)
+    fixes = []
+    for i, d in enumerate(doc, start=1):
+        where = f"{path.name} sample {i}"
+        if not isinstance(d, dict):
+            raise TrackError(f"{where}: expected an object with 'point' and 'time', got {_kind(d)}")
+        m = _WKT_POINT.match(str(d.get("point", "")))
+        lon, lat = (m.group(1), m.group(2)) if m else (None, None)
+        t = d.get("time")
+        fixes.append(
+            _make_fix(
+                i,
+                where,
+                None if t is None else str(t),
+                lat,
+                lon,
+                None,
+                None,
+                None,
+                warnings,
+                need_time=has_time,
+            )
+        )
+    return fixes
+
+
+def _kind(v) -> str:
+    return {list: "a list", dict: "an object", str: "a string"}.get(type(v), type(v).__name__)
+
+
+_TRACK_GEOMETRIES = ("Point", "MultiPoint", "LineString", "MultiLineString", "GeometryCollection")
+
+
+def _read_geojson(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise TrackError(f"{path}: not a readable GeoJSON file ({e})") from e
-    feats = doc.get("features", [doc]) if isinstance(doc, dict) else []
-    fixes: list[TrackFix] = []
-    for feat in feats:
-        geom = (feat or {}).get("geometry") or {}
-        props = (feat or {}).get("properties") or {}
+    if isinstance(doc, list) and doc and isinstance(doc[0], dict) and "point" in doc[0]:
+        return _read_barefoot(path, doc, warnings)
+    if not isinstance(doc, dict):
+        raise TrackError(f"{path}: expected a GeoJSON object, got {_kind(doc)}")
+    if doc.get("type") == "FeatureCollection":
+        feats = doc.get("features")
+        if not isinstance(feats, list):
+            raise TrackError(f"{path}: 'features' must be a list, got {_kind(feats)}")
+    elif doc.get("type") == "Feature":
+        feats = [doc]
+    elif doc.get("type") in _TRACK_GEOMETRIES:
+        feats = [{"type": "Feature", "properties": {}, "geometry": doc}]
+    else:
+        raise TrackError(f"{path}: not a GeoJSON Feature, FeatureCollection or geometry")
+    # (point number, where, coordinate, time text, properties) in file order
+    pts: list[tuple[str, object, object, dict]] = []
+    multi_parts = 0
+    for n, feat in enumerate(feats, start=1):
+        where = f"{path.name} feature {n}"
+        if not isinstance(feat, dict):
+            raise TrackError(
+                f"{where}: a feature must be an object, got {_kind(feat)} {feat!r:.40}"
+            )
+        props = feat.get("properties")
+        if props is None:
+            props = {}
+        if not isinstance(props, dict):
+            raise TrackError(f"{where}: 'properties' must be an object, got {_kind(props)}")
+        geom = feat.get("geometry")
+        if geom is None:
+            raise TrackError(f"{where}: no geometry")
+        if not isinstance(geom, dict):
+            raise TrackError(f"{where}: 'geometry' must be an object, got {_kind(geom)}")
+        times = props.get("coordTimes", props.get("times"))
+        if times is not None and not isinstance(times, list):
+            raise TrackError(f"{where}: 'coordTimes' must be a list, got {_kind(times)}")
+        multi_parts += _geometry_points(geom, where, times, props, pts)
+    if multi_parts:
+        warnings.append(
+            f"{path.name}: {multi_parts} parts of Multi*/GeometryCollection geometries read "
+            "one after the other as one track"
+        )
+    has_time = any(t not in (None, "") for _, _, t, _ in pts)
+    fixes = []
+    for i, (where, c, t, props) in enumerate(pts, start=1):
 
         def prop(*names: str, props: dict = props) -> str | None:
-            for n in names:
-                if props.get(n) is not None:
-                    return str(props[n])
+            for nm in names:
+                if props.get(nm) is not None and not isinstance(props[nm], list | dict):
+                    return str(props[nm])
             return None
 
-        if geom.get("type") == "Point":
-            lon, lat = (geom.get("coordinates") or [None, None])[:2]
-            i = len(fixes) + 1
-            fixes.append(
-                _make_fix(
-                    i,
-                    f"{path.name} feature {i}",
-                    prop(*_ALIASES["timestamp"]),
-                    None if lat is None else str(lat),
-                    None if lon is None else str(lon),
-                    prop(*_ALIASES["heading"]),
-                    prop(*_ALIASES["accuracy"]),
-                    prop(*_ALIASES["image"]),
-                    warnings,
-                )
-            )
-        elif geom.get("type") == "LineString":
-            times = props.get("coordTimes") or props.get("times") or []
-            for k, c in enumerate(geom.get("coordinates") or []):
-                i = len(fixes) + 1
-                t = times[k] if k < len(times) else None
-                fixes.append(
-                    _make_fix(
-                        i,
-                        f"{path.name} point {i}",
-                        None if t is None else str(t),
-                        str(c[1]),
-                        str(c[0]),
-                        None,
-                        None,
-                        None,
-                        warnings,
-                    )
-                )
+        lat = lon = None
+        if isinstance(c, list) and len(c) >= 2:
+            lon, lat = c[0], c[1]
+            if isinstance(lon, bool) or isinstance(lat, bool):
+                lon = lat = None
+        fix = _make_fix(
+            i,
+            where,
+            None if t is None else str(t),
+            None if lat is None else str(lat),
+            None if lon is None else str(lon),
+            prop(*_ALIASES["heading"]),
+            prop(*_ALIASES["accuracy"]),
+            prop(*_ALIASES["image"]),
+            warnings,
+            need_time=has_time,
+        )
+        if not (isinstance(c, list) and len(c) >= 2):
+            fix = replace(fix, problem=f"{where}: a position needs [lon, lat], got {c!r:.40}")
+        fixes.append(fix)
     return fixes
 
 
-def read_track(path: str | Path) -> Track:
+def _geometry_points(geom: dict, where: str, times, props: dict, out: list, depth: int = 0) -> int:
+    """Append the positions of a track geometry; returns how many Multi*/collection parts it
+    had beyond the first (0 for plain geometries)."""
+    gt = geom.get("type")
+    coords = geom.get("coordinates")
+    if gt == "Point":
+        t = props.get("time", props.get("timestamp", props.get("t")))
+        out.append((where, coords, t if not isinstance(t, list | dict) else None, props))
+        return 0
+    if gt in ("LineString", "MultiPoint"):
+        if not isinstance(coords, list):
+            raise TrackError(f"{where}: {gt} coordinates must be a list, got {_kind(coords)}")
+        for k, c in enumerate(coords):
+            t = times[k] if times is not None and k < len(times) else None
+            out.append(
+                (f"{where} point {k + 1}", c, t if not isinstance(t, list | dict) else None, props)
+            )
+        return 0
+    if gt == "MultiLineString":
+        if not isinstance(coords, list) or not all(isinstance(x, list) for x in coords):
+            raise TrackError(f"{where}: MultiLineString coordinates must be a list of lines")
+        k = 0
+        for j, line in enumerate(coords):
+            # coordTimes of a multi line: one list per line (or one flat list)
+            lt = times[j] if times and j < len(times) and isinstance(times[j], list) else None
+            for m, c in enumerate(line):
+                if lt is not None:
+                    t = lt[m] if m < len(lt) else None
+                else:
+                    t = (
+                        times[k]
+                        if times and k < len(times) and not isinstance(times[k], list)
+                        else None
+                    )
+                out.append((f"{where} line {j + 1} point {m + 1}", c, t, props))
+                k += 1
+        return max(len(coords) - 1, 0)
+    if gt == "GeometryCollection":
+        parts = geom.get("geometries")
+        if not isinstance(parts, list) or depth > 3:
+            raise TrackError(f"{where}: GeometryCollection 'geometries' must be a list")
+        extra = max(len(parts) - 1, 0)
+        for j, g in enumerate(parts):
+            if not isinstance(g, dict):
+                raise TrackError(f"{where} geometry {j + 1}: must be an object, got {_kind(g)}")
+            extra += _geometry_points(g, f"{where} geometry {j + 1}", None, props, out, depth + 1)
+        return extra
+    raise TrackError(
+        f"{where}: a {gt or 'geometry without type'} is not a track "
+        f"(expected {', '.join(_TRACK_GEOMETRIES)})"
+    )
+
+
+def read_track(
+    path: str | Path | Track,
+    *,
+    frame: str = "wgs84",
+    to_wgs84: Callable[[float, float], tuple[float, float]] | None = None,
+    track_id: str | None = None,
+    assumed_speed_mps: float = DEFAULT_ASSUMED_SPEED_MPS,
+) -> Track:
     """Read and validate a track; see the module docstring for what is repaired.
 
+    ``frame``: ``"wgs84"`` (lat/lon columns) or ``"map"`` (x/y metres, placed with
+    ``to_wgs84(x_m, y_m) -> (lat, lon)``, the map's own). ``track_id``: the vehicle of a
+    multi-vehicle CSV. ``assumed_speed_mps``: for a track without any time. A :class:`Track`
+    is returned unchanged.
+
     Raises :class:`TrackError` when the file cannot be used at all: missing, unreadable,
-    missing required columns, or not a single usable fix.
+    missing required columns, malformed (named by feature or line), or not a single usable fix.
     """
+    if isinstance(path, Track):
+        return path
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got {frame!r}")
+    if not assumed_speed_mps > 0:
+        raise ValueError(f"assumed_speed_mps must be > 0, got {assumed_speed_mps}")
     p = Path(path)
     if not p.is_file():
         raise TrackError(f"{p}: track file not found")
+    opt = _Options(frame, to_wgs84, track_id)
     warnings: list[str] = []
     suffix = p.suffix.lower()
+    if frame == "map" and suffix in (".gpx", ".geojson", ".json"):
+        raise TrackError(f"{p}: --frame map applies to CSV tracks with x, y columns")
     if suffix == ".gpx":
-        fixes = _read_gpx(p, warnings)
+        fixes = _read_gpx(p, warnings, opt)
     elif suffix in (".geojson", ".json"):
-        fixes = _read_geojson(p, warnings)
+        fixes = _read_geojson(p, warnings, opt)
     else:
-        fixes = _read_csv(p, warnings)
+        fixes = _read_csv(p, warnings, opt)
     if not fixes:
         raise TrackError(f"{p}: no fixes in the track")
+    if all(f.t_s is None for f in fixes):
+        fixes = _assume_times(fixes, assumed_speed_mps, warnings, p.name)
     fixes = _order(fixes, warnings)
     usable = [f for f in fixes if f.usable]
     if not usable:
@@ -364,6 +654,55 @@ def read_track(path: str | Path) -> Track:
     for w in warnings:
         log.warning(w)
     return Track(path=str(p), fixes=tuple(fixes), warnings=tuple(warnings))
+
+
+def _assume_times(
+    fixes: list[TrackFix], speed_mps: float, warnings: list[str], name: str
+) -> list[TrackFix]:
+    """Times for a track that has none: ordered points at a constant speed."""
+    ok = [i for i, f in enumerate(fixes) if f.usable]
+    if not ok:
+        return fixes
+    lat = np.array([fixes[i].lat_deg for i in ok])
+    lon = np.array([fixes[i].lon_deg for i in ok])
+    e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
+    s = np.r_[0.0, np.cumsum(np.hypot(np.diff(e), np.diff(n)))]
+    # Standing still still takes time: at least 0.1 s between points keeps them distinct.
+    t = np.cumsum(np.r_[0.0, np.maximum(np.diff(s) / speed_mps, 0.1)])
+    out = list(fixes)
+    for k, i in enumerate(ok):
+        out[i] = replace(out[i], t_s=float(t[k]))
+    warnings.append(
+        f"{name} has no times: its {len(ok)} points are taken in file order at an assumed "
+        f"{speed_mps:g} m/s (--assume-speed to change it; add a timestamp column, GPX <time> "
+        "or GeoJSON coordTimes for real times)"
+    )
+    return out
+
+
+def check_on_map(track: Track, hdmap) -> list[str]:
+    """Raise :class:`OffMapError` when no usable fix lies on ``hdmap`` (within reach of a
+    lane: ``HDMap.contains``); otherwise return a warning per stretch off the map (none
+    when every fix is on it)."""
+    u = track.usable
+    lat = np.array([f.lat_deg for f in u])
+    lon = np.array([f.lon_deg for f in u])
+    inside = np.atleast_1d(hdmap.contains(lat, lon))
+    name = Path(track.path).name
+    if not inside.any():
+        raise OffMapError(
+            f"{name}: the track lies outside the map {hdmap.name}: track {track.extent_text()}; "
+            f"map {hdmap.bounds_text()}"
+            + (
+                "; a track in map metres needs --frame map"
+                if max(np.abs(lat).max(), np.abs(lon).max()) < 1.0
+                else ""
+            )
+        )
+    out = int((~inside).sum())
+    if out:
+        return [f"{out} of {len(u)} fixes lie outside the map {hdmap.name} ({hdmap.bounds_text()})"]
+    return []
 
 
 def _order(fixes: list[TrackFix], warnings: list[str]) -> list[TrackFix]:

@@ -72,7 +72,9 @@ def test_geometry__spiral_with_start_curvature_and_constant_curvature():
         '<geometry s="0" x="3" y="4" hdg="1" length="80">'
         '<spiral curvStart="0.02" curvEnd="0.02"/></geometry>'
     )
-    arc = _geom('<geometry s="0" x="3" y="4" hdg="1" length="80"><arc curvature="0.02"/></geometry>')
+    arc = _geom(
+        '<geometry s="0" x="3" y="4" hdg="1" length="80"><arc curvature="0.02"/></geometry>'
+    )
     ds = np.linspace(0, 80, 9)
     for a, b in zip(sp.evaluate(ds), arc.evaluate(ds), strict=True):
         np.testing.assert_allclose(a, b, atol=1e-9)
@@ -134,21 +136,36 @@ def test_geometry__bad_element_is_named():
 # maps built in code
 
 
-def _lane(lid: int, typ: str = "driving", w: str = 'a="3.5" b="0" c="0" d="0"', mark: str = "",
-          link: str = "") -> str:
+def _lane(
+    lid: int,
+    typ: str = "driving",
+    w: str = 'a="3.5" b="0" c="0" d="0"',
+    mark: str = "",
+    link: str = "",
+) -> str:
     rm = f'<roadMark sOffset="0" type="{mark}"/>' if mark else ""
-    return (
-        f'<lane id="{lid}" type="{typ}"><link>{link}</link><width sOffset="0" {w}/>{rm}</lane>'
-    )
+    return f'<lane id="{lid}" type="{typ}"><link>{link}</link><width sOffset="0" {w}/>{rm}</lane>'
 
 
-def _road(rid, x, y, hdg, length, left, right, center_mark="solid", rule="", link="",
-          junction="-1", offset=""):
+def _road(
+    rid,
+    x,
+    y,
+    hdg,
+    length,
+    left,
+    right,
+    center_mark="solid",
+    rule="",
+    link="",
+    junction="-1",
+    offset="",
+):
     rule_attr = f' rule="{rule}"' if rule else ""
     return (
         f'<road id="{rid}" length="{length}" junction="{junction}"{rule_attr}><link>{link}</link>'
         f'<planView><geometry s="0" x="{x}" y="{y}" hdg="{hdg}" length="{length}"><line/>'
-        f"</geometry></planView><lanes>{offset}<laneSection s=\"0\"><left>{''.join(left)}</left>"
+        f'</geometry></planView><lanes>{offset}<laneSection s="0"><left>{"".join(left)}</left>'
         f'<center><lane id="0" type="none"><roadMark sOffset="0" type="{center_mark}"/></lane>'
         f"</center><right>{''.join(right)}</right></laneSection></lanes></road>"
     )
@@ -215,7 +232,9 @@ def test_opendrive__lanes_offsets_widths_and_marks(tmp_path):
 def test_opendrive__left_hand_traffic_and_explicit_lane_change(tmp_path):
     right = [_lane(-1), _lane(-2)]
     left = [
-        _lane(1).replace('<roadMark', '<roadMark').replace("</lane>", '<roadMark sOffset="0" type="solid" laneChange="increase"/></lane>'),
+        _lane(1)
+        .replace("<roadMark", "<roadMark")
+        .replace("</lane>", '<roadMark sOffset="0" type="solid" laneChange="increase"/></lane>'),
         _lane(2),
     ]
     p = _xodr(tmp_path, [_road("1", 0, 0, 0, 60, left, right, rule="LHT")], geo=GEO)
@@ -234,20 +253,42 @@ def test_opendrive__left_hand_traffic_and_explicit_lane_change(tmp_path):
 def test_opendrive__links_through_a_junction(tmp_path):
     """Road 1 (east) -> junction 100 (connecting road 10) -> road 2; travel-direction links
     for both directions."""
-    r1 = _road("1", 0, 0, 0, 50, [_lane(1, link='<predecessor id="1"/>')], [_lane(-1)],
-               link='<successor elementType="junction" elementId="100"/>')
-    r10 = _road("10", 50, 0, 0, 10, [_lane(1, link='<predecessor id="1"/><successor id="1"/>')],
-                [_lane(-1, link='<predecessor id="-1"/><successor id="-1"/>')],
-                link='<predecessor elementType="road" elementId="1" contactPoint="end"/>'
-                '<successor elementType="road" elementId="2" contactPoint="start"/>',
-                junction="100")
-    r2 = _road("2", 60, 0, 0, 50, [_lane(1, link='<predecessor id="1"/>')],
-               [_lane(-1, link='<predecessor id="-1"/>')],
-               link='<predecessor elementType="junction" elementId="100"/>')
+    r1 = _road(
+        "1",
+        0,
+        0,
+        0,
+        50,
+        [_lane(1, link='<predecessor id="1"/>')],
+        [_lane(-1)],
+        link='<successor elementType="junction" elementId="100"/>',
+    )
+    r10 = _road(
+        "10",
+        50,
+        0,
+        0,
+        10,
+        [_lane(1, link='<predecessor id="1"/><successor id="1"/>')],
+        [_lane(-1, link='<predecessor id="-1"/><successor id="-1"/>')],
+        link='<predecessor elementType="road" elementId="1" contactPoint="end"/>'
+        '<successor elementType="road" elementId="2" contactPoint="start"/>',
+        junction="100",
+    )
+    r2 = _road(
+        "2",
+        60,
+        0,
+        0,
+        50,
+        [_lane(1, link='<predecessor id="1"/>')],
+        [_lane(-1, link='<predecessor id="-1"/>')],
+        link='<predecessor elementType="junction" elementId="100"/>',
+    )
     j = (
         '<junction id="100"><connection id="0" incomingRoad="1" connectingRoad="10" '
         'contactPoint="start"><laneLink from="-1" to="-1"/><laneLink from="1" to="1"/>'
-        '</connection></junction>'
+        "</connection></junction>"
     )
     m = HDMap.load(_xodr(tmp_path, [r1, r10, r2], j, geo=GEO))
     assert m.lane_info("1:0:-1").successors == ("10:0:-1",)
@@ -272,8 +313,9 @@ def test_opendrive__placeholder_georeference_uses_the_given_origin(tmp_path):
     m0 = load_map(p)
     assert any("--map-origin" in w for w in m0.warnings)
     # a real projection is used as is
-    m1 = load_map(_xodr(tmp_path, [_road("1", 0, 0, 0, 50, [_lane(1)], [_lane(-1)])], geo=GEO,
-                        name="g.xodr"))
+    m1 = load_map(
+        _xodr(tmp_path, [_road("1", 0, 0, 0, 50, [_lane(1)], [_lane(-1)])], geo=GEO, name="g.xodr")
+    )
     assert m1.to_wgs84(0.0, 0.0) == pytest.approx((48.0, 11.0), abs=1e-9)
 
 
@@ -296,7 +338,9 @@ def test_esmini__straight_500m_exact():
     assert sorted(m.lane_ids) == ["1:0:-1", "1:0:1"]
     g = m.lane_geometry("1:0:-1")
     np.testing.assert_allclose(g.centerline_m[:, 1], -3.07 / 2, atol=1e-9)
-    assert g.centerline_m[0, 0] == pytest.approx(0.0) and g.centerline_m[-1, 0] == pytest.approx(500.0)
+    assert g.centerline_m[0, 0] == pytest.approx(0.0) and g.centerline_m[-1, 0] == pytest.approx(
+        500.0
+    )
     np.testing.assert_allclose(g.width_m, 3.07, atol=1e-9)
     g = m.lane_geometry("1:0:1")
     np.testing.assert_allclose(g.centerline_m[:, 1], 3.07 / 2, atol=1e-9)

@@ -26,7 +26,9 @@ def _osm(tmp_path, ways: dict[int, tuple[list[tuple[float, float]], dict[str, st
             if p not in node_of:
                 node_of[p] = len(node_of) + 1
                 lat, lon = fr.to_wgs84(*p)
-                nodes.append(f'<node id="{node_of[p]}" lat="{float(lat):.9f}" lon="{float(lon):.9f}"/>')
+                nodes.append(
+                    f'<node id="{node_of[p]}" lat="{float(lat):.9f}" lon="{float(lon):.9f}"/>'
+                )
             refs.append(node_of[p])
         body.append(
             f'<way id="{wid}">'
@@ -45,15 +47,22 @@ def _fix(m, fr, x, y, heading):
 
 
 def _junction(tmp_path):
-    one_way = {"highway": "primary", "lanes": "4", "oneway": "yes",
-               "turn:lanes": "left|left|through|right"}
+    one_way = {
+        "highway": "primary",
+        "lanes": "4",
+        "oneway": "yes",
+        "turn:lanes": "left|left|through|right",
+    }
     two_way = {"highway": "secondary", "lanes": "2"}
-    return _osm(tmp_path, {
-        1: ([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0)], one_way),
-        2: ([(200.0, 0.0), (200.0, 150.0)], two_way),  # north: a left turn
-        3: ([(200.0, 0.0), (350.0, 0.0)], two_way),  # east: straight on
-        4: ([(200.0, 0.0), (200.0, -150.0)], two_way),  # south: a right turn
-    })
+    return _osm(
+        tmp_path,
+        {
+            1: ([(0.0, 0.0), (100.0, 0.0), (200.0, 0.0)], one_way),
+            2: ([(200.0, 0.0), (200.0, 150.0)], two_way),  # north: a left turn
+            3: ([(200.0, 0.0), (350.0, 0.0)], two_way),  # east: straight on
+            4: ([(200.0, 0.0), (200.0, -150.0)], two_way),  # south: a right turn
+        },
+    )
 
 
 def test_osm__turn_lanes_give_the_target_lanes(tmp_path):
@@ -76,12 +85,18 @@ def test_osm__turn_lanes_give_the_target_lanes(tmp_path):
 
 
 def test_osm__untagged_junction_edges_turn(tmp_path):
-    p, fr = _osm(tmp_path, {
-        1: ([(0.0, 0.0), (200.0, 0.0)], {"highway": "primary", "lanes": "3", "oneway": "yes"}),
-        2: ([(200.0, 0.0), (200.0, 150.0)], {"highway": "residential"}),
-        3: ([(200.0, 0.0), (350.0, 0.0)], {"highway": "primary", "lanes": "3", "oneway": "yes"}),
-        4: ([(200.0, 0.0), (200.0, -150.0)], {"highway": "residential"}),
-    })
+    p, fr = _osm(
+        tmp_path,
+        {
+            1: ([(0.0, 0.0), (200.0, 0.0)], {"highway": "primary", "lanes": "3", "oneway": "yes"}),
+            2: ([(200.0, 0.0), (200.0, 150.0)], {"highway": "residential"}),
+            3: (
+                [(200.0, 0.0), (350.0, 0.0)],
+                {"highway": "primary", "lanes": "3", "oneway": "yes"},
+            ),
+            4: ([(200.0, 0.0), (200.0, -150.0)], {"highway": "residential"}),
+        },
+    )
     m = load_map(p)
     r = m.match(_fix(m, fr, 150.0, 0.0, 90.0))
     assert m.guidance(r, 1, maneuver="left").target_lanes == (0,)
@@ -93,15 +108,27 @@ def test_osm__untagged_junction_edges_turn(tmp_path):
 
 
 def test_osm__counts_widths_and_placement(tmp_path):
-    p, fr = _osm(tmp_path, {
-        1: ([(0.0, 0.0), (300.0, 0.0)],
-            {"highway": "primary", "lanes": "3", "lanes:forward": "2", "lanes:backward": "1"}),
-        2: ([(0.0, 100.0), (300.0, 100.0)],
-            {"highway": "tertiary", "lanes": "2", "oneway": "yes", "placement": "right_of:1"}),
-        3: ([(0.0, 200.0), (300.0, 200.0)], {"highway": "residential", "lanes": "2", "width": "10"}),
-        4: ([(0.0, 300.0), (300.0, 300.0)],
-            {"highway": "primary", "lanes": "2", "oneway": "-1", "width:lanes": "3.5|2.5"}),
-    })
+    p, fr = _osm(
+        tmp_path,
+        {
+            1: (
+                [(0.0, 0.0), (300.0, 0.0)],
+                {"highway": "primary", "lanes": "3", "lanes:forward": "2", "lanes:backward": "1"},
+            ),
+            2: (
+                [(0.0, 100.0), (300.0, 100.0)],
+                {"highway": "tertiary", "lanes": "2", "oneway": "yes", "placement": "right_of:1"},
+            ),
+            3: (
+                [(0.0, 200.0), (300.0, 200.0)],
+                {"highway": "residential", "lanes": "2", "width": "10"},
+            ),
+            4: (
+                [(0.0, 300.0), (300.0, 300.0)],
+                {"highway": "primary", "lanes": "2", "oneway": "-1", "width:lanes": "3.5|2.5"},
+            ),
+        },
+    )
     m = load_map(p)
     fwd = m.match(_fix(m, fr, 150.0, -2.0, 90.0))
     back = m.match(_fix(m, fr, 150.0, 3.0, 270.0))

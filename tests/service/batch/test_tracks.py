@@ -61,16 +61,23 @@ def test_read_csv__valid_track_derives_headings(tmp_path: Path) -> None:
 
 
 def test_read_csv__missing_columns_names_them(tmp_path: Path) -> None:
-    with pytest.raises(TrackError, match=r"missing column\(s\) timestamp"):
-        read_track(_write(tmp_path, "t.csv", "lat,lon\n49,8\n"))
+    with pytest.raises(TrackError, match=r"missing column\(s\) lat"):
+        read_track(_write(tmp_path, "t.csv", "timestamp,lon\n0,8\n"))
+    with pytest.raises(TrackError, match=r"missing column\(s\) lat, lon.*need --frame map"):
+        read_track(_write(tmp_path, "xy.csv", "timestamp,x,y\n0,1,2\n"))
 
 
-def test_read_csv__real_trace_without_times_is_refused() -> None:
+def test_read_csv__real_trace_without_times_assumes_a_speed() -> None:
     p = SHARED / "mappymatch" / "sample_trace_1.csv"
     if not p.exists():
         pytest.skip("shared GNSS data absent")
-    with pytest.raises(TrackError, match="missing column.*timestamp.*latitude, longitude"):
-        read_track(p)
+    t = read_track(p, assumed_speed_mps=5.0)
+    assert len(t.usable) == 1053
+    assert any("no times" in w and "assumed 5 m/s" in w for w in t.warnings)
+    # 5 m/s: the time between two fixes is their distance / 5 (at least 0.1 s)
+    f0, f1 = t.fixes[0], t.fixes[1]
+    e, n = enu_m(np.array([f1.lat_deg]), np.array([f1.lon_deg]), f0.lat_deg, f0.lon_deg)
+    assert f1.t_s - f0.t_s == pytest.approx(max(float(np.hypot(e[0], n[0])) / 5.0, 0.1), rel=1e-6)
 
 
 def test_read_csv__bad_rows_kept_marked_and_named(tmp_path: Path) -> None:
@@ -119,12 +126,152 @@ def test_read_gpx__times_course_and_missing_time(tmp_path: Path) -> None:
     assert t.fixes[1].t_s - t.fixes[0].t_s == 1.0
 
 
-def test_read_gpx__real_file_without_times_is_refused() -> None:
+def test_read_gpx__real_route_without_times_says_what_it_used() -> None:
     p = SHARED / "leuvenmapmatching" / "route.gpx"
     if not p.exists():
         pytest.skip("shared GNSS data absent")
-    with pytest.raises(TrackError, match="none of the 65 fixes.*point 1.*timestamp"):
-        read_track(p)
+    t = read_track(p)
+    assert len(t.usable) == 65
+    assert any("65 trkpt" in w and "1 wpt not used" in w for w in t.warnings)
+    assert any("no times" in w for w in t.warnings)
+    ts = [f.t_s for f in t.fixes]
+    assert ts == sorted(ts) and len(set(ts)) == 65
+
+
+def test_read_gpx__track_beside_route_points(tmp_path: Path) -> None:
+    gpx = """<gpx xmlns="http://www.topografix.com/GPX/1/1">
+<rte><rtept lat="1" lon="1"/><rtept lat="1.1" lon="1"/></rte>
+<trk><trkseg><trkpt lat="49.0" lon="8.4"><time>2024-05-01T12:00:00Z</time></trkpt>
+<trkpt lat="49.0001" lon="8.4"><time>2024-05-01T12:00:01Z</time></trkpt></trkseg></trk></gpx>"""
+    t = read_track(_write(tmp_path, "both.gpx", gpx))
+    assert [f.lat_deg for f in t.fixes] == [49.0, 49.0001]
+    assert any("2 trkpt" in w and "2 rtept not used" in w for w in t.warnings)
+    gpx = '<gpx><rte><rtept lat="49" lon="8"/><rtept lat="49.001" lon="8"/></rte></gpx>'
+    t = read_track(_write(tmp_path, "route.gpx", gpx))
+    assert len(t.usable) == 2 and any("no times" in w for w in t.warnings)
+
+
+def test_read_barefoot__wkt_points_and_times() -> None:
+    p = SHARED / "barefoot" / "x0001-015.json"
+    if not p.exists():
+        pytest.skip("shared GNSS data absent")
+    t = read_track(p)
+    assert len(t.usable) == len(t.fixes) > 50
+    assert t.fixes[0].lon_deg == pytest.approx(11.56, abs=0.05)
+    assert t.fixes[0].lat_deg == pytest.approx(48.16, abs=0.05)
+    assert not any("no times" in w for w in t.warnings)
+    assert t.fixes[1].t_s - t.fixes[0].t_s > 0
+
+
+@pytest.mark.parametrize(
+    ("doc", "match"),
+    [
+        ('{"type":"FeatureCollection","features":[5]}', "feature 1: a feature must be an object"),
+        (
+            '{"type":"FeatureCollection","features":[[5]]}',
+            "feature 1: a feature must be an object, got a list",
+        ),
+        ('{"type":"FeatureCollection","features":5}', "'features' must be a list"),
+        (
+            '{"type":"Feature","properties":[],"geometry":{"type":"Point","coordinates":[8,49]}}',
+            "feature 1: 'properties' must be an object, got a list",
+        ),
+        (
+            '{"type":"Feature","properties":{},"geometry":[1,2]}',
+            "feature 1: 'geometry' must be an object, got a list",
+        ),
+        (
+            '{"type":"Feature","properties":{"coordTimes":5},"geometry":{"type":"LineString","coordinates":[[8,49],[8,49.1]]}}',
+            "'coordTimes' must be a list",
+        ),
+        (
+            '{"type":"Feature","properties":{},"geometry":{"type":"Polygon","coordinates":[]}}',
+            "feature 1: a Polygon is not a track",
+        ),
+        (
+            '{"type":"Feature","properties":{},"geometry":{"type":"LineString","coordinates":5}}',
+            "LineString coordinates must be a list",
+        ),
+        ("[1, 2]", "expected a GeoJSON object, got a list"),
+    ],
+)
+def test_read_geojson__malformed_is_one_line(tmp_path: Path, doc: str, match: str) -> None:
+    with pytest.raises(TrackError, match=match) as ei:
+        read_track(_write(tmp_path, "bad.geojson", doc))
+    assert "bad.geojson" in str(ei.value) and "\n" not in str(ei.value)
+
+
+def test_read_geojson__short_coordinates_are_marked(tmp_path: Path) -> None:
+    doc = (
+        '{"type":"Feature","properties":{"coordTimes":[0,1,2]},"geometry":{"type":"LineString",'
+        '"coordinates":[[8.4,49.0],[8.4],[8.4,49.0002]]}}'
+    )
+    t = read_track(_write(tmp_path, "s.geojson", doc))
+    assert [f.usable for f in t.fixes] == [True, False, True]
+    assert "s.geojson feature 1 point 2: a position needs [lon, lat]" in t.fixes[1].problem
+
+
+def test_read_geojson__multi_geometries_are_read(tmp_path: Path) -> None:
+    ml = (
+        '{"type":"Feature","properties":{"coordTimes":[[0,1],[2,3]]},"geometry":'
+        '{"type":"MultiLineString","coordinates":[[[8.4,49.0],[8.4,49.0001]],[[8.4,49.0002],[8.4,49.0003]]]}}'
+    )
+    t = read_track(_write(tmp_path, "ml.geojson", ml))
+    assert [f.t_s for f in t.fixes] == [0, 1, 2, 3]
+    assert any("parts of Multi" in w for w in t.warnings)
+    mp = '{"type":"MultiPoint","coordinates":[[8.4,49.0],[8.4,49.0001]]}'
+    t = read_track(_write(tmp_path, "mp.geojson", mp))
+    assert len(t.usable) == 2
+    gc = (
+        '{"type":"Feature","properties":{},"geometry":{"type":"GeometryCollection","geometries":'
+        '[{"type":"Point","coordinates":[8.4,49.0]},{"type":"LineString","coordinates":[[8.4,49.0001],[8.4,49.0002]]}]}}'
+    )
+    t = read_track(_write(tmp_path, "gc.geojson", gc))
+    assert len(t.usable) == 3
+
+
+def test_read_csv__map_frame_vehicle_tracks(tmp_path: Path) -> None:
+    text = "track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad\n" + "\n".join(
+        f"{v},{k},{100 * k},car,{10.0 * k},{5.0 * v},1,0,{0.0 if v == 1 else 1.5707963}"
+        for v in (1, 2)
+        for k in range(1, 6)
+    )
+    p = _write(tmp_path, "veh.csv", text)
+    with pytest.raises(
+        TrackError, match="holds 2 vehicles \\(track_id 1, 2\\); choose one with --track-id"
+    ):
+        read_track(p, frame="map", to_wgs84=lambda x, y: (49.0 + y * 1e-5, 8.4 + x * 1e-5))
+    with pytest.raises(TrackError, match="needs the map"):
+        read_track(p, frame="map", track_id="1")
+    t = read_track(
+        p, frame="map", to_wgs84=lambda x, y: (49.0 + y * 1e-5, 8.4 + x * 1e-5), track_id="2"
+    )
+    assert len(t.usable) == 5
+    assert t.fixes[1].t_s - t.fixes[0].t_s == pytest.approx(0.1)
+    assert t.fixes[0].lat_deg == pytest.approx(49.0 + 10.0 * 1e-5)
+    assert t.fixes[0].heading_deg == pytest.approx(0.0, abs=1e-4)  # psi = pi/2: north
+    assert not t.fixes[0].heading_derived
+    with pytest.raises(TrackError, match="no vehicle with track_id 7"):
+        read_track(p, frame="map", to_wgs84=lambda x, y: (0.0, 0.0), track_id="7")
+
+
+def test_check_on_map__off_map_track_names_bounds(tmp_path: Path) -> None:
+    from mapmatch import load_map
+    from mapmatch.demo_map import demo_map_path
+    from service.batch.tracks import OffMapError, check_on_map
+
+    m = load_map(demo_map_path())
+    lat, lon = m.to_wgs84(0.0, 0.0)
+    far = "timestamp,lat,lon\n0,10.0,10.0\n1,10.0001,10.0\n"
+    t = read_track(_write(tmp_path, "far.csv", far))
+    with pytest.raises(
+        OffMapError,
+        match="far.csv: the track lies outside the map .*track lat 10.000000..10.000100.*map lat",
+    ):
+        check_on_map(t, m)
+    half = f"timestamp,lat,lon\n0,{lat},{lon}\n1,10.0,10.0\n"
+    t = read_track(_write(tmp_path, "half.csv", half))
+    assert check_on_map(t, m) == [f"1 of 2 fixes lie outside the map {m.name} ({m.bounds_text()})"]
 
 
 def test_read_geojson__points_with_time(tmp_path: Path) -> None:
