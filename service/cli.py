@@ -27,6 +27,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("predict", "predict", "predict the ego lane of one image, print JSON"),
     ("export", "export", "export the model to ONNX"),
     ("synth", "synth", "render a synthetic split to JPEG frames + labels.jsonl"),
+    ("map-bank", "map_bank", "cut training stretches from real HD maps into a bank"),
     ("train", "train", "train EgoLaneNet from a TOML config"),
     ("eval", "evaluate", "evaluate weights on the synthetic splits (Table I)"),
     ("eval-real", "eval_real", "sanity-check weights on real frames with lane-line labels"),

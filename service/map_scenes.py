@@ -87,20 +87,26 @@ def eval_maps(root: Path | None = None) -> tuple[Path, ...]:
 
 def training_maps(root: Path | None = None) -> tuple[Path, ...]:
     """Every map matching :data:`TRAINING_MAP_GLOBS` under ``root`` except the reserved
-    evaluation maps, by name and by content (a renamed copy is still held out). Sorted,
-    so that a seed gives the same bank on every machine. Empty when ``root`` is absent."""
+    evaluation maps, by name and by content (a renamed copy is still held out), and
+    only the first of byte-identical files (INTERACTION ships ``DR_Merging_TR0`` and
+    ``TR1`` as one file; two copies would weigh that road twice). Sorted, so that a seed
+    gives the same bank on every machine. Empty when ``root`` is absent."""
     root = Path(root or MAPS_ROOT)
     reserved_names = set(RESERVED_FOR_EVAL)
-    reserved_hashes = {_sha256(p) for p in eval_maps(root)}
+    seen = {_sha256(p): "reserved" for p in eval_maps(root)}
     out = []
     for folder, pattern in TRAINING_MAP_GLOBS:
         for p in sorted((root / folder).rglob(pattern)):
             if not p.is_file() or map_name(p, root) in reserved_names:
                 continue
-            if _sha256(p) in reserved_hashes:
+            h = _sha256(p)
+            if seen.get(h) == "reserved":
                 log.warning("%s is a copy of a reserved evaluation map; not for training", p)
-                continue
-            out.append(p)
+            elif h in seen:
+                log.info("%s is a copy of %s; using that one", p, seen[h])
+            else:
+                seen[h] = map_name(p, root)
+                out.append(p)
     return tuple(out)
 
 
@@ -409,6 +415,7 @@ def sample_stretches(
     ahead_m: float = 150.0,
     behind_m: float = 10.0,
     opposite: bool = True,
+    marked_divisions: bool = True,
     name: str | None = None,
     max_tries: int | None = None,
 ) -> list[RoadStretch]:
@@ -422,15 +429,21 @@ def sample_stretches(
     1. ``hdmap.match`` at the pose with the lane's heading finds a carriageway whose
        left-to-right cross-section holds the lane (else a junction overlap: another
        lane's area wins), and the fix falls in that lane (``nearest_lane_index``);
-    2. every lane of the cross-section is :data:`MIN_LANE_WIDTH_M` to
-       :data:`MAX_LANE_WIDTH_M` wide at the pose (along the line square to the heading), and the ``lane_count + 1`` boundaries (each lane followed ``ahead_m`` ahead
-       and ``behind_m`` behind, :func:`carriageway_polylines`) lie left to right;
-    3. the model's own geometric labels for a camera at the pose on that scene
+    2. the ``lane_count + 1`` boundaries (each lane followed ``ahead_m`` ahead and
+       ``behind_m`` behind, :func:`carriageway_polylines`) cross the line square to the
+       heading at the pose left to right, every lane :data:`MIN_LANE_WIDTH_M` to
+       :data:`MAX_LANE_WIDTH_M` wide there;
+    3. with ``marked_divisions``, every line between two lanes is painted (not ``none``:
+       a virtual line or a kerb inside the carriageway): nothing in the image would
+       divide the lanes, so the label could not be learnt from it;
+    4. the model's own geometric labels for a camera at the pose on that scene
        (``lane_labels`` on ``scene_from_polylines``) equal the map's
        ``(ego_lane, lane_count - 1 - ego_lane)``, so training never sees a label that
        its geometry contradicts.
 
-    ``opposite``: add the opposite carriageway's lines as ``other_boundaries_m``.
+    ``opposite``: add the opposite carriageway's lines (matched at the pose with the
+    reverse heading, within :data:`OPPOSITE_RADIUS_M`, wholly to one side) as
+    ``other_boundaries_m``.
     ``name``: the stretches' ``map_name`` (default ``hdmap.name``). Logs the share of
     rejected poses and why.
     """
@@ -467,7 +480,9 @@ def sample_stretches(
         for k, (pos, h), fix, m, mo in zip(lane_k, poses, fixes, matches, opp, strict=True):
             if len(out) >= count:
                 break
-            st, reason = _stretch_at(lanes, ids[k], pos, h, fix, m, mo, ahead_m, behind_m)
+            st, reason = _stretch_at(
+                lanes, ids[k], pos, h, fix, m, mo, ahead_m, behind_m, marked_divisions
+            )
             if st is None:
                 why[reason] += 1
                 continue
@@ -484,7 +499,7 @@ def sample_stretches(
     return out
 
 
-def _stretch_at(lanes, lane_id, pos, heading, fix, m, m_opposite, ahead_m, behind_m):
+def _stretch_at(lanes, lane_id, pos, heading, fix, m, m_opposite, ahead_m, behind_m, marked):
     """(RoadStretch, None) or (None, reason) for one pose (see sample_stretches)."""
     from model.synth.scene import RoadStretch
 
@@ -505,6 +520,8 @@ def _stretch_at(lanes, lane_id, pos, heading, fix, m, m_opposite, ahead_m, behin
         return None, "narrow, disordered or missing lanes"
     if not np.all(widths <= MAX_LANE_WIDTH_M):
         return None, "lane too wide"
+    if marked and "none" in marks[1:-1]:
+        return None, "unmarked lane division"
     if not _labels_agree(bounds, marks, pos, heading, ego, m.lane_count):
         return None, "labels disagree"
     other, other_marks = _opposite(lanes, m_opposite, ids, pos, heading, bounds, ahead_m, behind_m)

@@ -75,9 +75,15 @@ def test_training_maps__exclude_the_reserved_evaluation_maps() -> None:
     assert names.isdisjoint(ms.RESERVED_FOR_EVAL)
     reserved_bytes = {p.read_bytes() for p in ms.EVAL_MAPS}
     assert all(p.read_bytes() not in reserved_bytes for p in ms.TRAINING_MAPS)
-    # every other Lanelet2 map trains
+    # every other Lanelet2 map trains, once per distinct file
     every = {ms.map_name(p) for p in (ms.MAPS_ROOT / "lanelet2").rglob("*.osm")}
-    assert names == every - set(ms.RESERVED_FOR_EVAL)
+    assert names <= every - set(ms.RESERVED_FOR_EVAL)
+    contents = [p.read_bytes() for p in ms.TRAINING_MAPS]
+    assert len(set(contents)) == len(contents)
+    distinct = {
+        (ms.MAPS_ROOT / n).read_bytes() for n in every - set(ms.RESERVED_FOR_EVAL)
+    } - reserved_bytes
+    assert set(contents) == distinct
     assert SMALL_TRAIN in names and len(names) >= 30
 
 
@@ -92,6 +98,7 @@ def test_training_maps__renamed_copy_of_a_reserved_map_is_held_out(tmp_path: Pat
     put(ms.RESERVED_FOR_EVAL[1], "<osm>lane change</osm>")
     put("lanelet2/elsewhere/copy_of_et0.osm", "<osm>lane change</osm>")
     keep = put("lanelet2/a/train.osm", "<osm>train</osm>")
+    put("lanelet2/b/train_again.osm", "<osm>train</osm>")  # same road twice: once
     put("lanelet2/a/notes.txt", "not a map")
     assert ms.training_maps(tmp_path) == (keep,)
     assert [ms.map_name(p, tmp_path) for p in ms.eval_maps(tmp_path)] == list(
@@ -243,6 +250,21 @@ def test_sample_stretches__stretch_reaches_ahead_and_behind() -> None:
     assert max(ahead) == pytest.approx(150.0, abs=1e-6)
     assert min(behind) == pytest.approx(-10.0, abs=1e-6)
     assert min(ahead) < 100.0  # poses near the map's end: shorter stretch, not a made-up one
+
+
+def test_sample_stretches__unpainted_lane_divisions(tmp_path: Path) -> None:
+    from mapmatch import HDMap
+
+    from .conftest import write_road_osm
+
+    text = write_road_osm(tmp_path / "road.osm").read_text()
+    dashed = '<tag k="type" v="line_thin"/><tag k="subtype" v="dashed"/>'
+    assert dashed in text
+    (tmp_path / "virtual.osm").write_text(text.replace(dashed, '<tag k="type" v="virtual"/>'))
+    hdmap = HDMap.load(tmp_path / "virtual.osm")
+    assert ms.sample_stretches(hdmap, 5, np.random.default_rng(0), max_tries=50) == []
+    kept = ms.sample_stretches(hdmap, 5, np.random.default_rng(0), marked_divisions=False)
+    assert [st.markings for st in kept] == [("solid", "none", "none", "solid")] * 5
 
 
 def test_sample_stretches__deterministic_for_a_seed() -> None:
@@ -410,3 +432,17 @@ def test_cached_bank__reuses_and_rebuilds(tmp_path: Path) -> None:
     assert len(third) == 5 and f.stat().st_mtime_ns != stamp
     f.write_bytes(b"not a bank")
     assert len(ms.cached_bank(f, paths, per_map=5, seed=1)) == 5
+
+
+def test_cli_map_bank__writes_a_bank_and_rejects_bad_input(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from service.cli import main
+
+    out = tmp_path / "bank.npz"
+    rc = main(["map-bank", "--out", str(out), "--maps", str(_need(SMALL_TRAIN)), "--per-map", "3"])
+    assert rc == 0 and len(ms.load_bank(out)) == 3
+    assert "3 stretches from 1 of 1 maps" in capsys.readouterr().out
+    assert main(["map-bank", "--out", str(out), "--maps", "nope.osm"]) == 2
+    assert main(["map-bank", "--out", str(out), "--per-map", "0"]) == 2
+    assert "no such map file" in capsys.readouterr().err
