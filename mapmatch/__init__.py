@@ -5,7 +5,7 @@ Pure geometry on numpy, shapely and pyproj; never imports ``model`` or ``service
 
 from mapmatch.errors import MapLoadError, MapMatchError
 from mapmatch.hdmap import HDMap
-from mapmatch.loading import SUPPORTED_FORMATS, load_map
+from mapmatch.loading import SUPPORTED_FORMATS, load_map, parse_origin
 from mapmatch.types import GnssFix, Guidance, LaneGeometry, LaneInfo, RoadMatch, SnappedPosition
 
 __all__ = [
@@ -20,4 +20,5 @@ __all__ = [
     "SUPPORTED_FORMATS",
     "SnappedPosition",
     "load_map",
+    "parse_origin",
 ]

@@ -101,9 +101,14 @@ class HDMap:
         dropping the bad lanes with warnings (``HDMap.warnings``).
         ``neighbours_from_geometry``: infer left/right neighbours from parallel boundaries;
         None (default) does so only for maps that do not share boundary ways.
+
+        An ``HDMap`` given as ``path`` is returned as is, so APIs that take a map path also
+        take a map loaded with options (an origin).
         """
         from mapmatch.loading import read_raw_map
 
+        if isinstance(path, HDMap):
+            return path
         p = os.fspath(path)
         raw = read_raw_map(p, origin_latlon=origin_latlon, strict=strict)
         graph = LaneGraph(raw, neighbours_from_geometry)

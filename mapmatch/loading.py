@@ -101,6 +101,20 @@ def read_raw_map(
     raise _unsupported("unknown map format", p)
 
 
+def parse_origin(text: str) -> tuple[float, float]:
+    """``"LAT,LON"`` (degrees) -> ``(lat, lon)``; ``ValueError`` naming what is wrong."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != 2:
+        raise ValueError(f"map origin must be LAT,LON in degrees, got {text!r}")
+    try:
+        lat, lon = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"map origin must be LAT,LON in degrees, got {text!r}") from None
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise ValueError(f"map origin {text!r} is out of range (lat -90..90, lon -180..180)")
+    return lat, lon
+
+
 def load_map(path: str | os.PathLike, origin: tuple[float, float] | None = None, **kwargs):
     """Load any supported map as an ``HDMap``.
 

@@ -203,47 +203,74 @@ def write_plot(
     title: str = "",
 ) -> None:
     """PNG of the map's lane boundaries around the drive (grey, local metres) with the
-    raw track (small dots) and the corrected track (larger dots) coloured by lane from
-    the left. ``to_local(lat, lon) -> (x_m, y_m)`` is the map's frame."""
+    raw track (small crosses) and the corrected track (dots) coloured by lane from the
+    left, a thin line from each raw fix to its correction, start and end markers, arrows
+    for the direction of travel, and axes fitted to the fixes (a margin of 15 % or 20 m),
+    not to the map. ``to_local(lat, lon) -> (x_m, y_m)`` is the map's frame."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
 
-    fig, ax = plt.subplots(figsize=(9, 9), dpi=110)
-    for line in lane_polylines_m:
-        ax.plot(line[:, 0], line[:, 1], color="0.7", lw=0.6, zorder=1)
     raw = _raw(rows)
     cor = _corr(rows)
+    raw_xy = np.array([to_local(r.lat_deg, r.lon_deg) for r in raw]).reshape(-1, 2)
+    cor_xy = np.array([to_local(r.corrected_lat_deg, r.corrected_lon_deg) for r in cor]).reshape(
+        -1, 2
+    )
+    pts = np.vstack([raw_xy, cor_xy])
+    fig, ax = plt.subplots(figsize=(9, 9), dpi=110)
+    if len(pts):
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pad = np.maximum(0.15 * (hi - lo), 20.0)
+        lo, hi = lo - pad, hi + pad
+        # equal aspect: widen the shorter side so the fitted box is what is shown
+        half = 0.5 * float(max(hi - lo))
+        mid = 0.5 * (lo + hi)
+        lo, hi = mid - half, mid + half
+    ax.add_collection(
+        LineCollection(
+            [ln for ln in lane_polylines_m if len(ln) > 1], colors="0.72", lw=0.6, zorder=1
+        )
+    )
     cmap = plt.get_cmap("tab10")
 
     def colours(rs: Sequence[CorrectedFix]) -> list:
         return [cmap(r.lane_from_left % 10) if r.lane_from_left is not None else "k" for r in rs]
 
-    if raw:
-        xy = np.array([to_local(r.lat_deg, r.lon_deg) for r in raw])
-        ax.scatter(
-            xy[:, 0],
-            xy[:, 1],
-            s=5,
-            c=colours(raw),
-            marker="x",
-            alpha=0.6,
-            zorder=2,
-            label="raw GNSS",
-        )
-    if cor:
-        xy = np.array([to_local(r.corrected_lat_deg, r.corrected_lon_deg) for r in cor])
-        ax.scatter(xy[:, 0], xy[:, 1], s=12, c=colours(cor), zorder=3, label="corrected")
+    # raw -> corrected connectors (the correction each fix got)
+    by_row = {r.row: xy for r, xy in zip(raw, raw_xy, strict=True)}
+    links = [(by_row[r.row], xy) for r, xy in zip(cor, cor_xy, strict=True) if r.row in by_row]
+    if links:
+        ax.add_collection(LineCollection(links, colors="0.35", lw=0.4, alpha=0.7, zorder=2))
+    if len(raw_xy):
+        ax.plot(raw_xy[:, 0], raw_xy[:, 1], color="0.6", lw=0.5, zorder=2)
+        ax.scatter(raw_xy[:, 0], raw_xy[:, 1], s=6, c=colours(raw), marker="x", alpha=0.6,
+                   zorder=3, label="raw GNSS")  # fmt: skip
+    track = cor_xy if len(cor_xy) >= 2 else raw_xy
+    if len(cor_xy):
+        ax.plot(cor_xy[:, 0], cor_xy[:, 1], color="0.25", lw=0.8, zorder=3)
+        ax.scatter(cor_xy[:, 0], cor_xy[:, 1], s=12, c=colours(cor), zorder=4, label="corrected")
+    if len(track) >= 2:
+        # direction of travel: a few arrows spread along the drive
+        k = np.unique(np.linspace(0, len(track) - 2, min(8, len(track) - 1)).astype(int))
+        d = track[k + 1] - track[k]
+        d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        size = 0.035 * float(hi[0] - lo[0])  # arrows of a fixed share of the view
+        ax.quiver(track[k, 0], track[k, 1], d[:, 0] * size, d[:, 1] * size, angles="xy",
+                  scale_units="xy", scale=1.0, color="0.15", width=0.003, zorder=5)  # fmt: skip
+    if len(track):
+        ax.scatter(*track[0], s=110, marker="o", facecolors="none", edgecolors="green", lw=2,
+                   zorder=6, label="start")  # fmt: skip
+        ax.scatter(*track[-1], s=120, marker="s", facecolors="none", edgecolors="red", lw=2,
+                   zorder=6, label="end")  # fmt: skip
     lanes = sorted({r.lane_from_left for r in cor if r.lane_from_left is not None})
     for k in lanes:
         ax.scatter([], [], color=cmap(k % 10), label=f"lane {k} from left")
-    pts = [to_local(r.lat_deg, r.lon_deg) for r in raw]
-    if pts:
-        p = np.array(pts)
-        pad = 30.0
-        ax.set_xlim(p[:, 0].min() - pad, p[:, 0].max() + pad)
-        ax.set_ylim(p[:, 1].min() - pad, p[:, 1].max() + pad)
+    if len(pts):
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.set_xlabel("x east (m, map frame)")
     ax.set_ylabel("y north (m, map frame)")

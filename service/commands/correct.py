@@ -1,4 +1,9 @@
-"""``lanenav correct``: correct a recorded drive (or a folder of drives) offline."""
+"""``lanenav correct``: correct a recorded drive (or a folder of drives) offline.
+
+Tracks are read here, with the map (a track in map metres needs it) and checked against the
+map's extent before any correction: a track wholly off the map stops with exit code 2, the
+map's bounds and the track's extent (instead of "0 matched").
+"""
 
 from __future__ import annotations
 
@@ -15,10 +20,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "timestamp (ISO 8601, or seconds such as Unix time), lat, lon (degrees) and optionally "
         "heading (degrees clockwise from north), accuracy (metres, the 68 %% horizontal radius phones report), image "
         "(frame file); aliases such as time, latitude, lng, course, hacc, frame are accepted. "
-        "Or GPX (trkpt with time, course, hdop) or GeoJSON points; see docs/TRACKS.md",
+        "Or GPX (trkpt, else rtept/wpt, with time, course, hdop), GeoJSON points or lines, "
+        "barefoot JSON; a track without any time is taken at --assume-speed; see docs/TRACKS.md",
     )
     parser.add_argument(
-        "--map", type=Path, default=None, help="HD map (default: the bundled demo map)"
+        "--map",
+        type=Path,
+        default=None,
+        help="HD map: Lanelet2 .osm/.osm_xy, OpenDRIVE .xodr, OpenStreetMap .osm/.osm.pbf or "
+        "GeoJSON lanes, see docs/MAPS.md (default: the bundled demo map)",
+    )
+    parser.add_argument(
+        "--map-origin",
+        default=None,
+        metavar="LAT,LON",
+        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
+        "georeference (CARLA OpenDRIVE, Lanelet2 with only local_x/local_y)",
+    )
+    parser.add_argument(
+        "--frame",
+        choices=("wgs84", "map"),
+        default="wgs84",
+        help="track positions: lat/lon columns (wgs84) or x/y columns in metres of the map's "
+        "frame (map; INTERACTION tracks on a .osm_xy or .osm map)",
+    )
+    parser.add_argument(
+        "--track-id",
+        default=None,
+        metavar="ID",
+        help="the vehicle to correct in a CSV of several (its track_id; CASE:TRACK where the "
+        "file has a case_id column)",
+    )
+    parser.add_argument(
+        "--assume-speed",
+        type=float,
+        default=10.0,
+        metavar="M/S",
+        help="speed in m/s assumed between the points of a track without any time",
     )
     parser.add_argument(
         "--out", type=Path, required=True, help="output CSV (a folder for many drives)"
@@ -78,10 +116,14 @@ def _fail(msg: str) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from mapmatch import load_map, parse_origin
     from mapmatch.errors import MapMatchError
     from model.errors import ModelError
     from service.batch.errors import BatchError
     from service.batch.jobs import DriveJob, find_drives, run_local
+    from service.batch.tracks import OffMapError, check_on_map, read_track
     from service.settings import DEFAULT_MAP_PATH
 
     map_path = args.map or DEFAULT_MAP_PATH
@@ -89,6 +131,14 @@ def run(args: argparse.Namespace) -> int:
         return _fail("--batch-size must be >= 1")
     if args.video is None and args.video_offset != 0.0:
         return _fail("--video-offset needs --video")
+    if not args.assume_speed > 0:
+        return _fail("--assume-speed must be > 0")
+    try:
+        origin = None if args.map_origin is None else parse_origin(args.map_origin)
+    except ValueError as e:
+        return _fail(f"--map-origin: {e}")
+    if args.engine == "ray" and (origin is not None or args.frame == "map"):
+        return _fail("--map-origin and --frame map work with --engine local only")
     try:
         if args.track.is_dir():
             if args.geojson or args.gpx or args.plot or args.images or args.video:
@@ -107,11 +157,35 @@ def run(args: argparse.Namespace) -> int:
                     plot=None if args.plot is None else str(args.plot),
                 )
             ]
-        if args.engine == "ray":
+        hdmap = load_map(map_path, origin=origin)
+        # Read every track with the map (map-frame tracks need it) and refuse the ones off
+        # the map before the model is loaded.
+        ready, early = [], []
+        for job in jobs:
+            try:
+                track = read_track(
+                    job.track,
+                    frame=args.frame,
+                    to_wgs84=hdmap.to_wgs84,
+                    track_id=args.track_id,
+                    assumed_speed_mps=args.assume_speed,
+                )
+                for w in check_on_map(track, hdmap):
+                    print(f"warning: {w}", file=sys.stderr)
+            except OffMapError as e:
+                if len(jobs) == 1:
+                    return _fail(str(e))
+                early.append({"track": job.track, "error": str(e)})
+                continue
+            # Local: the job carries the track read here; Ray re-reads the path in its actors.
+            ready.append(job if args.engine == "ray" else replace(job, track=track))
+        if not ready:
+            results = []
+        elif args.engine == "ray":
             from service.batch.ray_engine import run_ray
 
             results = run_ray(
-                jobs,
+                ready,
                 map_path=str(map_path),
                 weights=None if args.weights is None else str(args.weights),
                 threshold=args.threshold,
@@ -123,9 +197,10 @@ def run(args: argparse.Namespace) -> int:
             from service.batch.correct import DriveCorrector
 
             corrector = DriveCorrector.from_paths(
-                map_path, args.weights, threshold=args.threshold, batch_size=args.batch_size
+                hdmap, args.weights, threshold=args.threshold, batch_size=args.batch_size
             )
-            results = run_local(corrector, jobs, progress=not args.no_progress)
+            results = run_local(corrector, ready, progress=not args.no_progress)
+        results = early + list(results)
     except (BatchError, MapMatchError, ModelError, OSError, ValueError) as e:
         return _fail(str(e))
     failed = 0
