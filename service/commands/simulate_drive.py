@@ -22,7 +22,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--map",
         type=Path,
         default=None,
-        help="HD map, Lanelet2 .osm or GeoJSON lanes (default: the demo map)",
+        help="HD map: Lanelet2 .osm/.osm_xy, OpenDRIVE .xodr, OpenStreetMap .osm/.osm.pbf or "
+        "GeoJSON lanes, see docs/MAPS.md (default: the demo map)",
+    )
+    parser.add_argument(
+        "--map-origin",
+        default=None,
+        metavar="LAT,LON",
+        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
+        "georeference (CARLA OpenDRIVE, Lanelet2 with only local_x/local_y)",
     )
     parser.add_argument(
         "--out",
@@ -54,14 +62,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mapmatch import HDMap
+    from mapmatch import load_map, parse_origin
     from mapmatch.errors import MapMatchError
     from service.batch.errors import BatchError
     from service.batch.simulate import simulate_drive
     from service.settings import DEFAULT_MAP_PATH
 
     try:
-        hdmap = HDMap.load(args.map or DEFAULT_MAP_PATH)
+        origin = None if args.map_origin is None else parse_origin(args.map_origin)
+        hdmap = load_map(args.map or DEFAULT_MAP_PATH, origin=origin)
         s = simulate_drive(
             hdmap,
             args.out,
@@ -73,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
             speed_mps=args.speed,
             video=not args.no_video,
         )
-    except (BatchError, MapMatchError, OSError) as e:
+    except (BatchError, MapMatchError, OSError, ValueError) as e:
         print(f"lanenav simulate-drive: {e}", file=sys.stderr)
         return 2
     print(
