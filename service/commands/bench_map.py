@@ -16,8 +16,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--map",
         action="append",
         default=None,
-        help="HD map file, repeatable (default: the demo map, and ../shared mapping_example.osm "
-        "if present)",
+        help="HD map file, repeatable (default: the demo map, and from ../shared if present: "
+        "mapping_example.osm, CARLA Town04.xodr, helsinki.osm.pbf)",
     )
 
 
@@ -46,24 +46,29 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from mapmatch import HDMap, MapLoadError
+    from mapmatch import MapLoadError, load_map
     from mapmatch.demo_map import demo_map_path
 
     paths = args.map
     if not paths:
         paths = [demo_map_path()]
-        ex = os.path.join(
-            "..", "shared", "data", "maps", "lanelet2", "fzi_lanelet2", "mapping_example.osm"
-        )
-        if os.path.exists(ex):
-            paths.append(ex)
+        shared = os.path.join("..", "shared", "data", "maps")
+        for rel in (
+            ("lanelet2", "fzi_lanelet2", "mapping_example.osm"),
+            ("opendrive", "carla", "Town04.xodr"),  # a large OpenDRIVE map: 1306 lanes
+            ("osm", "helsinki.osm.pbf"),  # OpenStreetMap lanes
+        ):
+            if os.path.exists(os.path.join(shared, *rel)):
+                paths.append(os.path.join(shared, *rel))
     if args.fixes < 100:
         print("lanenav bench map: --fixes must be >= 100", file=sys.stderr)
         return 2
-    print(f"{'map':<22} {'lanes':>5} {'mode':<7} {'fixes/s':>10} {'matched':>8}")
+    print(f"{'map':<22} {'lanes':>5} {'load s':>7} {'mode':<7} {'fixes/s':>10} {'matched':>8}")
     for p in paths:
         try:
-            m = HDMap.load(p)
+            t0 = time.perf_counter()
+            m = load_map(p)
+            load_s = time.perf_counter() - t0
         except MapLoadError as e:
             print(f"lanenav bench map: {e}", file=sys.stderr)
             return 2
@@ -83,10 +88,7 @@ def run(args: argparse.Namespace) -> int:
         good = [r for r in rs if r is not None]
         m.snap_batch(good, [r.nearest_lane_index for r in good])
         batch = len(fixes) / (time.perf_counter() - t0)
-        print(
-            f"{m.name:<22} {len(m.lane_ids):>5} {'single':<7} {single:>10.0f} {ok / n_single:>8.3f}"
-        )
-        print(
-            f"{m.name:<22} {len(m.lane_ids):>5} {'batch':<7} {batch:>10.0f} {len(good) / len(rs):>8.3f}"
-        )
+        head = f"{m.name:<22} {len(m.lane_ids):>5} {load_s:>7.2f}"
+        print(f"{head} {'single':<7} {single:>10.0f} {ok / n_single:>8.3f}")
+        print(f"{head} {'batch':<7} {batch:>10.0f} {len(good) / len(rs):>8.3f}")
     return 0
