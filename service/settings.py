@@ -41,6 +41,9 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     map_path: Path = DEFAULT_MAP_PATH
+    #: Where a map in metres without a usable georeference has its (0, 0): ``LAT,LON``
+    #: degrees (``LANENAV_MAP_ORIGIN=57.70,11.97``; ``--map-origin``); None: the map's own.
+    map_origin: Annotated[tuple[float, float] | None, NoDecode] = None
     #: None: the predictor's default weights (``model/weights/default.pt``).
     weights_path: Path | None = None
     backend: str = Field("torch", pattern="^(torch|onnx)$")
@@ -85,6 +88,15 @@ class Settings(BaseSettings):
     gnss_outlier_share: float = Field(0.02, ge=0.0, lt=1.0)
     #: Successor steps searched to link the lanes of consecutive steps.
     lane_max_hops: int = Field(4, ge=0, le=64)
+
+    @field_validator("map_origin", mode="before")
+    @classmethod
+    def _parse_origin(cls, value: object) -> object:
+        if isinstance(value, str):
+            from mapmatch import parse_origin
+
+            return parse_origin(value) if value.strip() else None
+        return value
 
     @field_validator("api_keys", mode="before")
     @classmethod

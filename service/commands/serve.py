@@ -26,8 +26,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--map",
         type=Path,
         default=None,
-        help="HD map, Lanelet2 .osm or GeoJSON lanes (default: LANENAV_MAP_PATH, else "
-        "mapmatch/data/demo_city.osm)",
+        help="HD map, Lanelet2 .osm/.osm_xy, OpenDRIVE .xodr, OpenStreetMap .osm/.osm.pbf or "
+        "GeoJSON lanes (default: LANENAV_MAP_PATH, else mapmatch/data/demo_city.osm)",
+    )
+    parser.add_argument(
+        "--map-origin",
+        default=None,
+        metavar="LAT,LON",
+        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
+        "georeference (default: LANENAV_MAP_ORIGIN, else the map's own)",
     )
     parser.add_argument(
         "--weights",
@@ -64,6 +71,7 @@ def load_settings(args: argparse.Namespace):
         "host": args.host,
         "port": args.port,
         "map_path": args.map,
+        "map_origin": getattr(args, "map_origin", None),
         "weights_path": args.weights,
         "workers": args.workers,
         "backend": args.backend,
@@ -81,14 +89,14 @@ def run(args: argparse.Namespace) -> int:
         field = ".".join(str(p) for p in first["loc"])
         return _fail("bad setting", ValueError(f"{field}: {first['msg']}"))
 
-    from mapmatch import HDMap, MapMatchError
+    from mapmatch import MapMatchError, load_map
 
     if not settings.map_path.is_file():
         return _fail(
             "cannot load the map", FileNotFoundError(f"no map file at {settings.map_path}")
         )
     try:
-        hdmap = HDMap.load(settings.map_path)
+        hdmap = load_map(settings.map_path, origin=settings.map_origin)
     except (MapMatchError, OSError, ValueError) as e:
         return _fail("cannot load the map", e)
 
