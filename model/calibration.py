@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from model.fusion import fuse_heads
+from model.fusion import fuse_heads_batch
 
 log = logging.getLogger(__name__)
 
@@ -81,17 +81,33 @@ class Calibration:
         u = np.array([uncertainty["left"], uncertainty["right"]], dtype=np.float64)
         return self._apply(p[None], u[None], np.array([lane_count]))[0]
 
-    def _apply(self, p: np.ndarray, u: np.ndarray, lane_count: np.ndarray) -> list[np.ndarray]:
-        """Batch form: ``p (N, 2, M)``, ``u (N, 2)``, ``lane_count (N,)``."""
+    def _groups(self, p: np.ndarray, u: np.ndarray, lane_count: np.ndarray):
+        """``(rows, distributions (len(rows), n))`` per lane count ``n`` of a batch."""
         p2, u2 = scale_evidence(p, u, self.evidence_scale)
-        out = []
-        for i, n in enumerate(lane_count):
-            f = fuse_heads(p2[i, 0], p2[i, 1], u2[i, 0], u2[i, 1], int(n))
+        lane_count = np.asarray(lane_count, dtype=np.int64)
+        for n in np.unique(lane_count):
+            rows = np.flatnonzero(lane_count == n)
+            f = fuse_heads_batch(p2[rows], u2[rows], int(n))
             if self.temperature != 1.0:
                 logf = np.log(np.maximum(f, 1e-300)) / self.temperature
-                f = np.exp(logf - logf.max())
-            out.append(f / f.sum())
+                f = np.exp(logf - logf.max(axis=1, keepdims=True))
+                f /= f.sum(axis=1, keepdims=True)
+            yield rows, f
+
+    def _apply(self, p: np.ndarray, u: np.ndarray, lane_count: np.ndarray) -> list[np.ndarray]:
+        """Batch form: ``p (N, 2, M)``, ``u (N, 2)``, ``lane_count (N,)``."""
+        out: list[np.ndarray] = [np.empty(0)] * len(lane_count)
+        for rows, f in self._groups(p, u, lane_count):
+            for r, row in zip(rows, f, strict=True):
+                out[r] = row
         return out
+
+    def _nll(self, p: np.ndarray, u: np.ndarray, lane_count: np.ndarray, t: np.ndarray) -> float:
+        """Mean NLL of true lanes ``t`` (vectorised :func:`nll` of :meth:`_apply`)."""
+        total = 0.0
+        for rows, f in self._groups(p, u, lane_count):
+            total -= float(np.log(np.maximum(f[np.arange(len(rows)), t[rows]], 1e-12)).sum())
+        return total / len(t)
 
     # -- storage ---------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -199,7 +215,7 @@ def fit(
     probs: np.ndarray, uncertainty: np.ndarray, lane_count: np.ndarray, true_lane: np.ndarray
 ) -> Calibration:
     """NLL fit of ``(evidence_scale, temperature)`` by coordinate descent (golden-section
-    search on their logarithms, three rounds; both are 1-D unimodal in practice).
+    search on their logarithms until the NLL settles; each is 1-D unimodal in practice).
 
     ``probs (N, 2, M)``, ``uncertainty (N, 2)``, ``lane_count (N,)``, ``true_lane (N,)``
     (lane from the left, ``0 <= true_lane < lane_count``).
@@ -210,12 +226,16 @@ def fit(
     p, u, n, t = probs[ok], uncertainty[ok], lane_count[ok], true_lane[ok]
 
     def loss(ls: float, lt: float) -> float:
-        return nll(Calibration(math.exp(ls), math.exp(lt))._apply(p, u, n), t)
+        return Calibration(math.exp(ls), math.exp(lt))._nll(p, u, n, t)
 
-    ls, lt = 0.0, 0.0
-    for _round in range(3):
+    ls, lt, best = 0.0, 0.0, loss(0.0, 0.0)
+    for _round in range(8):  # the two trade off along a ridge: a few rounds to settle
         ls = _golden(lambda x, lt=lt: loss(x, lt), *_LOG_RANGE)
         lt = _golden(lambda x, ls=ls: loss(ls, x), *_LOG_RANGE)
+        cur = loss(ls, lt)
+        if best - cur < 1e-6:
+            break
+        best = cur
     return Calibration(math.exp(ls), math.exp(lt))
 
 

@@ -91,3 +91,19 @@ def fuse_heads(
     c_right = 1.0 - _check_u("u_right", u_right) + CONFIDENCE_FLOOR
     fused = (c_left * left + c_right * right) / (c_left + c_right)
     return fused / fused.sum()
+
+
+def fuse_heads_batch(probs: np.ndarray, uncertainty: np.ndarray, lane_count: int) -> np.ndarray:
+    """:func:`fuse_heads` for many frames of one lane count (no input checks; for
+    calibration fitting): ``probs (N, 2, M)``, ``uncertainty (N, 2)`` -> ``(N, lane_count)``."""
+    p = np.asarray(probs, dtype=np.float64)
+    u = np.asarray(uncertainty, dtype=np.float64)
+    n = int(lane_count)
+    reach = min(p.shape[-1], n)
+    dist = np.zeros((p.shape[0], 2, n))
+    dist[:, :, :reach] = (1.0 - u)[..., None] * p[:, :, :reach]
+    dist += (1.0 - dist.sum(axis=-1, keepdims=True)) / n
+    dist[:, 1] = dist[:, 1, ::-1]  # the right head counts from the right
+    c = 1.0 - u + CONFIDENCE_FLOOR  # (N, 2)
+    fused = (c[:, :1] * dist[:, 0] + c[:, 1:] * dist[:, 1]) / c.sum(axis=1, keepdims=True)
+    return fused / fused.sum(axis=1, keepdims=True)

@@ -31,6 +31,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("train", "train", "train EgoLaneNet from a TOML config"),
     ("eval", "evaluate", "evaluate weights on the synthetic splits (Table I)"),
     ("eval-real", "eval_real", "sanity-check weights on real frames with lane-line labels"),
+    ("calibrate", "calibrate", "fit the lane-likelihood calibration of weights on val frames"),
     ("demo-map", "demo_map", "write the deterministic Lanelet2 demo map"),
     ("simulate-drive", "simulate_drive", "render a simulated drive on an HD map"),
     ("correct", "correct", "correct a recorded drive offline (HMM over lanes)"),
@@ -43,6 +44,7 @@ BENCH_TARGETS: list[tuple[str, str]] = [
     ("synth", "synthetic frames per second per core"),
     ("map", "map match + snap fixes per second"),
     ("service", "HTTP latency and throughput against a local server"),
+    ("fusion", "lane accuracy of GNSS, camera and their fusion at several fix noises"),
 ]
 
 
@@ -98,13 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, module, help_text in COMMANDS:
-        try:
-            mod = _load(module)
-        except ModuleNotFoundError as e:
-            if e.name != f"service.commands.{module}":
-                raise
-            continue  # not built yet
-        _add_command(sub, name, help_text, mod)
+        _add_command(sub, name, help_text, _load(module))
     bench = sub.add_parser(
         "bench",
         help="benchmarks (figures go to docs/BENCHMARKS.md)",
@@ -113,13 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench_sub = bench.add_subparsers(dest="target", required=True, metavar="TARGET")
     for target, help_text in BENCH_TARGETS:
-        try:
-            mod = _load(f"bench_{target}")
-        except ModuleNotFoundError as e:
-            if e.name != f"service.commands.bench_{target}":
-                raise
-            continue
-        _add_command(bench_sub, target, help_text, mod)
+        _add_command(bench_sub, target, help_text, _load(f"bench_{target}"))
     return parser
 
 

@@ -1,0 +1,43 @@
+"""``lanenav bench fusion`` end to end on the demo map (random-init network, short drive)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from service.cli import main
+
+
+def test_bench_fusion__exact_fix_makes_gnss_and_fusion_right(checkpoint_path, tmp_path: Path):
+    from mapmatch.demo_map import demo_map_path
+
+    out = tmp_path / "fusion.json"
+    rc = main(
+        [
+            "bench",
+            "fusion",
+            "--weights",
+            str(checkpoint_path),
+            "--map",
+            str(demo_map_path()),
+            "--seconds",
+            "3",
+            "--drives",
+            "1",
+            "--sigmas",
+            "0.05,8",
+            "--size",
+            "192x128",
+            "--json",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    rep = json.loads(out.read_text())
+    exact, noisy = rep["total"]["frame:0.05"], rep["total"]["drive:8.0"]
+    assert exact["frames"] >= 10 and exact["matched"] == exact["frames"]
+    # a 5 cm fix names the lane; the lane model must not let a random network overrule it
+    assert exact["accuracy"]["gnss"] >= 0.95
+    assert exact["accuracy"]["fused"] >= 0.95 and exact["accuracy"]["track"] >= 0.95
+    for acc in noisy["accuracy"].values():
+        assert 0.0 <= acc <= 1.0
