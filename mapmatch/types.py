@@ -25,7 +25,9 @@ def _check_finite(name: str, value: float) -> None:
 class GnssFix:
     """A coarse GNSS fix (WGS84).
 
-    ``accuracy_m`` is the 1-sigma horizontal error in metres (> 0). ``heading_deg`` is the
+    ``accuracy_m`` is the stated horizontal accuracy in metres (> 0): the 68 % radius, as
+    phone platforms report it, i.e. 1.5096 per-axis sigmas of a circular Gaussian (the lane
+    model, :mod:`mapmatch.lanemodel`, converts it). ``heading_deg`` is the
     course over ground, degrees clockwise from north (any finite value, normalised to
     ``[0, 360)``), or None when unknown (e.g. standing still). ``speed_mps`` >= 0.
     Out-of-range, NaN or infinite values raise ``ValueError`` naming the field.
