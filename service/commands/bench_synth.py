@@ -26,6 +26,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--augment", action="store_true", help="include the training augmentation in the timing"
     )
     parser.add_argument(
+        "--look",
+        default=None,
+        choices=("classic", "plain", "photo", "wild"),
+        help="one look family (default: the training families mixed)",
+    )
+    parser.add_argument(
+        "--dense", action="store_true", help="also draw the dense lane map of every frame"
+    )
+    parser.add_argument(
+        "--map",
+        default=None,
+        metavar="FILE",
+        help="draw the road geometry from this HD map (stretches sampled once, not timed)",
+    )
+    parser.add_argument(
         "--views",
         type=int,
         default=1,
@@ -38,11 +53,13 @@ def run(args: argparse.Namespace) -> int:
     import platform
     import sys
     import time
+    from pathlib import Path
 
     import cv2
+    import numpy as np
 
     from model.synth.augment import augment_frame
-    from model.synth.dataset import render_setup, resample_view, sample_setup
+    from model.synth.dataset import render_setup, resample_view, sample_map_setup, sample_setup
     from model.synth.splits import SPLITS, frame_rng
 
     cv2.setNumThreads(1)
@@ -68,22 +85,36 @@ def run(args: argparse.Namespace) -> int:
     if args.frames < 1:
         print("lanenav bench synth: error: --frames must be at least 1", file=sys.stderr)
         return 2
+    stretches = None
+    if args.map is not None:
+        from service.map_scenes import load_map, sample_stretches
+
+        stretches = sample_stretches(load_map(args.map), 64, np.random.default_rng(0))
+        if not stretches:
+            print(f"lanenav bench synth: error: {args.map}: no usable road", file=sys.stderr)
+            return 2
+
+    def setup_of(split, rng, size, i):
+        if stretches is None:
+            return sample_setup(split, rng, size, look=args.look)
+        return sample_map_setup(stretches[i % len(stretches)], split, rng, size, look=args.look)
+
     rows = []
     for size in sizes:
         for split in splits:
             for i in range(3):  # warm-up
                 rng = frame_rng(split, "val", 99, i)
-                render_setup(sample_setup(split, rng, size), rng, size)
+                render_setup(setup_of(split, rng, size, i), rng, size, dense=args.dense)
             c0, w0 = time.process_time(), time.perf_counter()
             setup = None
             for i in range(args.frames):
                 rng = frame_rng(split, "train", 7, i)
                 if i % args.views == 0:
-                    setup = sample_setup(split, rng, size)
+                    setup = setup_of(split, rng, size, i)
                     view = setup
                 else:
                     view = resample_view(setup, rng, size)
-                img, lab = render_setup(view, rng, size)
+                img, lab = render_setup(view, rng, size, dense=args.dense)
                 if args.augment:
                     augment_frame(img, lab, rng)
             cpu = time.process_time() - c0
@@ -94,6 +125,9 @@ def run(args: argparse.Namespace) -> int:
                     "size": f"{size[0]}x{size[1]}",
                     "frames": args.frames,
                     "views_per_scene": args.views,
+                    "look": args.look or "mixed",
+                    "dense": args.dense,
+                    "map": args.map and Path(args.map).name,
                     "fps_per_core": round(args.frames / cpu, 1),
                     "fps_wall": round(args.frames / wall, 1),
                     "ms_per_frame_cpu": round(1000 * cpu / args.frames, 2),

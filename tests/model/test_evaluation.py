@@ -1,6 +1,7 @@
 """`lanenav eval`: report numbers on hand-made outputs, the command end to end, bad weights."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -107,3 +108,22 @@ def test_choose_threshold__argmax_of_mean_f1():
     }
     c = choose_threshold(rep)
     assert c["mean_f1"] == pytest.approx([0.55, 0.7, 0.8]) and c["best"] == 1.0
+
+
+SHARED_MAPS = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "maps" / "lanelet2"
+
+
+def test_eval_command__held_out_look_and_map_columns(tmp_path):
+    w = tmp_path / "w.pt"
+    save_checkpoint(w, EgoLaneNet(TINY), TINY, {"name": "tiny", "threshold": 0.5})
+    args = ["eval", "--weights", str(w), "--splits", "mms-urban,phone-pan", "--count", "4"]
+    args += ["--seed", "3", "--no-figures", "--look", "plain", "--out", str(tmp_path / "r.json")]
+    if SHARED_MAPS.is_dir():
+        args += ["--map", str(SHARED_MAPS / "fzi_lanelet2" / "mapping_example.osm")]
+    assert main(args) == 0
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert "look:plain" in report["splits"]
+    assert report["splits"]["look:plain"]["count"] == 4
+    if SHARED_MAPS.is_dir():
+        assert report["splits"]["maps"]["count"] == 4
+        assert report["maps"] == ["mapping_example.osm"]

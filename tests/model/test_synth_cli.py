@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -122,3 +123,73 @@ def test_bench_synth__reports_fps(capsys):
     assert rc == 0
     row = json.loads(capsys.readouterr().out.splitlines()[0])
     assert row["size"] == "48x32" and row["fps_per_core"] > 0
+
+
+def test_synth_cli__look_choices_are_the_families():
+    from model.synth.look import LOOK_FAMILIES
+    from service.commands.synth import LOOK_CHOICES
+
+    assert tuple(LOOK_CHOICES) == tuple(LOOK_FAMILIES)
+
+
+def test_synth_cli__look_and_dense_labels(tmp_path):
+    from model.synth.labels import LANE_EGO, LANE_MARK, LANE_OFF
+
+    out = tmp_path / "f"
+    rc = main(
+        ["synth", "--split", "mms-urban", "--count", "2", "--out", str(out), "--size", "96x64"]
+        + ["--look", "plain", "--dense"]
+    )
+    assert rc == 0
+    rows = [json.loads(x) for x in (out / "labels.jsonl").read_text().splitlines()]
+    for r in rows:
+        assert r["look"] == "plain"
+        lm = cv2.imread(str(out / r["file"].replace(".jpg", ".lanes.png")), cv2.IMREAD_UNCHANGED)
+        assert lm.shape == (64, 96) and lm.dtype == np.uint8
+        values = set(np.unique(lm).tolist())
+        assert values <= {LANE_OFF, LANE_MARK, *range(LANE_EGO - 5, LANE_EGO + 6)}
+        if r["left"] >= 0:
+            assert LANE_EGO in values
+
+
+MAP = (
+    Path(__file__).resolve().parents[2].parent
+    / "shared/data/maps/lanelet2/tactics2d_levelx/H_0_highD_DEU.osm"
+)
+
+
+@pytest.mark.skipif(not MAP.is_file(), reason="../shared/data is absent")
+def test_synth_cli__map_geometry_frames_carry_map_fields(tmp_path):
+    out = tmp_path / "m"
+    rc = main(
+        ["synth", "--split", "phone-front", "--count", "3", "--out", str(out), "--size", "96x64"]
+        + ["--map", str(MAP), "--seed", "4"]
+    )
+    assert rc == 0
+    rows = [json.loads(x) for x in (out / "labels.jsonl").read_text().splitlines()]
+    for r in rows:
+        assert r["map_lane_id"]
+        assert -90 <= r["lat_deg"] <= 90 and -180 <= r["lon_deg"] <= 180
+        assert 0 <= r["heading_deg"] < 360
+        assert r["lane_count"] == r["left"] + r["right"] + 1 >= 1
+
+
+def test_synth_cli__unloadable_map_is_one_line_error(tmp_path, capsys):
+    bad = tmp_path / "x.osm"
+    bad.write_text("<osm>")
+    rc = main(
+        [
+            "synth",
+            "--split",
+            "mms-urban",
+            "--count",
+            "1",
+            "--out",
+            str(tmp_path / "o"),
+            "--map",
+            str(bad),
+        ]
+    )
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "lanenav synth: error:" in err[0]
