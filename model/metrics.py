@@ -22,8 +22,6 @@ import numpy as np
 
 from model.evidential import decide
 
-HEADS = ("left", "right")
-
 
 @dataclass(frozen=True, slots=True)
 class F1Score:

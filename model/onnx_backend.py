@@ -112,6 +112,8 @@ class OnnxBackend:
             if not path.is_file():
                 raise WeightsNotFoundError(f"no ONNX model at {path}")
             model = path.read_bytes()
+        #: the serialized model (``lanenav serve --workers N`` writes it once for all)
+        self.model_bytes = model
         opts = ort.SessionOptions()
         if intra_op_threads is not None:
             opts.intra_op_num_threads = int(intra_op_threads)

@@ -23,7 +23,7 @@ from model.config import ModelConfig
 from model.errors import WeightsNotFoundError
 from model.evidential import DEFAULT_THRESHOLD, HEAD_NAMES, decide, dirichlet_np
 from model.network import EgoLaneNet
-from model.preprocess import decode_image_scaled, prepare, to_input_tensor
+from model.preprocess import decode_image_scaled, prepare, to_input_array
 
 log = logging.getLogger(__name__)
 
@@ -122,10 +122,12 @@ class EgoLanePredictor:
     ) -> EgoLanePredictor:
         """Load weights: a ``.pt`` checkpoint (either backend) or an ``.onnx`` file (onnx).
 
-        ``path=None`` means ``model/weights/default.pt``; when it does not exist this
-        raises :class:`WeightsNotFoundError` — the predictor never serves random weights.
-        With ``backend="onnx"`` and a ``.pt`` file the network is exported in memory.
-        ``intra_op_threads`` sets ONNX Runtime's thread count (ignored for torch).
+        ``path=None`` means the shipped ``model/weights/default.pt``; a missing file raises
+        :class:`WeightsNotFoundError` (the predictor never serves random weights). With
+        ``backend="onnx"`` and a ``.pt`` file the network is exported in memory.
+        ``intra_op_threads`` sets ONNX Runtime's thread count; torch's threads belong to
+        the calling thread (``torch.set_num_threads`` there; the service loads and runs
+        the model on its one inference thread, ``service/inference.py``).
         """
         if backend not in ("torch", "onnx"):
             raise ValueError(f"backend must be 'torch' or 'onnx', got {backend!r}")
@@ -133,8 +135,8 @@ class EgoLanePredictor:
             path = DEFAULT_WEIGHTS
             if not path.is_file():
                 raise WeightsNotFoundError(
-                    f"no trained weights ship yet ({path} does not exist); "
-                    "train a model and pass its checkpoint path"
+                    f"the default weights {path} are missing (a broken install?); "
+                    "reinstall, or pass a checkpoint path"
                 )
         path = Path(path)
         if not path.is_file():
@@ -175,6 +177,12 @@ class EgoLanePredictor:
             raise ValueError(f"backend must be 'torch' or 'onnx', got {backend!r}")
         return cls(_TorchBackend(net), net.cfg, meta, "torch", threshold)
 
+    def onnx_bytes(self) -> bytes:
+        """The ONNX model this predictor runs (``backend == "onnx"`` only)."""
+        if self.backend != "onnx":
+            raise ValueError("onnx_bytes() needs backend='onnx'")
+        return self._backend.model_bytes
+
     def run_raw(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Backend call on a prepared batch ``(B, 3, H, W)`` float32 RGB [0, 1]."""
         return self._backend.run(x)
@@ -209,7 +217,7 @@ class EgoLanePredictor:
             raise ValueError("original_sizes_wh must have one entry per image")
         cfg = self.config
         prepared = [prepare(img, cfg) for img in images]
-        x = to_input_tensor([p[0] for p in prepared]).numpy()
+        x = to_input_array([p[0] for p in prepared])
         evidence, vp_n, normal = self._backend.run(x)
         _, probs, unc = dirichlet_np(evidence)
         dec = decide(probs, unc, self.threshold)

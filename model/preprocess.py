@@ -7,7 +7,16 @@
 * EXIF orientation is applied (``cv2.imdecode`` with ``IMREAD_COLOR*`` does it);
 * JPEGs far larger than the model input are decoded at 1/2, 1/4 or 1/8 scale by libjpeg's
   DCT scaling (``cv2.IMREAD_REDUCED_COLOR_*``), never below what the 3:2 crop needs;
-* grayscale, palette, 16-bit and RGBA images are converted to 8-bit BGR (alpha dropped).
+* grayscale, palette, 16-bit and RGBA images are converted to 8-bit BGR (alpha dropped);
+* one rule for both formats: **the codec decides**. What OpenCV's libjpeg / libpng decode
+  is used; what they refuse (a JPEG cut before its end-of-image marker, a PNG cut anywhere
+  before IEND) is :class:`ImageDecodeError`. Bytes after the image's end (EOI, IEND) are
+  ignored, as the codecs ignore them: phones append motion-photo video or maker data
+  after a JPEG's EOI. No structural check of our own second-guesses the codec (one used
+  to reject a PNG with bytes after IEND while it passed a cut JPEG with an EOI appended).
+  Limit of the rule: libjpeg decodes a scan that is cut and then followed by an EOI
+  marker (it fills the rest grey and only warns, which OpenCV does not report), so such
+  a file is used.
 
 ``prepare`` then centre-crops to 3:2 and resizes with ``model.geometry.crop_resize`` and
 returns the homography from original to input pixels.
@@ -178,15 +187,9 @@ def decode_image_scaled(
     factor = 1
     shown_wh = (width, height)
     if fmt == "jpeg":
-        _, _, sos, orientation = _jpeg_header(data)
-        # libjpeg decodes a truncated scan with a grey tail and only warns, so truncation
-        # is detected here: the end-of-image marker must follow the scan.
-        if data.rfind(b"\xff\xd9") <= sos:
-            raise ImageDecodeError("truncated JPEG: no end-of-image marker after the scan")
+        _, _, _, orientation = _jpeg_header(data)
         shown_wh = (height, width) if orientation >= 5 else (width, height)  # 5..8 transpose
         factor = _reduction(*shown_wh, min_size_wh)
-    elif b"IEND" not in data[-16:]:
-        raise ImageDecodeError("truncated PNG: no IEND chunk")
     if width * height / factor**2 > MAX_DECODED_PIXELS:
         raise ImageTooLargeError(
             f"{fmt.upper()} of {width}x{height} px would decode to more than "
@@ -197,7 +200,7 @@ def decode_image_scaled(
     except cv2.error as e:
         raise ImageDecodeError(f"could not decode {fmt.upper()}: {e.msg.strip()}") from e
     if img is None or img.size == 0:
-        raise ImageDecodeError(f"could not decode {fmt.upper()} data (corrupt file?)")
+        raise ImageDecodeError(f"could not decode {fmt.upper()} data: corrupt or truncated file")
     if img.dtype != np.uint8:
         img = (img / 257).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
     if img.ndim == 2:
@@ -229,15 +232,26 @@ def prepare(image_bgr: np.ndarray, cfg: ModelConfig) -> tuple[np.ndarray, np.nda
     return crop_resize(image_bgr, cfg.input_width, cfg.input_height)
 
 
-def to_input_tensor(images_bgr: list[np.ndarray]) -> torch.Tensor:
-    """Stack input-size BGR uint8 images into RGB float32 ``(B, 3, H, W)`` in [0, 1]."""
+def to_input_array(images_bgr: list[np.ndarray]) -> np.ndarray:
+    """Stack input-size BGR uint8 images into RGB float32 ``(B, 3, H, W)`` in [0, 1].
+
+    numpy only: the ONNX Runtime path never enters torch (whose OpenMP thread teams are
+    per calling thread, see ``service/inference.py``). Same values as torch's
+    ``x.float() / 255`` (IEEE float32 division).
+    """
     if len(images_bgr) == 0:
-        raise ValueError("to_input_tensor needs at least one image")
+        raise ValueError("to_input_array needs at least one image")
     for img in images_bgr:
         _check_bgr(img)
     shapes = {img.shape for img in images_bgr}
     if len(shapes) != 1:
         raise UnsupportedImageError(f"images differ in size: {sorted(shapes)}")
-    batch = np.stack(images_bgr)[..., ::-1]  # (B, H, W, 3) RGB
-    x = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2)
-    return x.float().div_(255.0).contiguous()
+    batch = np.stack(images_bgr)[..., ::-1].transpose(0, 3, 1, 2)  # (B, 3, H, W) RGB
+    return np.divide(batch, np.float32(255.0), dtype=np.float32)
+
+
+def to_input_tensor(images_bgr: list[np.ndarray]) -> torch.Tensor:
+    """:func:`to_input_array` as a torch tensor (training and evaluation)."""
+    if len(images_bgr) == 0:
+        raise ValueError("to_input_tensor needs at least one image")
+    return torch.from_numpy(to_input_array(images_bgr))

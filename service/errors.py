@@ -121,6 +121,7 @@ _HTTP_CODES = {
     404: "not_found",
     405: "method_not_allowed",
     406: "not_acceptable",
+    408: "request_timeout",
     413: "payload_too_large",
     415: "unsupported_media_type",
 }
@@ -192,7 +193,7 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
 def install_error_handlers(app: FastAPI) -> None:
     """Route FastAPI's own errors (validation, 404, 405) and ours through :func:`classify`.
 
-    Unexpected exceptions are caught by :class:`service.app.RequestContextMiddleware`,
+    Unexpected exceptions are caught by :class:`service.middleware.RequestContextMiddleware`,
     which also knows the request id, and answered through :func:`response_for`.
     """
     for exc_type in (

@@ -29,6 +29,8 @@ BUCKETS_S: tuple[float, ...] = (
     10.0,
 )
 STAGES = ("decode", "model", "map", "total")
+#: HTTP methods that get their own label value; any other is counted as ``OTHER``.
+METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "DELETE", "PATCH", "OPTIONS"})
 
 
 def _fmt(value: float) -> str:
@@ -67,9 +69,16 @@ class Metrics:
         self._decisions = {"accepted": 0, "rejected": 0}
         self._overloaded = 0
 
-    def observe_request(self, method: str, route: str, status: int) -> None:
+    def observe_request(self, method: str, route: str | None, status: int) -> None:
+        """Count one answered request. ``route``: the matched route's path template, None
+        when no route matched. Label values come from a fixed set only (:data:`METHODS`
+        or ``OTHER``; a route template or ``unmatched``; a status code), so that clients
+        cannot grow the exposition: every made-up method and path shares one series.
+        """
+        method = method if method in METHODS else "OTHER"
+        route = route if route else "unmatched"
         with self._lock:
-            self._requests[(method, route, status)] += 1
+            self._requests[(method, route, int(status))] += 1
 
     def observe_stages(self, timings_ms: dict[str, float]) -> None:
         """``timings_ms``: stage name -> milliseconds, for the stages in :data:`STAGES`."""

@@ -20,8 +20,8 @@ from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneModelParams
 DEFAULT_MAP_PATH = Path(__file__).resolve().parent.parent / "mapmatch" / "data" / "demo_city.osm"
 
 
-def default_workers() -> int:
-    """Inference threads: one per core the process may use."""
+def available_cores() -> int:
+    """Cores this process may use (its CPU affinity), at least 1."""
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not on Linux
@@ -46,18 +46,28 @@ class Settings(BaseSettings):
     map_origin: Annotated[tuple[float, float] | None, NoDecode] = None
     #: None: the predictor's default weights (``model/weights/default.pt``).
     weights_path: Path | None = None
-    backend: str = Field("torch", pattern="^(torch|onnx)$")
+    #: ONNX Runtime by default: at parity (1e-4, tested) it is the faster runtime for the
+    #: shipped network on CPU (docs/BENCHMARKS.md, ``lanenav bench model``).
+    backend: str = Field("onnx", pattern="^(torch|onnx)$")
     #: None: the checkpoint's own decision threshold.
     threshold: float | None = Field(None, ge=0.0, le=1.0)
 
-    #: Inference threads (model + decode + map run there, off the event loop).
-    workers: int = Field(default_factory=default_workers, ge=1, le=256)
-    #: Requests allowed to wait for a free worker; beyond that 503 at once.
+    #: Server processes (``lanenav serve --workers``), each with its own model; one
+    #: inference thread per process runs decode + model + map off the event loop.
+    workers: int = Field(1, ge=1, le=64)
+    #: The model's intra-op threads in each process; None: the cores shared out among
+    #: the processes (at least 1 each).
+    model_threads: int | None = Field(None, ge=1, le=256)
+    #: Requests allowed to wait for the inference thread; beyond that 503 at once.
     queue_size: int = Field(8, ge=0, le=10_000)
     #: Deadline of one request from admission to answer, seconds.
     request_timeout_s: float = Field(10.0, gt=0.0, le=600.0)
     #: Whole request body limit, bytes (multipart envelope included).
     max_body_bytes: int = Field(10 * 1024 * 1024, ge=1024)
+    #: A request's headers and body must have arrived this many seconds after its first
+    #: byte (for the first request of a connection: after the connection opened); a slow
+    #: client past it gets 408 and the connection is closed.
+    read_timeout_s: float = Field(10.0, gt=0.0, le=600.0)
     #: Seconds a client should wait before retrying after a 503.
     retry_after_s: int = Field(1, ge=0, le=3600)
 
@@ -104,6 +114,10 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
+
+    def threads_per_process(self) -> int:
+        """Intra-op threads of each process's model: ``model_threads`` or a fair share."""
+        return self.model_threads or max(1, available_cores() // self.workers)
 
     def lane_model_params(self) -> LaneModelParams:
         """The lane model's parameters (their one home is here)."""

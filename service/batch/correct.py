@@ -49,20 +49,6 @@ class CorrectionSummary:
     mean_abs_lateral_correction_m: float
     warnings: tuple[str, ...] = ()
 
-    def as_text(self) -> str:
-        share = self.matched / self.fixes if self.fixes else 0.0
-        lines = [
-            f"track                 {self.track}",
-            f"fixes                 {self.fixes} ({self.usable} usable, {self.with_frame} with a frame)",
-            f"matched to a road     {self.matched} ({100 * share:.1f} %)",
-            f"accepted corrections  {self.accepted}",
-            f"lane changes found    {self.lane_changes}",
-            f"mean |lateral corr.|  {self.mean_abs_lateral_correction_m:.2f} m",
-        ]
-        if self.warnings:
-            lines.append(f"warnings              {len(self.warnings)} (first: {self.warnings[0]})")
-        return "\n".join(lines)
-
 
 @dataclass(frozen=True, slots=True)
 class CorrectionResult:
@@ -122,10 +108,10 @@ class DriveCorrector:
     ) -> DriveCorrector:
         """Load the map and the weights the way the service does and compose them."""
         from mapmatch import HDMap
-        from model import EgoLanePredictor
+        from service.inference import load_predictor, settings_from_flags
         from service.localize import Localizer
 
-        predictor = EgoLanePredictor.from_pretrained(weights, backend=backend, threshold=threshold)
+        predictor = load_predictor(settings_from_flags(weights_path=weights, backend=backend, threshold=threshold))  # fmt: skip
         # lane model parameters from the settings (environment), as the service does
         return cls(Localizer(predictor, HDMap.load(map_path)), **kwargs)
 

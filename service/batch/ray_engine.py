@@ -27,11 +27,11 @@ class _CorrectActor:
     def __init__(
         self, map_path: str, weights: str | None, threshold: float | None, batch_size: int
     ):
-        import torch
+        import os
 
         from service.batch.correct import DriveCorrector
 
-        torch.set_num_threads(1)  # one core per actor: Ray gives each actor num_cpus=1
+        os.environ["LANENAV_MODEL_THREADS"] = "1"  # one core per actor (num_cpus=1); load_predictor reads it
         self.corrector = DriveCorrector.from_paths(
             map_path, weights, threshold=threshold, batch_size=batch_size
         )

@@ -17,15 +17,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from model.errors import ModelError
-    from model.predictor import EgoLanePredictor
     from model.real_frames import check_frames
+    from service.inference import load_predictor, settings_from_flags
 
     root = Path(args.frames)
     if not root.is_dir():
         print(f"lanenav eval-real: no folder {root}", file=sys.stderr)
         return 2
     try:
-        predictor = EgoLanePredictor.from_pretrained(args.weights)
+        predictor = load_predictor(settings_from_flags(weights_path=args.weights, backend="torch"))
     except (ModelError, ValueError) as e:
         print(f"lanenav eval-real: {e}", file=sys.stderr)
         return 2

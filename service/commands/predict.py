@@ -93,9 +93,10 @@ def lane_fields(pred) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    from model import EgoLanePredictor, ModelError
+    from model import ModelError
     from model.preprocess import decode_image_scaled
     from service import rounding
+    from service.inference import load_predictor, settings_from_flags
 
     try:
         paths = expand_images(args.images)
@@ -103,14 +104,14 @@ def run(args: argparse.Namespace) -> int:
         _fail(str(e))
         return 2
     try:
-        predictor = EgoLanePredictor.from_pretrained(
-            args.weights, backend=args.backend, threshold=args.threshold
-        )
+        predictor = load_predictor(settings_from_flags(
+            weights_path=args.weights, backend=args.backend, threshold=args.threshold
+        ))  # fmt: skip
     except (ModelError, ValueError) as e:
         _fail(str(e))
         return 2
     cfg = predictor.config
-    model = {"name": predictor.name, "version": predictor.version, "backend": args.backend}
+    model = {"name": predictor.name, "version": predictor.version, "backend": predictor.backend}
     single = len(args.images) == 1 and len(paths) == 1 and not Path(args.images[0]).is_dir()
     failed = 0
     for path in paths:

@@ -2,7 +2,9 @@
 
 Settings come from ``LANENAV_*`` environment variables; the flags override them. The
 map and the weights are loaded before the server binds its port, so a missing or broken
-file stops start-up with a one-line reason (exit 2) instead of a traceback.
+file stops start-up with a one-line reason (exit 2) instead of a traceback. The model is
+loaded on the inference thread that runs it (``service/inference.py``); ``--workers N``
+starts N processes (``service/server.py``).
 """
 
 from __future__ import annotations
@@ -47,13 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--workers",
         type=int,
         default=None,
-        help="inference threads in this one process (default: LANENAV_WORKERS, else one per core)",
+        help="server processes, each with its own model and cores/N model threads "
+        "(default: LANENAV_WORKERS, else 1)",
     )
     parser.add_argument(
         "--backend",
         choices=("torch", "onnx"),
         default=None,
-        help="inference runtime: torch or ONNX Runtime (default: LANENAV_BACKEND, else torch)",
+        help="inference runtime: torch or ONNX Runtime (default: LANENAV_BACKEND, else onnx)",
     )
 
 
@@ -100,31 +103,69 @@ def run(args: argparse.Namespace) -> int:
     except (MapMatchError, OSError, ValueError) as e:
         return _fail("cannot load the map", e)
 
-    import torch
+    from model import ModelError
+    from service.inference import InferencePool, load_predictor, warm_up
+    from service.server import configure_process
 
-    from model import EgoLanePredictor, ModelError
-
-    # Each inference thread gets its share of the cores; more would oversubscribe them.
-    threads = max(1, (torch.get_num_threads() or 1) // settings.workers)
-    torch.set_num_threads(threads)
+    configure_process(settings)
+    # Loaded on the inference thread that will run it (service/inference.py says why).
+    pool = InferencePool(
+        settings.queue_size, settings.retry_after_s, settings.threads_per_process()
+    )
     try:
-        predictor = EgoLanePredictor.from_pretrained(
-            settings.weights_path,
-            backend=settings.backend,
-            threshold=settings.threshold,
-            intra_op_threads=threads,
-        )
+        predictor = pool.call(load_predictor, settings)
     except (ModelError, OSError, ValueError, RuntimeError) as e:
+        pool.shutdown()
         return _fail("cannot load the weights", e)
+    if settings.workers > 1:
+        pool.shutdown()
+        return _serve_processes(settings, predictor)
+    pool.call(warm_up, predictor)
 
     import uvicorn
 
     from service.app import create_app
+    from service.server import uvicorn_options
 
-    app = create_app(settings, predictor=predictor, hdmap=hdmap)
+    app = create_app(settings, predictor=predictor, hdmap=hdmap, pool=pool)
     log.info("serving on http://%s:%d (map %s)", settings.host, settings.port, hdmap.name)
     try:
-        uvicorn.run(app, host=settings.host, port=settings.port, log_level="info")
+        uvicorn.run(app, **uvicorn_options(settings))
     except OSError as e:  # e.g. port in use (uvicorn usually exits itself, with code 1)
         return _fail("cannot start the server", e)
+    return 0
+
+
+def _serve_processes(settings, predictor) -> int:
+    """``--workers N``: N uvicorn worker processes, each loading its own model."""
+    import tempfile
+
+    import uvicorn
+
+    from service.server import child_environment, export_environment, uvicorn_options
+
+    with tempfile.TemporaryDirectory(prefix="lanenav-serve-") as tmp:
+        weights = settings.weights_path
+        if predictor.backend == "onnx" and (weights is None or weights.suffix != ".onnx"):
+            # export once here, not once per process
+            weights = Path(tmp) / "model.onnx"
+            weights.write_bytes(predictor.onnx_bytes())
+        del predictor
+        export_environment(child_environment(settings, None if weights is None else str(weights)))
+        log.info(
+            "serving on http://%s:%d with %d processes x %d model threads",
+            settings.host,
+            settings.port,
+            settings.workers,
+            settings.threads_per_process(),
+        )
+        try:
+            uvicorn.run(
+                "service.app:create_app_from_env",
+                factory=True,
+                workers=settings.workers,
+                **uvicorn_options(settings),
+            )
+        except OSError as e:
+            return _fail("cannot start the server", e)
     return 0

@@ -13,7 +13,7 @@ from model.config import ModelConfig
 from model.errors import CheckpointError, UnsupportedImageError, WeightsNotFoundError
 from model.network import EgoLaneNet
 from model.onnx_backend import OnnxBackend, export_onnx, export_onnx_bytes
-from model.predictor import DEFAULT_WEIGHTS, EgoLanePredictor, LanePrediction
+from model.predictor import EgoLanePredictor, LanePrediction
 from tests.model.tiny import tiny_config
 
 torch.set_num_threads(1)
@@ -37,10 +37,11 @@ def ckpt(tmp_path_factory):
     return save_checkpoint(path, _net(), TINY, {"name": "tiny", "version": "3"})
 
 
-def test_from_pretrained__default_missing_says_no_weights_ship():
-    if DEFAULT_WEIGHTS.exists():
-        pytest.skip("trained default weights are installed")
-    with pytest.raises(WeightsNotFoundError, match="no trained weights ship yet"):
+def test_from_pretrained__default_missing_is_weights_not_found(tmp_path, monkeypatch):
+    import model.predictor
+
+    monkeypatch.setattr(model.predictor, "DEFAULT_WEIGHTS", tmp_path / "default.pt")
+    with pytest.raises(WeightsNotFoundError, match="default weights .* are missing"):
         EgoLanePredictor.from_pretrained()
 
 

@@ -232,3 +232,24 @@ def test_decode_image__real_third_party_frames():
         assert size == (w, h) and img.ndim == 3 and img.shape[2] == 3, path
         _, _, cw, ch = crop_box_3x2(img.shape[1], img.shape[0])
         assert cw >= 192 and ch >= 128, path
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_decode_image__bytes_after_the_end_are_ignored_for_both_formats(fmt):
+    """One rule for both codecs: what follows EOI / IEND (motion-photo video, maker data)
+    is ignored, the image is decoded as without it."""
+    rng = np.random.default_rng(5)
+    img = rng.integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    data = _jpeg(img) if fmt == "jpeg" else _png(img)
+    trailer = b"\x00\x00\x00\x18ftypmp42" + bytes(rng.integers(0, 256, 500, dtype=np.uint8))
+    np.testing.assert_array_equal(decode_image(data + trailer), decode_image(data))
+
+
+@pytest.mark.parametrize("fmt", ["jpeg", "png"])
+def test_decode_image__cut_before_the_end_is_refused_for_both_formats(fmt):
+    rng = np.random.default_rng(6)
+    img = rng.integers(0, 255, (64, 96, 3), dtype=np.uint8)
+    data = _jpeg(img) if fmt == "jpeg" else _png(img)
+    end = data.rfind(b"\xff\xd9") if fmt == "jpeg" else data.rfind(b"IEND") - 4
+    with pytest.raises(ImageDecodeError, match="truncated"):
+        decode_image(data[:end])

@@ -147,7 +147,7 @@ def make_client(predictor, hdmap, **settings_kw):
     from service.app import create_app
     from service.settings import Settings
 
-    kw = {"workers": 2, "queue_size": 4, "secret": "test-secret-of-enough-length"}
+    kw = {"model_threads": 1, "queue_size": 4, "secret": "test-secret-of-enough-length"}
     kw.update(settings_kw)
     app = create_app(Settings(**kw), predictor=predictor, hdmap=hdmap)
     return TestClient(app, raise_server_exceptions=False)

@@ -344,10 +344,10 @@ def test_errors__unexpected_failure_is_500_without_internals(predictor, hdmap, j
 def test_pool__slot_is_held_until_the_work_really_ends():
     import asyncio
 
-    from service.app import InferencePool
     from service.errors import DeadlineExceeded, Overloaded
+    from service.inference import InferencePool
 
-    pool = InferencePool(workers=1, queue_size=1, retry_after_s=1)
+    pool = InferencePool(queue_size=1, retry_after_s=1)
     gate = threading.Event()
 
     async def scenario():
@@ -372,3 +372,84 @@ def test_localize__different_frames_same_answer_shape(client):
     for seed in (2, 3):
         r = _post(client, encode(road_frame(seed, (300, 500)), ".jpg"))  # portrait frame
         assert r.status_code == 200, r.text
+
+
+# --- found by probing the running server (issue 13) -------------------------------------
+
+
+def test_metrics__made_up_methods_and_paths_share_one_series(client):
+    """Label values come from a fixed set: 40 invented methods and paths add no series."""
+    before = client.get("/metrics").text
+    for i in range(20):
+        client.request(f"X{'M' * 200}{i}", f"/made/up/{i}")
+        client.get(f"/no/such/path/{i}" + "z" * 300)
+    text = client.get("/metrics").text
+    series = [ln for ln in text.splitlines() if ln.startswith("lanenav_http_requests_total{")]
+    assert len(series) <= 4, series  # OTHER/unmatched/405, GET/unmatched/404, GET /metrics
+    assert 'method="OTHER"' in text and 'route="unmatched"' in text
+    assert "MMMM" not in text and "zzzz" not in text
+    assert len(text) < len(before) + 1000
+
+
+def test_auth__401_carries_a_www_authenticate_challenge(predictor, hdmap):
+    with make_client(predictor, hdmap, api_keys=["k-one"]) as c:
+        missing = c.get("/v1/info")
+        wrong = c.get("/v1/info", headers={"Authorization": "Bearer nope"})
+    assert missing.status_code == 401 and wrong.status_code == 401
+    assert missing.headers["www-authenticate"].startswith("Bearer")
+    assert 'error="invalid_token"' in wrong.headers["www-authenticate"]
+
+
+def test_access_log__credentials_in_the_query_string_are_redacted(client, caplog):
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="lanenav.access"):
+        client.get("/v1/info?api_key=SECRET-K1&token=SECRET-T2&lang=de")
+    lines = [r.getMessage() for r in caplog.records if r.name == "lanenav.access"]
+    assert any("/v1/info?" in ln and "lang=de" in ln for ln in lines), lines
+    assert not any("SECRET" in ln for ln in lines), lines
+    assert any("api_key=REDACTED" in ln and "token=REDACTED" in ln for ln in lines)
+
+
+@pytest.mark.parametrize("field", ["lat", "lon", "heading", "track", "image"])
+def test_localize__a_field_sent_twice_is_422_naming_it(client, jpeg_bytes, field):
+    data: dict = {"lat": str(ON_ROAD[0]), "lon": str(ON_ROAD[1]), "heading": "0"}
+    files = [("image", ("frame.jpg", jpeg_bytes, "image/jpeg"))]
+    if field == "image":
+        files.append(("image", ("other.jpg", jpeg_bytes, "image/jpeg")))
+    elif field == "track":
+        data["track"] = ["t1.a", "t1.b"]
+    else:
+        data[field] = [data[field], data[field]]  # even the same value twice is refused
+    r = client.post("/localize", data=data, files=files)
+    assert r.status_code == 422, r.text
+    assert r.json()["error"]["code"] == "invalid_input"
+    assert f"'{field}'" in r.json()["error"]["message"]
+
+
+@pytest.mark.parametrize("ext", [".jpg", ".png"])
+def test_localize__bytes_after_the_image_end_are_ignored_for_both_formats(client, ext):
+    """One rule (model/preprocess.py): the codec decides; a trailer after EOI / IEND,
+    as phones write for motion photos, does not change the answer."""
+    data = encode(road_frame(4), ext)
+    plain = _post(client, data)
+    trailed = _post(client, data + b"\x00\x00\x00\x18ftypmp42" + b"\x17" * 300)
+    assert plain.status_code == 200 and trailed.status_code == 200, trailed.text
+    assert trailed.json()["lane"] == plain.json()["lane"]
+
+
+def test_pool__model_threads_are_set_on_the_inference_thread():
+    import torch
+
+    from service.inference import InferencePool
+
+    pool = InferencePool(queue_size=0, retry_after_s=1, threads=1)
+    try:
+        name, threads = pool.call(
+            lambda: (threading.current_thread().name, torch.get_num_threads())
+        )
+        assert name.startswith("lanenav-infer") and threads == 1
+        # one long-lived thread: every call runs on the same one
+        assert pool.call(threading.get_ident) == pool.call(threading.get_ident)
+    finally:
+        pool.shutdown()

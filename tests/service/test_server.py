@@ -125,3 +125,191 @@ def test_serve__broken_weights_stop_start_up(tmp_path, map_path):
     bad.write_bytes(b"not a checkpoint")
     proc = _lanenav("serve", "--map", str(map_path), "--weights", str(bad))
     _fails_with_one_line(proc, "cannot load the weights")
+
+
+# --- a real server on loopback for the probe findings (issue 13) --------------------------
+
+
+def _wait_ready(proc: subprocess.Popen, base: str, within_s: float = 60) -> None:
+    deadline = time.monotonic() + within_s
+    while True:
+        if proc.poll() is not None:
+            pytest.fail(f"server exited early: {proc.stderr.read()}")
+        try:
+            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        if time.monotonic() > deadline:
+            pytest.fail(f"server not ready within {within_s} s")
+        time.sleep(0.2)
+
+
+def _stop(proc: subprocess.Popen) -> str:
+    proc.terminate()
+    try:
+        _, err = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate(timeout=5)
+    return err
+
+
+@pytest.fixture(scope="module")
+def live_server(checkpoint_path, map_path, tmp_path_factory):
+    """One ``lanenav serve`` on 127.0.0.1 with API keys and a 1 s read deadline; its log
+    goes to a file the tests can read while it runs."""
+    port = _free_port()
+    log_path = tmp_path_factory.mktemp("live") / "server.log"
+    env = {**os.environ, "LANENAV_SECRET": "server-test-secret-0123456789",
+           "LANENAV_API_KEYS": "live-key", "LANENAV_READ_TIMEOUT_S": "1",
+           "LANENAV_MODEL_THREADS": "1"}  # fmt: skip
+    with log_path.open("w") as log_file:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--port", str(port),
+             "--map", str(map_path), "--weights", str(checkpoint_path)],
+            cwd=ROOT, env=env, stdout=log_file, stderr=subprocess.STDOUT, text=True,
+        )  # fmt: skip
+        base = f"http://127.0.0.1:{port}"
+        try:
+            _wait_ready(proc, base)
+            yield port, base, log_path
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
+
+
+def _dribble(port: int, head: bytes, tail: bytes, every_s: float, give_up_s: float):
+    """Send ``head`` at once, then ``tail`` one byte every ``every_s``; returns (seconds
+    until the server closed the connection or None, what it answered)."""
+    t0 = time.monotonic()
+    answer = b""
+    with socket.create_connection(("127.0.0.1", port), timeout=give_up_s) as s:
+        s.sendall(head)
+        s.settimeout(every_s)
+        for b in tail:
+            if time.monotonic() - t0 > give_up_s:
+                return None, answer
+            try:
+                s.sendall(bytes([b]))
+            except OSError:  # closed by the server
+                break
+            try:
+                chunk = s.recv(65536)
+                answer += chunk
+                if not chunk:  # orderly close
+                    break
+            except TimeoutError:
+                continue
+            except OSError:
+                break
+        else:
+            return None, answer
+        s.settimeout(1.0)
+        try:
+            while chunk := s.recv(65536):
+                answer += chunk
+        except OSError:
+            pass
+    return time.monotonic() - t0, answer
+
+
+@pytest.mark.parametrize("phase", ["headers", "body"])
+def test_serve__a_dribbling_client_is_cut_off_at_the_read_deadline(live_server, phase):
+    """Headers or a body sent one byte every 0.2 s: 408 and closed after about 1 s (the
+    deadline), not held for the 8 s the client would go on."""
+    port, _, _ = live_server
+    body = b"lat=1&lon=2" + b"&x=" + b"0" * 200
+    request = (
+        b"POST /localize HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Slow: " + b"a" * 200 + b"\r\n"
+        b"Content-Type: application/x-www-form-urlencoded\r\n"
+        + f"Content-Length: {len(body)}\r\n\r\n".encode()
+    )
+    if phase == "headers":
+        head, tail = request[:10], request[10:] + body
+    else:
+        head, tail = request, body
+    closed_after_s, answer = _dribble(port, head, tail, every_s=0.2, give_up_s=8.0)
+    assert closed_after_s is not None, "the server kept the connection for 8 s"
+    assert closed_after_s < 4.0
+    assert answer.startswith(b"HTTP/1.1 408"), answer[:200]
+    assert b"request_timeout" in answer
+
+
+def test_serve__a_normal_request_is_not_cut_off(live_server):
+    _, base, _ = live_server
+    r = httpx.get(f"{base}/v1/info", headers={"X-API-Key": "live-key"}, timeout=10)
+    assert r.status_code == 200
+
+
+def test_serve__api_key_in_the_query_string_never_reaches_the_log(live_server):
+    _, base, log_path = live_server
+    r = httpx.get(f"{base}/v1/info?api_key=SECRET-IN-QUERY-77&x=1", timeout=10)
+    assert r.status_code == 401 and r.headers["www-authenticate"].startswith("Bearer")
+    deadline = time.monotonic() + 5
+    while "/v1/info?" not in log_path.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)  # the access line is written just after the answer
+    text = log_path.read_text()
+    assert "/v1/info?" in text and "api_key=REDACTED" in text, text[-2000:]
+    assert "SECRET-IN-QUERY-77" not in text
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                kids.append(int(d.name))
+    return kids
+
+
+def _environ(pid: int) -> dict[str, str]:
+    raw = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+    return dict(kv.decode().split("=", 1) for kv in raw if b"=" in kv)
+
+
+@pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs Linux /proc")
+def test_serve__workers_are_processes_sharing_one_secret(checkpoint_path, map_path, jpeg_bytes):
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if k != "LANENAV_SECRET"}
+    env["LANENAV_MODEL_THREADS"] = "1"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--workers", "2",
+         "--map", str(map_path), "--weights", str(checkpoint_path)],
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    base = f"http://127.0.0.1:{port}"
+    try:
+        _wait_ready(proc, base, within_s=180)
+        workers = [
+            p for p in _children(proc.pid) if "spawn" in Path(f"/proc/{p}/cmdline").read_text()
+        ]
+        assert len(workers) == 2, workers
+        secrets = {_environ(p).get("LANENAV_SECRET") for p in workers}
+        assert len(secrets) == 1 and None not in secrets  # drawn once by the parent
+        lat, lon = offset_deg(0.0, 100.0)
+        token = None
+        for i in range(8):  # a fresh connection each time: either process may answer
+            data = {"lat": str(lat), "lon": str(lon), "timestamp": str(1000.0 + i)}
+            if token:
+                data["track"] = token
+            r = httpx.post(f"{base}/localize", data=data, timeout=30,
+                           files={"image": ("f.jpg", jpeg_bytes, "image/jpeg")})  # fmt: skip
+            assert r.status_code == 200, r.text
+            assert not any("track token" in w for w in r.json()["warnings"]), r.json()["warnings"]
+            token = r.json()["track"]
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)

@@ -1,0 +1,102 @@
+"""The ``POST /localize`` form below the router: repeated fields, the image's media type,
+the track token and the GNSS fix, turned into one :class:`LocalizeCall`.
+
+FastAPI validates each field's type and range (the route declares them, which also
+makes the OpenAPI contract); what needs the whole form lives here.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any
+
+from fastapi import Request
+
+from service.errors import InvalidInput, UnsupportedMediaType
+from service.state import ServiceState
+
+log = logging.getLogger(__name__)
+
+_JPEG_MAGIC = b"\xff\xd8\xff"
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_MAX_TRACK_CHARS = 4096
+#: Fix accuracy (68 % radius, m) assumed when the client sends none.
+DEFAULT_ACCURACY_M = 5.0
+
+
+@dataclass(frozen=True, slots=True)
+class LocalizeCall:
+    """Arguments of ``Localizer.localize_encoded`` for one request, plus the warnings the
+    form itself produced (an unusable track token). ``t_s``: the frame's time, Unix s."""
+
+    data: bytes
+    fix: Any  # mapmatch.GnssFix
+    target_lane: int | None
+    maneuver: str | None
+    prior: Any
+    t_s: float
+    warnings: tuple[str, ...]
+
+
+async def reject_repeated_fields(request: Request) -> None:
+    """422 naming the field when a form field is sent more than once.
+
+    Starlette keeps every value and FastAPI binds the last one, so ``lat=1&lat=2`` would
+    silently be ``lat=2``: a client bug that must not pass as a valid fix. The form is
+    already parsed (and cached on the request) when dependencies run.
+    """
+    form = await request.form()
+    repeated = sorted(k for k, n in Counter(k for k, _ in form.multi_items()).items() if n > 1)
+    if repeated:
+        names = ", ".join(f"'{k}'" for k in repeated)
+        raise InvalidInput(f"field {names} given more than once; send each field once")
+
+
+def read_track(state: ServiceState, track: str | None, now_s: float) -> tuple[Any, list[str]]:
+    """The prior lane state of a track token, or None with a warning when it is unusable
+    (malformed, forged, expired, another map): a bad token restarts smoothing, it never
+    fails the request."""
+    if not track:
+        return None, []
+    if len(track) > _MAX_TRACK_CHARS:
+        return None, ["track token ignored: malformed"]
+    prior, warning = state.codec.decode(track, now_s)
+    if warning:
+        log.warning("%s", warning)
+        return prior, [warning]
+    return prior, []
+
+
+def build_call(
+    state: ServiceState,
+    data: bytes,
+    *,
+    lat: float,
+    lon: float,
+    heading: float | None,
+    accuracy: float | None,
+    timestamp: float | None,
+    target_lane: int | None,
+    maneuver: str | None,
+    track: str | None,
+) -> LocalizeCall:
+    """Check what the field types cannot, then build the fix and read the track token."""
+    from mapmatch import GnssFix
+
+    if target_lane is not None and maneuver is not None:
+        raise InvalidInput("give target_lane or maneuver, not both")
+    if not (data.startswith(_JPEG_MAGIC) or data.startswith(_PNG_MAGIC)):
+        raise UnsupportedMediaType("image must be a JPEG or PNG file")
+    now_s = timestamp if timestamp is not None else time.time()
+    prior, warnings = read_track(state, track, now_s)
+    fix = GnssFix(
+        lat_deg=lat,
+        lon_deg=lon,
+        heading_deg=heading,
+        accuracy_m=accuracy if accuracy is not None else DEFAULT_ACCURACY_M,
+        t_s=timestamp,
+    )
+    return LocalizeCall(data, fix, target_lane, maneuver, prior, now_s, tuple(warnings))

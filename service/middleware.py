@@ -1,0 +1,150 @@
+"""ASGI middleware of the app: request context (id, metrics, access log, the 500 answer)
+and the body size limit.
+
+The access log is written here, not by uvicorn (whose access log is switched off by
+``lanenav serve``): uvicorn logs the raw query string, and a client that puts its API key
+there (``?api_key=...``) must not find it in the log. Query parameters named like a
+credential are redacted (:func:`redact_query`).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+import uuid
+from urllib.parse import parse_qsl, quote
+
+from starlette.requests import ClientDisconnect
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service import errors
+from service.errors import PayloadTooLarge
+from service.metrics import Metrics
+
+log = logging.getLogger(__name__)
+access_log = logging.getLogger("lanenav.access")
+
+_REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+#: Query parameter names whose values never reach a log: keys, tokens, secrets, passwords,
+#: signatures, credentials (any spelling: ``api_key``, ``apiKey``, ``X-API-Key``, ``token``).
+_SECRET_NAME = re.compile(r"key|token|secret|passw|pwd|auth|sig|credential|session", re.I)
+
+
+def redact_query(query: str) -> str:
+    """``query`` with the values of credential-like parameters replaced by ``REDACTED``."""
+    if not query:
+        return ""
+    parts = []
+    for name, value in parse_qsl(query, keep_blank_values=True):
+        shown = "REDACTED" if _SECRET_NAME.search(name) else value
+        parts.append(f"{quote(name, safe='')}={quote(shown, safe='')}")
+    return "&".join(parts)
+
+
+class BodyLimitMiddleware:
+    """413 for bodies over ``max_bytes``, decided before the body is read in full.
+
+    A declared ``Content-Length`` over the limit is refused before a byte is read; a
+    chunked (or lying) body is counted as it streams and refused once past the limit.
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", ()):
+            if name == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    declared = -1
+                if declared < 0 or declared > self.max_bytes:
+                    exc = PayloadTooLarge(self.max_bytes)
+                    if declared < 0:
+                        exc.message = "invalid Content-Length header"
+                    await errors.response_for(exc)(scope, receive, send)
+                    return
+        received = 0
+        max_bytes = self.max_bytes
+
+        async def counting_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > max_bytes:
+                    raise PayloadTooLarge(max_bytes)
+            return message
+
+        await self.app(scope, counting_receive, send)
+
+
+class RequestContextMiddleware:
+    """Request id, request metrics, the access log, and the 500 answer for the unexpected.
+
+    Outermost layer: an exception that got past every handler is logged with the request
+    id and answered 500 with the envelope (no internals), here rather than in Starlette's
+    ServerErrorMiddleware, which would re-raise it after answering.
+    """
+
+    def __init__(self, app: ASGIApp, metrics: Metrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        incoming = dict(scope.get("headers", ())).get(b"x-request-id", b"").decode("latin-1")
+        request_id = incoming if _REQUEST_ID.match(incoming) else uuid.uuid4().hex[:16]
+        scope.setdefault("state", {})["request_id"] = request_id
+        status = 500
+        started = False
+
+        async def send_with_id(message: Message) -> None:
+            nonlocal status, started
+            if message["type"] == "http.response.start":
+                started = True
+                status = message["status"]
+                message["headers"] = [
+                    *message.get("headers", []),
+                    (b"x-request-id", request_id.encode()),
+                ]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_with_id)
+        except ClientDisconnect:
+            # gone before its body was in (or cut off at the read deadline, which has
+            # already answered 408: service/server.py); nothing to answer, nothing failed
+            status = 499 if not started else status
+        except Exception as exc:
+            if started:
+                log.error("request %s failed after the response started", request_id, exc_info=exc)
+                raise
+            status = 500
+            await errors.response_for(exc, request_id)(scope, receive, send_with_id)
+        finally:
+            route = scope.get("route")
+            path = getattr(route, "path", None)
+            method = scope.get("method", "?")
+            self.metrics.observe_request(method, path, status)
+            if access_log.isEnabledFor(logging.INFO):
+                query = redact_query(scope.get("query_string", b"").decode("latin-1"))
+                client = scope.get("client") or ("-", 0)
+                access_log.info(
+                    '%s "%s %s%s" %d %.1f ms id=%s',
+                    client[0],
+                    method[:16],
+                    scope.get("path", ""),
+                    f"?{query}" if query else "",
+                    status,
+                    (time.perf_counter() - t0) * 1e3,
+                    request_id,
+                )

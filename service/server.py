@@ -1,0 +1,162 @@
+"""Running the app under uvicorn: the read deadline, the per-process set-up, process workers.
+
+**Read deadline.** uvicorn bounds idle keep-alive connections but not a request being
+received: a client that sends its headers or body one byte at a time holds a connection
+(and, for the body, a request slot) as long as it likes. :class:`ReadDeadlineProtocol`
+(uvicorn's h11 protocol plus a timer) gives each request ``read_timeout_s`` from its first
+byte (for the first request of a connection, from the connection's opening) until its
+last body byte has arrived; past it the client gets ``408`` with the error envelope and
+the connection is closed. The time the app takes to answer does not count (that is the
+request deadline, ``request_timeout_s``).
+
+**Process workers.** ``lanenav serve --workers N`` runs N processes (uvicorn's
+supervisor, one listening socket shared by all), each with its own model on its own
+inference thread and ``cores / N`` model threads. The parent checks the map and the
+weights first (a bad file stops start-up with one line), exports the network to ONNX once
+for all children when the backend is ONNX Runtime, and draws one ``LANENAV_SECRET`` for
+all of them when none is set, so that a track token signed by one process is accepted by
+the others.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import secrets
+from typing import Any
+
+import h11
+from uvicorn.protocols.http.h11_impl import H11Protocol
+
+from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+
+def _raw_error(status: int, reason: str, code: str, message: str) -> bytes:
+    body = json.dumps({"error": {"code": code, "message": message}}).encode()
+    head = (
+        f"HTTP/1.1 {status} {reason}\r\ncontent-type: application/json\r\n"
+        f"content-length: {len(body)}\r\nconnection: close\r\n\r\n"
+    )
+    return head.encode("latin-1") + body
+
+
+class ReadDeadlineProtocol(H11Protocol):
+    """uvicorn's h11 protocol with a deadline on receiving each request.
+
+    ``read_timeout_s`` is a class attribute because uvicorn builds the protocol itself,
+    one per connection; :func:`configure_process` sets it from the settings of the
+    process before the server starts.
+    """
+
+    read_timeout_s: float = 10.0
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._read_timer: asyncio.TimerHandle | None = None
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._arm()
+
+    def data_received(self, data: bytes) -> None:
+        if self._read_timer is None and self.conn.their_state is h11.IDLE:
+            self._arm()  # first byte of the next request on a kept-alive connection
+        super().data_received(data)
+        if self.conn.their_state in (h11.DONE, h11.MUST_CLOSE, h11.CLOSED, h11.ERROR):
+            self._disarm()  # the whole request is in (or the connection is over)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._disarm()
+        super().connection_lost(exc)
+
+    def _arm(self) -> None:
+        self._disarm()
+        self._read_timer = self.loop.call_later(self.read_timeout_s, self._read_timed_out)
+
+    def _disarm(self) -> None:
+        if self._read_timer is not None:
+            self._read_timer.cancel()
+            self._read_timer = None
+
+    def _read_timed_out(self) -> None:
+        self._read_timer = None
+        if self.transport.is_closing():
+            return
+        cycle = self.cycle
+        in_body = cycle is not None and not cycle.response_complete
+        if in_body and cycle.response_started:
+            self.transport.close()  # cannot answer any more; just end it
+            return
+        if in_body:
+            # The app is waiting for body bytes: it gets a disconnect, and nothing it
+            # sends afterwards reaches the wire.
+            cycle.disconnected = True
+            cycle.message_event.set()
+        what = "body" if in_body else "headers"
+        log.warning(
+            "closing a connection from %s: request %s not received within %g s",
+            self.client[0] if self.client else "-",
+            what,
+            self.read_timeout_s,
+        )
+        self.transport.write(
+            _raw_error(
+                408,
+                "Request Timeout",
+                "request_timeout",
+                f"request {what} not received within {self.read_timeout_s:g} s",
+            )
+        )
+        self.transport.close()
+
+
+def configure_process(settings: Settings) -> None:
+    """Per-process set-up: logging for our loggers (a spawned worker process has none),
+    the read deadline of the connections this process will accept."""
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    ReadDeadlineProtocol.read_timeout_s = settings.read_timeout_s
+
+
+def uvicorn_options(settings: Settings) -> dict[str, Any]:
+    """What every uvicorn start of the service passes: our protocol, our access log."""
+    return {
+        "host": settings.host,
+        "port": settings.port,
+        "http": ReadDeadlineProtocol,
+        # service.middleware writes the access log (with credentials redacted)
+        "access_log": False,
+        "log_level": "info",
+    }
+
+
+def child_environment(settings: Settings, weights_path: str | None) -> dict[str, str]:
+    """``LANENAV_*`` for the worker processes: the parent's settings as resolved, the
+    weights they should load, and a shared secret (drawn here when none is set)."""
+    env = {
+        "LANENAV_WORKERS": str(settings.workers),
+        "LANENAV_MODEL_THREADS": str(settings.threads_per_process()),
+        "LANENAV_MAP_PATH": str(settings.map_path),
+        "LANENAV_BACKEND": settings.backend,
+        "LANENAV_HOST": settings.host,
+        "LANENAV_PORT": str(settings.port),
+    }
+    if weights_path is not None:
+        env["LANENAV_WEIGHTS_PATH"] = weights_path
+    if not settings.secret:
+        log.warning(
+            "LANENAV_SECRET is not set: one random secret is shared by the %d processes; "
+            "track tokens will not survive a restart",
+            settings.workers,
+        )
+        env["LANENAV_SECRET"] = secrets.token_urlsafe(32)
+    return env
+
+
+def export_environment(env: dict[str, str]) -> None:
+    """Put ``env`` into this process's environment, which spawned workers inherit."""
+    os.environ.update(env)
