@@ -120,10 +120,9 @@ def successors_lookup(hdmap: Any) -> Callable[[str], tuple[str, ...]]:
 
 
 def outside_bounds(hdmap: Any, fix: GnssFix) -> bool:
-    """Whether the fix lies outside the map's ``bounds_deg`` (min_lon, min_lat, max_lon,
-    max_lat)."""
-    min_lon, min_lat, max_lon, max_lat = (float(b) for b in hdmap.bounds_deg)
-    return not (min_lat <= fix.lat_deg <= max_lat and min_lon <= fix.lon_deg <= max_lon)
+    """Whether the fix lies outside the map's area (``HDMap.contains``: the lanes'
+    bounding box in the local frame, widened by the largest search radius)."""
+    return not bool(hdmap.contains(fix.lat_deg, fix.lon_deg))
 
 
 class Localizer:
@@ -247,7 +246,7 @@ class Localizer:
                 b = self.hdmap.bounds_deg
                 reason = (
                     f"the fix lies outside the map's bounds (lat {b[1]:.5f}..{b[3]:.5f}, "
-                    f"lon {b[0]:.5f}..{b[2]:.5f})"
+                    f"lon {b[0]:.5f}..{b[2]:.5f}): is this the right map?"
                 )
             warnings.append(f"no road matched: {reason or 'unknown reason'}")
             lane = LaneEstimate(
