@@ -57,11 +57,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--map",
-        default=None,
+        dest="maps",
+        action="append",
+        default=[],
         metavar="FILE",
         help="draw the road geometry from this HD map (any format mapmatch loads) at "
-        "random poses on its lanes, with --split's camera; labels gain map_lane_id, "
-        "lat_deg, lon_deg, heading_deg",
+        "random poses on its lanes, with --split's camera; labels gain map, map_lane_id, "
+        "lat_deg, lon_deg, heading_deg (repeatable: frames take the maps in turn)",
     )
     parser.add_argument(
         "--dense",
@@ -107,27 +109,31 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if (out / "labels.jsonl").exists():
         return _fail(f"{out} already holds labels.jsonl; choose an empty folder")
-    hdmap = stretches = None
-    if args.map is not None:
-        from service.map_scenes import load_map, sample_stretches
+    maps = []  # (path, hdmap, stretches) per --map
+    if args.maps:
+        from service.map_scenes import load_map, map_name, sample_stretches
 
-        try:
-            hdmap = load_map(args.map)
-        except Exception as e:  # the loaders' errors name the file and the problem
-            return _fail(str(e))
-        stretches = sample_stretches(hdmap, args.count, np.random.default_rng(args.seed))
-        if not stretches:
-            return _fail(f"{args.map}: no carriageway with a well-defined lane count found")
-        if len(stretches) < args.count:
-            print(
-                f"lanenav synth: {args.map}: only {len(stretches)} usable poses; "
-                "frames reuse them with other cameras",
-                file=sys.stderr,
-            )
+        per_map = -(-args.count // len(args.maps))
+        for k, path in enumerate(args.maps):
+            try:
+                hdmap = load_map(path)
+            except Exception as e:  # the loaders' errors name the file and the problem
+                return _fail(str(e))
+            rng = np.random.default_rng([args.seed, k])
+            got = sample_stretches(hdmap, per_map, rng, name=map_name(path))
+            if not got:
+                return _fail(f"{path}: no carriageway with a well-defined lane count found")
+            if len(got) < per_map:
+                print(
+                    f"lanenav synth: {path}: only {len(got)} usable poses; "
+                    "frames reuse them with other cameras",
+                    file=sys.stderr,
+                )
+            maps.append((path, hdmap, got))
 
     def frame(i: int):
         """(image, labels dict, projected lines, lane map or None) of frame ``i``."""
-        if stretches is None:
+        if not maps:
             img, lab, lines = render_frame(
                 args.split,
                 args.part,
@@ -139,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
                 dense=args.dense,
             )
             return img, lab.to_dict(), lines, lab.lane_map
-        st = stretches[i % len(stretches)]
+        path, hdmap, stretches = maps[i % len(maps)]
+        st = stretches[(i // len(maps)) % len(stretches)]
         rng = frame_rng(f"map|{args.split}|{args.look}", args.part, args.seed, i)
         setup = sample_map_setup(st, args.split, rng, size, look=args.look)
         img, lab, lines = render_setup(setup, rng, size, with_lines=True, dense=args.dense)
@@ -147,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         lat, lon = hdmap.to_wgs84(float(cam.position_m[0]), float(cam.position_m[1]))
         d = lab.to_dict()
         d.update(
-            map=st.map_name or Path(args.map).name,
+            map=st.map_name or Path(path).name,
             map_lane_id=st.lane_id,
             lat_deg=lat,
             lon_deg=lon,
@@ -184,7 +191,9 @@ def run(args: argparse.Namespace) -> int:
             d.update(labels)
             lines_out.append(json.dumps(d))
             if args.preview and len(tiles) < 16:
-                shown = overlay_lanes(img, lane_map) if lane_map is not None else img
+                # every other tile shows the dense lane map over the frame
+                dense_tile = lane_map is not None and len(tiles) % 2 == 1
+                shown = overlay_lanes(img, lane_map) if dense_tile else img
                 tiles.append(annotate(shown, d, lines))
         # labels.jsonl last: a folder with it is complete
         (tmp / "labels.jsonl.part").write_text("\n".join(lines_out) + "\n")
