@@ -18,7 +18,8 @@ unit-vector components          6          1e-6
 =============================  =========  ==================================
 
 Rounding is half-to-even (Python's :func:`round`); ``None``, NaN and infinities pass
-through unchanged. Rounded probabilities of one distribution may sum to 1 +- 5e-4.
+through unchanged. A probability vector is rounded as a whole so that it keeps its sum
+(:func:`probabilities`).
 """
 
 from __future__ import annotations
@@ -64,8 +65,22 @@ def probability(value: float | None) -> float | None:
 
 
 def probabilities(values: Iterable[float]) -> list[float]:
-    """A probability vector, each entry to 4 decimals."""
-    return [_round(v, PROBABILITY_DECIMALS) for v in values]
+    """A probability vector, each entry to 4 decimals, keeping its sum.
+
+    Largest-remainder rounding: entries are floored to 1e-4 and the units left over go to
+    the largest remainders, so a distribution that sums to 1 still sums to 1 (to float
+    precision) instead of drifting by up to ``n * 5e-5``."""
+    vals = [float(v) for v in values]
+    if not vals or not all(math.isfinite(v) for v in vals):
+        return [_round(v, PROBABILITY_DECIMALS) for v in vals]
+    scale = 10**PROBABILITY_DECIMALS
+    units = [v * scale for v in vals]
+    floors = [math.floor(u) for u in units]
+    left = round(sum(units)) - sum(floors)
+    by_remainder = sorted(range(len(vals)), key=lambda i: floors[i] - units[i])
+    for i in by_remainder[: max(0, left)]:
+        floors[i] += 1
+    return [f / scale + 0.0 for f in floors]
 
 
 def pixels(values: Iterable[float]) -> list[float]:

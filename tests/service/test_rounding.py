@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from service import rounding
 
 
@@ -26,7 +28,7 @@ def test_rounding__probabilities_four_decimals_and_still_floats():
     p = rounding.probabilities([0.123456, 0.876544, 1e-9])
     assert p == [0.1235, 0.8765, 0.0]
     assert all(type(x) is float for x in p)
-    assert abs(sum(p) - 1.0) <= 5e-4
+    assert sum(p) == pytest.approx(1.0, abs=1e-12)
     assert rounding.probability(0.99995) == 1.0  # half-to-even edge still inside [0, 1]
 
 
@@ -54,3 +56,14 @@ def test_rounding__score_json_rounds_metres_and_shares():
     out = _rounded({"fixes": 49, "lane_accuracy_frame": 0.9795918367346939,
                     "lateral_rmse_hmm_m": 0.012690601321787775})  # fmt: skip
     assert out == {"fixes": 49, "lane_accuracy_frame": 0.9796, "lateral_rmse_hmm_m": 0.013}
+
+
+def test_rounding__probability_vector_keeps_its_sum():
+    # each entry rounded alone: 0.3333 * 3 = 0.9999; as a whole the leftover unit goes to one
+    p = rounding.probabilities([1 / 3, 1 / 3, 1 / 3])
+    assert sorted(p) == [0.3333, 0.3333, 0.3334] and sum(p) == pytest.approx(1.0, abs=1e-12)
+    rng_like = [0.123449, 0.123449, 0.123449, 0.629653]
+    q = rounding.probabilities(rng_like)
+    assert sum(q) == pytest.approx(1.0, abs=1e-12)
+    assert all(abs(a - b) < 1e-4 for a, b in zip(q, rng_like, strict=True))
+    assert rounding.probabilities([]) == []
