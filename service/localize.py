@@ -110,10 +110,12 @@ class Localization:
 def successors_lookup(hdmap: Any) -> Callable[[str], tuple[str, ...]]:
     """``lane_id -> successor ids`` of ``hdmap`` (``()`` for ids the map does not know)."""
 
+    from mapmatch.errors import MapMatchError
+
     def successors(lane_id: str) -> tuple[str, ...]:
         try:
             return tuple(hdmap.lane_info(lane_id).successors)
-        except Exception:  # an unknown id (another map's token) links nothing
+        except MapMatchError:  # an unknown id (a token of an older map) links nothing
             return ()
 
     return successors

@@ -153,3 +153,18 @@ def test_localizer__fix_outside_the_map_bounds_says_so(localizer):
     res = localizer.localize(_prediction("left", 0), GnssFix(*near, accuracy_m=1.0, t_s=0.0))
     assert res.position is None
     assert any("no road matched" in w for w in res.warnings)
+
+
+def test_localizer__track_on_unlinked_lanes_restarts_with_a_warning(localizer):
+    from service.track import LaneTrack
+
+    res = localizer.localize(_prediction("left", 0), _fix(0.0))
+    stale = LaneTrack("gone", ("no-such-lane",), (1.0,), 0.0, localizer.map_id)
+    again = localizer.localize(_prediction("left", 0), _fix(0.1), prior=stale)
+    assert any("track restarted" in w for w in again.warnings)
+    assert again.lane.probs_from_left == pytest.approx(res.lane.probs_from_left)
+    other = LaneTrack("r", res.track.lane_ids, res.track.probs_from_left, 0.0, "other-map")
+    assert any(
+        "another map" in w
+        for w in localizer.localize(_prediction("left", 0), _fix(0.1), prior=other).warnings
+    )
