@@ -147,7 +147,9 @@ def make_client(predictor, hdmap, **settings_kw):
     from service.app import create_app
     from service.settings import Settings
 
-    kw = {"model_threads": 1, "queue_size": 4, "secret": "test-secret-of-enough-length"}
+    # a generous deadline: the shared test machine can stall a request for many seconds
+    kw = {"model_threads": 1, "queue_size": 4, "request_timeout_s": 120.0,
+          "secret": "test-secret-of-enough-length"}  # fmt: skip
     kw.update(settings_kw)
     app = create_app(Settings(**kw), predictor=predictor, hdmap=hdmap)
     return TestClient(app, raise_server_exceptions=False)

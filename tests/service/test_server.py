@@ -276,6 +276,7 @@ def _environ(pid: int) -> dict[str, str]:
     return dict(kv.decode().split("=", 1) for kv in raw if b"=" in kv)
 
 
+@pytest.mark.slow  # three model loads (parent check + two workers): minutes on a busy box
 @pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs Linux /proc")
 def test_serve__workers_are_processes_sharing_one_secret(checkpoint_path, map_path, jpeg_bytes):
     port = _free_port()
@@ -288,7 +289,7 @@ def test_serve__workers_are_processes_sharing_one_secret(checkpoint_path, map_pa
     )  # fmt: skip
     base = f"http://127.0.0.1:{port}"
     try:
-        _wait_ready(proc, base, within_s=180)
+        _wait_ready(proc, base, within_s=600)
         workers = [
             p for p in _children(proc.pid) if "spawn" in Path(f"/proc/{p}/cmdline").read_text()
         ]
