@@ -126,6 +126,22 @@ def _targets(batch: dict[str, torch.Tensor], use_vpl: bool) -> dict[str, torch.T
     }
 
 
+def warm_start(net: EgoLaneNet, path: str | Path) -> list[str]:
+    """Load the weights of ``path`` into ``net`` where the architecture allows: every
+    tensor whose name and shape match (an ablation without attention keeps the backbone
+    and heads). Returns the names of ``net``'s tensors left at their initialisation."""
+    src, _, _ = load_checkpoint(path)
+    theirs = src.state_dict()
+    mine = net.state_dict()
+    take = {k: v for k, v in theirs.items() if k in mine and mine[k].shape == v.shape}
+    if not take:
+        raise ValueError(f"train.init_weights {path}: no tensor fits this network")
+    net.load_state_dict(take, strict=False)
+    fresh = sorted(set(mine) - set(take))
+    log.info("warm start from %s (%d tensors; kept fresh: %s)", path, len(take), fresh or "none")
+    return fresh
+
+
 def plot_curves(metrics_path: Path, out_png: Path) -> None:
     """Training curves (loss parts, zero-evidence share, validation F1) as a PNG."""
     import matplotlib
@@ -190,11 +206,7 @@ def train(
 
     net = EgoLaneNet(run.model)
     if tc.init_weights and resume is None:
-        init_net, init_cfg, _ = load_checkpoint(tc.init_weights)
-        if init_cfg != run.model:
-            raise ValueError(f"train.init_weights {tc.init_weights}: another model config")
-        net.load_state_dict(init_net.state_dict())
-        log.info("warm start from %s", tc.init_weights)
+        warm_start(net, tc.init_weights)
     net = net.to(device)
     aux = None
     params = list(net.parameters())

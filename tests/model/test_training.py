@@ -213,3 +213,17 @@ def test_held_out_look_and_map_share_without_bank_are_refused():
         _synth_cfg("train.looks={ plain = 1.0 }")
     with pytest.raises(ConfigError, match="map_bank"):
         _synth_cfg("train.map_share=0.3")
+
+
+def test_warm_start_keeps_what_fits_when_the_architecture_differs(tmp_path):
+    from model.network import EgoLaneNet
+    from model.train import warm_start
+
+    train(_synth_cfg("train.steps=1", "train.val_every=1"), tmp_path / "a", progress=False)
+    ablated = _synth_cfg("model.use_attention=false").model
+    net = EgoLaneNet(ablated)
+    fresh = warm_start(net, tmp_path / "a" / "best.pt")
+    assert fresh == []  # the ablation only drops modules
+    a, _, _ = load_checkpoint(tmp_path / "a" / "best.pt")
+    assert torch.allclose(net.state_dict()["l2.weight"], a.state_dict()["l2.weight"].float())
+    assert "q_proj.weight" not in net.state_dict()
