@@ -70,10 +70,34 @@ def _read_xml(path: str, origin_latlon, strict: bool) -> RawMap:
     raise _unsupported(f"XML root element <{root.tag}> is not a map", path)
 
 
+#: Loader refusals that mean "this file is not that format" (as opposed to a broken map of
+#: the right format): they get the list of supported formats appended.
+_NOT_THIS_FORMAT = (
+    "not a JSON file",
+    "not a GeoJSON FeatureCollection",
+    "no features",
+    "no lanelet relations",
+    "no nodes",
+    "not an OSM",
+    "not an OpenDRIVE",
+    "not a readable OpenStreetMap file",
+)
+
+
 def read_raw_map(
     path: str | os.PathLike, origin_latlon: tuple[float, float] | None = None, strict: bool = False
 ) -> RawMap:
     """The loaders' common ``RawMap`` of any supported file (see the module docstring)."""
+    try:
+        return _read_raw_map(path, origin_latlon, strict)
+    except MapLoadError as e:
+        if len(e.problems) == 1 and e.problems[0].startswith(_NOT_THIS_FORMAT):
+            if "supported map formats" not in e.problems[0]:
+                raise _unsupported(e.problems[0], e.path or os.fspath(path)) from e
+        raise
+
+
+def _read_raw_map(path, origin_latlon, strict: bool) -> RawMap:
     from mapmatch.geojson_lanes import load_geojson_lanes
 
     p = os.fspath(path)

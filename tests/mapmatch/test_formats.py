@@ -22,6 +22,8 @@ LIST = "supported map formats: Lanelet2 OSM (.osm); INTERACTION Lanelet2 in metr
         ("x.osm", b""),
         ("x.osm", b"<osm version='0.6'><node id='1' lat='1' lon='1'/></osm>"),
         ("x", b"<svg/>"),
+        ("x.geojson", b"[1, 2]"),
+        ("x.osm_xy", b"<osm_xy><node id='1' x='1' y='2'/></osm_xy>"),
     ],
 )
 def test_load_map__refusals_list_the_formats(tmp_path, name, content):
