@@ -539,6 +539,7 @@ def _frame(
         f"placement assumed: {reason}; the file's origin is put at lat {lat0:.7f}, "
         f"lon {lon0:.7f} with x east, y north{hint}"
     )
+    log.warning("%s", warnings[-1])  # the command line shows it: the user must know
     return LocalFrame.tmerc(lat0, lon0), np.zeros(2)
 
 
