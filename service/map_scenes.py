@@ -92,27 +92,49 @@ def training_maps(root: Path | None = None) -> tuple[Path, ...]:
     ``TR1`` as one file; two copies would weigh that road twice). Sorted, so that a seed
     gives the same bank on every machine. Empty when ``root`` is absent."""
     root = Path(root or MAPS_ROOT)
-    reserved_names = set(RESERVED_FOR_EVAL)
-    seen = {_sha256(p): "reserved" for p in eval_maps(root)}
+    reserved = eval_maps(root)
+    found = [
+        p
+        for folder, pattern in TRAINING_MAP_GLOBS
+        for p in sorted((root / folder).rglob(pattern))
+        if p.is_file() and map_name(p, root) not in RESERVED_FOR_EVAL
+    ]
+    # Only files of equal size can be equal: hash just those.
+    sizes = Counter(p.stat().st_size for p in (*reserved, *found))
+
+    def content(p: Path) -> str:
+        size = p.stat().st_size
+        return _sha256(p) if sizes[size] > 1 else f"size:{size}"
+
+    seen = {content(p): "reserved" for p in reserved}
     out = []
-    for folder, pattern in TRAINING_MAP_GLOBS:
-        for p in sorted((root / folder).rglob(pattern)):
-            if not p.is_file() or map_name(p, root) in reserved_names:
-                continue
-            h = _sha256(p)
-            if seen.get(h) == "reserved":
-                log.warning("%s is a copy of a reserved evaluation map; not for training", p)
-            elif h in seen:
-                log.info("%s is a copy of %s; using that one", p, seen[h])
-            else:
-                seen[h] = map_name(p, root)
-                out.append(p)
+    for p in found:
+        h = content(p)
+        if seen.get(h) == "reserved":
+            log.warning("%s is a copy of a reserved evaluation map; not for training", p)
+        elif h in seen:
+            log.info("%s is a copy of %s; using that one", p, seen[h])
+        else:
+            seen[h] = map_name(p, root)
+            out.append(p)
     return tuple(out)
 
 
-# Only for evaluation. Everything else under the lanelet2 folder trains (training_maps).
-EVAL_MAPS: tuple[Path, ...] = eval_maps()
-TRAINING_MAPS: tuple[Path, ...] = training_maps()
+# Reserved for evaluation, never for training: EVAL_MAPS (RESERVED_FOR_EVAL above).
+# Everything else under the lanelet2 folder trains: TRAINING_MAPS (training_maps()).
+# Both are read from disk on first use, not at import (simulate.py and the command line
+# import this module): see __getattr__.
+EVAL_MAPS: tuple[Path, ...]
+TRAINING_MAPS: tuple[Path, ...]
+_MAP_LISTS: dict[str, tuple[Path, ...]] = {}
+
+
+def __getattr__(name: str) -> tuple[Path, ...]:
+    if name in ("EVAL_MAPS", "TRAINING_MAPS"):
+        if name not in _MAP_LISTS:
+            _MAP_LISTS[name] = eval_maps() if name == "EVAL_MAPS" else training_maps()
+        return _MAP_LISTS[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load_map(path: str | os.PathLike) -> Any:
@@ -551,32 +573,45 @@ def build_stretch_bank(
     *,
     ahead_m: float = 150.0,
     behind_m: float = 10.0,
+    timings: dict[str, float] | None = None,
 ) -> list[RoadStretch]:
     """Up to ``per_map`` stretches from each map in ``paths``, in the order given.
 
     Each map draws from its own generator seeded by ``(seed, crc32(map name))``, so a
     map's stretches do not change when maps are added or removed. Maps that fail to load
     or give no stretch are skipped with a warning. Passing a reserved evaluation map is
-    allowed (evaluation banks) but logged."""
+    allowed (evaluation banks) but logged. ``timings``, if given, receives the seconds
+    spent loading maps (``load_s``) and sampling them (``sample_s``)."""
+    from mapmatch import MapMatchError
+
     out: list[RoadStretch] = []
     t0 = time.perf_counter()
+    load_s = 0.0
     reserved = {p.resolve() for p in eval_maps()}
     for p in paths:
         p = Path(p)
         name = map_name(p)
         if p.resolve() in reserved:
             log.info("%s is a reserved evaluation map: use this bank for evaluation only", name)
+        t = time.perf_counter()
         try:
             hdmap = load_map(p)
-        except Exception as e:  # one bad map must not stop the bank; say which and why
+        except (MapMatchError, OSError, ValueError) as e:  # one bad map must not stop it
             log.warning("skipping map %s: %s", name, e)
             continue
+        finally:
+            load_s += time.perf_counter() - t
         rng = np.random.default_rng([int(seed), zlib.crc32(name.encode())])
         got = sample_stretches(hdmap, per_map, rng, ahead_m=ahead_m, behind_m=behind_m, name=name)
         if not got:
             log.warning("skipping map %s: no usable carriageway", name)
         out.extend(got)
-    log.info("stretch bank: %d stretches in %.1f s", len(out), time.perf_counter() - t0)
+    total_s = time.perf_counter() - t0
+    log.info(
+        "stretch bank: %d stretches in %.1f s (%.1f s loading maps)", len(out), total_s, load_s
+    )
+    if timings is not None:
+        timings.update(load_s=load_s, sample_s=total_s - load_s)
     return out
 
 
@@ -692,9 +727,9 @@ def cached_bank(
     seed: int = 0,
 ) -> list[RoadStretch]:
     """The bank at ``path`` if it was built from the same maps (by content), ``per_map``
-    and ``seed``; else build it (default maps: :data:`TRAINING_MAPS`) and save it there.
+    and ``seed``; else build it (default maps: :func:`training_maps`) and save it there.
     The sampling code itself is not in the key: delete the file after changing it."""
-    paths = list(TRAINING_MAPS if paths is None else paths)
+    paths = list(training_maps() if paths is None else paths)
     key = bank_key(paths, per_map, seed)
     p = Path(path)
     if p.is_file():

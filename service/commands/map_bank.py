@@ -54,8 +54,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"lanenav map-bank: no maps found under {ms.MAPS_ROOT}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
+    timings: dict[str, float] = {}
     bank = ms.build_stretch_bank(
-        paths, args.per_map, args.seed, ahead_m=args.ahead, behind_m=args.behind
+        paths, args.per_map, args.seed, ahead_m=args.ahead, behind_m=args.behind, timings=timings
     )
     built_s = time.perf_counter() - t0
     if not bank:
@@ -72,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
     counts = Counter(s.lane_count for s in bank)
     print(
         f"wrote {args.out}: {len(bank)} stretches from {len(per_map)} of {len(paths)} maps "
-        f"in {built_s:.1f} s; lane counts " + ", ".join(f"{k}: {counts[k]}" for k in sorted(counts))
+        f"in {built_s:.1f} s ({timings['load_s']:.1f} s loading maps, "
+        f"{timings['sample_s']:.1f} s sampling: "
+        f"{1000 * timings['sample_s'] / len(bank):.1f} ms a stretch); lane counts "
+        + ", ".join(f"{k}: {counts[k]}" for k in sorted(counts))
     )
     return 0
