@@ -53,7 +53,11 @@ def main(paths: list[str]) -> int:
     for p in paths:
         raw = load_opendrive(p)
         g = LaneGraph(raw)
-        sc = opendrive_to_commonroad(Path(p), odr_conf=open_drive_config)
+        try:
+            sc = opendrive_to_commonroad(Path(p), odr_conf=open_drive_config)
+        except Exception as e:  # the reference converter's own limits
+            print(f"{Path(p).name:<44} {len(g.lanes):>5} crdesigner failed: {e}")
+            continue
         net = sc.lanelet_network
         driven = [ll for ll in net.lanelets if {t.value for t in ll.lanelet_type} & DRIVEN]
         lines = [shapely.LineString(ll.center_vertices) for ll in driven]

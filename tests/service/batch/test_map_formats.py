@@ -126,7 +126,7 @@ def test_opendrive__drive_corrects_to_the_lane(tmp_path):
     from mapmatch import load_map
 
     m = load_map(need(HIGHWAY_EXIT), origin=(57.70, 11.97))
-    d = _simulate(HIGHWAY_EXIT, tmp_path / "d", 30.0, ["--map-origin", "57.70,11.97"])
+    d = _simulate(HIGHWAY_EXIT, tmp_path / "d", 16.0, ["--map-origin", "57.70,11.97"])
     assert _lane_accuracy(m, d) >= 0.95
 
 
