@@ -54,7 +54,8 @@ def test_correct_cli__folder_of_drives(checkpoint_path, map_path, hdmap, tmp_pat
 @pytest.mark.parametrize(
     ("content", "message"),
     [
-        ("lat,lon\n49,8.4\n", "missing column(s) timestamp"),
+        ("timestamp,lon\n0,8.4\n", "missing column(s) lat"),
+        ("timestamp,lat,lon\n0,10.0,10.0\n", "the track lies outside the map"),
         ("", "empty file"),
     ],
 )
