@@ -84,7 +84,8 @@ def plan_frames(
     elif has_column:
         base = Path(track_path).parent
     else:
-        return [FrameRef(note="no frame (track names none)") for _ in fixes]
+        note = "no frame: the track has no image column and no --images or --video was given"
+        return [FrameRef(note=note) for _ in fixes]
     refs = []
     for f in fixes:
         if not f.image:

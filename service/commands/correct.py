@@ -222,6 +222,15 @@ def _print_summary(r: dict) -> None:
     print(
         f"fixes                 {r['fixes']} ({r['usable']} usable, {r['with_frame']} with a frame)"
     )
+    if r["usable"] and r["with_frame"] < r["usable"] / 2:
+        # a wrong --images folder is not an error, but it turns the camera off silently
+        print(
+            f"warning: only {r['with_frame']} of {r['usable']} usable fixes found a frame; the "
+            "others are corrected from GNSS and the map alone. Frames come from the track's "
+            "image column (relative to --images, else to the track's folder), from --images "
+            "by the time in their file names, or from --video: check the folder or the column "
+            "(the output's note column says why each fix has none)"
+        )
     print(f"matched to a road     {r['matched']} ({100 * share:.1f} %)")
     print(f"accepted corrections  {r['accepted']}")
     print(f"lane changes found    {r['lane_changes']}")
