@@ -46,6 +46,7 @@ def localize_response(
             lane_id=pos.lane_id,
             lateral_correction_m=pos.lateral_correction_m,
             heading=pos.heading_deg,
+            map_precision=pos.map_precision,
         ),
         guidance=None
         if g is None

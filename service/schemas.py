@@ -57,6 +57,11 @@ class PositionOut(BaseModel):
     lane_id: str
     lateral_correction_m: float = Field(description="> 0: moved to the left of travel")
     heading: float = Field(description="travel direction of the lane, degrees clockwise from north")
+    map_precision: str = Field(
+        description="surveyed: lane geometry drawn in the map (Lanelet2, OpenDRIVE, GeoJSON "
+        "lanes); approximate: lanes synthesised from an OpenStreetMap road centre line, so the "
+        "position is lane-centred, not surveyed"
+    )
 
 
 class GuidanceOut(BaseModel):

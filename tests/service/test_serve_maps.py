@@ -68,6 +68,7 @@ def test_localize__opendrive_map_placed_at_an_origin(tmp_path, predictor, jpeg_b
         assert body["position"]["road_id"] == "1:0:R"
         assert body["position"]["lane_id"] in ("1:0:-1", "1:0:-2")
         assert body["lane"]["lane_count"] == 2
+        assert body["position"]["map_precision"] == "surveyed"
         # 5 km away: no position, and the answer says the fix is off the map
         far = m.to_wgs84(5000.0, 0.0)
         r = _post(c, jpeg_bytes, *far)
@@ -87,8 +88,7 @@ def test_localize__openstreetmap_roads(tmp_path, predictor, jpeg_bytes):
         body = r.json()
         assert body["position"]["road_id"].startswith("w9.")
         assert body["lane"]["lane_count"] == 2
-        if "map_precision" in body["position"]:  # once the answer carries it (issue 12)
-            assert body["position"]["map_precision"] == "approximate"
+        assert body["position"]["map_precision"] == "approximate"
 
 
 @pytest.mark.parametrize("name", ["x.xodr", "x.osm"])
