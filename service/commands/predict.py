@@ -89,6 +89,7 @@ def lane_fields(pred) -> dict:
         "uncertainty": {k: rounding.probability(v) for k, v in pred.uncertainty.items()},
         "accepted": bool(pred.accepted),
         "lane_probabilities": None,
+        "confidence": None,  # the lane model's, which needs a map
     }
 
 
