@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from service import rounding
 from service.localize import Localization
 from service.schemas import (
     GuidanceOut,
@@ -18,7 +19,10 @@ from service.schemas import (
 def localize_response(
     r: Localization, warnings: list[str] | tuple[str, ...], token: str | None, model: ModelOut
 ) -> LocalizeResponse:
-    """The answer of ``POST /localize``; ``warnings`` come first (the form's own)."""
+    """The answer of ``POST /localize``; ``warnings`` come first (the form's own).
+
+    Numbers are rounded to what they mean (``service.rounding``); they stay floats, so the
+    OpenAPI types do not change."""
     lane = r.lane
     pos = r.position
     g = r.guidance
@@ -30,22 +34,27 @@ def localize_response(
             from_right=lane.from_right,
             lane_count=lane.lane_count,
             probabilities=HeadValues(
-                left=list(lane.probs["left"]), right=list(lane.probs["right"])
+                left=rounding.probabilities(lane.probs["left"]),
+                right=rounding.probabilities(lane.probs["right"]),
             ),
-            uncertainty=HeadUncertainty(**lane.uncertainty),
+            uncertainty=HeadUncertainty(
+                **{k: rounding.probability(v) for k, v in lane.uncertainty.items()}
+            ),
             accepted=lane.accepted,
-            lane_probabilities=list(lane.probs_from_left) if lane.probs_from_left else None,
-            confidence=lane.confidence,
+            lane_probabilities=rounding.probabilities(lane.probs_from_left)
+            if lane.probs_from_left
+            else None,
+            confidence=rounding.probability(lane.confidence),
         ),
         position=None
         if pos is None
         else PositionOut(
-            lat=pos.lat_deg,
-            lon=pos.lon_deg,
+            lat=rounding.coordinate_deg(pos.lat_deg),
+            lon=rounding.coordinate_deg(pos.lon_deg),
             road_id=pos.road_id,
             lane_id=pos.lane_id,
-            lateral_correction_m=pos.lateral_correction_m,
-            heading=pos.heading_deg,
+            lateral_correction_m=rounding.metres(pos.lateral_correction_m),
+            heading=rounding.heading_deg(pos.heading_deg),
             map_precision=pos.map_precision,
         ),
         guidance=None
@@ -54,7 +63,7 @@ def localize_response(
             action=g.action,
             lanes=int(g.lanes),
             target_lanes=[int(x) for x in g.target_lanes],
-            distance_m=g.distance_m,
+            distance_m=rounding.metres(g.distance_m),
             message=g.message,
         ),
         warnings=[*warnings, *r.warnings],
