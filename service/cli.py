@@ -72,6 +72,8 @@ class HelpFormatter(argparse.HelpFormatter):
             return help_text
         if isinstance(default, tuple) and len(default) == 2 and action.metavar == "WxH":
             return f"{help_text} (default: {default[0]}x{default[1]})"
+        if isinstance(default, list | tuple):  # nargs="+" and the like: as typed
+            return f"{help_text} (default: {' '.join(map(str, default))})"
         return f"{help_text} (default: %(default)s)"
 
     def _split_lines(self, text: str, width: int) -> list[str]:

@@ -43,7 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="JPEG/PNG frame (default: a synthetic 1280x720 JPEG)",
     )
     parser.add_argument(
-        "--backend", choices=("torch", "onnx"), default=None, help="default: the service's"
+        "--backend",
+        choices=("torch", "onnx"),
+        default=None,
+        help="inference runtime of the server (default: the service's, LANENAV_BACKEND or onnx)",
     )
     parser.add_argument("--requests", type=int, default=100, help="requests per table cell")
     parser.add_argument("--concurrency", default="1,4,16", help="comma-separated client counts")

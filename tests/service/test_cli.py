@@ -46,6 +46,7 @@ def test_cli__help_shows_defaults_and_renders_for_every_command():
     for path, parser in _subparsers(build_parser()):
         text = parser.format_help()  # raises on a bad %-placeholder in a help string
         assert "(default: None)" not in text, path
+        assert "(default: [" not in text and "(default: (" not in text, path
     sim = dict(_subparsers(build_parser()))["lanenav simulate-drive"].format_help()
     assert "(default: 384x256)" in sim and "(default: 30.0)" in sim
 
