@@ -25,7 +25,7 @@ from model.synth.generator import (
     place_lateral,
 )
 from model.synth.labels import LANE_EGO, LANE_MARK, LANE_MAX_OFFSET, FrameLabels, frame_labels
-from model.synth.look import LOOK_FAMILIES, TRAIN_LOOKS, Look, check_look, sample_look
+from model.synth.look import TRAIN_LOOKS, Look, check_look, sample_look
 from model.synth.photometric import Photometric
 from model.synth.render import Cockpit, RenderOptions, project_boundaries, render
 from model.synth.scene import RoadStretch, Scene, SynthError
@@ -467,7 +467,7 @@ class SynthStream(_IterableDataset):
             raise SynthError(f"unknown part {part!r}; expected one of {', '.join(PARTS)}")
         self.names, self.weights = _mixture(splits)
         self.look_names, self.look_weights = _mixture(
-            {f: 1.0 for f in TRAIN_LOOKS} if looks is None else looks, check=_check_family
+            {f: 1.0 for f in TRAIN_LOOKS} if looks is None else looks, check=check_look
         )
         if not 0.0 <= map_share <= 1.0:
             raise SynthError(f"map_share must be in [0, 1], got {map_share}")
@@ -562,11 +562,6 @@ class SynthStream(_IterableDataset):
             out["dense_lane"] = torch.from_numpy(s["dense_lane"])
             out["dense_mark"] = torch.from_numpy(s["dense_mark"])
         return out
-
-
-def _check_family(name: str) -> None:
-    if name not in LOOK_FAMILIES:
-        raise SynthError(f"unknown look {name!r}; expected one of {', '.join(LOOK_FAMILIES)}")
 
 
 def lane_change_sequence(

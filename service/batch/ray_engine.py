@@ -31,7 +31,9 @@ class _CorrectActor:
 
         from service.batch.correct import DriveCorrector
 
-        os.environ["LANENAV_MODEL_THREADS"] = "1"  # one core per actor (num_cpus=1); load_predictor reads it
+        os.environ["LANENAV_MODEL_THREADS"] = (
+            "1"  # one core per actor (num_cpus=1); load_predictor reads it
+        )
         self.corrector = DriveCorrector.from_paths(
             map_path, weights, threshold=threshold, batch_size=batch_size
         )
