@@ -211,7 +211,7 @@ def train(
     aux = None
     params = list(net.parameters())
     if tc.aux_dense_weight > 0:
-        from model.aux_dense import DenseAuxHead
+        from model.aux_dense import DenseAuxHead, dense_loss
 
         aux = DenseAuxHead(net).to(device)
         params += list(aux.parameters())
@@ -340,8 +340,6 @@ def train(
         w = w_schedule(step, tc.steps)
         loss, parts = total_loss(out_net, targets, w, geometry=run.model.use_vpl)
         if aux is not None:
-            from model.aux_dense import dense_loss
-
             lane_logits, mark_logits = aux()
             d_loss, d_parts = dense_loss(
                 lane_logits,

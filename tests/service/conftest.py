@@ -159,3 +159,25 @@ def make_client(predictor, hdmap, **settings_kw):
 def client(predictor, hdmap) -> Iterator:
     with make_client(predictor, hdmap) as c:
         yield c
+
+
+def wait_ready(proc, base: str, within_s: float = 60) -> None:
+    """Wait until the ``lanenav serve`` process ``proc`` answers ``/readyz`` at ``base``;
+    fail the test with its output if it exits first or is not ready in ``within_s``."""
+    import time
+
+    import httpx
+
+    deadline = time.monotonic() + within_s
+    while True:
+        if proc.poll() is not None:
+            out = proc.stderr if proc.stderr is not None else proc.stdout
+            pytest.fail(f"server exited early: {out.read() if out is not None else ''}")
+        try:
+            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        if time.monotonic() > deadline:
+            pytest.fail(f"server not ready within {within_s} s")
+        time.sleep(0.2)

@@ -20,6 +20,8 @@ from pathlib import Path
 import httpx
 import pytest
 
+from tests.service.conftest import wait_ready
+
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
 SHIPPED_WEIGHTS = ROOT / "model" / "weights" / "default.pt"
@@ -80,18 +82,7 @@ def demo_server():
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"server exited early: {proc.stdout.read()}")
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail("server not ready within 60 s")
-            time.sleep(0.2)
+        wait_ready(proc, base, within_s=60)
         yield base
     finally:
         proc.terminate()

@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.conftest import offset_deg
+from tests.service.conftest import offset_deg, wait_ready
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -52,18 +52,7 @@ def test_serve__real_uvicorn_answers_localize(checkpoint_path, map_path, jpeg_by
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 40
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"server exited early: {proc.stderr.read()}")
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail("server not ready within 40 s")
-            time.sleep(0.2)
+        wait_ready(proc, base, within_s=40)
         lat, lon = offset_deg(0.0, 100.0)
         with httpx.Client(base_url=base, timeout=10) as c:
             r = c.post(
@@ -130,21 +119,6 @@ def test_serve__broken_weights_stop_start_up(tmp_path, map_path):
 # --- a real server on loopback for the probe findings (issue 13) --------------------------
 
 
-def _wait_ready(proc: subprocess.Popen, base: str, within_s: float = 60) -> None:
-    deadline = time.monotonic() + within_s
-    while True:
-        if proc.poll() is not None:
-            pytest.fail(f"server exited early: {proc.stderr.read()}")
-        try:
-            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                return
-        except httpx.TransportError:
-            pass
-        if time.monotonic() > deadline:
-            pytest.fail(f"server not ready within {within_s} s")
-        time.sleep(0.2)
-
-
 def _stop(proc: subprocess.Popen) -> str:
     proc.terminate()
     try:
@@ -172,7 +146,7 @@ def live_server(checkpoint_path, map_path, tmp_path_factory):
         )  # fmt: skip
         base = f"http://127.0.0.1:{port}"
         try:
-            _wait_ready(proc, base)
+            wait_ready(proc, base)
             yield port, base, log_path
         finally:
             proc.terminate()
@@ -289,7 +263,7 @@ def test_serve__workers_are_processes_sharing_one_secret(checkpoint_path, map_pa
     )  # fmt: skip
     base = f"http://127.0.0.1:{port}"
     try:
-        _wait_ready(proc, base, within_s=600)
+        wait_ready(proc, base, within_s=600)
         workers = [
             p for p in _children(proc.pid) if "spawn" in Path(f"/proc/{p}/cmdline").read_text()
         ]
