@@ -207,7 +207,8 @@ def train(
     net = EgoLaneNet(run.model)
     if tc.init_weights and resume is None:
         warm_start(net, tc.init_weights)
-    net = net.to(device)
+    memory_format = torch.channels_last if tc.channels_last else torch.contiguous_format
+    net = net.to(device, memory_format=memory_format)
     aux = None
     params = list(net.parameters())
     if tc.aux_dense_weight > 0:
@@ -335,6 +336,7 @@ def train(
     while step < tc.steps:
         batch = next(data_iter)
         x = batch["image"].to(device, non_blocking=True).float().div_(255.0)
+        x = x.contiguous(memory_format=memory_format)
         targets = {k: v.to(device) for k, v in _targets(batch, run.model.use_vpl).items()}
         out_net = net(x)
         w = w_schedule(step, tc.steps)

@@ -223,13 +223,26 @@ def _plain(rng: np.random.Generator, recipe) -> Look:
     )
 
 
+NIGHT_AUTO_EXPOSURE = 1.4
+"""Gain a phone's auto-exposure adds at night (longer exposure, higher ISO): without it
+the headlight-lit road of a night frame sat near black and its paint could not be seen."""
+
+EXPOSURE_RANGE = (0.65, 1.6)
+"""Exposure of the hard families, log-normal and clipped to this range: metering keeps a
+real frame's road within it; beyond it the paint of too many frames was lost (the
+visibility statistics of ``model.synth.visibility``, MODEL.md)."""
+
+
 def _photometric_hard(rng: np.random.Generator, night_share: float) -> Photometric:
     ph = sample_photometric(rng, night_share=night_share, blur_share=0.45)
+    exposure = float(np.clip(np.exp(rng.normal(0, 0.3)), *EXPOSURE_RANGE))
+    if ph.condition == "night":
+        exposure *= NIGHT_AUTO_EXPOSURE
     return replace(
         ph,
         noise_sigma=float(rng.uniform(1.0, 9.0)),
         jpeg_quality=int(rng.integers(30, 96)) if rng.random() < 0.7 else 0,
-        exposure=float(np.exp(rng.normal(0, 0.3))),
+        exposure=exposure,
         contrast=float(rng.uniform(0.65, 1.25)),
         vignette=float(rng.uniform(0.1, 0.6)) if rng.random() < 0.6 else 0.0,
         glare=float(rng.uniform(0.3, 1.0)) if rng.random() < 0.3 else ph.glare,
@@ -244,9 +257,16 @@ def _photo(rng: np.random.Generator, recipe) -> Look:
     dash, gap = _dash(rng)
     yellow_lines = rng.random() < 0.12  # e.g. road works, some countries' edge lines
     tunnel = rng.random() < 0.06
-    ph = _photometric_hard(rng, 0.18)
+    ph = _photometric_hard(rng, 0.10)
     if tunnel:
-        ph = replace(ph, condition="night", sun_elevation_deg=-20.0, glare=0.0)
+        gain = 1.0 if ph.condition == "night" else NIGHT_AUTO_EXPOSURE
+        ph = replace(
+            ph,
+            condition="night",
+            sun_elevation_deg=-20.0,
+            glare=0.0,
+            exposure=ph.exposure * gain,
+        )
     sky_h = _grey(rng, 170, 250, 10)
     sky_z = tuple(int(v) for v in np.clip(np.asarray(sky_h) - rng.uniform(0, 90, 3), 0, 255))
     return Look(
@@ -266,7 +286,7 @@ def _photo(rng: np.random.Generator, recipe) -> Look:
         dash_m=dash,
         gap_m=gap,
         wear=float(rng.uniform(0.0, 0.9)) if rng.random() < 0.6 else 0.0,
-        contrast=float(rng.uniform(0.45, 1.0)),
+        contrast=float(rng.uniform(0.55, 1.0)),
         edge_line=rng.random() < 0.75,
         centre_kinds=("double_solid", "solid", "dashed", "solid_dashed"),
         roadside="wall" if tunnel else _pick(rng, ROADSIDES[1:]),
@@ -286,7 +306,7 @@ def _photo(rng: np.random.Generator, recipe) -> Look:
 def _wild(rng: np.random.Generator, recipe) -> Look:
     surface = _pick(rng, SURFACES)
     dash, gap = _dash(rng)
-    ph = _photometric_hard(rng, 0.2)
+    ph = _photometric_hard(rng, 0.10)
     ph = replace(
         ph,
         color_cast_bgr=tuple(float(c) for c in np.clip(1.0 + rng.normal(0, 0.18, 3), 0.6, 1.5)),
@@ -294,9 +314,9 @@ def _wild(rng: np.random.Generator, recipe) -> Look:
     return Look(
         family="wild",
         surface=surface,
-        asphalt_bgr=_any_color(rng) if rng.random() < 0.3 else _grey(rng, 15, 200, 12),
+        asphalt_bgr=_any_color(rng) if rng.random() < 0.3 else _grey(rng, 25, 200, 12),
         texture=float(rng.uniform(0.0, 0.3)),
-        grain=float(rng.uniform(0.0, 20.0)),
+        grain=float(rng.uniform(0.0, 12.0)),
         slab_m=float(rng.uniform(3.0, 8.0)) if surface == "concrete" else 0.0,
         patches=int(rng.integers(0, 9)),
         tyre_tracks=float(rng.uniform(0, 25)) if rng.random() < 0.5 else 0.0,
@@ -308,7 +328,7 @@ def _wild(rng: np.random.Generator, recipe) -> Look:
         dash_m=dash,
         gap_m=gap,
         wear=float(rng.uniform(0.0, 0.9)),
-        contrast=float(rng.uniform(0.3, 1.0)),
+        contrast=float(rng.uniform(0.55, 1.0)),
         edge_line=rng.random() < 0.6,
         centre_kinds=("double_solid", "solid", "dashed", "solid_dashed", "dashed_solid"),
         roadside=_pick(rng, ROADSIDES),

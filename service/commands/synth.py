@@ -85,6 +85,7 @@ def _fail(msg: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     import json
+    import math
     import os
     import shutil
     import tempfile
@@ -96,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from model.synth.dataset import camera_of, render_frame, render_setup, sample_map_setup
     from model.synth.preview import annotate, contact_sheet, overlay_lanes
     from model.synth.splits import SPLITS, frame_rng
+    from model.synth.visibility import INVISIBLE_CONTRAST, frame_visibility, summarise
 
     if args.split not in SPLITS:
         return _fail(f"unknown split {args.split!r}; expected one of {', '.join(SPLITS)}")
@@ -172,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         tiles = []
         lines_out = []
+        vis = []
         for i in range(args.count):
             img, labels, lines, lane_map = frame(i)
             stem = f"{args.split}_{args.part}_{args.seed}_{i:06d}"
@@ -189,6 +192,15 @@ def run(args: argparse.Namespace) -> int:
                 "look": args.look or "mixed",
             }
             d.update(labels)
+            if lane_map is not None:
+                v = frame_visibility(img, lane_map)
+                vis.append(v)
+                d.update(
+                    paint_contrast=round(v.paint_contrast, 1)
+                    if math.isfinite(v.paint_contrast)
+                    else None,
+                    road_luma=round(v.road_luma, 1) if math.isfinite(v.road_luma) else None,
+                )
             lines_out.append(json.dumps(d))
             if args.preview and len(tiles) < 16:
                 # every other tile shows the dense lane map over the frame
@@ -218,4 +230,11 @@ def run(args: argparse.Namespace) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     print(f"wrote {args.count} frames of {args.split}/{args.part} to {out}")
+    if vis:
+        st = summarise(vis)
+        print(
+            f"paint below {INVISIBLE_CONTRAST:.0f} luma levels of contrast in "
+            f"{st['invisible']:.1%} of frames with paint in view; dark road in {st['dark']:.1%}; "
+            f"median paint contrast {st['median_contrast']:.0f}"
+        )
     return 0

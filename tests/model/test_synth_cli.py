@@ -132,8 +132,9 @@ def test_synth_cli__look_choices_are_the_families():
     assert tuple(LOOK_CHOICES) == tuple(LOOK_FAMILIES)
 
 
-def test_synth_cli__look_and_dense_labels(tmp_path):
+def test_synth_cli__look_and_dense_labels(tmp_path, capsys):
     from model.synth.labels import LANE_EGO, LANE_MARK, LANE_OFF
+    from model.synth.visibility import frame_visibility
 
     out = tmp_path / "f"
     rc = main(
@@ -150,6 +151,13 @@ def test_synth_cli__look_and_dense_labels(tmp_path):
         assert values <= {LANE_OFF, LANE_MARK, *range(LANE_EGO - 5, LANE_EGO + 6)}
         if r["left"] >= 0:
             assert LANE_EGO in values
+        # visibility of the frame as written (JPEG): within a few levels of the label's,
+        # which was measured on the image before encoding
+        v = frame_visibility(cv2.imread(str(out / r["file"])), lm)
+        assert r["road_luma"] == pytest.approx(v.road_luma, abs=4.0)
+        if r["paint_contrast"] is not None:
+            assert r["paint_contrast"] == pytest.approx(v.paint_contrast, abs=10.0)
+    assert "paint below 12 luma levels" in capsys.readouterr().out
 
 
 MAP = (
