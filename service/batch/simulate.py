@@ -166,20 +166,45 @@ class DriveSimulator:
         return poses
 
     # ------------------------------------------------------------------ rendering
-    def scene_at(self, pose: TruePose, match: Any, ahead_m: float = 150.0, behind_m: float = 5.0):
+    def scene_at(
+        self,
+        pose: TruePose,
+        match: Any,
+        ahead_m: float = 150.0,
+        behind_m: float = 5.0,
+        *,
+        look: Any = None,
+        rng: np.random.Generator | None = None,
+    ):
         """A synthetic :class:`~model.synth.scene.Scene` of the carriageway at ``pose``:
         each lane of ``match`` followed along the lane graph (see
-        :func:`service.map_scenes.carriageway_polylines`)."""
-        from model.synth.scene import scene_from_polylines
+        :func:`service.map_scenes.carriageway_polylines`).
 
+        With a ``look`` (:class:`model.synth.look.Look`) the carriageway is painted and
+        dressed in it by :func:`model.synth.generator.make_map_scene` (roadside,
+        surroundings and traffic drawn from ``rng``); without one, the plain scene of the
+        polylines (grey road, the map's markings as they are)."""
+        from model.synth.scene import RoadStretch, scene_from_polylines
+
+        ids = [lane.id for lane in match.lanes]
         bounds, marks = carriageway_polylines(
-            self.hdmap,
-            [lane.id for lane in match.lanes],
-            np.array([pose.x_m, pose.y_m]),
-            ahead_m=ahead_m,
-            behind_m=behind_m,
+            self.hdmap, ids, np.array([pose.x_m, pose.y_m]), ahead_m=ahead_m, behind_m=behind_m
         )
-        return scene_from_polylines(bounds, marks)
+        if look is None:
+            return scene_from_polylines(bounds, marks)
+        from model.synth.generator import SceneRecipe, make_map_scene
+
+        ego = ids.index(pose.lane_id) if pose.lane_id in ids else 0
+        stretch = RoadStretch(
+            boundaries_m=tuple(bounds),
+            markings=tuple(marks),
+            position_m=np.array([pose.x_m, pose.y_m]),
+            heading_deg=pose.heading_deg,
+            ego_lane=ego,
+            lane_count=len(ids),
+            lane_id=pose.lane_id,
+        )
+        return make_map_scene(rng or self.rng, SceneRecipe(), look, stretch).scene
 
 
 def gnss_errors(
@@ -226,9 +251,16 @@ def simulate_drive(
     gnss: GnssErrorModel | None = None,
     speed_mps: float = 12.0,
     video: bool = True,
+    look: str | None = None,
 ) -> dict[str, Any]:
     """Plan, render and write a drive into ``out_dir`` (``frames/``, ``track.csv``,
-    ``truth.csv``, ``drive.mp4``). Returns a small summary dict."""
+    ``truth.csv``, ``drive.mp4``). Returns a small summary dict.
+
+    ``look``: a family of :data:`model.synth.look.LOOK_FAMILIES` (e.g. the held-out
+    ``plain``); one look is drawn for the whole drive (surfaces, paint, lighting, sensor)
+    and every frame's scene is dressed in it. None: the renderer's default grey look.
+    The look and the frames' appearance come from their own generator, so the route, the
+    truth and the GNSS position errors of a seed are the same with and without a look."""
     import cv2
 
     from mapmatch import GnssFix
@@ -240,6 +272,11 @@ def simulate_drive(
         raise BatchError(f"unknown mount {mount!r}; expected one of {', '.join(MOUNTS)}")
     if seconds <= 0 or hz <= 0:
         raise BatchError("--seconds and --hz must be > 0")
+    if look is not None:
+        from model.synth.look import LOOK_FAMILIES
+
+        if look not in LOOK_FAMILIES:
+            raise BatchError(f"unknown look {look!r}; expected one of {', '.join(LOOK_FAMILIES)}")
     spec = MOUNTS[mount]
     rng = np.random.default_rng(seed)
     sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
@@ -264,6 +301,15 @@ def simulate_drive(
         ),
     }[mount]
     ph = Photometric(noise_sigma=2.0, jpeg_quality=0)
+    lk, options, look_rng = None, None, None
+    if look is not None:
+        from model.synth.generator import SceneRecipe
+        from model.synth.look import check_look, sample_look
+        from model.synth.render import RenderOptions
+
+        look_rng = np.random.default_rng([seed, 7_100_001])
+        lk = sample_look(check_look(look), look_rng, SceneRecipe())
+        ph, options = lk.photometric, RenderOptions.from_look(lk)
     writer = None
     if video:
         writer = cv2.VideoWriter(
@@ -291,7 +337,13 @@ def simulate_drive(
             size_wh,
         )
         if m is not None:
-            img, _ = render(sim.scene_at(pose, m), cam, rng, ph, cockpit=cockpit, mount=mount)
+            # the same draws for every frame's dressing: the road's colours and the
+            # roadside stay those of one drive instead of flickering frame to frame
+            dress = None if lk is None else np.random.default_rng([seed, 7_100_002])
+            scene = sim.scene_at(pose, m, look=lk, rng=dress)
+            img, _ = render(
+                scene, cam, look_rng or rng, ph, cockpit=cockpit, mount=mount, options=options
+            )
             # Truth is the lane the planner drove in, located in the carriageway's
             # left-to-right order; it does not come from the matcher's nearest lane, so a
             # cross-section bug in mapmatch cannot move the truth along with the output.
@@ -335,4 +387,5 @@ def simulate_drive(
         ),
         "lanes_visited": len(set(lanes)),
         "unmatched_truth": unmatched,
+        "look": look or "default",
     }

@@ -23,7 +23,6 @@ single-frame fusion without the calibration (ablation).
 from __future__ import annotations
 
 import argparse
-import inspect
 import itertools
 import json
 import math
@@ -31,6 +30,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from service.commands.synth import LOOK_CHOICES
 
 METHODS = ("gnss", "camera", "fused", "track", "smoothed", "fused_uncal")
 #: GNSS error modes: independent per frame (single-frame figures), or correlated along
@@ -76,8 +77,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--look",
+        choices=LOOK_CHOICES,
         default=None,
-        help="look family of the rendered frames, passed to simulate_drive when it takes one",
+        help="look family of the drives' frames (plain: the look held out of training); "
+        "default: the drive renderer's plain grey road",
     )
     parser.add_argument(
         "--mount",
@@ -97,13 +100,7 @@ def _simulate(hdmap, out: Path, args, seed: int) -> dict:
     exact = GnssErrorModel(  # the truth: no error, no dropout
         lateral_bias_sigma_m=0.0, walk_sigma_m=0.0, white_sigma_m=0.0, dropout_rate_hz=0.0
     )
-    kw = {}
-    if args.look is not None:
-        if "look" not in inspect.signature(simulate_drive).parameters:
-            raise SystemExit(
-                "lanenav bench fusion: simulate_drive takes no look yet; run without --look"
-            )
-        kw["look"] = args.look
+    kw = {"look": args.look}
     return simulate_drive(
         hdmap,
         out,

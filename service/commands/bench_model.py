@@ -67,6 +67,54 @@ def _matmul_gflops(n: int = 2048, reps: int = 5) -> float:
     return 2 * n**3 / best / 1e9
 
 
+def _time_training(cfg, batch: int, steps: int = 8) -> dict:
+    """Median time of one optimiser step (forward, loss, backward, Adam) per memory format.
+
+    The two formats' steps are interleaved, so a busy machine slows both alike and their
+    ratio stays comparable (``train.channels_last`` uses the faster one on this CPU).
+    """
+    import time
+
+    import numpy as np
+    import torch
+
+    from model import EgoLaneNet
+    from model.losses import total_loss
+
+    formats = {"contiguous": torch.contiguous_format, "channels_last": torch.channels_last}
+    runs = {}
+    for name, fmt in formats.items():
+        torch.manual_seed(0)
+        net = EgoLaneNet(cfg).train().to(memory_format=fmt)
+        x = torch.rand(batch, 3, cfg.input_height, cfg.input_width).contiguous(memory_format=fmt)
+        runs[name] = (net, torch.optim.Adam(net.parameters(), lr=1e-4), x, [])
+    targets = {
+        "labels": torch.randint(-1, 5, (batch, 2)),
+        "vp": torch.zeros(batch, 2),
+        "horizon": torch.tensor([[0.0, 1.0]]).repeat(batch, 1),
+        "geo_valid": torch.ones(batch, dtype=torch.bool),
+    }
+    for i in range(steps + 2):
+        for net, opt, x, times in runs.values():
+            t = time.perf_counter()
+            loss, _ = total_loss(net(x), targets, w=0.5)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if i >= 2:  # the first steps allocate
+                times.append(time.perf_counter() - t)
+    out = {}
+    for name, (*_, times) in runs.items():
+        med = float(np.median(times))
+        out[name] = {"median_s": med, "samples_per_s": batch / med}
+    return {
+        "batch": batch,
+        "steps": steps,
+        "formats": out,
+        "channels_last_ratio": out["channels_last"]["median_s"] / out["contiguous"]["median_s"],
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     import json
     import os
@@ -78,7 +126,6 @@ def run(args: argparse.Namespace) -> int:
     from torch.utils.flop_counter import FlopCounterMode
 
     from model import EgoLaneNet, EgoLanePredictor, ModelConfig, ModelError, load_checkpoint
-    from model.losses import total_loss
 
     if args.runs < 1:
         print("lanenav bench model: --runs must be >= 1", file=sys.stderr)
@@ -129,25 +176,7 @@ def run(args: argparse.Namespace) -> int:
 
     train = None
     if args.train:
-        tnet = EgoLaneNet(cfg).train()
-        opt = torch.optim.AdamW(tnet.parameters(), lr=1e-4)
-        bx = torch.rand(args.train, 3, cfg.input_height, cfg.input_width)
-        targets = {
-            "labels": torch.randint(-1, 5, (args.train, 2)),
-            "vp": torch.zeros(args.train, 2),
-            "horizon": torch.tensor([[0.0, 1.0]]).repeat(args.train, 1),
-            "geo_valid": torch.ones(args.train, dtype=torch.bool),
-        }
-        times = []
-        for i in range(6):
-            t = time.perf_counter()
-            loss, _ = total_loss(tnet(bx), targets, w=0.5)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            if i >= 2:
-                times.append(time.perf_counter() - t)
-        train = {"batch": args.train, "samples_per_s": args.train / float(np.median(times))}
+        train = _time_training(cfg, args.train)
 
     report = {
         "source": source,
@@ -182,5 +211,10 @@ def run(args: argparse.Namespace) -> int:
             f"{r['gflops_per_s'] / ref:7.1%}"
         )
     if train:
-        print(f"train step (batch {train['batch']}): {train['samples_per_s']:.1f} samples/s")
+        for fmt, r in train["formats"].items():
+            print(
+                f"train step (batch {train['batch']}, {fmt}): {r['median_s']:.3f} s, "
+                f"{r['samples_per_s']:.1f} samples/s"
+            )
+        print(f"channels_last / contiguous step time: {train['channels_last_ratio']:.3f}")
     return 0

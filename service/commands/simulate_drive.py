@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.synth import LOOK_CHOICES
+
 
 def _size(text: str) -> tuple[int, int]:
     try:
@@ -59,6 +61,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-video", action="store_true", help="do not write drive.mp4 (frames and CSVs only)"
     )
+    parser.add_argument(
+        "--look",
+        choices=LOOK_CHOICES,
+        default=None,
+        help="look family of the frames, one look drawn for the drive (plain is held out of "
+        "training: the unseen-look test); default: the renderer's plain grey road",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
             size_wh=args.size,
             speed_mps=args.speed,
             video=not args.no_video,
+            look=args.look,
         )
     except (BatchError, MapMatchError, OSError, ValueError) as e:
         print(f"lanenav simulate-drive: {e}", file=sys.stderr)

@@ -84,3 +84,16 @@ def test_bench_model_cli__json_report(weights, capsys):
     assert rep["gflop_per_frame"] > 0 and rep["reference_matmul_gflops_per_s"] > 0
     for r in rep["backends"].values():
         assert r["p90_ms"] >= r["median_ms"] > 0
+
+
+def test_bench_model_cli__training_step_per_memory_format(weights, capsys):
+    rc = main(["bench", "model", "--weights", str(weights), "--runs", "1", "--warmup", "0",
+               "--threads", "1", "--backends", "torch", "--train", "2", "--json"])  # fmt: skip
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    t = rep["train"]
+    assert t["batch"] == 2 and set(t["formats"]) == {"contiguous", "channels_last"}
+    for r in t["formats"].values():
+        assert r["samples_per_s"] == pytest.approx(2 / r["median_s"])
+    ratio = t["formats"]["channels_last"]["median_s"] / t["formats"]["contiguous"]["median_s"]
+    assert t["channels_last_ratio"] == pytest.approx(ratio)

@@ -98,3 +98,29 @@ def test_simulate_correct_score__real_lanelet2_map_one_command_each(
     assert "lateral RMSE" in out and "offline HMM" in out
     rows = _csv(tmp_path / "c.csv")
     assert len(rows) == len(_csv(d / "track.csv"))
+
+
+def test_simulate_drive__look_changes_frames_not_route_or_truth(tmp_path: Path) -> None:
+    from mapmatch import HDMap
+
+    if not DEMO.exists():
+        pytest.skip("demo map not generated yet")
+    hdmap = HDMap.load(DEMO)
+    kw = dict(seconds=2.0, hz=2.0, seed=5, size_wh=(96, 64), video=False)
+    a = simulate_drive(hdmap, tmp_path / "a", **kw)
+    b = simulate_drive(hdmap, tmp_path / "b", look="wild", **kw)
+    assert b["look"] == "wild" and a["look"] == "default"
+    assert _csv(tmp_path / "a" / "truth.csv") == _csv(tmp_path / "b" / "truth.csv")
+    ta, tb = _csv(tmp_path / "a" / "track.csv"), _csv(tmp_path / "b" / "track.csv")
+    assert [(r["lat"], r["lon"]) for r in ta] == [(r["lat"], r["lon"]) for r in tb]
+    ia = cv2.imread(str(tmp_path / "a" / ta[0]["image"])).astype(float)
+    ib = cv2.imread(str(tmp_path / "b" / tb[0]["image"])).astype(float)
+    assert np.abs(ia - ib).mean() > 5.0  # another look, not the default grey road
+    # one look for the drive: the sky colour (top rows) stays put from frame to frame
+    ib2 = cv2.imread(str(tmp_path / "b" / tb[-1]["image"])).astype(float)
+    assert np.abs(ib[:4].mean((0, 1)) - ib2[:4].mean((0, 1))).max() < 25.0
+
+
+def test_simulate_drive__unknown_look_is_refused_before_any_work() -> None:
+    with pytest.raises(BatchError, match="unknown look 'neon'"):
+        simulate_drive(None, "/nonexistent", look="neon")
