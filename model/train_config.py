@@ -52,9 +52,9 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0
     workers: int = 1
-    # Channels-last memory format for the network and its batches: 13 % less time per
-    # step on this 2-core CPU (lite, 192x128, batch 32; BENCHMARKS "Training
-    # throughput"); torch.compile was slower there and is not offered.
+    # Channels-last memory format for the network and its batches: less time per step
+    # on this 2-core CPU (lite, 192x128, batch 32; BENCHMARKS "Training throughput",
+    # `lanenav bench model --train 32`).
     channels_last: bool = True
     real_data: tuple[str, ...] = ()
     real_ratio: float = 0.0

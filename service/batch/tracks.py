@@ -14,7 +14,7 @@ without a zone it is read as UTC). A track with no time at all (a GPX route, a p
 (``assumed_speed_mps``), and a warning says so; a track where only some points lack a time
 keeps those points marked unusable.
 Headings are degrees clockwise from north (``psi_rad``, INTERACTION's yaw counter-clockwise
-from x east, is converted); accuracy is the 1-sigma horizontal error in metres.
+from x east, is converted); accuracy is the 68 % horizontal radius in metres (as phones report it; docs/TRACKS.md).
 
 Positions: ``lat``/``lon`` columns (WGS84), or with ``frame="map"`` ``x``/``y`` columns in a
 map's local metres (INTERACTION vehicle tracks), turned into WGS84 by that map's
