@@ -33,9 +33,11 @@ log = logging.getLogger(__name__)
 
 
 def _load_map(settings: Settings) -> Any:
-    from mapmatch import HDMap
+    # the one loader of every format, with the origin a metric map may need: the same call
+    # as `lanenav serve` makes, so `--workers N` processes load the map the parent checked
+    from mapmatch import load_map
 
-    return HDMap.load(settings.map_path)
+    return load_map(settings.map_path, origin=settings.map_origin)
 
 
 def create_app(

@@ -145,6 +145,8 @@ def child_environment(settings: Settings, weights_path: str | None) -> dict[str,
         "LANENAV_HOST": settings.host,
         "LANENAV_PORT": str(settings.port),
     }
+    if settings.map_origin is not None:
+        env["LANENAV_MAP_ORIGIN"] = f"{settings.map_origin[0]!r},{settings.map_origin[1]!r}"
     if weights_path is not None:
         env["LANENAV_WEIGHTS_PATH"] = weights_path
     if not settings.secret:

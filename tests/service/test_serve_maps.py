@@ -98,3 +98,31 @@ def test_localize__map_errors_do_not_reach_clients(tmp_path, name):
     (tmp_path / name).write_text("<nonsense/>")
     with pytest.raises(MapLoadError, match="supported map formats"):
         load_map(tmp_path / name)
+
+
+def test_app_loads_an_opendrive_map_with_its_origin_itself(tmp_path, predictor, jpeg_bytes):
+    """Each ``serve --workers N`` process builds its app from the environment and loads the
+    map there: OpenDRIVE (not only Lanelet2) and the origin must reach it."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.server import child_environment
+    from service.settings import Settings
+
+    xodr = _xodr(tmp_path)
+    parent = Settings(map_path=xodr, map_origin=ORIGIN, workers=2, secret="s" * 32)
+    env = child_environment(parent, None)
+    assert env["LANENAV_MAP_ORIGIN"]
+    child = Settings(
+        map_path=env["LANENAV_MAP_PATH"],
+        map_origin=env["LANENAV_MAP_ORIGIN"],
+        model_threads=1,
+        secret="s" * 32,
+    )
+    assert child.map_origin == ORIGIN
+    m = load_map(xodr, origin=ORIGIN)
+    lat, lon = m.to_wgs84(150.0, -5.25)
+    with TestClient(create_app(child, predictor=predictor), raise_server_exceptions=False) as c:
+        r = _post(c, jpeg_bytes, lat, lon)
+        assert r.status_code == 200, r.text
+        assert r.json()["position"]["road_id"] == "1:0:R"
