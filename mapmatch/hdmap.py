@@ -9,7 +9,8 @@ Matching (``match``/``match_batch``), per fix:
    cannot win.
 3. Likelihood of each candidate lane (stated, not tuned):
    ``log L = -0.5 * (d / sigma)^2 + kappa * (cos(dh) - 1)`` with ``d`` the distance from the
-   fix to the lane's centerline, ``sigma = max(accuracy_m, 0.5)`` m and the von Mises heading
+   fix to the lane's centerline, ``sigma = max(accuracy_m / 1.5096, 0.5)`` m (the per-axis
+   sigma of the stated 68 % radius) and the von Mises heading
    term (``kappa = 8``, about 20 deg spread) only when a heading is given, minus 2 nats when
    the fix lies outside the lane's area (so a predecessor or successor whose centerline
    ends right beside the fix does not win).
@@ -32,7 +33,15 @@ from mapmatch.errors import MapLoadError, MapMatchError
 from mapmatch.frame import LocalFrame
 from mapmatch.lanegraph import Lane, LaneGraph
 from mapmatch.segments import group_starts
-from mapmatch.types import GnssFix, Guidance, LaneGeometry, LaneInfo, RoadMatch, SnappedPosition
+from mapmatch.types import (
+    RADIUS68_PER_SIGMA,
+    GnssFix,
+    Guidance,
+    LaneGeometry,
+    LaneInfo,
+    RoadMatch,
+    SnappedPosition,
+)
 
 log = logging.getLogger(__name__)
 
@@ -298,7 +307,7 @@ class HDMap:
         matches: list[RoadMatch | None] = [None] * n
         reasons: list[str | None] = [None] * n
         lane_h = g.seg_heading_deg[c.seg]
-        sigma = np.maximum(acc[qi], 0.5)
+        sigma = np.maximum(acc[qi] / RADIUS68_PER_SIGMA, 0.5)  # accuracy_m: 68 % radius
         ll = -0.5 * (c.dist_m / sigma) ** 2
         h = hdg[qi]
         has_h = ~np.isnan(h)

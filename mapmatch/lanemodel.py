@@ -54,8 +54,7 @@ from typing import Any
 
 import numpy as np
 
-#: 68 % horizontal radius of a circular Gaussian in units of its per-axis sigma.
-RADIUS68_PER_SIGMA = math.sqrt(-2.0 * math.log(1.0 - 0.68))
+from mapmatch.types import RADIUS68_PER_SIGMA  # noqa: F401  (re-exported; defined with GnssFix)
 
 
 @dataclass(frozen=True, slots=True)

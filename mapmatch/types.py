@@ -21,6 +21,11 @@ def _check_finite(name: str, value: float) -> None:
         raise ValueError(f"{name} must be finite, got {value!r}")
 
 
+#: 68 % horizontal radius of a circular Gaussian in units of its per-axis sigma: the
+#: stated ``GnssFix.accuracy_m`` is this many sigmas.
+RADIUS68_PER_SIGMA = math.sqrt(-2.0 * math.log(1.0 - 0.68))
+
+
 @dataclass(frozen=True, slots=True)
 class GnssFix:
     """A coarse GNSS fix (WGS84).
