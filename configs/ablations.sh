@@ -23,7 +23,8 @@ arm d
 # the paper's Table I ablation on the full recipe: no attention; attention without VP guidance
 arm noatt --set model.use_attention=false
 arm novpl --set model.use_vpl=false
-# input size at equal wall-clock time: 288x192 takes ~2.2x a 192x128 step, so 45 steps
+# input size at equal wall-clock time: 45 steps for an expected ~2.2x step time (measured
+# afterwards: 1.74x, so this arm got 22 % less time; MODEL.md)
 arm s288 --set model.input_width=288 --set model.input_height=192 --set train.steps=45 --set train.warmup_steps=5
 # a second training seed for (a) and (d): the spread of one arm
 arm a_seed1 "${CLASSIC[@]}" --set train.seed=1
