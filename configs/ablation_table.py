@@ -13,16 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-SPLITS = (
-    "mms-urban",
-    "mms-suburban",
-    "mms-rural",
-    "phone-horizontal",
-    "phone-vertical",
-    "phone-front",
-    "phone-pan",
-    "phone-tilt",
-)
+from model.synth.splits import SPLITS  # the eight synthetic splits, in Table I order
+
 EXTRA = ("look:plain", "maps")
 
 

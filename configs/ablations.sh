@@ -15,17 +15,29 @@ arm() {
   lanenav eval --weights "runs/abl3_$name/best.pt" $EVAL --out "runs/eval/abl3_$name.json" > "runs/eval/abl3_$name.log" 2>&1
 }
 CLASSIC=(--set 'train.looks={classic=1.0}' --set train.map_share=0.0 --set train.aux_dense_weight=0.0)
-# data ablation: (a) today's recipe, (b) + randomised looks, (c) + map geometry, (d) + dense heads
-arm a "${CLASSIC[@]}"
-arm b --set train.map_share=0.0 --set train.aux_dense_weight=0.0
-arm c --set train.aux_dense_weight=0.0
-arm d
-# the paper's Table I ablation on the full recipe: no attention; attention without VP guidance
-arm noatt --set model.use_attention=false
-arm novpl --set model.use_vpl=false
-# input size at equal wall-clock time: 45 steps for an expected ~2.2x step time (measured
-# afterwards: 1.74x, so this arm got 22 % less time; MODEL.md)
-arm s288 --set model.input_width=288 --set model.input_height=192 --set train.steps=45 --set train.warmup_steps=5
-# a second training seed for (a) and (d): the spread of one arm
-arm a_seed1 "${CLASSIC[@]}" --set train.seed=1
-arm d_seed1 --set train.seed=1
+run() {
+  case $1 in
+    # data ablation: (a) today's recipe, (b) + randomised looks, (c) + map geometry, (d) + dense heads
+    a) arm a "${CLASSIC[@]}" ;;
+    b) arm b --set train.map_share=0.0 --set train.aux_dense_weight=0.0 ;;
+    c) arm c --set train.aux_dense_weight=0.0 ;;
+    d) arm d ;;
+    # the paper's Table I ablation on the full recipe: no attention; attention without VP guidance
+    noatt) arm noatt --set model.use_attention=false ;;
+    novpl) arm novpl --set model.use_vpl=false ;;
+    # input size at equal wall-clock time: 45 steps for an expected ~2.2x step time (measured
+    # afterwards: 1.74x, so this arm got 22 % less time; MODEL.md)
+    s288) arm s288 --set model.input_width=288 --set model.input_height=192 --set train.steps=45 --set train.warmup_steps=5 ;;
+    # a second training seed: the spread of one arm
+    a_seed1) arm a_seed1 "${CLASSIC[@]}" --set train.seed=1 ;;
+    b_seed1) arm b_seed1 --set train.map_share=0.0 --set train.aux_dense_weight=0.0 --set train.seed=1 ;;
+    c_seed1) arm c_seed1 --set train.aux_dense_weight=0.0 --set train.seed=1 ;;
+    d_seed1) arm d_seed1 --set train.seed=1 ;;
+    novpl_seed1) arm novpl_seed1 --set model.use_vpl=false --set train.seed=1 ;;
+    *) echo "configs/ablations.sh: unknown arm $1" >&2; exit 2 ;;
+  esac
+}
+# usage: configs/ablations.sh [ARM ...]   (default: every arm, in this order)
+ARMS=("$@")
+[ ${#ARMS[@]} -gt 0 ] || ARMS=(a b c d noatt novpl s288 a_seed1 b_seed1 c_seed1 d_seed1 novpl_seed1)
+for name in "${ARMS[@]}"; do run "$name"; done
