@@ -34,10 +34,13 @@ run() {
     c_seed1) arm c_seed1 --set train.aux_dense_weight=0.0 --set train.seed=1 ;;
     d_seed1) arm d_seed1 --set train.seed=1 ;;
     novpl_seed1) arm novpl_seed1 --set model.use_vpl=false --set train.seed=1 ;;
+    # the lever the data ablation singled out: twice the share of map-geometry frames
+    map06) arm map06 --set train.map_share=0.6 ;;
+    map06_seed1) arm map06_seed1 --set train.map_share=0.6 --set train.seed=1 ;;
     *) echo "configs/ablations.sh: unknown arm $1" >&2; exit 2 ;;
   esac
 }
 # usage: configs/ablations.sh [ARM ...]   (default: every arm, in this order)
 ARMS=("$@")
-[ ${#ARMS[@]} -gt 0 ] || ARMS=(a b c d noatt novpl s288 a_seed1 b_seed1 c_seed1 d_seed1 novpl_seed1)
+[ ${#ARMS[@]} -gt 0 ] || ARMS=(a b c d noatt novpl s288 a_seed1 b_seed1 c_seed1 d_seed1 novpl_seed1 map06 map06_seed1)
 for name in "${ARMS[@]}"; do run "$name"; done
