@@ -71,24 +71,21 @@ def frame_visibility(img_bgr: np.ndarray, lane_map: np.ndarray) -> Visibility:
 
 def summarise(rows: list[Visibility]) -> dict[str, float]:
     """Shares over frames: ``invisible`` (paint shown but below
-    :data:`INVISIBLE_CONTRAST`), ``dark``, and medians of the three statistics."""
-    with_paint = [v for v in rows if np.isfinite(v.paint_contrast)]
-    with_road = [v for v in rows if np.isfinite(v.road_luma)]
+    :data:`INVISIBLE_CONTRAST`), ``dark``, and medians of the three statistics (NaN when
+    no frame shows road or paint)."""
+    paint = [v for v in rows if np.isfinite(v.paint_contrast)]
+    road = [v for v in rows if np.isfinite(v.road_luma)]
+
+    def stat(f, vs) -> float:
+        return float(f(vs)) if vs else float("nan")
+
     return {
         "frames": len(rows),
-        "invisible": float(np.mean([not v.paint_visible for v in with_paint]))
-        if with_paint
-        else float("nan"),
-        "dark": float(np.mean([v.dark for v in with_road])) if with_road else float("nan"),
-        "median_contrast": float(np.median([v.paint_contrast for v in with_paint]))
-        if with_paint
-        else float("nan"),
-        "median_road_luma": float(np.median([v.road_luma for v in with_road]))
-        if with_road
-        else float("nan"),
-        "median_road_noise": float(np.median([v.road_noise for v in with_road]))
-        if with_road
-        else float("nan"),
+        "invisible": stat(np.mean, [not v.paint_visible for v in paint]),
+        "dark": stat(np.mean, [v.dark for v in road]),
+        "median_contrast": stat(np.median, [v.paint_contrast for v in paint]),
+        "median_road_luma": stat(np.median, [v.road_luma for v in road]),
+        "median_road_noise": stat(np.median, [v.road_noise for v in road]),
     }
 
 

@@ -273,10 +273,13 @@ def simulate_drive(
     if seconds <= 0 or hz <= 0:
         raise BatchError("--seconds and --hz must be > 0")
     if look is not None:
-        from model.synth.look import LOOK_FAMILIES
+        from model.synth.look import check_look
+        from model.synth.scene import SynthError
 
-        if look not in LOOK_FAMILIES:
-            raise BatchError(f"unknown look {look!r}; expected one of {', '.join(LOOK_FAMILIES)}")
+        try:
+            check_look(look)
+        except SynthError as e:
+            raise BatchError(str(e)) from None
     spec = MOUNTS[mount]
     rng = np.random.default_rng(seed)
     sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
@@ -304,11 +307,11 @@ def simulate_drive(
     lk, options, look_rng = None, None, None
     if look is not None:
         from model.synth.generator import SceneRecipe
-        from model.synth.look import check_look, sample_look
+        from model.synth.look import sample_look
         from model.synth.render import RenderOptions
 
         look_rng = np.random.default_rng([seed, 7_100_001])
-        lk = sample_look(check_look(look), look_rng, SceneRecipe())
+        lk = sample_look(look, look_rng, SceneRecipe())
         ph, options = lk.photometric, RenderOptions.from_look(lk)
     writer = None
     if video:

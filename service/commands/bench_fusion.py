@@ -100,7 +100,6 @@ def _simulate(hdmap, out: Path, args, seed: int) -> dict:
     exact = GnssErrorModel(  # the truth: no error, no dropout
         lateral_bias_sigma_m=0.0, walk_sigma_m=0.0, white_sigma_m=0.0, dropout_rate_hz=0.0
     )
-    kw = {"look": args.look}
     return simulate_drive(
         hdmap,
         out,
@@ -111,7 +110,7 @@ def _simulate(hdmap, out: Path, args, seed: int) -> dict:
         size_wh=args.size,
         gnss=exact,
         video=False,
-        **kw,
+        look=args.look,
     )
 
 
