@@ -32,12 +32,14 @@ class DenseAuxHead(nn.Module):
 
     def __init__(self, net: EgoLaneNet, width: int = 64) -> None:
         super().__init__()
-        w = net.cfg.base_width
+        c4 = net.backbone.stride4_channels
         self.reduce = nn.Sequential(
-            nn.Conv2d(8 * w, width, 1, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True)
+            nn.Conv2d(net.cfg.feature_channels, width, 1, bias=False),
+            nn.BatchNorm2d(width),
+            nn.ReLU(inplace=True),
         )
         self.fuse = nn.Sequential(
-            nn.Conv2d(width + w, width, 3, padding=1, bias=False),
+            nn.Conv2d(width + c4, width, 3, padding=1, bias=False),
             nn.BatchNorm2d(width),
             nn.ReLU(inplace=True),
         )
@@ -45,7 +47,7 @@ class DenseAuxHead(nn.Module):
         self.mark = nn.Conv2d(width, 1, 1)
         self._feats: dict[str, Tensor] = {}
         self._hooks = [
-            net.backbone.layer1.register_forward_hook(self._keep("s4")),
+            net.backbone.stride4.register_forward_hook(self._keep("s4")),
             net.backbone.register_forward_hook(self._keep("s16")),
         ]
 

@@ -106,6 +106,21 @@ class ResNet18(nn.Module):
         layers += [BasicBlock(out_ch, out_ch, dilation=self._dilation) for _ in range(1, blocks)]
         return nn.Sequential(*layers)
 
+    def stages(self) -> list[nn.Module]:
+        """The stem and ``layer1``-``layer4``, input to output (the units that
+        ``model.finetune`` freezes)."""
+        stem = nn.ModuleList([self.conv1, self.bn1])
+        return [stem, self.layer1, self.layer2, self.layer3, self.layer4]
+
+    @property
+    def stride4(self) -> nn.Module:
+        """The module whose output is the stride-4 feature map (the dense decoder's input)."""
+        return self.layer1
+
+    @property
+    def stride4_channels(self) -> int:
+        return self.base_width
+
     def forward(self, x: Tensor) -> Tensor:
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))  # (B, w, H/4, W/4)
         x = self.layer1(x)  # (B, w, H/4, W/4)

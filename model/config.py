@@ -14,6 +14,8 @@ from typing import Any, Literal
 
 EvidenceActivation = Literal["relu", "softplus"]
 _EVIDENCE = ("relu", "softplus")
+BackboneName = Literal["resnet18", "efficientnet_lite0"]
+BACKBONES = ("resnet18", "efficientnet_lite0")
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,12 +25,16 @@ class ModelConfig:
     Sizes are in pixels (``input_width`` x ``input_height``, width:height must be 3:2 so
     the 3:2 centre crop of ``model.geometry`` resizes without distortion) and in channels.
     The backbone's feature map T has ``8 * base_width`` channels and spatial size
-    ``input_height/16 x input_width/16`` (output stride 16).
+    ``input_height/16 x input_width/16`` (output stride 16), whichever the backbone.
 
     Attributes:
         input_width, input_height: model input in pixels (paper 384 x 256).
         num_classes: classes per head, M (paper 3).
-        base_width: channels of ResNet18's first stage (64 = torchvision's resnet18).
+        backbone: "resnet18" (the paper's, ``model.backbone``) or "efficientnet_lite0"
+            (``model.efficientnet``: ImageNet weights ship in a registry wheel; its 1280
+            head channels are projected to ``8 * base_width``).
+        base_width: channels of ResNet18's first stage (64 = torchvision's resnet18);
+            for EfficientNet-Lite0 it only sets T's width, ``8 * base_width``.
         attention_heads, head_dim: multi-head attention size (paper 8 x 64).
         context_dim: width of the context vector d = MLP(mean(T)).
         mlp_dim: hidden width of the evidence MLP (L1 in E = L2 GELU(L1 A V)).
@@ -43,6 +49,7 @@ class ModelConfig:
     input_width: int = 384
     input_height: int = 256
     num_classes: int = 3
+    backbone: BackboneName = "resnet18"
     base_width: int = 64
     attention_heads: int = 8
     head_dim: int = 64
@@ -82,6 +89,8 @@ class ModelConfig:
         for name in ("use_attention", "use_vpl"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"ModelConfig.{name} must be a bool")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone must be one of {BACKBONES}, got {self.backbone!r}")
         if self.evidence not in _EVIDENCE:
             raise ValueError(f"evidence must be one of {_EVIDENCE}, got {self.evidence!r}")
         if not isinstance(self.dropout, int | float) or not 0.0 <= self.dropout < 1.0:
@@ -89,7 +98,7 @@ class ModelConfig:
 
     @property
     def feature_channels(self) -> int:
-        """Channels of T (ResNet18's last stage: 8 x base_width)."""
+        """Channels of T (ResNet18's last stage, or EfficientNet's projection: 8 x base_width)."""
         return 8 * self.base_width
 
     @property

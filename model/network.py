@@ -2,7 +2,7 @@
 
 ::
 
-    x (B,3,H,W) RGB [0,1] -> ImageNet normalisation -> ResNet18/OS16 -> T (B,C,h,w)
+    x (B,3,H,W) RGB [0,1] -> ImageNet normalisation -> ResNet18 (or EfficientNet-Lite0)/OS16 -> T (B,C,h,w)
     d = MLP(mean_hw(T))                                   context vector   (B, Dc)
     Q = Lq d, K = Lk T, V = Lv T                          multi-head, N = head_dim
     A = softmax(Q K^T / sqrt(N))                          (B, heads, h*w)
@@ -26,9 +26,17 @@ from torch import Tensor, nn
 
 from model.backbone import ResNet18
 from model.config import ModelConfig
+from model.efficientnet import EfficientNetLite0
 
 IMAGENET_MEAN_RGB = (0.485, 0.456, 0.406)
 IMAGENET_STD_RGB = (0.229, 0.224, 0.225)
+
+
+def build_backbone(cfg: ModelConfig) -> nn.Module:
+    """The feature extractor ``cfg.backbone`` names, with T of ``cfg.feature_channels``."""
+    if cfg.backbone == "efficientnet_lite0":
+        return EfficientNetLite0(cfg.feature_channels)
+    return ResNet18(cfg.base_width)
 
 
 class EgoLaneOutput(NamedTuple):
@@ -75,7 +83,7 @@ class EgoLaneNet(nn.Module):
         self.register_buffer(
             "pixel_std", torch.tensor(IMAGENET_STD_RGB).view(1, 3, 1, 1), persistent=False
         )
-        self.backbone = ResNet18(cfg.base_width)
+        self.backbone = build_backbone(cfg)
         self.context = nn.Sequential(
             nn.Linear(c, cfg.context_dim), nn.GELU(), nn.Linear(cfg.context_dim, cfg.context_dim)
         )

@@ -9,8 +9,11 @@ labelled line may itself be the road edge). A decision is *consistent* when the 
 head's index is at least that bound (capped at ``M - 1``). Frames without labels only
 contribute acceptance and uncertainty.
 
-This is not an accuracy: it can only catch a model that undercounts. It is the one check
-on real pixels we can make here (see MODEL.md).
+The bound is not an accuracy: it can only catch a model that undercounts. The accuracy
+comes from hand labels (``real_photo_labels.json`` beside this module; the protocol is in
+MODEL.md): lanes between the ego lane and each boundary of the car's own carriageway,
+labelled by two independent passes and kept on the sides where they agree. They are for
+measuring only: never train, calibrate or choose a threshold on these frames.
 """
 
 from __future__ import annotations
@@ -22,6 +25,44 @@ from pathlib import Path
 import numpy as np
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+HEADS = ("left", "right")
+#: The hand labels of the real frames in ``../shared/data/frames`` (paths relative to it).
+HAND_LABELS = Path(__file__).resolve().with_name("real_photo_labels.json")
+
+
+@dataclass(frozen=True, slots=True)
+class HandLabel:
+    """Lanes between the ego lane and the left / right boundary of the carriageway, or
+    None where the two labelling passes did not both give the same number."""
+
+    left: int | None
+    right: int | None
+
+    def side(self, head: str) -> int | None:
+        return self.left if head == "left" else self.right
+
+
+def read_hand_labels(path: Path = HAND_LABELS) -> dict[str, HandLabel]:
+    """``{relative image path: HandLabel}`` from a labels file (``frames`` rows with
+    ``file``, ``left``, ``right``: the agreed labels)."""
+    data = json.loads(Path(path).read_text(encoding="utf-8"))
+    out = {}
+    for row in data["frames"]:
+        out[row["file"]] = HandLabel(row.get("left"), row.get("right"))
+    return out
+
+
+def _hand_label_for(img: Path, root: Path, labels: dict[str, HandLabel]) -> HandLabel | None:
+    """The label whose path is the frame's path relative to ``root`` or a tail of it (so a
+    sub-folder of the labelled folder finds its labels too)."""
+    rel = img.relative_to(root).as_posix()
+    if rel in labels:
+        return labels[rel]
+    full = img.resolve().as_posix()
+    for key, label in labels.items():
+        if full.endswith("/" + key):
+            return label
+    return None
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,11 +153,65 @@ class RealFrameResult:
     min_left: int | None
     min_right: int | None
     consistent: bool | None
+    # Most probable class of each head, and the hand labels (None: unlabelled side).
+    argmax_left: int = -1
+    argmax_right: int = -1
+    label_left: int | None = None
+    label_right: int | None = None
 
 
-def check_frames(predictor, root: Path, num_classes: int = 3) -> dict:
+def score_hand_labels(results: list[RealFrameResult], num_classes: int) -> dict:
+    """Accuracy against the hand labels.
+
+    ``head_accuracy``: over every labelled side, is that head's most probable class the
+    label (a label >= ``num_classes`` is out of range for the head, so always wrong).
+    ``decision_precision`` / ``decision_coverage``: over the frames whose *chosen* head is
+    labelled, the share of accepted decisions that are right, and the share accepted.
+    ``always_zero``: the same sides answered 0, the floor a constant answer reaches;
+    ``chance``: 1 / ``num_classes``.
+    """
+    sides = []  # (label, argmax)
+    decisions = []  # (accepted, correct)
+    for r in results:
+        for head in HEADS:
+            label = r.label_left if head == "left" else r.label_right
+            if label is None:
+                continue
+            sides.append((label, r.argmax_left if head == "left" else r.argmax_right))
+            if head == r.head:
+                decisions.append((r.accepted, r.index == label))
+    accepted = [ok for acc, ok in decisions if acc]
+
+    def share(values):
+        return float(np.mean(values)) if values else None
+
+    return {
+        "labelled_sides": len(sides),
+        "labelled_frames": sum(
+            1 for r in results if r.label_left is not None or r.label_right is not None
+        ),
+        "out_of_range_sides": sum(1 for label, _ in sides if label >= num_classes),
+        "head_accuracy": share([label == am for label, am in sides]),
+        "head_correct": sum(label == am for label, am in sides),
+        "always_zero": share([label == 0 for label, _ in sides]),
+        "chance": 1.0 / num_classes,
+        "decisions_labelled": len(decisions),
+        "decisions_accepted": len(accepted),
+        "decisions_accepted_correct": int(sum(accepted)),
+        "decision_precision": share(accepted),
+        "decision_coverage": share([acc for acc, _ in decisions]),
+    }
+
+
+def check_frames(
+    predictor,
+    root: Path,
+    num_classes: int = 3,
+    hand_labels: dict[str, HandLabel] | None = None,
+) -> dict:
     """Run ``predictor`` (an :class:`~model.predictor.EgoLanePredictor`) on the frames
-    under ``root`` and summarise acceptance, uncertainty and lower-bound consistency."""
+    under ``root`` and summarise acceptance, uncertainty, lower-bound consistency and,
+    where ``hand_labels`` cover frames, accuracy (:func:`score_hand_labels`)."""
     import cv2
 
     results = []
@@ -130,6 +225,7 @@ def check_frames(predictor, root: Path, num_classes: int = 3) -> dict:
         if bounds is not None:
             need = bounds.min_left if pred.head == "left" else bounds.min_right
             consistent = bool(pred.index >= min(need, num_classes - 1))
+        hand = _hand_label_for(img_path, root, hand_labels) if hand_labels else None
         results.append(
             RealFrameResult(
                 file=str(img_path.relative_to(root)),
@@ -140,6 +236,10 @@ def check_frames(predictor, root: Path, num_classes: int = 3) -> dict:
                 min_left=bounds.min_left if bounds else None,
                 min_right=bounds.min_right if bounds else None,
                 consistent=consistent,
+                argmax_left=int(np.argmax(pred.probs["left"])),
+                argmax_right=int(np.argmax(pred.probs["right"])),
+                label_left=hand.left if hand else None,
+                label_right=hand.right if hand else None,
             )
         )
     labelled = [r for r in results if r.consistent is not None]
@@ -153,5 +253,6 @@ def check_frames(predictor, root: Path, num_classes: int = 3) -> dict:
         "consistent_share_accepted": (
             float(np.mean([r.consistent for r in accepted_labelled])) if accepted_labelled else None
         ),
+        "hand_labels": score_hand_labels(results, num_classes) if hand_labels else None,
         "results": [asdict(r) for r in results],
     }

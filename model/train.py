@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader
 
 from model.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
 from model.evaluate import run_network, split_report
+from model.finetune import freeze_stages, init_backbone, param_groups, set_train_mode
 from model.losses import total_loss, w_schedule
 from model.network import EgoLaneNet
 from model.train_config import RunConfig
@@ -205,18 +206,22 @@ def train(
     torch.manual_seed(tc.seed)
 
     net = EgoLaneNet(run.model)
+    if resume is None:
+        init_backbone(net, tc.backbone_init)
     if tc.init_weights and resume is None:
         warm_start(net, tc.init_weights)
+    frozen = freeze_stages(net, tc.freeze_stages)
     memory_format = torch.channels_last if tc.channels_last else torch.contiguous_format
     net = net.to(device, memory_format=memory_format)
     aux = None
-    params = list(net.parameters())
+    groups = param_groups(net, tc.lr, tc.backbone_lr_scale)
     if tc.aux_dense_weight > 0:
         from model.aux_dense import DenseAuxHead, dense_loss
 
         aux = DenseAuxHead(net).to(device)
-        params += list(aux.parameters())
-    opt = torch.optim.Adam(params, lr=tc.lr, weight_decay=tc.weight_decay)
+        groups.append({"params": list(aux.parameters()), "lr": tc.lr})
+    params = [p for g in groups for p in g["params"]]
+    opt = torch.optim.Adam(groups, lr=tc.lr, weight_decay=tc.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda s: lr_lambda(s, tc.warmup_steps, tc.steps, tc.min_lr_ratio)
     )
@@ -264,7 +269,9 @@ def train(
 
     def checkpoint(path: Path, metrics: dict[str, Any], resumable: bool) -> None:
         meta: dict[str, Any] = {
-            "name": "egolane-" + ("paper" if run.model.base_width == 64 else "lite"),
+            "name": "egolane-"
+            + ("paper" if run.model.base_width == 64 else "lite")
+            + ("-effnet" if run.model.backbone == "efficientnet_lite0" else ""),
             "training_data": {
                 "synthetic_splits": dict(tc.splits),
                 "looks": dict(tc.looks) or "training families, uniform",
@@ -325,10 +332,10 @@ def train(
             v["f1_no_rejection"],
             best_f1,
         )
-        net.train()
+        set_train_mode(net, frozen)
         return v
 
-    net.train()
+    set_train_mode(net, frozen)
     acc: dict[str, float] = {}
     n_acc = 0
     stop_reason = "steps"

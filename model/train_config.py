@@ -75,6 +75,13 @@ class TrainConfig:
     aux_dense_weight: float = 0.0
     # Warm start: network weights to start from (same architecture), not a resume.
     init_weights: str = ""
+    # Pretrained backbone (model.finetune): "imagenet" loads the ImageNet weights of the
+    # training-only extra (EfficientNet-Lite0); its layers may train at a lower rate
+    # (backbone_lr_scale x lr) and the stem plus the first freeze_stages stages may be
+    # frozen, weights and batch-norm statistics.
+    backbone_init: str = ""
+    backbone_lr_scale: float = 1.0
+    freeze_stages: int = 0
 
     def __post_init__(self) -> None:
         if not self.splits:
@@ -116,6 +123,14 @@ class TrainConfig:
             raise ConfigError(f"train.map_share must be in [0, 1], got {self.map_share}")
         if self.map_share > 0 and not self.map_bank:
             raise ConfigError("train.map_share > 0 needs train.map_bank (a stretch bank path)")
+        if self.backbone_init not in ("", "imagenet"):
+            raise ConfigError(
+                f"train.backbone_init must be '' or 'imagenet', got {self.backbone_init!r}"
+            )
+        if not (self.backbone_lr_scale > 0):
+            raise ConfigError(f"train.backbone_lr_scale must be > 0, got {self.backbone_lr_scale}")
+        if self.freeze_stages < 0:
+            raise ConfigError(f"train.freeze_stages must be >= 0, got {self.freeze_stages}")
         if self.aux_dense_weight < 0:
             raise ConfigError(f"train.aux_dense_weight must be >= 0, got {self.aux_dense_weight}")
 

@@ -1,0 +1,29 @@
+#!/bin/bash
+# The backbone arms of MODEL.md ("Camera v3: backbone comparison"), issue 25.
+# Every arm: configs/backbone.toml (EfficientNet-Lite0 from ImageNet, map share 0.5, no
+# dense heads, lr 5e-4, backbone at 0.2x), the same data seed, one thread each, run two
+# at a time side by side for the same wall-clock budget (train.max_seconds), then the
+# same test frames. Run from the repository root with the venv active and the training
+# extra installed (pip install -e '.[train]'); the stretch bank first:
+#   lanenav map-bank --out runs/bank_train.npz
+# Print the table: python configs/ablation_table.py runs/eval/v3_*.json
+set -euo pipefail
+TRAIN="lanenav train --config configs/backbone.toml --no-progress"
+EVAL="--splits all --count ${COUNT:-150} --look plain --eval-maps --no-figures --seed 20261217"
+mkdir -p runs/eval
+arm() {
+  name=$1; shift
+  $TRAIN --out "runs/v3_$name" "$@" > "runs/v3_$name.log" 2>&1
+  lanenav eval --weights "runs/v3_$name/best.pt" $EVAL --out "runs/eval/v3_$name.json" > "runs/eval/v3_$name.log" 2>&1
+}
+run() {
+  case $1 in
+    # (c) full fine-tune, backbone at 0.2x the heads' rate
+    c) arm c ;;
+    # (d) as (c) with the stem and stages 1-3 frozen (weights and BN statistics)
+    d) arm d --set train.freeze_stages=3 ;;
+    *) echo "configs/backbone_arms.sh: unknown arm $1" >&2; exit 2 ;;
+  esac
+}
+# usage: configs/backbone_arms.sh ARM [ARM ...]   (each in its own process to run side by side)
+for name in "$@"; do run "$name"; done
