@@ -1,6 +1,5 @@
 """Lane-line lower bounds on real frames (TuSimple / CULane labels)."""
 
-import json
 from pathlib import Path
 
 import numpy as np
