@@ -4,8 +4,9 @@ Pure geometry on numpy, shapely and pyproj; never imports ``model`` or ``service
 """
 
 from mapmatch.errors import MapLoadError, MapMatchError
-from mapmatch.hdmap import HDMap
-from mapmatch.loading import SUPPORTED_FORMATS, load_map, parse_origin
+from mapmatch.formats import SUPPORTED_FORMATS
+from mapmatch.hdmap import HDMap, load_map
+from mapmatch.loading import parse_origin
 from mapmatch.types import GnssFix, Guidance, LaneGeometry, LaneInfo, RoadMatch, SnappedPosition
 
 __all__ = [

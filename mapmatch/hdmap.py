@@ -32,6 +32,7 @@ import shapely
 from mapmatch.errors import MapLoadError, MapMatchError
 from mapmatch.frame import LocalFrame
 from mapmatch.lanegraph import Lane, LaneGraph
+from mapmatch.loading import read_raw_map
 from mapmatch.segments import group_starts
 from mapmatch.types import (
     RADIUS68_PER_SIGMA,
@@ -100,7 +101,7 @@ class HDMap:
         strict: bool = False,
         neighbours_from_geometry: bool | None = None,
     ) -> HDMap:
-        """Load a map of any supported format (``mapmatch.loading.SUPPORTED_FORMATS``:
+        """Load a map of any supported format (``mapmatch.formats.SUPPORTED_FORMATS``:
         Lanelet2 ``.osm``/``.osm_xy``, OpenDRIVE ``.xodr``, OpenStreetMap roads ``.osm``/
         ``.osm.pbf``, GeoJSON lanes); ``mapmatch.load_map`` is the same with ``origin=``.
 
@@ -114,8 +115,6 @@ class HDMap:
         An ``HDMap`` given as ``path`` is returned as is, so APIs that take a map path also
         take a map loaded with options (an origin).
         """
-        from mapmatch.loading import read_raw_map
-
         if isinstance(path, HDMap):
             return path
         p = os.fspath(path)
@@ -483,3 +482,14 @@ class HDMap:
         from mapmatch.guidance import compute_guidance
 
         return compute_guidance(self._g, match, lane_from_left, target_lanes, maneuver)
+
+
+def load_map(path: str | os.PathLike, origin: tuple[float, float] | None = None, **kwargs):
+    """Load any supported map as an ``HDMap``.
+
+    ``origin``: ``(lat_deg, lon_deg)`` of the file's (0, 0) for maps in local metres without
+    a usable georeference (CARLA/esmini OpenDRIVE, Autoware ``local_x``/``local_y``); the map
+    is then placed with x east, y north, and ``HDMap.warnings`` says so. Other keywords go to
+    ``HDMap.load`` (``strict``, ``neighbours_from_geometry``).
+    """
+    return HDMap.load(path, origin_latlon=origin, **kwargs)

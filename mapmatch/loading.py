@@ -1,4 +1,4 @@
-"""One entry point for every map format: ``load_map(path, origin=None)``.
+"""Every map format read into one ``RawMap``: ``read_raw_map(path, origin_latlon=None)``.
 
 The format is told by the extension and, where that is ambiguous (``.osm``, no extension),
 by the content: the XML root (``<osm>``, ``<osm_xy>``, ``<OpenDRIVE>``), whether an ``<osm>``
@@ -14,20 +14,12 @@ import os
 import xml.etree.ElementTree as ET
 
 from mapmatch.errors import MapLoadError
+from mapmatch.formats import supported_formats_text
+from mapmatch.geojson_lanes import load_geojson_lanes
+from mapmatch.lanelet2_osm import load_lanelet2_osm
+from mapmatch.opendrive import opendrive_from_root
+from mapmatch.osm_lanes import load_osm_lanes
 from mapmatch.raw import RawMap
-
-#: (name, file names) of every format ``load_map`` reads; used in every refusal.
-SUPPORTED_FORMATS: tuple[tuple[str, str], ...] = (
-    ("Lanelet2 OSM", ".osm"),
-    ("INTERACTION Lanelet2 in metres", ".osm_xy"),
-    ("ASAM OpenDRIVE 1.4-1.8", ".xodr"),
-    ("OpenStreetMap roads with lane tags", ".osm, .osm.pbf"),
-    ("GeoJSON lanes (docs/GEOJSON_LANES.md)", ".geojson, .json"),
-)
-
-
-def supported_formats_text() -> str:
-    return "supported map formats: " + "; ".join(f"{n} ({e})" for n, e in SUPPORTED_FORMATS)
 
 
 def _unsupported(why: str, path: str) -> MapLoadError:
@@ -43,9 +35,6 @@ def _has_lanelets(root: ET.Element) -> bool:
 
 
 def _read_xml(path: str, origin_latlon, strict: bool) -> RawMap:
-    from mapmatch.lanelet2_osm import load_lanelet2_osm
-    from mapmatch.opendrive import opendrive_from_root
-
     kind = {".xodr": "OpenDRIVE", ".osm": "OSM", ".osm_xy": "OSM"}.get(
         os.path.splitext(path.lower())[1], "XML map"
     )
@@ -63,8 +52,6 @@ def _read_xml(path: str, origin_latlon, strict: bool) -> RawMap:
     if root.tag == "osm":
         if _has_lanelets(root):
             return load_lanelet2_osm(path, origin_latlon, strict, root=root)
-        from mapmatch.osm_lanes import load_osm_lanes
-
         # No lanelets: plain OpenStreetMap, read with osmium like a .osm.pbf.
         return load_osm_lanes(path, strict=strict)
     raise _unsupported(f"XML root element <{root.tag}> is not a map", path)
@@ -98,8 +85,6 @@ def read_raw_map(
 
 
 def _read_raw_map(path, origin_latlon, strict: bool) -> RawMap:
-    from mapmatch.geojson_lanes import load_geojson_lanes
-
     p = os.fspath(path)
     if not os.path.exists(p):
         raise MapLoadError("no such file", p)
@@ -114,8 +99,6 @@ def _read_raw_map(path, origin_latlon, strict: bool) -> RawMap:
         raise _unsupported("empty file", p)
     low = p.lower()
     if low.endswith(".pbf") or b"OSMHeader" in head[:32]:
-        from mapmatch.osm_lanes import load_osm_lanes
-
         return load_osm_lanes(p, strict=strict)
     ext = os.path.splitext(low)[1]
     if ext in (".geojson", ".json") or head.lstrip().startswith(b"{"):
@@ -137,16 +120,3 @@ def parse_origin(text: str) -> tuple[float, float]:
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         raise ValueError(f"map origin {text!r} is out of range (lat -90..90, lon -180..180)")
     return lat, lon
-
-
-def load_map(path: str | os.PathLike, origin: tuple[float, float] | None = None, **kwargs):
-    """Load any supported map as an ``HDMap``.
-
-    ``origin``: ``(lat_deg, lon_deg)`` of the file's (0, 0) for maps in local metres without
-    a usable georeference (CARLA/esmini OpenDRIVE, Autoware ``local_x``/``local_y``); the map
-    is then placed with x east, y north, and ``HDMap.warnings`` says so. Other keywords go to
-    ``HDMap.load`` (``strict``, ``neighbours_from_geometry``).
-    """
-    from mapmatch.hdmap import HDMap
-
-    return HDMap.load(path, origin_latlon=origin, **kwargs)

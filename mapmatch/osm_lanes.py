@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapmatch.errors import MapLoadError
+from mapmatch.formats import supported_formats_text
 from mapmatch.frame import LocalFrame
 from mapmatch.raw import RawLane, RawMap
 
@@ -178,8 +179,6 @@ def _read(path: str, warnings: list[str]) -> tuple[list[_Way], np.ndarray, np.nd
     if missing[0]:
         warnings.append(f"{missing[0]} way node(s) without a location skipped")
     if not ways:
-        from mapmatch.loading import supported_formats_text
-
         raise MapLoadError(
             "no drivable highway=* ways (and no Lanelet2 lanelets); " + supported_formats_text(),
             path,
