@@ -193,7 +193,7 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
 def install_error_handlers(app: FastAPI) -> None:
     """Route FastAPI's own errors (validation, 404, 405) and ours through :func:`classify`.
 
-    Unexpected exceptions are caught by :class:`service.middleware.RequestContextMiddleware`,
+    Unexpected exceptions are caught by :class:`service.http.middleware.RequestContextMiddleware`,
     which also knows the request id, and answered through :func:`response_for`.
     """
     for exc_type in (

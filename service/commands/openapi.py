@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def openapi_text() -> str:
     """The document as committed: built from the app without loading model or map."""
-    from service.app import create_app
+    from service.http.app import create_app
     from service.settings import Settings
 
     # Defaults only, so that LANENAV_* in the caller's environment cannot change the file.

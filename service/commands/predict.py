@@ -74,7 +74,7 @@ def expand_images(items: list[str]) -> list[Path]:
 
 
 def lane_fields(pred) -> dict:
-    """``lane`` of ``POST /localize`` (``service/schemas.py`` ``LaneOut``) for a prediction
+    """``lane`` of ``POST /localize`` (``service/http/schemas.py`` ``LaneOut``) for a prediction
     without a map, rounded as the service rounds."""
     from service import rounding
 

@@ -4,7 +4,7 @@ Settings come from ``LANENAV_*`` environment variables; the flags override them.
 map and the weights are loaded before the server binds its port, so a missing or broken
 file stops start-up with a one-line reason (exit 2) instead of a traceback. The model is
 loaded on the inference thread that runs it (``service/inference.py``); ``--workers N``
-starts N processes (``service/server.py``).
+starts N processes (``service/http/server.py``).
 """
 
 from __future__ import annotations
@@ -104,8 +104,8 @@ def run(args: argparse.Namespace) -> int:
         return _fail("cannot load the map", e)
 
     from model import ModelError
+    from service.http.server import configure_process
     from service.inference import InferencePool, load_predictor, warm_up
-    from service.server import configure_process
 
     configure_process(settings)
     # Loaded on the inference thread that will run it (service/inference.py says why).
@@ -124,8 +124,8 @@ def run(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from service.app import create_app
-    from service.server import uvicorn_options
+    from service.http.app import create_app
+    from service.http.server import uvicorn_options
 
     app = create_app(settings, predictor=predictor, hdmap=hdmap, pool=pool)
     log.info("serving on http://%s:%d (map %s)", settings.host, settings.port, hdmap.name)
@@ -142,7 +142,7 @@ def _serve_processes(settings, predictor) -> int:
 
     import uvicorn
 
-    from service.server import child_environment, export_environment, uvicorn_options
+    from service.http.server import child_environment, export_environment, uvicorn_options
 
     with tempfile.TemporaryDirectory(prefix="lanenav-serve-") as tmp:
         weights = settings.weights_path
@@ -161,7 +161,7 @@ def _serve_processes(settings, predictor) -> int:
         )
         try:
             uvicorn.run(
-                "service.app:create_app_from_env",
+                "service.http.app:create_app_from_env",
                 factory=True,
                 workers=settings.workers,
                 **uvicorn_options(settings),

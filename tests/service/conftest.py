@@ -144,7 +144,7 @@ def make_client(predictor, hdmap, **settings_kw):
     """A TestClient (httpx underneath) with the lifespan run; use as a context manager."""
     from fastapi.testclient import TestClient
 
-    from service.app import create_app
+    from service.http.app import create_app
     from service.settings import Settings
 
     # a generous deadline: the shared test machine can stall a request for many seconds

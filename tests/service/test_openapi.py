@@ -28,7 +28,7 @@ def test_openapi__is_deterministic():
 
 @pytest.fixture(scope="module")
 def fuzz_schema(predictor, hdmap):
-    from service.app import create_app
+    from service.http.app import create_app
     from service.settings import Settings
 
     app = create_app(

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from service.cli import main
-from service.schemas import LaneOut
+from service.http.schemas import LaneOut
 
 
 @pytest.fixture

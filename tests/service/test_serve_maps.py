@@ -105,8 +105,8 @@ def test_app_loads_an_opendrive_map_with_its_origin_itself(tmp_path, predictor, 
     map there: OpenDRIVE (not only Lanelet2) and the origin must reach it."""
     from fastapi.testclient import TestClient
 
-    from service.app import create_app
-    from service.server import child_environment
+    from service.http.app import create_app
+    from service.http.server import child_environment
     from service.settings import Settings
 
     xodr = _xodr(tmp_path)

@@ -1,7 +1,7 @@
 """Pydantic models of the HTTP edge (responses). Nothing inside the service uses them.
 
 Request fields of ``POST /localize`` are multipart form fields declared on the route
-(``service/app.py``); their limits live there so that the OpenAPI document shows them.
+(``service/http/app.py``); their limits live there so that the OpenAPI document shows them.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """The routers: each route reads the request, calls one function and maps the result.
 
-Parsing and fix building are in :mod:`service.form`, the model runs through
+Parsing and fix building are in :mod:`service.http.form`, the model runs through
 :class:`service.inference.InferencePool`, the answer is built by
-:mod:`service.responses`; HTTP statuses are decided in :mod:`service.errors` only.
+:mod:`service.http.responses`; HTTP statuses are decided in :mod:`service.errors` only.
 """
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Depends, File, Form, Request, UploadFile
 from fastapi.responses import JSONResponse, Response
 
-from service.auth import AuthDep
 from service.errors import Overloaded
-from service.form import build_call, reject_repeated_fields
-from service.metrics import CONTENT_TYPE, Metrics
-from service.responses import localize_response
-from service.schemas import (
+from service.http.auth import AuthDep
+from service.http.form import build_call, reject_repeated_fields
+from service.http.metrics import CONTENT_TYPE, Metrics
+from service.http.responses import localize_response
+from service.http.schemas import (
     ErrorResponse,
     HealthResponse,
     InfoResponse,
@@ -25,7 +25,7 @@ from service.schemas import (
     MapInfo,
     ReadyResponse,
 )
-from service.state import ServiceState, StateDep
+from service.http.state import ServiceState, StateDep
 
 _ERRORS = {
     status: {"model": ErrorResponse, "description": text}

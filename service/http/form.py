@@ -16,7 +16,7 @@ from typing import Any
 from fastapi import Request
 
 from service.errors import InvalidInput, UnsupportedMediaType
-from service.state import ServiceState
+from service.http.state import ServiceState
 
 log = logging.getLogger(__name__)
 

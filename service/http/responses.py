@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 from service import rounding
-from service.localize import Localization
-from service.schemas import (
+from service.http.schemas import (
     GuidanceOut,
     HeadUncertainty,
     HeadValues,
@@ -14,6 +13,7 @@ from service.schemas import (
     PositionOut,
     TimingOut,
 )
+from service.localize import Localization
 
 
 def localize_response(

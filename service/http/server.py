@@ -128,7 +128,7 @@ def uvicorn_options(settings: Settings) -> dict[str, Any]:
         "host": settings.host,
         "port": settings.port,
         "http": ReadDeadlineProtocol,
-        # service.middleware writes the access log (with credentials redacted)
+        # service.http.middleware writes the access log (with credentials redacted)
         "access_log": False,
         "log_level": "info",
     }

@@ -3,9 +3,9 @@
 ``create_app(settings, predictor, hdmap, pool)`` builds the app; the model and the map
 are loaded in its lifespan (or passed in ready-made by ``lanenav serve`` and tests),
 never at import. The model is loaded, warmed up and run on the process's one inference
-thread (:mod:`service.inference` says why). The pieces: :mod:`service.routes` (thin
-routers), :mod:`service.form` (the form below the router), :mod:`service.responses`,
-:mod:`service.state`, :mod:`service.auth`, :mod:`service.middleware`; HTTP statuses are
+thread (:mod:`service.inference` says why). The pieces: :mod:`service.http.routes` (thin
+routers), :mod:`service.http.form` (the form below the router), :mod:`service.http.responses`,
+:mod:`service.http.state`, :mod:`service.http.auth`, :mod:`service.http.middleware`; HTTP statuses are
 decided in :mod:`service.errors` only.
 
 ``create_app_from_env`` is the factory each ``lanenav serve --workers N`` process calls
@@ -22,12 +22,12 @@ from typing import Any
 from fastapi import FastAPI
 
 from service import errors
+from service.http.metrics import Metrics
+from service.http.middleware import BodyLimitMiddleware, RequestContextMiddleware
+from service.http.routes import api, health
+from service.http.state import ServiceState
 from service.inference import InferencePool, load_predictor, warm_up
-from service.metrics import Metrics
-from service.middleware import BodyLimitMiddleware, RequestContextMiddleware
-from service.routes import api, health
 from service.settings import Settings
-from service.state import ServiceState
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +99,7 @@ def create_app(
 def create_app_from_env() -> FastAPI:
     """The app of one ``lanenav serve --workers N`` process: settings from ``LANENAV_*``
     (the parent process exported them, a shared ``LANENAV_SECRET`` included)."""
-    from service.server import configure_process
+    from service.http.server import configure_process
 
     settings = Settings()
     configure_process(settings)

@@ -11,10 +11,10 @@ from typing import Annotated, Any
 from fastapi import Depends, Request
 
 from service.errors import NotReady
+from service.http.metrics import Metrics
+from service.http.schemas import ModelOut
 from service.inference import InferencePool
 from service.localize import Localizer
-from service.metrics import Metrics
-from service.schemas import ModelOut
 from service.settings import Settings
 from service.track import TrackCodec
 

@@ -14,7 +14,7 @@ import pytest
 
 from tests.service.conftest import offset_deg, wait_ready
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _free_port() -> int:

@@ -2,7 +2,7 @@
 
 Keys are read from ``Authorization: Bearer <key>`` or ``X-API-Key``, never from the
 query string (URLs end up in logs and browser histories; the access log redacts such
-parameters anyway, ``service.middleware.redact_query``). A 401 carries
+parameters anyway, ``service.http.middleware.redact_query``). A 401 carries
 ``WWW-Authenticate: Bearer`` (RFC 6750), as HTTP requires of a 401.
 """
 
@@ -14,7 +14,7 @@ from typing import Annotated
 from fastapi import Depends, Header, Request
 
 from service.errors import Unauthorized
-from service.state import get_state
+from service.http.state import get_state
 
 #: The challenge of every 401 (RFC 7235 section 3.1, RFC 6750 section 3).
 CHALLENGE = {"WWW-Authenticate": 'Bearer realm="lanenav"'}

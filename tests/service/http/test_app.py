@@ -182,7 +182,7 @@ def test_localize__chunked_body_over_limit_is_413_while_streaming():
     """Raw ASGI, no Content-Length: the body is counted as it streams and refused early."""
     import asyncio
 
-    from service.app import create_app
+    from service.http.app import create_app
     from service.settings import Settings
 
     app = create_app(Settings(max_body_bytes=8192, secret="x" * 20))

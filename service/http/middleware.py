@@ -20,7 +20,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service import errors
 from service.errors import PayloadTooLarge
-from service.metrics import Metrics
+from service.http.metrics import Metrics
 
 log = logging.getLogger(__name__)
 access_log = logging.getLogger("lanenav.access")
@@ -122,7 +122,7 @@ class RequestContextMiddleware:
             await self.app(scope, receive, send_with_id)
         except ClientDisconnect:
             # gone before its body was in (or cut off at the read deadline, which has
-            # already answered 408: service/server.py); nothing to answer, nothing failed
+            # already answered 408: service/http/server.py); nothing to answer, nothing failed
             status = 499 if not started else status
         except Exception as exc:
             if started:
