@@ -68,7 +68,7 @@ class TrainConfig:
     # test (model.synth.look.HELD_OUT_LOOK).
     looks: dict[str, float] = field(default_factory=dict)
     # Share of synthetic frames drawn on real HD-map geometry, and the stretch bank
-    # (.npz of service.map_scenes, built from the training maps when missing).
+    # (.npz of service.datagen.bank, built from the training maps when missing).
     map_share: float = 0.0
     map_bank: str = ""
     # Weight of the auxiliary dense losses (model.aux_dense; 0 = no auxiliary heads).

@@ -187,7 +187,7 @@ class Scene:
 class RoadStretch:
     """A carriageway of a real HD map around a camera pose, as plain arrays.
 
-    Produced outside ``model`` (``service/map_scenes.py`` reads the map through
+    Produced outside ``model`` (``service/datagen/stretches.py`` reads the map through
     ``mapmatch``; ``model`` never imports it) and turned into a :class:`Scene` plus a
     camera by :func:`model.synth.dataset.sample_map_setup`. All in the map's local metric
     frame (``x`` east, ``y`` north, metres).

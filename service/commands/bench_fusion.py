@@ -1,13 +1,13 @@
 """``lanenav bench fusion``: lane accuracy of GNSS alone, the camera alone and the lane
 model's fusion (single frame, online track, offline smoothing) at several fix noises.
 
-Frames come from simulated drives (:func:`service.batch.simulate.simulate_drive`, the
+Frames come from simulated drives (:func:`service.datagen.drive.simulate_drive`, the
 path of ``lanenav simulate-drive``) on the maps reserved for evaluation
-(:data:`service.map_scenes.RESERVED_FOR_EVAL`), rendered once with error-free GNSS; the
+(:data:`service.datagen.maps.RESERVED_FOR_EVAL`), rendered once with error-free GNSS; the
 network runs once per frame. Then, per fix noise ``sigma`` (per axis, metres), every
 fix is displaced by a Gauss-Markov error of stationary sigma ``sigma`` (half its
 variance correlated over ``--walk-tau`` seconds, half white, as
-:func:`~service.batch.simulate.gnss_errors` draws it) and states the accuracy a phone
+:func:`~service.datagen.drive.gnss_errors` draws it) and states the accuracy a phone
 would: the 68 % radius, ``1.5096 sigma``. An answer is correct when the lane it names is
 the lane the simulated vehicle drove in (by lane id); a fix the map cannot match counts
 as wrong for every method.
@@ -95,7 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _simulate(hdmap, out: Path, args, seed: int) -> dict:
-    from service.batch.simulate import GnssErrorModel, simulate_drive
+    from service.datagen.drive import GnssErrorModel, simulate_drive
 
     exact = GnssErrorModel(  # the truth: no error, no dropout
         lateral_bias_sigma_m=0.0, walk_sigma_m=0.0, white_sigma_m=0.0, dropout_rate_hz=0.0
@@ -136,7 +136,7 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
 
     from mapmatch import GnssFix
     from mapmatch.lanemodel import RADIUS68_PER_SIGMA
-    from service.batch.simulate import GnssErrorModel, TruePose, gnss_errors
+    from service.datagen.drive import GnssErrorModel, TruePose, gnss_errors
 
     poses = [TruePose(t, x, y, h, lane) for t, x, y, h, lane, _ in rows]
     out: dict = {}
@@ -198,9 +198,9 @@ def run(args: argparse.Namespace) -> int:
     from model import EgoLanePredictor
     from model.calibration import Calibration
     from model.errors import ModelError
-    from service.batch.errors import BatchError
+    from service.datagen.errors import DatagenError
+    from service.datagen.maps import eval_maps
     from service.localize import Localizer
-    from service.map_scenes import eval_maps
 
     try:
         sigmas = [float(s) for s in args.sigmas.split(",") if s.strip()]
@@ -238,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
                 ta = time.perf_counter()
                 try:
                     _simulate(hdmap, out, args, seed)
-                except BatchError as e:
+                except DatagenError as e:
                     print(f"lanenav bench fusion: {path.name}: {e}", file=sys.stderr)
                     continue
                 rows = _read_drive(hdmap, out)

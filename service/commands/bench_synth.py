@@ -87,7 +87,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     stretches = None
     if args.map is not None:
-        from service.map_scenes import load_map, sample_stretches
+        from mapmatch import load_map
+        from service.datagen.stretches import sample_stretches
 
         stretches = sample_stretches(load_map(args.map), 64, np.random.default_rng(0))
         if not stretches:

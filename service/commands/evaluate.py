@@ -81,7 +81,9 @@ def eval_stretches(maps: list[str], count: int, seed: int) -> list:
 
     import numpy as np
 
-    from service.map_scenes import load_map, map_name, sample_stretches
+    from mapmatch import load_map
+    from service.datagen.maps import map_name
+    from service.datagen.stretches import sample_stretches
 
     per_map = max(1, math.ceil(count / len(maps)))
     by_map = []
@@ -137,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         threshold = float(meta.get("threshold", DEFAULT_THRESHOLD))
     maps = list(args.maps)
     if args.eval_maps:
-        from service.map_scenes import EVAL_MAPS
+        from service.datagen.maps import EVAL_MAPS
 
         maps += [str(p) for p in EVAL_MAPS]
     stretches = None

@@ -1,6 +1,6 @@
 """``lanenav map-bank --out BANK.npz``: cut training stretches from real HD maps once.
 
-The bank (see :mod:`service.map_scenes`) holds, per map, up to ``--per-map`` carriageway
+The bank (see :mod:`service.datagen.bank`) holds, per map, up to ``--per-map`` carriageway
 stretches at random poses where the lane count is well defined; training and ``synth
 --map`` read it instead of loading and sampling every map again. ``--maps train`` (the
 default) takes every training map under ``../shared/data/maps`` and never the maps
@@ -32,7 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from service import map_scenes as ms
+    from service.datagen import bank as stretch_bank
+    from service.datagen import maps
 
     if args.per_map < 1 or args.ahead <= 0 or args.behind < 0:
         print(
@@ -42,20 +43,20 @@ def run(args: argparse.Namespace) -> int:
     paths: list[Path] = []
     for m in args.maps:
         if m == "train":
-            paths += ms.TRAINING_MAPS
+            paths += maps.TRAINING_MAPS
         elif m == "eval":
-            paths += ms.EVAL_MAPS
+            paths += maps.EVAL_MAPS
         elif Path(m).is_file():
             paths.append(Path(m))
         else:
             print(f"lanenav map-bank: no such map file {m!r}", file=sys.stderr)
             return 2
     if not paths:
-        print(f"lanenav map-bank: no maps found under {ms.MAPS_ROOT}", file=sys.stderr)
+        print(f"lanenav map-bank: no maps found under {maps.MAPS_ROOT}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
-    bank = ms.build_stretch_bank(
+    bank = stretch_bank.build_stretch_bank(
         paths, args.per_map, args.seed, ahead_m=args.ahead, behind_m=args.behind, timings=timings
     )
     built_s = time.perf_counter() - t0
@@ -63,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         print("lanenav map-bank: no usable stretch in any map", file=sys.stderr)
         return 1
     try:
-        ms.save_bank(args.out, bank)
+        stretch_bank.save_bank(args.out, bank)
     except OSError as e:
         print(f"lanenav map-bank: cannot write {args.out}: {e.strerror}", file=sys.stderr)
         return 2

@@ -73,8 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mapmatch import load_map, parse_origin
     from mapmatch.errors import MapMatchError
-    from service.batch.errors import BatchError
-    from service.batch.simulate import simulate_drive
+    from service.datagen.drive import simulate_drive
+    from service.datagen.errors import DatagenError
     from service.settings import DEFAULT_MAP_PATH
 
     try:
@@ -92,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             video=not args.no_video,
             look=args.look,
         )
-    except (BatchError, MapMatchError, OSError, ValueError) as e:
+    except (DatagenError, MapMatchError, OSError, ValueError) as e:
         print(f"lanenav simulate-drive: {e}", file=sys.stderr)
         return 2
     print(

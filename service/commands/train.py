@@ -24,11 +24,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def training_stretches(tc):
     """Map stretches for ``train.map_share`` from the bank at ``train.map_bank`` (built from
-    :data:`service.map_scenes.TRAINING_MAPS` when missing or stale); None without maps.
+    :data:`service.datagen.maps.TRAINING_MAPS` when missing or stale); None without maps.
     A stretch from a map reserved for evaluation is refused, whatever the bank holds."""
     if tc.map_share <= 0:
         return None
-    from service.map_scenes import EVAL_MAPS, cached_bank, map_name
+    from service.datagen.bank import cached_bank
+    from service.datagen.maps import EVAL_MAPS, map_name
 
     bank = cached_bank(tc.map_bank)
     if not bank:

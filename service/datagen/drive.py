@@ -20,11 +20,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
-from service.batch.errors import BatchError
-from service.map_scenes import Centerline as _Centerline
-from service.map_scenes import carriageway_polylines
+from mapmatch import GnssFix
+from mapmatch.carriageway import Centerline as _Centerline
+from mapmatch.carriageway import carriageway_polylines
+from model.synth.camera import Camera
+from model.synth.generator import SceneRecipe, make_map_scene
+from model.synth.look import check_look, sample_look
+from model.synth.photometric import Photometric
+from model.synth.render import Cockpit, RenderOptions, render
+from model.synth.scene import RoadStretch, SynthError, scene_from_polylines
+from service.datagen.errors import DatagenError
 
 log = logging.getLogger(__name__)
 
@@ -178,22 +186,18 @@ class DriveSimulator:
     ):
         """A synthetic :class:`~model.synth.scene.Scene` of the carriageway at ``pose``:
         each lane of ``match`` followed along the lane graph (see
-        :func:`service.map_scenes.carriageway_polylines`).
+        :func:`mapmatch.carriageway.carriageway_polylines`).
 
         With a ``look`` (:class:`model.synth.look.Look`) the carriageway is painted and
         dressed in it by :func:`model.synth.generator.make_map_scene` (roadside,
         surroundings and traffic drawn from ``rng``); without one, the plain scene of the
         polylines (grey road, the map's markings as they are)."""
-        from model.synth.scene import RoadStretch, scene_from_polylines
-
         ids = [lane.id for lane in match.lanes]
         bounds, marks = carriageway_polylines(
             self.hdmap, ids, np.array([pose.x_m, pose.y_m]), ahead_m=ahead_m, behind_m=behind_m
         )
         if look is None:
             return scene_from_polylines(bounds, marks)
-        from model.synth.generator import SceneRecipe, make_map_scene
-
         ego = ids.index(pose.lane_id) if pose.lane_id in ids else 0
         stretch = RoadStretch(
             boundaries_m=tuple(bounds),
@@ -261,25 +265,15 @@ def simulate_drive(
     and every frame's scene is dressed in it. None: the renderer's default grey look.
     The look and the frames' appearance come from their own generator, so the route, the
     truth and the GNSS position errors of a seed are the same with and without a look."""
-    import cv2
-
-    from mapmatch import GnssFix
-    from model.synth.camera import Camera
-    from model.synth.photometric import Photometric
-    from model.synth.render import Cockpit, render
-
     if mount not in MOUNTS:
-        raise BatchError(f"unknown mount {mount!r}; expected one of {', '.join(MOUNTS)}")
+        raise DatagenError(f"unknown mount {mount!r}; expected one of {', '.join(MOUNTS)}")
     if seconds <= 0 or hz <= 0:
-        raise BatchError("--seconds and --hz must be > 0")
+        raise DatagenError("--seconds and --hz must be > 0")
     if look is not None:
-        from model.synth.look import check_look
-        from model.synth.scene import SynthError
-
         try:
             check_look(look)
         except SynthError as e:
-            raise BatchError(str(e)) from None
+            raise DatagenError(str(e)) from None
     spec = MOUNTS[mount]
     rng = np.random.default_rng(seed)
     sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
@@ -292,7 +286,7 @@ def simulate_drive(
         if len(poses) >= int(round(seconds * hz)):
             break
     if len(poses) < 2:
-        raise BatchError(f"{hdmap.name}: could not plan a drive (lane graph too short)")
+        raise DatagenError(f"{hdmap.name}: could not plan a drive (lane graph too short)")
     out = Path(out_dir)
     (out / "frames").mkdir(parents=True, exist_ok=True)
     dx, dy, keep = gnss_errors(poses, gnss or GnssErrorModel(), hz, rng)
@@ -306,10 +300,6 @@ def simulate_drive(
     ph = Photometric(noise_sigma=2.0, jpeg_quality=0)
     lk, options, look_rng = None, None, None
     if look is not None:
-        from model.synth.generator import SceneRecipe
-        from model.synth.look import sample_look
-        from model.synth.render import RenderOptions
-
         look_rng = np.random.default_rng([seed, 7_100_001])
         lk = sample_look(look, look_rng, SceneRecipe())
         ph, options = lk.photometric, RenderOptions.from_look(lk)
@@ -319,7 +309,7 @@ def simulate_drive(
             str(out / "drive.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), hz, size_wh
         )
         if not writer.isOpened():
-            raise BatchError(f"{out / 'drive.mp4'}: cannot open a video writer")
+            raise DatagenError(f"{out / 'drive.mp4'}: cannot open a video writer")
     track = ["timestamp,lat,lon,heading,accuracy,image"]
     truth = ["timestamp,lat,lon,lane_id,lane_from_left,lane_count"]
     acc = math.sqrt(

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from service.batch.errors import BatchError
 from service.batch.geo import enu_m
-from service.batch.simulate import GnssErrorModel, TruePose, gnss_errors, simulate_drive
 from service.cli import main
+from service.datagen.drive import GnssErrorModel, TruePose, gnss_errors, simulate_drive
+from service.datagen.errors import DatagenError
 
 DEMO = Path(__file__).resolve().parents[3] / "mapmatch" / "data" / "demo_city.osm"
 FZI = (
@@ -76,7 +76,7 @@ def test_simulate_drive__demo_map_files_and_truth(tmp_path: Path) -> None:
 
 
 def test_simulate_drive__bad_mount() -> None:
-    with pytest.raises(BatchError, match="unknown mount"):
+    with pytest.raises(DatagenError, match="unknown mount"):
         simulate_drive(None, "/nonexistent", mount="helmet")
 
 
@@ -122,5 +122,5 @@ def test_simulate_drive__look_changes_frames_not_route_or_truth(tmp_path: Path) 
 
 
 def test_simulate_drive__unknown_look_is_refused_before_any_work() -> None:
-    with pytest.raises(BatchError, match="unknown look 'neon'"):
+    with pytest.raises(DatagenError, match="unknown look 'neon'"):
         simulate_drive(None, "/nonexistent", look="neon")

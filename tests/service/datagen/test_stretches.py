@@ -1,6 +1,6 @@
 """Map stretches for training scenes: held-out maps, stretch invariants, the bank.
 
-The invariants are checked with code independent of ``service.map_scenes`` (shapely foot
+The invariants are checked with code independent of ``service.datagen`` and ``mapmatch.carriageway`` (shapely foot
 points, a fresh ``HDMap.match``, the model's ``lane_labels``) and, where it can tell, the
 ``lanelet2`` library's routing graph.
 """
@@ -15,7 +15,10 @@ import numpy as np
 import pytest
 import shapely
 
-from service import map_scenes as ms
+from mapmatch import carriageway, load_map
+from service.datagen import bank as stretch_bank
+from service.datagen import maps
+from service.datagen import stretches as sampling
 
 SMALL_TRAIN = "lanelet2/tactics2d_levelx/H_1_highD_DEU.osm"  # 3 + 3 lane highway, 6 lanelets
 MERGE_TRAIN = "lanelet2/interaction/maps/DR_CHN_Merging_ZS0.osm"  # merges, 2-4 lanes
@@ -23,7 +26,7 @@ RESERVED = "lanelet2/fzi_lanelet2/mapping_example.osm"  # Karlsruhe, junctions, 
 
 
 def _need(rel: str) -> Path:
-    p = ms.MAPS_ROOT / rel
+    p = maps.MAPS_ROOT / rel
     if not p.is_file():
         pytest.skip(f"{p} not available (../shared absent)")
     return p
@@ -34,7 +37,7 @@ _MAPS: dict[str, object] = {}
 
 def _map(rel: str):
     if rel not in _MAPS:
-        _MAPS[rel] = ms.load_map(_need(rel))
+        _MAPS[rel] = load_map(_need(rel))
     return _MAPS[rel]
 
 
@@ -68,20 +71,20 @@ def _crossing_m(line: np.ndarray, pos: np.ndarray, fwd: np.ndarray, right: np.nd
 
 
 def test_training_maps__exclude_the_reserved_evaluation_maps() -> None:
-    if not (ms.MAPS_ROOT / "lanelet2").is_dir():
+    if not (maps.MAPS_ROOT / "lanelet2").is_dir():
         pytest.skip("../shared maps absent")
-    names = {ms.map_name(p) for p in ms.TRAINING_MAPS}
-    assert {ms.map_name(p) for p in ms.EVAL_MAPS} == set(ms.RESERVED_FOR_EVAL)
-    assert names.isdisjoint(ms.RESERVED_FOR_EVAL)
-    reserved_bytes = {p.read_bytes() for p in ms.EVAL_MAPS}
-    assert all(p.read_bytes() not in reserved_bytes for p in ms.TRAINING_MAPS)
+    names = {maps.map_name(p) for p in maps.TRAINING_MAPS}
+    assert {maps.map_name(p) for p in maps.EVAL_MAPS} == set(maps.RESERVED_FOR_EVAL)
+    assert names.isdisjoint(maps.RESERVED_FOR_EVAL)
+    reserved_bytes = {p.read_bytes() for p in maps.EVAL_MAPS}
+    assert all(p.read_bytes() not in reserved_bytes for p in maps.TRAINING_MAPS)
     # every other Lanelet2 map trains, once per distinct file
-    every = {ms.map_name(p) for p in (ms.MAPS_ROOT / "lanelet2").rglob("*.osm")}
-    assert names <= every - set(ms.RESERVED_FOR_EVAL)
-    contents = [p.read_bytes() for p in ms.TRAINING_MAPS]
+    every = {maps.map_name(p) for p in (maps.MAPS_ROOT / "lanelet2").rglob("*.osm")}
+    assert names <= every - set(maps.RESERVED_FOR_EVAL)
+    contents = [p.read_bytes() for p in maps.TRAINING_MAPS]
     assert len(set(contents)) == len(contents)
     distinct = {
-        (ms.MAPS_ROOT / n).read_bytes() for n in every - set(ms.RESERVED_FOR_EVAL)
+        (maps.MAPS_ROOT / n).read_bytes() for n in every - set(maps.RESERVED_FOR_EVAL)
     } - reserved_bytes
     assert set(contents) == distinct
     assert SMALL_TRAIN in names and len(names) >= 30
@@ -94,17 +97,17 @@ def test_training_maps__renamed_copy_of_a_reserved_map_is_held_out(tmp_path: Pat
         p.write_text(text)
         return p
 
-    put(ms.RESERVED_FOR_EVAL[0], "<osm>karlsruhe</osm>")
-    put(ms.RESERVED_FOR_EVAL[1], "<osm>lane change</osm>")
+    put(maps.RESERVED_FOR_EVAL[0], "<osm>karlsruhe</osm>")
+    put(maps.RESERVED_FOR_EVAL[1], "<osm>lane change</osm>")
     put("lanelet2/elsewhere/copy_of_et0.osm", "<osm>lane change</osm>")
     keep = put("lanelet2/a/train.osm", "<osm>train</osm>")
     put("lanelet2/b/train_again.osm", "<osm>train</osm>")  # same road twice: once
     put("lanelet2/a/notes.txt", "not a map")
-    assert ms.training_maps(tmp_path) == (keep,)
-    assert [ms.map_name(p, tmp_path) for p in ms.eval_maps(tmp_path)] == list(
-        ms.RESERVED_FOR_EVAL[:2]
+    assert maps.training_maps(tmp_path) == (keep,)
+    assert [maps.map_name(p, tmp_path) for p in maps.eval_maps(tmp_path)] == list(
+        maps.RESERVED_FOR_EVAL[:2]
     )
-    assert ms.training_maps(tmp_path / "absent") == ()
+    assert maps.training_maps(tmp_path / "absent") == ()
 
 
 # ---------------------------------------------------------------- stretch invariants
@@ -112,24 +115,26 @@ def test_training_maps__renamed_copy_of_a_reserved_map_is_held_out(tmp_path: Pat
 
 def test_clip_polyline__cuts_long_segments_exactly() -> None:
     line = np.array([[0.0, 0.0], [0.0, 400.0], [10.0, 400.0]])
-    np.testing.assert_allclose(ms.clip_polyline(line, 100.0, 250.0), [[0, 100], [0, 250]])
-    np.testing.assert_allclose(ms.clip_polyline(line, 390.0, 405.0), [[0, 390], [0, 400], [5, 400]])
-    np.testing.assert_allclose(ms.clip_polyline(line, -50.0, 1e9), line)
-    assert ms.clip_polyline(line, 500.0, 600.0).shape == (2, 2)  # beyond the end
+    np.testing.assert_allclose(carriageway.clip_polyline(line, 100.0, 250.0), [[0, 100], [0, 250]])
+    np.testing.assert_allclose(
+        carriageway.clip_polyline(line, 390.0, 405.0), [[0, 390], [0, 400], [5, 400]]
+    )
+    np.testing.assert_allclose(carriageway.clip_polyline(line, -50.0, 1e9), line)
+    assert carriageway.clip_polyline(line, 500.0, 600.0).shape == (2, 2)  # beyond the end
 
 
 def test_lateral_offsets_m__crossings_square_to_the_heading() -> None:
     east2 = np.array([[2.0, -50.0], [2.0, 50.0]])  # a line 2 m east, running north
     ahead = np.array([[-3.0, 10.0], [-3.0, 20.0]])  # west, but only ahead of the pose
     zigzag = np.array([[5.0, -1.0], [-4.0, 0.5], [6.0, 2.0]])  # crosses y = 0 once
-    off = ms.lateral_offsets_m([east2, ahead, zigzag], np.zeros(2), 0.0)
+    off = carriageway.lateral_offsets_m([east2, ahead, zigzag], np.zeros(2), 0.0)
     assert off[0] == pytest.approx(2.0) and math.isnan(off[1])
     assert off[2] == pytest.approx(5.0 - 9.0 / 1.5)
     # heading south: east is to the left
-    assert ms.lateral_offsets_m([east2], np.zeros(2), 180.0)[0] == pytest.approx(-2.0)
+    assert carriageway.lateral_offsets_m([east2], np.zeros(2), 180.0)[0] == pytest.approx(-2.0)
     # heading east (90 deg): a line 3 m south is 3 m to the right
     south3 = np.array([[-10.0, -3.0], [10.0, -3.0]])
-    assert ms.lateral_offsets_m([south3], np.zeros(2), 90.0)[0] == pytest.approx(3.0)
+    assert carriageway.lateral_offsets_m([south3], np.zeros(2), 90.0)[0] == pytest.approx(3.0)
 
 
 def test_marking_kind__lanelet2_line_types() -> None:
@@ -145,12 +150,12 @@ def test_marking_kind__lanelet2_line_types() -> None:
         "virtual": "none",
         "": "none",
     }
-    assert {k: ms.marking_kind(k) for k in cases} == cases
+    assert {k: carriageway.marking_kind(k) for k in cases} == cases
 
 
 def test_sample_stretches__known_three_lane_road(hdmap) -> None:
     """The 3-lane, 3.5 m, 400 m road heading north of ``tests/service/conftest.py``."""
-    stretches = ms.sample_stretches(hdmap, 24, np.random.default_rng(2), name="road3")
+    stretches = sampling.sample_stretches(hdmap, 24, np.random.default_rng(2), name="road3")
     assert len(stretches) == 24
     assert {st.ego_lane for st in stretches} == {0, 1, 2}
     centre = hdmap.lane_geometry("2001").centerline_m  # the middle lane's centre
@@ -164,7 +169,7 @@ def test_sample_stretches__known_three_lane_road(hdmap) -> None:
         assert _angle_deg(st.heading_deg, 0.0) < 0.5
         assert st.markings == ("solid", "dashed", "dashed", "solid")
         assert st.other_boundaries_m == ()  # one-way road
-        offs = ms.lateral_offsets_m(st.boundaries_m, st.position_m, st.heading_deg)
+        offs = carriageway.lateral_offsets_m(st.boundaries_m, st.position_m, st.heading_deg)
         np.testing.assert_allclose(offs + x, [-5.25, -1.75, 1.75, 5.25], atol=0.05)
         for b in st.boundaries_m:
             assert b[0, 1] == pytest.approx(max(y - 10.0, y0), abs=0.05)
@@ -178,7 +183,7 @@ def test_sample_stretches__geometry_and_labels_agree_with_the_map(rel: str) -> N
     from model.synth.scene import MARKING_KINDS, scene_from_polylines
 
     hdmap = _map(rel)
-    stretches = ms.sample_stretches(hdmap, 40, np.random.default_rng(7), name=rel)
+    stretches = sampling.sample_stretches(hdmap, 40, np.random.default_rng(7), name=rel)
     assert len(stretches) == 40
     lane_labels = _lane_labels()
     for st in stretches:
@@ -228,7 +233,7 @@ def test_sample_stretches__geometry_and_labels_agree_with_the_map(rel: str) -> N
 
 
 def test_sample_stretches__multi_lane_roads_give_every_ego_lane() -> None:
-    st = ms.sample_stretches(_map(SMALL_TRAIN), 60, np.random.default_rng(0))
+    st = sampling.sample_stretches(_map(SMALL_TRAIN), 60, np.random.default_rng(0))
     assert {s.lane_count for s in st} == {3}
     assert {s.ego_lane for s in st} == {0, 1, 2}
     # the other carriageway of the highway is beside every pose
@@ -237,7 +242,7 @@ def test_sample_stretches__multi_lane_roads_give_every_ego_lane() -> None:
 
 def test_sample_stretches__stretch_reaches_ahead_and_behind() -> None:
     ahead, behind = [], []
-    for st in ms.sample_stretches(_map(SMALL_TRAIN), 10, np.random.default_rng(1)):
+    for st in sampling.sample_stretches(_map(SMALL_TRAIN), 10, np.random.default_rng(1)):
         h = math.radians(st.heading_deg)
         fwd = np.array([math.sin(h), math.cos(h)])
         along = [(b[:, :2] - st.position_m) @ fwd for b in st.boundaries_m]
@@ -262,30 +267,30 @@ def test_sample_stretches__unpainted_lane_divisions(tmp_path: Path) -> None:
     assert dashed in text
     (tmp_path / "virtual.osm").write_text(text.replace(dashed, '<tag k="type" v="virtual"/>'))
     hdmap = HDMap.load(tmp_path / "virtual.osm")
-    assert ms.sample_stretches(hdmap, 5, np.random.default_rng(0), max_tries=50) == []
-    kept = ms.sample_stretches(hdmap, 5, np.random.default_rng(0), marked_divisions=False)
+    assert sampling.sample_stretches(hdmap, 5, np.random.default_rng(0), max_tries=50) == []
+    kept = sampling.sample_stretches(hdmap, 5, np.random.default_rng(0), marked_divisions=False)
     assert [st.markings for st in kept] == [("solid", "none", "none", "solid")] * 5
 
 
 def test_sample_stretches__deterministic_for_a_seed() -> None:
     hdmap = _map(MERGE_TRAIN)
-    a = ms.sample_stretches(hdmap, 15, np.random.default_rng(5))
-    b = ms.sample_stretches(hdmap, 15, np.random.default_rng(5))
-    c = ms.sample_stretches(hdmap, 15, np.random.default_rng(6))
+    a = sampling.sample_stretches(hdmap, 15, np.random.default_rng(5))
+    b = sampling.sample_stretches(hdmap, 15, np.random.default_rng(5))
+    c = sampling.sample_stretches(hdmap, 15, np.random.default_rng(6))
     assert all(_same(x, y) for x, y in zip(a, b, strict=True))
     assert not all(_same(x, y) for x, y in zip(a, c, strict=True))
 
 
 def test_sample_stretches__rejections_logged(caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.INFO, logger="service.map_scenes"):
-        ms.sample_stretches(_map(RESERVED), 20, np.random.default_rng(0), name="fzi")
+    with caplog.at_level(logging.INFO, logger="service.datagen.stretches"):
+        sampling.sample_stretches(_map(RESERVED), 20, np.random.default_rng(0), name="fzi")
     (line,) = [r.getMessage() for r in caplog.records if r.getMessage().startswith("fzi:")]
     assert "20 stretches from" in line and "% rejected" in line
 
 
 def test_sample_stretches__bad_count() -> None:
     with pytest.raises(ValueError, match="count"):
-        ms.sample_stretches(object(), -1, np.random.default_rng(0))
+        sampling.sample_stretches(object(), -1, np.random.default_rng(0))
 
 
 # ---------------------------------------------------------------- lanelet2 cross-check
@@ -312,7 +317,7 @@ def test_sample_stretches__lanelet2_routing_graph_agrees() -> None:
         return f"{ll.id}:inv" if ll.inverted() else str(ll.id)
 
     full = 0
-    stretches = ms.sample_stretches(hdmap, 80, np.random.default_rng(11))
+    stretches = sampling.sample_stretches(hdmap, 80, np.random.default_rng(11))
     for st in stretches:
         lid, _, inv = st.lane_id.partition(":")
         ll = lmap.laneletLayer[int(lid)]
@@ -386,36 +391,36 @@ def test_bank__round_trip_is_exact_without_pickle(tmp_path: Path) -> None:
             lane_count=1,
         ),
     ]
-    ms.save_bank(tmp_path / "b.npz", made)
+    stretch_bank.save_bank(tmp_path / "b.npz", made)
     with np.load(tmp_path / "b.npz", allow_pickle=False) as z:
         assert all(z[k].dtype != object for k in z.files)
-    back = ms.load_bank(tmp_path / "b.npz")
+    back = stretch_bank.load_bank(tmp_path / "b.npz")
     assert len(back) == 2 and all(_same(a, b) for a, b in zip(made, back, strict=True))
-    ms.save_bank(tmp_path / "empty.npz", [])
-    assert ms.load_bank(tmp_path / "empty.npz") == []
+    stretch_bank.save_bank(tmp_path / "empty.npz", [])
+    assert stretch_bank.load_bank(tmp_path / "empty.npz") == []
 
 
 def test_bank__real_maps_round_trip_deterministic(tmp_path: Path) -> None:
     paths = [_need(SMALL_TRAIN), _need(MERGE_TRAIN)]
-    bank = ms.build_stretch_bank(paths, 8, seed=3)
+    bank = stretch_bank.build_stretch_bank(paths, 8, seed=3)
     assert [s.map_name for s in bank] == [SMALL_TRAIN] * 8 + [MERGE_TRAIN] * 8
-    again = ms.build_stretch_bank(paths, 8, seed=3)
+    again = stretch_bank.build_stretch_bank(paths, 8, seed=3)
     assert all(_same(a, b) for a, b in zip(bank, again, strict=True))
     # a map's stretches do not depend on which other maps are in the bank
-    alone = ms.build_stretch_bank(paths[1:], 8, seed=3)
+    alone = stretch_bank.build_stretch_bank(paths[1:], 8, seed=3)
     assert all(_same(a, b) for a, b in zip(bank[8:], alone, strict=True))
-    other = ms.build_stretch_bank(paths, 8, seed=4)
+    other = stretch_bank.build_stretch_bank(paths, 8, seed=4)
     assert not all(_same(a, b) for a, b in zip(bank, other, strict=True))
-    ms.save_bank(tmp_path / "bank.npz", bank)
-    back = ms.load_bank(tmp_path / "bank.npz")
+    stretch_bank.save_bank(tmp_path / "bank.npz", bank)
+    back = stretch_bank.load_bank(tmp_path / "bank.npz")
     assert len(back) == len(bank) and all(_same(a, b) for a, b in zip(bank, back, strict=True))
 
 
 def test_bank__skips_unloadable_maps(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     bad = tmp_path / "broken.osm"
     bad.write_text("<osm><node id='1'")
-    with caplog.at_level(logging.WARNING, logger="service.map_scenes"):
-        bank = ms.build_stretch_bank([bad, _need(SMALL_TRAIN)], 3, seed=0)
+    with caplog.at_level(logging.WARNING, logger="service.datagen.bank"):
+        bank = stretch_bank.build_stretch_bank([bad, _need(SMALL_TRAIN)], 3, seed=0)
     assert [s.map_name for s in bank] == [SMALL_TRAIN] * 3
     assert any("skipping map broken.osm" in r.getMessage() for r in caplog.records)
 
@@ -423,15 +428,15 @@ def test_bank__skips_unloadable_maps(tmp_path: Path, caplog: pytest.LogCaptureFi
 def test_cached_bank__reuses_and_rebuilds(tmp_path: Path) -> None:
     paths = [_need(SMALL_TRAIN)]
     f = tmp_path / "cache" / "bank.npz"
-    first = ms.cached_bank(f, paths, per_map=4, seed=1)
+    first = stretch_bank.cached_bank(f, paths, per_map=4, seed=1)
     stamp = f.stat().st_mtime_ns
-    second = ms.cached_bank(f, paths, per_map=4, seed=1)
+    second = stretch_bank.cached_bank(f, paths, per_map=4, seed=1)
     assert f.stat().st_mtime_ns == stamp  # read, not rebuilt
     assert all(_same(a, b) for a, b in zip(first, second, strict=True))
-    third = ms.cached_bank(f, paths, per_map=5, seed=1)
+    third = stretch_bank.cached_bank(f, paths, per_map=5, seed=1)
     assert len(third) == 5 and f.stat().st_mtime_ns != stamp
     f.write_bytes(b"not a bank")
-    assert len(ms.cached_bank(f, paths, per_map=5, seed=1)) == 5
+    assert len(stretch_bank.cached_bank(f, paths, per_map=5, seed=1)) == 5
 
 
 def test_cli_map_bank__writes_a_bank_and_rejects_bad_input(
@@ -441,7 +446,7 @@ def test_cli_map_bank__writes_a_bank_and_rejects_bad_input(
 
     out = tmp_path / "bank.npz"
     rc = main(["map-bank", "--out", str(out), "--maps", str(_need(SMALL_TRAIN)), "--per-map", "3"])
-    assert rc == 0 and len(ms.load_bank(out)) == 3
+    assert rc == 0 and len(stretch_bank.load_bank(out)) == 3
     assert "3 stretches from 1 of 1 maps" in capsys.readouterr().out
     assert main(["map-bank", "--out", str(out), "--maps", "nope.osm"]) == 2
     assert main(["map-bank", "--out", str(out), "--per-map", "0"]) == 2
