@@ -259,8 +259,7 @@ def test_sample_stretches__stretch_reaches_ahead_and_behind() -> None:
 
 def test_sample_stretches__unpainted_lane_divisions(tmp_path: Path) -> None:
     from mapmatch import HDMap
-
-    from .conftest import write_road_osm
+    from tests.service.conftest import write_road_osm
 
     text = write_road_osm(tmp_path / "road.osm").read_text()
     dashed = '<tag k="type" v="line_thin"/><tag k="subtype" v="dashed"/>'
