@@ -135,6 +135,14 @@ def test_layers__every_module_has_a_layer() -> None:
     assert all(layer(m) in ALLOWED for m in mods)
 
 
+def test_layers__every_folder_is_a_package() -> None:
+    # setuptools' find_packages (pyproject.toml) ships only folders with an __init__.py
+    folders = {p.parent for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
+    assert (
+        sorted(str(f.relative_to(ROOT)) for f in folders if not (f / "__init__.py").is_file()) == []
+    )
+
+
 def test_layers__forbidden_directions_are_caught() -> None:
     known = {
         "mapmatch.hdmap": "",
