@@ -1,5 +1,6 @@
 """Lane-line lower bounds on real frames (TuSimple / CULane labels)."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +118,23 @@ def test_check_frames__matches_hand_labels_by_relative_path(tmp_path):
     sub = check_frames(Stub(), tmp_path / "a", 3, labels)
     assert sub["hand_labels"]["labelled_frames"] == 1
 
+
+def test_shipped_hand_labels__agreed_sides_only():
+    from model.real_frames import HAND_LABELS, read_hand_labels
+
+    data = json.loads(HAND_LABELS.read_text())
+    assert data["passes"] == 2
+    kept = 0
+    for row in data["frames"]:
+        for side in ("left", "right"):
+            a, b = row["pass1"][side], row["pass2"][side]
+            expected = a if (a is not None and a == b) else None
+            assert row[side] == expected, (row["file"], side)
+            kept += expected is not None
+        # Never the unlabelled folder reserved for adaptation.
+        assert not row["file"].startswith("culane_unlabeled_chrisonntag/")
+    labels = read_hand_labels()
+    assert sum(v is not None for lab in labels.values() for v in (lab.left, lab.right)) == kept
+    if SHARED_FRAMES.is_dir():
+        for name in labels:
+            assert (SHARED_FRAMES / name).is_file(), name
