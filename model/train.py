@@ -35,11 +35,16 @@ from model.train_config import RunConfig
 log = logging.getLogger(__name__)
 
 
-def lr_lambda(step: int, warmup: int, total: int, min_ratio: float) -> float:
-    """Linear warm-up to 1, then cosine decay to ``min_ratio`` at ``total`` steps."""
+def lr_lambda(
+    step: int, warmup: int, total: int, min_ratio: float, time_fraction: float = 0.0
+) -> float:
+    """Linear warm-up to 1, then cosine decay to ``min_ratio`` at ``total`` steps, or
+    sooner when ``time_fraction`` (the share of the wall-clock budget spent) runs ahead
+    of the steps: a run that a time budget stops still ends annealed, so runs compared
+    at equal wall time differ in steps, not in the shape of their schedule."""
     if warmup > 0 and step < warmup:
         return (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total - warmup))
+    progress = min(1.0, max((step - warmup) / max(1, total - warmup), time_fraction))
     return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * progress))
 
 
@@ -222,10 +227,19 @@ def train(
         groups.append({"params": list(aux.parameters()), "lr": tc.lr})
     params = [p for g in groups for p in g["params"]]
     opt = torch.optim.Adam(groups, lr=tc.lr, weight_decay=tc.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: lr_lambda(s, tc.warmup_steps, tc.steps, tc.min_lr_ratio)
-    )
     step, best_f1, bad_vals, elapsed_before = 0, -1.0, 0, 0.0
+    t_start = None  # set when the training loop starts; the schedule reads the budget
+
+    def elapsed() -> float:
+        return elapsed_before + (time.perf_counter() - t_start if t_start else 0.0)
+
+    def budget_spent() -> float:
+        return elapsed() / tc.max_seconds if tc.max_seconds else 0.0
+
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt,
+        lambda s: lr_lambda(s, tc.warmup_steps, tc.steps, tc.min_lr_ratio, budget_spent()),
+    )
     if resume is not None:
         net_r, cfg_r, _ = load_checkpoint(resume)
         if cfg_r != run.model:
@@ -263,9 +277,6 @@ def train(
         from tqdm import tqdm
 
         bar = tqdm(total=tc.steps, initial=step, unit="step", dynamic_ncols=True)
-
-    def elapsed() -> float:
-        return elapsed_before + time.perf_counter() - t_start
 
     def checkpoint(path: Path, metrics: dict[str, Any], resumable: bool) -> None:
         meta: dict[str, Any] = {

@@ -120,6 +120,11 @@ def test_lr_lambda__warmup_then_cosine_to_floor():
     assert lr_lambda(9, 10, 100, 0.1) == pytest.approx(1.0)
     assert lr_lambda(55, 10, 100, 0.1) == pytest.approx(0.1 + 0.9 * 0.5)
     assert lr_lambda(100, 10, 100, 0.1) == pytest.approx(0.1)
+    # A wall-clock budget that runs ahead of the steps anneals the schedule with it.
+    assert lr_lambda(20, 10, 100, 0.1, time_fraction=0.5) == pytest.approx(0.1 + 0.9 * 0.5)
+    assert lr_lambda(20, 10, 100, 0.1, time_fraction=1.0) == pytest.approx(0.1)
+    # ... but never holds it back when the steps run ahead.
+    assert lr_lambda(100, 10, 100, 0.1, time_fraction=0.2) == pytest.approx(0.1)
 
 
 def test_read_labels__reports_every_bad_line(tmp_path):
