@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 from service.batch.errors import TrackError
 from service.batch.geo import enu_m, headings_deg, lateral_errors_m
 from service.batch.tracks import parse_time_s, read_track
+from tests.service.capped import ROOT
 
 SHARED = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "gnss"
 
@@ -291,3 +294,58 @@ def test_read_track__unusable_files(tmp_path: Path) -> None:
         read_track(_write(tmp_path, "e.csv", ""))
     with pytest.raises(TrackError, match="not a readable GPX"):
         read_track(_write(tmp_path, "b.gpx", "<gpx><trk>"))
+
+
+def _headings_by_scan(e: np.ndarray, n: np.ndarray, min_step_m: float = 0.5) -> np.ndarray:
+    """The definition of ``headings_deg``, point by point (the old, quadratic code)."""
+    count = e.size
+    out = np.full(count, np.nan)
+    for i in range(count):
+        j = i + 1
+        while j < count and np.hypot(e[j] - e[i], n[j] - n[i]) < min_step_m:
+            j += 1
+        k = i - 1
+        while k >= 0 and np.hypot(e[k] - e[i], n[k] - n[i]) < min_step_m:
+            k -= 1
+        a, b = (k if k >= 0 else i), (j if j < count else i)
+        if np.hypot(e[b] - e[a], n[b] - n[a]) >= min_step_m:
+            out[i] = np.degrees(np.arctan2(e[b] - e[a], n[b] - n[a])) % 360.0
+    known = np.flatnonzero(np.isfinite(out))
+    if known.size:
+        prev = np.maximum.accumulate(np.where(np.isfinite(out), np.arange(count), -1))
+        fill = np.where(prev >= 0, out[np.maximum(prev, 0)], out[known[0]])
+        out = np.where(np.isfinite(out), out, fill)
+    return out
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_headings__vectorised_equals_the_pointwise_definition(seed: int) -> None:
+    # drives with noise, stops (repeated points) and turns; a 0.3 m random walk
+    rng = np.random.default_rng(seed)
+    m = 400
+    speed = np.where(rng.random(m) < 0.3, 0.0, rng.uniform(0.2, 3.0, m))
+    turn = np.cumsum(rng.normal(0.0, 0.1, m))
+    steps = np.c_[speed * np.sin(turn), speed * np.cos(turn)] + rng.normal(0, 0.05, (m, 2)) * (
+        speed[:, None] > 0
+    )
+    if seed % 3 == 2:
+        steps = rng.normal(0.0, 0.3, (m, 2))
+    p = np.cumsum(steps, axis=0)
+    got, want = headings_deg(p[:, 0], p[:, 1]), _headings_by_scan(p[:, 0], p[:, 1])
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], atol=1e-9)
+
+
+def test_read_csv__standing_car_of_200k_rows_reads_in_bounded_time(tmp_path: Path) -> None:
+    # 200 000 fixes of one point: the old heading scan was quadratic (10 000 rows > 120 s)
+    rows = ["timestamp,lat,lon"] + [f"{i * 0.1:.1f},50.93748,6.96186" for i in range(200_000)]
+    p = _write(tmp_path, "standing.csv", "\n".join(rows) + "\n")
+    code = (
+        "import sys; from service.batch.tracks import read_track; "
+        f"t = read_track({str(p)!r}); print(len(t.fixes), t.fixes[-1].heading_deg)"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=ROOT
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["200000", "None"]  # no movement: no heading to derive
