@@ -15,6 +15,7 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneModelParams
+from service.batch.limits import TrackLimits
 
 #: Bundled Lanelet2 demo map (written by ``lanenav demo-map``, shipped as package data).
 DEFAULT_MAP_PATH = Path(__file__).resolve().parent.parent / "mapmatch" / "data" / "demo_city.osm"
@@ -99,6 +100,18 @@ class Settings(BaseSettings):
     #: Successor steps searched to link the lanes of consecutive steps.
     lane_max_hops: int = Field(4, ge=0, le=64)
 
+    # --- recorded tracks (lanenav correct; service.batch.limits) ---
+    #: A track file larger than this is refused before it is read, bytes.
+    track_max_bytes: int = Field(256 * 1024 * 1024, ge=1)
+    #: Rows / points one track may hold (a day at 10 Hz is 864 000).
+    track_max_fixes: int = Field(1_000_000, ge=1)
+    #: Times beyond +- this (seconds on the track's clock) mark their row unusable; the
+    #: default is 2100-01-01 in Unix time.
+    track_max_abs_time_s: float = Field(4_102_444_800.0, gt=0.0)
+    #: Matched fixes further apart in time than this start a new segment of the drive
+    #: (the lane model restarts from the GNSS term), seconds.
+    track_split_gap_s: float = Field(300.0, gt=0.0)
+
     @field_validator("map_origin", mode="before")
     @classmethod
     def _parse_origin(cls, value: object) -> object:
@@ -133,6 +146,21 @@ class Settings(BaseSettings):
             gnss_outlier_share=self.gnss_outlier_share,
             max_hops=self.lane_max_hops,
         )
+
+
+    def track_limits(self) -> TrackLimits:
+        """The bounds on a recorded track (their one home is here)."""
+        return TrackLimits(
+            max_bytes=self.track_max_bytes,
+            max_fixes=self.track_max_fixes,
+            max_abs_time_s=self.track_max_abs_time_s,
+            split_gap_s=self.track_split_gap_s,
+        )
+
+
+def default_track_limits() -> TrackLimits:
+    """The bounds on a recorded track from the environment and the defaults above."""
+    return Settings().track_limits()
 
 
 def default_lane_model_params() -> LaneModelParams:

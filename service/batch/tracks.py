@@ -24,6 +24,12 @@ INTERACTION's prediction files) needs ``track_id`` to pick one.
 A :class:`Track` is path-like (its source file) and :func:`read_track` passes an already read
 track through, so code that takes a track path (``DriveCorrector.correct_file``, jobs) also
 takes a track read with options (a map frame, a vehicle).
+
+Bounds (:class:`service.batch.limits.TrackLimits`, from the settings): a file over
+``max_bytes`` is refused before it is read, a track of more than ``max_fixes`` rows or
+points is refused, a time beyond ``max_abs_time_s`` marks its row unusable, and a CSV
+field over the csv module's field limit (128 KiB) or a JSON document nested deeper than
+Python's recursion limit is a :class:`TrackError` naming the place, never a traceback.
 """
 
 from __future__ import annotations
@@ -43,6 +49,8 @@ import numpy as np
 
 from service.batch.errors import TrackError
 from service.batch.geo import enu_m, headings_deg
+from service.batch.limits import TrackLimits
+from service.settings import default_track_limits
 
 log = logging.getLogger(__name__)
 
@@ -132,17 +140,17 @@ def parse_time_s(text: str) -> float:
         pass
     else:
         if not math.isfinite(v):
-            raise ValueError(f"not finite: {s!r}")
+            raise ValueError(f"not finite: {s!r:.60}")
         return v
     # "2014-09-10 06:54:07+0200" -> fromisoformat wants +02:00
     s2 = re.sub(r"([+-]\d\d)(\d\d)$", r"\1:\2", s)
     try:
         dt = datetime.fromisoformat(s2)
-    except ValueError as e:
-        raise ValueError(f"not a number or ISO 8601 time: {s!r}") from e
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=UTC)
-    return dt.timestamp()
+        if dt.tzinfo is None:
+            dt = dt.replace(tzinfo=UTC)
+        return dt.timestamp()
+    except (ValueError, OverflowError) as e:  # year 1 minus a zone offset overflows
+        raise ValueError(f"not a number or ISO 8601 time: {s!r:.60}") from e
 
 
 def _float(text: str | None) -> float | None:
@@ -181,6 +189,7 @@ def _make_fix(
     *,
     need_time: bool = True,
     t_scale: float = 1.0,
+    max_abs_time_s: float = math.inf,
 ) -> TrackFix:
     problems: list[str] = []
     t_s = lat_deg = lon_deg = heading_deg = None
@@ -192,6 +201,12 @@ def _make_fix(
             t_s = parse_time_s(t) * t_scale
         except ValueError as e:
             problems.append(f"unparseable timestamp ({e})")
+        if t_s is not None and not abs(t_s) <= max_abs_time_s:
+            problems.append(
+                f"timestamp {t_s:.6g} s out of range (beyond +-{max_abs_time_s:.6g} s, "
+                "LANENAV_TRACK_MAX_ABS_TIME_S)"
+            )
+            t_s = None
     lat_deg = _coordinate(lat, 90.0, "latitude", problems)
     lon_deg = _coordinate(lon, 180.0, "longitude", problems)
     try:
@@ -227,6 +242,15 @@ class _Options:
     frame: str
     to_wgs84: Callable[[float, float], tuple[float, float]] | None
     track_id: str | None
+    limits: TrackLimits
+
+    def check_count(self, path: Path, count: int, what: str) -> None:
+        """Refuse a track of more than ``limits.max_fixes`` rows or points."""
+        if count > self.limits.max_fixes:
+            raise TrackError(
+                f"{path}: more than {self.limits.max_fixes} {what} in the track "
+                "(LANENAV_TRACK_MAX_FIXES); split the file"
+            )
 
 
 def _psi_to_heading(text: str | None) -> str | None:
@@ -238,18 +262,33 @@ def _psi_to_heading(text: str | None) -> str | None:
     return None if v is None else str((90.0 - math.degrees(v)) % 360.0)
 
 
-def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
+def _csv_rows(path: Path, opt: _Options) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """The header and the non-blank rows ``(line number, values)``, read as a stream;
+    every failure (encoding, an over-long field, too many rows) is a :class:`TrackError`."""
+    rows: list[tuple[int, list[str]]] = []
+    line_no = 1
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        with path.open(encoding="utf-8-sig", newline="") as f:
+            reader = csv.reader(f)
+            try:
+                header = next(reader)
+            except StopIteration:
+                raise TrackError(
+                    f"{path}: empty file, expected a header with timestamp, lat, lon"
+                ) from None
+            for line_no, values in enumerate(reader, start=2):
+                if any(x.strip() for x in values):
+                    rows.append((line_no, values))
+                    opt.check_count(path, len(rows), "rows")
+    except csv.Error as e:  # a field over csv.field_size_limit(), a NUL byte
+        raise TrackError(f"{path}: line {line_no + 1}: not readable as CSV ({e})") from e
     except (OSError, UnicodeDecodeError) as e:
         raise TrackError(f"{path}: cannot read track ({e})") from e
-    reader = csv.reader(text.splitlines())
-    try:
-        header = next(reader)
-    except StopIteration:
-        raise TrackError(
-            f"{path}: empty file, expected a header with timestamp, lat, lon"
-        ) from None
+    return header, rows
+
+
+def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
+    header, rows = _csv_rows(path, opt)
     names = [h.strip().lower() for h in header]
     col: dict[str, int] = {}
     for field, aliases in _ALIASES.items():
@@ -272,8 +311,6 @@ def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
         )
     if opt.frame == "map" and opt.to_wgs84 is None:
         raise TrackError(f"{path}: a track in map metres needs the map to place it")
-    rows = [(n, v) for n, v in enumerate(reader, start=2) if any(x.strip() for x in v)]
-
     def get(values: list[str], field: str) -> str | None:
         i = col.get(field)
         return values[i] if i is not None and i < len(values) else None
@@ -303,6 +340,7 @@ def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
                 warnings,
                 need_time=has_time,
                 t_scale=t_scale,
+                max_abs_time_s=opt.limits.max_abs_time_s,
             )
         )
     return fixes
@@ -399,6 +437,7 @@ def _read_gpx(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
     }
     kind = next((k for k in ("trkpt", "rtept", "wpt") if by_kind[k]), "trkpt")
     points = by_kind[kind]
+    opt.check_count(path, len(points), f"{kind} points")
     others = [f"{len(v)} {k}" for k, v in by_kind.items() if v and k != kind]
     if others:
         warnings.append(
@@ -420,6 +459,7 @@ def _read_gpx(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
                 child.get("image"),
                 warnings,
                 need_time=has_time,
+                max_abs_time_s=opt.limits.max_abs_time_s,
             )
         )
     return fixes
@@ -428,8 +468,9 @@ def _read_gpx(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
 _WKT_POINT = re.compile(r"^\s*POINT\s*\(\s*(\S+)\s+(\S+)\s*\)\s*$", re.IGNORECASE)
 
 
-def _read_barefoot(path: Path, doc: list, warnings: list[str]) -> list[TrackFix]:
+def _read_barefoot(path: Path, doc: list, warnings: list[str], opt: _Options) -> list[TrackFix]:
     """barefoot's trace format: a JSON list of ``{"point": "POINT(lon lat)", "time": ...}``."""
+    opt.check_count(path, len(doc), "samples")
     has_time = any(isinstance(d, dict) and d.get("time") not in (None, "") for d in doc)
     fixes = []
     for i, d in enumerate(doc, start=1):
@@ -451,6 +492,7 @@ def _read_barefoot(path: Path, doc: list, warnings: list[str]) -> list[TrackFix]
                 None,
                 warnings,
                 need_time=has_time,
+                max_abs_time_s=opt.limits.max_abs_time_s,
             )
         )
     return fixes
@@ -468,8 +510,10 @@ def _read_geojson(path: Path, warnings: list[str], opt: _Options) -> list[TrackF
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise TrackError(f"{path}: not a readable GeoJSON file ({e})") from e
+    except RecursionError:
+        raise TrackError(f"{path}: not a readable GeoJSON file (nested too deep)") from None
     if isinstance(doc, list) and doc and isinstance(doc[0], dict) and "point" in doc[0]:
-        return _read_barefoot(path, doc, warnings)
+        return _read_barefoot(path, doc, warnings, opt)
     if not isinstance(doc, dict):
         raise TrackError(f"{path}: expected a GeoJSON object, got {_kind(doc)}")
     if doc.get("type") == "FeatureCollection":
@@ -505,6 +549,7 @@ def _read_geojson(path: Path, warnings: list[str], opt: _Options) -> list[TrackF
         if times is not None and not isinstance(times, list):
             raise TrackError(f"{where}: 'coordTimes' must be a list, got {_kind(times)}")
         multi_parts += _geometry_points(geom, where, times, props, pts)
+        opt.check_count(path, len(pts), "points")
     if multi_parts:
         warnings.append(
             f"{path.name}: {multi_parts} parts of Multi*/GeometryCollection geometries read "
@@ -536,6 +581,7 @@ def _read_geojson(path: Path, warnings: list[str], opt: _Options) -> list[TrackF
             prop(*_ALIASES["image"]),
             warnings,
             need_time=has_time,
+            max_abs_time_s=opt.limits.max_abs_time_s,
         )
         if not (isinstance(c, list) and len(c) >= 2):
             fix = replace(fix, problem=f"{where}: a position needs [lon, lat], got {c!r:.40}")
@@ -603,13 +649,14 @@ def read_track(
     to_wgs84: Callable[[float, float], tuple[float, float]] | None = None,
     track_id: str | None = None,
     assumed_speed_mps: float = DEFAULT_ASSUMED_SPEED_MPS,
+    limits: TrackLimits | None = None,
 ) -> Track:
     """Read and validate a track; see the module docstring for what is repaired.
 
     ``frame``: ``"wgs84"`` (lat/lon columns) or ``"map"`` (x/y metres, placed with
     ``to_wgs84(x_m, y_m) -> (lat, lon)``, the map's own). ``track_id``: the vehicle of a
-    multi-vehicle CSV. ``assumed_speed_mps``: for a track without any time. A :class:`Track`
-    is returned unchanged.
+    multi-vehicle CSV. ``assumed_speed_mps``: for a track without any time. ``limits``:
+    the bounds on the file (default: the settings'). A :class:`Track` is returned unchanged.
 
     Raises :class:`TrackError` when the file cannot be used at all: missing, unreadable,
     missing required columns, malformed (named by feature or line), or not a single usable fix.
@@ -623,7 +670,14 @@ def read_track(
     p = Path(path)
     if not p.is_file():
         raise TrackError(f"{p}: track file not found")
-    opt = _Options(frame, to_wgs84, track_id)
+    limits = limits or default_track_limits()
+    size = p.stat().st_size
+    if size > limits.max_bytes:
+        raise TrackError(
+            f"{p}: {size} bytes, over the limit of {limits.max_bytes} bytes for a track file "
+            "(LANENAV_TRACK_MAX_BYTES); split the file"
+        )
+    opt = _Options(frame, to_wgs84, track_id, limits)
     warnings: list[str] = []
     suffix = p.suffix.lower()
     if frame == "map" and suffix in (".gpx", ".geojson", ".json"):
