@@ -147,7 +147,6 @@ class Settings(BaseSettings):
             max_hops=self.lane_max_hops,
         )
 
-
     def track_limits(self) -> TrackLimits:
         """The bounds on a recorded track (their one home is here)."""
         return TrackLimits(

@@ -13,6 +13,12 @@ the track token.
 Fixes without a usable frame are still matched and decoded (GNSS and map only); fixes
 without a road are kept, marked, and bridged by the chain (the transition from the fix
 before to the fix after uses the whole gap).
+
+A time gap longer than ``split_gap_s`` (``LANENAV_TRACK_SPLIT_GAP_S``) between two matched
+fixes cuts the drive into segments, each decoded on its own: after minutes (or, with a
+clock that jumps, decades) nothing of the lane before is left to carry over, and the
+transition across such a gap would be sized by the gap. The first fix of each later
+segment says so in its note, and the summary warns once.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from mapmatch.lanemodel import DecodedChain, LaneObservation
 from service.batch.frames import FrameRef, iter_frames, plan_frames
 from service.batch.outputs import CorrectedFix
 from service.batch.tracks import Track, TrackFix, read_track
+from service.settings import default_track_limits
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +55,7 @@ class CorrectionSummary:
     lane_changes: int
     mean_abs_lateral_correction_m: float
     warnings: tuple[str, ...] = ()
+    segments: int = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,7 +86,8 @@ class _Step:
 
 class DriveCorrector:
     """Corrects drives with one :class:`~service.localize.Localizer` (model + map loaded
-    once; reuse the object for many drives)."""
+    once; reuse the object for many drives). ``split_gap_s``: see the module docstring
+    (default: the settings')."""
 
     def __init__(
         self,
@@ -86,9 +95,15 @@ class DriveCorrector:
         *,
         batch_size: int = 16,
         accept_threshold: float = 0.6,
+        split_gap_s: float | None = None,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if split_gap_s is None:
+            split_gap_s = default_track_limits().split_gap_s
+        if not split_gap_s > 0:
+            raise ValueError(f"split_gap_s must be > 0, got {split_gap_s}")
+        self.split_gap_s = float(split_gap_s)
         self.localizer = localizer
         self.hdmap = localizer.hdmap
         self.predictor = localizer.predictor
@@ -169,8 +184,8 @@ class DriveCorrector:
                 continue
             steps.append(_Step(k=k, fix=gf))
         self._per_frame(steps, refs, video, progress, len(track.fixes))
-        chain, decoded = self._decode(steps)
-        return self._rows(track, refs, steps, chain, decoded, pre_notes)
+        chain, decoded, segments = self._decode(steps)
+        return self._rows(track, refs, steps, chain, decoded, segments, pre_notes)
 
     # -------------------------------------------------------------------------------------
     def _frames(
@@ -229,12 +244,38 @@ class DriveCorrector:
             bar.close()
             frames.close()
 
-    def _decode(self, steps: list[_Step]) -> tuple[list[_Step], DecodedChain | None]:
-        """The matched steps and the lane model's decode of their chain."""
+    def _segments(self, chain: list[_Step]) -> list[list[_Step]]:
+        """``chain`` cut wherever two consecutive steps are more than ``split_gap_s``
+        apart; the first step of each later segment gets a note saying so."""
+        segments = [chain[:1]]
+        for a, b in zip(chain, chain[1:], strict=False):
+            gap = b.obs.t_s - a.obs.t_s
+            if gap > self.split_gap_s:
+                b.notes.append(
+                    f"new segment: {gap:.6g} s after the previous matched fix (over "
+                    f"{self.split_gap_s:g} s), the lane model restarts from GNSS"
+                )
+                segments.append([])
+            segments[-1].append(b)
+        return segments
+
+    def _decode(
+        self, steps: list[_Step]
+    ) -> tuple[list[_Step], DecodedChain | None, list[list[_Step]]]:
+        """The matched steps, the lane model's decode of their chain (each segment on its
+        own, concatenated) and the segments."""
         chain = [s for s in steps if s.obs is not None]
         if not chain:
-            return chain, None
-        return chain, self.lane_model.decode([s.obs for s in chain])
+            return chain, None, []
+        segments = self._segments(chain)
+        parts = [self.lane_model.decode([s.obs for s in seg]) for seg in segments]
+        decoded = DecodedChain(
+            path=tuple(x for d in parts for x in d.path),
+            smoothed=tuple(x for d in parts for x in d.smoothed),
+            filtered=tuple(x for d in parts for x in d.filtered),
+            log_evidence=float(sum(d.log_evidence for d in parts)),
+        )
+        return chain, decoded, segments
 
     def _rows(
         self,
@@ -243,6 +284,7 @@ class DriveCorrector:
         steps: list[_Step],
         chain: list[_Step],
         dc: DecodedChain | None,
+        segments: list[list[_Step]],
         pre_notes: dict[int, list[str]],
     ) -> CorrectionResult:
         by_k = {s.k: s for s in steps}
@@ -289,9 +331,17 @@ class DriveCorrector:
                 )
             )
         lane_changes = 0
-        for a, b in zip(chain, chain[1:], strict=False):
-            shift = self.lane_model.shift(a.obs, b.obs, decoded[a.k][0], decoded[b.k][0])
-            lane_changes += int(shift is not None and shift != 0)
+        for seg in segments:
+            for a, b in zip(seg, seg[1:], strict=False):
+                shift = self.lane_model.shift(a.obs, b.obs, decoded[a.k][0], decoded[b.k][0])
+                lane_changes += int(shift is not None and shift != 0)
+        warnings = track.warnings
+        if len(segments) > 1:
+            warnings += (
+                f"the drive is cut into {len(segments)} segments at time gaps over "
+                f"{self.split_gap_s:g} s (LANENAV_TRACK_SPLIT_GAP_S); the lane model restarts "
+                "from GNSS at each (see the note column)",
+            )
         corr = [abs(r.lateral_correction_m) for r in rows if r.lateral_correction_m is not None]
         summary = CorrectionSummary(
             track=track.path,
@@ -302,7 +352,8 @@ class DriveCorrector:
             accepted=sum(1 for r in rows if r.accepted),
             lane_changes=lane_changes,
             mean_abs_lateral_correction_m=float(np.mean(corr)) if corr else math.nan,
-            warnings=track.warnings,
+            warnings=warnings,
+            segments=max(1, len(segments)),
         )
         filtered, smoothed = {}, {}
         if dc is not None:

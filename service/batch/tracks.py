@@ -311,6 +311,7 @@ def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
         )
     if opt.frame == "map" and opt.to_wgs84 is None:
         raise TrackError(f"{path}: a track in map metres needs the map to place it")
+
     def get(values: list[str], field: str) -> str | None:
         i = col.get(field)
         return values[i] if i is not None and i < len(values) else None

@@ -103,3 +103,27 @@ def test_outputs__csv_geojson_gpx_plot(oracle_localizer, hdmap, tmp_path: Path) 
 
     img = cv2.imread(str(tmp_path / "o.png"))
     assert img is not None and img.shape[0] > 500 and img.std() > 5
+
+
+def test_correct__time_gap_cuts_the_drive_into_segments(hdmap, tmp_path: Path) -> None:
+    # the second half recorded 1e9 s later: a transition across the gap would be sized by
+    # it (k_max = gap / 2 lane changes); the drive is cut and each half decoded on its own
+    from dataclasses import fields
+
+    from service.localize import Localizer
+    from tests.service.batch.conftest import Drive, OraclePredictor
+
+    corrector = DriveCorrector(Localizer(OraclePredictor(0.0), hdmap), split_gap_s=300.0)
+    d = make_drive(hdmap, n=20)
+    d.t_s[10:] += 1e9
+    res = corrector.correct_file(write_drive(d, tmp_path / "drive"))
+    assert res.summary.segments == 2 and res.summary.matched == 20
+    assert any("cut into 2 segments" in w for w in res.summary.warnings)
+    notes = [r.note or "" for r in res.rows]
+    assert "new segment" in notes[10] and not any("new segment" in n for n in notes[:10])
+    # the second segment restarts from GNSS: its filter equals the second half corrected alone
+    half = Drive(**{f.name: getattr(d, f.name)[10:] for f in fields(Drive)})
+    alone = corrector.correct_file(write_drive(half, tmp_path / "half"))
+    for k in range(10):
+        np.testing.assert_allclose(res.filtered[10 + k], alone.filtered[k], atol=1e-12)
+    assert res.summary.lane_changes == 0  # the change at the middle is the gap, not a change
