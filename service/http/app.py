@@ -23,7 +23,11 @@ from fastapi import FastAPI
 
 from service import errors
 from service.http.metrics import Metrics
-from service.http.middleware import BodyLimitMiddleware, RequestContextMiddleware
+from service.http.middleware import (
+    METRICS_STATE_KEY,
+    BodyLimitMiddleware,
+    RequestContextMiddleware,
+)
 from service.http.routes import api, health
 from service.http.state import ServiceState
 from service.inference import InferencePool, load_predictor, warm_up
@@ -54,7 +58,7 @@ def create_app(
     metrics = Metrics()
 
     @asynccontextmanager
-    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+    async def lifespan(app: FastAPI) -> AsyncIterator[dict[str, Any]]:
         inference = pool or InferencePool(
             settings.queue_size, settings.retry_after_s, settings.threads_per_process()
         )
@@ -74,7 +78,8 @@ def create_app(
             m.name,
         )
         try:
-            yield
+            # lifespan state: the server's protocol counts what never reaches the app here
+            yield {METRICS_STATE_KEY: metrics}
         finally:
             app.state.service = None
             inference.shutdown()

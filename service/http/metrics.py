@@ -68,6 +68,7 @@ class Metrics:
         self._stages = {s: _Histogram() for s in STAGES}
         self._decisions = {"accepted": 0, "rejected": 0}
         self._overloaded = 0
+        self._protocol_errors: dict[int, int] = {400: 0, 408: 0}
 
     def observe_request(self, method: str, route: str | None, status: int) -> None:
         """Count one answered request. ``route``: the matched route's path template, None
@@ -94,6 +95,13 @@ class Metrics:
     def observe_overload(self) -> None:
         with self._lock:
             self._overloaded += 1
+
+    def observe_protocol_error(self, status: int) -> None:
+        """A request refused before it reached the app: 400 HTTP that does not parse,
+        408 headers not received within the read deadline."""
+        with self._lock:
+            if status in self._protocol_errors:
+                self._protocol_errors[status] += 1
 
     def render(self, in_flight: int = 0) -> str:
         """The exposition text; ``in_flight`` is the pool's current occupancy."""
@@ -133,6 +141,13 @@ class Metrics:
                 "# HELP lanenav_overloaded_total Requests refused with 503 because the queue was full.",
                 "# TYPE lanenav_overloaded_total counter",
                 f"lanenav_overloaded_total {self._overloaded}",
+                "# HELP lanenav_http_protocol_errors_total Requests refused before the app: "
+                "400 malformed HTTP, 408 headers not received within the read timeout.",
+                "# TYPE lanenav_http_protocol_errors_total counter",
+                *(
+                    f'lanenav_http_protocol_errors_total{{status="{st}"}} {n}'
+                    for st, n in sorted(self._protocol_errors.items())
+                ),
                 "# HELP lanenav_inference_in_flight Requests running or waiting in the inference pool.",
                 "# TYPE lanenav_inference_in_flight gauge",
                 f"lanenav_inference_in_flight {in_flight}",

@@ -4,7 +4,9 @@ and the body size limit.
 The access log is written here, not by uvicorn (whose access log is switched off by
 ``lanenav serve``): uvicorn logs the raw query string, and a client that puts its API key
 there (``?api_key=...``) must not find it in the log. Query parameters named like a
-credential are redacted (:func:`redact_query`).
+credential are redacted (:func:`redact_query`), and every client-supplied string is
+logged through :func:`printable`: a ``%0a`` in a path must not forge a log line, nor an
+escape sequence repaint a terminal.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import time
 import uuid
 from urllib.parse import parse_qsl, quote
 
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -25,10 +28,35 @@ from service.http.metrics import Metrics
 log = logging.getLogger(__name__)
 access_log = logging.getLogger("lanenav.access")
 
+#: Scope key the server's read deadline sets when it cut a request's body off (it answered
+#: 408 itself; the app only saw a disconnect): the access log and the metrics say 408.
+READ_TIMEOUT_KEY = "lanenav.read_timed_out"
+#: Key of the app's :class:`~service.metrics.Metrics` in the lifespan state, where the
+#: server's protocol finds it to count the requests that never reach the app.
+METRICS_STATE_KEY = "lanenav_metrics"
+
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 #: Query parameter names whose values never reach a log: keys, tokens, secrets, passwords,
 #: signatures, credentials (any spelling: ``api_key``, ``apiKey``, ``X-API-Key``, ``token``).
 _SECRET_NAME = re.compile(r"key|token|secret|passw|pwd|auth|sig|credential|session", re.I)
+
+
+# C0 and C1 controls, DEL, the Unicode line and paragraph separators, and the backslash
+# (so that an escape in the log cannot be confused with a literal "\x0a" the client sent)
+_UNPRINTABLE = re.compile(r"[\\\x00-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def _escape(m: re.Match[str]) -> str:
+    c = m.group()
+    return "\\\\" if c == "\\" else c.encode("unicode_escape").decode("ascii")
+
+
+def printable(text: str, limit: int = 2048) -> str:
+    """``text`` for a log line: control characters as ``\\xNN`` / ``\\uNNNN``, the
+    backslash doubled, cut at ``limit`` characters."""
+    if len(text) > limit:
+        text = text[:limit] + "..."
+    return _UNPRINTABLE.sub(_escape, text)
 
 
 def redact_query(query: str) -> str:
@@ -46,7 +74,8 @@ class BodyLimitMiddleware:
     """413 for bodies over ``max_bytes``, decided before the body is read in full.
 
     A declared ``Content-Length`` over the limit is refused before a byte is read; a
-    chunked (or lying) body is counted as it streams and refused once past the limit.
+    chunked (or lying) body is counted as it streams and refused once past the limit. A
+    request with both ``Content-Length`` and ``Transfer-Encoding`` is refused (400).
     """
 
     def __init__(self, app: ASGIApp, max_bytes: int) -> None:
@@ -56,6 +85,17 @@ class BodyLimitMiddleware:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
+            return
+        names = {name for name, _ in scope.get("headers", ())}
+        if b"content-length" in names and b"transfer-encoding" in names:
+            # the framing of such a request is ambiguous (request smuggling): refuse it and
+            # close the connection, whose remaining bytes cannot be trusted either
+            exc = StarletteHTTPException(
+                400,
+                "both Content-Length and Transfer-Encoding given; send one",
+                headers={"Connection": "close"},
+            )
+            await errors.response_for(exc)(scope, receive, send)
             return
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
@@ -131,6 +171,8 @@ class RequestContextMiddleware:
             status = 500
             await errors.response_for(exc, request_id)(scope, receive, send_with_id)
         finally:
+            if scope.get(READ_TIMEOUT_KEY):
+                status = 408
             route = scope.get("route")
             path = getattr(route, "path", None)
             method = scope.get("method", "?")
@@ -140,10 +182,10 @@ class RequestContextMiddleware:
                 client = scope.get("client") or ("-", 0)
                 access_log.info(
                     '%s "%s %s%s" %d %.1f ms id=%s',
-                    client[0],
-                    method[:16],
-                    scope.get("path", ""),
-                    f"?{query}" if query else "",
+                    printable(str(client[0]), 64),
+                    printable(method, 16),
+                    printable(scope.get("path", "")),
+                    f"?{printable(query)}" if query else "",
                     status,
                     (time.perf_counter() - t0) * 1e3,
                     request_id,

@@ -7,7 +7,14 @@ received: a client that sends its headers or body one byte at a time holds a con
 byte (for the first request of a connection, from the connection's opening) until its
 last body byte has arrived; past it the client gets ``408`` with the error envelope and
 the connection is closed. The time the app takes to answer does not count (that is the
-request deadline, ``request_timeout_s``).
+request deadline, ``request_timeout_s``). The deadline is armed for every request of a
+connection, pipelined ones included: a request that arrived behind another in the same
+packet is parsed only once the one before it is answered (``start_next_cycle``), and its
+clock starts then. A body cut off at the deadline is marked in the request's scope
+(:data:`service.middleware.READ_TIMEOUT_KEY`) so that the access log and the metrics
+record the 408 the client got; headers cut off, and HTTP that does not parse (answered
+``400`` with the error envelope instead of uvicorn's plain text), never reach the app and
+are counted here (``lanenav_http_protocol_errors_total``, through the app's lifespan state).
 
 **Process workers.** ``lanenav serve --workers N`` runs N processes (uvicorn's
 supervisor, one listening socket shared by all), each with its own model on its own
@@ -30,6 +37,8 @@ from typing import Any
 import h11
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
+from service.http.metrics import Metrics
+from service.http.middleware import METRICS_STATE_KEY, READ_TIMEOUT_KEY
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -62,12 +71,27 @@ class ReadDeadlineProtocol(H11Protocol):
         super().connection_made(transport)
         self._arm()
 
-    def data_received(self, data: bytes) -> None:
-        if self._read_timer is None and self.conn.their_state is h11.IDLE:
-            self._arm()  # first byte of the next request on a kept-alive connection
-        super().data_received(data)
-        if self.conn.their_state in (h11.DONE, h11.MUST_CLOSE, h11.CLOSED, h11.ERROR):
+    def handle_events(self) -> None:
+        # Called on new bytes and, for a pipelined request, when the request before it is
+        # answered: either way the request now being read gets its deadline.
+        super().handle_events()
+        state = self.conn.their_state
+        if state in (h11.DONE, h11.MUST_CLOSE, h11.CLOSED, h11.ERROR):
             self._disarm()  # the whole request is in (or the connection is over)
+        elif self._read_timer is None and (
+            state is h11.SEND_BODY or (state is h11.IDLE and self.conn.trailing_data[0])
+        ):
+            self._arm()  # the first bytes of a request (kept-alive or pipelined) are in
+
+    def send_400_response(self, msg: str) -> None:
+        # HTTP that h11 cannot parse (a negative Content-Length, a NUL in a header, both
+        # Content-Length and Transfer-Encoding): the envelope, not uvicorn's plain text
+        self._disarm()
+        self._count_protocol_error(400)
+        self.transport.write(
+            _raw_error(400, "Bad Request", "bad_request", f"malformed HTTP request: {msg}")
+        )
+        self.transport.close()
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._disarm()
@@ -97,6 +121,10 @@ class ReadDeadlineProtocol(H11Protocol):
             cycle.disconnected = True
             cycle.message_event.set()
         what = "body" if in_body else "headers"
+        if in_body:
+            cycle.scope[READ_TIMEOUT_KEY] = True
+        else:
+            self._count_protocol_error(408)
         log.warning(
             "closing a connection from %s: request %s not received within %g s",
             self.client[0] if self.client else "-",
@@ -112,6 +140,11 @@ class ReadDeadlineProtocol(H11Protocol):
             )
         )
         self.transport.close()
+
+    def _count_protocol_error(self, status: int) -> None:
+        metrics = self.app_state.get(METRICS_STATE_KEY)
+        if isinstance(metrics, Metrics):
+            metrics.observe_protocol_error(status)
 
 
 def configure_process(settings: Settings) -> None:

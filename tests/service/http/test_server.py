@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -288,3 +289,102 @@ def test_serve__workers_are_processes_sharing_one_secret(checkpoint_path, map_pa
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5)
+
+
+def _exchange(port: int, data: bytes, wait_s: float) -> tuple[float | None, bytes]:
+    """Send ``data`` at once and read until the server closes (seconds until then, or None
+    when it still held the connection after ``wait_s``) ."""
+    t0 = time.monotonic()
+    answer = b""
+    with socket.create_connection(("127.0.0.1", port), timeout=wait_s) as s:
+        s.sendall(data)
+        while time.monotonic() - t0 < wait_s:
+            s.settimeout(max(0.05, wait_s - (time.monotonic() - t0)))
+            try:
+                chunk = s.recv(65536)
+            except TimeoutError:
+                break
+            except OSError:
+                return time.monotonic() - t0, answer
+            if not chunk:
+                return time.monotonic() - t0, answer
+            answer += chunk
+    return None, answer
+
+
+def _metric(base: str, line_start: str) -> float:
+    text = httpx.get(f"{base}/metrics", timeout=10).text
+    hits = [ln for ln in text.splitlines() if ln.startswith(line_start)]
+    return float(hits[0].rsplit(" ", 1)[1]) if hits else 0.0
+
+
+def test_serve__a_pipelined_request_gets_the_read_deadline_too(live_server):
+    # a complete GET, then in the same packet a POST whose body never completes: the POST
+    # was parsed after the GET's answer, with no deadline armed, and held for good
+    port, base, _ = live_server
+    body_408 = 'lanenav_http_requests_total{method="POST",route="/localize",status="408"}'
+    before = _metric(base, body_408)
+    data = (
+        b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n"
+        b"POST /localize HTTP/1.1\r\nHost: x\r\n"
+        b"Content-Type: application/x-www-form-urlencoded\r\nContent-Length: 5000\r\n\r\n"
+        + b"a"
+        * 1000
+    )
+    closed_after_s, answer = _exchange(port, data, wait_s=8.0)
+    assert closed_after_s is not None, "the server held the pipelined request for 8 s"
+    assert closed_after_s < 5.0
+    assert answer.startswith(b"HTTP/1.1 200") and b"HTTP/1.1 408" in answer, answer[:400]
+    # the body timeout is logged and counted as the 408 it was (it used to say 400)
+    deadline = time.monotonic() + 5
+    while _metric(base, body_408) <= before and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _metric(base, body_408) == before + 1
+
+
+def test_serve__headers_cut_off_are_counted(live_server):
+    port, base, _ = live_server
+    key = 'lanenav_http_protocol_errors_total{status="408"}'
+    before = _metric(base, key)
+    closed_after_s, answer = _exchange(port, b"GET /healthz HTTP/1.1\r\nHo", wait_s=8.0)
+    assert closed_after_s is not None and answer.startswith(b"HTTP/1.1 408")
+    assert _metric(base, key) == before + 1
+
+
+@pytest.mark.parametrize(
+    ("head", "counter"),
+    [
+        (b"POST /localize HTTP/1.1\r\nHost: x\r\nContent-Length: -5\r\n\r\n",
+         'lanenav_http_protocol_errors_total{status="400"}'),
+        (b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-A: a\x00b\r\n\r\n",
+         'lanenav_http_protocol_errors_total{status="400"}'),
+        # h11 takes this one (Transfer-Encoding wins); the app refuses the ambiguity
+        (b"POST /localize HTTP/1.1\r\nHost: x\r\nContent-Length: 3\r\n"
+         b"Transfer-Encoding: chunked\r\n\r\n0\r\n\r\n",
+         'lanenav_http_requests_total{method="POST",route="unmatched",status="400"}'),
+    ],
+    ids=["negative-length", "nul-in-header", "length-and-chunked"],
+)  # fmt: skip
+def test_serve__malformed_http_gets_the_json_envelope(live_server, head, counter):
+    port, base, _ = live_server
+    before = _metric(base, counter)
+    _, answer = _exchange(port, head, wait_s=5.0)
+    status, _, rest = answer.partition(b"\r\n")
+    assert status.startswith(b"HTTP/1.1 400"), answer[:300]
+    headers, _, body = rest.partition(b"\r\n\r\n")
+    assert b"content-type: application/json" in headers.lower()
+    assert json.loads(body)["error"]["code"] == "bad_request"
+    assert _metric(base, counter) == before + 1
+
+
+def test_serve__control_characters_in_a_path_cannot_forge_a_log_line(live_server):
+    _, base, log_path = live_server
+    r = httpx.get(f"{base}/nowhere%0aINFO%20lanenav.access:%20forged%1b[31m", timeout=10)
+    assert r.status_code == 404
+    deadline = time.monotonic() + 5
+    while "/nowhere" not in log_path.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    lines = log_path.read_text().splitlines()
+    assert not any(line.startswith("INFO lanenav.access: forged") for line in lines)
+    hit = [line for line in lines if "/nowhere" in line]
+    assert hit and "\\nINFO lanenav.access: forged\\x1b[31m" in hit[0], hit
