@@ -31,7 +31,7 @@ access_log = logging.getLogger("lanenav.access")
 #: Scope key the server's read deadline sets when it cut a request's body off (it answered
 #: 408 itself; the app only saw a disconnect): the access log and the metrics say 408.
 READ_TIMEOUT_KEY = "lanenav.read_timed_out"
-#: Key of the app's :class:`~service.metrics.Metrics` in the lifespan state, where the
+#: Key of the app's :class:`~service.http.metrics.Metrics` in the lifespan state, where the
 #: server's protocol finds it to count the requests that never reach the app.
 METRICS_STATE_KEY = "lanenav_metrics"
 

@@ -11,7 +11,7 @@ request deadline, ``request_timeout_s``). The deadline is armed for every reques
 connection, pipelined ones included: a request that arrived behind another in the same
 packet is parsed only once the one before it is answered (``start_next_cycle``), and its
 clock starts then. A body cut off at the deadline is marked in the request's scope
-(:data:`service.middleware.READ_TIMEOUT_KEY`) so that the access log and the metrics
+(:data:`service.http.middleware.READ_TIMEOUT_KEY`) so that the access log and the metrics
 record the 408 the client got; headers cut off, and HTTP that does not parse (answered
 ``400`` with the error envelope instead of uvicorn's plain text), never reach the app and
 are counted here (``lanenav_http_protocol_errors_total``, through the app's lifespan state).
