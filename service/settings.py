@@ -15,7 +15,7 @@ from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneModelParams
-from service.batch.limits import TrackLimits
+from service.limits import TrackLimits
 
 #: Bundled Lanelet2 demo map (written by ``lanenav demo-map``, shipped as package data).
 DEFAULT_MAP_PATH = Path(__file__).resolve().parent.parent / "mapmatch" / "data" / "demo_city.osm"
@@ -100,7 +100,7 @@ class Settings(BaseSettings):
     #: Successor steps searched to link the lanes of consecutive steps.
     lane_max_hops: int = Field(4, ge=0, le=64)
 
-    # --- recorded tracks (lanenav correct; service.batch.limits) ---
+    # --- recorded tracks (lanenav correct; service.limits) ---
     #: A track file larger than this is refused before it is read, bytes.
     track_max_bytes: int = Field(256 * 1024 * 1024, ge=1)
     #: Rows / points one track may hold (a day at 10 Hz is 864 000).

@@ -25,7 +25,7 @@ A :class:`Track` is path-like (its source file) and :func:`read_track` passes an
 track through, so code that takes a track path (``DriveCorrector.correct_file``, jobs) also
 takes a track read with options (a map frame, a vehicle).
 
-Bounds (:class:`service.batch.limits.TrackLimits`, from the settings): a file over
+Bounds (:class:`service.limits.TrackLimits`, from the settings): a file over
 ``max_bytes`` is refused before it is read, a track of more than ``max_fixes`` rows or
 points is refused, a time beyond ``max_abs_time_s`` marks its row unusable, and a CSV
 field over the csv module's field limit (128 KiB) or a JSON document nested deeper than
@@ -49,7 +49,7 @@ import numpy as np
 
 from service.batch.errors import TrackError
 from service.batch.geo import enu_m, headings_deg
-from service.batch.limits import TrackLimits
+from service.limits import TrackLimits
 from service.settings import default_track_limits
 
 log = logging.getLogger(__name__)
