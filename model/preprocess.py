@@ -15,8 +15,19 @@
   after a JPEG's EOI. No structural check of our own second-guesses the codec (one used
   to reject a PNG with bytes after IEND while it passed a cut JPEG with an EOI appended).
   Limit of the rule: libjpeg decodes a scan that is cut and then followed by an EOI
-  marker (it fills the rest grey and only warns, which OpenCV does not report), so such
-  a file is used.
+  marker (it fills the rest grey and only warns, which OpenCV does not report). Two checks
+  of our own catch what that warning would have said (:func:`_check_complete`): a scan
+  with fewer entropy-coded bytes than its blocks need at the least, and a decode whose
+  last row of blocks is libjpeg's exact fill grey (128, 128, 128) under an image that is
+  not; both are :class:`ImageDecodeError`;
+* the JPEG marker stream is walked once, in bounded time and memory
+  (:func:`_jpeg_header`): at most ``MAX_JPEG_MARKERS`` markers in the file (restart
+  markers aside) and ``MAX_JPEG_HEADER_BYTES`` before the frame header, else
+  :class:`ImageDecodeError`; what the decode will allocate is estimated from the header
+  (the output, plus for a progressive JPEG libjpeg's whole-image coefficient buffers, 2
+  bytes per coefficient of every component at full resolution whatever the DCT scaling,
+  so 4:4:4 costs twice 4:2:0) and refused over ``MAX_DECODE_BYTES`` with
+  :class:`ImageTooLargeError`.
 
 ``prepare`` then centre-crops to 3:2 and resizes with ``model.geometry.crop_resize`` and
 returns the homography from original to input pixels.
@@ -24,7 +35,10 @@ returns the homography from original to input pixels.
 
 from __future__ import annotations
 
+import math
+import re
 import struct
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -41,11 +55,26 @@ MAX_DECODED_PIXELS = 40_000_000
 MAX_PIXELS = 100_000_000  # 100 MP: above every phone camera in use, 1/9 of 30000^2
 MAX_SIDE_PX = 30_000
 MIN_SIDE_PX = 16  # a 16 px side is already upscaled >= 8x into the paper's input
+# The JPEG marker stream: a phone photo has a few dozen markers and its metadata (EXIF,
+# XMP with an extended part, ICC, MPF) stays under a few hundred KiB before the frame
+# header; a file padded with millions of fill bytes or empty comments costs seconds of
+# libjpeg's time (and used to cost more of ours) for nothing.
+MAX_JPEG_MARKERS = 1000
+MAX_JPEG_HEADER_BYTES = 4 * 1024 * 1024
+# Memory one decode may allocate: a progressive 24 MP 4:4:4 photo (about 150 MB of
+# coefficients) fits; a 27 KB progressive file declaring 10000x10000 (300 MB) does not.
+MAX_DECODE_BYTES = 192 * 1024 * 1024
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 # SOF markers carry the frame size; C4 (DHT), C8 (JPG) and CC (DAC) share the range.
 _SOF_MARKERS = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+_PROGRESSIVE = {0xC2, 0xC6, 0xCA, 0xCE}
+_HUFFMAN = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7}  # the others are arithmetic-coded
+_NOT_FILL = re.compile(rb"[^\xff]")
+# a marker inside or after the entropy-coded data: 0xFF then neither a stuffed 0x00, a
+# fill byte nor a restart marker (RSTn, which a restart interval repeats legitimately)
+_SCAN_MARKER = re.compile(rb"\xff[\x01-\xcf\xd8-\xfe]")
 _REDUCED = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
             8: cv2.IMREAD_REDUCED_COLOR_8}  # fmt: skip
 
@@ -72,19 +101,60 @@ def _exif_orientation(segment: bytes) -> int:
     return 1
 
 
-def _jpeg_header(data: bytes) -> tuple[int, int, int, int]:
-    """``(width, height, sos_offset, exif_orientation)`` from the JPEG marker stream."""
+@dataclass(frozen=True, slots=True)
+class _JpegHeader:
+    """What the marker stream says before the image data. ``sampling``: ``(h, v)`` factors
+    per component; ``scan_bytes``: bytes from the first scan to the end-of-image marker
+    (or the end of the data)."""
+
+    width: int
+    height: int
+    orientation: int
+    marker: int  # the SOF marker: progressive / Huffman
+    sampling: tuple[tuple[int, int], ...]
+    scan_bytes: int
+
+    def blocks(self) -> int:
+        """8x8 blocks of all components at full resolution."""
+        hmax = max(h for h, _ in self.sampling)
+        vmax = max(v for _, v in self.sampling)
+        return sum(
+            math.ceil(math.ceil(self.width * h / hmax) / 8)
+            * math.ceil(math.ceil(self.height * v / vmax) / 8)
+            for h, v in self.sampling
+        )
+
+    def decode_bytes(self, factor: int) -> int:
+        """Memory the decode at scale ``1/factor`` allocates: the BGR output, and for a
+        progressive JPEG the coefficient buffers (64 x 2 bytes a block)."""
+        out = math.ceil(self.width / factor) * math.ceil(self.height / factor) * 3
+        return out + (128 * self.blocks() if self.marker in _PROGRESSIVE else 0)
+
+
+def _jpeg_header(data: bytes) -> _JpegHeader:
+    """Walk the JPEG marker stream once, in bounded time (see the module docstring)."""
     pos = 2
     size: tuple[int, int] | None = None
+    sof = 0
+    sampling: tuple[tuple[int, int], ...] = ()
     orientation = 1
+    markers = 0
     n = len(data)
     while pos + 4 <= n:
+        if size is None and pos > MAX_JPEG_HEADER_BYTES:
+            raise ImageDecodeError(
+                f"JPEG has more than {MAX_JPEG_HEADER_BYTES} bytes before its frame header"
+            )
         if data[pos] != 0xFF:
             raise ImageDecodeError(f"corrupt JPEG: bad marker at byte {pos}")
         marker = data[pos + 1]
-        if marker == 0xFF:  # fill byte
-            pos += 1
+        if marker == 0xFF:  # fill bytes: skip the run at C speed
+            m = _NOT_FILL.search(data, pos + 1)
+            pos = (m.start() if m else n) - 1
             continue
+        markers += 1
+        if markers > MAX_JPEG_MARKERS:
+            raise ImageDecodeError(f"JPEG has more than {MAX_JPEG_MARKERS} markers")
         if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
             pos += 2
             continue
@@ -92,20 +162,71 @@ def _jpeg_header(data: bytes) -> tuple[int, int, int, int]:
         if length < 2:
             raise ImageDecodeError(f"corrupt JPEG: bad segment length at byte {pos}")
         if marker in _SOF_MARKERS:
-            if pos + 9 > n:
+            if pos + 10 > n:
                 break
-            height, width = struct.unpack(">HH", data[pos + 5 : pos + 9])
-            size = (width, height)
+            height, width, count = struct.unpack(">HHB", data[pos + 5 : pos + 10])
+            comps = data[pos + 10 : pos + 10 + 3 * count]
+            sampling = tuple((b >> 4, b & 15) for b in comps[1::3])
+            if len(sampling) != count or count == 0 or min(min(hv) for hv in sampling) < 1:
+                raise ImageDecodeError("corrupt JPEG: bad frame header")
+            size, sof = (width, height), marker
         if marker == 0xE1 and orientation == 1:
             orientation = _exif_orientation(data[pos + 4 : pos + 2 + length])
         if marker == 0xDA:  # start of scan: entropy-coded data follows
             if size is None:
                 raise ImageDecodeError("corrupt JPEG: scan before frame header")
-            return size[0], size[1], pos, orientation
+            end = _scan_end(data, pos + 2 + length, MAX_JPEG_MARKERS - markers)
+            return _JpegHeader(size[0], size[1], orientation, sof, sampling, end - pos)
         if marker == 0xD9:
             break
         pos += 2 + length
     raise ImageDecodeError("truncated JPEG: header ends before the image data")
+
+
+def _scan_end(data: bytes, start: int, markers_left: int) -> int:
+    """Offset of the end-of-image marker after ``start`` (the data's length if none);
+    :class:`ImageDecodeError` past ``markers_left`` more markers (the scans, tables and
+    comments of a progressive file)."""
+    for k, m in enumerate(_SCAN_MARKER.finditer(data, start)):
+        if data[m.start() + 1] == 0xD9:
+            return m.start()
+        if k >= markers_left:
+            raise ImageDecodeError(f"JPEG has more than {MAX_JPEG_MARKERS} markers")
+    return len(data)
+
+
+# EXIF orientation -> the edge of the upright image that holds the file's last pixel row
+_LAST_ROW_EDGE = {1: "bottom", 2: "bottom", 3: "top", 4: "top", 5: "right", 6: "left",
+                  7: "left", 8: "right"}  # fmt: skip
+
+
+def _check_complete(header: _JpegHeader, img: np.ndarray, factor: int) -> None:
+    """:class:`ImageDecodeError` where libjpeg ran out of data and filled the rest.
+
+    A Huffman-coded block takes at least 2 bits in a sequential scan (a DC code and an AC
+    code, each at least 1 bit) and 1 bit in a progressive file's first DC scan, so fewer
+    bytes than that cannot hold the declared size. A short scan that is not that short
+    shows in the decode: libjpeg fills the blocks it has no data for with zero
+    coefficients, exact (128, 128, 128), from the first missing one to the end, so the
+    last row of blocks is all of it; an image that is not all of it was cut.
+    """
+    if header.marker in _HUFFMAN:
+        bits = 1 if header.marker in _PROGRESSIVE else 2
+        if header.blocks() * bits > 8 * header.scan_bytes:
+            raise ImageDecodeError(
+                f"truncated JPEG: {header.scan_bytes} bytes of image data cannot hold "
+                f"{header.width}x{header.height} px (cut, or a patched size)"
+            )
+    # the file's last row of blocks, where EXIF orientation put it, and its first row
+    t = max(1, 8 // factor)
+    edges = {"bottom": img[-t:], "top": img[:t], "left": img[:, :t], "right": img[:, -t:]}
+    last = _LAST_ROW_EDGE.get(header.orientation, "bottom")
+    first = {"bottom": "top", "top": "bottom", "left": "right", "right": "left"}[last]
+    if np.all(edges[last] == 128) and not np.all(edges[first] == 128):
+        raise ImageDecodeError(
+            "truncated JPEG: the image data ends early and the decoder filled the rest grey "
+            "(cut, or a patched size)"
+        )
 
 
 def _png_header(data: bytes) -> tuple[int, int]:
@@ -118,8 +239,8 @@ def _png_header(data: bytes) -> tuple[int, int]:
 def image_size(data: bytes) -> tuple[str, int, int]:
     """``(format, width, height)`` from the header alone (stored size, before EXIF)."""
     if data.startswith(_JPEG_MAGIC):
-        w, h, _, _ = _jpeg_header(data)
-        return "jpeg", w, h
+        header = _jpeg_header(data)
+        return "jpeg", header.width, header.height
     if data.startswith(_PNG_MAGIC):
         w, h = _png_header(data)
         return "png", w, h
@@ -172,7 +293,12 @@ def decode_image_scaled(
     data = bytes(data)
     if not data:
         raise ImageDecodeError("empty image data")
-    fmt, width, height = image_size(data)
+    header: _JpegHeader | None = None
+    if data.startswith(_JPEG_MAGIC):
+        header = _jpeg_header(data)  # once: it walks the whole marker stream
+        fmt, width, height = "jpeg", header.width, header.height
+    else:
+        fmt, width, height = image_size(data)
     if width == 0 or height == 0:
         raise ImageDecodeError(f"corrupt {fmt.upper()}: zero size {width}x{height}")
     if width > MAX_SIDE_PX or height > MAX_SIDE_PX or width * height > MAX_PIXELS:
@@ -186,14 +312,20 @@ def decode_image_scaled(
         )
     factor = 1
     shown_wh = (width, height)
-    if fmt == "jpeg":
-        _, _, _, orientation = _jpeg_header(data)
+    if header is not None:
+        orientation = header.orientation
         shown_wh = (height, width) if orientation >= 5 else (width, height)  # 5..8 transpose
         factor = _reduction(*shown_wh, min_size_wh)
     if width * height / factor**2 > MAX_DECODED_PIXELS:
         raise ImageTooLargeError(
             f"{fmt.upper()} of {width}x{height} px would decode to more than "
             f"{MAX_DECODED_PIXELS // 1_000_000} MP"
+        )
+    if header is not None and header.decode_bytes(factor) > MAX_DECODE_BYTES:
+        kind = "progressive " if header.marker in _PROGRESSIVE else ""
+        raise ImageTooLargeError(
+            f"{kind}JPEG of {width}x{height} px would take {header.decode_bytes(factor)} bytes "
+            f"to decode, over the limit of {MAX_DECODE_BYTES}"
         )
     try:
         img = cv2.imdecode(np.frombuffer(data, np.uint8), _REDUCED[factor])
@@ -207,6 +339,8 @@ def decode_image_scaled(
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     elif img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    if header is not None:
+        _check_complete(header, img, factor)
     if factor == 1:  # PNGs with an eXIf rotation, or a JPEG tag the header walk missed
         shown_wh = (int(img.shape[1]), int(img.shape[0]))
     return np.ascontiguousarray(img), shown_wh

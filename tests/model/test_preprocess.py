@@ -253,3 +253,75 @@ def test_decode_image__cut_before_the_end_is_refused_for_both_formats(fmt):
     end = data.rfind(b"\xff\xd9") if fmt == "jpeg" else data.rfind(b"IEND") - 4
     with pytest.raises(ImageDecodeError, match="truncated"):
         decode_image(data[:end])
+
+
+def _textured(w: int = 320, h: int = 240, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return cv2.GaussianBlur(rng.integers(0, 255, (h, w, 3), dtype=np.uint8), (9, 9), 3)
+
+
+def _patch_sof(data: bytes, w: int, h: int, marker: bytes = b"\xff\xc0") -> bytes:
+    i = data.index(marker)
+    return data[: i + 5] + struct.pack(">HH", h, w) + data[i + 9 :]
+
+
+def test_decode_image__fill_bytes_before_the_frame_header_refused():
+    # 9.9 MB of 0xFF fill: 5 s of decoding on the inference thread; now one fast refusal
+    data = _jpeg(_textured())
+    with pytest.raises(ImageDecodeError, match="bytes before its frame header"):
+        decode_image(data[:2] + b"\xff" * 9_900_000 + data[2:])
+    # fill within the limit is still an image (libjpeg skips it)
+    assert decode_image(data[:2] + b"\xff" * 100_000 + data[2:]).shape == (240, 320, 3)
+
+
+@pytest.mark.parametrize("where", ["before the scan", "after the scan"])
+def test_decode_image__millions_of_empty_comments_refused(where):
+    data = _jpeg(_textured())
+    comments = b"\xff\xfe\x00\x02" * 2_400_000
+    bad = data[:2] + comments + data[2:] if where == "before the scan" else (
+        data[:-2] + comments + data[-2:]
+    )  # fmt: skip
+    with pytest.raises(ImageDecodeError, match="more than 1000 markers"):
+        decode_image(bad)
+
+
+def test_decode_image__restart_markers_do_not_count_as_markers():
+    # a restart interval of one MCU: 300 RST markers in a 320x240 4:2:0 scan
+    ok, buf = cv2.imencode(".jpg", _textured(), [cv2.IMWRITE_JPEG_RST_INTERVAL, 1])
+    assert ok
+    assert decode_image(buf.tobytes()).shape == (240, 320, 3)
+
+
+def test_decode_image__progressive_memory_bound_by_pixels_and_sampling():
+    # a 27 KB progressive JPEG declaring 10000x10000 took 286 MB to decode: refused by the
+    # estimate (whole-image coefficient buffers), 413
+    prog = cv2.imencode(".jpg", _textured(), [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
+    with pytest.raises(ImageTooLargeError, match="progressive JPEG of 10000x10000"):
+        decode_image(_patch_sof(prog, 10000, 10000, b"\xff\xc2"))
+    # 8000x8000 costs 192 MB of coefficients in 4:4:4 (refused) but 96 MB in 4:2:0 (that
+    # one is then refused for having far too little image data, not for its memory)
+    params = [cv2.IMWRITE_JPEG_PROGRESSIVE, 1, cv2.IMWRITE_JPEG_SAMPLING_FACTOR]
+    p444 = cv2.imencode(".jpg", _textured(), [*params, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])
+    p420 = cv2.imencode(".jpg", _textured(), [*params, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_420])
+    with pytest.raises(ImageTooLargeError, match="progressive"):
+        decode_image(_patch_sof(p444[1].tobytes(), 8000, 8000, b"\xff\xc2"))
+    with pytest.raises(ImageDecodeError, match="truncated"):
+        decode_image(_patch_sof(p420[1].tobytes(), 8000, 8000, b"\xff\xc2"))
+    # a baseline file of that size decodes row by row: no coefficient buffers to count
+    with pytest.raises(ImageDecodeError, match="truncated"):
+        decode_image(_patch_sof(_jpeg(_textured()), 8000, 8000))
+
+
+@pytest.mark.parametrize("size_wh", [(640, 480), (336, 256), (3200, 2400)])
+def test_decode_image__patched_size_with_too_little_data_is_truncated(size_wh):
+    # libjpeg only warns ("premature end of data segment") and fills the rest grey; OpenCV
+    # does not report the warning, so the frame used to be answered 200, accepted
+    data = _patch_sof(_jpeg(_textured()), *size_wh)
+    with pytest.raises(ImageDecodeError, match="truncated JPEG"):
+        decode_image(data)
+
+
+def test_decode_image__grey_and_black_images_are_not_truncated():
+    # libjpeg's fill is exact grey 128; a uniform grey image is all of it, not cut
+    for img in (np.full((240, 320, 3), 128, np.uint8), np.zeros((240, 320, 3), np.uint8)):
+        assert decode_image(_jpeg(img)).shape == (240, 320, 3)
