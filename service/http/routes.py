@@ -30,11 +30,20 @@ from service.http.state import ServiceState, StateDep
 _ERRORS = {
     status: {"model": ErrorResponse, "description": text}
     for status, text in (
+        (
+            400,
+            "malformed HTTP request or multipart body, or over a multipart limit (a field "
+            "over 1 MiB, more than 1000 fields or files)",
+        ),
         (401, "missing or unknown API key (with a WWW-Authenticate challenge)"),
         (408, "request headers or body not received within the read timeout"),
-        (413, "body over the size limit, or image over the pixel limit"),
+        (413, "body over the size limit, or image over the pixel or decode-memory limit"),
         (415, "image is neither JPEG nor PNG"),
-        (422, "missing, repeated or invalid field, or undecodable image"),
+        (
+            422,
+            "missing, repeated or invalid field, or undecodable image (corrupt, truncated, "
+            "over the JPEG marker limits)",
+        ),
         (503, "overloaded or deadline exceeded (see Retry-After), or not ready"),
     )
 }
@@ -98,7 +107,7 @@ def _finite(**kw: Any) -> Any:
     response_model=LocalizeResponse,
     tags=["localize"],
     dependencies=[Depends(reject_repeated_fields)],
-    responses={s: _ERRORS[s] for s in (408, 413, 415, 422)},
+    responses={s: _ERRORS[s] for s in (400, 408, 413, 415, 422)},
 )
 async def localize(
     state: StateDep,

@@ -453,3 +453,76 @@ def test_pool__model_threads_are_set_on_the_inference_thread():
         assert pool.call(threading.get_ident) == pool.call(threading.get_ident)
     finally:
         pool.shutdown()
+
+
+def _patched_sof(data: bytes, w: int, h: int, marker: bytes) -> bytes:
+    import struct
+
+    i = data.index(marker)
+    return data[: i + 5] + struct.pack(">HH", h, w) + data[i + 9 :]
+
+
+def _hostile_jpeg(kind: str) -> bytes:
+    import cv2
+
+    img = road_frame(3)
+    base = encode(img, ".jpg")
+    if kind == "fill":  # 9.9 MB of 0xFF fill bytes: 5 s on the inference thread
+        return base[:2] + b"\xff" * 9_900_000 + base[2:]
+    if kind == "comments":  # 2.4 M empty COM segments: 3.7 s
+        return base[:2] + b"\xff\xfe\x00\x02" * 2_400_000 + base[2:]
+    if kind == "progressive":  # 10000x10000 declared: 286 MB of coefficients
+        prog = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
+        return _patched_sof(prog, 10000, 10000, b"\xff\xc2")
+    return _patched_sof(base, 1280, 960, b"\xff\xc0")  # too little data: libjpeg fills grey
+
+
+@pytest.mark.parametrize(
+    ("kind", "status", "code"),
+    [
+        ("fill", 422, "undecodable_image"),
+        ("comments", 422, "undecodable_image"),
+        ("progressive", 413, "image_too_large"),
+        ("truncated", 422, "undecodable_image"),
+    ],
+)
+def test_localize__hostile_jpegs_are_refused_before_costing_time_or_memory(
+    predictor, hdmap, kind, status, code
+):
+    with make_client(predictor, hdmap, max_body_bytes=12 * 1024 * 1024) as c:
+        r = _post(c, _hostile_jpeg(kind))
+        assert r.status_code == status, r.text[:300]
+        assert r.json()["error"]["code"] == code
+
+
+def _multipart(parts: list[tuple[str, str | None, bytes]]) -> tuple[bytes, str]:
+    boundary = "lanenavtestboundary"
+    out = []
+    for name, filename, value in parts:
+        disp = f'form-data; name="{name}"' + (f'; filename="{filename}"' if filename else "")
+        out.append(f"--{boundary}\r\nContent-Disposition: {disp}\r\n\r\n".encode() + value)
+    body = b"\r\n".join(out) + f"\r\n--{boundary}--\r\n".encode()
+    return body, f"multipart/form-data; boundary={boundary}"
+
+
+@pytest.mark.parametrize(
+    "case", ["field over 1 MB", "over 1000 parts", "100 KB file name", "no boundary"]
+)
+def test_localize__multipart_limits_get_the_envelope_and_a_listed_status(client, case):
+    fix = [("lat", None, str(ON_ROAD[0]).encode()), ("lon", None, str(ON_ROAD[1]).encode())]
+    image = [("image", "f.jpg", encode(road_frame(0), ".jpg"))]
+    parts = {
+        "field over 1 MB": [*fix, ("track", None, b"t" * 1_100_000), *image],
+        "over 1000 parts": [*fix, *[("x", None, b"1")] * 1001, *image],
+        "100 KB file name": [*fix, ("image", "n" * 100_000 + ".jpg", b"\xff\xd8\xff")],
+        "no boundary": [*fix, *image],
+    }[case]
+    body, ctype = _multipart(parts)
+    if case == "no boundary":
+        ctype = "multipart/form-data"
+    r = client.post("/localize", content=body, headers={"content-type": ctype})
+    # 400 with the envelope, a status the contract lists for /localize (it did not)
+    assert r.status_code == 400, r.text[:300]
+    assert r.json()["error"]["code"] == "bad_request" and r.json()["error"]["message"]
+    responses = client.get("/openapi.json").json()["paths"]["/localize"]["post"]["responses"]
+    assert "400" in responses
