@@ -426,35 +426,55 @@ def _accuracy_from_hdop(hdop: str | None) -> str | None:
         return None
 
 
-def _read_gpx(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
+_GPX_POINTS = ("trkpt", "rtept", "wpt")
+
+
+def _gpx_points(path: Path, opt: _Options) -> dict[str, list[tuple[dict, dict]]]:
+    """``(attributes, {child tag: text})`` of every trkpt, rtept and wpt, in file order.
+
+    Streamed (``iterparse``, each point cleared once read), so that memory follows the
+    points kept, not the document's tree, and a file of too many points stops early.
+    """
+    by_kind: dict[str, list[tuple[dict, dict]]] = {k: [] for k in _GPX_POINTS}
+    count = 0
     try:
-        root = ET.parse(path).getroot()
+        events = ET.iterparse(path, events=("start", "end"))
+        _, root = next(events)
+        if _local(root.tag) != "gpx":
+            raise TrackError(f"{path}: root element is <{_local(root.tag)}>, not <gpx>")
+        for event, el in events:
+            kind = _local(el.tag)
+            if event != "end" or kind not in by_kind:
+                continue
+            child = {_local(c.tag): (c.text or "") for c in el.iter() if c is not el}
+            by_kind[kind].append((dict(el.attrib), child))
+            count += 1
+            opt.check_count(path, count, "points")
+            el.clear()
     except (OSError, ET.ParseError) as e:
         raise TrackError(f"{path}: not a readable GPX file ({e})") from e
-    if _local(root.tag) != "gpx":
-        raise TrackError(f"{path}: root element is <{_local(root.tag)}>, not <gpx>")
-    by_kind = {
-        k: [el for el in root.iter() if _local(el.tag) == k] for k in ("trkpt", "rtept", "wpt")
-    }
-    kind = next((k for k in ("trkpt", "rtept", "wpt") if by_kind[k]), "trkpt")
+    return by_kind
+
+
+def _read_gpx(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
+    by_kind = _gpx_points(path, opt)
+    kind = next((k for k in _GPX_POINTS if by_kind[k]), "trkpt")
     points = by_kind[kind]
-    opt.check_count(path, len(points), f"{kind} points")
     others = [f"{len(v)} {k}" for k, v in by_kind.items() if v and k != kind]
     if others:
         warnings.append(
             f"{path.name}: read the {len(points)} {kind} points; {' and '.join(others)} not used"
         )
-    children = [{_local(c.tag): (c.text or "") for c in el.iter() if c is not el} for el in points]
-    has_time = any(c.get("time", "").strip() for c in children)
+    has_time = any(child.get("time", "").strip() for _, child in points)
     fixes = []
-    for i, (el, child) in enumerate(zip(points, children, strict=True), start=1):
+    for i, (attrib, child) in enumerate(points, start=1):
         fixes.append(
             _make_fix(
                 i,
                 f"{path.name} point {i}",
                 child.get("time"),
-                el.get("lat"),
-                el.get("lon"),
+                attrib.get("lat"),
+                attrib.get("lon"),
                 child.get("course") or child.get("heading"),
                 child.get("accuracy") or _accuracy_from_hdop(child.get("hdop")),
                 child.get("image"),
