@@ -84,13 +84,12 @@ class ReadDeadlineProtocol(H11Protocol):
             self._arm()  # the first bytes of a request (kept-alive or pipelined) are in
 
     def send_400_response(self, msg: str) -> None:
-        # HTTP that h11 cannot parse (a negative Content-Length, a NUL in a header, both
-        # Content-Length and Transfer-Encoding): the envelope, not uvicorn's plain text
+        # HTTP that h11 cannot parse (a negative Content-Length, a NUL in a header): the
+        # envelope, not uvicorn's plain text (whose ``msg`` names no cause)
         self._disarm()
         self._count_protocol_error(400)
-        self.transport.write(
-            _raw_error(400, "Bad Request", "bad_request", f"malformed HTTP request: {msg}")
-        )
+        message = "malformed HTTP request: its framing or headers do not parse"
+        self.transport.write(_raw_error(400, "Bad Request", "bad_request", message))
         self.transport.close()
 
     def connection_lost(self, exc: Exception | None) -> None:
