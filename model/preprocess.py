@@ -64,6 +64,9 @@ MAX_JPEG_HEADER_BYTES = 4 * 1024 * 1024
 # Memory one decode may allocate: a progressive 24 MP 4:4:4 photo (about 150 MB of
 # coefficients) fits; a 27 KB progressive file declaring 10000x10000 (300 MB) does not.
 MAX_DECODE_BYTES = 192 * 1024 * 1024
+# An image file larger than this is refused before it is read (a batch frame; the HTTP
+# body limit is lower): above any camera's JPEG, room for a 24 MP PNG.
+MAX_IMAGE_FILE_BYTES = 64 * 1024 * 1024
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

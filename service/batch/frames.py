@@ -187,7 +187,7 @@ def iter_frames(
     """Yield ``(image_bgr or None, note or None)`` per ref, in order. Image files go
     through the model's own decoder (EXIF orientation applied, as the service does)."""
     from model.errors import ModelError
-    from model.preprocess import decode_image
+    from model.preprocess import MAX_IMAGE_FILE_BYTES, decode_image
 
     cap = None
     pos = -1  # index of the frame last grabbed from the video
@@ -196,6 +196,9 @@ def iter_frames(
         for r in refs:
             if r.path is not None:
                 try:
+                    size = r.path.stat().st_size
+                    if size > MAX_IMAGE_FILE_BYTES:  # refused unread: a frame costs its size
+                        raise OSError(f"{size} bytes, over {MAX_IMAGE_FILE_BYTES}")
                     yield decode_image(r.path.read_bytes()), None
                 except (OSError, ModelError) as e:
                     yield None, f"frame unreadable: {r.path} ({e})"

@@ -75,3 +75,18 @@ def test_images__matched_by_time_in_file_name(tmp_path: Path) -> None:
         empty = tmp_path / "empty"
         empty.mkdir()
         plan_frames(track.fixes, track_path=gpx, images_dir=empty)
+
+
+def test_images__a_frame_file_over_the_limit_is_refused_unread(tmp_path: Path) -> None:
+    # a 1 GiB sparse "frame" was read whole before the decoder refused it
+    from model.preprocess import MAX_IMAGE_FILE_BYTES
+    from service.batch.frames import FrameRef
+
+    big = tmp_path / "big.jpg"
+    with open(big, "wb") as f:
+        f.truncate(MAX_IMAGE_FILE_BYTES + 1)
+    ok = tmp_path / "ok.png"
+    cv2.imwrite(str(ok), np.full((48, 64, 3), 90, np.uint8))
+    out = list(iter_frames([FrameRef(path=big), FrameRef(path=ok)]))
+    assert out[0][0] is None and "over" in out[0][1] and str(MAX_IMAGE_FILE_BYTES) in out[0][1]
+    assert out[1][0] is not None and out[1][0].shape == (48, 64, 3)
