@@ -109,8 +109,9 @@ class Settings(BaseSettings):
     #: default is 2100-01-01 in Unix time.
     track_max_abs_time_s: float = Field(4_102_444_800.0, gt=0.0)
     #: Matched fixes further apart in time than this start a new segment of the drive
-    #: (the lane model restarts from the GNSS term), seconds.
-    track_split_gap_s: float = Field(300.0, gt=0.0)
+    #: (the lane model restarts from the GNSS term), seconds; at most an hour, so that no
+    #: transition is ever sized by a longer gap.
+    track_split_gap_s: float = Field(300.0, gt=0.0, le=3600.0)
 
     @field_validator("map_origin", mode="before")
     @classmethod
