@@ -35,6 +35,8 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("demo-map", "demo_map", "write the deterministic Lanelet2 demo map"),
     ("simulate-drive", "simulate_drive", "render a simulated drive on an HD map"),
     ("correct", "correct", "correct a recorded drive offline (HMM over lanes)"),
+    ("autolabel", "autolabel", "label drives from the map and the fix (no camera) for training"),
+    ("adapt", "adapt", "re-estimate the backbone's batch-norm statistics on unlabelled frames"),
     ("score", "score", "score a corrected drive against its truth"),
     ("openapi", "openapi", "write the OpenAPI document of the app"),
 ]
@@ -45,6 +47,7 @@ BENCH_TARGETS: list[tuple[str, str]] = [
     ("map", "map match + snap fixes per second"),
     ("service", "HTTP latency and throughput against a local server"),
     ("fusion", "lane accuracy of GNSS, camera and their fusion at several fix noises"),
+    ("autolabel", "label quality of lanenav autolabel on simulated drives over the threshold"),
 ]
 
 

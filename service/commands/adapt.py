@@ -1,0 +1,56 @@
+"""``lanenav adapt``: adapt weights to a team's camera without labels, by re-estimating
+the backbone's batch-norm statistics on its frames (:mod:`model.adapt`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--frames",
+        type=Path,
+        required=True,
+        help="folder of unlabelled frames of the camera to adapt to (JPEG/PNG, searched "
+        "recursively)",
+    )
+    parser.add_argument("--out", type=Path, required=True, help="adapted checkpoint (.pt)")
+    parser.add_argument(
+        "--weights",
+        type=Path,
+        default=None,
+        help="checkpoint to adapt (default: the shipped model)",
+    )
+    parser.add_argument(
+        "--batch-size", type=int, default=16, help="frames per forward pass (statistics per batch)"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from model.adapt import adapt_checkpoint
+    from model.errors import ModelError
+    from model.predictor import DEFAULT_WEIGHTS
+
+    weights = args.weights or DEFAULT_WEIGHTS
+    if args.batch_size < 1:
+        print("lanenav adapt: --batch-size must be >= 1", file=sys.stderr)
+        return 2
+    if args.out.resolve() == Path(weights).resolve():
+        print("lanenav adapt: --out must not overwrite --weights", file=sys.stderr)
+        return 2
+    try:
+        res = adapt_checkpoint(weights, args.frames, args.out, batch_size=args.batch_size)
+    except (ModelError, OSError, ValueError) as e:
+        print(f"lanenav adapt: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"adapted {res.layers} batch-norm layers of {weights} on {res.frames} frames of "
+        f"{args.frames} ({res.skipped} unreadable, skipped) -> {args.out}"
+    )
+    print(
+        f"the lane-likelihood calibration was not carried over: `lanenav calibrate --weights "
+        f"{args.out}` fits one"
+    )
+    return 0
