@@ -1,0 +1,171 @@
+"""``lanenav autolabel``: drives labelled from the camera-free lane model, in the folder
+format ``lanenav train`` reads; and a tiny fine-tune from that folder (configs/finetune.toml)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from model.labelled_folder import read_labels
+from service.batch.autolabel import (
+    LOW_POSTERIOR,
+    NEAR_CHANGE,
+    NO_FRAME,
+    NO_ROAD,
+    AutolabelOptions,
+    DecodedFix,
+    decide,
+    read_truth,
+)
+from service.batch.frames import FrameRef
+from service.cli import main
+from service.datagen.drive import GnssErrorModel, simulate_drive
+
+ROOT = Path(__file__).resolve().parents[3]
+# A phone with a good sky view: the test checks the mechanism (decode, selection,
+# labels, files); `lanenav bench autolabel` measures the usual error (MODEL.md).
+CALM_GNSS = GnssErrorModel(lateral_bias_sigma_m=0.3, walk_sigma_m=0.6, white_sigma_m=1.5)
+
+
+@pytest.fixture(scope="module")
+def drive_dir(map_path, hdmap, tmp_path_factory) -> Path:
+    """A 30 s drive with lane changes on the 3-lane test road, in the held-out look,
+    with its video."""
+    out = tmp_path_factory.mktemp("drive")
+    s = simulate_drive(
+        hdmap, out, seconds=30, seed=3, size_wh=(96, 64), gnss=CALM_GNSS, look="plain"
+    )
+    assert s["lane_changes"] >= 1  # the margin has something to do
+    return out
+
+
+@pytest.fixture(scope="module")
+def labelled(drive_dir, map_path, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("labelled") / "autolabel"
+    assert main(["autolabel", str(drive_dir), "--map", str(map_path), "--out", str(out)]) == 0
+    return out
+
+
+def test_autolabel__kept_frames_carry_the_simulators_true_lane(labelled, drive_dir):
+    labels = [json.loads(line) for line in (labelled / "labels.jsonl").read_text().splitlines()]
+    manifest = json.loads((labelled / "manifest.json").read_text())
+    truth = read_truth(drive_dir / "truth.csv")
+    fixes = manifest["drives"][0]["fixes"]
+    assert len(labels) >= 0.4 * fixes, "most of a calm drive is certain"
+    assert manifest["drives"][0]["not_kept"], "the fixes around the lane changes are dropped"
+    for row in labels:
+        src = manifest["files"][row["file"]]
+        true_left, true_count = truth[round(src["timestamp"] * 1000)]
+        assert (row["left"], row["right"]) == (true_left, true_count - 1 - true_left), row
+        assert row["lane_count"] == true_count == src["lane_count"]
+        assert src["posterior"] >= manifest["min_posterior"]
+        # the file is the frame the track names, byte for byte
+        assert (labelled / row["file"]).read_bytes() == (drive_dir / src["image"]).read_bytes()
+        assert src["track"] == str(drive_dir / "track.csv") and src["map_lane_id"]
+
+
+def test_autolabel__folder_reads_as_training_data(labelled):
+    frames = read_labels(labelled)
+    assert frames and all(f.vp_px is None and f.horizon is None for f in frames)
+    assert all(f.lane_count == f.left + f.right + 1 for f in frames)
+
+
+def test_autolabel__video_frames_are_written_as_jpeg(drive_dir, map_path, tmp_path, capsys):
+    out = tmp_path / "from_video"
+    argv = ["autolabel", str(drive_dir / "track.csv"), "--map", str(map_path), "--out", str(out)]
+    assert main([*argv, "--video", str(drive_dir / "drive.mp4")]) == 0
+    assert "kept" in capsys.readouterr().out
+    manifest = json.loads((out / "manifest.json").read_text())
+    name, src = next(iter(manifest["files"].items()))
+    assert name.endswith(".jpg") and src["image"].startswith("drive.mp4@")
+    assert read_labels(out)
+
+
+def test_autolabel__bad_input_is_one_line_and_exit_2(
+    labelled, drive_dir, map_path, tmp_path, capsys
+):
+    track = str(drive_dir / "track.csv")
+    cases = [
+        ([track, "--out", str(tmp_path / "a"), "--min-posterior", "1.5"], "--min-posterior"),
+        ([track, "--out", str(tmp_path / "b"), "--margin", "-1"], "--margin"),
+        ([track, "--out", str(labelled)], "not an empty folder"),
+        ([str(tmp_path / "nope.csv"), "--out", str(tmp_path / "c")], "not found"),
+        ([track, track, "--images", str(drive_dir), "--out", str(tmp_path / "d")], "single"),
+    ]
+    before = sorted(p.name for p in labelled.iterdir())
+    for argv, words in cases:
+        assert main(["autolabel", *argv, "--map", str(map_path)]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("lanenav autolabel: ") and words in err and "\n" not in err, err
+    assert sorted(p.name for p in labelled.iterdir()) == before  # nothing lost
+
+
+def _fix(posterior: float, change_s: float = math.inf) -> DecodedFix:
+    return DecodedFix(1, 3, posterior, "L1", change_s)
+
+
+def test_decide__one_reason_per_fix_in_order():
+    frame = FrameRef(path=Path("f.jpg"))
+    decoded = {
+        0: _fix(0.999),
+        1: _fix(0.5),
+        2: _fix(0.999, 1.0),
+        3: _fix(0.999),
+        4: _fix(0.5, 0.0),
+    }
+    refs = [frame, frame, frame, FrameRef(note="frame missing"), frame, frame]
+    labels = decide(decoded, {5: NO_ROAD}, refs, AutolabelOptions(0.99, 2.0))
+    reasons = [None, LOW_POSTERIOR, NEAR_CHANGE, NO_FRAME, LOW_POSTERIOR, NO_ROAD]
+    assert [lab.reason for lab in labels] == reasons
+    assert (labels[0].left, labels[0].right) == (1, 1)
+
+
+def test_autolabel_options__refuse_out_of_range():
+    for kw in ({"min_posterior": 0.0}, {"min_posterior": 1.01}, {"margin_s": -0.5}):
+        with pytest.raises(ValueError):
+            AutolabelOptions(**kw)
+
+
+def test_finetune_config__trains_from_an_autolabelled_folder(labelled, tmp_path):
+    """configs/finetune.toml end to end at tiny scale: warm start from a checkpoint, the
+    autolabelled folder mixed with rendered frames, a checkpoint that names the folder."""
+    import torch
+
+    from model.checkpoint import load_checkpoint, save_checkpoint
+    from model.network import EgoLaneNet
+    from model.train import train
+    from model.train_config import load_run_config
+    from tests.model.tiny import tiny_config
+
+    tiny = tiny_config(evidence="softplus", dropout=0.0)
+    start = tmp_path / "start.pt"
+    torch.manual_seed(0)
+    save_checkpoint(start, EgoLaneNet(tiny), tiny, {"name": "tiny"})
+    model_set = [f"model.{k}={json.dumps(v)}" for k, v in tiny.to_dict().items()]
+    run = load_run_config(
+        ROOT / "configs" / "finetune.toml",
+        [
+            *model_set,
+            f'train.init_weights="{start}"',
+            f'train.real_data=["{labelled}"]',
+            "train.splits={ mms-urban = 1.0 }",
+            "train.steps=3",
+            "train.batch_size=4",
+            "train.warmup_steps=1",
+            "train.val_every=3",
+            "train.val_count=2",
+            "train.workers=0",
+            "train.threads=1",
+            "train.max_seconds=0",
+        ],
+    )
+    assert run.train.real_ratio == 0.5 and run.train.init_weights == str(start)
+    summary = train(run, tmp_path / "run", progress=False)
+    assert summary["step"] == 3
+    net, cfg, meta = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert cfg == tiny and meta["training_data"]["real_data"] == [str(labelled)]
+    moved = load_checkpoint(start)[0].state_dict()
+    assert any(not torch.equal(v, moved[k]) for k, v in net.state_dict().items())
