@@ -379,13 +379,17 @@ def write_labelled_folder(
 class QualityPoint:
     """Label quality at one ``(min_posterior, margin_s)``: ``kept`` of ``fixes`` fixes
     (every fix of the drives), ``correct`` of the kept equal to the truth (left and
-    right; a kept fix whose truth is unknown counts as wrong)."""
+    right; a kept fix whose truth is unknown counts as wrong). ``kept_multi`` and
+    ``correct_multi``: the same on carriageways of two lanes or more (a one-lane road
+    labels itself)."""
 
     min_posterior: float
     margin_s: float
     fixes: int
     kept: int
     correct: int
+    kept_multi: int = 0
+    correct_multi: int = 0
 
     @property
     def kept_share(self) -> float:
@@ -394,6 +398,10 @@ class QualityPoint:
     @property
     def correct_share(self) -> float:
         return self.correct / self.kept if self.kept else math.nan
+
+    @property
+    def correct_share_multi(self) -> float:
+        return self.correct_multi / self.kept_multi if self.kept_multi else math.nan
 
 
 def read_truth(path: str | Path) -> dict[int, tuple[int, int] | None]:
@@ -431,17 +439,23 @@ def label_quality(
     points = []
     for thr in thresholds:
         for margin in margins_s:
-            fixes = kept = correct = 0
+            fixes = kept = correct = kept_multi = correct_multi = 0
             for drive, truth in drives:
                 for lab, fix in zip(drive.labels, drive.track.fixes, strict=True):
                     fixes += 1
                     d = lab.decoded
                     if d is None or d.posterior < thr or d.change_distance_s < margin:
                         continue
-                    kept += 1
                     true = None if fix.t_s is None else truth.get(round(fix.t_s * 1000))
-                    correct += int(true == (d.lane_from_left, d.lane_count))
-            points.append(QualityPoint(thr, margin, fixes, kept, correct))
+                    ok = int(true == (d.lane_from_left, d.lane_count))
+                    kept += 1
+                    correct += ok
+                    if d.lane_count > 1:
+                        kept_multi += 1
+                        correct_multi += ok
+            points.append(
+                QualityPoint(thr, margin, fixes, kept, correct, kept_multi, correct_multi)
+            )
     return points
 
 

@@ -171,8 +171,10 @@ def run(args: argparse.Namespace) -> int:
         f"{len(scored)} drives on {len(paths)} training maps, {fixes} fixes, {changes} true "
         f"lane changes; GNSS lateral sigma {args.sigma:g} m, look {args.look}"
     )
-    print("| threshold | margin (s) | kept | correct labels |")
-    print("|---|---|---|---|")
+    print(
+        "| threshold | margin (s) | kept | correct labels | of which on 2+ lanes: kept, correct |"
+    )
+    print("|---|---|---|---|---|")
 
     def pct(v: float) -> str:
         return "-" if math.isnan(v) else f"{100 * v:.1f} %"
@@ -180,7 +182,8 @@ def run(args: argparse.Namespace) -> int:
     for p in points:
         print(
             f"| {p.min_posterior:g} | {p.margin_s:g} | {pct(p.kept_share)} ({p.kept}) | "
-            f"{pct(p.correct_share)} ({p.correct}/{p.kept}) |"
+            f"{pct(p.correct_share)} ({p.correct}/{p.kept}) | {p.kept_multi}, "
+            f"{pct(p.correct_share_multi)} |"
         )
     if args.json:
         args.json.write_text(
@@ -196,6 +199,8 @@ def run(args: argparse.Namespace) -> int:
                             "fixes": p.fixes,
                             "kept": p.kept,
                             "correct": p.correct,
+                            "kept_multi": p.kept_multi,
+                            "correct_multi": p.correct_multi,
                         }
                         for p in points
                     ],

@@ -169,3 +169,31 @@ def test_finetune_config__trains_from_an_autolabelled_folder(labelled, tmp_path)
     assert cfg == tiny and meta["training_data"]["real_data"] == [str(labelled)]
     moved = load_checkpoint(start)[0].state_dict()
     assert any(not torch.equal(v, moved[k]) for k, v in net.state_dict().items())
+
+
+def test_label_quality__counts_unknown_truth_as_wrong_and_splits_multi_lane(tmp_path):
+    from service.batch.autolabel import DriveLabels, FixLabel, label_quality
+    from service.batch.tracks import Track, TrackFix
+
+    fixes = tuple(TrackFix(row=i + 1, t_s=float(i), lat_deg=49.0, lon_deg=8.4) for i in range(4))
+    decoded = [
+        DecodedFix(1, 3, 0.999, "a", math.inf),  # right
+        DecodedFix(0, 3, 0.999, "a", math.inf),  # wrong lane
+        DecodedFix(0, 1, 0.999, "b", math.inf),  # one lane, right
+        DecodedFix(1, 3, 0.999, "a", math.inf),  # truth unknown
+    ]
+    labels = tuple(FixLabel(i, d, None) for i, d in enumerate(decoded))
+    drive = DriveLabels(Track("t.csv", fixes), tuple(FrameRef() for _ in fixes), labels)
+    truth = {0: (1, 3), 1000: (1, 3), 2000: (0, 1), 3000: None}
+    (p,) = label_quality([(drive, truth)], [0.99], [0.0])
+    assert (p.fixes, p.kept, p.correct, p.kept_multi, p.correct_multi) == (4, 4, 2, 3, 1)
+    (q,) = label_quality([(drive, truth)], [0.9999], [0.0])
+    assert q.kept == 0 and math.isnan(q.correct_share)
+
+
+def test_bench_autolabel__refuses_a_reserved_map(capsys):
+    from service.datagen.maps import MAPS_ROOT, RESERVED_FOR_EVAL
+
+    reserved = MAPS_ROOT / RESERVED_FOR_EVAL[0]
+    assert main(["bench", "autolabel", "--map", str(reserved), "--drives", "1"]) == 2
+    assert "reserved for evaluation" in capsys.readouterr().err
