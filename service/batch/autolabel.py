@@ -50,13 +50,12 @@ from service.settings import default_lane_model_params
 
 log = logging.getLogger(__name__)
 
-#: Default smoothed-posterior threshold, chosen on simulated drives of the training maps
-#: in the held-out look at GNSS sigma 2.5 m (MODEL.md "Fleet self-training",
-#: ``lanenav bench autolabel``).
-DEFAULT_MIN_POSTERIOR = 0.99
-#: Default distance in time from a decoded lane change, seconds (the simulator's changes
-#: take 4 s; the decoded moment of a change is uncertain by about a second).
-DEFAULT_MARGIN_S = 3.0
+#: Default smoothed-posterior threshold and lane-change margin (seconds): the pair of
+#: ``lanenav bench autolabel``'s grid with the most correct labels among those that keep
+#: at least 40 % of the fixes, on simulated drives of the training maps at GNSS sigma
+#: 2.5 m (MODEL.md "Fleet self-training"). The simulator's lane changes take 4 s.
+DEFAULT_MIN_POSTERIOR = 0.999
+DEFAULT_MARGIN_S = 5.0
 
 # Why a fix was not kept, in the order the checks run (one reason per fix).
 UNUSABLE = "unusable fix"

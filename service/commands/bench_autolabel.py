@@ -97,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
     from mapmatch import load_map
     from mapmatch.errors import MapMatchError
     from service.batch.autolabel import (
+        DEFAULT_MARGIN_S,
+        DEFAULT_MIN_POSTERIOR,
         AutolabelOptions,
         label_drive,
         label_quality,
@@ -165,11 +167,23 @@ def run(args: argparse.Namespace) -> int:
         print(f"lanenav bench autolabel: {e}", file=sys.stderr)
         return 2
     points = label_quality(scored, args.thresholds, args.margins)
+    # per drive at the defaults: are wrong labels spread thinly, or whole drives?
+    for record, pair in zip(per_map, scored, strict=True):
+        (q,) = label_quality([pair], [DEFAULT_MIN_POSTERIOR], [DEFAULT_MARGIN_S])
+        record.update(kept_at_default=q.kept, correct_at_default=q.correct)
     fixes = sum(len(d.labels) for d, _ in scored)
     changes = sum(r["lane_changes"] for r in per_map)
     print(
         f"{len(scored)} drives on {len(paths)} training maps, {fixes} fixes, {changes} true "
         f"lane changes; GNSS lateral sigma {args.sigma:g} m, look {args.look}"
+    )
+    with_kept = [r for r in per_map if r["kept_at_default"]]
+    clean = sum(1 for r in with_kept if r["correct_at_default"] == r["kept_at_default"])
+    bad = sum(1 for r in with_kept if r["correct_at_default"] < 0.5 * r["kept_at_default"])
+    print(
+        f"at the defaults (posterior >= {DEFAULT_MIN_POSTERIOR:g}, margin {DEFAULT_MARGIN_S:g} "
+        f"s) {len(with_kept)} drives keep frames: every label right in {clean}, most labels "
+        f"wrong in {bad}"
     )
     print(
         "| threshold | margin (s) | kept | correct labels | of which on 2+ lanes: kept, correct |"

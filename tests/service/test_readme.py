@@ -131,3 +131,30 @@ def test_readme__offline_correction_runs_twice_as_pasted(tmp_path):
         assert "offline HMM" in r.stdout
         assert (cwd / "demo" / "drive" / "corrected.csv").is_file()
         assert (cwd / "demo" / "drive" / "corrected.geojson").is_file()
+
+
+@pytest.mark.slow
+def test_readme__fleet_adaptation_runs_twice_as_pasted(tmp_path):
+    """The fleet section runs from the repository root (configs/finetune.toml warm-starts
+    from model/weights/default.pt): the working directory gets both as links."""
+    if not SHIPPED_WEIGHTS.is_file():
+        pytest.skip("no shipped model at model/weights/default.pt")
+    (block,) = shell_blocks("Adapt the model to your fleet")
+    cwd = _venv_dir(tmp_path)
+    (cwd / "configs").symlink_to(ROOT / "configs", target_is_directory=True)
+    (cwd / "model").mkdir()
+    (cwd / "model" / "weights").symlink_to(ROOT / "model" / "weights", target_is_directory=True)
+    for attempt in (1, 2):
+        r = _run_block(block, cwd, timeout_s=900)
+        assert r.returncode == 0, f"run {attempt} failed:\n{r.stdout}\n{r.stderr}"
+        assert re.search(r"^kept [1-9]\d* of \d+ fixes", r.stdout, re.M), r.stdout
+        meta = torch_meta(cwd / "demo" / "fleet" / "adapted.pt")
+        assert meta["adapted_on"]["frames"] > 0
+        assert (cwd / "demo" / "fleet" / "finetune" / "best.pt.calibration.json").is_file()
+        assert (cwd / "demo" / "fleet" / "drive2" / "corrected.csv").is_file()
+
+
+def torch_meta(path: Path) -> dict:
+    from model.checkpoint import read_checkpoint
+
+    return read_checkpoint(path)["meta"]
