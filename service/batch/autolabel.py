@@ -282,6 +282,53 @@ def check_out_dir(out_dir: str | Path) -> Path:
     return out
 
 
+def _write_frame(out: Path, stem: str, ref: FrameRef, img: Any) -> str:
+    """Write one kept frame under ``out`` as ``stem`` plus a suffix; returns its name."""
+    import cv2
+
+    name = f"{stem}{ref.path.suffix.lower()}" if ref.path is not None else f"{stem}.jpg"
+    (out / name).parent.mkdir(parents=True, exist_ok=True)
+    if ref.path is not None:
+        shutil.copyfile(ref.path, out / name)
+    elif not cv2.imwrite(str(out / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95]):
+        raise BatchError(f"{out / name}: cannot write the frame")
+    return name
+
+
+def _write_drive(
+    out: Path, i: int, drive: DriveLabels
+) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]], Counter[str]]:
+    """The kept frames of drive ``i``: their ``labels.jsonl`` rows, manifest entries and
+    the drive's reasons (a frame that cannot be read turns into ``no frame``)."""
+    kept = [lab for lab in drive.labels if lab.kept]
+    refs = [drive.refs[lab.k] for lab in kept]
+    reasons = drive.reasons()
+    rows: list[dict[str, Any]] = []
+    files: dict[str, dict[str, Any]] = {}
+    for lab, ref, (img, note) in zip(kept, refs, iter_frames(refs, video=drive.video), strict=True):
+        if img is None:
+            log.info("fix %d of %s: %s", lab.k, drive.track.path, note)
+            reasons[NO_FRAME] += 1
+            continue
+        d, fix = lab.decoded, drive.track.fixes[lab.k]
+        assert d is not None
+        name = _write_frame(out, f"{i:03d}/{lab.k:06d}", ref, img)
+        rows.append(
+            {"file": name, "left": lab.left, "right": lab.right, "lane_count": d.lane_count}
+        )
+        files[name] = {
+            "track": drive.track.path,
+            "row": fix.row,
+            "image": ref.name if ref.name is not None else fix.image,
+            "timestamp": fix.t_s,
+            "posterior": round(d.posterior, 6),
+            "map_lane_id": d.map_lane_id,
+            "lane_from_left": d.lane_from_left,
+            "lane_count": d.lane_count,
+        }
+    return rows, files, reasons
+
+
 def write_labelled_folder(
     out_dir: str | Path,
     drives: Sequence[DriveLabels],
@@ -295,63 +342,25 @@ def write_labelled_folder(
     Image files are copied byte for byte once they decode (the trainer reads them through
     the service's own crop and resize); video frames are written as JPEG (quality 95).
     """
-    import cv2
-
     out = check_out_dir(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     labels: list[dict[str, Any]] = []
     files: dict[str, dict[str, Any]] = {}
     per_drive = []
     reasons: Counter[str] = Counter()
-    fixes = 0
     for i, drive in enumerate(drives):
-        kept = [lab for lab in drive.labels if lab.kept]
-        refs = [drive.refs[lab.k] for lab in kept]
-        drive_reasons = drive.reasons()
-        written = 0
-        for lab, ref, (img, note) in zip(
-            kept, refs, iter_frames(refs, video=drive.video), strict=True
-        ):
-            if img is None:
-                log.info("fix %d of %s: %s", lab.k, drive.track.path, note)
-                drive_reasons[NO_FRAME] += 1
-                continue
-            fix = drive.track.fixes[lab.k]
-            if ref.path is not None:
-                name = f"{i:03d}/{lab.k:06d}{ref.path.suffix.lower()}"
-                (out / name).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copyfile(ref.path, out / name)
-            else:
-                name = f"{i:03d}/{lab.k:06d}.jpg"
-                (out / name).parent.mkdir(parents=True, exist_ok=True)
-                if not cv2.imwrite(str(out / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95]):
-                    raise BatchError(f"{out / name}: cannot write the frame")
-            d = lab.decoded
-            assert d is not None
-            labels.append(
-                {"file": name, "left": lab.left, "right": lab.right, "lane_count": d.lane_count}
-            )
-            files[name] = {
-                "track": drive.track.path,
-                "row": fix.row,
-                "image": ref.name if ref.name is not None else fix.image,
-                "timestamp": fix.t_s,
-                "posterior": round(d.posterior, 6),
-                "map_lane_id": d.map_lane_id,
-                "lane_from_left": d.lane_from_left,
-                "lane_count": d.lane_count,
-            }
-            written += 1
+        rows, drive_files, drive_reasons = _write_drive(out, i, drive)
+        labels.extend(rows)
+        files.update(drive_files)
+        reasons.update(drive_reasons)
         per_drive.append(
             {
                 "track": drive.track.path,
                 "fixes": len(drive.labels),
-                "kept": written,
+                "kept": len(rows),
                 "not_kept": dict(sorted(drive_reasons.items())),
             }
         )
-        reasons.update(drive_reasons)
-        fixes += len(drive.labels)
     (out / "labels.jsonl").write_text("".join(json.dumps(row) + "\n" for row in labels))
     manifest = {
         "format": MANIFEST_FORMAT,
@@ -367,7 +376,10 @@ def write_labelled_folder(
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return FolderSummary(
-        out_dir=str(out), fixes=fixes, kept=len(labels), reasons=dict(sorted(reasons.items()))
+        out_dir=str(out),
+        fixes=sum(len(d.labels) for d in drives),
+        kept=len(labels),
+        reasons=dict(sorted(reasons.items())),
     )
 
 
