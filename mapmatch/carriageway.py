@@ -4,8 +4,8 @@
 arrays, left to right, in the direction of travel) and their marking kinds (strings of
 ``model.synth``'s ``MARKING_KINDS``) of a carriageway around a point, each lane followed
 along its straightest predecessors and successors; :class:`Centerline`,
-:func:`clip_polyline`, :func:`lateral_offsets_m`, :class:`LaneCache`, :func:`marking_kind`
-and :func:`straightest` are its parts. The stretch sampler and the drive simulator of
+:class:`LaneCache`, :func:`marking_kind` and :func:`straightest` are its parts (the plain
+polyline geometry, clipping and lateral offsets, is :mod:`mapmatch.polyline`). The stretch sampler and the drive simulator of
 ``service.datagen`` use them.
 
 Everything is in the map's local metric frame (x east, y north, metres); headings are
@@ -15,10 +15,12 @@ degrees clockwise from north.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from mapmatch.polyline import arc_length, clip_polyline
 
 
 class Centerline:
@@ -26,8 +28,7 @@ class Centerline:
 
     def __init__(self, pts: np.ndarray) -> None:
         self.p = np.asarray(pts, dtype=np.float64)
-        d = np.linalg.norm(np.diff(self.p, axis=0), axis=1)
-        self.s = np.concatenate([[0.0], np.cumsum(d)])
+        self.s = arc_length(self.p)
         self.length = float(self.s[-1])
 
     def at(self, s: float) -> tuple[np.ndarray, float]:
@@ -51,21 +52,6 @@ class Centerline:
         foot = a + t[:, None] * ab
         k = int(np.argmin(np.linalg.norm(foot - q, axis=1)))
         return float(self.s[k] + t[k] * np.linalg.norm(ab[k]))
-
-
-def clip_polyline(poly: np.ndarray, s0: float, s1: float) -> np.ndarray:
-    """Part of a polyline between arc lengths ``s0`` and ``s1``, cut exactly there (within
-    the polyline; at least 2 points). Map boundaries can be a few vertices hundreds of
-    metres apart, so keeping whole segments would not clip at all."""
-    p = np.asarray(poly, dtype=np.float64)
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-    a, b = max(float(s0), 0.0), min(float(s1), float(s[-1]))
-    if b - a < 1e-6:  # the range misses the polyline: its nearest segment
-        k = int(np.clip(np.searchsorted(s, a), 1, len(p) - 1))
-        return p[k - 1 : k + 1]
-    inner = (s > a) & (s < b)
-    ends = [np.array([np.interp(v, s, p[:, j]) for j in range(p.shape[1])]) for v in (a, b)]
-    return np.vstack([ends[0], p[inner], ends[1]])
 
 
 def marking_kind(m: str) -> str:
@@ -207,28 +193,3 @@ def carriageway_polylines(
     bounds = [lefts[0], *rights]
     marks = [marking_kind(lmarks[0])] + [marking_kind(m) for m in rmarks]
     return bounds, marks
-
-
-def lateral_offsets_m(
-    polylines: Iterable[np.ndarray], point_m: np.ndarray, heading_deg: float
-) -> np.ndarray:
-    """Where each polyline crosses the cross-section through ``point_m`` (2,) square to
-    ``heading_deg``: the signed distance (m, > 0 right of travel) of the crossing nearest
-    the point, NaN for a polyline that does not cross it. Left-to-right boundaries give
-    increasing offsets."""
-    h = math.radians(heading_deg)
-    fwd = np.array([math.sin(h), math.cos(h)])
-    right = np.array([math.cos(h), -math.sin(h)])
-    q = np.asarray(point_m, dtype=np.float64)[:2]
-    out = []
-    for b in polylines:
-        rel = np.asarray(b, dtype=np.float64)[:, :2] - q
-        along, lat = rel @ fwd, rel @ right
-        i = np.flatnonzero((along[:-1] <= 0) != (along[1:] <= 0))
-        if len(i) == 0:
-            out.append(math.nan)
-            continue
-        t = along[i] / (along[i] - along[i + 1])
-        cross = lat[i] + t * (lat[i + 1] - lat[i])
-        out.append(float(cross[np.argmin(np.abs(cross))]))
-    return np.array(out)

@@ -17,6 +17,7 @@ from collections import defaultdict
 import numpy as np
 import shapely
 
+from mapmatch.polyline import arc_length
 from mapmatch.raw import RawLane, RawMap
 from mapmatch.segments import SegmentIndex
 
@@ -230,10 +231,10 @@ class Lane:
             else np.asarray(raw.centerline_m, float)
         )
         self.centerline = densify(coarse, _SAMPLE_STEP_M)
-        self.cum_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.centerline, axis=0), axis=1))]
+        self.cum_s = arc_length(self.centerline)
         if raw.width_m is not None and raw.centerline_m is not None:
             # The format states the width along its centerline (OpenDRIVE, OSM lanes).
-            c_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(raw.centerline_m, axis=0), axis=1))]
+            c_s = arc_length(raw.centerline_m)
             self.width = np.interp(self.cum_s, c_s, np.asarray(raw.width_m, float))
         else:
             pts = shapely.points(self.centerline)

@@ -45,6 +45,7 @@ import numpy as np
 from mapmatch.errors import MapLoadError
 from mapmatch.formats import supported_formats_text
 from mapmatch.frame import LocalFrame
+from mapmatch.polyline import arc_length, clip_polyline, offset_polyline
 from mapmatch.raw import RawLane, RawMap
 
 log = logging.getLogger(__name__)
@@ -95,28 +96,6 @@ def _num(text: str | None) -> float | None:
 def _int(text: str | None) -> int | None:
     v = _num(text)
     return int(v) if v is not None and v == int(v) and v >= 0 else None
-
-
-def offset_polyline(p: np.ndarray, t: float) -> np.ndarray:
-    """``p`` (``(N, 2)`` metres) moved ``t`` metres to its left (mitred joins, capped)."""
-    d = np.diff(p, axis=0)
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-    n_seg = np.column_stack([-d[:, 1], d[:, 0]])
-    n = np.vstack([n_seg[:1], n_seg[:-1] + n_seg[1:], n_seg[-1:]])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    # mitre: scale so that each segment's offset is t; capped for hairpins
-    cos_half = np.ones(len(p))
-    cos_half[1:-1] = np.einsum("ij,ij->i", n[1:-1], n_seg[:-1])
-    return p + n * (t / np.clip(cos_half, 0.35, 1.0))[:, None]
-
-
-def _cut(p: np.ndarray, a: float, b: float) -> np.ndarray:
-    """The part of polyline ``p`` between arc lengths ``a`` < ``b``."""
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
-    inner = (s > a) & (s < b)
-    pa = np.array([np.interp(a, s, p[:, 0]), np.interp(a, s, p[:, 1])])
-    pb = np.array([np.interp(b, s, p[:, 0]), np.interp(b, s, p[:, 1])])
-    return np.vstack([pa, p[inner], pb])
 
 
 def _heading(d: np.ndarray) -> float:
@@ -378,16 +357,16 @@ def load_osm_lanes(path: str, strict: bool = False) -> RawMap:
 
 def _trim(lane: RawLane, start_m: float, end_m: float) -> None:
     c = lane.centerline_m
-    s = float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum())
+    s = float(arc_length(c)[-1])
     a, b = start_m, s - end_m
     if b - a < 1.0:
         return
-    lane.centerline_m = _cut(c, a, b)
+    lane.centerline_m = clip_polyline(c, a, b)
     # Boundaries are cut at the same fractions (they run beside the centre line).
     for name in ("left_m", "right_m"):
         p = getattr(lane, name)
-        sp = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
-        setattr(lane, name, _cut(p, a * sp / s, sp - end_m * sp / s))
+        sp = float(arc_length(p)[-1])
+        setattr(lane, name, clip_polyline(p, a * sp / s, sp - end_m * sp / s))
     lane.width_m = np.full(len(lane.centerline_m), float(lane.width_m[0]))
 
 

@@ -26,6 +26,7 @@ from model.synth.generator import (
 )
 from model.synth.labels import LANE_EGO, LANE_MARK, LANE_MAX_OFFSET, FrameLabels, frame_labels
 from model.synth.look import TRAIN_LOOKS, Look, check_look, sample_look
+from model.synth.mounts import draw_cockpit
 from model.synth.photometric import Photometric
 from model.synth.render import Cockpit, RenderOptions, project_boundaries, render
 from model.synth.scene import RoadStretch, Scene, SynthError
@@ -69,41 +70,6 @@ class FrameSetup:
     @property
     def photometric(self) -> Photometric:
         return self.look.photometric
-
-
-def _cockpit(rng: np.random.Generator, mount: str) -> Cockpit | None:
-    color = [
-        (50, 50, 55),
-        (200, 200, 205),
-        (30, 30, 120),
-        (120, 70, 30),
-        (230, 230, 230),
-        (80, 80, 80),
-    ][int(rng.integers(0, 6))]
-    if mount == "dashboard":
-        cx = float(rng.uniform(-0.35, 0.35))
-        return Cockpit(
-            hood_front_m=float(rng.uniform(1.5, 2.3)),
-            hood_drop_m=float(rng.uniform(0.22, 0.42)),
-            hood_width_m=float(rng.uniform(1.6, 1.8)),
-            hood_color_bgr=color,
-            pillar_x_m=(cx - 0.72, cx + 0.72) if rng.random() < 0.85 else (),
-            pillar_y_m=float(rng.uniform(0.45, 0.75)),
-            dash_color_bgr=tuple(int(v) for v in rng.integers(15, 70, 3)),
-            center_x_m=cx,
-        )
-    if mount == "windscreen":
-        cx = float(rng.normal(0, 0.05))
-        return Cockpit(
-            hood_front_m=float(rng.uniform(1.9, 2.6)),
-            hood_drop_m=float(rng.uniform(0.45, 0.62)),
-            hood_color_bgr=color,
-            pillar_x_m=(cx - 0.72, cx + 0.72),
-            pillar_y_m=float(rng.uniform(0.8, 1.0)),
-            top_band_m=float(rng.uniform(0.12, 0.25)),
-            center_x_m=cx,
-        )
-    return None
 
 
 def sample_setup(
@@ -192,7 +158,7 @@ def _with_camera(
         hfov_deg=hfov,
         size_wh=(w, h),
         k1=k1,
-        cockpit=_cockpit(rng, cr.mount),
+        cockpit=draw_cockpit(rng, cr.mount),
         mount=cr.mount,
         orientation=cr.orientation,
         stretch=stretch,

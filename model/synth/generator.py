@@ -32,6 +32,7 @@ from model.synth.scene import (
     Surface,
     as_points3,
     offset_polyline,
+    section_crossings,
     strip_polygon,
 )
 
@@ -957,19 +958,17 @@ def road_frame_along(points_m: np.ndarray, origin_m: np.ndarray) -> RoadFrame:
 
 
 def _lateral_at(rf: RoadFrame, points_m: np.ndarray) -> float:
-    """Signed lateral offset (m, > 0 right of travel) at station 0 of ``rf`` where the
-    polyline ``points_m`` crosses the cross-section there (nearest point if it does not)."""
+    """Signed lateral offset in ``rf``'s convention (m, > 0 right of travel) at station 0
+    where the polyline ``points_m`` crosses the cross-section there (the crossing nearest
+    the reference line; the nearest vertex if it does not cross)."""
     c = rf.point1(0.0, 0.0)[:2]
     h = math.radians(rf.heading_deg(0.0))
     d = np.array([math.sin(h), math.cos(h)])
-    r = np.array([math.cos(h), -math.sin(h)])
+    left, _, _ = section_crossings(points_m, c, d)
+    if len(left):
+        return float(-left[np.argmin(np.abs(left))])
     rel = np.asarray(points_m, dtype=np.float64)[:, :2] - c
-    along, lat = rel @ d, rel @ r
-    idx = np.nonzero((along[:-1] <= 0) & (along[1:] > 0))[0]
-    if len(idx):
-        i = int(idx[np.argmin(np.abs(lat[idx]))])
-        t = -along[i] / (along[i + 1] - along[i])
-        return float(lat[i] + t * (lat[i + 1] - lat[i]))
+    along, lat = rel @ d, rel @ np.array([math.cos(h), -math.sin(h)])
     return float(lat[int(np.argmin(np.hypot(along, lat)))])
 
 
@@ -1016,8 +1015,8 @@ def make_map_scene(
         )
     b.lanes += [LaneArea(strip_polygon(bounds_pts[i], bounds_pts[i + 1]), i) for i in range(n - 1)]
     b.shoulder = float(rng.uniform(0.3, 1.5))
-    left_s = offset_polyline(bounds_pts[0], -b.shoulder)
-    right_s = offset_polyline(bounds_pts[-1], b.shoulder)
+    left_s = offset_polyline(bounds_pts[0], b.shoulder)
+    right_s = offset_polyline(bounds_pts[-1], -b.shoulder)
     b.surfaces.append(Surface(strip_polygon(left_s, right_s), b.asphalt, 2, "road"))
     b.L_out = -b.shoulder
     b.R_out = np.full_like(rf.s, offsets[-1] + b.shoulder)

@@ -18,7 +18,7 @@ import numpy as np
 
 from model.geometry import normalize_horizon, transform_line, transform_point
 from model.synth.camera import Camera, angles_from_rotation
-from model.synth.scene import Scene, arc_length
+from model.synth.scene import Scene, arc_length, section_crossings
 
 LANE_OFF = 255
 """Dense lane map: off the carriageway, sky, or hidden by an object or the car's body."""
@@ -149,23 +149,16 @@ class FrameLabels:
 # labels
 
 
-def _crossings(points: np.ndarray, c: np.ndarray, d: np.ndarray, r: np.ndarray):
-    """Where a polyline (N, 3) crosses the line through ``c`` along ``r`` (2-D).
-
-    Returns a list of (lateral_m, point (3,), tangent (3,)) for crossings where the
-    polyline runs forward (along ``d``).
-    """
-    rel = points[:, :2] - c
-    along = rel @ d
-    lat = rel @ r
-    s0, s1 = along[:-1], along[1:]
-    idx = np.nonzero((s0 <= 0) & (s1 > 0))[0]
+def _crossings(points: np.ndarray, c: np.ndarray, d: np.ndarray):
+    """Where a polyline (N, 3) crosses, running forward along ``d``, the line through
+    ``c`` square to ``d`` (2-D): a list of (lateral_m, point (3,), tangent (3,)) with
+    ``lateral_m`` > 0 to the right (the label frame's ``x``)."""
+    left, seg, t = section_crossings(points, c, d)
     out = []
-    for i in idx:
-        t = -s0[i] / (s1[i] - s0[i])
-        p = points[i] + t * (points[i + 1] - points[i])
+    for lat, i, ti in zip(left.tolist(), seg.tolist(), t, strict=True):
+        p = points[i] + ti * (points[i + 1] - points[i])
         tan = points[i + 1] - points[i]
-        out.append((float(lat[i] + t * (lat[i + 1] - lat[i])), p, tan / np.linalg.norm(tan)))
+        out.append((-lat, p, tan / np.linalg.norm(tan)))
     return out
 
 
@@ -200,10 +193,9 @@ def lane_labels(scene: Scene, camera: Camera, max_lateral_m: float = 40.0) -> di
     if best is None:
         raise ValueError("scene has no carriageway boundaries")
     d2 = best[1][:2] / np.linalg.norm(best[1][:2])
-    r2 = np.array([d2[1], -d2[0]])
     hits = []
     for b in scene.carriageway:
-        cr = [h for h in _crossings(b.points_m, c, d2, r2) if abs(h[0]) <= max_lateral_m]
+        cr = [h for h in _crossings(b.points_m, c, d2) if abs(h[0]) <= max_lateral_m]
         if cr:
             hits.append(min(cr, key=lambda h: abs(h[0])))
     hits.sort(key=lambda h: h[0])

@@ -168,7 +168,7 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
     bid = np.repeat(np.arange(len(bs)), lens)
     s_loc = cum - cum[first][bid]
     totals = s_loc[last].tolist()
-    # right normals, averaged at interior vertices (as scene.polyline_normals)
+    # right normals, averaged at interior vertices (scene.polyline_normals negated)
     d = d / np.maximum(seg, 1e-12)[:, None]
     dprev = np.concatenate([d[:1], d])
     dnext = np.concatenate([d, d[-1:]])

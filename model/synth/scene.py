@@ -272,14 +272,14 @@ def scene_from_polylines(
         for p, m in zip(pts, markings, strict=True)
     )
     left, right = pts[0], pts[-1]
-    left_s = offset_polyline(left, -shoulder_m)
-    right_s = offset_polyline(right, shoulder_m)
+    left_s = offset_polyline(left, shoulder_m)
+    right_s = offset_polyline(right, -shoulder_m)
     surfaces = (
         Surface(
-            strip_polygon(offset_polyline(left_s, -verge_m), left_s), ground_color_bgr, 0, "verge"
+            strip_polygon(offset_polyline(left_s, verge_m), left_s), ground_color_bgr, 0, "verge"
         ),
         Surface(
-            strip_polygon(right_s, offset_polyline(right_s, verge_m)), ground_color_bgr, 0, "verge"
+            strip_polygon(right_s, offset_polyline(right_s, -verge_m)), ground_color_bgr, 0, "verge"
         ),
         Surface(strip_polygon(left_s, right_s), asphalt_color_bgr, 2, "road"),
     )
@@ -299,18 +299,22 @@ def scene_from_polylines(
 
 
 def polyline_normals(points_m: np.ndarray) -> np.ndarray:
-    """Unit right-hand normals (N, 2) in the ground plane (direction of travel rotated
-    90 degrees clockwise seen from above), averaged at interior vertices."""
+    """Unit left-hand normals (N, 2) in the ground plane (direction of travel rotated
+    90 degrees anticlockwise seen from above), averaged at interior vertices."""
     p = np.asarray(points_m, dtype=np.float64)[:, :2]
     d = np.diff(p, axis=0)
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
     t = np.concatenate([d[:1], d[:-1] + d[1:], d[-1:]], axis=0)
     t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
-    return np.stack([t[:, 1], -t[:, 0]], axis=1)
+    return np.stack([-t[:, 1], t[:, 0]], axis=1)
 
 
 def offset_polyline(points_m: np.ndarray, offset_m: float | np.ndarray) -> np.ndarray:
-    """Polyline shifted sideways by ``offset_m`` (> 0: to the right of travel), (N, 3)."""
+    """Polyline shifted sideways by ``offset_m`` (> 0: to the left of travel), (N, 3).
+
+    Vertices move along :func:`polyline_normals` (no mitre: a corner's segments come a
+    little closer than ``offset_m``, which the renderer's gentle curves never show);
+    ``mapmatch.polyline.offset_polyline`` is the map side's mitred twin."""
     p = as_points3(points_m)
     n = polyline_normals(p)
     out = p.copy()
@@ -322,3 +326,25 @@ def arc_length(points_m: np.ndarray) -> np.ndarray:
     """Cumulative ground-plane arc length (N,) of a polyline, metres, starting at 0."""
     p = np.asarray(points_m, dtype=np.float64)[:, :2]
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+
+
+def section_crossings(
+    points_m: np.ndarray, origin_m: np.ndarray, direction: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where a polyline (N, 2|3) crosses, running forward, the ground line through
+    ``origin_m`` (2,) square to the unit direction ``direction`` (2,).
+
+    Returns ``(lateral_m, seg, t)``, each (K,): the crossing's position along that line
+    (m, > 0 left of ``direction``), the segment it lies on and the fraction along it (the
+    crossing is ``p[seg] + t * (p[seg + 1] - p[seg])``). A segment counts when it starts
+    on or behind the line and ends ahead of it, so a boundary running backwards does not.
+    ``mapmatch.polyline.lateral_offsets_m`` is the map side's twin."""
+    p = np.asarray(points_m, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    rel = p[:, :2] - origin_m
+    along = rel @ d
+    lat = rel @ np.array([-d[1], d[0]])
+    s0, s1 = along[:-1], along[1:]
+    seg = np.nonzero((s0 <= 0) & (s1 > 0))[0]
+    t = -s0[seg] / (s1[seg] - s0[seg])
+    return lat[seg] + t * (lat[seg + 1] - lat[seg]), seg, t

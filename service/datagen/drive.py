@@ -29,8 +29,9 @@ from mapmatch.carriageway import carriageway_polylines
 from model.synth.camera import Camera
 from model.synth.generator import SceneRecipe, make_map_scene
 from model.synth.look import check_look, sample_look
+from model.synth.mounts import NOMINAL_MOUNTS, nominal_cockpit
 from model.synth.photometric import Photometric
-from model.synth.render import Cockpit, RenderOptions, render
+from model.synth.render import RenderOptions, render
 from model.synth.scene import RoadStretch, SynthError, scene_from_polylines
 from service.datagen.errors import DatagenError
 
@@ -47,6 +48,7 @@ class GnssErrorModel:
     per drive (multipath from one side, antenna placement); ``walk_sigma_m`` and
     ``walk_tau_s``: stationary std and correlation time of a first-order Gauss-Markov
     error per axis; ``white_sigma_m``: independent noise per fix and axis;
+    ``heading_sigma_deg``: independent noise of the reported heading per fix;
     ``dropout_rate_hz`` and ``dropout_mean_s``: onsets per second and mean length of
     stretches without fixes. Figures are typical of open-sky phone GNSS (1-sigma of a
     few metres).
@@ -59,22 +61,6 @@ class GnssErrorModel:
     heading_sigma_deg: float = 3.0
     dropout_rate_hz: float = 0.02
     dropout_mean_s: float = 1.5
-
-
-@dataclass(frozen=True, slots=True)
-class MountSpec:
-    """Camera on the vehicle: height over the road (m), pitch (deg, > 0 down), fov."""
-
-    height_m: float
-    pitch_deg: float
-    hfov_deg: float
-
-
-MOUNTS = {
-    "roof": MountSpec(2.2, 1.0, 80.0),
-    "dashboard": MountSpec(1.25, 2.0, 72.0),
-    "windscreen": MountSpec(1.35, 1.0, 70.0),
-}
 
 
 @dataclass(frozen=True, slots=True)
@@ -265,8 +251,8 @@ def simulate_drive(
     and every frame's scene is dressed in it. None: the renderer's default grey look.
     The look and the frames' appearance come from their own generator, so the route, the
     truth and the GNSS position errors of a seed are the same with and without a look."""
-    if mount not in MOUNTS:
-        raise DatagenError(f"unknown mount {mount!r}; expected one of {', '.join(MOUNTS)}")
+    if mount not in NOMINAL_MOUNTS:
+        raise DatagenError(f"unknown mount {mount!r}; expected one of {', '.join(NOMINAL_MOUNTS)}")
     if seconds <= 0 or hz <= 0:
         raise DatagenError("--seconds and --hz must be > 0")
     if look is not None:
@@ -274,7 +260,7 @@ def simulate_drive(
             check_look(look)
         except SynthError as e:
             raise DatagenError(str(e)) from None
-    spec = MOUNTS[mount]
+    spec = NOMINAL_MOUNTS[mount]
     rng = np.random.default_rng(seed)
     sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
     # lane graphs of real maps end (map edge, dead ends): keep the longest of a few routes
@@ -289,14 +275,9 @@ def simulate_drive(
         raise DatagenError(f"{hdmap.name}: could not plan a drive (lane graph too short)")
     out = Path(out_dir)
     (out / "frames").mkdir(parents=True, exist_ok=True)
-    dx, dy, keep = gnss_errors(poses, gnss or GnssErrorModel(), hz, rng)
-    cockpit = {
-        "roof": None,
-        "dashboard": Cockpit(hood_front_m=1.9, hood_drop_m=0.3, pillar_x_m=(-0.72, 0.72)),
-        "windscreen": Cockpit(
-            hood_front_m=2.2, hood_drop_m=0.5, pillar_x_m=(-0.72, 0.72), top_band_m=0.08
-        ),
-    }[mount]
+    gnss = gnss or GnssErrorModel()
+    dx, dy, keep = gnss_errors(poses, gnss, hz, rng)
+    cockpit = nominal_cockpit(mount)
     ph = Photometric(noise_sigma=2.0, jpeg_quality=0)
     lk, options, look_rng = None, None, None
     if look is not None:
@@ -312,11 +293,7 @@ def simulate_drive(
             raise DatagenError(f"{out / 'drive.mp4'}: cannot open a video writer")
     track = ["timestamp,lat,lon,heading,accuracy,image"]
     truth = ["timestamp,lat,lon,lane_id,lane_from_left,lane_count"]
-    acc = math.sqrt(
-        (gnss or GnssErrorModel()).lateral_bias_sigma_m ** 2
-        + (gnss or GnssErrorModel()).walk_sigma_m ** 2
-        + (gnss or GnssErrorModel()).white_sigma_m ** 2
-    )
+    acc = math.sqrt(gnss.lateral_bias_sigma_m**2 + gnss.walk_sigma_m**2 + gnss.white_sigma_m**2)
     unmatched = 0
     for k, pose in enumerate(poses):
         lat, lon = hdmap.to_wgs84(pose.x_m, pose.y_m)
@@ -356,7 +333,7 @@ def simulate_drive(
         if not keep[k]:
             continue
         glat, glon = hdmap.to_wgs84(pose.x_m + dx[k], pose.y_m + dy[k])
-        head = (pose.heading_deg + rng.normal(0.0, 3.0)) % 360.0
+        head = (pose.heading_deg + rng.normal(0.0, gnss.heading_sigma_deg)) % 360.0
         rep_acc = acc * float(rng.uniform(0.8, 1.25))
         track.append(f"{pose.t_s:.3f},{glat:.9f},{glon:.9f},{head:.2f},{rep_acc:.2f},{name}")
         truth.append(

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from mapmatch import GnssFix
-from mapmatch.carriageway import LaneCache, carriageway_polylines, lateral_offsets_m
+from mapmatch.carriageway import LaneCache, carriageway_polylines
+from mapmatch.polyline import lateral_offsets_m
 from model.synth.camera import Camera
 from model.synth.labels import lane_labels
 from model.synth.scene import RoadStretch, scene_from_polylines
@@ -76,7 +77,8 @@ def _opposite(lanes: LaneCache, m, ids, pos, heading, bounds, ahead_m, behind_m)
     if not np.all(np.isfinite(theirs)):
         return [], []  # not beside the pose all across
     keep = np.abs(theirs - ours[0]) > 0.3  # a shared centre line is painted once, as ours
-    if not (np.all(theirs[keep] < ours[0]) or np.all(theirs[keep] > ours[1])):
+    # offsets are + left: the opposite carriageway lies wholly left or wholly right of ours
+    if not (np.all(theirs[keep] > ours[0]) or np.all(theirs[keep] < ours[1])):
         return [], []
     return [b for b, k in zip(ob, keep, strict=True) if k], [
         mk for mk, k in zip(om, keep, strict=True) if k
@@ -187,7 +189,9 @@ def _stretch_at(lanes, lane_id, pos, heading, fix, m, m_opposite, ahead_m, behin
         lanes.hdmap, ids, pos, ahead_m=ahead_m, behind_m=behind_m, lanes=lanes
     )
     off = lateral_offsets_m(bounds, pos, heading)
-    widths = np.diff(off)  # NaN (a boundary misses the cross-section) fails both tests
+    widths = -np.diff(
+        off
+    )  # offsets are + left, boundaries left to right; NaN (a boundary misses the cross-section) fails both tests
     if not np.all(widths >= MIN_LANE_WIDTH_M):
         return None, "narrow, disordered or missing lanes"
     if not np.all(widths <= MAX_LANE_WIDTH_M):

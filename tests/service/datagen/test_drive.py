@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from mapmatch import HDMap
 from service.batch.geo import enu_m
 from service.cli import main
 from service.datagen.drive import GnssErrorModel, TruePose, gnss_errors, simulate_drive
@@ -124,3 +125,21 @@ def test_simulate_drive__look_changes_frames_not_route_or_truth(tmp_path: Path) 
 def test_simulate_drive__unknown_look_is_refused_before_any_work() -> None:
     with pytest.raises(DatagenError, match="unknown look 'neon'"):
         simulate_drive(None, "/nonexistent", look="neon")
+
+
+def test_simulate_drive__heading_noise_follows_the_error_model(tmp_path) -> None:
+    """``GnssErrorModel.heading_sigma_deg`` sets the reported heading's noise (it was
+    ignored: 3 degrees were hard-coded); positions stay those of the seed."""
+    if not DEMO.exists():
+        pytest.skip("demo map not generated yet")
+    hdmap = HDMap.load(DEMO)
+    kw = dict(seconds=2.0, hz=2.0, seed=5, size_wh=(96, 64), video=False)
+    simulate_drive(hdmap, tmp_path / "a", gnss=GnssErrorModel(heading_sigma_deg=0.0), **kw)
+    simulate_drive(hdmap, tmp_path / "b", gnss=GnssErrorModel(heading_sigma_deg=30.0), **kw)
+    ta, tb = _csv(tmp_path / "a" / "track.csv"), _csv(tmp_path / "b" / "track.csv")
+    assert [(r["lat"], r["lon"]) for r in ta] == [(r["lat"], r["lon"]) for r in tb]
+    diff = [
+        abs((float(a["heading"]) - float(b["heading"]) + 180) % 360 - 180)
+        for a, b in zip(ta, tb, strict=True)
+    ]
+    assert max(diff) > 5.0

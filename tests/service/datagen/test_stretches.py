@@ -16,6 +16,7 @@ import pytest
 import shapely
 
 from mapmatch import carriageway, load_map
+from mapmatch.polyline import lateral_offsets_m
 from service.datagen import bank as stretch_bank
 from service.datagen import maps
 from service.datagen import stretches as sampling
@@ -113,30 +114,6 @@ def test_training_maps__renamed_copy_of_a_reserved_map_is_held_out(tmp_path: Pat
 # ---------------------------------------------------------------- stretch invariants
 
 
-def test_clip_polyline__cuts_long_segments_exactly() -> None:
-    line = np.array([[0.0, 0.0], [0.0, 400.0], [10.0, 400.0]])
-    np.testing.assert_allclose(carriageway.clip_polyline(line, 100.0, 250.0), [[0, 100], [0, 250]])
-    np.testing.assert_allclose(
-        carriageway.clip_polyline(line, 390.0, 405.0), [[0, 390], [0, 400], [5, 400]]
-    )
-    np.testing.assert_allclose(carriageway.clip_polyline(line, -50.0, 1e9), line)
-    assert carriageway.clip_polyline(line, 500.0, 600.0).shape == (2, 2)  # beyond the end
-
-
-def test_lateral_offsets_m__crossings_square_to_the_heading() -> None:
-    east2 = np.array([[2.0, -50.0], [2.0, 50.0]])  # a line 2 m east, running north
-    ahead = np.array([[-3.0, 10.0], [-3.0, 20.0]])  # west, but only ahead of the pose
-    zigzag = np.array([[5.0, -1.0], [-4.0, 0.5], [6.0, 2.0]])  # crosses y = 0 once
-    off = carriageway.lateral_offsets_m([east2, ahead, zigzag], np.zeros(2), 0.0)
-    assert off[0] == pytest.approx(2.0) and math.isnan(off[1])
-    assert off[2] == pytest.approx(5.0 - 9.0 / 1.5)
-    # heading south: east is to the left
-    assert carriageway.lateral_offsets_m([east2], np.zeros(2), 180.0)[0] == pytest.approx(-2.0)
-    # heading east (90 deg): a line 3 m south is 3 m to the right
-    south3 = np.array([[-10.0, -3.0], [10.0, -3.0]])
-    assert carriageway.lateral_offsets_m([south3], np.zeros(2), 90.0)[0] == pytest.approx(3.0)
-
-
 def test_marking_kind__lanelet2_line_types() -> None:
     cases = {
         "line_thin:dashed": "dashed",
@@ -169,8 +146,8 @@ def test_sample_stretches__known_three_lane_road(hdmap) -> None:
         assert _angle_deg(st.heading_deg, 0.0) < 0.5
         assert st.markings == ("solid", "dashed", "dashed", "solid")
         assert st.other_boundaries_m == ()  # one-way road
-        offs = carriageway.lateral_offsets_m(st.boundaries_m, st.position_m, st.heading_deg)
-        np.testing.assert_allclose(offs + x, [-5.25, -1.75, 1.75, 5.25], atol=0.05)
+        offs = lateral_offsets_m(st.boundaries_m, st.position_m, st.heading_deg)  # + left
+        np.testing.assert_allclose(x - offs, [-5.25, -1.75, 1.75, 5.25], atol=0.05)
         for b in st.boundaries_m:
             assert b[0, 1] == pytest.approx(max(y - 10.0, y0), abs=0.05)
             assert b[-1, 1] == pytest.approx(min(y + 150.0, y1), abs=0.05)
