@@ -3,7 +3,9 @@
 :func:`load_predictor` is the only place that loads the predictor (the HTTP app,
 ``lanenav serve``, batch correction and its Ray actors, ``predict``, ``eval-real``, the
 benchmarks): weights, backend, threshold and threads all come from
-:class:`~service.settings.Settings`.
+:class:`~service.settings.Settings`. The commands that work on the torch network itself
+(evaluation, calibration, export, the model benchmark) load it with :func:`load_network`
+(or draw an untrained one with :func:`random_network`).
 
 Why one long-lived inference thread per process (``InferencePool``), on which the model
 is also loaded and warmed up: torch runs its CPU kernels on OpenMP (libgomp). libgomp
@@ -33,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -85,6 +88,40 @@ def load_predictor(settings: Settings) -> Any:
         threshold=settings.threshold,
         intra_op_threads=threads,
     )
+
+
+def load_network(weights: str | os.PathLike | None = None) -> tuple[Any, Any, dict[str, Any]]:
+    """``(EgoLaneNet, ModelConfig, meta)`` of a checkpoint .pt, ``None`` the shipped
+    ``model/weights/default.pt``: for the commands that need the torch module itself
+    (``eval``, ``calibrate``, ``export``, ``bench model``). Everything that predicts goes
+    through :func:`load_predictor`. Raises ``model.ModelError`` (missing or broken file).
+    """
+    from pathlib import Path
+
+    from model.checkpoint import load_checkpoint
+    from model.errors import WeightsNotFoundError
+    from model.predictor import DEFAULT_WEIGHTS
+
+    path = DEFAULT_WEIGHTS if weights is None else Path(weights)
+    if not path.is_file():  # the predictor's words, so every command says the same
+        raise WeightsNotFoundError(f"no weights file at {path}")
+    return load_checkpoint(path)
+
+
+def random_network(size: str, seed: int = 0) -> tuple[Any, Any, dict[str, Any]]:
+    """``(EgoLaneNet, ModelConfig, meta)`` of an untrained network of ``size`` (``lite``
+    or ``paper``), its weights drawn from torch seed ``seed``: for timing and tests only.
+    """
+    import torch
+
+    from model import EgoLaneNet, ModelConfig
+
+    if size not in ("lite", "paper"):
+        raise ValueError(f"unknown network size {size!r}; expected lite or paper")
+    torch.manual_seed(seed)
+    cfg = ModelConfig.lite() if size == "lite" else ModelConfig.paper()
+    meta = {"name": f"random-init-{size}", "version": "0", "random_init": True}
+    return EgoLaneNet(cfg).eval(), cfg, meta
 
 
 def warm_up(predictor: Any, runs: int = 2) -> None:

@@ -125,7 +125,8 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
-    from model import EgoLaneNet, EgoLanePredictor, ModelConfig, ModelError, load_checkpoint
+    from model import EgoLanePredictor, ModelError
+    from service.inference import load_network, random_network
 
     if args.runs < 1:
         print("lanenav bench model: --runs must be >= 1", file=sys.stderr)
@@ -134,12 +135,10 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     try:
         if args.weights:
-            net, cfg, meta = load_checkpoint(args.weights)
+            net, cfg, meta = load_network(args.weights)
             source = f"weights {args.weights}"
         else:
-            torch.manual_seed(0)
-            cfg = ModelConfig.lite() if args.config == "lite" else ModelConfig.paper()
-            net, meta = EgoLaneNet(cfg).eval(), {"name": f"random-init-{args.config}"}
+            net, cfg, meta = random_network(args.config, seed=0)
             source = f"config {args.config} (random init: timing only)"
     except (ModelError, ValueError) as e:
         print(f"lanenav bench model: {e}", file=sys.stderr)

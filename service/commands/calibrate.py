@@ -39,10 +39,10 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from model import calibration
-    from model.checkpoint import load_checkpoint
     from model.errors import ModelError
     from model.predictor import DEFAULT_WEIGHTS
     from model.synth import SPLITS
+    from service.inference import load_network
 
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
     splits = list(SPLITS) if args.splits == "all" else [s.strip() for s in args.splits.split(",")]
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         print("lanenav calibrate: --count must be at least 4", file=sys.stderr)
         return 2
     try:
-        net, cfg, _meta = load_checkpoint(weights)
+        net, cfg, _meta = load_network(weights)
     except ModelError as e:
         print(f"lanenav calibrate: {e}", file=sys.stderr)
         return 2

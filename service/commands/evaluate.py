@@ -104,11 +104,11 @@ def eval_stretches(maps: list[str], count: int, seed: int) -> list:
 
 
 def run(args: argparse.Namespace) -> int:
-    from model.checkpoint import load_checkpoint
     from model.errors import ModelError
     from model.evaluate import evaluate, plot_report, table_one
     from model.predictor import DEFAULT_THRESHOLD, DEFAULT_WEIGHTS
     from model.synth import SPLITS
+    from service.inference import load_network
 
     if args.count < 1:
         print("lanenav eval: --count must be >= 1", file=sys.stderr)
@@ -126,11 +126,8 @@ def run(args: argparse.Namespace) -> int:
         )
         return 2
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
-    if not weights.is_file():
-        print(f"lanenav eval: no weights file at {weights}", file=sys.stderr)
-        return 2
     try:
-        net, cfg, meta = load_checkpoint(weights)
+        net, cfg, meta = load_network(weights)
     except ModelError as e:
         print(f"lanenav eval: {e}", file=sys.stderr)
         return 2

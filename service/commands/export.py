@@ -35,22 +35,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
 
-    import torch
-
-    from model import EgoLaneNet, ModelConfig, ModelError, load_checkpoint
+    from model import ModelError
     from model.onnx_backend import export_onnx
-    from model.predictor import DEFAULT_WEIGHTS
+    from service.inference import load_network, random_network
 
     log = logging.getLogger("lanenav.export")
     try:
         if args.random_init:
-            torch.manual_seed(args.seed)
-            cfg = ModelConfig.lite() if args.config == "lite" else ModelConfig.paper()
-            net = EgoLaneNet(cfg).eval()
-            meta = {"name": f"random-init-{args.config}", "version": "0", "random_init": True}
+            net, _cfg, meta = random_network(args.config, args.seed)
         else:
-            path = args.weights if args.weights is not None else DEFAULT_WEIGHTS
-            net, cfg, meta = load_checkpoint(path)
+            net, _cfg, meta = load_network(args.weights)
         out = export_onnx(net, args.out, meta=meta, opset=args.opset)
     except (ModelError, ValueError, OSError) as e:
         print(f"lanenav export: {e}", file=sys.stderr)
