@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import os
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -84,8 +85,57 @@ def load_lanelet2_osm(
     if root is None:
         root = _parse_xml(path)
     problems: list[str] = []
+    nodes = _georeference(root, path, origin_latlon)
+    ways = _Ways(root, nodes, problems)
+    lanes: list[RawLane] = []
+    n_lanelets = 0
+    for rel in root.iter("relation"):
+        tags = _tags(rel)
+        if tags.get("type") != "lanelet":
+            continue
+        n_lanelets += 1
+        lanes += _lanelet_lanes(rel, tags, ways, problems)
+    if n_lanelets == 0:
+        raise MapLoadError("no lanelet relations: not a Lanelet2 map", path)
+    if strict and problems:
+        raise MapLoadError(problems, path)
+    if not lanes:
+        raise MapLoadError(problems or ["no drivable lanelets (road, highway, ...)"], path)
+    if problems:
+        log.warning(
+            "%s: %d problems (see HDMap.warnings), first: %s", path, len(problems), problems[0]
+        )
+    lat_arr, lon_arr = nodes.frame.to_wgs84(nodes.xy[:, 0], nodes.xy[:, 1])
+    bounds = (
+        float(np.min(lon_arr)),
+        float(np.min(lat_arr)),
+        float(np.max(lon_arr)),
+        float(np.max(lat_arr)),
+    )
+    name = os.path.splitext(os.path.basename(path))[0]
+    return RawMap(
+        name=name,
+        frame=nodes.frame,
+        lanes=lanes,
+        warnings=nodes.warnings + problems,
+        bounds_deg=bounds,
+    )
 
-    # --- nodes -------------------------------------------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class _Nodes:
+    """The document's nodes in one local metric frame: ``xy`` (N, 2) metres, row
+    ``index[node id]``; ``warnings`` about the georeference."""
+
+    frame: LocalFrame
+    xy: np.ndarray
+    index: dict[str, int]
+    warnings: list[str]
+
+
+def _georeference(root: ET.Element, path: str, origin_latlon: tuple[float, float] | None) -> _Nodes:
+    """Choose the map's frame from what its nodes carry (see the module docstring) and
+    put every node in it."""
     node_ids: list[str] = []
     lat, lon, lx, ly = [], [], [], []
     xy_doc = root.tag == "osm_xy"
@@ -132,184 +182,200 @@ def load_lanelet2_osm(
         )
     else:
         raise MapLoadError("nodes have neither lat/lon nor local_x/local_y coordinates", path)
-    node_index = {nid: i for i, nid in enumerate(node_ids)}
+    return _Nodes(frame, xy, {nid: i for i, nid in enumerate(node_ids)}, warnings)
 
-    # --- ways --------------------------------------------------------------------------
-    ways: dict[str, tuple[list[str], dict[str, str]]] = {}
-    for w in root.iter("way"):
-        ways[w.get("id", "")] = ([nd.get("ref", "") for nd in w.findall("nd")], _tags(w))
 
-    def way_coords(wid: str, where: str) -> tuple[np.ndarray, list[str]] | None:
-        refs, _ = ways[wid]
-        missing = [r for r in refs if r not in node_index]
+class _Ways:
+    """The document's ways: node references and tags, and their cleaned-up geometry."""
+
+    def __init__(self, root: ET.Element, nodes: _Nodes, problems: list[str]) -> None:
+        self.nodes, self.problems = nodes, problems
+        self.refs_tags: dict[str, tuple[list[str], dict[str, str]]] = {
+            w.get("id", ""): ([nd.get("ref", "") for nd in w.findall("nd")], _tags(w))
+            for w in root.iter("way")
+        }
+
+    def __contains__(self, wid: str) -> bool:
+        return wid in self.refs_tags
+
+    def tags(self, wid: str) -> dict[str, str]:
+        return self.refs_tags[wid][1]
+
+    def coords(self, wid: str, where: str) -> tuple[np.ndarray, list[str]] | None:
+        """(points (N, 2), node refs) of way ``wid`` without repeated points; None (and a
+        problem about ``where``) when a node is missing or fewer than 2 points remain."""
+        refs, _ = self.refs_tags[wid]
+        index = self.nodes.index
+        missing = [r for r in refs if r not in index]
         if missing:
-            problems.append(
+            self.problems.append(
                 f"{where}: way {wid} references missing node(s) {', '.join(missing[:3])}"
             )
             return None
-        pts = xy[[node_index[r] for r in refs]] if refs else np.zeros((0, 2))
+        pts = self.nodes.xy[[index[r] for r in refs]] if refs else np.zeros((0, 2))
         # Drop consecutive duplicates; they carry no geometry and break tangents.
         if len(pts) > 1:
             keep = np.r_[True, np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6]
             pts, refs = pts[keep], [r for r, k in zip(refs, keep, strict=True) if k]
         if len(pts) < 2:
-            problems.append(f"{where}: way {wid} is degenerate (fewer than 2 distinct points)")
+            self.problems.append(f"{where}: way {wid} is degenerate (fewer than 2 distinct points)")
             return None
         return pts, refs
 
-    # --- lanelets ----------------------------------------------------------------------
-    lanes: list[RawLane] = []
-    n_lanelets = 0
-    for rel in root.iter("relation"):
-        tags = _tags(rel)
-        if tags.get("type") != "lanelet":
+
+@dataclass(frozen=True, slots=True)
+class _Bound:
+    """One boundary of a lanelet, oriented in its travel direction; ``reversed`` when
+    that is against the way's own node order."""
+
+    way: str
+    points: np.ndarray
+    refs: list[str]
+    reversed: bool
+
+
+def _lanelet_lanes(
+    rel: ET.Element, tags: dict[str, str], ways: _Ways, problems: list[str]
+) -> list[RawLane]:
+    """The lanes of one lanelet relation: none (not drivable, or a problem recorded in
+    ``problems``), one, or two for a ``one_way=no`` lanelet."""
+    rid = rel.get("id", "")
+    subtype = tags.get("subtype", "")
+    if subtype not in DRIVABLE_SUBTYPES:
+        return []
+    # participant:* tags override the subtype (as in Lanelet2's traffic rules).
+    if any(k.startswith("participant:") for k in tags) and tags.get("participant:vehicle") != "yes":
+        return []
+    where = f"lanelet {rid}"
+    bounds = _member_bounds(rel, ways, where, problems)
+    if bounds is None:
+        return []
+    left, right = bounds
+    if left.way == right.way:
+        problems.append(f"{where}: left and right are the same way {left.way}")
+        return []
+    oriented = _orient(left, right, tags, where, problems)
+    if oriented is None:
+        return []
+    left, right = oriented
+    lline, rline = shapely.LineString(left.points), shapely.LineString(right.points)
+    if lline.crosses(rline) or not lline.is_simple or not rline.is_simple:
+        problems.append(f"{where}: boundaries cross each other (self-crossing lanelet)")
+        return []
+    return _raw_lanes(rid, subtype, tags, left, right, ways)
+
+
+def _member_bounds(
+    rel: ET.Element, ways: _Ways, where: str, problems: list[str]
+) -> tuple[_Bound, _Bound] | None:
+    """The ``left`` and ``right`` members as the file gives them (not yet oriented);
+    None when either is missing or broken (every problem of both is recorded)."""
+    members = {m.get("role"): m for m in rel.findall("member")}
+    got: dict[str, _Bound] = {}
+    for role in ("left", "right"):
+        m = members.get(role)
+        if m is None:
+            problems.append(f"{where}: no '{role}' member")
             continue
-        n_lanelets += 1
-        rid = rel.get("id", "")
-        subtype = tags.get("subtype", "")
-        if subtype not in DRIVABLE_SUBTYPES:
+        ref = m.get("ref", "")
+        if m.get("type") != "way" or ref not in ways:
+            problems.append(f"{where}: {role} way {ref} missing")
             continue
-        # participant:* tags override the subtype (as in Lanelet2's traffic rules).
-        if (
-            any(k.startswith("participant:") for k in tags)
-            and tags.get("participant:vehicle") != "yes"
-        ):
-            continue
-        where = f"lanelet {rid}"
-        members = {m.get("role"): m for m in rel.findall("member")}
-        bad = False
-        bounds = {}
-        for role in ("left", "right"):
-            m = members.get(role)
-            if m is None:
-                problems.append(f"{where}: no '{role}' member")
-                bad = True
-                continue
-            ref = m.get("ref", "")
-            if m.get("type") != "way" or ref not in ways:
-                problems.append(f"{where}: {role} way {ref} missing")
-                bad = True
-                continue
-            got = way_coords(ref, where)
-            if got is None:
-                bad = True
-                continue
-            bounds[role] = (ref, *got)
-        if bad:
-            continue
-        lw, left, lrefs = bounds["left"]
-        rw, right, rrefs = bounds["right"]
-        if lw == rw:
-            problems.append(f"{where}: left and right are the same way {lw}")
-            continue
-        # Bounds may run either way. Aligned bounds fix the travel direction; opposed ones
-        # are oriented the way that puts the left bound on the left (as Lanelet2 does).
-        straight = np.linalg.norm(left[0] - right[0]) + np.linalg.norm(left[-1] - right[-1])
-        cross = np.linalg.norm(left[0] - right[-1]) + np.linalg.norm(left[-1] - right[0])
-        left_same = right_same = True
-        options = (
-            [(False, False), (True, True)] if straight <= cross else [(False, True), (True, False)]
+        coords = ways.coords(ref, where)
+        if coords is not None:
+            got[role] = _Bound(ref, coords[0], coords[1], False)
+    if len(got) < 2:
+        return None
+    return got["left"], got["right"]
+
+
+def _orient(
+    left: _Bound, right: _Bound, tags: dict[str, str], where: str, problems: list[str]
+) -> tuple[_Bound, _Bound] | None:
+    """Both bounds running in the travel direction. Bounds may run either way: aligned
+    bounds fix the travel direction; opposed ones are oriented the way that puts the left
+    bound on the left (as Lanelet2 does). None when no way does (inverted lanelet)."""
+    lp, rp = left.points, right.points
+    straight = np.linalg.norm(lp[0] - rp[0]) + np.linalg.norm(lp[-1] - rp[-1])
+    cross = np.linalg.norm(lp[0] - rp[-1]) + np.linalg.norm(lp[-1] - rp[0])
+    options = (
+        [(False, False), (True, True)] if straight <= cross else [(False, True), (True, False)]
+    )
+    for flip_l, flip_r in options:
+        lft = lp[::-1] if flip_l else lp
+        rgt = rp[::-1] if flip_r else rp
+        ring = np.vstack([lft, rgt[::-1]])
+        # Shoelace area: walking the left bound forward and the right bound back is
+        # clockwise (negative) when the left bound really is on the left.
+        xr, yr = ring[:, 0], ring[:, 1]
+        area = 0.5 * float(np.dot(xr, np.roll(yr, -1)) - np.dot(yr, np.roll(xr, -1)))
+        if area < 0:
+            break
+    else:
+        problems.append(f"{where}: inverted boundaries (left bound lies right of the right bound)")
+        return None
+    if flip_l and flip_r and tags.get("one_way") != "no":
+        # Lanelet2 reads such a lanelet reversed; we do the same but say so.
+        problems.append(
+            f"{where}: inverted boundaries (left bound lies right of the right bound); "
+            "travel direction reversed as Lanelet2 does"
         )
-        chosen = None
-        for flip_l, flip_r in options:
-            lft = left[::-1] if flip_l else left
-            rgt = right[::-1] if flip_r else right
-            ring = np.vstack([lft, rgt[::-1]])
-            # Shoelace area: walking the left bound forward and the right bound back is
-            # clockwise (negative) when the left bound really is on the left.
-            xr, yr = ring[:, 0], ring[:, 1]
-            area = 0.5 * float(np.dot(xr, np.roll(yr, -1)) - np.dot(yr, np.roll(xr, -1)))
-            if area < 0:
-                chosen = (flip_l, flip_r, lft, rgt, ring)
-                break
-        if chosen is None:
-            problems.append(
-                f"{where}: inverted boundaries (left bound lies right of the right bound)"
-            )
-            continue
-        flip_l, flip_r, left, right, ring = chosen
-        if flip_l and flip_r and tags.get("one_way") != "no":
-            # Lanelet2 reads such a lanelet reversed; we do the same but say so.
-            problems.append(
-                f"{where}: inverted boundaries (left bound lies right of the right bound); "
-                "travel direction reversed as Lanelet2 does"
-            )
-        left_same, right_same = not flip_l, not flip_r
-        if flip_l:
-            lrefs = lrefs[::-1]
-        if flip_r:
-            rrefs = rrefs[::-1]
-        lline, rline = shapely.LineString(left), shapely.LineString(right)
-        if lline.crosses(rline) or not lline.is_simple or not rline.is_simple:
-            problems.append(f"{where}: boundaries cross each other (self-crossing lanelet)")
-            continue
-        ltags, rtags = ways[lw][1], ways[rw][1]
-        lmark = marking_string(ltags.get("type", ""), ltags.get("subtype", ""))
-        rmark = marking_string(rtags.get("type", ""), rtags.get("subtype", ""))
-        l_to_left, l_to_right = crossing_allowed(
-            ltags.get("type", ""), ltags.get("subtype", ""), ltags
+    return (
+        _Bound(left.way, lft, left.refs[::-1] if flip_l else left.refs, flip_l),
+        _Bound(right.way, rgt, right.refs[::-1] if flip_r else right.refs, flip_r),
+    )
+
+
+def _raw_lanes(
+    rid: str, subtype: str, tags: dict[str, str], left: _Bound, right: _Bound, ways: _Ways
+) -> list[RawLane]:
+    """The lane of an oriented lanelet, with its markings and lane-change permissions,
+    and its twin ``"<id>:inv"`` driven the other way when ``one_way=no``."""
+    ltags, rtags = ways.tags(left.way), ways.tags(right.way)
+    lmark = marking_string(ltags.get("type", ""), ltags.get("subtype", ""))
+    rmark = marking_string(rtags.get("type", ""), rtags.get("subtype", ""))
+    l_to_left, l_to_right = crossing_allowed(ltags.get("type", ""), ltags.get("subtype", ""), ltags)
+    r_to_left, r_to_right = crossing_allowed(rtags.get("type", ""), rtags.get("subtype", ""), rtags)
+    # A bound's to_left/to_right are in its way's own direction: swapped where reversed.
+    if left.reversed:
+        l_to_left, l_to_right = l_to_right, l_to_left
+    if right.reversed:
+        r_to_left, r_to_right = r_to_right, r_to_left
+    turn = tags.get("turn_direction") or None
+    lanes = [
+        RawLane(
+            id=rid,
+            left_m=left.points,
+            right_m=right.points,
+            left_marking=lmark,
+            right_marking=rmark,
+            change_left=l_to_left,  # leaving leftwards crosses the left bound to its left
+            change_right=r_to_right,
+            subtype=subtype or "road",
+            turn_direction=turn,
+            left_way=left.way,
+            right_way=right.way,
+            start_nodes=(left.refs[0], right.refs[0]),
+            end_nodes=(left.refs[-1], right.refs[-1]),
         )
-        r_to_left, r_to_right = crossing_allowed(
-            rtags.get("type", ""), rtags.get("subtype", ""), rtags
-        )
-        # The left bound runs in the travel direction: leaving leftwards crosses it to_left.
-        change_left = l_to_left if left_same else l_to_right
-        change_right = r_to_right if right_same else r_to_left
-        turn = tags.get("turn_direction") or None
+    ]
+    if tags.get("one_way") == "no":
+        # Driven the other way: the right bound becomes the left one, both reversed.
         lanes.append(
             RawLane(
-                id=rid,
-                left_m=left,
-                right_m=right,
-                left_marking=lmark,
-                right_marking=rmark,
-                change_left=change_left,
-                change_right=change_right,
+                id=f"{rid}:inv",
+                left_m=right.points[::-1].copy(),
+                right_m=left.points[::-1].copy(),
+                left_marking=rmark,
+                right_marking=lmark,
+                change_left=r_to_right,
+                change_right=l_to_left,
                 subtype=subtype or "road",
                 turn_direction=turn,
-                left_way=lw,
-                right_way=rw,
-                start_nodes=(lrefs[0], rrefs[0]),
-                end_nodes=(lrefs[-1], rrefs[-1]),
+                left_way=right.way,
+                right_way=left.way,
+                start_nodes=(right.refs[-1], left.refs[-1]),
+                end_nodes=(right.refs[0], left.refs[0]),
             )
         )
-        if tags.get("one_way") == "no":
-            # Driven the other way: the right bound becomes the left one, both reversed.
-            lanes.append(
-                RawLane(
-                    id=f"{rid}:inv",
-                    left_m=right[::-1].copy(),
-                    right_m=left[::-1].copy(),
-                    left_marking=rmark,
-                    right_marking=lmark,
-                    change_left=(r_to_right if right_same else r_to_left),
-                    change_right=(l_to_left if left_same else l_to_right),
-                    subtype=subtype or "road",
-                    turn_direction=turn,
-                    left_way=rw,
-                    right_way=lw,
-                    start_nodes=(rrefs[-1], lrefs[-1]),
-                    end_nodes=(rrefs[0], lrefs[0]),
-                )
-            )
-    if n_lanelets == 0:
-        raise MapLoadError("no lanelet relations: not a Lanelet2 map", path)
-    if strict and problems:
-        raise MapLoadError(problems, path)
-    if not lanes:
-        raise MapLoadError(problems or ["no drivable lanelets (road, highway, ...)"], path)
-    if problems:
-        log.warning(
-            "%s: %d problems (see HDMap.warnings), first: %s", path, len(problems), problems[0]
-        )
-    lat_arr, lon_arr = frame.to_wgs84(xy[:, 0], xy[:, 1])
-    bounds = (
-        float(np.min(lon_arr)),
-        float(np.min(lat_arr)),
-        float(np.max(lon_arr)),
-        float(np.max(lat_arr)),
-    )
-    name = os.path.splitext(os.path.basename(path))[0]
-    return RawMap(
-        name=name, frame=frame, lanes=lanes, warnings=warnings + problems, bounds_deg=bounds
-    )
+    return lanes
