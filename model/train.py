@@ -183,6 +183,230 @@ def plot_curves(metrics_path: Path, out_png: Path) -> None:
     plt.close(fig)
 
 
+@dataclasses.dataclass(slots=True)
+class _Progress:
+    """Where a run stands: what a resumable checkpoint stores besides the weights."""
+
+    step: int = 0
+    best_f1: float = -1.0
+    bad_vals: int = 0
+    elapsed_before_s: float = 0.0
+
+
+@dataclasses.dataclass(slots=True)
+class _Parts:
+    """The trained modules and their optimiser."""
+
+    net: EgoLaneNet
+    aux: Any  # model.aux_dense.DenseAuxHead or None
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.LambdaLR
+    params: list[torch.nn.Parameter]
+    frozen: Any  # what freeze_stages froze, for set_train_mode
+    memory_format: torch.memory_format
+
+
+def _build(run: RunConfig, device: str, fresh: bool) -> _Parts:
+    """The network (backbone init, warm start and freezing unless resuming: ``fresh``),
+    the optional dense heads, Adam over the parameter groups and the LR schedule."""
+    tc = run.train
+    net = EgoLaneNet(run.model)
+    if fresh:
+        init_backbone(net, tc.backbone_init)
+    if tc.init_weights and fresh:
+        warm_start(net, tc.init_weights)
+    frozen = freeze_stages(net, tc.freeze_stages)
+    memory_format = torch.channels_last if tc.channels_last else torch.contiguous_format
+    net = net.to(device, memory_format=memory_format)
+    aux = None
+    groups = param_groups(net, tc.lr, tc.backbone_lr_scale)
+    if tc.aux_dense_weight > 0:
+        from model.aux_dense import DenseAuxHead
+
+        aux = DenseAuxHead(net).to(device)
+        groups.append({"params": list(aux.parameters()), "lr": tc.lr})
+    params = [p for g in groups for p in g["params"]]
+    opt = torch.optim.Adam(groups, lr=tc.lr, weight_decay=tc.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda s: lr_lambda(s, tc.warmup_steps, tc.steps, tc.min_lr_ratio)
+    )
+    return _Parts(net, aux, opt, sched, params, frozen, memory_format)
+
+
+def _resume(resume: str | Path, run: RunConfig, parts: _Parts) -> _Progress:
+    """Load weights, dense heads, optimiser and schedule of a ``last.pt`` into ``parts``."""
+    net_r, cfg_r, _ = load_checkpoint(resume)
+    if cfg_r != run.model:
+        raise ValueError(f"--resume {resume}: its model config differs from this run's")
+    parts.net.load_state_dict(net_r.state_dict())
+    state = read_checkpoint(resume).get("extra") or {}
+    if "optimizer" not in state:
+        raise ValueError(f"--resume {resume}: not a resumable checkpoint (no optimiser state)")
+    if parts.aux is not None:
+        if "aux_dense" not in state:
+            raise ValueError(f"--resume {resume}: it was trained without the dense heads")
+        parts.aux.load_state_dict(state["aux_dense"])
+    parts.opt.load_state_dict(state["optimizer"])
+    parts.sched.load_state_dict(state["scheduler"])
+    progress = _Progress(
+        int(state["step"]),
+        float(state["best_f1"]),
+        int(state.get("bad_vals", 0)),
+        float(state.get("elapsed_s", 0.0)),
+    )
+    log.info("resumed from %s at step %d (best F1 %.4f)", resume, progress.step, progress.best_f1)
+    return progress
+
+
+def _checkpoint_meta(run: RunConfig, device: str) -> dict[str, Any]:
+    """The metadata every checkpoint of the run carries (name, training data, config)."""
+    tc = run.train
+    return {
+        "name": "egolane-"
+        + ("paper" if run.model.base_width == 64 else "lite")
+        + ("-effnet" if run.model.backbone == "efficientnet_lite0" else ""),
+        "training_data": {
+            "synthetic_splits": dict(tc.splits),
+            "looks": dict(tc.looks) or "training families, uniform",
+            "map_share": tc.map_share,
+            "part": "train",
+            "real_data": list(tc.real_data),
+            "real_ratio": tc.real_ratio,
+        },
+        "train_config": asdict(tc),
+    }
+
+
+class _Run:
+    """One training run's state between steps: checkpoints, validation, the metrics log."""
+
+    def __init__(
+        self,
+        run: RunConfig,
+        out: Path,
+        device: str,
+        parts: _Parts,
+        progress: _Progress,
+        val_frames: dict[str, dict[str, np.ndarray]],
+    ) -> None:
+        self.run, self.out, self.device = run, out, device
+        self.parts, self.progress, self.val_frames = parts, progress, val_frames
+        self.metrics_path = out / "metrics.jsonl"
+        # wall time counts training only (not rendering the validation set), plus what
+        # the run being resumed had spent
+        self._t_start = time.perf_counter()
+
+    def elapsed(self) -> float:
+        return self.progress.elapsed_before_s + time.perf_counter() - self._t_start
+
+    def log_row(self, row: dict[str, Any]) -> None:
+        with self.metrics_path.open("a") as fh:
+            fh.write(json.dumps(row) + "\n")
+
+    def log_train(self, mean_parts: dict[str, float], w: float) -> dict[str, Any]:
+        """Log the loss parts averaged since the last train row; returns the row."""
+        row = {
+            "kind": "train",
+            "step": self.progress.step,
+            "lr": self.parts.sched.get_last_lr()[0],
+            "w": w,
+            **mean_parts,
+            "elapsed_s": round(self.elapsed(), 1),
+        }
+        self.log_row(row)
+        return row
+
+    def checkpoint(self, path: Path, metrics: dict[str, Any], resumable: bool) -> None:
+        pr, parts = self.progress, self.parts
+        meta: dict[str, Any] = {
+            **_checkpoint_meta(self.run, self.device),
+            "metrics": metrics,
+            "step": pr.step,
+            "wall_time_s": round(self.elapsed(), 1),
+            "device": self.device,
+            "threshold": self.run.train.threshold,
+        }
+        extra = None
+        if resumable:
+            extra = {
+                "optimizer": parts.opt.state_dict(),
+                "scheduler": parts.sched.state_dict(),
+                "step": pr.step,
+                "best_f1": pr.best_f1,
+                "bad_vals": pr.bad_vals,
+                "elapsed_s": self.elapsed(),
+            }
+            if parts.aux is not None:
+                extra["aux_dense"] = parts.aux.state_dict()
+        save_checkpoint(path, parts.net, self.run.model, meta, extra)
+
+    def validation(self) -> dict[str, Any]:
+        """Validate, keep ``best.pt`` if it improved, log, write ``last.pt`` and curves."""
+        pr, net = self.progress, self.parts.net
+        net.eval()
+        cpu = self.device != "cpu"
+        v = validate(net.cpu() if cpu else net, self.val_frames, self.run.train.threshold)
+        net.to(self.device)
+        if v["f1"] > pr.best_f1:
+            pr.best_f1, pr.bad_vals = v["f1"], 0
+            self.checkpoint(self.out / "best.pt", v, resumable=False)
+        else:
+            pr.bad_vals += 1
+        self.log_row(
+            {
+                "kind": "val",
+                "step": pr.step,
+                "f1": v["f1"],
+                "f1_no_rejection": v["f1_no_rejection"],
+                "splits": v["splits"],
+                "best_f1": pr.best_f1,
+                "elapsed_s": round(self.elapsed(), 1),
+            }
+        )
+        self.checkpoint(self.out / "last.pt", v, resumable=True)
+        plot_curves(self.metrics_path, self.out / "curves.png")
+        log.info(
+            "step %d: val F1 %.4f (no rejection %.4f), best %.4f",
+            pr.step,
+            v["f1"],
+            v["f1_no_rejection"],
+            pr.best_f1,
+        )
+        set_train_mode(net, self.parts.frozen)
+        return v
+
+    def step(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, float], float]:
+        """One optimiser step on ``batch``: (loss parts, the loss weight ``w`` used)."""
+        run, parts, device = self.run, self.parts, self.device
+        tc = run.train
+        x = batch["image"].to(device, non_blocking=True).float().div_(255.0)
+        x = x.contiguous(memory_format=parts.memory_format)
+        targets = {k: v.to(device) for k, v in _targets(batch, run.model.use_vpl).items()}
+        out_net = parts.net(x)
+        w = w_schedule(self.progress.step, tc.steps)
+        loss, loss_parts = total_loss(out_net, targets, w, geometry=run.model.use_vpl)
+        if parts.aux is not None:
+            from model.aux_dense import dense_loss
+
+            lane_logits, mark_logits = parts.aux()
+            d_loss, d_parts = dense_loss(
+                lane_logits,
+                mark_logits,
+                batch["dense_lane"].to(device),
+                batch["dense_mark"].to(device),
+            )
+            loss = loss + tc.aux_dense_weight * d_loss
+            loss_parts = {**loss_parts, **d_parts, "loss": float(loss.detach())}
+        parts.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if tc.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(parts.params, tc.grad_clip)
+        parts.opt.step()
+        parts.sched.step()
+        self.progress.step += 1
+        return loss_parts, w
+
+
 def train(
     run: RunConfig,
     out_dir: str | Path,
@@ -204,45 +428,8 @@ def train(
         torch.set_num_threads(tc.threads)
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     torch.manual_seed(tc.seed)
-
-    net = EgoLaneNet(run.model)
-    if resume is None:
-        init_backbone(net, tc.backbone_init)
-    if tc.init_weights and resume is None:
-        warm_start(net, tc.init_weights)
-    frozen = freeze_stages(net, tc.freeze_stages)
-    memory_format = torch.channels_last if tc.channels_last else torch.contiguous_format
-    net = net.to(device, memory_format=memory_format)
-    aux = None
-    groups = param_groups(net, tc.lr, tc.backbone_lr_scale)
-    if tc.aux_dense_weight > 0:
-        from model.aux_dense import DenseAuxHead, dense_loss
-
-        aux = DenseAuxHead(net).to(device)
-        groups.append({"params": list(aux.parameters()), "lr": tc.lr})
-    params = [p for g in groups for p in g["params"]]
-    opt = torch.optim.Adam(groups, lr=tc.lr, weight_decay=tc.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: lr_lambda(s, tc.warmup_steps, tc.steps, tc.min_lr_ratio)
-    )
-    step, best_f1, bad_vals, elapsed_before = 0, -1.0, 0, 0.0
-    if resume is not None:
-        net_r, cfg_r, _ = load_checkpoint(resume)
-        if cfg_r != run.model:
-            raise ValueError(f"--resume {resume}: its model config differs from this run's")
-        net.load_state_dict(net_r.state_dict())
-        state = read_checkpoint(resume).get("extra") or {}
-        if "optimizer" not in state:
-            raise ValueError(f"--resume {resume}: not a resumable checkpoint (no optimiser state)")
-        if aux is not None:
-            if "aux_dense" not in state:
-                raise ValueError(f"--resume {resume}: it was trained without the dense heads")
-            aux.load_state_dict(state["aux_dense"])
-        opt.load_state_dict(state["optimizer"])
-        sched.load_state_dict(state["scheduler"])
-        step, best_f1 = int(state["step"]), float(state["best_f1"])
-        bad_vals, elapsed_before = int(state.get("bad_vals", 0)), float(state.get("elapsed_s", 0.0))
-        log.info("resumed from %s at step %d (best F1 %.4f)", resume, step, best_f1)
+    parts = _build(run, device, fresh=resume is None)
+    state = _Progress() if resume is None else _resume(resume, run, parts)
     (out / "config.json").write_text(json.dumps(run.to_dict(), indent=2, sort_keys=True) + "\n")
 
     log.info(
@@ -250,165 +437,63 @@ def train(
     )
     val_frames = validation_set(run)
     loader = DataLoader(
-        make_stream(run, step, stretches),
+        make_stream(run, state.step, stretches),
         batch_size=tc.batch_size,
         num_workers=tc.workers,
         persistent_workers=tc.workers > 0,
         prefetch_factor=4 if tc.workers > 0 else None,
     )
-    metrics_path = out / "metrics.jsonl"
-    t_start = time.perf_counter()
+    r = _Run(run, out, device, parts, state, val_frames)  # its clock starts now
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=tc.steps, initial=step, unit="step", dynamic_ncols=True)
-
-    def elapsed() -> float:
-        return elapsed_before + time.perf_counter() - t_start
-
-    def checkpoint(path: Path, metrics: dict[str, Any], resumable: bool) -> None:
-        meta: dict[str, Any] = {
-            "name": "egolane-"
-            + ("paper" if run.model.base_width == 64 else "lite")
-            + ("-effnet" if run.model.backbone == "efficientnet_lite0" else ""),
-            "training_data": {
-                "synthetic_splits": dict(tc.splits),
-                "looks": dict(tc.looks) or "training families, uniform",
-                "map_share": tc.map_share,
-                "part": "train",
-                "real_data": list(tc.real_data),
-                "real_ratio": tc.real_ratio,
-            },
-            "train_config": asdict(tc),
-            "metrics": metrics,
-            "step": step,
-            "wall_time_s": round(elapsed(), 1),
-            "device": device,
-            "threshold": tc.threshold,
-        }
-        extra = None
-        if resumable:
-            extra = {
-                "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(),
-                "step": step,
-                "best_f1": best_f1,
-                "bad_vals": bad_vals,
-                "elapsed_s": elapsed(),
-            }
-            if aux is not None:
-                extra["aux_dense"] = aux.state_dict()
-        save_checkpoint(path, net, run.model, meta, extra)
-
-    def do_validation() -> dict[str, Any]:
-        nonlocal best_f1, bad_vals
-        net.eval()
-        v = validate(net.cpu() if device != "cpu" else net, val_frames, tc.threshold)
-        net.to(device)
-        improved = v["f1"] > best_f1
-        if improved:
-            best_f1, bad_vals = v["f1"], 0
-            checkpoint(out / "best.pt", v, resumable=False)
-        else:
-            bad_vals += 1
-        row = {
-            "kind": "val",
-            "step": step,
-            "f1": v["f1"],
-            "f1_no_rejection": v["f1_no_rejection"],
-            "splits": v["splits"],
-            "best_f1": best_f1,
-            "elapsed_s": round(elapsed(), 1),
-        }
-        with metrics_path.open("a") as fh:
-            fh.write(json.dumps(row) + "\n")
-        checkpoint(out / "last.pt", v, resumable=True)
-        plot_curves(metrics_path, out / "curves.png")
-        log.info(
-            "step %d: val F1 %.4f (no rejection %.4f), best %.4f",
-            step,
-            v["f1"],
-            v["f1_no_rejection"],
-            best_f1,
-        )
-        set_train_mode(net, frozen)
-        return v
-
-    set_train_mode(net, frozen)
+        bar = tqdm(total=tc.steps, initial=state.step, unit="step", dynamic_ncols=True)
+    set_train_mode(parts.net, parts.frozen)
     acc: dict[str, float] = {}
     n_acc = 0
     stop_reason = "steps"
     data_iter = iter(loader)
-    while step < tc.steps:
-        batch = next(data_iter)
-        x = batch["image"].to(device, non_blocking=True).float().div_(255.0)
-        x = x.contiguous(memory_format=memory_format)
-        targets = {k: v.to(device) for k, v in _targets(batch, run.model.use_vpl).items()}
-        out_net = net(x)
-        w = w_schedule(step, tc.steps)
-        loss, parts = total_loss(out_net, targets, w, geometry=run.model.use_vpl)
-        if aux is not None:
-            lane_logits, mark_logits = aux()
-            d_loss, d_parts = dense_loss(
-                lane_logits,
-                mark_logits,
-                batch["dense_lane"].to(device),
-                batch["dense_mark"].to(device),
-            )
-            loss = loss + tc.aux_dense_weight * d_loss
-            parts = {**parts, **d_parts, "loss": float(loss.detach())}
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if tc.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(params, tc.grad_clip)
-        opt.step()
-        sched.step()
-        step += 1
-        # parts["zero_evidence"]: share of (sample, head) pairs whose total evidence is 0,
-        # the known failure of ReLU evidence (no gradient reaches a dead head).
-        for k, v in parts.items():
+    while state.step < tc.steps:
+        loss_parts, w = r.step(next(data_iter))
+        step = state.step
+        # loss_parts["zero_evidence"]: share of (sample, head) pairs whose total evidence
+        # is 0, the known failure of ReLU evidence (no gradient reaches a dead head).
+        for k, v in loss_parts.items():
             acc[k] = acc.get(k, 0.0) + float(v)
         n_acc += 1
         if bar is not None:
             bar.update(1)
         if step % tc.log_every == 0 or step == tc.steps:
-            row = {
-                "kind": "train",
-                "step": step,
-                "lr": sched.get_last_lr()[0],
-                "w": w,
-                **{k: v / n_acc for k, v in acc.items()},
-                "elapsed_s": round(elapsed(), 1),
-            }
-            with metrics_path.open("a") as fh:
-                fh.write(json.dumps(row) + "\n")
+            row = r.log_train({k: v / n_acc for k, v in acc.items()}, w)
             if bar is not None:
                 bar.set_postfix(
                     loss=f"{row['loss']:.3f}",
-                    f1=f"{max(best_f1, 0):.3f}",
+                    f1=f"{max(state.best_f1, 0):.3f}",
                     zero_ev=f"{row['zero_evidence']:.2f}",
                 )
             acc, n_acc = {}, 0
         if step % tc.val_every == 0 or step == tc.steps:
-            do_validation()
-            if tc.early_stopping_patience and bad_vals >= tc.early_stopping_patience:
+            r.validation()
+            if tc.early_stopping_patience and state.bad_vals >= tc.early_stopping_patience:
                 stop_reason = "early stopping"
                 break
-        if tc.max_seconds and elapsed() >= tc.max_seconds:
+        if tc.max_seconds and r.elapsed() >= tc.max_seconds:
             if step % tc.val_every != 0:
-                do_validation()
+                r.validation()
             stop_reason = "time budget"
             break
     if bar is not None:
         bar.close()
     summary = {
-        "step": step,
-        "best_f1": best_f1,
+        "step": state.step,
+        "best_f1": state.best_f1,
         "stop_reason": stop_reason,
-        "wall_time_s": round(elapsed(), 1),
+        "wall_time_s": round(r.elapsed(), 1),
         "out_dir": str(out),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    log.info("training stopped (%s) at step %d; best val F1 %.4f", stop_reason, step, best_f1)
+    log.info(
+        "training stopped (%s) at step %d; best val F1 %.4f", stop_reason, state.step, state.best_f1
+    )
     return summary
