@@ -527,15 +527,63 @@ class _SceneBuilder:
             )
 
     def road_surface(self) -> None:
+        """Asphalt across the layout (both carriageways and a shoulder), the median."""
         lay, rng = self.lay, self.rng
-        self.shoulder = 0.3 if self.recipe.env == "urban" else float(rng.uniform(0.5, 2.5))
+        shoulder = 0.3 if self.recipe.env == "urban" else float(rng.uniform(0.5, 2.5))
         re = lay.right_edge(self.rf.s)
-        self.strip(lay.left_edge - self.shoulder, re + self.shoulder, self.asphalt, 2, "road")
+        self.strip(lay.left_edge - shoulder, re + shoulder, self.asphalt, 2, "road")
         if lay.median > 0:
             col = (150, 150, 150) if rng.random() < 0.5 else self.ground
             self.strip(-lay.median + 0.3, -0.3, _jitter(rng, col, 8), 3, "median", 0.15)
-        self.L_out = lay.left_edge - self.shoulder
-        self.R_out = re + self.shoulder
+        self._road_edges(lay.left_edge - shoulder, re + shoulder)
+
+    def map_carriageway(self, bounds_pts: list[np.ndarray], stretch: RoadStretch) -> None:
+        """A map's carriageway (boundaries (N, 3), left to right) and its opposite lines,
+        painted in the look: the map's marking kinds, the look's colours and widths."""
+        look, mk = self.look, self.mk
+        n = len(bounds_pts)
+        for i, (pts, kind) in enumerate(zip(bounds_pts, stretch.markings, strict=True)):
+            edge = i in (0, n - 1)
+            if edge and not look.edge_line and kind == "solid":
+                kind = "none"
+            elif not edge and kind == "none":
+                # maps leave many lane dividers unpainted ("virtual"); a frame whose lanes
+                # cannot be told apart would teach nothing but noise
+                kind = "dashed"
+            color = (
+                look.centre_color if (i == 0 and stretch.other_boundaries_m) else look.line_color
+            )
+            width = look.edge_width_m if edge else look.line_width_m
+            self.bounds.append(
+                LaneBoundary(pts, Marking(kind=kind, color=color, width_m=width, **mk))
+            )
+        for pts, kind in zip(stretch.other_boundaries_m, stretch.other_markings, strict=False):
+            self.others.append(
+                LaneBoundary(
+                    as_points3(pts),
+                    Marking(kind=kind, color=look.line_color, width_m=look.line_width_m, **mk),
+                )
+            )
+        self.lanes += [
+            LaneArea(strip_polygon(bounds_pts[i], bounds_pts[i + 1]), i) for i in range(n - 1)
+        ]
+
+    def map_road_surface(self, left_m: np.ndarray, right_m: np.ndarray, width_m: float) -> None:
+        """Asphalt between a map carriageway's outer boundaries (N, 3), widened by a
+        random shoulder; ``width_m``: the carriageway's width at the camera."""
+        shoulder = float(self.rng.uniform(0.3, 1.5))
+        left_s = offset_polyline(left_m, shoulder)
+        right_s = offset_polyline(right_m, -shoulder)
+        self.surfaces.append(Surface(strip_polygon(left_s, right_s), self.asphalt, 2, "road"))
+        self._road_edges(-shoulder, np.full_like(self.rf.s, width_m + shoulder))
+
+    def _road_edges(self, left_m: float, right_m: np.ndarray) -> None:
+        # The asphalt's outer edges in the road frame (m, > 0 right of travel), where the
+        # roadside starts: the left one constant, the right one per station of ``rf.s``
+        # (a lane that ends narrows the road); most parts beyond need only its widest.
+        self.edge_left_m = float(left_m)
+        self.edge_right_m = np.asarray(right_m, dtype=np.float64)
+        self.edge_right_max_m = float(np.max(self.edge_right_m))
 
     # -- beside the road
     def roadside(self) -> None:
@@ -544,7 +592,7 @@ class _SceneBuilder:
         style = self.look.roadside
         if style == "env":
             style = {"urban": "curb", "suburban": "suburb", "rural": "gravel"}[self.recipe.env]
-        rng, L, R = self.rng, self.L_out, self.R_out
+        rng, L, R = self.rng, self.edge_left_m, self.edge_right_m
         ground = self.ground
         if style in ("curb", "suburb"):
             sidewalk = rng.uniform(2.5, 6.0) if style == "curb" else rng.uniform(1.5, 3.0)
@@ -560,10 +608,10 @@ class _SceneBuilder:
                 self.strip(R + 0.25, R + 0.25 + verge, ground, 1, "verge", 0.12)
             self.strip(L - 0.25 - verge - sidewalk, L - 0.25 - verge, walk_col, 1, "sidewalk", 0.12)
             self.strip(R + 0.25 + verge, R + 0.25 + verge + sidewalk, walk_col, 1, "sidewalk", 0.12)
-            self.side_l = L - 0.25 - verge - sidewalk
-            self.side_r = R + 0.25 + verge + sidewalk
-            self.strip(self.side_l - 40, self.side_l, ground, 0, "terrain", 0.12)
-            self.strip(self.side_r, self.side_r + 40, ground, 0, "terrain", 0.12)
+            side_l = L - 0.25 - verge - sidewalk
+            side_r = R + 0.25 + verge + sidewalk
+            self.strip(side_l - 40, side_l, ground, 0, "terrain", 0.12)
+            self.strip(side_r, side_r + 40, ground, 0, "terrain", 0.12)
             if style == "suburb" and verge >= 1.2:
                 self._verge_trees(L - 0.25 - verge / 2, float(np.max(R)) + 0.25 + verge / 2)
         elif style == "gravel":
@@ -572,15 +620,16 @@ class _SceneBuilder:
             self.strip(R, R + 1.2, gravel, 1, "gravel")
             self.strip(L - 60, L - 1.2, ground, 0, "verge")
             self.strip(R + 1.2, R + 60, ground, 0, "verge")
-            self.side_l, self.side_r = L - 1.2, R + 1.2
+            side_l, side_r = L - 1.2, R + 1.2
         else:  # grass, bare, barrier, guardrail, wall: ground right at the road's edge
             self.strip(L - 60, L, ground, 0, "verge")
             self.strip(R, R + 60, ground, 0, "verge")
-            self.side_l, self.side_r = L - 0.5, R + 0.5
+            side_l, side_r = L - 0.5, R + 0.5
             if style in ("barrier", "guardrail", "wall"):
                 self._rails(style)
-        self.R_out = float(np.max(self.R_out))
-        self.side_r = float(np.max(self.side_r))
+            if style == "wall":  # objects stand beyond the walls
+                side_l, side_r = L - 0.7, self.edge_right_max_m + 0.7
+        self.side_l, self.side_r = float(side_l), float(np.max(side_r))
 
     def _verge_trees(self, left_m: float, right_m: float) -> None:
         rng = self.rng
@@ -606,7 +655,7 @@ class _SceneBuilder:
         lift = 0.45 if style == "guardrail" else 0.0
         thick = {"barrier": 0.5, "guardrail": 0.08, "wall": 0.4}[style]
         piece = 6.0 if style != "wall" else 8.0
-        sides = [(-1, self.L_out - 0.3), (1, float(np.max(self.R_out)) + 0.3)]
+        sides = [(-1, self.edge_left_m - 0.3), (1, self.edge_right_max_m + 0.3)]
         if self.lay.opposite_lanes and rng.random() < 0.5:
             sides = sides[1:]  # only the right edge: the left one is the opposite carriageway
         for side, edge in sides:
@@ -619,8 +668,6 @@ class _SceneBuilder:
                     post = self.rf.point1(st, edge + side * 0.1)
                     parts = (Box(post, (0.1, 0.1, 0.75), head, (90, 90, 95)), *parts)
                 self.solids.append(Solid(c, parts, kind=style))
-        if style == "wall":
-            self.side_l, self.side_r = self.L_out - 0.7, float(np.max(self.R_out)) + 0.7
 
     # -- on the road
     def road_details(self) -> None:
@@ -629,7 +676,10 @@ class _SceneBuilder:
         inter = lay.inter
         if inter is not None:
             a, b = inter
-            for l0, l1 in ((self.side_l - 60, self.L_out), (self.R_out, self.side_r + 60)):
+            for l0, l1 in (
+                (self.side_l - 60, self.edge_left_m),
+                (self.edge_right_max_m, self.side_r + 60),
+            ):
                 pa = rf.point(np.full(2, a + 2), np.array([l0, l1]))
                 pb = rf.point(np.full(2, b - 2), np.array([l0, l1]))
                 poly = np.stack([pa[0], pa[1], pb[1], pb[0]])
@@ -681,9 +731,9 @@ class _SceneBuilder:
             self.surfaces.append(Surface(poly, _jitter(rng, self.asphalt, 20), 3, "patch"))
         if look.slab_m > 0:  # concrete slab joints across the carriageway
             joint = tuple(int(c * 0.6) for c in self.asphalt)
-            re0 = float(np.max(self.R_out))
+            re0 = self.edge_right_max_m
             for st in np.arange(rng.uniform(0, look.slab_m), 120.0, look.slab_m):
-                q = self.station_poly(st, st + 0.04, self.L_out, re0, 0.004)
+                q = self.station_poly(st, st + 0.04, self.edge_left_m, re0, 0.004)
                 self.surfaces.append(Surface(q, joint, 3, "joint"))
 
     # -- surroundings
@@ -821,7 +871,7 @@ class _SceneBuilder:
     def _tunnel(self) -> None:
         """Walls (from :meth:`roadside`, forced by the look), a ceiling and lamps."""
         rng, rf = self.rng, self.rf
-        L, R = self.L_out - 0.5, float(np.max(self.R_out)) + 0.5
+        L, R = self.edge_left_m - 0.5, self.edge_right_max_m + 0.5
         h = self.tunnel_height_m
         ceil = _jitter(rng, (55, 55, 60), 15)
         ss = np.arange(-10.0, 200.0, 4.0)
@@ -993,33 +1043,8 @@ def make_map_scene(
     b = _SceneBuilder(
         rng, replace(recipe, traffic_density=recipe.traffic_density * 0.5), look, rf, lay
     )
-    mk = b.mk
-    n = len(bounds_pts)
-    for i, (pts, kind) in enumerate(zip(bounds_pts, stretch.markings, strict=True)):
-        edge = i in (0, n - 1)
-        if edge and not look.edge_line and kind == "solid":
-            kind = "none"
-        elif not edge and kind == "none":
-            # maps leave many lane dividers unpainted ("virtual"); a frame whose lanes
-            # cannot be told apart would teach nothing but noise
-            kind = "dashed"
-        color = look.centre_color if (i == 0 and stretch.other_boundaries_m) else look.line_color
-        width = look.edge_width_m if edge else look.line_width_m
-        b.bounds.append(LaneBoundary(pts, Marking(kind=kind, color=color, width_m=width, **mk)))
-    for pts, kind in zip(stretch.other_boundaries_m, stretch.other_markings, strict=False):
-        b.others.append(
-            LaneBoundary(
-                as_points3(pts),
-                Marking(kind=kind, color=look.line_color, width_m=look.line_width_m, **mk),
-            )
-        )
-    b.lanes += [LaneArea(strip_polygon(bounds_pts[i], bounds_pts[i + 1]), i) for i in range(n - 1)]
-    b.shoulder = float(rng.uniform(0.3, 1.5))
-    left_s = offset_polyline(bounds_pts[0], b.shoulder)
-    right_s = offset_polyline(bounds_pts[-1], -b.shoulder)
-    b.surfaces.append(Surface(strip_polygon(left_s, right_s), b.asphalt, 2, "road"))
-    b.L_out = -b.shoulder
-    b.R_out = np.full_like(rf.s, offsets[-1] + b.shoulder)
+    b.map_carriageway(bounds_pts, stretch)
+    b.map_road_surface(bounds_pts[0], bounds_pts[-1], float(offsets[-1]))
     b.roadside()
     b.road_details()
     b.surroundings()
