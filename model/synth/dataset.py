@@ -19,7 +19,6 @@ from model.synth.augment import AugmentConfig, augment_frame
 from model.synth.camera import Camera
 from model.synth.generator import (
     GeneratedScene,
-    RoadFrame,
     make_map_scene,
     make_scene,
     place_lateral,
@@ -29,6 +28,7 @@ from model.synth.look import TRAIN_LOOKS, Look, check_look, sample_look
 from model.synth.mounts import draw_cockpit
 from model.synth.photometric import Photometric
 from model.synth.render import Cockpit, RenderOptions, project_boundaries, render
+from model.synth.road_frame import RoadFrame
 from model.synth.scene import RoadStretch, Scene, SynthError
 from model.synth.splits import (
     PARTS,

@@ -10,14 +10,14 @@ and heading noise, and a share of frames straddling a lane line.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 
 from model.synth.look import Look
+from model.synth.props import box_shadow, jitter_color, make_tree, make_vehicle
+from model.synth.road_frame import RoadFrame, road_frame_along
 from model.synth.scene import (
     COLORS_BGR,
     Billboard,
@@ -86,66 +86,6 @@ class SceneRecipe:
     centre_yellow_prob: float = 0.8
 
 
-class RoadFrame:
-    """Station/lateral coordinates along the reference line.
-
-    ``point(s, l)``: world point (K, 3) at arc length ``s`` and lateral offset ``l``
-    (> 0: right of the travel direction), on the road surface.
-    """
-
-    def __init__(self, s: np.ndarray, xyz: np.ndarray, heading_rad: np.ndarray):
-        self.s, self.xyz, self.heading = s, xyz, heading_rad
-        self._table = np.column_stack([xyz, heading_rad])
-        # plain-float copies for the scalar paths (numpy calls cost microseconds each)
-        self._s_list = s.tolist()
-        self._xyz_list = xyz.tolist()
-        self._h_list = heading_rad.tolist()
-
-    def point(self, s, lat) -> np.ndarray:
-        s = np.atleast_1d(np.asarray(s, dtype=np.float64))
-        lat = np.asarray(lat, dtype=np.float64)
-        # one index search for all four interpolated quantities (clamped at the ends)
-        # (np.minimum/np.maximum: np.clip's Python dispatch costs more than the work here)
-        i = np.minimum(np.maximum(self.s.searchsorted(s) - 1, 0), len(self.s) - 2)
-        t = np.minimum(np.maximum((s - self.s[i]) / (self.s[i + 1] - self.s[i]), 0.0), 1.0)
-        t = t[:, None]
-        q = self._table[i] * (1 - t) + self._table[i + 1] * t  # (K, 4): x, y, z, heading
-        out = q[:, :3].copy()
-        out[:, 0] += np.cos(q[:, 3]) * lat
-        out[:, 1] -= np.sin(q[:, 3]) * lat
-        return out
-
-    def point1(self, s: float, lat: float) -> np.ndarray:
-        """:meth:`point` for one scalar station (fast path), (3,)."""
-        sl = self._s_list
-        i = min(len(sl) - 2, max(0, bisect.bisect_left(sl, s) - 1))
-        t = min(1.0, max(0.0, (s - sl[i]) / (sl[i + 1] - sl[i])))
-        p0, p1 = self._xyz_list[i], self._xyz_list[i + 1]
-        h0, h1 = self._h_list[i], self._h_list[i + 1]
-        h = h0 + t * (h1 - h0)
-        return np.array(
-            [
-                p0[0] + t * (p1[0] - p0[0]) + math.cos(h) * lat,
-                p0[1] + t * (p1[1] - p0[1]) - math.sin(h) * lat,
-                p0[2] + t * (p1[2] - p0[2]),
-            ]
-        )
-
-    def heading_deg(self, s: float) -> float:
-        """Heading (degrees clockwise from ``+y``) at station ``s``, as ``np.interp``."""
-        xs, fs = self._s_list, self._h_list
-        s = float(s)
-        if s <= xs[0]:
-            return math.degrees(fs[0])
-        if s >= xs[-1]:
-            return math.degrees(fs[-1])
-        j = bisect.bisect_right(xs, s) - 1
-        if xs[j] == s:
-            return math.degrees(fs[j])
-        slope = (fs[j + 1] - fs[j]) / (xs[j + 1] - xs[j])
-        return math.degrees(slope * (s - xs[j]) + fs[j])
-
-
 def make_reference(
     rng: np.random.Generator,
     recipe: SceneRecipe,
@@ -175,133 +115,6 @@ def make_reference(
     sg = rng.uniform(20, 150)
     z = np.where(s < sg, g0 * s, g0 * sg + g1 * (s - sg))
     return RoadFrame(s, np.stack([x, y, z], axis=1), heading)
-
-
-def _jitter(rng, color, amount=12):
-    # rng.random is much cheaper than rng.integers(size=3) for tiny draws
-    d = [int(v * (2 * amount + 1)) - amount for v in rng.random(3).tolist()]
-    return tuple(min(255, max(0, int(c) + e)) for c, e in zip(color, d, strict=True))
-
-
-_FOOT = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
-
-
-def _box_shadow(b: Box, sun: np.ndarray, strength: float, ground_z: float) -> Shadow | None:
-    """Shadow of a box on flat ground at height ``ground_z`` (convex hull of the
-    footprint and the footprint displaced away from the sun)."""
-    if sun[2] <= 0.05:
-        return None
-    L, W, H = b.size_m
-    h = math.radians(b.heading_deg)
-    ch, sh = math.cos(h), math.sin(h)
-    axes = np.array([[ch * W / 2, -sh * W / 2], [sh * L / 2, ch * L / 2]])  # right, forward
-    foot = b.center_m[:2] + _FOOT @ axes
-    k = (b.center_m[2] - ground_z + H) / sun[2]
-    dx, dy = -sun[0] * k, -sun[1] * k
-    n = math.hypot(dx, dy)
-    if n > 40.0:  # low sun: cap the length
-        dx, dy = dx * 40.0 / n, dy * 40.0 / n
-    pts = np.concatenate([foot, foot + (dx, dy)]).astype(np.float32)
-    hull = cv2.convexHull(pts)[:, 0, :].astype(np.float64)
-    return Shadow(np.column_stack([hull, np.full(len(hull), ground_z + 0.02)]), strength)
-
-
-def make_vehicle(
-    rng, rf: RoadFrame, s: float, lat: float, oncoming: bool, sun: np.ndarray, night: bool
-) -> tuple[Solid, list[Shadow]]:
-    """A car, van, truck or bus on the road at station ``s``, lateral ``lat``."""
-    p = rf.point1(s, lat)
-    head = rf.heading_deg(s) + (180.0 if oncoming else 0.0) + rng.normal(0, 1.5)
-    kind = ("car", "car", "car", "suv", "van", "truck", "bus")[int(rng.integers(0, 7))]
-    body_col = _jitter(
-        rng,
-        [
-            (30, 30, 30),
-            (200, 200, 205),
-            (150, 150, 150),
-            (40, 40, 140),
-            (120, 60, 30),
-            (235, 235, 235),
-            (60, 90, 60),
-            (30, 80, 170),
-        ][rng.integers(0, 8)],
-        15,
-    )
-    parts: list[Box | Billboard] = []
-    hr = math.radians(head)
-    fwd = np.array([math.sin(hr), math.cos(hr), 0.0])
-    if kind in ("truck", "bus"):
-        L, W, H = rng.uniform(8, 12), rng.uniform(2.4, 2.55), rng.uniform(3.0, 3.6)
-        parts.append(Box(p + np.array([0, 0, 0.0]), (L * 0.85, W * 0.9, 0.5), head, (20, 20, 22)))
-        parts.append(
-            Box(
-                p + np.array([0, 0, 0.4]),
-                (L, W, H - 0.4),
-                head,
-                body_col,
-                window_bands=1 if kind == "bus" else 0,
-                window_color_bgr=(50, 40, 35),
-            )
-        )
-        main = parts[-1]
-    else:
-        L = {
-            "car": rng.uniform(4.0, 4.8),
-            "suv": rng.uniform(4.4, 5.0),
-            "van": rng.uniform(4.8, 5.4),
-        }[kind]
-        W = rng.uniform(1.72, 1.95)
-        hb = {"car": 0.75, "suv": 0.95, "van": 1.3}[kind]
-        hc = {"car": 0.6, "suv": 0.7, "van": 0.6}[kind]
-        parts.append(Box(p.copy(), (L * 0.8, W * 0.92, 0.35), head, (18, 18, 20)))
-        parts.append(Box(p + np.array([0, 0, 0.25]), (L, W, hb), head, body_col))
-        cab_len = L * (0.5 if kind == "car" else 0.7)
-        cab_c = p + np.array([0, 0, 0.25 + hb]) - fwd * (0.08 * L if kind == "car" else 0.12 * L)
-        parts.append(
-            Box(cab_c, (cab_len, W * 0.88, hc), head, (55, 50, 48), top_color_bgr=body_col)
-        )
-        main = parts[1]
-        # tail lights at the back, brighter at night (only near: far ones are sub-pixel)
-        rgt = np.array([math.cos(hr), -math.sin(hr), 0.0])
-        tl = (40, 40, 255) if night else (30, 30, 170)
-        for sx in (-1, 1) if s < 70 else ():
-            c = (
-                p
-                - fwd * (L / 2 + 0.01)
-                + rgt * sx * (W / 2 - 0.2)
-                + np.array([0, 0, 0.25 + hb * 0.6])
-            )
-            parts.append(Box(c, (0.03, 0.3, 0.15), head, tl))
-    sh = _box_shadow(main, sun, 0.65, float(p[2]))
-    shadows = [sh] if sh is not None else []
-    return Solid(p, tuple(parts), kind="vehicle"), shadows
-
-
-def make_tree(
-    rng, base: np.ndarray, sun: np.ndarray, big: bool = True
-) -> tuple[Solid, list[Shadow]]:
-    h_trunk = rng.uniform(1.5, 3.5) if big else rng.uniform(0.3, 0.8)
-    r = rng.uniform(1.5, 3.5) if big else rng.uniform(0.6, 1.4)
-    green = _jitter(
-        rng, [(40, 90, 50), (50, 110, 70), (35, 80, 60), (60, 120, 90)][rng.integers(0, 4)], 15
-    )
-    parts: list[Box | Billboard] = [
-        Box(base.copy(), (0.3, 0.3, h_trunk + r * 0.5), 0.0, (40, 55, 70))
-    ]
-    for _ in range(3):
-        off = np.array(
-            [rng.normal(0, r * 0.3), rng.normal(0, r * 0.3), h_trunk + r * rng.uniform(0.6, 1.1)]
-        )
-        parts.append(Billboard(base + off, r * rng.uniform(0.6, 0.9), _jitter(rng, green, 18)))
-    shadows = []
-    if sun[2] > 0.05:
-        c = base[:2] - sun[:2] / sun[2] * (h_trunk + r)
-        ang = np.linspace(0, 2 * np.pi, 10, endpoint=False)
-        pts = np.stack(
-            [c[0] + r * np.cos(ang), c[1] + r * np.sin(ang), np.full(10, base[2] + 0.02)], axis=1
-        )
-        shadows.append(Shadow(pts, 0.5))
-    return Solid(base, tuple(parts), kind="tree"), shadows
 
 
 @dataclass(frozen=True, slots=True)
@@ -408,8 +221,8 @@ class _SceneBuilder:
         self.solids: list[Solid] = []
         self.lanes: list[LaneArea] = []
         self.tunnel_height_m = float(rng.uniform(4.5, 6.5))
-        self.asphalt = _jitter(rng, look.asphalt_bgr, 6)
-        self.ground = _jitter(rng, look.ground_bgr, 10)
+        self.asphalt = jitter_color(rng, look.asphalt_bgr, 6)
+        self.ground = jitter_color(rng, look.ground_bgr, 10)
         self.mk = {
             "wear": look.wear,
             "phase_m": float(rng.uniform(0, look.dash_m + look.gap_m)),
@@ -534,7 +347,7 @@ class _SceneBuilder:
         self.strip(lay.left_edge - shoulder, re + shoulder, self.asphalt, 2, "road")
         if lay.median > 0:
             col = (150, 150, 150) if rng.random() < 0.5 else self.ground
-            self.strip(-lay.median + 0.3, -0.3, _jitter(rng, col, 8), 3, "median", 0.15)
+            self.strip(-lay.median + 0.3, -0.3, jitter_color(rng, col, 8), 3, "median", 0.15)
         self._road_edges(lay.left_edge - shoulder, re + shoulder)
 
     def map_carriageway(self, bounds_pts: list[np.ndarray], stretch: RoadStretch) -> None:
@@ -597,10 +410,10 @@ class _SceneBuilder:
         if style in ("curb", "suburb"):
             sidewalk = rng.uniform(2.5, 6.0) if style == "curb" else rng.uniform(1.5, 3.0)
             verge = 0.0 if style == "curb" else float(rng.uniform(1.0, 4.0))
-            walk_col = _jitter(
+            walk_col = jitter_color(
                 rng, [(150, 155, 160), (120, 130, 150), (170, 170, 165)][rng.integers(0, 3)], 10
             )
-            kerb_col = _jitter(rng, (185, 185, 185), 10)
+            kerb_col = jitter_color(rng, (185, 185, 185), 10)
             self.strip(L - 0.25, L, kerb_col, 4, "kerb", 0.05)
             self.strip(R, R + 0.25, kerb_col, 4, "kerb", 0.05)
             if verge > 0:
@@ -615,7 +428,7 @@ class _SceneBuilder:
             if style == "suburb" and verge >= 1.2:
                 self._verge_trees(L - 0.25 - verge / 2, float(np.max(R)) + 0.25 + verge / 2)
         elif style == "gravel":
-            gravel = _jitter(rng, (110, 125, 135), 10)
+            gravel = jitter_color(rng, (110, 125, 135), 10)
             self.strip(L - 1.2, L, gravel, 1, "gravel")
             self.strip(R, R + 1.2, gravel, 1, "gravel")
             self.strip(L - 60, L - 1.2, ground, 0, "verge")
@@ -646,9 +459,9 @@ class _SceneBuilder:
         follow the curve (one box per piece, so painter's order stays right)."""
         rng = self.rng
         col = {
-            "barrier": _jitter(rng, (165, 168, 170), 20),
-            "guardrail": _jitter(rng, (175, 178, 180), 15),
-            "wall": _jitter(rng, tuple(int(v) for v in rng.integers(70, 200, 3)), 10),
+            "barrier": jitter_color(rng, (165, 168, 170), 20),
+            "guardrail": jitter_color(rng, (175, 178, 180), 15),
+            "wall": jitter_color(rng, tuple(int(v) for v in rng.integers(70, 200, 3)), 10),
         }[style]
         wall_h = self.tunnel_height_m if self.look.tunnel else float(rng.uniform(2.5, 6.0))
         height = {"barrier": 0.8, "guardrail": 0.3, "wall": wall_h}[style]
@@ -713,7 +526,7 @@ class _SceneBuilder:
                     self.surfaces.append(Surface(poly, paint, 6, "arrow"))
         if look.tyre_tracks > 0:  # wheel paths: darker (or polished) bands along each lane
             d = int(look.tyre_tracks) * (1 if rng.random() < 0.8 else -1)
-            dark = _jitter(rng, tuple(int(np.clip(c - d, 0, 255)) for c in self.asphalt), 3)
+            dark = jitter_color(rng, tuple(int(np.clip(c - d, 0, 255)) for c in self.asphalt), 3)
             for i in range(lay.n):
                 c = 0.5 * (lay.offsets[i] + lay.offsets[i + 1])
                 for off in (-0.85, 0.85):
@@ -728,7 +541,7 @@ class _SceneBuilder:
                 ),
             )
             poly[:, 2] += 0.005
-            self.surfaces.append(Surface(poly, _jitter(rng, self.asphalt, 20), 3, "patch"))
+            self.surfaces.append(Surface(poly, jitter_color(rng, self.asphalt, 20), 3, "patch"))
         if look.slab_m > 0:  # concrete slab joints across the carriageway
             joint = tuple(int(c * 0.6) for c in self.asphalt)
             re0 = self.edge_right_max_m
@@ -769,7 +582,7 @@ class _SceneBuilder:
                 setback = rng.uniform(*setback_range)
                 c = rf.point1(st + front / 2, edge + side * (setback + depth / 2))
                 head = rf.heading_deg(st + front / 2)
-                col = _jitter(rng, _pick(rng, palette), 15)
+                col = jitter_color(rng, _pick(rng, palette), 15)
                 floors = (
                     int(min(14, max(1, hgt / 3.3))) if env == "urban" else int(rng.integers(1, 3))
                 )
@@ -779,14 +592,14 @@ class _SceneBuilder:
                     (front, depth, hgt),
                     head,
                     col,
-                    top_color_bgr=_jitter(rng, (110, 110, 115)),
+                    top_color_bgr=jitter_color(rng, (110, 110, 115)),
                     window_bands=floors,
-                    window_color_bgr=_jitter(rng, (90, 190, 235), 25)
+                    window_color_bgr=jitter_color(rng, (90, 190, 235), 25)
                     if lit
-                    else _jitter(rng, (80, 70, 60), 20),
+                    else jitter_color(rng, (80, 70, 60), 20),
                 )
                 self.solids.append(Solid(c, (b,), kind="building"))
-                sh = _box_shadow(b, self.sun, 0.55, float(c[2]))
+                sh = box_shadow(b, self.sun, 0.55, float(c[2]))
                 if sh is not None:
                     self.shadows.append(sh)
                 st += front + rng.uniform(*gap_range)
@@ -873,7 +686,7 @@ class _SceneBuilder:
         rng, rf = self.rng, self.rf
         L, R = self.edge_left_m - 0.5, self.edge_right_max_m + 0.5
         h = self.tunnel_height_m
-        ceil = _jitter(rng, (55, 55, 60), 15)
+        ceil = jitter_color(rng, (55, 55, 60), 15)
         ss = np.arange(-10.0, 200.0, 4.0)
         a, b = rf.point(ss, np.full_like(ss, L)), rf.point(ss, np.full_like(ss, R))
         a[:, 2] += h
@@ -978,33 +791,6 @@ def place_lateral(
     else:
         x = lo + w / 2 + rng.uniform(-0.3, 0.3) * w
     return ego, float(x), straddle
-
-
-def road_frame_along(points_m: np.ndarray, origin_m: np.ndarray) -> RoadFrame:
-    """A :class:`RoadFrame` along a polyline (N, 2|3), station 0 at the foot of
-    ``origin_m`` (2,) on it; headings clockwise from ``+y`` (north in a map frame)."""
-    p = np.asarray(points_m, dtype=np.float64)
-    if p.shape[1] == 2:
-        p = np.column_stack([p, np.zeros(len(p))])
-    d = np.diff(p[:, :2], axis=0)
-    seg = np.linalg.norm(d, axis=1)
-    ok = np.concatenate([[True], seg > 1e-6])
-    p = p[ok]
-    d = np.diff(p[:, :2], axis=0)
-    seg = np.linalg.norm(d, axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    head = np.arctan2(d[:, 0], d[:, 1])
-    head = np.unwrap(np.concatenate([head, head[-1:]]))
-    # station of the origin's foot point
-    a, b = p[:-1, :2], p[1:, :2]
-    ab = b - a
-    t = np.clip(
-        np.einsum("ij,ij->i", origin_m[:2] - a, ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1
-    )
-    dist = np.linalg.norm(a + ab * t[:, None] - origin_m[:2], axis=1)
-    k = int(np.argmin(dist))
-    s0 = s[k] + t[k] * seg[k]
-    return RoadFrame(s - s0, p, head)
 
 
 def _lateral_at(rf: RoadFrame, points_m: np.ndarray) -> float:

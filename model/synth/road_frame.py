@@ -1,0 +1,103 @@
+"""Station/lateral coordinates along a road's reference line (the generator's road frame).
+
+``s`` is arc length along the reference line (m), ``l`` the lateral offset from it
+(m, **> 0 right of the travel direction**: the procedural generator lays lanes left to
+right at increasing ``l`` from the carriageway's left edge). Headings are radians (or
+degrees where named) clockwise from ``+y``. ``model.synth.generator.make_reference``
+draws a procedural reference line; :func:`road_frame_along` follows a real map's
+polyline.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+
+
+class RoadFrame:
+    """Station/lateral coordinates along the reference line.
+
+    ``point(s, l)``: world point (K, 3) at arc length ``s`` and lateral offset ``l``
+    (> 0: right of the travel direction), on the road surface.
+    """
+
+    def __init__(self, s: np.ndarray, xyz: np.ndarray, heading_rad: np.ndarray):
+        self.s, self.xyz, self.heading = s, xyz, heading_rad
+        self._table = np.column_stack([xyz, heading_rad])
+        # plain-float copies for the scalar paths (numpy calls cost microseconds each)
+        self._s_list = s.tolist()
+        self._xyz_list = xyz.tolist()
+        self._h_list = heading_rad.tolist()
+
+    def point(self, s, lat) -> np.ndarray:
+        s = np.atleast_1d(np.asarray(s, dtype=np.float64))
+        lat = np.asarray(lat, dtype=np.float64)
+        # one index search for all four interpolated quantities (clamped at the ends)
+        # (np.minimum/np.maximum: np.clip's Python dispatch costs more than the work here)
+        i = np.minimum(np.maximum(self.s.searchsorted(s) - 1, 0), len(self.s) - 2)
+        t = np.minimum(np.maximum((s - self.s[i]) / (self.s[i + 1] - self.s[i]), 0.0), 1.0)
+        t = t[:, None]
+        q = self._table[i] * (1 - t) + self._table[i + 1] * t  # (K, 4): x, y, z, heading
+        out = q[:, :3].copy()
+        out[:, 0] += np.cos(q[:, 3]) * lat
+        out[:, 1] -= np.sin(q[:, 3]) * lat
+        return out
+
+    def point1(self, s: float, lat: float) -> np.ndarray:
+        """:meth:`point` for one scalar station (fast path), (3,)."""
+        sl = self._s_list
+        i = min(len(sl) - 2, max(0, bisect.bisect_left(sl, s) - 1))
+        t = min(1.0, max(0.0, (s - sl[i]) / (sl[i + 1] - sl[i])))
+        p0, p1 = self._xyz_list[i], self._xyz_list[i + 1]
+        h0, h1 = self._h_list[i], self._h_list[i + 1]
+        h = h0 + t * (h1 - h0)
+        return np.array(
+            [
+                p0[0] + t * (p1[0] - p0[0]) + math.cos(h) * lat,
+                p0[1] + t * (p1[1] - p0[1]) - math.sin(h) * lat,
+                p0[2] + t * (p1[2] - p0[2]),
+            ]
+        )
+
+    def heading_deg(self, s: float) -> float:
+        """Heading (degrees clockwise from ``+y``) at station ``s``, as ``np.interp``."""
+        xs, fs = self._s_list, self._h_list
+        s = float(s)
+        if s <= xs[0]:
+            return math.degrees(fs[0])
+        if s >= xs[-1]:
+            return math.degrees(fs[-1])
+        j = bisect.bisect_right(xs, s) - 1
+        if xs[j] == s:
+            return math.degrees(fs[j])
+        slope = (fs[j + 1] - fs[j]) / (xs[j + 1] - xs[j])
+        return math.degrees(slope * (s - xs[j]) + fs[j])
+
+
+def road_frame_along(points_m: np.ndarray, origin_m: np.ndarray) -> RoadFrame:
+    """A :class:`RoadFrame` along a polyline (N, 2|3), station 0 at the foot of
+    ``origin_m`` (2,) on it; headings clockwise from ``+y`` (north in a map frame)."""
+    p = np.asarray(points_m, dtype=np.float64)
+    if p.shape[1] == 2:
+        p = np.column_stack([p, np.zeros(len(p))])
+    d = np.diff(p[:, :2], axis=0)
+    seg = np.linalg.norm(d, axis=1)
+    ok = np.concatenate([[True], seg > 1e-6])
+    p = p[ok]
+    d = np.diff(p[:, :2], axis=0)
+    seg = np.linalg.norm(d, axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    head = np.arctan2(d[:, 0], d[:, 1])
+    head = np.unwrap(np.concatenate([head, head[-1:]]))
+    # station of the origin's foot point
+    a, b = p[:-1, :2], p[1:, :2]
+    ab = b - a
+    t = np.clip(
+        np.einsum("ij,ij->i", origin_m[:2] - a, ab) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1
+    )
+    dist = np.linalg.norm(a + ab * t[:, None] - origin_m[:2], axis=1)
+    k = int(np.argmin(dist))
+    s0 = s[k] + t[k] * seg[k]
+    return RoadFrame(s - s0, p, head)
