@@ -1,7 +1,7 @@
 """Auxiliary dense heads, used in training only.
 
 A light decoder on the backbone's features predicts, at output stride 4, the dense
-targets of the synthetic engine (:func:`model.synth.dataset.dense_targets`): which lane
+targets of the synthetic engine (:func:`model.synth.stream.dense_targets`): which lane
 each cell of the road belongs to relative to the ego lane (``k = -5..5`` or off the
 carriageway) and the share of lane-marking pixels in it. The signal tells the backbone
 where the lines are, which the two image-level counts alone say only indirectly.
@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from model.network import EgoLaneNet
-from model.synth.dataset import DENSE_CLASSES
+from model.synth.stream import DENSE_CLASSES
 
 DENSE_STRIDE = 4
 

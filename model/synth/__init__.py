@@ -7,13 +7,7 @@ with :func:`render` as well (:func:`scene_from_polylines`, :meth:`Camera.from_po
 """
 
 from model.synth.camera import Camera
-from model.synth.dataset import (
-    SynthStream,
-    lane_change_sequence,
-    render_frame,
-    render_set,
-    sample_frame,
-)
+from model.synth.dataset import render_frame, sample_frame
 from model.synth.labels import FrameLabels, frame_labels, project_boundaries
 from model.synth.look import HELD_OUT_LOOK, LOOK_FAMILIES, TRAIN_LOOKS, Look
 from model.synth.photometric import Photometric
@@ -30,7 +24,9 @@ from model.synth.scene import (
     SynthError,
     scene_from_polylines,
 )
+from model.synth.sequences import lane_change_sequence
 from model.synth.splits import SPLITS
+from model.synth.stream import SynthStream, render_set
 
 __all__ = [
     "HELD_OUT_LOOK",

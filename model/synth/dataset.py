@@ -1,5 +1,7 @@
-"""Frames of the synthetic splits: single frames, fixed sets, a streaming dataset, and
-lane-change sequences.
+"""Frames of the synthetic splits: the camera rig of a frame (:class:`FrameSetup`, drawn
+for a split on a generated road or a map stretch) and rendering it to an image and labels.
+Training arrays (fixed sets, the streaming dataset) are :mod:`model.synth.stream`;
+lane-change sequences :mod:`model.synth.sequences`.
 
 Frames rendered for the model go through ``model.geometry.crop_resize`` exactly as at
 inference: the camera frame is rendered at a native size whose 3:2 centre crop is about
@@ -11,11 +13,9 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 
-from model.geometry import crop_resize, crop_resize_homography, to_normalized
-from model.synth.augment import AugmentConfig, augment_frame
+from model.geometry import crop_resize, crop_resize_homography
 from model.synth.camera import Camera
 from model.synth.generator import (
     GeneratedScene,
@@ -23,18 +23,15 @@ from model.synth.generator import (
     make_scene,
     place_lateral,
 )
-from model.synth.labels import LANE_EGO, LANE_MARK, LANE_MAX_OFFSET, FrameLabels, frame_labels
-from model.synth.look import TRAIN_LOOKS, Look, check_look, sample_look
+from model.synth.look import Look, check_look, sample_look
 from model.synth.mounts import draw_cockpit
 from model.synth.photometric import Photometric
 from model.synth.render import Cockpit, RenderOptions, project_boundaries, render
 from model.synth.road_frame import RoadFrame
 from model.synth.scene import RoadStretch, Scene, SynthError
 from model.synth.splits import (
-    PARTS,
     SPLITS,
     frame_rng,
-    frame_seed,
     get_recipe,
     hfov_for,
     native_size,
@@ -229,7 +226,9 @@ def render_setup(
     return img, lab
 
 
-def _check_size(size_wh) -> tuple[int, int] | None:
+def check_size_wh(size_wh) -> tuple[int, int] | None:
+    """``size_wh`` as ``(width, height)`` ints (None stays None); a bad size is a
+    ``SynthError``."""
     if size_wh is None:
         return None
     try:
@@ -254,7 +253,7 @@ def sample_frame(
     e.g. portrait); with it, the frame is centre-cropped to 3:2 and resized to ``size_wh``
     as the model's preprocessing does. Labels are those of ``labels.jsonl``.
     """
-    size_wh = _check_size(size_wh)
+    size_wh = check_size_wh(size_wh)
     setup = sample_setup(split, rng, size_wh, look=check_look(look))
     img, lab = render_setup(setup, rng, size_wh)
     return img, lab.to_dict()
@@ -273,7 +272,7 @@ def render_frame(
 ):
     """Frame ``index`` of ``(split, part, seed)`` in ``look`` (None: the training mix):
     reproducible, byte-identical. Returns what :func:`render_setup` returns."""
-    size_wh = _check_size(size_wh)
+    size_wh = check_size_wh(size_wh)
     rng = frame_rng(split if look is None else f"{split}|{check_look(look)}", part, seed, index)
     setup = sample_setup(split, rng, size_wh, look=look)
     return render_setup(setup, rng, size_wh, with_lines=with_lines, dense=dense)
@@ -290,310 +289,16 @@ def render_map_frame(
     dense: bool = False,
 ):
     """A frame on a map stretch with ``split``'s camera in ``look``; as :func:`render_frame`."""
-    size_wh = _check_size(size_wh)
+    size_wh = check_size_wh(size_wh)
     setup = sample_map_setup(stretch, split, rng, size_wh, look=check_look(look))
     return render_setup(setup, rng, size_wh, with_lines=with_lines, dense=dense)
-
-
-DENSE_CLASSES = 2 * LANE_MAX_OFFSET + 2
-"""Classes of the dense lane target: ``k + 5`` for the lane ``k`` = -5..5 right of the ego
-lane, and ``DENSE_CLASSES - 1`` for off the carriageway; -1 is ignored (markings, and
-every cell of a frame whose ego lane is unknown)."""
-
-
-def dense_targets(lane_map: np.ndarray, stride: int, known: bool) -> dict[str, np.ndarray]:
-    """Training targets of a lane map at output ``stride``: ``dense_lane`` int64
-    (H/s, W/s) classes (:data:`DENSE_CLASSES`), ``dense_mark`` float32 (H/s, W/s) the
-    share of marking pixels in each cell."""
-    h, w = lane_map.shape
-    oh, ow = max(1, h // stride), max(1, w // stride)
-    mark = cv2.resize(
-        (lane_map == LANE_MARK).astype(np.float32), (ow, oh), interpolation=cv2.INTER_AREA
-    )
-    if not known:
-        lane = np.full((oh, ow), -1, np.int64)
-    else:
-        near = cv2.resize(lane_map, (ow, oh), interpolation=cv2.INTER_NEAREST).astype(np.int64)
-        lane = np.where(
-            np.abs(near - LANE_EGO) <= LANE_MAX_OFFSET,
-            near - LANE_EGO + LANE_MAX_OFFSET,
-            DENSE_CLASSES - 1,
-        )
-        lane[near == LANE_MARK] = -1
-    return {"dense_lane": lane, "dense_mark": mark.astype(np.float32)}
-
-
-def _sample_fields(
-    img_bgr: np.ndarray, lab: FrameLabels, occlusion: float, dense_stride: int | None = None
-) -> dict:
-    h, w = img_bgr.shape[:2]
-    known = lab.left >= 0 and lab.right >= 0
-    out = {
-        "image": np.ascontiguousarray(img_bgr[..., ::-1].transpose(2, 0, 1)),
-        "labels": np.array([lab.left, lab.right] if known else [-1, -1], dtype=np.int64),
-        "vp": to_normalized(np.asarray(lab.vp_px), w, h).astype(np.float32),
-        "horizon": np.asarray(lab.horizon[:2], dtype=np.float32),
-        "geo_valid": bool(lab.geo_valid and np.all(np.isfinite(lab.vp_px))),
-        "lane_count": np.int64(lab.lane_count),
-        "occlusion": np.float32(occlusion),
-    }
-    if dense_stride is not None:
-        if lab.lane_map is None:
-            raise SynthError("dense targets asked for but the frame has no lane map")
-        out.update(dense_targets(lab.lane_map, dense_stride, known))
-    return out
-
-
-def render_set(
-    split: str,
-    part: str,
-    seed: int,
-    count: int,
-    input_size=(384, 256),
-    *,
-    look: str | None = None,
-    stretches: list[RoadStretch] | None = None,
-) -> dict[str, np.ndarray]:
-    """``count`` frames of a split at the model input size, stacked (no augmentation).
-
-    ``look`` renders one look family (None: the training mix); ``stretches`` puts frame
-    ``i`` on map stretch ``i % len(stretches)`` with the split's camera.
-    Returns ``image`` uint8 (N, 3, H, W) RGB, ``labels`` int64 (N, 2), ``vp`` float32
-    (N, 2) normalised, ``horizon`` float32 (N, 2) unit normal in input pixels,
-    ``geo_valid`` bool (N,), ``lane_count`` int64 (N,), ``occlusion`` float32 (N,).
-    """
-    if count < 1:
-        raise SynthError(f"count must be at least 1, got {count}")
-    size = _check_size(input_size)
-    rows = []
-    for i in range(count):
-        if stretches:
-            rng = frame_rng(f"map|{split}|{look}", part, seed, i)
-            img, lab = render_map_frame(stretches[i % len(stretches)], split, rng, size, look=look)
-        else:
-            img, lab = render_frame(split, part, seed, i, size, look=look)
-        rows.append(_sample_fields(img, lab, 0.0))
-    return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
-
-
-def _mixture(splits: str | dict[str, float], check=get_recipe) -> tuple[list[str], np.ndarray]:
-    if isinstance(splits, str):
-        splits = {splits: 1.0}
-    names = list(splits)
-    for n in names:
-        check(n)
-    w = np.array([float(splits[n]) for n in names])
-    if not len(w) or np.any(w < 0) or w.sum() <= 0:
-        raise SynthError(f"weights must be non-negative with a positive sum, got {splits!r}")
-    return names, w / w.sum()
-
-
-try:  # torch is a hard dependency of model/, but keep the renderer importable without it
-    from torch.utils.data import IterableDataset as _IterableDataset
-except ImportError:  # pragma: no cover
-    _IterableDataset = object
-
-
-class SynthStream(_IterableDataset):
-    """Endless stream of rendered training samples (``torch.utils.data.IterableDataset``).
-
-    ``splits``: a split name or ``{name: weight}`` (the camera and scene recipes);
-    ``looks``: a look family or ``{family: weight}`` (None: the training families of
-    :data:`~model.synth.look.TRAIN_LOOKS`, uniformly); ``stretches`` and ``map_share``:
-    that share of samples is drawn on a random real-map stretch instead of a generated
-    road (with a split's camera and a look as above); ``part``: train/val/test; each
-    worker renders the indices ``worker_id, worker_id + num_workers, ...`` of the stream
-    seeded by ``(part, seed, epoch)``, so workers never repeat each other and runs are
-    reproducible (with ``views_per_scene`` > 1 each scene is seen from that many cameras
-    in a row: cheaper, less varied). ``dense_stride``: also yield the dense targets of
-    :func:`dense_targets` at that output stride. Yields dicts of tensors: ``image`` uint8
-    (3, H, W) RGB, ``labels`` long (2,), ``vp`` float32 (2,) normalised, ``horizon``
-    float32 (2,), ``geo_valid`` bool, ``lane_count`` long, ``occlusion`` float32 (and
-    ``dense_lane`` long, ``dense_mark`` float32). ``length`` bounds the stream.
-    """
-
-    def __init__(
-        self,
-        splits: str | dict[str, float],
-        part: str = "train",
-        seed: int = 0,
-        input_size: tuple[int, int] = (384, 256),
-        augment: bool = True,
-        *,
-        augment_config: AugmentConfig | None = None,
-        length: int | None = None,
-        views_per_scene: int = 1,
-        looks: str | dict[str, float] | None = None,
-        stretches: list[RoadStretch] | None = None,
-        map_share: float = 0.0,
-        dense_stride: int | None = None,
-    ):
-        super().__init__()
-        if part not in PARTS:
-            raise SynthError(f"unknown part {part!r}; expected one of {', '.join(PARTS)}")
-        self.names, self.weights = _mixture(splits)
-        self.look_names, self.look_weights = _mixture(
-            {f: 1.0 for f in TRAIN_LOOKS} if looks is None else looks, check=check_look
-        )
-        if not 0.0 <= map_share <= 1.0:
-            raise SynthError(f"map_share must be in [0, 1], got {map_share}")
-        if map_share > 0 and not stretches:
-            raise SynthError("map_share > 0 needs map stretches")
-        self.stretches = list(stretches or [])
-        self.map_share = float(map_share)
-        self.part = part
-        self.seed = int(seed)
-        self.input_size = _check_size(input_size)
-        self.augment = augment
-        self.augment_config = augment_config or AugmentConfig()
-        self.length = length
-        if views_per_scene < 1:
-            raise SynthError(f"views_per_scene must be at least 1, got {views_per_scene}")
-        self.views_per_scene = int(views_per_scene)
-        if dense_stride is not None and dense_stride < 1:
-            raise SynthError(f"dense_stride must be at least 1, got {dense_stride}")
-        self.dense_stride = dense_stride
-        self.epoch = 0
-        self._last: tuple | None = None
-
-    def set_epoch(self, epoch: int) -> None:
-        """Use another stretch of the stream (call between epochs)."""
-        self.epoch = int(epoch)
-
-    def sample(self, index: int) -> dict[str, np.ndarray]:
-        """Sample ``index`` of the stream as numpy arrays (what ``__iter__`` converts).
-
-        Index ``i`` is view ``i % views_per_scene`` of scene ``i // views_per_scene``;
-        view 0 is the scene's own camera, later views redraw the camera only.
-        """
-        stream_seed = self.seed * 1_000_003 + self.epoch
-        scene_idx, view = divmod(int(index), self.views_per_scene)
-        mix = np.random.default_rng(frame_seed("mixture", self.part, stream_seed, scene_idx))
-        split = self.names[int(mix.choice(len(self.names), p=self.weights))]
-        look = self.look_names[int(mix.choice(len(self.look_names), p=self.look_weights))]
-        on_map = self.map_share > 0 and mix.random() < self.map_share
-        key = (split, look, on_map, scene_idx)
-        rng = frame_rng(f"{split}|{look}|{int(on_map)}", self.part, stream_seed, scene_idx)
-        if self._last is not None and self._last[0] == key:
-            setup = self._last[1]
-        else:
-            if on_map:
-                stretch = self.stretches[int(mix.integers(0, len(self.stretches)))]
-                setup = sample_map_setup(stretch, split, rng, self.input_size, look=look)
-            else:
-                setup = sample_setup(split, rng, self.input_size, look=look)
-            self._last = (key, setup)
-        if view > 0:
-            rng = np.random.default_rng(
-                frame_seed(split, self.part, stream_seed, scene_idx * 4096 + view + 1)
-            )
-            setup = resample_view(setup, rng, self.input_size)
-        dense = self.dense_stride is not None
-        img, lab = render_setup(setup, rng, self.input_size, dense=dense)
-        occ = 0.0
-        if self.augment:
-            img, lab, occ = augment_frame(img, lab, rng, self.augment_config)
-        return _sample_fields(img, lab, occ, self.dense_stride)
-
-    def __iter__(self):
-        import torch
-
-        info = torch.utils.data.get_worker_info()
-        wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
-        V = self.views_per_scene
-        k = 0
-        while True:
-            scene_idx = wid + k * nw  # workers own whole scenes, so views reuse them
-            first = scene_idx * V
-            if self.length is not None and first >= self.length:
-                return
-            for i in range(first, first + V):
-                if self.length is not None and i >= self.length:
-                    break
-                yield self._to_torch(self.sample(i), torch)
-            k += 1
-
-    @staticmethod
-    def _to_torch(s: dict, torch) -> dict:
-        out = {
-            "image": torch.from_numpy(s["image"]),
-            "labels": torch.from_numpy(s["labels"]),
-            "vp": torch.from_numpy(s["vp"]),
-            "horizon": torch.from_numpy(s["horizon"]),
-            "geo_valid": torch.tensor(s["geo_valid"]),
-            "lane_count": torch.tensor(int(s["lane_count"]), dtype=torch.long),
-            "occlusion": torch.tensor(float(s["occlusion"]), dtype=torch.float32),
-        }
-        if "dense_lane" in s:
-            out["dense_lane"] = torch.from_numpy(s["dense_lane"])
-            out["dense_mark"] = torch.from_numpy(s["dense_mark"])
-        return out
-
-
-def lane_change_sequence(
-    split: str = "mms-urban",
-    seed: int = 0,
-    frames: int = 21,
-    size_wh: tuple[int, int] | None = None,
-    *,
-    part: str = "test",
-    direction: int = 1,
-) -> dict:
-    """A lane change (paper Fig. 7): one scene, the camera moving across one lane line.
-
-    The camera goes from the centre of a lane to the centre of its neighbour
-    (``direction`` +1: to the right, -1: to the left) over ``frames`` frames; everything
-    else (scene, lighting, noise) is fixed. Returns ``images`` (K, H, W, 3) uint8 BGR,
-    ``labels`` (list of label dicts), ``lateral_m`` (K,) camera position right of the
-    carriageway's left edge, ``line_m`` the crossed line's lateral position.
-    """
-    size_wh = _check_size(size_wh)
-    if frames < 2:
-        raise SynthError("a lane-change sequence needs at least 2 frames")
-    for attempt in range(1000):
-        rng = frame_rng(split, part, seed, 10_000_000 + attempt)
-        setup = sample_setup(split, rng, size_wh)
-        n = len(setup.offsets_m) - 1
-        if n < 2:
-            continue
-        ego = (
-            setup.ego_lane if setup.ego_lane + direction in range(n) else setup.ego_lane - direction
-        )
-        start = 0.5 * (setup.offsets_m[ego] + setup.offsets_m[ego + 1])
-        tgt = 0.5 * (setup.offsets_m[ego + direction] + setup.offsets_m[ego + direction + 1])
-        probe = camera_of(setup, start)
-        if frame_labels(setup.scene, probe).lane_count != n:
-            continue  # an intersection at the camera: no sequence here
-        break
-    else:  # pragma: no cover
-        raise SynthError("could not draw a multi-lane scene")
-    seed_state = rng.bit_generator.state
-    lat = np.linspace(start, tgt, frames)
-    images, labels = [], []
-    for x in lat:
-        r = np.random.default_rng()
-        r.bit_generator.state = seed_state
-        img, lab = render_setup(setup, r, size_wh, lateral_m=float(x))
-        images.append(img)
-        labels.append(lab.to_dict())
-    line = setup.offsets_m[ego + (1 if direction > 0 else 0)]
-    return {
-        "images": np.stack(images),
-        "labels": labels,
-        "lateral_m": lat,
-        "line_m": float(line),
-        "split": split,
-    }
 
 
 __all__ = [
     "SPLITS",
     "FrameSetup",
-    "SynthStream",
-    "lane_change_sequence",
     "render_frame",
     "render_map_frame",
-    "render_set",
     "sample_map_setup",
     "sample_frame",
     "sample_setup",

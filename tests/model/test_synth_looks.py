@@ -16,9 +16,6 @@ import pytest
 from model.synth.augment import mirror_homography
 from model.synth.camera import Camera
 from model.synth.dataset import (
-    DENSE_CLASSES,
-    SynthStream,
-    dense_targets,
     render_frame,
     render_map_frame,
     sample_map_setup,
@@ -29,6 +26,7 @@ from model.synth.labels import LANE_EGO, LANE_MARK, LANE_OFF, frame_labels
 from model.synth.look import HELD_OUT_LOOK, LOOK_FAMILIES, TRAIN_LOOKS, Look, sample_look
 from model.synth.render import render
 from model.synth.scene import Marking, RoadStretch, SynthError, scene_from_polylines
+from model.synth.stream import DENSE_CLASSES, SynthStream, dense_targets
 
 SIZE = (192, 128)
 
