@@ -189,80 +189,74 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
     return out
 
 
-def run(args: argparse.Namespace) -> int:
+class _BenchError(Exception):
+    """A bad option or input: one line for stderr, exit status 2."""
+
+
+def _sigmas(text: str) -> list[float]:
+    try:
+        sigmas = [float(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise _BenchError(f"bad --sigmas {text!r}") from None
+    if not sigmas or any(not (s > 0) for s in sigmas):
+        raise _BenchError("--sigmas must be positive numbers")
+    return sigmas
+
+
+def _drives_on_map(
+    path: Path, mi: int, predictor, sigmas: list[float], args, tmp: str, timing: dict
+) -> dict[str, dict]:
+    """Simulate ``args.drives`` drives on one map, run the network on their frames and
+    score every method on them: ``{"<map>#<drive>": _evaluate_map(...)}``."""
     import cv2
-    import torch
 
     from mapmatch import HDMap
     from mapmatch.errors import MapMatchError
-    from model import EgoLanePredictor
     from model.calibration import Calibration
-    from model.errors import ModelError
     from service.datagen.errors import DatagenError
-    from service.datagen.maps import eval_maps
     from service.localize import Localizer
 
     try:
-        sigmas = [float(s) for s in args.sigmas.split(",") if s.strip()]
-    except ValueError:
-        print(f"lanenav bench fusion: bad --sigmas {args.sigmas!r}", file=sys.stderr)
-        return 2
-    if not sigmas or any(not (s > 0) for s in sigmas):
-        print("lanenav bench fusion: --sigmas must be positive numbers", file=sys.stderr)
-        return 2
-    maps = [Path(m) for m in args.map] if args.map else list(eval_maps())
-    if not maps:
-        print("lanenav bench fusion: no maps (../shared/data absent); pass --map", file=sys.stderr)
-        return 2
-    torch.set_num_threads(1)
-    try:
-        predictor = EgoLanePredictor.from_pretrained(args.weights)
-    except (ModelError, ValueError) as e:
-        print(f"lanenav bench fusion: {e}", file=sys.stderr)
-        return 2
-    t0 = time.perf_counter()
-    per_map: dict = {}
-    timing = {"render_s": 0.0, "network_s": 0.0, "fusion_s": 0.0}
-    with tempfile.TemporaryDirectory(prefix="bench_fusion_") as tmp:
-        for mi, path in enumerate(maps):
-            try:
-                hdmap = HDMap.load(path)
-            except (MapMatchError, OSError) as e:
-                print(f"lanenav bench fusion: {path}: {e}", file=sys.stderr)
-                return 2
-            localizer = Localizer(predictor, hdmap)
-            plain = Localizer(predictor, hdmap, calibration=Calibration())
-            for di in range(args.drives):
-                seed = args.seed + 1000 * mi + di
-                out = Path(tmp) / f"map{mi}_drive{di}"
-                ta = time.perf_counter()
-                try:
-                    _simulate(hdmap, out, args, seed)
-                except DatagenError as e:
-                    print(f"lanenav bench fusion: {path.name}: {e}", file=sys.stderr)
-                    continue
-                rows = _read_drive(hdmap, out)
-                tb = time.perf_counter()
-                images = [cv2.imread(str(out / r[5])) for r in rows]
-                preds = []
-                for i in range(0, len(images), 32):
-                    preds += predictor.predict_batch(images[i : i + 32])
-                tc = time.perf_counter()
-                per_map[f"{path.name}#{di}"] = _evaluate_map(
-                    hdmap, localizer, plain, rows, preds, sigmas, args, seed
-                )
-                td = time.perf_counter()
-                timing["render_s"] += tb - ta
-                timing["network_s"] += tc - tb
-                timing["fusion_s"] += td - tc
-                print(
-                    f"{path.name} drive {di}: {len(rows)} frames with a known lane "
-                    f"({tb - ta:.0f} s render, {tc - tb:.0f} s network, {td - tc:.0f} s fusion)",
-                    file=sys.stderr,
-                )
-    if not per_map:
-        print("lanenav bench fusion: no drive could be planned", file=sys.stderr)
-        return 2
+        hdmap = HDMap.load(path)
+    except (MapMatchError, OSError) as e:
+        raise _BenchError(f"{path}: {e}") from None
+    localizer = Localizer(predictor, hdmap)
+    plain = Localizer(predictor, hdmap, calibration=Calibration())
+    out: dict[str, dict] = {}
+    for di in range(args.drives):
+        seed = args.seed + 1000 * mi + di
+        drive_dir = Path(tmp) / f"map{mi}_drive{di}"
+        ta = time.perf_counter()
+        try:
+            _simulate(hdmap, drive_dir, args, seed)
+        except DatagenError as e:
+            print(f"lanenav bench fusion: {path.name}: {e}", file=sys.stderr)
+            continue
+        rows = _read_drive(hdmap, drive_dir)
+        tb = time.perf_counter()
+        images = [cv2.imread(str(drive_dir / r[5])) for r in rows]
+        preds = []
+        for i in range(0, len(images), 32):
+            preds += predictor.predict_batch(images[i : i + 32])
+        tc = time.perf_counter()
+        out[f"{path.name}#{di}"] = _evaluate_map(
+            hdmap, localizer, plain, rows, preds, sigmas, args, seed
+        )
+        td = time.perf_counter()
+        timing["render_s"] += tb - ta
+        timing["network_s"] += tc - tb
+        timing["fusion_s"] += td - tc
+        print(
+            f"{path.name} drive {di}: {len(rows)} frames with a known lane "
+            f"({tb - ta:.0f} s render, {tc - tb:.0f} s network, {td - tc:.0f} s fusion)",
+            file=sys.stderr,
+        )
+    return out
+
+
+def _totals(per_map: dict[str, dict], sigmas: list[float]) -> dict[str, dict]:
+    """Frames, matched frames and each method's accuracy over all drives, per
+    ``"<error mode>:<sigma>"``."""
     total = {}
     for key in (f"{mode}:{s}" for mode in ERRORS for s in sigmas):
         frames = sum(r[key]["frames"] for r in per_map.values())
@@ -274,7 +268,70 @@ def run(args: argparse.Namespace) -> int:
                 for m in METHODS
             },
         }
-    cal = localizer.calibration
+    return total
+
+
+def _print_report(report: dict, sigmas: list[float], args) -> None:
+    """The two Markdown tables, the totals line and the fusion check."""
+    total, cal = report["total"], report["calibration"]
+    for mode, methods, title in (
+        ("frame", SINGLE, "single frames (GNSS error independent per frame)"),
+        ("drive", METHODS, f"simulated drives (GNSS error Gauss-Markov, tau {args.walk_tau:g} s)"),
+    ):
+        print(f"\n{title}\n")
+        print("| method | " + " | ".join(f"σ = {s:g} m" for s in sigmas) + " |")
+        print("|---|" + "---|" * len(sigmas))
+        for m in methods:
+            cells = [f"{100 * total[f'{mode}:{s}']['accuracy'][m]:.1f} %" for s in sigmas]
+            print(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
+    first = total[f"frame:{sigmas[0]}"]
+    print(
+        f"\nframes {first['frames']} in {len(report['per_map'])} drives on "
+        f"{len(report['maps'])} maps; matched "
+        f"{[total[k]['matched'] for k in total]}; calibration s={cal['evidence_scale']:.3f} "
+        f"T={cal['temperature']:.3f}; look {args.look or 'default'}; "
+        f"{report['timing']['total_s']:.0f} s"
+    )
+    for mode in ERRORS:
+        acc = [total[f"{mode}:{s}"]["accuracy"] for s in sigmas]
+        ok = all(a["fused"] >= max(a["gnss"], a["camera"]) for a in acc)
+        print(f"{mode}: fused single frame >= the better source at every sigma: {ok}")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        return _run(args)
+    except _BenchError as e:
+        print(f"lanenav bench fusion: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    import torch
+
+    from model import EgoLanePredictor
+    from model.calibration import Calibration
+    from model.errors import ModelError
+    from service.datagen.maps import eval_maps
+
+    sigmas = _sigmas(args.sigmas)
+    maps = [Path(m) for m in args.map] if args.map else list(eval_maps())
+    if not maps:
+        raise _BenchError("no maps (../shared/data absent); pass --map")
+    torch.set_num_threads(1)
+    try:
+        predictor = EgoLanePredictor.from_pretrained(args.weights)
+    except (ModelError, ValueError) as e:
+        raise _BenchError(str(e)) from None
+    t0 = time.perf_counter()
+    per_map: dict = {}
+    timing = {"render_s": 0.0, "network_s": 0.0, "fusion_s": 0.0}
+    with tempfile.TemporaryDirectory(prefix="bench_fusion_") as tmp:
+        for mi, path in enumerate(maps):
+            per_map.update(_drives_on_map(path, mi, predictor, sigmas, args, tmp, timing))
+    if not per_map:
+        raise _BenchError("no drive could be planned")
+    cal = Calibration.from_meta(getattr(predictor, "meta", None))  # as Localizer's
     report = {
         "weights": str(args.weights or "model/weights/default.pt"),
         "model": f"{predictor.name} {predictor.version}",
@@ -289,30 +346,10 @@ def run(args: argparse.Namespace) -> int:
         "size": list(args.size),
         "walk_tau_s": args.walk_tau,
         "per_map": per_map,
-        "total": total,
+        "total": _totals(per_map, sigmas),
         "timing": {**timing, "total_s": time.perf_counter() - t0},
     }
-    for mode, methods, title in (
-        ("frame", SINGLE, "single frames (GNSS error independent per frame)"),
-        ("drive", METHODS, f"simulated drives (GNSS error Gauss-Markov, tau {args.walk_tau:g} s)"),
-    ):
-        print(f"\n{title}\n")
-        print("| method | " + " | ".join(f"σ = {s:g} m" for s in sigmas) + " |")
-        print("|---|" + "---|" * len(sigmas))
-        for m in methods:
-            cells = [f"{100 * total[f'{mode}:{s}']['accuracy'][m]:.1f} %" for s in sigmas]
-            print(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
-    first = total[f"frame:{sigmas[0]}"]
-    print(
-        f"\nframes {first['frames']} in {len(per_map)} drives on {len(maps)} maps; matched "
-        f"{[total[k]['matched'] for k in total]}; calibration s={cal.evidence_scale:.3f} "
-        f"T={cal.temperature:.3f}; look {args.look or 'default'}; "
-        f"{report['timing']['total_s']:.0f} s"
-    )
-    for mode in ERRORS:
-        acc = [total[f"{mode}:{s}"]["accuracy"] for s in sigmas]
-        ok = all(a["fused"] >= max(a["gnss"], a["camera"]) for a in acc)
-        print(f"{mode}: fused single frame >= the better source at every sigma: {ok}")
+    _print_report(report, sigmas, args)
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, default=float) + "\n")
         print(f"wrote {args.json}")
