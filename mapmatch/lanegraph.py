@@ -472,20 +472,6 @@ class LaneGraph:
         s = np.minimum(np.maximum(s_m, 0.0), self.lane_length_m[lane_idx])
         return np.interp(self.lane_base_s[lane_idx] + s, self.all_s, self.all_w)
 
-    def local_frame_at(self, lane_idx: np.ndarray, s_m: np.ndarray):
-        """Vectorised: (foot point (K,2), unit tangent (K,2), width (K,)) of lanes at stations."""
-        g = self.lane_base_s[lane_idx] + s_m
-        k = np.searchsorted(self.all_s, g, side="right") - 1
-        k = np.clip(k, self.lane_first[lane_idx], self.lane_last_seg[lane_idx])
-        p0, p1 = self.all_pts[k], self.all_pts[k + 1]
-        d = p1 - p0
-        seg = np.linalg.norm(d, axis=1)
-        t = np.clip((g - self.all_s[k]) / np.where(seg > 0, seg, 1.0), 0.0, 1.0)
-        foot = p0 + d * t[:, None]
-        tan = d / np.where(seg > 0, seg, 1.0)[:, None]
-        w = self.all_w[k] * (1 - t) + self.all_w[k + 1] * t
-        return foot, tan, w
-
     def cross_section(self, lane: Lane, x: float, y: float) -> list[Lane]:
         """Same-direction lanes beside ``lane`` at the point, ordered left to right."""
         p = shapely.Point(x, y)

@@ -615,27 +615,11 @@ def _piece_lane(road, sec, ln, lid, piece_no, mid, x, y, nx, ny, t_in, t_out) ->
     )
 
 
-def load_opendrive(
-    path: str, origin_latlon: tuple[float, float] | None = None, strict: bool = False
-) -> RawMap:
-    """Parse an OpenDRIVE file into a ``RawMap``; see the module docstring."""
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise MapLoadError("no such file", path)
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as e:
-        raise MapLoadError(f"not an OpenDRIVE XML file ({e})", path) from e
-    except OSError as e:
-        raise MapLoadError(f"cannot read file ({e.strerror})", path) from e
-    if root.tag != "OpenDRIVE":
-        raise MapLoadError(f"not an OpenDRIVE file (root element <{root.tag}>)", path)
-    return opendrive_from_root(root, path, origin_latlon, strict)
-
-
 def opendrive_from_root(
     root: ET.Element, path: str, origin_latlon=None, strict: bool = False
 ) -> RawMap:
+    """Parse an ``<OpenDRIVE>`` document (``path`` names it in messages) into a
+    ``RawMap``; see the module docstring. Files are read by ``mapmatch.loading``."""
     problems: list[str] = []
     warnings: list[str] = []
     hdr = root.find("header")

@@ -57,11 +57,6 @@ class DenseAuxHead(nn.Module):
 
         return hook
 
-    def remove_hooks(self) -> None:
-        for h in self._hooks:
-            h.remove()
-        self._hooks = []
-
     def forward(self) -> tuple[Tensor, Tensor]:
         """Lane logits (B, DENSE_CLASSES, H/4, W/4) and marking logits (B, 1, H/4, W/4) of
         the batch the network saw last."""

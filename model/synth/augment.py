@@ -74,11 +74,6 @@ def mirror_homography(width: int) -> np.ndarray:
     return np.array([[-1.0, 0.0, width - 1.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
 
 
-def rotation_homography(K: np.ndarray, R_old: np.ndarray, R_new: np.ndarray) -> np.ndarray:
-    """Image homography of a pure camera rotation: ``K R_new R_old^T K^-1``."""
-    return K @ R_new @ R_old.T @ np.linalg.inv(K)
-
-
 def warp(img: np.ndarray, H: np.ndarray, width: int, height: int) -> np.ndarray:
     """``cv2.warpPerspective`` with ``H`` mapping source to destination pixels."""
     return cv2.warpPerspective(

@@ -11,7 +11,7 @@ A :class:`Scene` holds
 * ``carriageway``: the lane-boundary polylines of the travel direction, ordered left to
   right in the direction of travel. The labels (``left``, ``right``, ``lane_count``) are
   counted from these alone, at the camera's cross-section (see
-  :func:`model.synth.render.lane_labels`). A lane that starts or ends is simply a
+  :func:`model.synth.labels.lane_labels`). A lane that starts or ends is simply a
   boundary polyline that covers only part of the stretch;
 * ``other_boundaries``: painted lines that do not count (opposite carriageway, parking
   bays);

@@ -87,20 +87,3 @@ def summarise(rows: list[Visibility]) -> dict[str, float]:
         "median_road_luma": stat(np.median, [v.road_luma for v in road]),
         "median_road_noise": stat(np.median, [v.road_noise for v in road]),
     }
-
-
-def look_visibility(
-    look: str, count: int, seed: int, size_wh=(192, 128), split: str | None = None
-) -> dict[str, float]:
-    """:func:`summarise` over ``count`` frames of ``look`` (splits cycled when None)."""
-    from model.synth.dataset import render_frame
-    from model.synth.splits import SPLITS
-
-    names = [split] if split else list(SPLITS)
-    rows = []
-    for i in range(count):
-        img, lab = render_frame(
-            names[i % len(names)], "val", seed, i, size_wh, look=look, dense=True
-        )
-        rows.append(frame_visibility(img, lab.lane_map))
-    return summarise(rows)

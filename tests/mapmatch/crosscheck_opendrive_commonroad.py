@@ -46,12 +46,12 @@ def main(paths: list[str]) -> int:
     from crdesigner.map_conversion.map_conversion_interface import opendrive_to_commonroad
 
     from mapmatch.lanegraph import LaneGraph
-    from mapmatch.opendrive import load_opendrive
+    from mapmatch.loading import read_raw_map
 
     open_drive_config.proj_string_odr = None
     print(f"{'file':<44} {'lanes':>5} {'pts<=0.10m':>10} {'rev':>7} {'cnt':>7}")
     for p in paths:
-        raw = load_opendrive(p)
+        raw = read_raw_map(p)
         g = LaneGraph(raw)
         try:
             sc = opendrive_to_commonroad(Path(p), odr_conf=open_drive_config)

@@ -349,9 +349,9 @@ def test_esmini__straight_500m_exact():
 
 
 def _raw_centres(path):
-    from mapmatch.opendrive import load_opendrive
+    from mapmatch.loading import read_raw_map
 
-    return {ln.id: ln.centerline_m for ln in load_opendrive(str(need(path))).lanes}
+    return {ln.id: ln.centerline_m for ln in read_raw_map(str(need(path))).lanes}
 
 
 def test_esmini__curve_r100_exact():

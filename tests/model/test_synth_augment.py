@@ -15,7 +15,6 @@ from model.synth.augment import (
     occlusion_mask,
     random_homography,
     random_rectangles,
-    rotation_homography,
     warp,
 )
 from model.synth.dataset import camera_of, render_frame, render_setup, sample_setup
@@ -66,6 +65,11 @@ def test_mirror__swaps_left_right_and_keeps_horizon_sign(frame):
     # K stays consistent with the labels: vp ~ K R (0,1,0)
     v = out.K @ out.R @ np.array([0.0, 1.0, 0.0])
     assert out.vp_px == pytest.approx(v[:2] / v[2], abs=1e-6)
+
+
+def rotation_homography(K: np.ndarray, R_old: np.ndarray, R_new: np.ndarray) -> np.ndarray:
+    """Image homography of a pure camera rotation: ``K R_new R_old^T K^-1``."""
+    return K @ R_new @ R_old.T @ np.linalg.inv(K)
 
 
 def test_rotation__homography_labels_match_rendered_camera_with_changed_yaw_roll():

@@ -10,14 +10,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from model.synth.dataset import render_frame
 from model.synth.labels import LANE_EGO, LANE_MARK, LANE_OFF
 from model.synth.look import TRAIN_LOOKS
-from model.synth.visibility import (
-    INVISIBLE_CONTRAST,
-    frame_visibility,
-    look_visibility,
-    luma,
-)
+from model.synth.splits import SPLITS
+from model.synth.visibility import INVISIBLE_CONTRAST, frame_visibility, luma, summarise
+
+
+def look_visibility(
+    look: str, count: int, seed: int, size_wh=(192, 128), split: str | None = None
+) -> dict[str, float]:
+    """:func:`summarise` over ``count`` frames of ``look`` (splits cycled when None)."""
+    names = [split] if split else list(SPLITS)
+    rows = []
+    for i in range(count):
+        img, lab = render_frame(
+            names[i % len(names)], "val", seed, i, size_wh, look=look, dense=True
+        )
+        rows.append(frame_visibility(img, lab.lane_map))
+    return summarise(rows)
 
 
 def _stripe(road: int, paint: int) -> tuple[np.ndarray, np.ndarray]:

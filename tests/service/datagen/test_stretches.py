@@ -17,6 +17,7 @@ import shapely
 
 from mapmatch import carriageway, load_map
 from mapmatch.polyline import lateral_offsets_m
+from model.synth.labels import lane_labels
 from service.datagen import bank as stretch_bank
 from service.datagen import maps
 from service.datagen import stretches as sampling
@@ -40,14 +41,6 @@ def _map(rel: str):
     if rel not in _MAPS:
         _MAPS[rel] = load_map(_need(rel))
     return _MAPS[rel]
-
-
-def _lane_labels():
-    try:
-        from model.synth.labels import lane_labels
-    except ImportError:
-        from model.synth.render import lane_labels
-    return lane_labels
 
 
 def _angle_deg(a: float, b: float) -> float:
@@ -162,7 +155,6 @@ def test_sample_stretches__geometry_and_labels_agree_with_the_map(rel: str) -> N
     hdmap = _map(rel)
     stretches = sampling.sample_stretches(hdmap, 40, np.random.default_rng(7), name=rel)
     assert len(stretches) == 40
-    lane_labels = _lane_labels()
     for st in stretches:
         assert st.map_name == rel and 0 <= st.ego_lane < st.lane_count
         assert len(st.boundaries_m) == st.lane_count + 1 == len(st.markings)
