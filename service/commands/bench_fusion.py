@@ -31,6 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from service.commands.args import add_weights
 from service.commands.synth import LOOK_CHOICES
 
 METHODS = ("gnss", "camera", "fused", "track", "smoothed", "fused_uncal")
@@ -57,7 +58,7 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--weights", default=None, help="checkpoint (default: the shipped model)")
+    add_weights(parser)
     parser.add_argument(
         "--map",
         action="append",

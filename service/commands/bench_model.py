@@ -12,10 +12,12 @@ from __future__ import annotations
 import argparse
 import sys
 
+from service.commands.args import add_weights
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group()
-    src.add_argument("--weights", default=None, help="checkpoint to time (default: random init)")
+    add_weights(src, default_text="a random-init network, for timing only")
     src.add_argument(
         "--config",
         choices=("lite", "paper"),

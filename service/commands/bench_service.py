@@ -28,11 +28,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from service.commands.args import add_weights
+
 BOUNDARY = "lanenav-bench-boundary-7f3a"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--weights", type=Path, default=None, help="checkpoint (default: shipped)")
+    add_weights(parser, onnx=True)
     parser.add_argument(
         "--map", type=Path, default=None, help="HD map (default mapmatch/data/demo_city.osm)"
     )

@@ -7,9 +7,11 @@ import json
 import sys
 from pathlib import Path
 
+from service.commands.args import add_weights
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", default=None, help="checkpoint (default: the shipped model)")
+    add_weights(p)
     p.add_argument(
         "--splits",
         default="all",

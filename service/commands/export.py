@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from service.commands.args import add_weights
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -12,9 +14,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, help="output .onnx file (overwritten)")
     src = parser.add_mutually_exclusive_group()
-    src.add_argument(
-        "--weights", default=None, help="checkpoint (default: model/weights/default.pt)"
-    )
+    add_weights(src)
     src.add_argument(
         "--random-init",
         action="store_true",

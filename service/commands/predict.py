@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from service.commands.args import add_weights
+
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
@@ -27,11 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "several may be given. One image: one indented JSON object; several: one JSON "
         "object per line (JSON Lines), in the order given",
     )
-    parser.add_argument(
-        "--weights",
-        default=None,
-        help="checkpoint .pt or .onnx (default: model/weights/default.pt)",
-    )
+    add_weights(parser, onnx=True)
     parser.add_argument(
         "--backend",
         choices=("torch", "onnx"),

@@ -14,6 +14,8 @@ import logging
 import sys
 from pathlib import Path
 
+from service.commands.args import SHIPPED_WEIGHTS_TEXT, add_map_origin, add_weights
+
 log = logging.getLogger(__name__)
 
 
@@ -31,19 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="HD map, Lanelet2 .osm/.osm_xy, OpenDRIVE .xodr, OpenStreetMap .osm/.osm.pbf or "
         "GeoJSON lanes (default: LANENAV_MAP_PATH, else mapmatch/data/demo_city.osm)",
     )
-    parser.add_argument(
-        "--map-origin",
-        default=None,
-        metavar="LAT,LON",
-        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
-        "georeference (default: LANENAV_MAP_ORIGIN, else the map's own)",
-    )
-    parser.add_argument(
-        "--weights",
-        type=Path,
-        default=None,
-        help="checkpoint .pt or .onnx (default: LANENAV_WEIGHTS_PATH, else "
-        "model/weights/default.pt)",
+    add_map_origin(parser, default_text="LANENAV_MAP_ORIGIN, else the map's own")
+    add_weights(
+        parser, onnx=True, default_text="LANENAV_WEIGHTS_PATH, else " + SHIPPED_WEIGHTS_TEXT
     )
     parser.add_argument(
         "--workers",

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.args import add_map_origin
 from service.commands.synth import LOOK_CHOICES
 
 
@@ -27,13 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="HD map: Lanelet2 .osm/.osm_xy, OpenDRIVE .xodr, OpenStreetMap .osm/.osm.pbf or "
         "GeoJSON lanes, see docs/MAPS.md (default: the demo map)",
     )
-    parser.add_argument(
-        "--map-origin",
-        default=None,
-        metavar="LAT,LON",
-        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
-        "georeference (CARLA OpenDRIVE, Lanelet2 with only local_x/local_y)",
-    )
+    add_map_origin(parser)
     parser.add_argument(
         "--out",
         type=Path,
