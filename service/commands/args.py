@@ -42,3 +42,20 @@ def add_map_origin(
     if default_text:
         help_text += f"; default: {default_text}"
     parser.add_argument("--map-origin", default=None, metavar="LAT,LON", help=help_text)
+
+
+# The look families of model.synth.look.LOOK_FAMILIES and the mounts of
+# model.synth.mounts.MOUNT_NAMES (tests keep them equal): listed here so that
+# `lanenav --help` does not import the renderer.
+LOOK_CHOICES = ("classic", "plain", "photo", "wild")
+MOUNT_CHOICES = ("roof", "dashboard", "windscreen")
+
+
+def add_look(parser: argparse.ArgumentParser | argparse._ActionsContainer, help_text: str) -> None:
+    """``--look FAMILY`` (None when not given); ``help_text`` says what it does here."""
+    parser.add_argument("--look", choices=LOOK_CHOICES, default=None, help=help_text)
+
+
+def add_mount(parser: argparse.ArgumentParser | argparse._ActionsContainer, help_text: str) -> None:
+    """``--mount`` (default ``roof``): the camera mount of a simulated vehicle."""
+    parser.add_argument("--mount", choices=MOUNT_CHOICES, default="roof", help=help_text)

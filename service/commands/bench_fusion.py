@@ -31,8 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from service.commands.args import add_weights
-from service.commands.synth import LOOK_CHOICES
+from service.commands.args import add_look, add_mount, add_weights
 
 METHODS = ("gnss", "camera", "fused", "track", "smoothed", "fused_uncal")
 #: GNSS error modes: independent per frame (single-frame figures), or correlated along
@@ -76,19 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--walk-tau", type=float, default=10.0, help="correlation time of the GNSS error (s)"
     )
-    parser.add_argument(
-        "--look",
-        choices=LOOK_CHOICES,
-        default=None,
-        help="look family of the drives' frames (plain: the look held out of training); "
+    add_look(
+        parser,
+        "look family of the drives' frames (plain: the look held out of training); "
         "default: the drive renderer's plain grey road",
     )
-    parser.add_argument(
-        "--mount",
-        choices=("roof", "dashboard", "windscreen"),
-        default="roof",
-        help="camera mount of the simulated vehicle",
-    )
+    add_mount(parser, "camera mount of the simulated vehicle")
     parser.add_argument(
         "--size", type=_size, default=(288, 192), metavar="WxH", help="rendered frame size (px)"
     )

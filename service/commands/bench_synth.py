@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+from service.commands.args import add_look
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -25,12 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--augment", action="store_true", help="include the training augmentation in the timing"
     )
-    parser.add_argument(
-        "--look",
-        default=None,
-        choices=("classic", "plain", "photo", "wild"),
-        help="one look family (default: the training families mixed)",
-    )
+    add_look(parser, "one look family (default: the training families mixed)")
     parser.add_argument(
         "--dense", action="store_true", help="also draw the dense lane map of every frame"
     )

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from service.commands.args import add_weights
+from service.commands.args import add_look, add_weights
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -37,11 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="seed partition to render (test: never seen in training; val: for choosing "
         "the threshold)",
     )
-    p.add_argument(
-        "--look",
-        default=None,
-        choices=("classic", "plain", "photo", "wild"),
-        help="add a column of --count frames in this look family over the splits' cameras "
+    add_look(
+        p,
+        "add a column of --count frames in this look family over the splits' cameras "
         "(plain is held out of training: the unseen-look test)",
     )
     p.add_argument(

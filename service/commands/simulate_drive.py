@@ -6,8 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from service.commands.args import add_map_origin
-from service.commands.synth import LOOK_CHOICES
+from service.commands.args import add_look, add_map_origin, add_mount
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -42,11 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=int, default=0, help="seed of the route, the GNSS noise and the rendering"
     )
-    parser.add_argument(
-        "--mount",
-        choices=("roof", "dashboard", "windscreen"),
-        default="roof",
-        help="camera mount: roof (2.2 m high), dashboard phone (1.25 m, hood in view), "
+    add_mount(
+        parser,
+        "camera mount: roof (2.2 m high), dashboard phone (1.25 m, hood in view), "
         "windscreen phone (1.35 m)",
     )
     parser.add_argument(
@@ -56,11 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-video", action="store_true", help="do not write drive.mp4 (frames and CSVs only)"
     )
-    parser.add_argument(
-        "--look",
-        choices=LOOK_CHOICES,
-        default=None,
-        help="look family of the frames, one look drawn for the drive (plain is held out of "
+    add_look(
+        parser,
+        "look family of the frames, one look drawn for the drive (plain is held out of "
         "training: the unseen-look test); default: the renderer's plain grey road",
     )
 

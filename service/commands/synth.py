@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.args import add_look
+
 
 def _size(text: str) -> tuple[int, int] | None:
     """``WxH`` to ``(W, H)``; None when it is not two integers of at least 8."""
@@ -49,11 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--preview", default=None, help="also write a contact sheet PNG of the first frames"
     )
-    parser.add_argument(
-        "--look",
-        choices=LOOK_CHOICES,
-        default=None,
-        help="render one look family (plain is held out of training: the unseen-look test); "
+    add_look(
+        parser,
+        "render one look family (plain is held out of training: the unseen-look test); "
         "default: the training families mixed",
     )
     parser.add_argument(
@@ -72,11 +72,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also write <frame>.lanes.png: 255 off-road or sky, 254 marking or boundary, "
         "100+k the lane k right of the ego lane",
     )
-
-
-# The look families of model.synth.look.LOOK_FAMILIES (a test keeps them equal): listed
-# here so that `lanenav --help` does not import the renderer.
-LOOK_CHOICES = ("classic", "plain", "photo", "wild")
 
 
 def _fail(msg: str) -> int:

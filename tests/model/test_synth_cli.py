@@ -127,7 +127,7 @@ def test_bench_synth__reports_fps(capsys):
 
 def test_synth_cli__look_choices_are_the_families():
     from model.synth.look import LOOK_FAMILIES
-    from service.commands.synth import LOOK_CHOICES
+    from service.commands.args import LOOK_CHOICES
 
     assert tuple(LOOK_CHOICES) == tuple(LOOK_FAMILIES)
 

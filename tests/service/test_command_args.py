@@ -56,3 +56,10 @@ def test_helpers__parse_and_state_their_default() -> None:
     opt = _option(p, "--weights")
     assert opt.help == "checkpoint .pt or .onnx (default: X)"
     assert _option(p, "--map-origin").help.endswith("; default: Y")
+
+
+def test_mount_choices__are_the_model_mounts() -> None:
+    from model.synth.mounts import MOUNT_NAMES, NOMINAL_MOUNTS
+    from service.commands.args import MOUNT_CHOICES
+
+    assert tuple(MOUNT_CHOICES) == MOUNT_NAMES == tuple(NOMINAL_MOUNTS)
