@@ -24,12 +24,11 @@ import cv2
 import numpy as np
 
 from mapmatch import GnssFix
-from mapmatch.carriageway import Centerline as _Centerline
-from mapmatch.carriageway import carriageway_polylines
+from mapmatch.carriageway import LaneCache, carriageway_polylines
 from model.synth.camera import Camera
 from model.synth.generator import SceneRecipe, make_map_scene
 from model.synth.look import check_look, sample_look
-from model.synth.mounts import NOMINAL_MOUNTS, nominal_cockpit
+from model.synth.mounts import NOMINAL_MOUNTS, MountSpec, nominal_cockpit
 from model.synth.photometric import Photometric
 from model.synth.render import RenderOptions, render
 from model.synth.scene import RoadStretch, SynthError, scene_from_polylines
@@ -92,12 +91,8 @@ class DriveSimulator:
         self.speed = speed_mps
         self.change_rate = 1.0 / lane_change_every_s
         self.change_s = lane_change_s
-        self._cl: dict[str, _Centerline] = {}
-
-    def _line(self, lane_id: str) -> _Centerline:
-        if lane_id not in self._cl:
-            self._cl[lane_id] = _Centerline(self.hdmap.lane_geometry(lane_id).centerline_m)
-        return self._cl[lane_id]
+        self.lanes = LaneCache(hdmap)
+        self._line = self.lanes.centerline
 
     def _start_lane(self) -> str:
         ids = list(self.hdmap.lane_ids)
@@ -180,7 +175,12 @@ class DriveSimulator:
         polylines (grey road, the map's markings as they are)."""
         ids = [lane.id for lane in match.lanes]
         bounds, marks = carriageway_polylines(
-            self.hdmap, ids, np.array([pose.x_m, pose.y_m]), ahead_m=ahead_m, behind_m=behind_m
+            self.hdmap,
+            ids,
+            np.array([pose.x_m, pose.y_m]),
+            ahead_m=ahead_m,
+            behind_m=behind_m,
+            lanes=self.lanes,
         )
         if look is None:
             return scene_from_polylines(bounds, marks)
@@ -260,30 +260,14 @@ def simulate_drive(
             check_look(look)
         except SynthError as e:
             raise DatagenError(str(e)) from None
-    spec = NOMINAL_MOUNTS[mount]
     rng = np.random.default_rng(seed)
     sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
-    # lane graphs of real maps end (map edge, dead ends): keep the longest of a few routes
-    poses: list[TruePose] = []
-    for _attempt in range(8):
-        cand = sim.plan(seconds, hz)
-        if len(cand) > len(poses):
-            poses = cand
-        if len(poses) >= int(round(seconds * hz)):
-            break
-    if len(poses) < 2:
-        raise DatagenError(f"{hdmap.name}: could not plan a drive (lane graph too short)")
+    poses = _plan(sim, seconds, hz)
     out = Path(out_dir)
     (out / "frames").mkdir(parents=True, exist_ok=True)
     gnss = gnss or GnssErrorModel()
     dx, dy, keep = gnss_errors(poses, gnss, hz, rng)
-    cockpit = nominal_cockpit(mount)
-    ph = Photometric(noise_sigma=2.0, jpeg_quality=0)
-    lk, options, look_rng = None, None, None
-    if look is not None:
-        look_rng = np.random.default_rng([seed, 7_100_001])
-        lk = sample_look(look, look_rng, SceneRecipe())
-        ph, options = lk.photometric, RenderOptions.from_look(lk)
+    camera = _DriveCamera.of(mount, size_wh, look, seed)
     writer = None
     if video:
         writer = cv2.VideoWriter(
@@ -297,35 +281,10 @@ def simulate_drive(
     unmatched = 0
     for k, pose in enumerate(poses):
         lat, lon = hdmap.to_wgs84(pose.x_m, pose.y_m)
-        m = hdmap.match(GnssFix(lat, lon, heading_deg=pose.heading_deg, accuracy_m=0.5))
-        cam = Camera.from_pose(
-            np.array([pose.x_m, pose.y_m, spec.height_m]),
-            pose.heading_deg,
-            spec.pitch_deg,
-            0.0,
-            spec.hfov_deg,
-            size_wh,
-        )
-        if m is not None:
-            # the same draws for every frame's dressing: the road's colours and the
-            # roadside stay those of one drive instead of flickering frame to frame
-            dress = None if lk is None else np.random.default_rng([seed, 7_100_002])
-            scene = sim.scene_at(pose, m, look=lk, rng=dress)
-            img, _ = render(
-                scene, cam, look_rng or rng, ph, cockpit=cockpit, mount=mount, options=options
-            )
-            # Truth is the lane the planner drove in, located in the carriageway's
-            # left-to-right order; it does not come from the matcher's nearest lane, so a
-            # cross-section bug in mapmatch cannot move the truth along with the output.
-            ids = [lane.id for lane in m.lanes]
-            if pose.lane_id in ids:
-                lane_from_left, count, lane_id = ids.index(pose.lane_id), m.lane_count, pose.lane_id
-            else:  # the planned lane is not in the matched cross-section (junction overlap)
-                lane_from_left, count, lane_id = None, None, pose.lane_id
-        else:  # off the lane graph (a junction gap): render nothing but keep the time
+        img, truth_lane = camera.frame(sim, pose, lat, lon, rng, seed)
+        if truth_lane is None:
             unmatched += 1
-            img = np.full((size_wh[1], size_wh[0], 3), 90, np.uint8)
-            lane_from_left, count, lane_id = None, None, None
+        lane_from_left, count, lane_id = truth_lane or (None, None, None)
         name = f"frames/{k:06d}.jpg"
         cv2.imwrite(str(out / name), img, [cv2.IMWRITE_JPEG_QUALITY, 90])
         if writer is not None:
@@ -344,10 +303,106 @@ def simulate_drive(
         writer.release()
     (out / "track.csv").write_text("\n".join(track) + "\n")
     (out / "truth.csv").write_text("\n".join(truth) + "\n")
+    return _summary(sim, poses, hz, len(track) - 1, keep, unmatched, look)
+
+
+def _plan(sim: DriveSimulator, seconds: float, hz: float) -> list[TruePose]:
+    # lane graphs of real maps end (map edge, dead ends): keep the longest of a few routes
+    poses: list[TruePose] = []
+    for _attempt in range(8):
+        cand = sim.plan(seconds, hz)
+        if len(cand) > len(poses):
+            poses = cand
+        if len(poses) >= int(round(seconds * hz)):
+            break
+    if len(poses) < 2:
+        raise DatagenError(f"{sim.hdmap.name}: could not plan a drive (lane graph too short)")
+    return poses
+
+
+@dataclass(frozen=True, slots=True)
+class _DriveCamera:
+    """The drive's one camera and how its frames look: the mount, the car body, the
+    sensor and, with a look family, one look drawn for the whole drive."""
+
+    mount: str
+    spec: MountSpec
+    size_wh: tuple[int, int]
+    cockpit: Any
+    photometric: Photometric
+    options: RenderOptions | None
+    look: Any  # model.synth.look.Look or None
+    look_rng: np.random.Generator | None
+
+    @staticmethod
+    def of(mount: str, size_wh: tuple[int, int], family: str | None, seed: int) -> _DriveCamera:
+        ph, options, lk, look_rng = Photometric(noise_sigma=2.0, jpeg_quality=0), None, None, None
+        if family is not None:
+            look_rng = np.random.default_rng([seed, 7_100_001])
+            lk = sample_look(family, look_rng, SceneRecipe())
+            ph, options = lk.photometric, RenderOptions.from_look(lk)
+        spec = NOMINAL_MOUNTS[mount]
+        return _DriveCamera(mount, spec, size_wh, nominal_cockpit(mount), ph, options, lk, look_rng)
+
+    def frame(
+        self,
+        sim: DriveSimulator,
+        pose: TruePose,
+        lat: float,
+        lon: float,
+        rng: np.random.Generator,
+        seed: int,
+    ) -> tuple[np.ndarray, tuple[int | None, int | None, str] | None]:
+        """The rendered frame at ``pose`` (at ``lat``, ``lon``) and its truth
+        ``(lane_from_left, lane_count, lane_id)``; off the lane graph (a junction gap) a
+        grey frame and None."""
+        hdmap, spec = sim.hdmap, self.spec
+        m = hdmap.match(GnssFix(lat, lon, heading_deg=pose.heading_deg, accuracy_m=0.5))
+        if m is None:  # render nothing but keep the time
+            return np.full((self.size_wh[1], self.size_wh[0], 3), 90, np.uint8), None
+        cam = Camera.from_pose(
+            np.array([pose.x_m, pose.y_m, spec.height_m]),
+            pose.heading_deg,
+            spec.pitch_deg,
+            0.0,
+            spec.hfov_deg,
+            self.size_wh,
+        )
+        # the same draws for every frame's dressing: the road's colours and the
+        # roadside stay those of one drive instead of flickering frame to frame
+        dress = None if self.look is None else np.random.default_rng([seed, 7_100_002])
+        scene = sim.scene_at(pose, m, look=self.look, rng=dress)
+        img, _ = render(
+            scene,
+            cam,
+            self.look_rng or rng,
+            self.photometric,
+            cockpit=self.cockpit,
+            mount=self.mount,
+            options=self.options,
+        )
+        # Truth is the lane the planner drove in, located in the carriageway's
+        # left-to-right order; it does not come from the matcher's nearest lane, so a
+        # cross-section bug in mapmatch cannot move the truth along with the output.
+        ids = [lane.id for lane in m.lanes]
+        if pose.lane_id in ids:
+            return img, (ids.index(pose.lane_id), m.lane_count, pose.lane_id)
+        return img, (None, None, pose.lane_id)  # not in the matched cross-section
+
+
+def _summary(
+    sim: DriveSimulator,
+    poses: list[TruePose],
+    hz: float,
+    fixes: int,
+    keep: np.ndarray,
+    unmatched: int,
+    look: str | None,
+) -> dict[str, Any]:
     lanes = [p.lane_id for p in poses]
     return {
         "frames": len(poses),
-        "fixes": len(track) - 1,
+        "fixes": fixes,
         "dropped": int((~keep).sum()),
         "seconds": len(poses) / hz,
         "lane_changes": sum(
