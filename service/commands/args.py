@@ -59,3 +59,11 @@ def add_look(parser: argparse.ArgumentParser | argparse._ActionsContainer, help_
 def add_mount(parser: argparse.ArgumentParser | argparse._ActionsContainer, help_text: str) -> None:
     """``--mount`` (default ``roof``): the camera mount of a simulated vehicle."""
     parser.add_argument("--mount", choices=MOUNT_CHOICES, default="roof", help=help_text)
+
+
+def add_network_size(
+    parser: argparse.ArgumentParser | argparse._ActionsContainer, help_text: str
+) -> None:
+    """``--config lite|paper`` (default ``lite``): the size of an untrained network
+    (``service.inference.random_network``)."""
+    parser.add_argument("--config", choices=("lite", "paper"), default="lite", help=help_text)

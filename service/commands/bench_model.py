@@ -12,18 +12,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from service.commands.args import add_weights
+from service.commands.args import add_network_size, add_weights
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group()
     add_weights(src, default_text="a random-init network, for timing only")
-    src.add_argument(
-        "--config",
-        choices=("lite", "paper"),
-        default="lite",
-        help="network size of the random-init model timed when --weights is not given",
-    )
+    add_network_size(src, "network size of the random-init model timed when --weights is not given")
     parser.add_argument("--runs", type=int, default=50, help="timed frames (batch 1) per backend")
     parser.add_argument(
         "--warmup", type=int, default=5, help="untimed frames per backend before timing"

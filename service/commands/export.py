@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from service.commands.args import add_weights
+from service.commands.args import add_network_size, add_weights
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,12 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="export an untrained network (for tests and timing only)",
     )
-    parser.add_argument(
-        "--config",
-        choices=("lite", "paper"),
-        default="lite",
-        help="network size, with --random-init",
-    )
+    add_network_size(parser, "network size, with --random-init")
     parser.add_argument("--opset", type=int, default=17, help="ONNX operator-set version")
     parser.add_argument(
         "--seed", type=int, default=0, help="torch seed of the weights, with --random-init"
