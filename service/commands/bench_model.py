@@ -116,7 +116,6 @@ def run(args: argparse.Namespace) -> int:
     import json
     import os
     import platform
-    import time
 
     import numpy as np
     import torch
@@ -157,13 +156,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"lanenav bench model: unknown backend {name!r}", file=sys.stderr)
             return 2
         pred = EgoLanePredictor.from_network(net, meta, backend=name, intra_op_threads=args.threads)
-        ms = []
-        for i, f in enumerate(frames):
-            t = time.perf_counter()
-            pred.run_raw(f)
-            if i >= args.warmup:
-                ms.append((time.perf_counter() - t) * 1e3)
-        med, p90 = _percentiles(ms)
+        med, p90 = _percentiles(_latencies_ms(pred, frames, args.warmup))
         results[name] = {
             "median_ms": med,
             "p90_ms": p90,
@@ -191,21 +184,44 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.json:
         print(json.dumps(report, indent=2))
-        return 0
+    else:
+        _print_report(report)
+    return 0
+
+
+def _latencies_ms(pred, frames, warmup: int) -> list[float]:
+    """Milliseconds of each of ``frames`` (1, 3, H, W) through ``pred``'s raw network
+    call, the first ``warmup`` untimed."""
+    import time
+
+    ms = []
+    for i, f in enumerate(frames):
+        t = time.perf_counter()
+        pred.run_raw(f)
+        if i >= warmup:
+            ms.append((time.perf_counter() - t) * 1e3)
+    return ms
+
+
+def _print_report(report: dict) -> None:
+    """The report as the lines ``lanenav bench model`` prints without ``--json``."""
+    w, h = report["input_wh"]
+    flops, ref = report["gflop_per_frame"] * 1e9, report["reference_matmul_gflops_per_s"]
     print(
-        f"EgoLaneNet {source}: input {cfg.input_width}x{cfg.input_height}, "
-        f"base_width {cfg.base_width}, {params / 1e6:.2f} M params"
+        f"EgoLaneNet {report['source']}: input {w}x{h}, "
+        f"base_width {report['base_width']}, {report['params_m']:.2f} M params"
     )
     print(
         f"FLOPs/frame: {flops / 1e9:.3f} GFLOP;  reference matmul 2048^2: {ref:.1f} GFLOP/s;"
-        f"  threads {torch.get_num_threads()} of {os.cpu_count()} cores"
+        f"  threads {report['threads']} of {report['cpu_count']} cores"
     )
     print(f"{'backend':8s} {'median ms':>10s} {'p90 ms':>8s} {'GFLOP/s':>8s} {'of ref':>7s}")
-    for name, r in results.items():
+    for name, r in report["backends"].items():
         print(
             f"{name:8s} {r['median_ms']:10.2f} {r['p90_ms']:8.2f} {r['gflops_per_s']:8.1f} "
             f"{r['gflops_per_s'] / ref:7.1%}"
         )
+    train = report["train"]
     if train:
         for fmt, r in train["formats"].items():
             print(
@@ -213,4 +229,3 @@ def run(args: argparse.Namespace) -> int:
                 f"{r['samples_per_s']:.1f} samples/s"
             )
         print(f"channels_last / contiguous step time: {train['channels_last_ratio']:.3f}")
-    return 0
