@@ -109,18 +109,14 @@ def _simulate(hdmap, out: Path, args, seed: int) -> dict:
 
 def _read_drive(hdmap, out: Path):
     """Per fix with a known true lane: (t_s, x_m, y_m, heading_deg, lane_id, image)."""
-    import csv
+    from service.drive_files import read_drive
 
-    with open(out / "track.csv") as f:
-        track = list(csv.DictReader(f))
-    with open(out / "truth.csv") as f:
-        truth = list(csv.DictReader(f))
     rows = []
-    for a, b in zip(track, truth, strict=True):
-        if not b["lane_id"] or not b["lane_from_left"]:
+    for a, b in zip(*read_drive(out), strict=True):
+        if b.lane_id is None or b.lane_from_left is None:
             continue
-        x, y = hdmap.to_local(float(b["lat"]), float(b["lon"]))
-        rows.append((float(a["timestamp"]), x, y, float(a["heading"]), b["lane_id"], a["image"]))
+        x, y = hdmap.to_local(b.lat_deg, b.lon_deg)
+        rows.append((a.t_s, x, y, a.heading_deg, b.lane_id, a.image))
     return rows
 
 

@@ -33,6 +33,7 @@ from model.synth.photometric import Photometric
 from model.synth.render import RenderOptions, render
 from model.synth.scene import RoadStretch, SynthError, scene_from_polylines
 from service.datagen.errors import DatagenError
+from service.drive_files import TrackRow, TruthRow, write_drive
 
 log = logging.getLogger(__name__)
 
@@ -275,8 +276,8 @@ def simulate_drive(
         )
         if not writer.isOpened():
             raise DatagenError(f"{out / 'drive.mp4'}: cannot open a video writer")
-    track = ["timestamp,lat,lon,heading,accuracy,image"]
-    truth = ["timestamp,lat,lon,lane_id,lane_from_left,lane_count"]
+    track: list[TrackRow] = []
+    truth: list[TruthRow] = []
     acc = math.sqrt(gnss.lateral_bias_sigma_m**2 + gnss.walk_sigma_m**2 + gnss.white_sigma_m**2)
     unmatched = 0
     for k, pose in enumerate(poses):
@@ -294,16 +295,12 @@ def simulate_drive(
         glat, glon = hdmap.to_wgs84(pose.x_m + dx[k], pose.y_m + dy[k])
         head = (pose.heading_deg + rng.normal(0.0, gnss.heading_sigma_deg)) % 360.0
         rep_acc = acc * float(rng.uniform(0.8, 1.25))
-        track.append(f"{pose.t_s:.3f},{glat:.9f},{glon:.9f},{head:.2f},{rep_acc:.2f},{name}")
-        truth.append(
-            f"{pose.t_s:.3f},{lat:.9f},{lon:.9f},{lane_id or ''},"
-            f"{'' if lane_from_left is None else lane_from_left},{'' if count is None else count}"
-        )
+        track.append(TrackRow(pose.t_s, glat, glon, head, rep_acc, name))
+        truth.append(TruthRow(pose.t_s, lat, lon, lane_id, lane_from_left, count))
     if writer is not None:
         writer.release()
-    (out / "track.csv").write_text("\n".join(track) + "\n")
-    (out / "truth.csv").write_text("\n".join(truth) + "\n")
-    return _summary(sim, poses, hz, len(track) - 1, keep, unmatched, look)
+    write_drive(out, track, truth)
+    return _summary(sim, poses, hz, len(track), keep, unmatched, look)
 
 
 def _plan(sim: DriveSimulator, seconds: float, hz: float) -> list[TruePose]:

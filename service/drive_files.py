@@ -1,0 +1,100 @@
+"""The two CSV files of a simulated drive, written and read in one place.
+
+``track.csv`` is what the phone logged: ``timestamp`` (s, UNIX), ``lat``, ``lon`` (deg,
+WGS84), ``heading`` (deg clockwise from north), ``accuracy`` (m, the stated 68 % radius),
+``image`` (the frame's path relative to the drive folder). ``truth.csv`` is where the
+vehicle really was at the same timestamps: ``lat``, ``lon``, ``lane_id`` (the map's lane),
+``lane_from_left`` and ``lane_count`` (empty where the truth is unknown: off the lane
+graph, or a lane outside the matched cross-section). Dropped fixes are missing from both.
+
+``service.datagen.drive`` writes them and ``lanenav bench fusion`` reads them here; the
+offline correction (``service.batch``) reads ``track.csv`` as one of its GNSS formats.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+TRACK_COLUMNS = ("timestamp", "lat", "lon", "heading", "accuracy", "image")
+TRUTH_COLUMNS = ("timestamp", "lat", "lon", "lane_id", "lane_from_left", "lane_count")
+
+
+@dataclass(frozen=True, slots=True)
+class TrackRow:
+    """One logged fix of ``track.csv``."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    heading_deg: float
+    accuracy_m: float
+    image: str
+
+    def line(self) -> str:
+        return (
+            f"{self.t_s:.3f},{self.lat_deg:.9f},{self.lon_deg:.9f},{self.heading_deg:.2f},"
+            f"{self.accuracy_m:.2f},{self.image}"
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class TruthRow:
+    """The true position and lane at one fix of ``truth.csv`` (None: unknown)."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    lane_id: str | None
+    lane_from_left: int | None
+    lane_count: int | None
+
+    def line(self) -> str:
+        def opt(v: object) -> str:
+            return "" if v is None else str(v)
+
+        return (
+            f"{self.t_s:.3f},{self.lat_deg:.9f},{self.lon_deg:.9f},{self.lane_id or ''},"
+            f"{opt(self.lane_from_left)},{opt(self.lane_count)}"
+        )
+
+
+def write_drive(out_dir: str | Path, track: list[TrackRow], truth: list[TruthRow]) -> None:
+    """``track.csv`` and ``truth.csv`` into ``out_dir`` (which must exist)."""
+    out = Path(out_dir)
+    for name, columns, rows in (
+        ("track.csv", TRACK_COLUMNS, track),
+        ("truth.csv", TRUTH_COLUMNS, truth),
+    ):
+        (out / name).write_text("\n".join([",".join(columns), *(r.line() for r in rows)]) + "\n")
+
+
+def read_drive(drive_dir: str | Path) -> tuple[list[TrackRow], list[TruthRow]]:
+    """The rows of a drive folder's ``track.csv`` and ``truth.csv`` (same length)."""
+    d = Path(drive_dir)
+    with open(d / "track.csv", newline="") as f:
+        track = [
+            TrackRow(
+                float(r["timestamp"]),
+                float(r["lat"]),
+                float(r["lon"]),
+                float(r["heading"]),
+                float(r["accuracy"]),
+                r["image"],
+            )
+            for r in csv.DictReader(f)
+        ]
+    with open(d / "truth.csv", newline="") as f:
+        truth = [
+            TruthRow(
+                float(r["timestamp"]),
+                float(r["lat"]),
+                float(r["lon"]),
+                r["lane_id"] or None,
+                int(r["lane_from_left"]) if r["lane_from_left"] else None,
+                int(r["lane_count"]) if r["lane_count"] else None,
+            )
+            for r in csv.DictReader(f)
+        ]
+    return track, truth
