@@ -484,17 +484,18 @@ class LaneGraph:
                 return cands[0]
             return min(cands, key=lambda c: c.line.distance(p))
 
-        seen = {lane.id}
-        left: list[Lane] = []
-        cur = lane
-        while (nxt := pick(cur.left_ids, seen)) is not None and len(left) < 16:
-            left.append(nxt)
-            seen.add(nxt.id)
-            cur = nxt
-        right: list[Lane] = []
-        cur = lane
-        while (nxt := pick(cur.right_ids, seen)) is not None and len(right) < 16:
-            right.append(nxt)
-            seen.add(nxt.id)
-            cur = nxt
+        seen = {lane.id}  # shared by both walks: a lane joins one side at most
+
+        def walk(neighbours) -> list[Lane]:
+            # outwards from ``lane``, one neighbour at a time (at most 16 a side)
+            out: list[Lane] = []
+            cur = lane
+            while (nxt := pick(neighbours(cur), seen)) is not None and len(out) < 16:
+                out.append(nxt)
+                seen.add(nxt.id)
+                cur = nxt
+            return out
+
+        left = walk(lambda ln: ln.left_ids)
+        right = walk(lambda ln: ln.right_ids)
         return left[::-1] + [lane] + right

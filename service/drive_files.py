@@ -73,28 +73,21 @@ def write_drive(out_dir: str | Path, track: list[TrackRow], truth: list[TruthRow
 def read_drive(drive_dir: str | Path) -> tuple[list[TrackRow], list[TruthRow]]:
     """The rows of a drive folder's ``track.csv`` and ``truth.csv`` (same length)."""
     d = Path(drive_dir)
-    with open(d / "track.csv", newline="") as f:
-        track = [
-            TrackRow(
-                float(r["timestamp"]),
-                float(r["lat"]),
-                float(r["lon"]),
-                float(r["heading"]),
-                float(r["accuracy"]),
-                r["image"],
-            )
-            for r in csv.DictReader(f)
-        ]
-    with open(d / "truth.csv", newline="") as f:
-        truth = [
-            TruthRow(
-                float(r["timestamp"]),
-                float(r["lat"]),
-                float(r["lon"]),
-                r["lane_id"] or None,
-                int(r["lane_from_left"]) if r["lane_from_left"] else None,
-                int(r["lane_count"]) if r["lane_count"] else None,
-            )
-            for r in csv.DictReader(f)
-        ]
+    track = [
+        TrackRow(*(float(r[c]) for c in TRACK_COLUMNS[:5]), r["image"])
+        for r in _csv_rows(d / "track.csv")
+    ]
+    truth = [
+        TruthRow(
+            *(float(r[c]) for c in TRUTH_COLUMNS[:3]),
+            r["lane_id"] or None,
+            *(int(r[c]) if r[c] else None for c in TRUTH_COLUMNS[4:]),
+        )
+        for r in _csv_rows(d / "truth.csv")
+    ]
     return track, truth
+
+
+def _csv_rows(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
