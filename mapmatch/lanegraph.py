@@ -17,6 +17,7 @@ from collections import defaultdict
 import numpy as np
 import shapely
 
+from mapmatch.polyline import arc_length
 from mapmatch.raw import RawLane, RawMap
 from mapmatch.segments import SegmentIndex
 
@@ -230,10 +231,10 @@ class Lane:
             else np.asarray(raw.centerline_m, float)
         )
         self.centerline = densify(coarse, _SAMPLE_STEP_M)
-        self.cum_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(self.centerline, axis=0), axis=1))]
+        self.cum_s = arc_length(self.centerline)
         if raw.width_m is not None and raw.centerline_m is not None:
             # The format states the width along its centerline (OpenDRIVE, OSM lanes).
-            c_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(raw.centerline_m, axis=0), axis=1))]
+            c_s = arc_length(raw.centerline_m)
             self.width = np.interp(self.cum_s, c_s, np.asarray(raw.width_m, float))
         else:
             pts = shapely.points(self.centerline)
@@ -471,20 +472,6 @@ class LaneGraph:
         s = np.minimum(np.maximum(s_m, 0.0), self.lane_length_m[lane_idx])
         return np.interp(self.lane_base_s[lane_idx] + s, self.all_s, self.all_w)
 
-    def local_frame_at(self, lane_idx: np.ndarray, s_m: np.ndarray):
-        """Vectorised: (foot point (K,2), unit tangent (K,2), width (K,)) of lanes at stations."""
-        g = self.lane_base_s[lane_idx] + s_m
-        k = np.searchsorted(self.all_s, g, side="right") - 1
-        k = np.clip(k, self.lane_first[lane_idx], self.lane_last_seg[lane_idx])
-        p0, p1 = self.all_pts[k], self.all_pts[k + 1]
-        d = p1 - p0
-        seg = np.linalg.norm(d, axis=1)
-        t = np.clip((g - self.all_s[k]) / np.where(seg > 0, seg, 1.0), 0.0, 1.0)
-        foot = p0 + d * t[:, None]
-        tan = d / np.where(seg > 0, seg, 1.0)[:, None]
-        w = self.all_w[k] * (1 - t) + self.all_w[k + 1] * t
-        return foot, tan, w
-
     def cross_section(self, lane: Lane, x: float, y: float) -> list[Lane]:
         """Same-direction lanes beside ``lane`` at the point, ordered left to right."""
         p = shapely.Point(x, y)
@@ -497,17 +484,18 @@ class LaneGraph:
                 return cands[0]
             return min(cands, key=lambda c: c.line.distance(p))
 
-        seen = {lane.id}
-        left: list[Lane] = []
-        cur = lane
-        while (nxt := pick(cur.left_ids, seen)) is not None and len(left) < 16:
-            left.append(nxt)
-            seen.add(nxt.id)
-            cur = nxt
-        right: list[Lane] = []
-        cur = lane
-        while (nxt := pick(cur.right_ids, seen)) is not None and len(right) < 16:
-            right.append(nxt)
-            seen.add(nxt.id)
-            cur = nxt
+        seen = {lane.id}  # shared by both walks: a lane joins one side at most
+
+        def walk(neighbours) -> list[Lane]:
+            # outwards from ``lane``, one neighbour at a time (at most 16 a side)
+            out: list[Lane] = []
+            cur = lane
+            while (nxt := pick(neighbours(cur), seen)) is not None and len(out) < 16:
+                out.append(nxt)
+                seen.add(nxt.id)
+                cur = nxt
+            return out
+
+        left = walk(lambda ln: ln.left_ids)
+        right = walk(lambda ln: ln.right_ids)
         return left[::-1] + [lane] + right

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from service.commands.args import add_network_size, add_weights
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -12,20 +14,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, help="output .onnx file (overwritten)")
     src = parser.add_mutually_exclusive_group()
-    src.add_argument(
-        "--weights", default=None, help="checkpoint (default: model/weights/default.pt)"
-    )
+    add_weights(src)
     src.add_argument(
         "--random-init",
         action="store_true",
         help="export an untrained network (for tests and timing only)",
     )
-    parser.add_argument(
-        "--config",
-        choices=("lite", "paper"),
-        default="lite",
-        help="network size, with --random-init",
-    )
+    add_network_size(parser, "network size, with --random-init")
     parser.add_argument("--opset", type=int, default=17, help="ONNX operator-set version")
     parser.add_argument(
         "--seed", type=int, default=0, help="torch seed of the weights, with --random-init"
@@ -35,22 +30,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import logging
 
-    import torch
-
-    from model import EgoLaneNet, ModelConfig, ModelError, load_checkpoint
+    from model import ModelError
     from model.onnx_backend import export_onnx
-    from model.predictor import DEFAULT_WEIGHTS
+    from service.inference import load_network, random_network
 
     log = logging.getLogger("lanenav.export")
     try:
         if args.random_init:
-            torch.manual_seed(args.seed)
-            cfg = ModelConfig.lite() if args.config == "lite" else ModelConfig.paper()
-            net = EgoLaneNet(cfg).eval()
-            meta = {"name": f"random-init-{args.config}", "version": "0", "random_init": True}
+            net, _cfg, meta = random_network(args.config, args.seed)
         else:
-            path = args.weights if args.weights is not None else DEFAULT_WEIGHTS
-            net, cfg, meta = load_checkpoint(path)
+            net, _cfg, meta = load_network(args.weights)
         out = export_onnx(net, args.out, meta=meta, opset=args.opset)
     except (ModelError, ValueError, OSError) as e:
         print(f"lanenav export: {e}", file=sys.stderr)

@@ -24,15 +24,16 @@ import cv2
 import numpy as np
 
 from mapmatch import GnssFix
-from mapmatch.carriageway import Centerline as _Centerline
-from mapmatch.carriageway import carriageway_polylines
+from mapmatch.carriageway import LaneCache, carriageway_polylines
 from model.synth.camera import Camera
 from model.synth.generator import SceneRecipe, make_map_scene
 from model.synth.look import check_look, sample_look
+from model.synth.mounts import NOMINAL_MOUNTS, MountSpec, nominal_cockpit
 from model.synth.photometric import Photometric
-from model.synth.render import Cockpit, RenderOptions, render
+from model.synth.render import RenderOptions, render
 from model.synth.scene import RoadStretch, SynthError, scene_from_polylines
 from service.datagen.errors import DatagenError
+from service.drive_files import TrackRow, TruthRow, write_drive
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +48,7 @@ class GnssErrorModel:
     per drive (multipath from one side, antenna placement); ``walk_sigma_m`` and
     ``walk_tau_s``: stationary std and correlation time of a first-order Gauss-Markov
     error per axis; ``white_sigma_m``: independent noise per fix and axis;
+    ``heading_sigma_deg``: independent noise of the reported heading per fix;
     ``dropout_rate_hz`` and ``dropout_mean_s``: onsets per second and mean length of
     stretches without fixes. Figures are typical of open-sky phone GNSS (1-sigma of a
     few metres).
@@ -59,22 +61,6 @@ class GnssErrorModel:
     heading_sigma_deg: float = 3.0
     dropout_rate_hz: float = 0.02
     dropout_mean_s: float = 1.5
-
-
-@dataclass(frozen=True, slots=True)
-class MountSpec:
-    """Camera on the vehicle: height over the road (m), pitch (deg, > 0 down), fov."""
-
-    height_m: float
-    pitch_deg: float
-    hfov_deg: float
-
-
-MOUNTS = {
-    "roof": MountSpec(2.2, 1.0, 80.0),
-    "dashboard": MountSpec(1.25, 2.0, 72.0),
-    "windscreen": MountSpec(1.35, 1.0, 70.0),
-}
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,12 +92,8 @@ class DriveSimulator:
         self.speed = speed_mps
         self.change_rate = 1.0 / lane_change_every_s
         self.change_s = lane_change_s
-        self._cl: dict[str, _Centerline] = {}
-
-    def _line(self, lane_id: str) -> _Centerline:
-        if lane_id not in self._cl:
-            self._cl[lane_id] = _Centerline(self.hdmap.lane_geometry(lane_id).centerline_m)
-        return self._cl[lane_id]
+        self.lanes = LaneCache(hdmap)
+        self._line = self.lanes.centerline
 
     def _start_lane(self) -> str:
         ids = list(self.hdmap.lane_ids)
@@ -194,7 +176,12 @@ class DriveSimulator:
         polylines (grey road, the map's markings as they are)."""
         ids = [lane.id for lane in match.lanes]
         bounds, marks = carriageway_polylines(
-            self.hdmap, ids, np.array([pose.x_m, pose.y_m]), ahead_m=ahead_m, behind_m=behind_m
+            self.hdmap,
+            ids,
+            np.array([pose.x_m, pose.y_m]),
+            ahead_m=ahead_m,
+            behind_m=behind_m,
+            lanes=self.lanes,
         )
         if look is None:
             return scene_from_polylines(bounds, marks)
@@ -265,8 +252,8 @@ def simulate_drive(
     and every frame's scene is dressed in it. None: the renderer's default grey look.
     The look and the frames' appearance come from their own generator, so the route, the
     truth and the GNSS position errors of a seed are the same with and without a look."""
-    if mount not in MOUNTS:
-        raise DatagenError(f"unknown mount {mount!r}; expected one of {', '.join(MOUNTS)}")
+    if mount not in NOMINAL_MOUNTS:
+        raise DatagenError(f"unknown mount {mount!r}; expected one of {', '.join(NOMINAL_MOUNTS)}")
     if seconds <= 0 or hz <= 0:
         raise DatagenError("--seconds and --hz must be > 0")
     if look is not None:
@@ -274,9 +261,49 @@ def simulate_drive(
             check_look(look)
         except SynthError as e:
             raise DatagenError(str(e)) from None
-    spec = MOUNTS[mount]
     rng = np.random.default_rng(seed)
     sim = DriveSimulator(hdmap, rng, speed_mps=speed_mps)
+    poses = _plan(sim, seconds, hz)
+    out = Path(out_dir)
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    gnss = gnss or GnssErrorModel()
+    dx, dy, keep = gnss_errors(poses, gnss, hz, rng)
+    camera = _DriveCamera.of(mount, size_wh, look, seed)
+    writer = None
+    if video:
+        writer = cv2.VideoWriter(
+            str(out / "drive.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), hz, size_wh
+        )
+        if not writer.isOpened():
+            raise DatagenError(f"{out / 'drive.mp4'}: cannot open a video writer")
+    track: list[TrackRow] = []
+    truth: list[TruthRow] = []
+    acc = math.sqrt(gnss.lateral_bias_sigma_m**2 + gnss.walk_sigma_m**2 + gnss.white_sigma_m**2)
+    unmatched = 0
+    for k, pose in enumerate(poses):
+        lat, lon = hdmap.to_wgs84(pose.x_m, pose.y_m)
+        img, truth_lane = camera.frame(sim, pose, lat, lon, rng, seed)
+        if truth_lane is None:
+            unmatched += 1
+        lane_from_left, count, lane_id = truth_lane or (None, None, None)
+        name = f"frames/{k:06d}.jpg"
+        cv2.imwrite(str(out / name), img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        if writer is not None:
+            writer.write(img)
+        if not keep[k]:
+            continue
+        glat, glon = hdmap.to_wgs84(pose.x_m + dx[k], pose.y_m + dy[k])
+        head = (pose.heading_deg + rng.normal(0.0, gnss.heading_sigma_deg)) % 360.0
+        rep_acc = acc * float(rng.uniform(0.8, 1.25))
+        track.append(TrackRow(pose.t_s, glat, glon, head, rep_acc, name))
+        truth.append(TruthRow(pose.t_s, lat, lon, lane_id, lane_from_left, count))
+    if writer is not None:
+        writer.release()
+    write_drive(out, track, truth)
+    return _summary(sim, poses, hz, len(track), keep, unmatched, look)
+
+
+def _plan(sim: DriveSimulator, seconds: float, hz: float) -> list[TruePose]:
     # lane graphs of real maps end (map edge, dead ends): keep the longest of a few routes
     poses: list[TruePose] = []
     for _attempt in range(8):
@@ -286,91 +313,93 @@ def simulate_drive(
         if len(poses) >= int(round(seconds * hz)):
             break
     if len(poses) < 2:
-        raise DatagenError(f"{hdmap.name}: could not plan a drive (lane graph too short)")
-    out = Path(out_dir)
-    (out / "frames").mkdir(parents=True, exist_ok=True)
-    dx, dy, keep = gnss_errors(poses, gnss or GnssErrorModel(), hz, rng)
-    cockpit = {
-        "roof": None,
-        "dashboard": Cockpit(hood_front_m=1.9, hood_drop_m=0.3, pillar_x_m=(-0.72, 0.72)),
-        "windscreen": Cockpit(
-            hood_front_m=2.2, hood_drop_m=0.5, pillar_x_m=(-0.72, 0.72), top_band_m=0.08
-        ),
-    }[mount]
-    ph = Photometric(noise_sigma=2.0, jpeg_quality=0)
-    lk, options, look_rng = None, None, None
-    if look is not None:
-        look_rng = np.random.default_rng([seed, 7_100_001])
-        lk = sample_look(look, look_rng, SceneRecipe())
-        ph, options = lk.photometric, RenderOptions.from_look(lk)
-    writer = None
-    if video:
-        writer = cv2.VideoWriter(
-            str(out / "drive.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), hz, size_wh
-        )
-        if not writer.isOpened():
-            raise DatagenError(f"{out / 'drive.mp4'}: cannot open a video writer")
-    track = ["timestamp,lat,lon,heading,accuracy,image"]
-    truth = ["timestamp,lat,lon,lane_id,lane_from_left,lane_count"]
-    acc = math.sqrt(
-        (gnss or GnssErrorModel()).lateral_bias_sigma_m ** 2
-        + (gnss or GnssErrorModel()).walk_sigma_m ** 2
-        + (gnss or GnssErrorModel()).white_sigma_m ** 2
-    )
-    unmatched = 0
-    for k, pose in enumerate(poses):
-        lat, lon = hdmap.to_wgs84(pose.x_m, pose.y_m)
+        raise DatagenError(f"{sim.hdmap.name}: could not plan a drive (lane graph too short)")
+    return poses
+
+
+@dataclass(frozen=True, slots=True)
+class _DriveCamera:
+    """The drive's one camera and how its frames look: the mount, the car body, the
+    sensor and, with a look family, one look drawn for the whole drive."""
+
+    mount: str
+    spec: MountSpec
+    size_wh: tuple[int, int]
+    cockpit: Any
+    photometric: Photometric
+    options: RenderOptions | None
+    look: Any  # model.synth.look.Look or None
+    look_rng: np.random.Generator | None
+
+    @staticmethod
+    def of(mount: str, size_wh: tuple[int, int], family: str | None, seed: int) -> _DriveCamera:
+        ph, options, lk, look_rng = Photometric(noise_sigma=2.0, jpeg_quality=0), None, None, None
+        if family is not None:
+            look_rng = np.random.default_rng([seed, 7_100_001])
+            lk = sample_look(family, look_rng, SceneRecipe())
+            ph, options = lk.photometric, RenderOptions.from_look(lk)
+        spec = NOMINAL_MOUNTS[mount]
+        return _DriveCamera(mount, spec, size_wh, nominal_cockpit(mount), ph, options, lk, look_rng)
+
+    def frame(
+        self,
+        sim: DriveSimulator,
+        pose: TruePose,
+        lat: float,
+        lon: float,
+        rng: np.random.Generator,
+        seed: int,
+    ) -> tuple[np.ndarray, tuple[int | None, int | None, str] | None]:
+        """The rendered frame at ``pose`` (at ``lat``, ``lon``) and its truth
+        ``(lane_from_left, lane_count, lane_id)``; off the lane graph (a junction gap) a
+        grey frame and None."""
+        hdmap, spec = sim.hdmap, self.spec
         m = hdmap.match(GnssFix(lat, lon, heading_deg=pose.heading_deg, accuracy_m=0.5))
+        if m is None:  # render nothing but keep the time
+            return np.full((self.size_wh[1], self.size_wh[0], 3), 90, np.uint8), None
         cam = Camera.from_pose(
             np.array([pose.x_m, pose.y_m, spec.height_m]),
             pose.heading_deg,
             spec.pitch_deg,
             0.0,
             spec.hfov_deg,
-            size_wh,
+            self.size_wh,
         )
-        if m is not None:
-            # the same draws for every frame's dressing: the road's colours and the
-            # roadside stay those of one drive instead of flickering frame to frame
-            dress = None if lk is None else np.random.default_rng([seed, 7_100_002])
-            scene = sim.scene_at(pose, m, look=lk, rng=dress)
-            img, _ = render(
-                scene, cam, look_rng or rng, ph, cockpit=cockpit, mount=mount, options=options
-            )
-            # Truth is the lane the planner drove in, located in the carriageway's
-            # left-to-right order; it does not come from the matcher's nearest lane, so a
-            # cross-section bug in mapmatch cannot move the truth along with the output.
-            ids = [lane.id for lane in m.lanes]
-            if pose.lane_id in ids:
-                lane_from_left, count, lane_id = ids.index(pose.lane_id), m.lane_count, pose.lane_id
-            else:  # the planned lane is not in the matched cross-section (junction overlap)
-                lane_from_left, count, lane_id = None, None, pose.lane_id
-        else:  # off the lane graph (a junction gap): render nothing but keep the time
-            unmatched += 1
-            img = np.full((size_wh[1], size_wh[0], 3), 90, np.uint8)
-            lane_from_left, count, lane_id = None, None, None
-        name = f"frames/{k:06d}.jpg"
-        cv2.imwrite(str(out / name), img, [cv2.IMWRITE_JPEG_QUALITY, 90])
-        if writer is not None:
-            writer.write(img)
-        if not keep[k]:
-            continue
-        glat, glon = hdmap.to_wgs84(pose.x_m + dx[k], pose.y_m + dy[k])
-        head = (pose.heading_deg + rng.normal(0.0, 3.0)) % 360.0
-        rep_acc = acc * float(rng.uniform(0.8, 1.25))
-        track.append(f"{pose.t_s:.3f},{glat:.9f},{glon:.9f},{head:.2f},{rep_acc:.2f},{name}")
-        truth.append(
-            f"{pose.t_s:.3f},{lat:.9f},{lon:.9f},{lane_id or ''},"
-            f"{'' if lane_from_left is None else lane_from_left},{'' if count is None else count}"
+        # the same draws for every frame's dressing: the road's colours and the
+        # roadside stay those of one drive instead of flickering frame to frame
+        dress = None if self.look is None else np.random.default_rng([seed, 7_100_002])
+        scene = sim.scene_at(pose, m, look=self.look, rng=dress)
+        img, _ = render(
+            scene,
+            cam,
+            self.look_rng or rng,
+            self.photometric,
+            cockpit=self.cockpit,
+            mount=self.mount,
+            options=self.options,
         )
-    if writer is not None:
-        writer.release()
-    (out / "track.csv").write_text("\n".join(track) + "\n")
-    (out / "truth.csv").write_text("\n".join(truth) + "\n")
+        # Truth is the lane the planner drove in, located in the carriageway's
+        # left-to-right order; it does not come from the matcher's nearest lane, so a
+        # cross-section bug in mapmatch cannot move the truth along with the output.
+        ids = [lane.id for lane in m.lanes]
+        if pose.lane_id in ids:
+            return img, (ids.index(pose.lane_id), m.lane_count, pose.lane_id)
+        return img, (None, None, pose.lane_id)  # not in the matched cross-section
+
+
+def _summary(
+    sim: DriveSimulator,
+    poses: list[TruePose],
+    hz: float,
+    fixes: int,
+    keep: np.ndarray,
+    unmatched: int,
+    look: str | None,
+) -> dict[str, Any]:
     lanes = [p.lane_id for p in poses]
     return {
         "frames": len(poses),
-        "fixes": len(track) - 1,
+        "fixes": fixes,
         "dropped": int((~keep).sum()),
         "seconds": len(poses) / hz,
         "lane_changes": sum(

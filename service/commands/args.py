@@ -1,0 +1,69 @@
+"""Command-line options that several ``lanenav`` commands share, declared once.
+
+Each helper adds one option to a parser (or an argument group, e.g. a mutually exclusive
+one) with one spelling, one type and one help text; a command says only what differs:
+what the default is (``default_text``) and which files it takes.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+SHIPPED_WEIGHTS_TEXT = "the shipped model, model/weights/default.pt"
+
+
+def add_weights(
+    parser: argparse.ArgumentParser | argparse._ActionsContainer,
+    *,
+    onnx: bool = False,
+    default_text: str = SHIPPED_WEIGHTS_TEXT,
+    what: str = "checkpoint",
+) -> None:
+    """``--weights FILE`` (a ``Path``, None when not given): a checkpoint ``.pt`` (or an
+    ``.onnx`` file where ``onnx``); ``default_text`` says what None means."""
+    kinds = ".pt or .onnx" if onnx else ".pt"
+    parser.add_argument(
+        "--weights", type=Path, default=None, help=f"{what} {kinds} (default: {default_text})"
+    )
+
+
+def add_map_origin(
+    parser: argparse.ArgumentParser | argparse._ActionsContainer,
+    *,
+    default_text: str | None = None,
+) -> None:
+    """``--map-origin LAT,LON`` (the text, None when not given; ``mapmatch.parse_origin``
+    reads it): where a map in metres without a usable georeference lies."""
+    help_text = (
+        "degrees where the map's local (0, 0) lies, for maps in metres without a usable "
+        "georeference (CARLA OpenDRIVE, Lanelet2 with only local_x/local_y)"
+    )
+    if default_text:
+        help_text += f"; default: {default_text}"
+    parser.add_argument("--map-origin", default=None, metavar="LAT,LON", help=help_text)
+
+
+# The look families of model.synth.look.LOOK_FAMILIES and the mounts of
+# model.synth.mounts.MOUNT_NAMES (tests keep them equal): listed here so that
+# `lanenav --help` does not import the renderer.
+LOOK_CHOICES = ("classic", "plain", "photo", "wild")
+MOUNT_CHOICES = ("roof", "dashboard", "windscreen")
+
+
+def add_look(parser: argparse.ArgumentParser | argparse._ActionsContainer, help_text: str) -> None:
+    """``--look FAMILY`` (None when not given); ``help_text`` says what it does here."""
+    parser.add_argument("--look", choices=LOOK_CHOICES, default=None, help=help_text)
+
+
+def add_mount(parser: argparse.ArgumentParser | argparse._ActionsContainer, help_text: str) -> None:
+    """``--mount`` (default ``roof``): the camera mount of a simulated vehicle."""
+    parser.add_argument("--mount", choices=MOUNT_CHOICES, default="roof", help=help_text)
+
+
+def add_network_size(
+    parser: argparse.ArgumentParser | argparse._ActionsContainer, help_text: str
+) -> None:
+    """``--config lite|paper`` (default ``lite``): the size of an untrained network
+    (``service.inference.random_network``)."""
+    parser.add_argument("--config", choices=("lite", "paper"), default="lite", help=help_text)
