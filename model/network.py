@@ -48,12 +48,16 @@ class EgoLaneOutput(NamedTuple):
         pointing from the sky side to the road side (``(0, 1)`` = level horizon).
     attention: ``(B, heads, h*w)`` attention weights (rows sum to 1) when asked for and
         ``use_attention``; else None.
+    features: ``(B, C)`` the pooled backbone features ``mean_hw(T)`` (the context MLP's
+        input): what the domain check (``model.domain``) measures against the training
+        distribution. None only where an output is built by hand (tests).
     """
 
     evidence: Tensor
     vp: Tensor
     horizon: Tensor
     attention: Tensor | None
+    features: Tensor | None = None
 
 
 class EgoLaneNet(nn.Module):
@@ -104,7 +108,8 @@ class EgoLaneNet(nn.Module):
         x = (x - self.pixel_mean) / self.pixel_std
         t = self.backbone(x)  # (B, C, h, w), e.g. (B, 512, 16, 24)
         tokens = t.flatten(2).transpose(1, 2)  # (B, hw, C)
-        d = self.context(tokens.mean(dim=1))  # (B, Dc)
+        pooled = tokens.mean(dim=1)  # (B, C)
+        d = self.context(pooled)  # (B, Dc)
 
         attention = None
         if cfg.use_attention:
@@ -117,7 +122,7 @@ class EgoLaneNet(nn.Module):
             if return_attention:
                 attention = a.squeeze(2)  # (B, nh, hw)
         else:
-            av = self.v_proj(tokens.mean(dim=1))  # uniform attention
+            av = self.v_proj(pooled)  # uniform attention
 
         z = self.l2(self.dropout(F.gelu(self.l1(av))))  # (B, 2M)
         if cfg.evidence == "relu":
@@ -133,4 +138,4 @@ class EgoLaneNet(nn.Module):
         else:
             vp = d.new_zeros(b, 2)
             horizon = torch.cat([d.new_zeros(b, 1), d.new_ones(b, 1)], dim=1)
-        return EgoLaneOutput(evidence, vp, horizon, attention)
+        return EgoLaneOutput(evidence, vp, horizon, attention, pooled)

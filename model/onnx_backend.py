@@ -1,8 +1,8 @@
 """ONNX export of :class:`EgoLaneNet` and the ONNX Runtime inference backend.
 
 The exported graph takes ``image`` float32 ``(B, 3, H, W)`` RGB in [0, 1] (dynamic batch
-axis ``B``) and returns ``evidence (B, 2, M)``, ``vp (B, 2)``, ``horizon (B, 2)`` exactly
-as ``EgoLaneNet.forward`` (ImageNet normalisation is inside the graph). The model config
+axis ``B``) and returns ``evidence (B, 2, M)``, ``vp (B, 2)``, ``horizon (B, 2)`` and ``features (B, C)``
+(the pooled backbone features the domain check measures) exactly as ``EgoLaneNet.forward`` (ImageNet normalisation is inside the graph). The model config
 and metadata ride along as ONNX ``metadata_props`` (``lanenav.config``,
 ``lanenav.meta``, JSON) so an ``.onnx`` file is self-describing.
 """
@@ -28,19 +28,21 @@ log = logging.getLogger(__name__)
 
 DEFAULT_OPSET = 17
 INPUT_NAME = "image"
-OUTPUT_NAMES = ("evidence", "vp", "horizon")
+OUTPUT_NAMES = ("evidence", "vp", "horizon", "features")
 
 
 class _ExportWrapper(torch.nn.Module):
-    """Drops the attention output (None) so the graph has three fixed outputs."""
+    """Drops the attention output (None) so the graph has four fixed outputs."""
 
     def __init__(self, net: EgoLaneNet) -> None:
         super().__init__()
         self.net = net
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(
+        self, x: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         out = self.net(x)
-        return out.evidence, out.vp, out.horizon
+        return out.evidence, out.vp, out.horizon, out.features
 
 
 def export_onnx_bytes(
@@ -133,9 +135,10 @@ class OnnxBackend:
         except (TypeError, ValueError) as e:
             raise CheckpointError(f"ONNX model has an incompatible config: {e}") from e
 
-    def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``x`` float32 ``(B, 3, H, W)`` RGB [0, 1] -> ``(evidence, vp, horizon)``."""
+    def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``x`` float32 ``(B, 3, H, W)`` RGB [0, 1] -> ``(evidence, vp, horizon,
+        features)``."""
         outs = self.session.run(
             list(OUTPUT_NAMES), {INPUT_NAME: np.ascontiguousarray(x, dtype=np.float32)}
         )
-        return outs[0], outs[1], outs[2]
+        return outs[0], outs[1], outs[2], outs[3]

@@ -20,6 +20,7 @@ import torch
 from model import geometry
 from model.checkpoint import load_checkpoint
 from model.config import ModelConfig
+from model.domain import DomainCheck
 from model.errors import WeightsNotFoundError
 from model.evidential import DEFAULT_THRESHOLD, HEAD_NAMES, decide, dirichlet_np
 from model.network import EgoLaneNet
@@ -37,7 +38,10 @@ class LanePrediction:
 
     ``head``/``index``: the paper's decision (``index`` lanes between the ego lane and
     the chosen head's boundary). ``probs``/``uncertainty``: per head. ``accepted``:
-    ``uncertainty[head] <= threshold``. ``vanishing_point_px``: ``(x, y)`` in original
+    ``uncertainty[head] <= threshold`` and the frame not out of domain.
+    ``domain_score``/``in_domain``: the domain check (:mod:`model.domain`; about 1 on
+    frames like the training frames), None when the weights have no fitted check; an
+    out-of-domain frame (``in_domain`` False) is never accepted. ``vanishing_point_px``: ``(x, y)`` in original
     image pixels. ``horizon``: ``(a, b, c)`` with ``a x + b y + c = 0`` in original
     pixels, ``(a, b)`` a unit vector from the sky side to the road side.
     """
@@ -49,6 +53,8 @@ class LanePrediction:
     accepted: bool
     vanishing_point_px: tuple[float, float]
     horizon: tuple[float, float, float]
+    domain_score: float | None = None
+    in_domain: bool | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -59,6 +65,8 @@ class LanePrediction:
             "accepted": self.accepted,
             "vanishing_point_px": list(self.vanishing_point_px),
             "horizon": list(self.horizon),
+            "domain_score": self.domain_score,
+            "in_domain": self.in_domain,
         }
 
 
@@ -71,21 +79,30 @@ def _upscale_homography(shape: tuple[int, ...], size_wh: tuple[int, int]) -> np.
     return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
+def _attach_sidecars(meta: dict[str, Any], weights: Path) -> dict[str, Any]:
+    """``meta`` with the calibration and domain-check sidecars fitted for ``weights``
+    (a sidecar beside the file wins over what an exported file carries)."""
+    from model import calibration, domain
+
+    return domain.attach(calibration.attach(meta, weights), weights)
+
+
 class _TorchBackend:
     def __init__(self, net: EgoLaneNet) -> None:
         self.net = net.eval()
 
-    def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def run(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         with torch.inference_mode():
             out = self.net(torch.from_numpy(x))
-        return out.evidence.numpy(), out.vp.numpy(), out.horizon.numpy()
+        return out.evidence.numpy(), out.vp.numpy(), out.horizon.numpy(), out.features.numpy()
 
 
 class EgoLanePredictor:
     """Runs EgoLaneNet on BGR images; build it with :meth:`from_pretrained`.
 
     Attributes: ``name``, ``version`` (from the checkpoint meta), ``threshold``,
-    ``config`` (:class:`ModelConfig`), ``backend`` ("torch" | "onnx"), ``meta``.
+    ``config`` (:class:`ModelConfig`), ``backend`` ("torch" | "onnx"), ``meta``,
+    ``domain`` (the :class:`~model.domain.DomainCheck` in ``meta["domain"]``, or None).
     """
 
     def __init__(
@@ -111,6 +128,14 @@ class EgoLanePredictor:
         if not 0.0 <= t <= 1.0:
             raise ValueError(f"threshold must be in [0, 1], got {t}")
         self.threshold = t
+        self.domain = DomainCheck.from_meta(meta)
+        if self.domain is not None and self.domain.feature_dim != config.feature_channels:
+            log.warning(
+                "domain check ignored: fitted on %d features, the network has %d",
+                self.domain.feature_dim,
+                config.feature_channels,
+            )
+            self.domain = None
 
     @classmethod
     def from_pretrained(
@@ -141,17 +166,17 @@ class EgoLanePredictor:
         path = Path(path)
         if not path.is_file():
             raise WeightsNotFoundError(f"no weights file at {path}")
-        from model.calibration import attach
         from model.onnx_backend import OnnxBackend, export_onnx_bytes
 
-        # the lane-likelihood calibration fitted for these weights (sidecar), if any
+        # the lane-likelihood calibration and the domain check fitted for these weights
+        # (sidecars), if any
         if path.suffix == ".onnx":
             if backend != "onnx":
                 raise ValueError("an .onnx file needs backend='onnx'")
             ort = OnnxBackend(path, intra_op_threads)
-            return cls(ort, ort.config, attach(ort.meta, path), "onnx", threshold)
+            return cls(ort, ort.config, _attach_sidecars(ort.meta, path), "onnx", threshold)
         net, cfg, meta = load_checkpoint(path)
-        meta = attach(meta, path)
+        meta = _attach_sidecars(meta, path)
         if backend == "onnx":
             ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads)
             return cls(ort, cfg, meta, "onnx", threshold)
@@ -183,7 +208,7 @@ class EgoLanePredictor:
             raise ValueError("onnx_bytes() needs backend='onnx'")
         return self._backend.model_bytes
 
-    def run_raw(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def run_raw(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Backend call on a prepared batch ``(B, 3, H, W)`` float32 RGB [0, 1]."""
         return self._backend.run(x)
 
@@ -218,9 +243,14 @@ class EgoLanePredictor:
         cfg = self.config
         prepared = [prepare(img, cfg) for img in images]
         x = to_input_array([p[0] for p in prepared])
-        evidence, vp_n, normal = self._backend.run(x)
+        evidence, vp_n, normal, features = self._backend.run(x)
         _, probs, unc = dirichlet_np(evidence)
         dec = decide(probs, unc, self.threshold)
+        if self.domain is not None:
+            score = self.domain.score(features)
+            inside = score <= self.domain.threshold
+        else:
+            score, inside = None, None
         results = []
         for i, (_, h_mat) in enumerate(prepared):
             if original_sizes_wh is not None:
@@ -239,9 +269,12 @@ class EgoLanePredictor:
                         n: tuple(float(v) for v in probs[i, k]) for k, n in enumerate(HEAD_NAMES)
                     },
                     uncertainty={n: float(unc[i, k]) for k, n in enumerate(HEAD_NAMES)},
-                    accepted=bool(dec.accepted[i]),
+                    # an out-of-domain frame is rejected however sure its heads are
+                    accepted=bool(dec.accepted[i]) and (inside is None or bool(inside[i])),
                     vanishing_point_px=(float(vp_orig[0]), float(vp_orig[1])),
                     horizon=(float(line_orig[0]), float(line_orig[1]), float(line_orig[2])),
+                    domain_score=None if score is None else float(score[i]),
+                    in_domain=None if inside is None else bool(inside[i]),
                 )
             )
         return results

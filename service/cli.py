@@ -32,6 +32,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("eval", "evaluate", "evaluate weights on the synthetic splits (Table I)"),
     ("eval-real", "eval_real", "sanity-check weights on real frames with lane-line labels"),
     ("calibrate", "calibrate", "fit the lane-likelihood calibration of weights on val frames"),
+    ("fit-domain", "fit_domain", "fit the out-of-domain check of weights on rendered frames"),
     ("demo-map", "demo_map", "write the deterministic Lanelet2 demo map"),
     ("simulate-drive", "simulate_drive", "render a simulated drive on an HD map"),
     ("correct", "correct", "correct a recorded drive offline (HMM over lanes)"),

@@ -125,7 +125,7 @@ def test_onnx__parity_with_torch_on_random_images(tmp_path):
     rng = np.random.default_rng(0)
     for b in (1, 3):  # dynamic batch axis
         x = rng.random((b, 3, 64, 96), dtype=np.float32)
-        e, vp, hz = backend.run(x)
+        e, vp, hz, feats = backend.run(x)
         with torch.no_grad():
             ref = net(torch.from_numpy(x))
         _, p_ort, u_ort = (torch.from_numpy(a) for a in _dir(e))
@@ -134,6 +134,7 @@ def test_onnx__parity_with_torch_on_random_images(tmp_path):
         torch.testing.assert_close(u_ort, u_t, rtol=0, atol=1e-4)
         np.testing.assert_allclose(vp, ref.vp.numpy(), atol=1e-4)
         np.testing.assert_allclose(hz, ref.horizon.numpy(), atol=1e-4)
+        np.testing.assert_allclose(feats, ref.features.numpy(), rtol=1e-4, atol=1e-4)
 
 
 def _dir(e):
