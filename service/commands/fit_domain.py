@@ -101,7 +101,6 @@ def _map_scores(net, check, splits: list[str], count: int, seed: int) -> list[fl
 
 def run(args: argparse.Namespace) -> int:
     import numpy as np
-    import torch
 
     from model import domain
     from model.checkpoint import load_checkpoint
