@@ -7,14 +7,18 @@ it frame by frame for the per-frame observations it then decodes as a whole.
 Steps of :meth:`Localizer.localize`:
 
 1. the network's two-head decision on the frame (``predictor.predict``), unless a
-   :class:`~model.LanePrediction` is passed in;
-2. carriageway match of the fix (``hdmap.match_with_reason``);
+   :class:`~model.LanePrediction` is passed in or there is no frame (``image=None``: a
+   covered camera; the answer is then that of a rejected frame);
+2. carriageway match of the fix (``hdmap.match_with_reason``; without a heading the
+   match has no heading term, and the answer says so);
 3. with a road: the camera's calibrated lane likelihood over its ``lane_count`` lanes
-   (:meth:`model.calibration.Calibration.lane_likelihood`, both heads, always — a
-   rejected decision is just flat-ish), the GNSS lateral term and the motion since the
-   prior track, all in one forward step of the lane model (:mod:`mapmatch.lanemodel`);
-   lane from the left = posterior maximum, ``confidence`` its probability, then the fix
-   snapped onto that lane and guidance towards the target lanes or manoeuvre;
+   (:meth:`model.calibration.Calibration.lane_likelihood`, both heads) **only for an
+   accepted frame**: a rejected, out-of-domain or missing frame contributes a flat camera
+   term, so the lane then comes from the fix, the map and the track alone. With the GNSS
+   lateral term and the motion since the prior track, one forward step of the lane model
+   (:mod:`mapmatch.lanemodel`); lane from the left = posterior maximum, ``confidence`` its
+   probability (the one number to threshold: it already accounts for a rejected frame),
+   then the fix snapped onto that lane and guidance towards the target lanes or manoeuvre;
 4. without a road: the network's decision alone, ``position``/``guidance`` None and a
    warning saying why (outside the map's bounds, or no lane near).
 """
@@ -51,26 +55,31 @@ class LaneEstimate:
     """Ego lane of one frame.
 
     ``head``/``index``/``accepted``/``probs``/``uncertainty`` are the network's own
-    outputs and decision (paper: head of least uncertainty, its most probable class).
-    ``from_left``/``from_right``/``lane_count`` need the map: ``from_left`` is the maximum
-    of the lane model's posterior ``probs_from_left`` (camera x GNSS x track) and
-    ``confidence`` its probability. ``image_probs_from_left`` is the camera's calibrated
-    likelihood alone (normalised). Without a road only the chosen head's side is known
-    (``from_left = index`` for the left head, ``from_right = index`` for the right head),
-    the other side, the posterior and ``confidence`` are None.
+    outputs and decision (paper: head of least uncertainty, its most probable class);
+    ``accepted`` is False for an out-of-domain frame (``in_domain`` False) too, and all
+    five are None/False without a frame. ``from_left``/``from_right``/``lane_count`` need
+    the map: ``from_left`` is the maximum of the lane model's posterior ``probs_from_left``
+    (camera x GNSS x track, the camera flat unless ``accepted``) and ``confidence`` its
+    probability. ``image_probs_from_left`` is the camera's calibrated likelihood alone
+    (normalised; None without a frame), reported even when it was not used. Without a road
+    only the chosen head's side is known (``from_left = index`` for the left head,
+    ``from_right = index`` for the right head), the other side, the posterior and
+    ``confidence`` are None. ``in_domain``: the domain check's verdict on the frame (None
+    without a frame or without a fitted check).
     """
 
-    head: str
-    index: int
+    head: str | None
+    index: int | None
     accepted: bool
-    probs: dict[str, tuple[float, ...]]
-    uncertainty: dict[str, float]
+    probs: dict[str, tuple[float, ...]] | None
+    uncertainty: dict[str, float] | None
     lane_count: int | None
     from_left: int | None
     from_right: int | None
     probs_from_left: tuple[float, ...] | None
     image_probs_from_left: tuple[float, ...] | None = None
     confidence: float | None = None
+    in_domain: bool | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,12 +175,15 @@ class Localizer:
             (int(cfg.input_width), int(cfg.input_height)) if cfg is not None else (384, 256)
         )
 
-    def localize_encoded(self, data: bytes, fix: GnssFix, **kwargs: Any) -> Localization:
-        """:meth:`localize` on JPEG/PNG bytes; the decode is timed as its own stage.
+    def localize_encoded(self, data: bytes | None, fix: GnssFix, **kwargs: Any) -> Localization:
+        """:meth:`localize` on JPEG/PNG bytes (None: no frame); the decode is timed as its
+        own stage.
 
         Raises the model's ``ImageDecodeError``/``ImageTooLargeError``/
         ``UnsupportedImageError`` for bad bytes.
         """
+        if data is None:
+            return self.localize(None, fix, **kwargs)
         t0 = time.perf_counter()
         image, size_wh = decode_image_scaled(data, min_size_wh=self._min_size_wh)
         decode_ms = (time.perf_counter() - t0) * 1e3
@@ -185,8 +197,12 @@ class Localizer:
         self, pred: Any | None, fix: GnssFix, match: RoadMatch, t_s: float
     ) -> LaneObservation:
         """What one step tells the lane model: the fix's lateral position on ``match``
-        and, with a prediction, the camera's calibrated likelihood."""
-        cam = None if pred is None else self.camera_likelihood(pred, int(match.lane_count))
+        and, with an *accepted* prediction, the camera's calibrated likelihood. A rejected
+        (or out-of-domain) frame tells nothing: its camera term is flat, as without a
+        frame, so that a rejection means what it says."""
+        cam = None
+        if pred is not None and pred.accepted:
+            cam = self.camera_likelihood(pred, int(match.lane_count))
         return LaneObservation.from_match(match, fix.accuracy_m, t_s, cam, fix.speed_mps)
 
     def localize(
@@ -205,8 +221,9 @@ class Localizer:
         """Lane, position and guidance for one frame.
 
         Args:
-            image: upright ``HxWx3 uint8`` BGR frame, or an already computed
-                ``LanePrediction`` (batch correction re-using stored predictions).
+            image: upright ``HxWx3 uint8`` BGR frame, an already computed
+                ``LanePrediction`` (batch correction re-using stored predictions), or None
+                (no frame: GNSS, map and track only, answered as a rejected frame).
             fix: the coarse GNSS fix of the frame (``accuracy_m``: 68 % radius).
             target_lane: wanted lane counted from the left (exclusive with ``maneuver``).
             maneuver: next manoeuvre, ``straight``/``left``/``right``.
@@ -229,11 +246,11 @@ class Localizer:
         else:
             pred = image
         t_model = time.perf_counter()
-        if not pred.accepted:
-            u = pred.uncertainty[pred.head]
+        warnings.extend(self._frame_warnings(pred))
+        if fix.heading_deg is None:
             warnings.append(
-                f"lane decision rejected: uncertainty {u:.2f} of the {pred.head} head is "
-                f"over the threshold {float(self.predictor.threshold):.2f}"
+                "no heading: matched without a heading term (the lane's direction comes "
+                "from the position alone; on a two-way road send heading)"
             )
 
         match, reason = self.hdmap.match_with_reason(fix)
@@ -241,8 +258,14 @@ class Localizer:
         guidance: Guidance | None = None
         track: LaneTrack | None = None
         obs: LaneObservation | None = None
-        head_probs = {k: tuple(float(x) for x in v) for k, v in pred.probs.items()}
-        head_unc = {k: float(v) for k, v in pred.uncertainty.items()}
+        head_probs = head_unc = None
+        if pred is not None:
+            head_probs = {k: tuple(float(x) for x in v) for k, v in pred.probs.items()}
+            head_unc = {k: float(v) for k, v in pred.uncertainty.items()}
+        head = None if pred is None else pred.head
+        index = None if pred is None else int(pred.index)
+        accepted = pred is not None and bool(pred.accepted)
+        in_domain = None if pred is None else getattr(pred, "in_domain", None)
         if match is None:
             if outside_bounds(self.hdmap, fix):
                 b = self.hdmap.bounds_deg
@@ -252,15 +275,16 @@ class Localizer:
                 )
             warnings.append(f"no road matched: {reason or 'unknown reason'}")
             lane = LaneEstimate(
-                head=pred.head,
-                index=int(pred.index),
-                accepted=bool(pred.accepted),
+                head=head,
+                index=index,
+                accepted=accepted,
                 probs=head_probs,
                 uncertainty=head_unc,
                 lane_count=None,
-                from_left=int(pred.index) if pred.head == "left" else None,
-                from_right=int(pred.index) if pred.head == "right" else None,
+                from_left=index if head == "left" else None,
+                from_right=index if head == "right" else None,
                 probs_from_left=None,
+                in_domain=in_domain,
             )
             # Keep the previous track (it expires by its own time): a short GNSS excursion
             # off the map should not throw the smoothing away. The offline decode bridges
@@ -277,19 +301,23 @@ class Localizer:
                 obs,
             )
             from_left = int(np.argmax(post))
-            cam = np.asarray(obs.camera_likelihood, dtype=np.float64)
+            image_probs = None
+            if pred is not None:
+                cam = self.camera_likelihood(pred, n)
+                image_probs = tuple(float(p) for p in cam / cam.sum())
             lane = LaneEstimate(
-                head=pred.head,
-                index=int(pred.index),
-                accepted=bool(pred.accepted),
+                head=head,
+                index=index,
+                accepted=accepted,
                 probs=head_probs,
                 uncertainty=head_unc,
                 lane_count=n,
                 from_left=from_left,
                 from_right=n - 1 - from_left,
                 probs_from_left=tuple(float(p) for p in post),
-                image_probs_from_left=tuple(float(p) for p in cam / cam.sum()),
+                image_probs_from_left=image_probs,
                 confidence=float(post[from_left]),
+                in_domain=in_domain,
             )
             track = LaneTrack(
                 match.road_id, obs.lane_ids, lane.probs_from_left, float(t_s), self.map_id
@@ -330,6 +358,29 @@ class Localizer:
             timings=timings,
             observation=obs,
         )
+
+    def _frame_warnings(self, pred: Any | None) -> list[str]:
+        """Why the camera did not count, if it did not."""
+        if pred is None:
+            return ["no image: the lane comes from the fix, the map and the track only"]
+        if pred.accepted:
+            return []
+        ignored = "; the camera is ignored, the lane comes from the fix, the map and the track"
+        if getattr(pred, "in_domain", None) is False:
+            return [
+                f"frame out of domain: score {pred.domain_score:.2f} over the threshold "
+                f"{self._domain_threshold():.2f} (unlike the frames the model was trained "
+                f"on){ignored}"
+            ]
+        u = pred.uncertainty[pred.head]
+        return [
+            f"lane decision rejected: uncertainty {u:.2f} of the {pred.head} head is "
+            f"over the threshold {float(self.predictor.threshold):.2f}{ignored}"
+        ]
+
+    def _domain_threshold(self) -> float:
+        check = getattr(self.predictor, "domain", None)
+        return float("nan") if check is None else float(check.threshold)
 
     def _usable_prior(
         self, prior: LaneTrack | None, obs: LaneObservation, warnings: list[str]

@@ -168,7 +168,9 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
             ids = [ln.id for ln in m.lanes]
             single = localizer.localize(preds[k], fix, t_s=t)
             uncal = plain.localize(preds[k], fix, t_s=t)
-            cam = loc.observation.camera_likelihood
+            # the camera's own answer, used by the lane model or not (a rejected frame
+            # contributes a flat term there)
+            cam = localizer.camera_likelihood(preds[k], int(m.lane_count))
             answers = {
                 "gnss": m.nearest_lane_index,
                 "camera": int(np.argmax(cam)),

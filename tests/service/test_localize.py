@@ -168,3 +168,51 @@ def test_localizer__track_on_unlinked_lanes_restarts_with_a_warning(localizer):
         "another map" in w
         for w in localizer.localize(_prediction("left", 0), _fix(0.1), prior=other).warnings
     )
+
+
+def test_localizer__rejected_frame_leaves_the_lane_to_the_fix(localizer):
+    """Two rejected frames that disagree give the same answer: that of no frame."""
+    fix = _fix(0.0, accuracy_m=8.0, east_m=lane_center_east_m(1))
+    a = localizer.localize(_prediction("left", 0, u=0.9), fix)
+    b = localizer.localize(_prediction("right", 0, u=0.9), fix)
+    none = localizer.localize(None, fix)
+    assert not a.lane.accepted and not b.lane.accepted and not none.lane.accepted
+    assert a.lane.probs_from_left == pytest.approx(b.lane.probs_from_left)
+    assert a.lane.probs_from_left == pytest.approx(none.lane.probs_from_left)
+    assert a.position.lateral_correction_m == pytest.approx(b.position.lateral_correction_m)
+    assert a.lane.confidence == pytest.approx(none.lane.confidence)
+    # the camera's own view is still reported, and differs
+    assert a.lane.image_probs_from_left != pytest.approx(b.lane.image_probs_from_left)
+    assert any("camera is ignored" in w for w in a.warnings)
+    # an accepted frame does move the answer
+    c = localizer.localize(_prediction("right", 0, u=0.1), fix)
+    assert c.lane.probs_from_left != pytest.approx(a.lane.probs_from_left)
+
+
+def test_localizer__no_image_is_answered_from_gnss_map_and_track(localizer):
+    res = localizer.localize(None, _fix(0.0))
+    lane = res.lane
+    assert lane.head is None and lane.index is None and lane.probs is None
+    assert not lane.accepted and lane.image_probs_from_left is None and lane.in_domain is None
+    assert lane.lane_count == 3 and lane.confidence is not None and res.position is not None
+    assert any(w.startswith("no image") for w in res.warnings)
+    assert localizer.localize_encoded(None, _fix(0.0)).lane.from_left == lane.from_left
+
+
+def test_localizer__out_of_domain_frame_says_so(localizer):
+    pred = dataclasses.replace(
+        _prediction("left", 0, u=0.1), accepted=False, domain_score=3.5, in_domain=False
+    )
+    res = localizer.localize(pred, _fix(0.0))
+    assert res.lane.in_domain is False and not res.lane.accepted
+    assert any(w.startswith("frame out of domain: score 3.50") for w in res.warnings)
+    assert not any("uncertainty" in w for w in res.warnings)
+
+
+def test_localizer__missing_heading_is_a_warning(localizer):
+    fix = dataclasses.replace(_fix(0.0), heading_deg=None)
+    res = localizer.localize(_prediction("left", 0), fix)
+    assert any(w.startswith("no heading") for w in res.warnings)
+    assert not any(
+        "heading" in w for w in localizer.localize(_prediction("left", 0), _fix(0)).warnings
+    )
