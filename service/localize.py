@@ -362,10 +362,10 @@ class Localizer:
     def _frame_warnings(self, pred: Any | None) -> list[str]:
         """Why the camera did not count, if it did not."""
         if pred is None:
-            return ["no image: the lane comes from the fix, the map and the track only"]
+            return ["no image: the lane comes from the fix, the map and earlier frames only"]
         if pred.accepted:
             return []
-        ignored = "; the camera is ignored, the lane comes from the fix, the map and the track"
+        ignored = "; the camera is ignored: the lane comes from the fix, the map and earlier frames"
         if getattr(pred, "in_domain", None) is False:
             return [
                 f"frame out of domain: score {pred.domain_score:.2f} over the threshold "

@@ -32,7 +32,7 @@ class LocalizeCall:
     """Arguments of ``Localizer.localize_encoded`` for one request, plus the warnings the
     form itself produced (an unusable track token). ``t_s``: the frame's time, Unix s."""
 
-    data: bytes
+    data: bytes | None  # None: no image sent
     fix: Any  # mapmatch.GnssFix
     target_lane: int | None
     maneuver: str | None
@@ -72,7 +72,7 @@ def read_track(state: ServiceState, track: str | None, now_s: float) -> tuple[An
 
 def build_call(
     state: ServiceState,
-    data: bytes,
+    data: bytes | None,
     *,
     lat: float,
     lon: float,
@@ -88,7 +88,7 @@ def build_call(
 
     if target_lane is not None and maneuver is not None:
         raise InvalidInput("give target_lane or maneuver, not both")
-    if not (data.startswith(_JPEG_MAGIC) or data.startswith(_PNG_MAGIC)):
+    if data is not None and not (data.startswith(_JPEG_MAGIC) or data.startswith(_PNG_MAGIC)):
         raise UnsupportedMediaType("image must be a JPEG or PNG file")
     now_s = timestamp if timestamp is not None else time.time()
     prior, warnings = read_track(state, track, now_s)

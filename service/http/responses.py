@@ -33,14 +33,19 @@ def localize_response(
             from_left=lane.from_left,
             from_right=lane.from_right,
             lane_count=lane.lane_count,
-            probabilities=HeadValues(
+            probabilities=None
+            if lane.probs is None
+            else HeadValues(
                 left=rounding.probabilities(lane.probs["left"]),
                 right=rounding.probabilities(lane.probs["right"]),
             ),
-            uncertainty=HeadUncertainty(
+            uncertainty=None
+            if lane.uncertainty is None
+            else HeadUncertainty(
                 **{k: rounding.probability(v) for k, v in lane.uncertainty.items()}
             ),
             accepted=lane.accepted,
+            in_domain=lane.in_domain,
             lane_probabilities=rounding.probabilities(lane.probs_from_left)
             if lane.probs_from_left
             else None,

@@ -102,9 +102,16 @@ def _finite(**kw: Any) -> Any:
 )
 async def localize(
     state: StateDep,
-    image: Annotated[UploadFile, File(description="camera frame, JPEG or PNG")],
     lat: Annotated[float, _finite(ge=-90.0, le=90.0, description="latitude, degrees WGS84")],
     lon: Annotated[float, _finite(ge=-180.0, le=180.0, description="longitude, degrees WGS84")],
+    image: Annotated[
+        UploadFile | None,
+        File(
+            description="camera frame, JPEG or PNG; leave it out when there is none (a "
+            "covered camera): the answer is then that of a rejected frame, from the fix, "
+            "the map and the track"
+        ),
+    ] = None,
     heading: Annotated[
         float | None, _finite(ge=0.0, le=360.0, description="degrees clockwise from north")
     ] = None,
@@ -129,7 +136,7 @@ async def localize(
     """Ego lane, lane-snapped position and guidance for one frame and its GNSS fix."""
     call = build_call(
         state,
-        await image.read(),
+        None if image is None else await image.read(),
         lat=lat,
         lon=lon,
         heading=heading,

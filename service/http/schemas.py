@@ -23,19 +23,33 @@ class HeadUncertainty(BaseModel):
 
 class LaneOut(BaseModel):
     """The ego lane. ``head``/``index``/``probabilities``/``uncertainty`` are the network's
-    own outputs and decision (paper); ``from_left``/``from_right`` are the maximum of the
-    lane model's posterior and ``confidence`` its probability."""
+    own outputs and decision (paper; null without an image); ``from_left``/``from_right``
+    are the maximum of the lane model's posterior and ``confidence`` its probability. A
+    frame that is not ``accepted`` (too uncertain, out of domain, or no image) adds
+    nothing to the posterior: the lane then comes from the fix, the map and the track."""
 
-    head: Literal["left", "right"]
-    index: int = Field(
-        description="class of the chosen head: lanes between ego lane and that boundary"
+    head: Literal["left", "right"] | None = Field(
+        description="head of least uncertainty (null: no image)"
+    )
+    index: int | None = Field(
+        description="class of the chosen head: lanes between ego lane and that boundary "
+        "(null: no image)"
     )
     from_left: int | None = Field(description="ego lane counted from the left, 0 = leftmost")
     from_right: int | None = Field(description="ego lane counted from the right, 0 = rightmost")
     lane_count: int | None = Field(description="lanes of the matched carriageway (null: no road)")
-    probabilities: HeadValues
-    uncertainty: HeadUncertainty
-    accepted: bool = Field(description="uncertainty of the chosen head within the threshold")
+    probabilities: HeadValues | None = Field(description="per head (null: no image)")
+    uncertainty: HeadUncertainty | None = Field(description="per head (null: no image)")
+    accepted: bool = Field(
+        description="the frame counted: uncertainty of the chosen head within the threshold "
+        "and the frame in domain; false without an image"
+    )
+    in_domain: bool | None = Field(
+        default=None,
+        description="the domain check: false when the frame is unlike the frames the model "
+        "was trained on (it is then rejected); null without an image or when the weights "
+        "have no fitted domain check",
+    )
     lane_probabilities: list[float] | None = Field(
         description="the lane model's posterior over lanes from the left (calibrated camera "
         "x GNSS lateral term x track), null without a road"
@@ -44,7 +58,9 @@ class LaneOut(BaseModel):
         default=None,
         ge=0,
         le=1,
-        description="posterior probability of from_left (null without a road)",
+        description="posterior probability of from_left (null without a road): the one "
+        "number to threshold before showing a lane; it includes the camera only when "
+        "accepted",
     )
 
 
