@@ -33,6 +33,21 @@ def _offset(center: np.ndarray, half_w: np.ndarray) -> tuple[np.ndarray, np.ndar
     return center + normal_left * half_w[:, None], center - normal_left * half_w[:, None]
 
 
+def _describe_json(doc: object) -> str:
+    """What a JSON document that is not a lanes FeatureCollection looks like, for the
+    refusal: its top-level type, GeoJSON ``type`` or first keys."""
+    if isinstance(doc, dict):
+        if "type" in doc:
+            return f'it is a JSON object with "type": {str(doc["type"])[:40]!r}'
+        keys = ", ".join(repr(str(k)[:30]) for k in list(doc)[:5])
+        more = ", ..." if len(doc) > 5 else ""
+        return f"it is a JSON object with keys {keys}{more}" if doc else "it is an empty object"
+    if isinstance(doc, list):
+        first = type(doc[0]).__name__ if doc else "nothing"
+        return f"it is a JSON array of {len(doc)} items (the first a {first})"
+    return f"it is a bare JSON {type(doc).__name__}"
+
+
 def load_geojson_lanes(path: str, strict: bool = False) -> RawMap:
     """Parse a GeoJSON lanes FeatureCollection into a ``RawMap``."""
     if not os.path.exists(path):
@@ -45,7 +60,7 @@ def load_geojson_lanes(path: str, strict: bool = False) -> RawMap:
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise MapLoadError(f"not a JSON file ({e})", path) from e
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
-        raise MapLoadError("not a GeoJSON FeatureCollection", path)
+        raise MapLoadError(f"not a GeoJSON FeatureCollection ({_describe_json(doc)})", path)
     feats = doc.get("features")
     if not isinstance(feats, list) or not feats:
         raise MapLoadError("no features", path)

@@ -53,6 +53,10 @@ BATCH_CHUNK = 2048  # fixes per vectorised pass
 OUTSIDE_PENALTY = 2.0  # nats off the log-likelihood of a lane whose area does not hold the fix
 
 
+#: Map warnings shown in the log at load (``HDMap.warnings`` holds them all).
+SHOWN_WARNINGS = 3
+
+
 def _radius_m(accuracy_m):
     return np.minimum(5.0 + 3.0 * np.asarray(accuracy_m, dtype=float), MAX_RADIUS_M)
 
@@ -124,6 +128,16 @@ class HDMap:
             raise MapLoadError(graph.warnings or ["no usable lanes"], p)
         m = cls(graph, raw.frame, raw.name, raw.bounds_deg, raw.precision)
         log.info("loaded map %s: %d lanes, %d warnings", m.name, len(graph.lanes), len(m.warnings))
+        if m.warnings:
+            # counted is not shown: the first few go to the log, map-info lists them all
+            first = "; ".join(m.warnings[:SHOWN_WARNINGS])
+            rest = len(m.warnings) - SHOWN_WARNINGS
+            log.warning(
+                "map %s: %s%s",
+                m.name,
+                first,
+                f" (and {rest} more: `lanenav map-info {p}` lists them all)" if rest > 0 else "",
+            )
         return m
 
     # -- frame -----------------------------------------------------------------------------

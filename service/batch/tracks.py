@@ -65,6 +65,30 @@ _ALIASES: dict[str, tuple[str, ...]] = {
     "case_id": ("case_id",),
 }
 FRAMES = ("wgs84", "map")
+#: Columns known and deliberately not read (INTERACTION's extras, what loggers add): no
+#: warning for these. Any other column that no field reads gets one, named.
+_KNOWN_UNUSED: frozenset[str] = frozenset(
+    (
+        "frame_id",
+        "agent_type",
+        "vx",
+        "vy",
+        "length",
+        "width",
+        "speed",
+        "speed_mps",
+        "altitude",
+        "alt",
+        "elevation",
+        "ele",
+        "satellites",
+        "provider",
+        "hdop",
+        "vdop",
+        "pdop",
+        "id",
+    )
+)
 
 
 class OffMapError(TrackError):
@@ -76,7 +100,9 @@ class TrackFix:
     """One row of the input track.
 
     ``row``: 1-based data row in the source (CSV: line number minus the header; GPX and
-    GeoJSON: point number). ``t_s``: seconds on the track's clock. ``heading_deg``:
+    GeoJSON: point number). ``t_s``: seconds on the track's clock; ``time_text``: the time
+    as the source wrote it (outputs write it back in the same format), None where the
+    time was assumed or given as a number. ``heading_deg``:
     clockwise from north, ``heading_derived`` True when it was computed from the track.
     ``image``: the frame named by the row (path as written), if any. ``problem``: why the
     fix cannot be used (None when it can).
@@ -91,6 +117,7 @@ class TrackFix:
     image: str | None = None
     heading_derived: bool = False
     problem: str | None = None
+    time_text: str | None = None
 
     @property
     def usable(self) -> bool:
@@ -143,6 +170,15 @@ def parse_time_s(text: str) -> float:
     if dt.tzinfo is None:
         dt = dt.replace(tzinfo=UTC)
     return dt.timestamp()
+
+
+def _is_text_time(text: str) -> bool:
+    """A time written as text (ISO 8601), not as a number of seconds."""
+    try:
+        float(text)
+    except ValueError:
+        return True
+    return False
 
 
 def _float(text: str | None) -> float | None:
@@ -210,7 +246,11 @@ def _make_fix(
     except ValueError:
         warnings.append(f"{where}: bad accuracy {accuracy!r}; using {DEFAULT_ACCURACY_M} m")
     image = image.strip() if image and image.strip() else None
+    time_text = None
+    if t_s is not None and isinstance(t, str) and t_scale == 1.0 and _is_text_time(t):
+        time_text = t.strip()
     return TrackFix(
+        time_text=time_text,
         row=row,
         t_s=t_s,
         lat_deg=lat_deg,
@@ -251,25 +291,7 @@ def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
             f"{path}: empty file, expected a header with timestamp, lat, lon"
         ) from None
     names = [h.strip().lower() for h in header]
-    col: dict[str, int] = {}
-    for field, aliases in _ALIASES.items():
-        for alias in aliases:  # the first alias present wins (timestamp before timestamp_ms)
-            if alias in names:
-                col[field] = names.index(alias)
-                break
-    pos = ("x", "y") if opt.frame == "map" else ("lat", "lon")
-    missing = [f for f in pos if f not in col]
-    if missing:
-        hint = (
-            "; tracks in a map's local metres (x, y) need --frame map"
-            if opt.frame != "map" and "x" in col and "y" in col
-            else ""
-        )
-        need = "x, y (map metres)" if opt.frame == "map" else "lat, lon [, timestamp]"
-        raise TrackError(
-            f"{path}: missing column(s) {', '.join(missing)} "
-            f"(header is {', '.join(names) or 'empty'}; need {need}){hint}"
-        )
+    col = _csv_columns(path, names, opt.frame, warnings)
     if opt.frame == "map" and opt.to_wgs84 is None:
         raise TrackError(f"{path}: a track in map metres needs the map to place it")
     rows = [(n, v) for n, v in enumerate(reader, start=2) if any(x.strip() for x in v)]
@@ -306,6 +328,72 @@ def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
             )
         )
     return fixes
+
+
+def _csv_columns(path: Path, names: list[str], frame: str, warnings: list[str]) -> dict[str, int]:
+    """Field -> column index of a CSV header (lower-cased names). Raises
+    :class:`TrackError` naming the accepted aliases when a position column is missing;
+    warns once, naming them, about columns that no field reads (``Accuracy (m)`` is not
+    ``accuracy``: silently dropping it would change the answer)."""
+    col: dict[str, int] = {}
+    for field, aliases in _ALIASES.items():
+        for alias in aliases:  # the first alias present wins (timestamp before timestamp_ms)
+            if alias in names:
+                col[field] = names.index(alias)
+                break
+    pos = ("x", "y") if frame == "map" else ("lat", "lon")
+    missing = [f for f in pos if f not in col]
+    if missing:
+        hint = (
+            "; tracks in a map's local metres (x, y) need --frame map"
+            if frame != "map" and "x" in col and "y" in col
+            else ""
+        )
+        accepted = "; ".join(f"{f}: {', '.join(_ALIASES[f])}" for f in missing)
+        raise TrackError(
+            f"{path}: missing column(s) {', '.join(missing)} "
+            f"(header is {', '.join(names) or 'empty'}; accepted names: {accepted}){hint}"
+        )
+    used = set(col.values())
+    unused = [
+        (i, n)
+        for i, n in enumerate(names)
+        if i not in used and n not in _KNOWN_UNUSED and not any(n in a for a in _ALIASES.values())
+    ]
+    if unused:
+        parts = []
+        for _, n in unused:
+            field = next((f for f, a in _ALIASES.items() if n.startswith(a[0])), None)
+            hint = f" (rename it to {_ALIASES[field][0]}?)" if field and field not in col else ""
+            parts.append(f"{n!r}{hint}")
+        warnings.append(
+            f"{path.name}: column(s) {', '.join(parts)} not used (not a known name; "
+            "docs/TRACKS.md lists the accepted ones)"
+        )
+    return col
+
+
+def check_columns(path: str | Path, frame: str = "wgs84") -> list[str]:
+    """The header checks of :func:`read_track` alone, cheap enough to run before a map is
+    loaded: raises :class:`TrackError` for a CSV without its position columns and returns
+    the warnings about unused columns. Other formats are checked when read."""
+    if isinstance(path, Track):
+        return []
+    p = Path(path)
+    if p.suffix.lower() in (".gpx", ".geojson", ".json"):
+        return []
+    if not p.is_file():
+        raise TrackError(f"{p}: track file not found")
+    try:
+        with open(p, encoding="utf-8-sig", newline="") as f:
+            header = next(csv.reader([f.readline()]), [])
+    except (OSError, UnicodeDecodeError) as e:
+        raise TrackError(f"{p}: cannot read track ({e})") from e
+    if not header:
+        raise TrackError(f"{p}: empty file, expected a header with timestamp, lat, lon")
+    warnings: list[str] = []
+    _csv_columns(p, [h.strip().lower() for h in header], frame, warnings)
+    return warnings
 
 
 def _map_to_wgs84(x: str | None, y: str | None, opt: _Options) -> tuple[str | None, str | None]:

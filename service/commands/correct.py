@@ -1,6 +1,7 @@
 """``lanenav correct``: correct a recorded drive (or a folder of drives) offline.
 
-Tracks are read here, with the map (a track in map metres needs it) and checked against the
+The tracks' CSV headers are checked before the map loads (a missing column is reported at
+once, not after seconds of map loading). Tracks are then read here, with the map (a track in map metres needs it) and checked against the
 map's extent before any correction: a track wholly off the map stops with exit code 2, the
 map's bounds and the track's extent (instead of "0 matched").
 """
@@ -123,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     from model.errors import ModelError
     from service.batch.errors import BatchError
     from service.batch.jobs import DriveJob, find_drives, run_local
-    from service.batch.tracks import OffMapError, check_on_map, read_track
+    from service.batch.tracks import OffMapError, check_columns, check_on_map, read_track
     from service.settings import DEFAULT_MAP_PATH
 
     map_path = args.map or DEFAULT_MAP_PATH
@@ -157,6 +158,13 @@ def run(args: argparse.Namespace) -> int:
                     plot=None if args.plot is None else str(args.plot),
                 )
             ]
+        # The tracks' columns first: a wrong header should not wait for a map load.
+        for job in jobs:
+            try:
+                check_columns(job.track, args.frame)
+            except BatchError as e:
+                if len(jobs) == 1:
+                    return _fail(str(e))
         hdmap = load_map(map_path, origin=origin)
         # Read every track with the map (map-frame tracks need it) and refuse the ones off
         # the map before the model is loaded.
