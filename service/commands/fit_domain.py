@@ -81,7 +81,7 @@ def _map_scores(net, check, splits: list[str], count: int, seed: int) -> list[fl
     from model import domain
     from model.synth import render_set
     from service.commands.evaluate import eval_stretches
-    from service.map_scenes import EVAL_MAPS
+    from service.datagen.maps import EVAL_MAPS
 
     if not EVAL_MAPS:
         return []
