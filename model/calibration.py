@@ -172,6 +172,14 @@ def reliability(
     ``ECE = sum_b n_b / N |acc_b - conf_b|``."""
     conf = np.array([float(np.max(d)) for d in dists])
     hit = np.array([int(np.argmax(d)) == int(t) for d, t in zip(dists, true_lane, strict=True)])
+    return reliability_of(conf, hit, bins)
+
+
+def reliability_of(conf: np.ndarray, hit: np.ndarray, bins: int = 10) -> dict[str, Any]:
+    """:func:`reliability` from the answers' confidences ``(N,)`` in [0, 1] and whether
+    each was right ``(N,)`` (e.g. a lane model's posterior of its answer)."""
+    conf = np.asarray(conf, dtype=np.float64)
+    hit = np.asarray(hit, dtype=bool)
     edges = np.linspace(0.0, 1.0, bins + 1)
     idx = np.clip(np.digitize(conf, edges[1:-1]), 0, bins - 1)
     mean_conf, acc, count = [], [], []
@@ -366,15 +374,25 @@ def calibrate(vo: ValidationOutputs) -> tuple[Calibration, dict[str, Any]]:
     }
 
 
-def plot_reliability(tables: dict[str, Any], path: str | os.PathLike, title: str = "") -> None:
-    """Reliability diagram (accuracy against confidence of the top lane), before / after."""
+def plot_reliability(
+    tables: dict[str, Any],
+    path: str | os.PathLike,
+    title: str = "",
+    xlabel: str = "confidence of the top lane",
+    panel_title: str = "{key} calibration",
+) -> None:
+    """Reliability diagram (accuracy against confidence), one panel per table in
+    ``tables`` (``before`` / ``after`` for the calibration; ``panel_title`` formats
+    ``key``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(9, 4.2), sharey=True)
-    for ax, key in zip(axes, ("before", "after"), strict=True):
+    keys = list(tables)
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.5 * len(keys), 4.2), sharey=True)
+    axes = np.atleast_1d(axes)
+    for ax, key in zip(axes, keys, strict=True):
         r = tables[key]
         edges = np.asarray(r["edges"])
         centres = (edges[:-1] + edges[1:]) / 2
@@ -388,8 +406,8 @@ def plot_reliability(tables: dict[str, Any], path: str | os.PathLike, title: str
                 ax.text(c, a + 0.02, str(k), ha="center", fontsize=7)
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1.08)
-        ax.set_xlabel("confidence of the top lane")
-        ax.set_title(f"{key} calibration: ECE {r['ece']:.3f}")
+        ax.set_xlabel(xlabel)
+        ax.set_title(f"{panel_title.format(key=key)}: ECE {r['ece']:.3f}", fontsize=9)
     axes[0].set_ylabel("accuracy")
     axes[0].legend(loc="upper left", fontsize=8)
     if title:

@@ -73,6 +73,7 @@ class _Step:
     frame_lane: int | None = None
     frame_pos: Any = None  # SnappedPosition | None
     frame_accepted: bool | None = None
+    frame_confidence: float | None = None
     notes: list[str] = field(default_factory=list)
 
 
@@ -221,6 +222,7 @@ class DriveCorrector:
                     s.obs = loc.observation
                     s.frame_accepted = bool(loc.lane.accepted)
                     s.frame_lane = loc.lane.from_left if loc.match is not None else None
+                    s.frame_confidence = loc.lane.confidence
                     s.frame_pos = loc.position
                     if loc.match is None:
                         s.notes.extend(w for w in loc.warnings if w.startswith("no road"))
@@ -263,6 +265,7 @@ class DriveCorrector:
                 lat_deg=f.lat_deg,
                 lon_deg=f.lon_deg,
                 image=refs[k].name or f.image,
+                time_text=f.time_text,
             )
             if s is None or k not in decoded:
                 rows.append(CorrectedFix(**base, note="; ".join(notes) or None))
@@ -285,6 +288,8 @@ class DriveCorrector:
                     frame_lat_deg=s.frame_pos.lat_deg if s.frame_pos else None,
                     frame_lon_deg=s.frame_pos.lon_deg if s.frame_pos else None,
                     frame_accepted=s.frame_accepted,
+                    frame_confidence=s.frame_confidence,
+                    map_precision=pos.map_precision,
                     note="; ".join(notes) or None,
                 )
             )

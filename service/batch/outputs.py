@@ -4,9 +4,14 @@ The CSV has one row per input fix, in time order, whether or not it could be cor
 (unmatched or unusable fixes have empty corrected fields, ``accepted = 0`` and a
 ``note``). Columns: the issue's ``timestamp, lat, lon, corrected_lat, corrected_lon,
 lane_from_left, lane_count, lane_id, road_id, confidence, accepted`` followed by
-``lateral_correction_m`` (> 0: moved left of travel), the per-frame decision without the
-offline HMM (``frame_lane_from_left, frame_lat, frame_lon, frame_accepted``, so that
-``lanenav score`` can show the HMM's gain), ``image`` and ``note``.
+``lateral_correction_m`` (> 0: moved left of travel), ``map_precision`` (``surveyed`` or
+``approximate``: OpenStreetMap lanes are synthesised from a centre line, so the corrected
+position is lane-centred, not surveyed), the per-frame decision without the offline HMM
+(``frame_lane_from_left, frame_lat, frame_lon, frame_accepted, frame_confidence``: what
+``POST /localize`` answers for that frame alone, so that ``lanenav score`` can show the
+HMM's gain and the reliability of the service's ``confidence``), ``image`` and ``note``.
+``timestamp`` is written as the input wrote it (an ISO 8601 text stays one; numbers and
+assumed times are seconds).
 """
 
 from __future__ import annotations
@@ -35,10 +40,12 @@ CSV_COLUMNS = (
     "confidence",
     "accepted",
     "lateral_correction_m",
+    "map_precision",
     "frame_lane_from_left",
     "frame_lat",
     "frame_lon",
     "frame_accepted",
+    "frame_confidence",
     "image",
     "note",
 )
@@ -49,7 +56,9 @@ class CorrectedFix:
     """One output row. Positions WGS84 degrees; ``confidence`` is the forward-backward
     posterior of the decoded (carriageway, lane) state in [0, 1]; ``accepted`` says the
     correction is trusted (matched and ``confidence`` over the threshold). ``frame_*``:
-    the per-frame decision of the service's composition, without the offline HMM."""
+    the per-frame decision of the service's composition, without the offline HMM
+    (``frame_confidence``: its posterior of ``frame_lane_from_left``). ``time_text``: the
+    input's own time text, written instead of ``t_s`` when given."""
 
     row: int
     t_s: float | None
@@ -70,6 +79,9 @@ class CorrectedFix:
     frame_accepted: bool | None = None
     image: str | None = None
     note: str | None = None
+    map_precision: str | None = None
+    frame_confidence: float | None = None
+    time_text: str | None = None
 
 
 def _fmt(v: object, digits: int | None = None) -> str:
@@ -92,7 +104,7 @@ def write_csv(path: str | Path, rows: Sequence[CorrectedFix]) -> None:
         for r in rows:
             w.writerow(
                 [
-                    _fmt(r.t_s, 3),
+                    r.time_text if r.time_text is not None else _fmt(r.t_s, 3),
                     _fmt(r.lat_deg, 8),
                     _fmt(r.lon_deg, 8),
                     _fmt(r.corrected_lat_deg, 8),
@@ -104,10 +116,12 @@ def write_csv(path: str | Path, rows: Sequence[CorrectedFix]) -> None:
                     _fmt(r.confidence, 4),
                     _fmt(r.accepted),
                     _fmt(r.lateral_correction_m, 3),
+                    _fmt(r.map_precision),
                     _fmt(r.frame_lane_from_left),
                     _fmt(r.frame_lat_deg, 8),
                     _fmt(r.frame_lon_deg, 8),
                     _fmt(r.frame_accepted),
+                    _fmt(r.frame_confidence, 4),
                     _fmt(r.image),
                     _fmt(r.note),
                 ]

@@ -18,6 +18,11 @@ Localizer's single-frame answer (camera x GNSS); ``track`` the Localizer chained
 its track (what ``/localize`` answers with the token); ``smoothed`` the offline decode of
 the drive (``lanenav correct``: Viterbi over the same lane model). ``fused_uncal`` is the
 single-frame fusion without the calibration (ablation).
+
+Reliability of ``confidence`` (what ``/localize`` answers as ``lane.confidence``): for the
+``fused`` and ``track`` answers of every fix, its confidence and whether its lane was
+right, pooled over maps, drives, noises and error modes into a reliability diagram
+(``--reliability-plot``), also split by the frame's ``accepted``.
 """
 
 from __future__ import annotations
@@ -92,6 +97,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--size", type=_size, default=(288, 192), metavar="WxH", help="rendered frame size (px)"
     )
     parser.add_argument("--json", default=None, help="write the full report as JSON here")
+    parser.add_argument(
+        "--reliability-plot",
+        default=None,
+        help="write the reliability diagram of lane.confidence (PNG) here",
+    )
 
 
 def _simulate(hdmap, out: Path, args, seed: int) -> dict:
@@ -153,6 +163,8 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
         )
         dx, dy, _ = gnss_errors(poses, model, args.hz, rng)
         hits = {m: 0 for m in METHODS}
+        # (confidence, right, frame accepted) of the answers /localize gives
+        answered: dict[str, list[tuple[float, bool, bool]]] = {"fused": [], "track": []}
         matched = 0
         prior = None
         chain, chain_truth = [], []
@@ -180,6 +192,9 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
             }
             for name, i in answers.items():
                 hits[name] += int(ids[i] == lane_id)
+            for name, res in (("fused", single), ("track", loc)):
+                right = ids[res.lane.from_left] == lane_id
+                answered[name].append((res.lane.confidence, right, res.lane.accepted))
             chain.append(loc.observation)
             chain_truth.append((ids, lane_id))
         if chain:
@@ -187,7 +202,36 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
             hits["smoothed"] = sum(
                 int(ids[i] == lane) for i, (ids, lane) in zip(path, chain_truth, strict=True)
             )
-        out[f"{mode}:{sigma}"] = {"frames": len(rows), "matched": matched, "correct": hits}
+        out[f"{mode}:{sigma}"] = {
+            "frames": len(rows),
+            "matched": matched,
+            "correct": hits,
+            "answers": answered,
+        }
+    return out
+
+
+def _reliability(per_map: dict) -> dict:
+    """Reliability tables of the ``fused`` / ``track`` confidences, pooled, and of each
+    split by whether the frame was accepted."""
+    import numpy as np
+
+    from model.calibration import reliability_of
+
+    pooled: dict[str, list[tuple[float, bool, bool]]] = {"fused": [], "track": []}
+    for r in per_map.values():
+        for v in r.values():
+            for name, rows in v["answers"].items():
+                pooled[name] += rows
+    out = {}
+    for name, rows in pooled.items():
+        if not rows:
+            continue
+        a = np.array(rows, dtype=float)
+        out[name] = reliability_of(a[:, 0], a[:, 1] > 0)
+        for label, sel in (("accepted", a[:, 2] > 0), ("rejected", a[:, 2] == 0)):
+            if sel.any():
+                out[f"{name}, frame {label}"] = reliability_of(a[sel, 0], a[sel, 1] > 0)
     return out
 
 
@@ -276,6 +320,10 @@ def run(args: argparse.Namespace) -> int:
                 for m in METHODS
             },
         }
+    reliability = _reliability(per_map)
+    for r in per_map.values():  # the pooled tables keep what the per-fix lists said
+        for v in r.values():
+            v.pop("answers")
     cal = localizer.calibration
     report = {
         "weights": str(args.weights or "model/weights/default.pt"),
@@ -292,6 +340,7 @@ def run(args: argparse.Namespace) -> int:
         "walk_tau_s": args.walk_tau,
         "per_map": per_map,
         "total": total,
+        "confidence_reliability": reliability,
         "timing": {**timing, "total_s": time.perf_counter() - t0},
     }
     for mode, methods, title in (
@@ -315,6 +364,30 @@ def run(args: argparse.Namespace) -> int:
         acc = [total[f"{mode}:{s}"]["accuracy"] for s in sigmas]
         ok = all(a["fused"] >= max(a["gnss"], a["camera"]) for a in acc)
         print(f"{mode}: fused single frame >= the better source at every sigma: {ok}")
+    print("\nreliability of lane.confidence (all noises and modes pooled)\n")
+    print("| answer | fixes | accuracy | mean confidence | ECE |")
+    print("|---|---|---|---|---|")
+    for key, r in reliability.items():
+        n = sum(r["count"])
+        mean_conf = sum(c * k for c, k in zip(r["confidence"], r["count"], strict=True) if k) / n
+        print(
+            f"| {key} | {n} | {100 * r['top_lane_accuracy']:.1f} % | {mean_conf:.3f} | "
+            f"{r['ece']:.3f} |"
+        )
+    if args.reliability_plot:
+        from model.calibration import plot_reliability
+
+        Path(args.reliability_plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_reliability(
+            {k: reliability[k] for k in ("fused", "track")},
+            args.reliability_plot,
+            title=f"lane.confidence on simulated drives: {len(per_map)} drives on "
+            f"{len(maps)} maps reserved for evaluation, look {args.look or 'default'}, "
+            f"sigmas {args.sigmas} m",
+            xlabel="lane.confidence",
+            panel_title="{key}",
+        )
+        print(f"wrote {args.reliability_plot}")
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, default=float) + "\n")
         print(f"wrote {args.json}")

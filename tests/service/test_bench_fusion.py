@@ -30,6 +30,8 @@ def test_bench_fusion__exact_fix_makes_gnss_and_fusion_right(checkpoint_path, tm
             "192x128",
             "--json",
             str(out),
+            "--reliability-plot",
+            str(tmp_path / "rel.png"),
         ]
     )
     assert rc == 0
@@ -41,3 +43,9 @@ def test_bench_fusion__exact_fix_makes_gnss_and_fusion_right(checkpoint_path, tm
     assert exact["accuracy"]["fused"] >= 0.95 and exact["accuracy"]["track"] >= 0.95
     for acc in noisy["accuracy"].values():
         assert 0.0 <= acc <= 1.0
+    # the reliability of lane.confidence: every answer of every noise counted once
+    rel = rep["confidence_reliability"]
+    answers = sum(v["matched"] for v in rep["total"].values())
+    assert sum(rel["fused"]["count"]) == sum(rel["track"]["count"]) == answers
+    assert 0.0 <= rel["track"]["ece"] <= 1.0
+    assert (tmp_path / "rel.png").stat().st_size > 1000
