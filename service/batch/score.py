@@ -20,6 +20,7 @@ import numpy as np
 
 from service.batch.errors import BatchError
 from service.batch.geo import enu_m, headings_deg, lateral_errors_m
+from service.batch.tracks import parse_time_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,8 +78,11 @@ def _num(s: str | None) -> float:
 
 
 def _key(s: str) -> int | None:
-    v = _num(s)
-    return None if math.isnan(v) else round(v * 1000)
+    # seconds or ISO 8601, as the track wrote it (``lanenav correct`` keeps the format)
+    try:
+        return round(parse_time_s(s or "") * 1000)
+    except ValueError:
+        return None
 
 
 def _changes(lanes: list[float]) -> int:

@@ -257,3 +257,32 @@ def test_real_maps__interaction_frame_matches_osm_xy():
         assert x == pytest.approx(float(ref.get("x")), abs=0.01)
         assert y == pytest.approx(float(ref.get("y")), abs=0.01)
         assert x > 100  # a real distance, not degrees
+
+
+def test_load__json_that_is_not_geojson_says_what_it_is(tmp_path):
+    (tmp_path / "x.json").write_text('{"name": "my road", "lanes": []}')
+    with pytest.raises(MapLoadError) as ei:
+        HDMap.load(tmp_path / "x.json")
+    msg = str(ei.value)
+    assert "keys 'name', 'lanes'" in msg and "supported map formats" in msg
+    (tmp_path / "y.json").write_text('{"type": "Feature", "geometry": null}')
+    with pytest.raises(MapLoadError, match="\"type\": 'Feature'"):
+        HDMap.load(tmp_path / "y.json")
+
+
+def test_load__warnings_are_shown_not_only_counted(tmp_path, caplog):
+    import logging
+
+    bad = [
+        "<relation id='2000'><member type='way' ref='999' role='left' /><member type='way' ref='101' role='right' /><tag k='type' v='lanelet' /><tag k='subtype' v='road' /></relation>",
+        "<relation id='2001'><member type='way' ref='100' role='left' /><tag k='type' v='lanelet' /><tag k='subtype' v='road' /></relation>",
+        "<relation id='2002'><member type='way' ref='100' role='left' /><member type='way' ref='100' role='right' /><tag k='type' v='lanelet' /></relation>",
+        "<relation id='2003'><member type='way' ref='100' role='left' /><tag k='type' v='lanelet' /><tag k='subtype' v='road' /></relation>",
+    ]
+    p, _ = _two_lane_osm(tmp_path, bad)
+    with caplog.at_level(logging.WARNING, logger="mapmatch.hdmap"):
+        m = HDMap.load(p)
+    shown = [r.getMessage() for r in caplog.records if r.name == "mapmatch.hdmap"]
+    assert len(m.warnings) == 4 and len(shown) == 1
+    assert m.warnings[0] in shown[0] and m.warnings[2] in shown[0]
+    assert m.warnings[3] not in shown[0] and "1 more: `lanenav map-info" in shown[0]

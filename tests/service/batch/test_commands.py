@@ -99,3 +99,43 @@ def test_correct_cli__video_offset_without_video(tmp_path: Path, capsys) -> None
         ]
     )
     assert rc == 2 and "--video-offset needs --video" in capsys.readouterr().err
+
+
+def test_correct_cli__track_columns_are_checked_before_the_map_loads(
+    checkpoint_path, tmp_path, capsys
+) -> None:
+    p = tmp_path / "t.csv"
+    p.write_text("time,Breite,Laenge\n0,49,8.4\n")
+    # the map does not exist: the track's header is refused first
+    rc = main(["correct", str(p), "--map", str(tmp_path / "none.osm"), "--out", str(tmp_path / "o.csv"),
+               "--weights", str(checkpoint_path)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "missing column(s) lat, lon" in err and "none.osm" not in err
+
+
+def test_correct_cli__csv_keeps_iso_times_and_has_precision_and_confidence(
+    checkpoint_path, map_path, hdmap, tmp_path, capsys
+) -> None:
+    import csv
+    from datetime import UTC, datetime
+
+    track = write_drive(make_drive(hdmap, n=6), tmp_path / "d")
+    lines = track.read_text().splitlines()
+    iso = []
+    for i, line in enumerate(lines[1:]):
+        t, rest = line.split(",", 1)
+        stamp = (
+            datetime.fromtimestamp(1714564800 + float(t), UTC).isoformat().replace("+00:00", "Z")
+        )
+        iso.append(stamp)
+        lines[i + 1] = f"{stamp},{rest}"
+    track.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "o.csv"
+    rc = main(["correct", str(track), "--map", str(map_path), "--out", str(out),
+               "--weights", str(checkpoint_path), "--no-progress"])  # fmt: skip
+    assert rc == 0, capsys.readouterr().err
+    rows = list(csv.DictReader(out.open()))
+    assert [r["timestamp"] for r in rows] == iso
+    assert {r["map_precision"] for r in rows} == {"surveyed"}
+    assert all(0 < float(r["frame_confidence"]) <= 1 for r in rows)
+    assert all(0 < float(r["confidence"]) <= 1 for r in rows)
