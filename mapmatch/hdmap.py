@@ -87,6 +87,9 @@ class HDMap:
             float(pts[:, 1].max()),
         )
         self.warnings: tuple[str, ...] = tuple(graph.warnings)
+        #: The file format it was read as (``mapmatch.loading.SUPPORTED_FORMATS``), "" when
+        #: built from a graph directly.
+        self.format = ""
         self._xs_cache: dict[int, tuple[int, ...]] = {}
         self._info_cache: dict[int, LaneInfo] = {}
         self._index_of = {ln.id: ln.index for ln in graph.lanes}
@@ -127,6 +130,7 @@ class HDMap:
         if not graph.lanes:
             raise MapLoadError(graph.warnings or ["no usable lanes"], p)
         m = cls(graph, raw.frame, raw.name, raw.bounds_deg, raw.precision)
+        m.format = raw.format
         log.info("loaded map %s: %d lanes, %d warnings", m.name, len(graph.lanes), len(m.warnings))
         if m.warnings:
             # counted is not shown: the first few go to the log, map-info lists them all
@@ -185,6 +189,11 @@ class HDMap:
         return f"lat {s:.6f}..{n:.6f}, lon {w:.6f}..{e:.6f} ({x1 - x0:.0f} m x {y1 - y0:.0f} m)"
 
     # -- lane access -----------------------------------------------------------------------
+    @property
+    def road_ids(self) -> tuple[str, ...]:
+        """Ids of the carriageways (groups of same-direction lanes side by side), sorted."""
+        return tuple(sorted(set(self._road_ids)))
+
     @property
     def lane_ids(self) -> tuple[str, ...]:
         return tuple(ln.id for ln in self._g.lanes)

@@ -14,7 +14,7 @@ import os
 import xml.etree.ElementTree as ET
 
 from mapmatch.errors import MapLoadError
-from mapmatch.formats import supported_formats_text
+from mapmatch.formats import SUPPORTED_FORMATS, supported_formats_text
 from mapmatch.geojson_lanes import load_geojson_lanes
 from mapmatch.lanelet2_osm import load_lanelet2_osm
 from mapmatch.opendrive import opendrive_from_root
@@ -46,15 +46,21 @@ def _read_xml(path: str, origin_latlon, strict: bool) -> RawMap:
     except OSError as e:
         raise MapLoadError(f"cannot read file ({e.strerror})", path) from e
     if root.tag == "OpenDRIVE":
-        return opendrive_from_root(root, path, origin_latlon, strict)
+        return _as(opendrive_from_root(root, path, origin_latlon, strict), 2)
     if root.tag == "osm_xy":
-        return load_lanelet2_osm(path, origin_latlon, strict, root=root)
+        return _as(load_lanelet2_osm(path, origin_latlon, strict, root=root), 1)
     if root.tag == "osm":
         if _has_lanelets(root):
-            return load_lanelet2_osm(path, origin_latlon, strict, root=root)
+            return _as(load_lanelet2_osm(path, origin_latlon, strict, root=root), 0)
         # No lanelets: plain OpenStreetMap, read with osmium like a .osm.pbf.
-        return load_osm_lanes(path, strict=strict)
+        return _as(load_osm_lanes(path, strict=strict), 3)
     raise _unsupported(f"XML root element <{root.tag}> is not a map", path)
+
+
+def _as(raw: RawMap, kind: int) -> RawMap:
+    """``raw`` labelled with the format (``SUPPORTED_FORMATS[kind]``) it was read as."""
+    raw.format = SUPPORTED_FORMATS[kind][0]
+    return raw
 
 
 #: Loader refusals that mean "this file is not that format" (as opposed to a broken map of
@@ -99,10 +105,10 @@ def _read_raw_map(path, origin_latlon, strict: bool) -> RawMap:
         raise _unsupported("empty file", p)
     low = p.lower()
     if low.endswith(".pbf") or b"OSMHeader" in head[:32]:
-        return load_osm_lanes(p, strict=strict)
+        return _as(load_osm_lanes(p, strict=strict), 3)
     ext = os.path.splitext(low)[1]
     if ext in (".geojson", ".json") or head.lstrip().startswith(b"{"):
-        return load_geojson_lanes(p, strict=strict)
+        return _as(load_geojson_lanes(p, strict=strict), 4)
     if ext in (".osm", ".osm_xy", ".xodr", ".xml") or head.lstrip().startswith(b"<"):
         return _read_xml(p, origin_latlon, strict)
     raise _unsupported("unknown map format", p)

@@ -93,3 +93,6 @@ class RawMap:
     bounds_deg: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     #: "surveyed" (lane geometry drawn in the map) or "approximate" (synthesised lanes).
     precision: str = "surveyed"
+    #: The format it was read as: a name of ``mapmatch.loading.SUPPORTED_FORMATS``, set by
+    #: the dispatcher that chose the loader ("" for a RawMap built otherwise).
+    format: str = ""

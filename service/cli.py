@@ -34,6 +34,7 @@ COMMANDS: list[tuple[str, str, str]] = [
     ("calibrate", "calibrate", "fit the lane-likelihood calibration of weights on val frames"),
     ("fit-domain", "fit_domain", "fit the out-of-domain check of weights on rendered frames"),
     ("demo-map", "demo_map", "write the deterministic Lanelet2 demo map"),
+    ("map-info", "map_info", "format, origin, bounds, lanes and load warnings of a map file"),
     ("simulate-drive", "simulate_drive", "render a simulated drive on an HD map"),
     ("correct", "correct", "correct a recorded drive offline (HMM over lanes)"),
     ("score", "score", "score a corrected drive against its truth"),

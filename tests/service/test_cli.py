@@ -59,3 +59,45 @@ def test_cli__synth_split_help_lists_the_split_names():
     assert "DESIGN.md" not in split.help
     # the help text itself: argparse wraps lines at hyphens
     assert [n for n in SPLITS if n not in split.help] == []
+
+
+def test_map_info__demo_map_summary(capsys):
+    import json
+
+    from mapmatch.demo_map import demo_map_path
+    from service.cli import main
+
+    assert main(["map-info", str(demo_map_path()), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["format"] == "Lanelet2 OSM" and info["map_precision"] == "surveyed"
+    assert info["lanes"] == 320 and 0 < info["carriageways"] < info["lanes"]
+    b = info["bounds"]
+    assert b["south"] < info["origin"]["lat"] < b["north"]
+    assert b["west"] < info["origin"]["lon"] < b["east"]
+    assert info["warnings"] == []
+    assert main(["map-info", str(demo_map_path())]) == 0
+    text = capsys.readouterr().out
+    assert "format         Lanelet2 OSM" in text and "warnings       0" in text
+
+
+def test_map_info__lists_every_warning_and_refuses_bad_files(tmp_path, capsys):
+    from service.cli import main
+    from tests.mapmatch.test_loading import _two_lane_osm
+
+    bad = [
+        f"<relation id='{2000 + k}'><member type='way' ref='100' role='left' /><tag k='type' "
+        "v='lanelet' /><tag k='subtype' v='road' /></relation>"
+        for k in range(5)
+    ]
+    p, _ = _two_lane_osm(tmp_path, bad)
+    assert main(["map-info", str(p)]) == 0
+    text = capsys.readouterr().out
+    assert "warnings       5" in text and all(f"200{k}" in text for k in range(5))
+    assert main(["map-info", str(p), "--max-warnings", "2"]) == 0
+    assert "... 3 more" in capsys.readouterr().out
+
+    (tmp_path / "x.json").write_text("[1, 2]")
+    assert main(["map-info", str(tmp_path / "x.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lanenav map-info:") and "supported map formats" in err
+    assert len(err.strip().splitlines()) == 1
