@@ -22,6 +22,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from service import errors
+from service.http.docs import install_docs
 from service.http.metrics import Metrics
 from service.http.middleware import BodyLimitMiddleware, RequestContextMiddleware
 from service.http.routes import api, health
@@ -84,12 +85,16 @@ def create_app(
         version="0.1.0",
         summary="Lane-level localisation from one camera frame and a coarse GNSS fix.",
         lifespan=lifespan,
+        # /docs is served from the package's own files (service/http/docs.py), not a CDN
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.metrics = metrics
     app.state.service = None
     errors.install_error_handlers(app)
     app.include_router(health)
     app.include_router(api)
+    install_docs(app)
     # Last added is outermost: request context wraps the body limit.
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestContextMiddleware, metrics=metrics)
