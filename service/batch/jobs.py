@@ -21,7 +21,8 @@ TRACK_SUFFIXES = (".csv", ".gpx", ".geojson")
 @dataclass(frozen=True, slots=True)
 class DriveJob:
     """One drive to correct: the track, its frame source and where the outputs go.
-    ``video_offset_s``: see :mod:`service.batch.frames`."""
+    ``video_offset_s``: see :mod:`service.batch.frames`; ``plot_grid``: a lat/lon grid on
+    the plot."""
 
     track: str
     out_csv: str
@@ -31,6 +32,7 @@ class DriveJob:
     geojson: str | None = None
     gpx: str | None = None
     plot: str | None = None
+    plot_grid: bool = False
 
 
 def find_drives(folder: str | Path, out_dir: str | Path) -> list[DriveJob]:
@@ -77,6 +79,7 @@ def run_job(corrector: Any, job: DriveJob, progress: bool = False) -> dict[str, 
             hdmap.to_local,
             lane_polylines_near(hdmap, res.rows),
             title=f"{Path(job.track).name} on {hdmap.name}",
+            latlon_grid=job.plot_grid,
         )
     out = asdict(res.summary)
     out["warnings"] = list(out["warnings"])

@@ -209,18 +209,90 @@ def write_gpx(path: str | Path, rows: Sequence[CorrectedFix]) -> None:
     )
 
 
+#: Colours of the plot: the two tracks differ by colour, never by lane.
+RAW_COLOUR = "tab:orange"
+CORRECTED_COLOUR = "tab:blue"
+#: Longest side over shortest side of the plot's view: a longer drive keeps this shape
+#: (equal aspect) and the figure follows it instead of squashing the drive into a square.
+MAX_VIEW_RATIO = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class PlotView:
+    """What the plot shows: the box ``lo``..``hi`` (local metres, equal aspect) around the
+    fixes and the figure size in inches that has the box's shape."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    figsize_in: tuple[float, float]
+
+
+def plot_view(points_m: np.ndarray, area_in2: float = 81.0) -> PlotView:
+    """The view of :func:`write_plot` for fixes ``(N, 2)``: their box with a margin of
+    15 % (at least 20 m), its shorter side widened only as far as a width:height ratio of
+    :data:`MAX_VIEW_RATIO` needs, and a figure of about ``area_in2`` square inches with the
+    same ratio (so a 5 km drive east is a wide figure, not a dot in a square)."""
+    pts = np.asarray(points_m, dtype=float).reshape(-1, 2)
+    if not len(pts):
+        pts = np.zeros((1, 2))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = np.maximum(0.15 * (hi - lo), 20.0)
+    lo, hi = lo - pad, hi + pad
+    size = hi - lo
+    ratio = float(size[0] / size[1])
+    clamped = min(max(ratio, 1.0 / MAX_VIEW_RATIO), MAX_VIEW_RATIO)
+    # widen the shorter side (never shrink: every fix stays in view) to the clamped ratio
+    want = np.array([max(size[0], clamped * size[1]), max(size[1], size[0] / clamped)])
+    mid = 0.5 * (lo + hi)
+    lo, hi = mid - 0.5 * want, mid + 0.5 * want
+    r = float(want[0] / want[1])
+    h = (area_in2 / r) ** 0.5
+    return PlotView(lo, hi, (min(18.0, max(4.0, h * r)) + 0.6, min(18.0, max(4.0, h)) + 0.6))
+
+
+def _latlon_grid(ax, rows, to_local, view: PlotView) -> None:
+    """Lines of constant latitude and longitude (no basemap), labelled at their ends."""
+    lat = [r.lat_deg for r in rows if r.lat_deg is not None]
+    lon = [r.lon_deg for r in rows if r.lon_deg is not None]
+    if not lat:
+        return
+    span = max(max(lat) - min(lat), max(lon) - min(lon), 1e-5)
+    step = 10.0 ** np.floor(np.log10(span / 2))
+    pad = 2 * span + step
+    for kind, values, lo_, hi_ in (
+        ("lat", np.arange(np.floor((min(lat) - pad) / step), np.ceil((max(lat) + pad) / step) + 1) * step, min(lon) - pad, max(lon) + pad),
+        ("lon", np.arange(np.floor((min(lon) - pad) / step), np.ceil((max(lon) + pad) / step) + 1) * step, min(lat) - pad, max(lat) + pad),
+    ):  # fmt: skip
+        other = np.linspace(lo_, hi_, 50)
+        digits = max(0, int(-np.log10(step)) + 1)
+        for v in values:
+            ll = [(v, o) if kind == "lat" else (o, v) for o in other]
+            xy = np.array([to_local(a, b) for a, b in ll])
+            inside = np.all((xy >= view.lo) & (xy <= view.hi), axis=1)
+            if not inside.any():
+                continue
+            ax.plot(xy[:, 0], xy[:, 1], color="0.82", lw=0.5, ls="--", zorder=0)
+            x, y = xy[np.flatnonzero(inside)[-1]]
+            ax.annotate(f"{kind} {v:.{digits}f}", (x, y), fontsize=6, color="0.5",
+                        ha="right", va="bottom", zorder=0)  # fmt: skip
+
+
 def write_plot(
     path: str | Path,
     rows: Sequence[CorrectedFix],
     to_local: Callable[[float, float], tuple[float, float]],
     lane_polylines_m: Sequence[np.ndarray],
     title: str = "",
-) -> None:
+    latlon_grid: bool = False,
+) -> list[str]:
     """PNG of the map's lane boundaries around the drive (grey, local metres) with the
-    raw track (small crosses) and the corrected track (dots) coloured by lane from the
-    left, a thin line from each raw fix to its correction, start and end markers, arrows
-    for the direction of travel, and axes fitted to the fixes (a margin of 15 % or 20 m),
-    not to the map. ``to_local(lat, lon) -> (x_m, y_m)`` is the map's frame."""
+    raw track (orange crosses) and the corrected track (blue dots): the two differ by
+    colour, not by lane. A thin line joins each raw fix to its correction; black rings
+    mark fixes that had a camera frame, red rings corrections that are not ``accepted``
+    (confidence under the threshold); start and end markers and arrows give the direction
+    of travel. The axes have equal aspect and follow the drive (:func:`plot_view`);
+    ``latlon_grid`` adds lines of constant latitude and longitude (no basemap).
+    ``to_local(lat, lon) -> (x_m, y_m)`` is the map's frame. Returns the legend's labels."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -233,63 +305,59 @@ def write_plot(
     cor_xy = np.array([to_local(r.corrected_lat_deg, r.corrected_lon_deg) for r in cor]).reshape(
         -1, 2
     )
-    pts = np.vstack([raw_xy, cor_xy])
-    fig, ax = plt.subplots(figsize=(9, 9), dpi=110)
-    if len(pts):
-        lo, hi = pts.min(axis=0), pts.max(axis=0)
-        pad = np.maximum(0.15 * (hi - lo), 20.0)
-        lo, hi = lo - pad, hi + pad
-        # equal aspect: widen the shorter side so the fitted box is what is shown
-        half = 0.5 * float(max(hi - lo))
-        mid = 0.5 * (lo + hi)
-        lo, hi = mid - half, mid + half
+    view = plot_view(np.vstack([raw_xy, cor_xy]))
+    lo, hi = view.lo, view.hi
+    fig, ax = plt.subplots(figsize=view.figsize_in, dpi=110)
+    if latlon_grid:
+        _latlon_grid(ax, rows, to_local, view)
     ax.add_collection(
         LineCollection(
             [ln for ln in lane_polylines_m if len(ln) > 1], colors="0.72", lw=0.6, zorder=1
         )
     )
-    cmap = plt.get_cmap("tab10")
-
-    def colours(rs: Sequence[CorrectedFix]) -> list:
-        return [cmap(r.lane_from_left % 10) if r.lane_from_left is not None else "k" for r in rs]
-
     # raw -> corrected connectors (the correction each fix got)
     by_row = {r.row: xy for r, xy in zip(raw, raw_xy, strict=True)}
     links = [(by_row[r.row], xy) for r, xy in zip(cor, cor_xy, strict=True) if r.row in by_row]
     if links:
         ax.add_collection(LineCollection(links, colors="0.35", lw=0.4, alpha=0.7, zorder=2))
     if len(raw_xy):
-        ax.plot(raw_xy[:, 0], raw_xy[:, 1], color="0.6", lw=0.5, zorder=2)
-        ax.scatter(raw_xy[:, 0], raw_xy[:, 1], s=6, c=colours(raw), marker="x", alpha=0.6,
-                   zorder=3, label="raw GNSS")  # fmt: skip
+        ax.plot(raw_xy[:, 0], raw_xy[:, 1], color=RAW_COLOUR, lw=0.5, alpha=0.6, zorder=2)
+        ax.scatter(raw_xy[:, 0], raw_xy[:, 1], s=10, c=RAW_COLOUR, marker="x", zorder=3,
+                   label="raw GNSS fix")  # fmt: skip
     track = cor_xy if len(cor_xy) >= 2 else raw_xy
     if len(cor_xy):
-        ax.plot(cor_xy[:, 0], cor_xy[:, 1], color="0.25", lw=0.8, zorder=3)
-        ax.scatter(cor_xy[:, 0], cor_xy[:, 1], s=12, c=colours(cor), zorder=4, label="corrected")
+        ax.plot(cor_xy[:, 0], cor_xy[:, 1], color=CORRECTED_COLOUR, lw=0.8, zorder=3)
+        ax.scatter(cor_xy[:, 0], cor_xy[:, 1], s=12, c=CORRECTED_COLOUR, zorder=4,
+                   label="corrected fix")  # fmt: skip
+        framed = np.array([r.frame_accepted is not None for r in cor])
+        if framed.any():
+            ax.scatter(cor_xy[framed, 0], cor_xy[framed, 1], s=42, facecolors="none",
+                       edgecolors="k", lw=0.5, zorder=4, label="had a camera frame")  # fmt: skip
+        low = np.array([not r.accepted for r in cor])
+        if low.any():
+            ax.scatter(cor_xy[low, 0], cor_xy[low, 1], s=80, facecolors="none",
+                       edgecolors="red", lw=1.2, zorder=5, label="low confidence")  # fmt: skip
     if len(track) >= 2:
         # direction of travel: a few arrows spread along the drive
         k = np.unique(np.linspace(0, len(track) - 2, min(8, len(track) - 1)).astype(int))
         d = track[k + 1] - track[k]
         d = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
-        size = 0.035 * float(hi[0] - lo[0])  # arrows of a fixed share of the view
+        size = 0.035 * float(min(hi - lo))  # arrows of a fixed share of the view
         ax.quiver(track[k, 0], track[k, 1], d[:, 0] * size, d[:, 1] * size, angles="xy",
                   scale_units="xy", scale=1.0, color="0.15", width=0.003, zorder=5)  # fmt: skip
     if len(track):
         ax.scatter(*track[0], s=110, marker="o", facecolors="none", edgecolors="green", lw=2,
                    zorder=6, label="start")  # fmt: skip
-        ax.scatter(*track[-1], s=120, marker="s", facecolors="none", edgecolors="red", lw=2,
+        ax.scatter(*track[-1], s=120, marker="s", facecolors="none", edgecolors="purple", lw=2,
                    zorder=6, label="end")  # fmt: skip
-    lanes = sorted({r.lane_from_left for r in cor if r.lane_from_left is not None})
-    for k in lanes:
-        ax.scatter([], [], color=cmap(k % 10), label=f"lane {k} from left")
-    if len(pts):
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.set_xlabel("x east (m, map frame)")
     ax.set_ylabel("y north (m, map frame)")
     ax.set_title(title or "raw and corrected track")
-    ax.legend(loc="best", fontsize=8)
+    legend = ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+    return [t.get_text() for t in legend.get_texts()]

@@ -79,7 +79,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--geojson", type=Path, help="also write raw + corrected tracks as GeoJSON")
     parser.add_argument("--gpx", type=Path, help="also write raw + corrected tracks as GPX")
-    parser.add_argument("--plot", type=Path, help="also write a PNG of the lanes and both tracks")
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        help="also write a PNG of the lanes and both tracks (raw orange, corrected blue; "
+        "rings: fixes with a frame, low-confidence corrections)",
+    )
+    parser.add_argument(
+        "--plot-grid", action="store_true", help="draw a lat/lon grid on the --plot (no basemap)"
+    )
     parser.add_argument(
         "--engine",
         choices=("local", "ray"),
@@ -130,6 +138,8 @@ def run(args: argparse.Namespace) -> int:
     map_path = args.map or DEFAULT_MAP_PATH
     if args.batch_size < 1:
         return _fail("--batch-size must be >= 1")
+    if args.plot_grid and args.plot is None:
+        return _fail("--plot-grid needs --plot")
     if args.video is None and args.video_offset != 0.0:
         return _fail("--video-offset needs --video")
     if not args.assume_speed > 0:
@@ -156,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
                     geojson=None if args.geojson is None else str(args.geojson),
                     gpx=None if args.gpx is None else str(args.gpx),
                     plot=None if args.plot is None else str(args.plot),
+                    plot_grid=args.plot_grid,
                 )
             ]
         # The tracks' columns first: a wrong header should not wait for a map load.
