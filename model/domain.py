@@ -418,7 +418,7 @@ def fit_rendered(
     train_ref = frames(None, seed + 1, half)
     held_ref = frames(HELD_OUT_LOOK, seed + 1, half)
     reference = np.concatenate([train_ref, held_ref])
-    corrupted, _ = corrupt_set(reference, seed)
+    corrupted, kinds = corrupt_set(reference, seed)
     scores = {
         "fit": check.score(network_features(net, fit_frames)),
         "train_looks": check.score(network_features(net, train_ref)),
@@ -427,6 +427,14 @@ def fit_rendered(
     }
     ref_scores = np.concatenate([scores["train_looks"], scores["held_out_look"]])
     threshold, choice = choose_threshold(ref_scores, scores["corrupted"], min_pass)
+    choice["flagged_by_set"] = {
+        "train_looks": float(np.mean(scores["train_looks"] > threshold)),
+        "held_out_look": float(np.mean(scores["held_out_look"] > threshold)),
+    }
+    # which corruptions the check sees at all: flagged share per kind
+    choice["corrupted_flagged_by_kind"] = {
+        k: float(np.mean(scores["corrupted"][kinds == k] > threshold)) for k in CORRUPTIONS
+    }
     info = {
         "splits": list(splits),
         "count_per_split": int(count),

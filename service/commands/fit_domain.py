@@ -147,6 +147,10 @@ def run(args: argparse.Namespace) -> int:
         f"{100 * choice['corrupted_flagged']:.1f} % of their heavy corruptions "
         f"({time.perf_counter() - t0:.0f} s)"
     )
+    by_kind = ", ".join(
+        f"{k} {100 * v:.0f} %" for k, v in choice["corrupted_flagged_by_kind"].items()
+    )
+    print(f"  corruptions flagged by kind: {by_kind}")
     for name, q in report["scores"].items():
         print(
             f"  {name:14s} n={q['n']:4d}  p05 {q['p05']:.2f}  median {q['median']:.2f}  "

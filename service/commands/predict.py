@@ -88,6 +88,7 @@ def lane_fields(pred) -> dict:
         "probabilities": {k: rounding.probabilities(v) for k, v in pred.probs.items()},
         "uncertainty": {k: rounding.probability(v) for k, v in pred.uncertainty.items()},
         "accepted": bool(pred.accepted),
+        "in_domain": pred.in_domain,
         "lane_probabilities": None,
         "confidence": None,  # the lane model's, which needs a map
     }
