@@ -130,8 +130,9 @@ def test_onnx_parity_with_torch(tmp_path):
     backend = OnnxBackend(path, intra_op_threads=1)
     assert backend.config.backbone == "efficientnet_lite0"
     x = np.random.default_rng(0).random((2, 3, 64, 96), dtype=np.float32)
-    e, vp, _ = backend.run(x)
+    e, vp, _, feats = backend.run(x)
     with torch.no_grad():
         ref = net(torch.from_numpy(x))
     np.testing.assert_allclose(dirichlet_np(e)[1], dirichlet_np(ref.evidence.numpy())[1], atol=1e-4)
     np.testing.assert_allclose(vp, ref.vp.numpy(), atol=1e-4)
+    np.testing.assert_allclose(feats, ref.features.numpy(), rtol=1e-4, atol=1e-4)
