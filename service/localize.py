@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -45,6 +45,23 @@ log = logging.getLogger(__name__)
 
 #: A lateral correction beyond this many times the fix's stated accuracy is worth a warning.
 CORRECTION_WARN_FACTOR = 2.0
+#: A fix without a heading takes the track lane's direction only within this distance of
+#: that lane (or three times the fix's accuracy, if more), metres: farther, the vehicle
+#: has left it.
+TRACK_HEADING_REACH_M = 15.0
+
+
+def _nearest_heading_deg(line_m: np.ndarray, x_m: float, y_m: float) -> tuple[float, float]:
+    """Distance (m) from ``(x, y)`` to the polyline ``(N, 2)`` and its direction there,
+    degrees clockwise from north."""
+    a, b = line_m[:-1], line_m[1:]
+    ab = b - a
+    ll = np.maximum((ab**2).sum(axis=1), 1e-12)
+    t = np.clip(((np.array([x_m, y_m]) - a) * ab).sum(axis=1) / ll, 0.0, 1.0)
+    foot = a + t[:, None] * ab
+    d = np.hypot(foot[:, 0] - x_m, foot[:, 1] - y_m)
+    k = int(np.argmin(d))
+    return float(d[k]), float(np.degrees(np.arctan2(ab[k, 0], ab[k, 1])) % 360.0)
 
 
 Maneuver = Literal["straight", "left", "right"]
@@ -248,10 +265,7 @@ class Localizer:
         t_model = time.perf_counter()
         warnings.extend(self._frame_warnings(pred))
         if fix.heading_deg is None:
-            warnings.append(
-                "no heading: matched without a heading term (the lane's direction comes "
-                "from the position alone; on a two-way road send heading)"
-            )
+            fix = self._heading_from_track(fix, prior, warnings)
 
         match, reason = self.hdmap.match_with_reason(fix)
         position: SnappedPosition | None = None
@@ -358,6 +372,41 @@ class Localizer:
             timings=timings,
             observation=obs,
         )
+
+    def _heading_from_track(
+        self, fix: GnssFix, prior: LaneTrack | None, warnings: list[str]
+    ) -> GnssFix:
+        """A fix without a heading takes the travel direction of the track's most probable
+        lane where it passes the fix (the track's motion), if the track is on this map and
+        that lane (or a successor) is within reach; else it is matched without a heading
+        term. Either way a warning says which: a heading is never assumed."""
+        from mapmatch.errors import MapMatchError
+
+        heading = None
+        if prior is not None and prior.map_id == self.map_id and prior.lane_ids:
+            lane_id = prior.lane_ids[int(np.argmax(prior.probs_from_left))]
+            x, y = self.hdmap.to_local(fix.lat_deg, fix.lon_deg)
+            reach_m = max(TRACK_HEADING_REACH_M, 3.0 * float(fix.accuracy_m))
+            best = reach_m
+            try:
+                lanes = [lane_id, *self.hdmap.lane_info(lane_id).successors]
+                for lid in lanes:
+                    c = self.hdmap.lane_geometry(lid).centerline_m
+                    d, h = _nearest_heading_deg(c, float(x), float(y))
+                    if d <= best:
+                        best, heading = d, h
+            except MapMatchError:  # a lane id the map does not know: no heading
+                heading = None
+        if heading is None:
+            warnings.append(
+                "no heading: matched without a heading term (the lane's direction comes "
+                "from the position alone; on a two-way road send heading)"
+            )
+            return fix
+        warnings.append(
+            f"no heading: took {heading:.0f} deg, the direction of the track's lane at the fix"
+        )
+        return replace(fix, heading_deg=heading)
 
     def _frame_warnings(self, pred: Any | None) -> list[str]:
         """Why the camera did not count, if it did not."""

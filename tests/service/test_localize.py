@@ -216,3 +216,16 @@ def test_localizer__missing_heading_is_a_warning(localizer):
     assert not any(
         "heading" in w for w in localizer.localize(_prediction("left", 0), _fix(0)).warnings
     )
+
+
+def test_localizer__missing_heading_takes_the_tracks_direction(localizer):
+    first = localizer.localize(_prediction("left", 0), _fix(0.0))
+    fix = dataclasses.replace(_fix(0.5), heading_deg=None)
+    res = localizer.localize(_prediction("left", 0), fix, prior=first.track)
+    took = [w for w in res.warnings if w.startswith("no heading")]
+    assert took and "took 0 deg" in took[0] and "track's lane" in took[0]
+    assert res.position is not None and abs(res.position.heading_deg) < 1.0
+    # far from the track's lane (another street): no heading is taken from it
+    far = dataclasses.replace(_fix(0.5, east_m=400.0), heading_deg=None)
+    res2 = localizer.localize(_prediction("left", 0), far, prior=first.track)
+    assert any("without a heading term" in w for w in res2.warnings)
