@@ -404,7 +404,7 @@ class Localizer:
             )
             return fix
         warnings.append(
-            f"no heading: took {heading:.0f} deg, the direction of the track's lane at the fix"
+            f"no heading: took {heading:.0f} deg, the direction of the previous answer's lane at the fix"
         )
         return replace(fix, heading_deg=heading)
 

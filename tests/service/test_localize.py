@@ -223,7 +223,7 @@ def test_localizer__missing_heading_takes_the_tracks_direction(localizer):
     fix = dataclasses.replace(_fix(0.5), heading_deg=None)
     res = localizer.localize(_prediction("left", 0), fix, prior=first.track)
     took = [w for w in res.warnings if w.startswith("no heading")]
-    assert took and "took 0 deg" in took[0] and "track's lane" in took[0]
+    assert took and "took 0 deg" in took[0] and "previous answer's lane" in took[0]
     assert res.position is not None and abs(res.position.heading_deg) < 1.0
     # far from the track's lane (another street): no heading is taken from it
     far = dataclasses.replace(_fix(0.5, east_m=400.0), heading_deg=None)
