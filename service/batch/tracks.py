@@ -373,10 +373,15 @@ def _csv_columns(path: Path, names: list[str], frame: str, warnings: list[str]) 
     return col
 
 
+#: The longest header line :func:`check_columns` reads.
+_MAX_HEADER_CHARS = 64 * 1024
+
+
 def check_columns(path: str | Path, frame: str = "wgs84") -> list[str]:
     """The header checks of :func:`read_track` alone, cheap enough to run before a map is
-    loaded: raises :class:`TrackError` for a CSV without its position columns and returns
-    the warnings about unused columns. Other formats are checked when read."""
+    loaded: raises :class:`TrackError` for an empty CSV or one without its position
+    columns and returns the warnings about unused columns. Other formats, and files whose
+    first line is no readable header, are checked when read."""
     if isinstance(path, Track):
         return []
     p = Path(path)
@@ -384,11 +389,16 @@ def check_columns(path: str | Path, frame: str = "wgs84") -> list[str]:
         return []
     if not p.is_file():
         raise TrackError(f"{p}: track file not found")
+    # Only the first line, and only so much of it: a file that is not a readable CSV (too
+    # large, binary, no header line) is left to read_track, which names its problem.
     try:
         with open(p, encoding="utf-8-sig", newline="") as f:
-            header = next(csv.reader([f.readline()]), [])
-    except (OSError, UnicodeDecodeError) as e:
-        raise TrackError(f"{p}: cannot read track ({e})") from e
+            line = f.readline(_MAX_HEADER_CHARS)
+        if len(line) >= _MAX_HEADER_CHARS:
+            return []
+        header = next(csv.reader([line]), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return []
     if not header:
         raise TrackError(f"{p}: empty file, expected a header with timestamp, lat, lon")
     warnings: list[str] = []

@@ -56,3 +56,14 @@ def test_read_csv__iso_times_keep_their_text(tmp_path: Path) -> None:
     assert t.fixes[1].t_s - t.fixes[0].t_s == pytest.approx(0.5)
     n = read_track(_write(tmp_path, "n.csv", "timestamp,lat,lon\n0,49,8.4\n1,49.0001,8.4\n"))
     assert all(f.time_text is None for f in n.fixes)
+
+
+def test_check_columns__leaves_unreadable_headers_to_the_reader(tmp_path: Path) -> None:
+    from service.batch.tracks import check_columns
+
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as f:  # a header line longer than anything real, never read whole
+        f.truncate(10 * 2**20)
+    assert check_columns(big) == []
+    with pytest.raises(TrackError, match="empty file"):
+        check_columns(_write(tmp_path, "empty.csv", ""))
