@@ -79,7 +79,7 @@ def _upscale_homography(shape: tuple[int, ...], size_wh: tuple[int, int]) -> np.
     return np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
 
 
-def _attach_sidecars(meta: dict[str, Any], weights: Path) -> dict[str, Any]:
+def attach_sidecars(meta: dict[str, Any], weights: Path) -> dict[str, Any]:
     """``meta`` with the calibration and domain-check sidecars fitted for ``weights``
     (a sidecar beside the file wins over what an exported file carries)."""
     from model import calibration, domain
@@ -174,9 +174,9 @@ class EgoLanePredictor:
             if backend != "onnx":
                 raise ValueError("an .onnx file needs backend='onnx'")
             ort = OnnxBackend(path, intra_op_threads)
-            return cls(ort, ort.config, _attach_sidecars(ort.meta, path), "onnx", threshold)
+            return cls(ort, ort.config, attach_sidecars(ort.meta, path), "onnx", threshold)
         net, cfg, meta = load_checkpoint(path)
-        meta = _attach_sidecars(meta, path)
+        meta = attach_sidecars(meta, path)
         if backend == "onnx":
             ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads)
             return cls(ort, cfg, meta, "onnx", threshold)

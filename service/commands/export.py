@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     from model import EgoLaneNet, ModelConfig, ModelError, load_checkpoint
     from model.onnx_backend import export_onnx
-    from model.predictor import DEFAULT_WEIGHTS
+    from model.predictor import DEFAULT_WEIGHTS, attach_sidecars
 
     log = logging.getLogger("lanenav.export")
     try:
@@ -51,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
         else:
             path = args.weights if args.weights is not None else DEFAULT_WEIGHTS
             net, cfg, meta = load_checkpoint(path)
+            # the calibration and the domain check fitted for these weights travel along
+            meta = attach_sidecars(meta, Path(path))
         out = export_onnx(net, args.out, meta=meta, opset=args.opset)
     except (ModelError, ValueError, OSError) as e:
         print(f"lanenav export: {e}", file=sys.stderr)

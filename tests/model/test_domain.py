@@ -162,3 +162,17 @@ def test_shipped_domain_sidecar__fits_the_shipped_weights():
         pytest.skip("no domain check shipped")
     if domain.load_sidecar(DEFAULT_WEIGHTS) is None:
         pytest.fail(f"{side} does not fit {DEFAULT_WEIGHTS}: run lanenav fit-domain")
+
+
+def test_export_cli__the_onnx_file_carries_the_domain_check(tmp_path):
+    from service.cli import main
+
+    net, w = _tiny_weights(tmp_path)
+    images = np.random.default_rng(0).integers(0, 256, (40, 3, 64, 96), dtype=np.uint8)
+    domain.save(domain.fit(domain.network_features(net, images), components=4), w)
+    out = tmp_path / "m.onnx"
+    assert main(["export", "--format", "onnx", "--out", str(out), "--weights", str(w)]) == 0
+    p = EgoLanePredictor.from_pretrained(out, backend="onnx", intra_op_threads=1)
+    assert p.domain is not None  # from the file's own metadata: no sidecar beside it
+    img = np.random.default_rng(1).integers(0, 256, (64, 96, 3), dtype=np.uint8)
+    assert p.predict(img).in_domain is not None
