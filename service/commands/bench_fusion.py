@@ -18,6 +18,11 @@ Localizer's single-frame answer (camera x GNSS); ``track`` the Localizer chained
 its track (what ``/localize`` answers with the token); ``smoothed`` the offline decode of
 the drive (``lanenav correct``: Viterbi over the same lane model). ``fused_uncal`` is the
 single-frame fusion without the calibration (ablation).
+
+Reliability of ``confidence`` (what ``/localize`` answers as ``lane.confidence``): for the
+``fused`` and ``track`` answers of every fix, its confidence and whether its lane was
+right, pooled over maps, drives, noises and error modes into a reliability diagram
+(``--reliability-plot``), also split by the frame's ``accepted``.
 """
 
 from __future__ import annotations
@@ -85,6 +90,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--size", type=_size, default=(288, 192), metavar="WxH", help="rendered frame size (px)"
     )
     parser.add_argument("--json", default=None, help="write the full report as JSON here")
+    parser.add_argument(
+        "--reliability-plot",
+        default=None,
+        help="write the reliability diagram of lane.confidence (PNG) here",
+    )
 
 
 def _simulate(hdmap, out: Path, args, seed: int) -> dict:
@@ -142,6 +152,8 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
         )
         dx, dy, _ = gnss_errors(poses, model, args.hz, rng)
         hits = {m: 0 for m in METHODS}
+        # (confidence, right, frame accepted) of the answers /localize gives
+        answered: dict[str, list[tuple[float, bool, bool]]] = {"fused": [], "track": []}
         matched = 0
         prior = None
         chain, chain_truth = [], []
@@ -157,7 +169,9 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
             ids = [ln.id for ln in m.lanes]
             single = localizer.localize(preds[k], fix, t_s=t)
             uncal = plain.localize(preds[k], fix, t_s=t)
-            cam = loc.observation.camera_likelihood
+            # the camera's own answer, used by the lane model or not (a rejected frame
+            # contributes a flat term there)
+            cam = localizer.camera_likelihood(preds[k], int(m.lane_count))
             answers = {
                 "gnss": m.nearest_lane_index,
                 "camera": int(np.argmax(cam)),
@@ -167,6 +181,9 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
             }
             for name, i in answers.items():
                 hits[name] += int(ids[i] == lane_id)
+            for name, res in (("fused", single), ("track", loc)):
+                right = ids[res.lane.from_left] == lane_id
+                answered[name].append((res.lane.confidence, right, res.lane.accepted))
             chain.append(loc.observation)
             chain_truth.append((ids, lane_id))
         if chain:
@@ -174,8 +191,65 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
             hits["smoothed"] = sum(
                 int(ids[i] == lane) for i, (ids, lane) in zip(path, chain_truth, strict=True)
             )
-        out[f"{mode}:{sigma}"] = {"frames": len(rows), "matched": matched, "correct": hits}
+        out[f"{mode}:{sigma}"] = {
+            "frames": len(rows),
+            "matched": matched,
+            "correct": hits,
+            "answers": answered,
+        }
     return out
+
+
+def _reliability(per_map: dict) -> dict:
+    """Reliability tables of the ``fused`` / ``track`` confidences, pooled, and of each
+    split by whether the frame was accepted."""
+    import numpy as np
+
+    from model.calibration import reliability_of
+
+    pooled: dict[str, list[tuple[float, bool, bool]]] = {"fused": [], "track": []}
+    for r in per_map.values():
+        for v in r.values():
+            for name, rows in v["answers"].items():
+                pooled[name] += rows
+    out = {}
+    for name, rows in pooled.items():
+        if not rows:
+            continue
+        a = np.array(rows, dtype=float)
+        out[name] = reliability_of(a[:, 0], a[:, 1] > 0)
+        for label, sel in (("accepted", a[:, 2] > 0), ("rejected", a[:, 2] == 0)):
+            if sel.any():
+                out[f"{name}, frame {label}"] = reliability_of(a[sel, 0], a[sel, 1] > 0)
+    return out
+
+
+def _print_reliability(reliability: dict, args, n_drives: int, n_maps: int) -> None:
+    """The reliability table of lane.confidence and, with ``--reliability-plot``, its plot."""
+    print("\nreliability of lane.confidence (all noises and modes pooled)\n")
+    print("| answer | fixes | accuracy | mean confidence | ECE |")
+    print("|---|---|---|---|---|")
+    for key, r in reliability.items():
+        n = sum(r["count"])
+        mean_conf = sum(c * k for c, k in zip(r["confidence"], r["count"], strict=True) if k) / n
+        print(
+            f"| {key} | {n} | {100 * r['top_lane_accuracy']:.1f} % | {mean_conf:.3f} | "
+            f"{r['ece']:.3f} |"
+        )
+    if args.reliability_plot:
+        from model.calibration import plot_reliability
+
+        Path(args.reliability_plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_reliability(
+            {k: reliability[k] for k in ("fused", "track")},
+            args.reliability_plot,
+            title=f"lane.confidence on simulated drives: {n_drives} drives on "
+            f"{n_maps} maps reserved for evaluation, look {args.look or 'default'}, "
+            f"sigmas {args.sigmas} m",
+            xlabel="lane.confidence",
+            panel_title="{key}",
+        )
+        print(f"wrote {args.reliability_plot}")
 
 
 class _BenchError(Exception):
@@ -321,6 +395,11 @@ def _run(args: argparse.Namespace) -> int:
     if not per_map:
         raise _BenchError("no drive could be planned")
     cal = Calibration.from_meta(getattr(predictor, "meta", None))  # as Localizer's
+    totals = _totals(per_map, sigmas)
+    reliability = _reliability(per_map)
+    for r in per_map.values():  # the pooled tables keep what the per-fix lists said
+        for v in r.values():
+            v.pop("answers")
     report = {
         "weights": str(args.weights or "model/weights/default.pt"),
         "model": f"{predictor.name} {predictor.version}",
@@ -335,10 +414,12 @@ def _run(args: argparse.Namespace) -> int:
         "size": list(args.size),
         "walk_tau_s": args.walk_tau,
         "per_map": per_map,
-        "total": _totals(per_map, sigmas),
+        "total": totals,
+        "confidence_reliability": reliability,
         "timing": {**timing, "total_s": time.perf_counter() - t0},
     }
     _print_report(report, sigmas, args)
+    _print_reliability(reliability, args, len(per_map), len(maps))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=2, default=float) + "\n")
         print(f"wrote {args.json}")

@@ -1,6 +1,7 @@
 """``lanenav correct``: correct a recorded drive (or a folder of drives) offline.
 
-Tracks are read here, with the map (a track in map metres needs it) and checked against the
+The tracks' CSV headers are checked before the map loads (a missing column is reported at
+once, not after seconds of map loading). Tracks are then read here, with the map (a track in map metres needs it) and checked against the
 map's extent before any correction: a track wholly off the map stops with exit code 2, the
 map's bounds and the track's extent (instead of "0 matched").
 """
@@ -78,7 +79,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--geojson", type=Path, help="also write raw + corrected tracks as GeoJSON")
     parser.add_argument("--gpx", type=Path, help="also write raw + corrected tracks as GPX")
-    parser.add_argument("--plot", type=Path, help="also write a PNG of the lanes and both tracks")
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        help="also write a PNG of the lanes and both tracks (raw orange, corrected blue; "
+        "rings: fixes with a frame, low-confidence corrections)",
+    )
+    parser.add_argument(
+        "--plot-grid", action="store_true", help="draw a lat/lon grid on the --plot (no basemap)"
+    )
     parser.add_argument(
         "--engine",
         choices=("local", "ray"),
@@ -123,12 +132,14 @@ def run(args: argparse.Namespace) -> int:
     from model.errors import ModelError
     from service.batch.errors import BatchError
     from service.batch.jobs import DriveJob, find_drives, run_local
-    from service.batch.tracks import OffMapError, check_on_map, read_track
+    from service.batch.tracks import OffMapError, check_columns, check_on_map, read_track
     from service.settings import DEFAULT_MAP_PATH
 
     map_path = args.map or DEFAULT_MAP_PATH
     if args.batch_size < 1:
         return _fail("--batch-size must be >= 1")
+    if args.plot_grid and args.plot is None:
+        return _fail("--plot-grid needs --plot")
     if args.video is None and args.video_offset != 0.0:
         return _fail("--video-offset needs --video")
     if not args.assume_speed > 0:
@@ -155,8 +166,16 @@ def run(args: argparse.Namespace) -> int:
                     geojson=None if args.geojson is None else str(args.geojson),
                     gpx=None if args.gpx is None else str(args.gpx),
                     plot=None if args.plot is None else str(args.plot),
+                    plot_grid=args.plot_grid,
                 )
             ]
+        # The tracks' columns first: a wrong header should not wait for a map load.
+        for job in jobs:
+            try:
+                check_columns(job.track, args.frame)
+            except BatchError as e:
+                if len(jobs) == 1:
+                    return _fail(str(e))
         hdmap = load_map(map_path, origin=origin)
         # Read every track with the map (map-frame tracks need it) and refuse the ones off
         # the map before the model is loaded.

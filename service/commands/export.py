@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from service.commands.args import add_network_size, add_weights
 
@@ -32,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
 
     from model import ModelError
     from model.onnx_backend import export_onnx
+    from model.predictor import DEFAULT_WEIGHTS, attach_sidecars
     from service.inference import load_network, random_network
 
     log = logging.getLogger("lanenav.export")
@@ -40,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
             net, _cfg, meta = random_network(args.config, args.seed)
         else:
             net, _cfg, meta = load_network(args.weights)
+            # the calibration and the domain check fitted for these weights travel along
+            meta = attach_sidecars(meta, Path(args.weights or DEFAULT_WEIGHTS))
         out = export_onnx(net, args.out, meta=meta, opset=args.opset)
     except (ModelError, ValueError, OSError) as e:
         print(f"lanenav export: {e}", file=sys.stderr)

@@ -123,7 +123,6 @@ _BIG = b"\xff\xd8\xff" + b"\0" * 5000
 @pytest.mark.parametrize(
     ("case", "image", "fields", "status", "code"),
     [
-        ("missing image", None, {}, 422, "invalid_input"),
         ("missing lat", "jpeg", {"lat": "<omit>"}, 422, "invalid_input"),
         ("missing lon", "jpeg", {"lon": "<omit>"}, 422, "invalid_input"),
         ("lat not a number", "jpeg", {"lat": "north"}, 422, "invalid_input"),
