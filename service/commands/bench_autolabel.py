@@ -20,7 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from service.commands.synth import LOOK_CHOICES
+from service.commands.args import LOOK_CHOICES
 
 #: Training maps with multi-lane carriageways (merges, highways, urban intersections).
 DEFAULT_MAPS = (

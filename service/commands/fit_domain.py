@@ -14,11 +14,11 @@ import sys
 import time
 from pathlib import Path
 
+from service.commands.args import add_weights
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--weights", default=None, help="checkpoint .pt (default: model/weights/default.pt)"
-    )
+    add_weights(p)
     p.add_argument("--splits", default="all", help="'all' or a comma-separated list of split names")
     p.add_argument(
         "--count",
