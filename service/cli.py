@@ -45,6 +45,7 @@ BENCH_TARGETS: list[tuple[str, str]] = [
     ("map", "map match + snap fixes per second"),
     ("service", "HTTP latency and throughput against a local server"),
     ("fusion", "lane accuracy of GNSS, camera and their fusion at several fix noises"),
+    ("lanes", "lane accuracy of the lane model on real trajectories with simulated GNSS error"),
 ]
 
 
