@@ -1,21 +1,35 @@
-"""The lane model: one hidden Markov model of the ego lane, online and offline (pure NumPy).
+"""The lane model: one hidden Markov model of the ego lane and the GNSS offset, online and
+offline (pure NumPy).
 
-States are the lanes of the matched carriageway, counted from the left in the direction of
-travel. The service (one forward step per request, the state travelling in the track
+The hidden state of a step is the triple ``(scale s, offset cell z, lane j)``:
+
+* ``j``: a lane of the matched carriageway, counted from the left in the direction of
+  travel;
+* ``z``: the slowly varying lateral part of the GNSS error (multipath, atmosphere, the
+  receiver's own filter), in units of its stationary sigma, on a grid of
+  ``gnss_offset_cells`` points over ``±gnss_offset_span`` (:func:`offset_grid`);
+* ``s``: which of ``gnss_scale_factors`` the stated accuracy is off by (a receiver that
+  states 2.5 m while it is good to 5 m has ``s = 2``); prior ``gnss_scale_prior``, fixed
+  for a drive (it is a property of the receiver, not of the moment).
+
+The service (one forward step per request, the joint posterior travelling in the track
 token) and the batch path (Viterbi and forward-backward over a whole drive) use this one
-module, so that they cannot disagree.
+module, so that they cannot disagree. Arrays of a step are ``(S, B, L)``: scales, offset
+cells, lanes.
 
 Emission of one step (:func:`log_emission`), the product of two independent sources:
 
 * the **camera**: a likelihood over the lanes computed outside ``mapmatch`` (the two heads
   fused over the map's lane count and calibrated, see ``model.calibration``), floored by
   ``camera_floor`` so that no frame can make a lane impossible; uniform when a step has no
-  frame;
+  frame; it does not depend on ``s`` or ``z``;
 * the **GNSS lateral term**: the signed lateral offset ``d_j`` of the raw fix from lane
-  ``j``'s centreline (:func:`lane_offsets_m`) under a Gaussian of per-axis sigma
-  ``sigma = max(gnss_radius_to_sigma * accuracy_m, gnss_sigma_floor_m)``, mixed with a
-  uniform outlier density over the carriageway's width (share ``gnss_outlier_share``:
-  multipath and map offsets produce errors no Gaussian explains).
+  ``j``'s centreline (:func:`lane_offsets_m`) less the offset ``b = c_s sigma_b z``,
+  under a Gaussian of the white sigma ``c_s sigma_w``, mixed with a uniform outlier
+  density over the carriageway's width (share ``gnss_outlier_share``: errors no Gaussian
+  explains). ``sigma = max(c_s gnss_radius_to_sigma accuracy_m, gnss_sigma_floor_m)`` is
+  the per-axis sigma of the whole error; ``sigma_b^2 = gnss_offset_share sigma^2`` is its
+  slowly varying part and ``sigma_w^2 = (1 - gnss_offset_share) sigma^2`` the white part.
 
   Accuracy convention: ``accuracy_m`` is the **68 % horizontal radius**, as phone
   platforms report it (Android ``Location.getAccuracy``, iOS ``horizontalAccuracy``). For
@@ -25,20 +39,39 @@ Emission of one step (:func:`log_emission`), the product of two independent sour
   centimetres (or lie) from overruling the camera on a map that is itself only good to
   decimetres.
 
-Transition between two steps ``dt_s`` apart (:func:`log_transition`): the vehicle crosses
-``k`` lane boundaries with probability ``Poisson(k; dt_s / lane_change_tau_s)`` truncated
-to ``k <= k_max`` and renormalised, each side equally likely. ``k_max`` bounds lane changes
-by time and travel (:func:`max_lane_changes`): a change takes at least
-``lane_change_min_s`` seconds and ``lane_change_min_m`` metres of forward travel, so at
-normal speed no more than one lane in about two seconds, and none while standing.
-Crossing a boundary the map marks as not crossable (``LaneInfo.can_change_left/right``
-of the current carriageway) is multiplied by ``forbidden_factor`` (small, not zero: maps
-and matches can be wrong). Which lane of the current carriageway continues a lane of the
-previous one comes from the lane graph: the same lane id, or a successor within
-``max_hops`` steps, so lane counts change at merges and splits; lanes without a
-continuation (a lane that ends) are placed by their nearest neighbour that has one.
-Carriageways that the graph does not link get a uniform transition. A share ``jump`` of
-every row is spread over all states so that a wrong match can never dead-end the chain.
+Transition between two steps ``dt_s`` apart, the product of three independent parts:
+
+* the **scale** stays;
+* the **offset** is a first-order Gauss-Markov process (:func:`offset_log_transition`):
+  ``z' = a z + sqrt(1 - a^2) n``, ``a = exp(-dt_s / gnss_offset_tau_s) cos(dpsi)``,
+  ``n ~ N(0, 1)``, discretised on the grid (rows renormalised). ``dpsi`` is the turn of
+  the travel direction between the steps: the offset is the lateral component of a 2-D
+  error, so after a quarter turn it is the old along-track component, of which the
+  model knew nothing, and after a U-turn it changes sign;
+* the **lane** (:func:`log_transition`): the vehicle crosses ``k`` lane boundaries with
+  probability ``Poisson(k; dt_s / lane_change_tau_s)`` truncated to ``k <= k_max`` and
+  renormalised, each side equally likely. ``k_max`` bounds lane changes by time and
+  travel (:func:`max_lane_changes`): a change takes at least ``lane_change_min_s``
+  seconds and ``lane_change_min_m`` metres of forward travel, so at normal speed no more
+  than one lane in about two seconds, and none while standing; and never more than the
+  carriageways have lanes (a gap of years between two fixes allocates nothing more).
+  Crossing a boundary the map marks as not crossable (``LaneInfo.can_change_left/right``
+  of the current carriageway) is multiplied by ``forbidden_factor`` (small, not zero:
+  maps and matches can be wrong). Which lane of the current carriageway continues a lane
+  of the previous one comes from the lane graph: the same lane id, or a successor within
+  ``max_hops`` steps, so lane counts change at merges and splits; lanes without a
+  continuation (a lane that ends) are placed by their nearest neighbour that has one.
+  Carriageways that the graph does not link get a uniform lane transition (the offset and
+  the scale still carry over: they belong to the receiver). A share ``jump`` of every row
+  is spread over all lanes so that a wrong match can never dead-end the chain.
+
+Why the offset is state: thirty fixes that share one offset are one piece of evidence, not
+thirty. A filter that takes them as independent grows certain of the lane the offset
+points to; this one learns the offset instead, and a slow drift of the fixes across a lane
+line reads as offset drift, while a lane change (a few metres in a few seconds) does not.
+
+Without the offset (``gnss_offset_share = 0``) and with one scale (``(1.0,)``) the model
+is the independent-fix lane HMM it replaced, arithmetic for arithmetic.
 
 The online step (:meth:`LaneModel.step`) is exactly the forward recursion of the offline
 filter (:meth:`LaneModel.decode`): the same emission and transition arrays, normalised
@@ -47,6 +80,7 @@ at every step.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -55,6 +89,9 @@ from typing import Any
 import numpy as np
 
 from mapmatch.types import RADIUS68_PER_SIGMA  # noqa: F401  (re-exported; defined with GnssFix)
+
+#: Most lanes a state array may span (a token or a map asking for more is refused).
+MAX_STATE_LANES = 64
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,19 +109,57 @@ class LaneModelParams:
     gnss_sigma_floor_m: float
     gnss_outlier_share: float
     max_hops: int
+    gnss_offset_share: float
+    gnss_offset_tau_s: float
+    gnss_offset_cells: int
+    gnss_offset_span: float
+    gnss_scale_factors: tuple[float, ...]
+    gnss_scale_prior: tuple[float, ...]
+    gnss_white_prior: float
 
     def __post_init__(self) -> None:
-        for name in ("lane_change_tau_s", "lane_change_min_s", "gnss_radius_to_sigma"):
+        for name in (
+            "lane_change_tau_s",
+            "lane_change_min_s",
+            "gnss_radius_to_sigma",
+            "gnss_offset_tau_s",
+            "gnss_offset_span",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("lane_change_min_m", "gnss_sigma_floor_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("forbidden_factor", "jump", "camera_floor", "gnss_outlier_share"):
+        for name in (
+            "forbidden_factor",
+            "jump",
+            "camera_floor",
+            "gnss_outlier_share",
+            "gnss_offset_share",
+            "gnss_white_prior",
+        ):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ValueError(f"{name} must be in [0, 1), got {getattr(self, name)}")
         if self.max_hops < 0:
             raise ValueError(f"max_hops must be >= 0, got {self.max_hops}")
+        if not (1 <= self.gnss_offset_cells <= 101 and self.gnss_offset_cells % 2 == 1):
+            raise ValueError(
+                f"gnss_offset_cells must be odd in 1..101, got {self.gnss_offset_cells}"
+            )
+        scales, prior = tuple(self.gnss_scale_factors), tuple(self.gnss_scale_prior)
+        if not 1 <= len(scales) <= 9 or any(not (0 < c < 100) for c in scales):
+            raise ValueError(f"gnss_scale_factors must be 1..9 values in (0, 100), got {scales}")
+        if len(prior) != len(scales) or any(not (p > 0) for p in prior):
+            raise ValueError(
+                f"gnss_scale_prior must be {len(scales)} positive weights, got {prior}"
+            )
+        object.__setattr__(self, "gnss_scale_factors", tuple(float(c) for c in scales))
+        object.__setattr__(self, "gnss_scale_prior", tuple(float(p) for p in prior))
+
+    @property
+    def state_shape_cells(self) -> tuple[int, int]:
+        """``(S, B)``: scales and offset cells of every lane's state."""
+        return len(error_hypotheses(self)), self.gnss_offset_cells
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,7 +171,9 @@ class LaneObservation:
     the lane the raw fix lies in and its signed offset from that lane's centreline
     (> 0: left), as in ``RoadMatch``. ``accuracy_m``: the fix's 68 % horizontal radius.
     ``camera_likelihood``: ``(len(lanes),)`` non-negative, or None (no frame).
-    ``t_s``: time of the step; ``speed_mps``: speed over ground if known.
+    ``t_s``: time of the step; ``speed_mps``: speed over ground if known;
+    ``heading_deg``: travel direction of the carriageway at the fix (clockwise from
+    north), None when unknown (the offset then keeps its axis).
     """
 
     lanes: tuple[Any, ...]
@@ -106,6 +183,7 @@ class LaneObservation:
     t_s: float
     camera_likelihood: tuple[float, ...] | None = None
     speed_mps: float | None = None
+    heading_deg: float | None = None
 
     @property
     def lane_ids(self) -> tuple[str, ...]:
@@ -128,6 +206,7 @@ class LaneObservation:
                 raise ValueError(
                     f"camera likelihood has {len(cam)} lanes, the road {len(match.lanes)}"
                 )
+        heading = getattr(match, "heading_deg", None)
         return cls(
             lanes=tuple(match.lanes),
             nearest_lane_index=int(match.nearest_lane_index),
@@ -136,19 +215,32 @@ class LaneObservation:
             t_s=float(t_s),
             camera_likelihood=cam,
             speed_mps=None if speed_mps is None else float(speed_mps),
+            heading_deg=None if heading is None else float(heading),
         )
+
+
+@dataclass(frozen=True, slots=True)
+class StepTransition:
+    """Log transition between two steps, in its independent factors: ``lane``
+    ``(L_a, L_b)`` and ``offset`` ``(B, B)`` (the scale stays)."""
+
+    lane: np.ndarray
+    offset: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)
 class DecodedChain:
     """Offline decode of a chain of observations: ``path`` (T,) the Viterbi lanes,
-    ``smoothed`` / ``filtered`` one posterior per step (forward-backward / forward only,
-    each summing to 1), ``log_evidence`` ``log P(observations)``."""
+    ``smoothed`` / ``filtered`` one lane posterior per step (forward-backward / forward
+    only, each summing to 1, the offset and scale summed out), ``offset_m`` the smoothed
+    posterior mean of the lateral GNSS offset per step (metres, > 0: the fix lies left of
+    where the vehicle is), ``log_evidence`` ``log P(observations)``."""
 
     path: tuple[int, ...]
     smoothed: tuple[np.ndarray, ...]
     filtered: tuple[np.ndarray, ...]
     log_evidence: float
+    offset_m: tuple[float, ...] = ()
 
 
 # ------------------------------------------------------------------ geometry and terms
@@ -168,9 +260,105 @@ def lane_offsets_m(
     return lateral_offset_m + (centres - centres[nearest_index])
 
 
-def gnss_sigma_m(accuracy_m: float, params: LaneModelParams) -> float:
-    """Per-axis sigma of the fix from its stated 68 % radius, floored."""
-    return max(params.gnss_radius_to_sigma * float(accuracy_m), params.gnss_sigma_floor_m)
+def gnss_sigma_m(accuracy_m: float, params: LaneModelParams, scale: float = 1.0) -> float:
+    """Per-axis sigma of the whole fix error from its stated 68 % radius times ``scale``,
+    floored."""
+    return max(scale * params.gnss_radius_to_sigma * float(accuracy_m), params.gnss_sigma_floor_m)
+
+
+def offset_grid(params: LaneModelParams) -> np.ndarray:
+    """``(B,)`` offset cells in units of the offset's stationary sigma (0 alone for one
+    cell)."""
+    b = params.gnss_offset_cells
+    return (
+        np.linspace(-params.gnss_offset_span, params.gnss_offset_span, b) if b > 1 else np.zeros(1)
+    )
+
+
+def offset_log_prior(params: LaneModelParams) -> np.ndarray:
+    """``(B,)`` stationary distribution of the offset on the grid, ``N(0, 1)`` (interval
+    masses, as :func:`offset_log_transition` after a long time)."""
+    return offset_log_transition(math.inf, 0.0, params)[0]
+
+
+def error_hypotheses(params: LaneModelParams) -> tuple[tuple[float, float, float], ...]:
+    """The receiver hypotheses ``s``: ``(scale factor, offset share, prior weight)``.
+
+    Every scale of ``gnss_scale_factors`` with the offset share ``gnss_offset_share``,
+    and, with ``gnss_white_prior > 0``, every scale again with no offset at all (a
+    receiver whose error is white: the offset hypotheses would not average its fixes).
+    """
+    p = np.asarray(params.gnss_scale_prior, dtype=np.float64)
+    p = p / p.sum()
+    w = params.gnss_white_prior
+    out = [
+        (c, params.gnss_offset_share, (1.0 - w) * float(pc))
+        for c, pc in zip(params.gnss_scale_factors, p, strict=True)
+    ]
+    if w > 0 and params.gnss_offset_share > 0:
+        out += [(c, 0.0, w * float(pc)) for c, pc in zip(params.gnss_scale_factors, p, strict=True)]
+    return tuple(out)
+
+
+def scale_log_prior(params: LaneModelParams) -> np.ndarray:
+    """``(S,)`` prior of the receiver hypotheses (:func:`error_hypotheses`)."""
+    p = np.array([h[2] for h in error_hypotheses(params)])
+    return np.log(p / p.sum())
+
+
+def initial_log_state(params: LaneModelParams, n_lanes: int) -> np.ndarray:
+    """``(S, B, L)`` prior of a first step: scale prior x offset prior x uniform lanes."""
+    return (
+        scale_log_prior(params)[:, None, None]
+        + offset_log_prior(params)[None, :, None]
+        - math.log(n_lanes)
+    ) * np.ones((1, 1, n_lanes))
+
+
+def offset_log_transition(dt_s: float, turn_deg: float, params: LaneModelParams) -> np.ndarray:
+    """``(B, B)`` log ``P(z' | z)`` of the Gauss-Markov offset over ``dt_s`` seconds and a
+    turn of ``turn_deg`` of the travel direction (rows sum to 1 in probability).
+
+    Each cell holds the probability of the interval it stands for (midpoints between
+    cells; the outer cells reach to infinity), not the density at its centre: over a
+    short step the offset moves much less than a cell, and only the interval mass keeps
+    that slow drift (the chance of crossing into the next cell) at its true rate.
+    """
+    z = offset_grid(params)
+    if z.size == 1:
+        return np.zeros((1, 1))
+    a = math.exp(-max(dt_s, 0.0) / params.gnss_offset_tau_s) * math.cos(math.radians(turn_deg))
+    sd = math.sqrt(max(1.0 - a * a, 1e-12))
+    edges = np.concatenate([[-np.inf], (z[1:] + z[:-1]) / 2.0, [np.inf]])  # (B + 1,)
+    u = (edges[None, :] - a * z[:, None]) / sd  # (B, B + 1)
+    # log of the interval masses, from whichever tail is accurate
+    cdf = _log_ndtr(u)
+    upper = cdf[:, 1:]
+    lower = cdf[:, :-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mass = upper + np.log1p(-np.exp(lower - upper))
+        sf = _log_ndtr(-u)
+        mass_sf = sf[:, :-1] + np.log1p(-np.exp(sf[:, 1:] - sf[:, :-1]))
+    out = np.where(u[:, :-1] > 0, mass_sf, mass)
+    out = np.where(np.isnan(out), -np.inf, out)
+    return out - _logsumexp(out, axis=1)[:, None]
+
+
+def _log_ndtr(x: np.ndarray) -> np.ndarray:
+    """``log Phi(x)`` elementwise, accurate in the lower tail (``erfc``)."""
+    x = np.asarray(x, dtype=np.float64)
+    out = np.empty_like(x)
+    flat, res = x.ravel(), out.ravel()
+    for k, v in enumerate(flat):
+        if v == -np.inf:
+            res[k] = -np.inf
+        elif v == np.inf:
+            res[k] = 0.0
+        elif v > -30.0:
+            res[k] = math.log(max(0.5 * math.erfc(-v / math.sqrt(2.0)), 1e-300))
+        else:  # asymptotic tail: log(phi(v) / -v)
+            res[k] = -0.5 * v * v - math.log(-v) - 0.5 * math.log(2.0 * math.pi)
+    return out
 
 
 def gnss_log_likelihood(
@@ -180,13 +368,21 @@ def gnss_log_likelihood(
     accuracy_m: float,
     params: LaneModelParams,
 ) -> np.ndarray:
-    """``log p(fix | lane j)`` ``(L,)`` of the lateral offset (densities per metre)."""
-    d = lane_offsets_m(widths_m, nearest_index, lateral_offset_m)
-    s = gnss_sigma_m(accuracy_m, params)
+    """``log p(fix | s, z, lane j)`` ``(S, B, L)`` of the lateral offset (densities per
+    metre)."""
+    d = lane_offsets_m(widths_m, nearest_index, lateral_offset_m)  # (L,)
+    z = offset_grid(params)  # (B,)
     road_w = max(float(np.sum(widths_m)), 1e-3)
     eps = params.gnss_outlier_share
-    gauss = np.exp(-0.5 * (d / s) ** 2) / (math.sqrt(2.0 * math.pi) * s)
-    return np.log((1.0 - eps) * gauss + eps / road_w + 1e-300)
+    hyps = error_hypotheses(params)
+    out = np.empty((len(hyps), z.size, d.size))
+    for si, (c, share, _) in enumerate(hyps):
+        sigma = gnss_sigma_m(accuracy_m, params, c)
+        s_w = sigma * math.sqrt(1.0 - share)
+        r = d[None, :] - sigma * math.sqrt(share) * z[:, None]  # (B, L)
+        gauss = np.exp(-0.5 * (r / s_w) ** 2) / (math.sqrt(2.0 * math.pi) * s_w)
+        out[si] = np.log((1.0 - eps) * gauss + eps / road_w + 1e-300)
+    return out
 
 
 def camera_log_likelihood(likelihood: Sequence[float] | None, n: int, floor: float) -> np.ndarray:
@@ -200,29 +396,45 @@ def camera_log_likelihood(likelihood: Sequence[float] | None, n: int, floor: flo
 
 
 def log_emission(obs: LaneObservation, params: LaneModelParams) -> np.ndarray:
-    """Log emission ``(L,)`` of one step: camera term + GNSS lateral term."""
+    """Log emission ``(S, B, L)`` of one step: camera term + GNSS lateral term."""
     widths = [lane.width_m for lane in obs.lanes]
-    return camera_log_likelihood(
-        obs.camera_likelihood, len(widths), params.camera_floor
-    ) + gnss_log_likelihood(
+    if not 1 <= len(widths) <= MAX_STATE_LANES:
+        raise ValueError(f"a step needs 1..{MAX_STATE_LANES} lanes, got {len(widths)}")
+    cam = camera_log_likelihood(obs.camera_likelihood, len(widths), params.camera_floor)
+    return cam[None, None, :] + gnss_log_likelihood(
         widths, obs.nearest_lane_index, obs.lateral_offset_m, obs.accuracy_m, params
     )
 
 
-def max_lane_changes(dt_s: float, speed_mps: float | None, params: LaneModelParams) -> int:
-    """Most boundaries crossable in ``dt_s`` at ``speed_mps`` (None: by time alone)."""
-    if dt_s <= 0:
+def turn_deg(a: LaneObservation, b: LaneObservation) -> float:
+    """Change of the travel direction from step ``a`` to step ``b`` (0 when unknown)."""
+    if a.heading_deg is None or b.heading_deg is None:
+        return 0.0
+    return (b.heading_deg - a.heading_deg + 180.0) % 360.0 - 180.0
+
+
+def max_lane_changes(
+    dt_s: float, speed_mps: float | None, params: LaneModelParams, lane_limit: int | None = None
+) -> int:
+    """Most boundaries crossable in ``dt_s`` at ``speed_mps`` (None: by time alone), and
+    never more than ``lane_limit`` (the lanes there are to cross: a gap of years between
+    two fixes must not size anything by its length)."""
+    if not dt_s > 0:
         return 0
     room = dt_s / params.lane_change_min_s
     if speed_mps is not None and params.lane_change_min_m > 0:
         room = min(room, speed_mps * dt_s / params.lane_change_min_m)
-    if room <= 0:
+    if not room > 0:
         return 0
+    limit = MAX_STATE_LANES if lane_limit is None else min(int(lane_limit), MAX_STATE_LANES)
+    if not math.isfinite(room) or room > limit:
+        return max(1, limit)
     return max(1, math.ceil(room - 1e-9))
 
 
 def _crossing_count_probs(dt_s: float, k_max: int, params: LaneModelParams) -> np.ndarray:
-    lam = max(dt_s, 0.0) / params.lane_change_tau_s
+    """``(k_max + 1,)`` truncated Poisson of the boundary crossings in ``dt_s``."""
+    lam = min(max(dt_s, 0.0) / params.lane_change_tau_s, 1e12)  # finite for any gap
     k = np.arange(k_max + 1)
     logp = k * math.log(max(lam, 1e-300)) - lam - np.array([math.lgamma(x + 1) for x in k])
     if lam == 0.0:
@@ -304,15 +516,17 @@ def log_transition(
     successors_of: Callable[[str], Sequence[str]],
     params: LaneModelParams,
 ) -> np.ndarray:
-    """Log transition ``(len(ids_a), len(obs_b.lanes))`` from the previous step's lanes
-    (by id) to the current carriageway; rows sum to 1 in probability."""
+    """Log lane transition ``(len(ids_a), len(obs_b.lanes))`` from the previous step's
+    lanes (by id) to the current carriageway; rows sum to 1 in probability."""
     lanes_b = obs_b.lanes
     ids_b = obs_b.lane_ids
     na, nb = len(ids_a), len(ids_b)
     cont = _continuations(ids_a, ids_b, successors_of, params.max_hops)
     if not cont:
         return np.full((na, nb), -math.log(nb))  # unrelated carriageways
-    k_max = max_lane_changes(dt_s, obs_b.speed_mps, params)
+    # no move spans more than both carriageways' lanes (expected indices of lanes that
+    # ended lie up to na beyond the current ones)
+    k_max = max_lane_changes(dt_s, obs_b.speed_mps, params, na + nb)
     pk = _crossing_count_probs(dt_s, k_max, params)
     weights = np.zeros((na, nb))
     for i in range(na):
@@ -334,6 +548,10 @@ def log_transition(
 
 
 # ------------------------------------------------------------------ chain algorithms
+#
+# A chain is a list of log emissions ``(S, B, L_t)`` and, between consecutive steps, a
+# :class:`StepTransition`. The joint transition ``lane (x) offset (x) identity`` is never
+# built: each recursion contracts the lane axis, then the offset axis.
 
 
 def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
@@ -344,100 +562,135 @@ def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     return np.squeeze(out, axis=axis)
 
 
-def _check(log_emit: Sequence[np.ndarray], log_trans: Sequence[np.ndarray]) -> None:
+def _check(log_emit: Sequence[np.ndarray], trans: Sequence[StepTransition]) -> None:
     if len(log_emit) < 1:
         raise ValueError("need at least one step")
-    if len(log_trans) != len(log_emit) - 1:
+    if len(trans) != len(log_emit) - 1:
         raise ValueError(f"{len(log_emit)} steps need {len(log_emit) - 1} transitions")
-    for t, tr in enumerate(log_trans):
-        shape = (len(log_emit[t]), len(log_emit[t + 1]))
-        if tr.shape != shape:
-            raise ValueError(f"transition {t} has shape {tr.shape}, expected {shape}")
+    cells = log_emit[0].shape[:2]
+    for t, tr in enumerate(trans):
+        la, lb = log_emit[t].shape[2], log_emit[t + 1].shape[2]
+        if tr.lane.shape != (la, lb) or log_emit[t + 1].shape[:2] != cells:
+            raise ValueError(f"transition {t} has lane shape {tr.lane.shape}, expected {(la, lb)}")
+        if tr.offset.shape != (cells[1], cells[1]):
+            raise ValueError(f"transition {t} has offset shape {tr.offset.shape}")
 
 
-def _init(log_emit: Sequence[np.ndarray], log_init: np.ndarray | None) -> np.ndarray:
-    s0 = len(log_emit[0])
-    return np.full(s0, -math.log(s0)) if log_init is None else np.asarray(log_init, float)
+def _predict(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
+    """``(S, B, L_b)`` probability after one transition from ``prob`` ``(S, B, L_a)``."""
+    lanes = prob @ np.exp(tr.lane)  # (S, B, L_b)
+    return np.einsum("szj,zy->syj", lanes, np.exp(tr.offset))
+
+
+def _retro(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
+    """The backward contraction: ``(S, B, L_a)`` from ``prob`` ``(S, B, L_b)``."""
+    cells = np.einsum("zy,syj->szj", np.exp(tr.offset), prob)
+    return cells @ np.exp(tr.lane).T
+
+
+def _normalised_exp(log_p: np.ndarray) -> tuple[np.ndarray, float]:
+    m = float(np.max(log_p))
+    p = np.exp(log_p - m)
+    return p, m
 
 
 def viterbi(
     log_emit: Sequence[np.ndarray],
-    log_trans: Sequence[np.ndarray],
-    log_init: np.ndarray | None = None,
+    trans: Sequence[StepTransition],
+    log_init: np.ndarray,
 ) -> tuple[np.ndarray, float]:
-    """Most probable state path over a chain whose state set may change per step.
+    """Most probable joint path; returns ``(lane path (T,) int, its log joint
+    probability)``. ``log_init``: ``(S, B, L_0)`` log prior of the first state.
 
-    Args:
-        log_emit: per step ``t`` an array ``(S_t,)`` of log emission likelihoods.
-        log_trans: per step ``t < T-1`` an array ``(S_t, S_{t+1})``, ``log P(j | i)``.
-        log_init: ``(S_0,)`` log prior of the first state (default uniform).
-    Returns:
-        ``(path (T,) int, log joint probability of the path)``. Ties go to the lower index.
+    The maximum over the previous state ``(z, i)`` separates like the sum does: first
+    over the lane ``i`` for each cell ``z``, then over ``z``. Ties go to the lower index.
     """
-    _check(log_emit, log_trans)
-    delta = _init(log_emit, log_init) + np.asarray(log_emit[0], float)
-    back: list[np.ndarray] = []
-    for t, tr in enumerate(log_trans):
-        scores = delta[:, None] + tr  # (S_t, S_t+1)
-        arg = np.argmax(scores, axis=0)
-        back.append(arg)
-        delta = scores[arg, np.arange(scores.shape[1])] + np.asarray(log_emit[t + 1], float)
+    _check(log_emit, trans)
+    delta = np.asarray(log_init, float) + log_emit[0]  # (S, B, L)
+    back: list[tuple[np.ndarray, np.ndarray]] = []
+    for t, tr in enumerate(trans):
+        by_lane = delta[:, :, :, None] + tr.lane[None, None]  # (S, B, La, Lb)
+        arg_i = np.argmax(by_lane, axis=2)  # (S, B, Lb)
+        best_i = np.take_along_axis(by_lane, arg_i[:, :, None, :], axis=2)[:, :, 0, :]
+        by_cell = best_i[:, :, None, :] + tr.offset[None, :, :, None]  # (S, B, B', Lb)
+        arg_z = np.argmax(by_cell, axis=1)  # (S, B', Lb)
+        delta = np.take_along_axis(by_cell, arg_z[:, None], axis=1)[:, 0] + log_emit[t + 1]
+        back.append((arg_i, arg_z))
+    s, z, j = np.unravel_index(int(np.argmax(delta)), delta.shape)
+    best = float(delta[s, z, j])
     path = np.empty(len(log_emit), dtype=np.int64)
-    path[-1] = int(np.argmax(delta))
-    best = float(delta[path[-1]])
+    path[-1] = j
     for t in range(len(back) - 1, -1, -1):
-        path[t] = back[t][path[t + 1]]
+        arg_i, arg_z = back[t]
+        z = arg_z[s, z, j]
+        j = arg_i[s, z, j]
+        path[t] = j
     return path, best
 
 
-def forward_step(
-    prior: np.ndarray | None, log_emit: np.ndarray, log_trans: np.ndarray | None
-) -> np.ndarray:
-    """One normalised forward step: ``post ∝ (prior @ T) * exp(log_emit)``.
+def _forward(pred: np.ndarray, log_emit: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(post, log c)``: the normalised ``pred * exp(log_emit)`` and the log of its
+    normaliser. When nothing the prediction allows explains the step (possible only with
+    ``jump = 0``) the chain starts afresh from the emission alone."""
+    e, m = _normalised_exp(np.asarray(log_emit, dtype=np.float64))
+    a = pred * e
+    total = float(a.sum())
+    if not total > 0:
+        a, total = e, float(e.sum())
+    return a / total, math.log(total) + m
 
-    Without a prior the prior is uniform. The one recursion both :meth:`LaneModel.step`
-    (online) and :func:`forward_backward` (offline) run.
+
+def forward_step(
+    prior: np.ndarray | None,
+    log_emit: np.ndarray,
+    trans: StepTransition | None,
+    log_init: np.ndarray | None = None,
+) -> np.ndarray:
+    """One normalised forward step: ``post ∝ predict(prior) * exp(log_emit)``, all
+    ``(S, B, L)``.
+
+    Without a prior the prediction is ``exp(log_init)``. The one recursion both
+    :meth:`LaneModel.step` (online) and :func:`forward_backward` (offline) run.
     """
-    e = np.asarray(log_emit, dtype=np.float64)
     if prior is None:
-        log_pred = np.full(e.size, -math.log(e.size))
+        if log_init is None:
+            raise ValueError("a first step needs log_init")
+        pred = np.exp(np.asarray(log_init, float))
     else:
-        with np.errstate(divide="ignore"):
-            log_pred = _logsumexp(np.log(np.asarray(prior, float))[:, None] + log_trans, axis=0)
-    a = log_pred + e
-    p = np.exp(a - np.max(a))
-    return p / p.sum()
+        if trans is None:
+            raise ValueError("a step from a prior needs its transition")
+        pred = _predict(np.asarray(prior, float), trans)
+    return _forward(pred, log_emit)[0]
 
 
 def forward_backward(
     log_emit: Sequence[np.ndarray],
-    log_trans: Sequence[np.ndarray],
-    log_init: np.ndarray | None = None,
+    trans: Sequence[StepTransition],
+    log_init: np.ndarray,
 ) -> tuple[list[np.ndarray], float, list[np.ndarray]]:
-    """Posterior marginals ``P(state_t = i | all observations)``.
+    """Joint posteriors ``P(state_t | all observations)``.
 
     Same arguments as :func:`viterbi`. Returns ``(smoothed, log evidence, filtered)``:
-    one array ``(S_t,)`` per step for the smoothed and the filtered (forward only,
-    ``P(state_t | observations up to t)``) posteriors, each summing to 1.
+    one array ``(S, B, L_t)`` per step for the smoothed and the filtered (forward only,
+    ``P(state_t | observations up to t)``) posteriors, each summing to 1. Scaled
+    recursions in probability space (no underflow however long the chain).
     """
-    _check(log_emit, log_trans)
-    init = _init(log_emit, log_init)
-    alpha = [init + np.asarray(log_emit[0], float)]
-    for t, tr in enumerate(log_trans):
-        alpha.append(
-            _logsumexp(alpha[-1][:, None] + tr, axis=0) + np.asarray(log_emit[t + 1], float)
-        )
-    beta = [np.zeros(len(log_emit[-1]))]
-    for t in range(len(log_trans) - 1, -1, -1):
-        nxt = np.asarray(log_emit[t + 1], float) + beta[0]
-        beta.insert(0, _logsumexp(log_trans[t] + nxt[None, :], axis=1))
-    log_z = float(_logsumexp(alpha[-1], axis=0))
-    post, filt = [], []
-    for a, b in zip(alpha, beta, strict=True):
-        p = np.exp(a + b - log_z)
-        post.append(p / p.sum())
-        f = np.exp(a - np.max(a))
-        filt.append(f / f.sum())
+    _check(log_emit, trans)
+    filt: list[np.ndarray] = []
+    log_z = 0.0
+    for t in range(len(log_emit)):
+        pred = np.exp(np.asarray(log_init, float)) if t == 0 else _predict(filt[-1], trans[t - 1])
+        post_t, log_c = _forward(pred, log_emit[t])
+        filt.append(post_t)
+        log_z += log_c
+    emit = [_normalised_exp(np.asarray(e, float))[0] for e in log_emit]
+    post = [filt[-1]]
+    beta = np.ones(log_emit[-1].shape)
+    for t in range(len(trans) - 1, -1, -1):
+        beta = _retro(emit[t + 1] * beta, trans[t])
+        beta /= max(float(beta.max()), 1e-300)
+        p = filt[t] * beta
+        post.insert(0, p / p.sum())
     return post, log_z, filt
 
 
@@ -458,6 +711,11 @@ class LaneModel:
         self._successors_of = successors_of
         self._succ_cache: dict[str, tuple[str, ...]] = {}
 
+    @property
+    def cells(self) -> tuple[int, int]:
+        """``(S, B)`` of every state array ``(S, B, L)``."""
+        return self.params.state_shape_cells
+
     def successors(self, lane_id: str) -> tuple[str, ...]:
         hit = self._succ_cache.get(lane_id)
         if hit is None:
@@ -469,35 +727,60 @@ class LaneModel:
     def emission(self, obs: LaneObservation) -> np.ndarray:
         return log_emission(obs, self.params)
 
-    def transition(self, prev_ids: Sequence[str], obs: LaneObservation, dt_s: float) -> np.ndarray:
-        return log_transition(prev_ids, obs, dt_s, self.successors, self.params)
+    def initial(self, obs: LaneObservation) -> np.ndarray:
+        """``(S, B, L)`` log prior of a chain's first step."""
+        return initial_log_state(self.params, len(obs.lanes))
+
+    def transition(
+        self,
+        prev_ids: Sequence[str],
+        obs: LaneObservation,
+        dt_s: float,
+        turn: float = 0.0,
+    ) -> StepTransition:
+        """From the lanes ``prev_ids`` to ``obs``'s, ``dt_s`` seconds and ``turn``
+        degrees of travel direction later."""
+        return StepTransition(
+            lane=log_transition(prev_ids, obs, dt_s, self.successors, self.params),
+            offset=offset_log_transition(dt_s, turn, self.params),
+        )
 
     def linked(self, prev_ids: Sequence[str], obs: LaneObservation) -> bool:
         """Whether the lane graph links any of ``prev_ids`` to ``obs``'s lanes (else the
-        transition is uniform: the same as starting afresh)."""
+        lane transition is uniform)."""
         return bool(_continuations(prev_ids, obs.lane_ids, self.successors, self.params.max_hops))
 
     def step(
         self,
-        prior_probs: Sequence[float] | None,
+        prior: np.ndarray | None,
         prior_ids: Sequence[str] | None,
         prior_t_s: float | None,
         obs: LaneObservation,
+        prior_heading_deg: float | None = None,
     ) -> np.ndarray:
-        """Online forward step: the posterior ``(len(obs.lanes),)`` given the previous
-        step's posterior (over the lanes ``prior_ids``, at ``prior_t_s``)."""
+        """Online forward step: the joint posterior ``(S, B, len(obs.lanes))`` given the
+        previous step's (over the lanes ``prior_ids``, at ``prior_t_s``, travelling
+        ``prior_heading_deg``)."""
         e = self.emission(obs)
-        if prior_probs is None or prior_ids is None or prior_t_s is None:
-            return forward_step(None, e, None)
+        if prior is None or prior_ids is None or prior_t_s is None:
+            return forward_step(None, e, None, self.initial(obs))
+        prior = np.asarray(prior, float)
+        if prior.shape != (*self.cells, len(prior_ids)):
+            raise ValueError(
+                f"prior has shape {prior.shape}, expected {(*self.cells, len(prior_ids))}"
+            )
         dt = max(0.0, obs.t_s - float(prior_t_s))
-        return forward_step(np.asarray(prior_probs, float), e, self.transition(prior_ids, obs, dt))
+        turn = turn_deg(replace_heading(obs, prior_heading_deg), obs)
+        return forward_step(prior, e, self.transition(prior_ids, obs, dt, turn))
 
-    def chain(self, steps: Sequence[LaneObservation]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    def chain(
+        self, steps: Sequence[LaneObservation]
+    ) -> tuple[list[np.ndarray], list[StepTransition]]:
         """Log emissions and transitions of a chain of observations (times must not go
         backwards; a backwards step counts as ``dt = 0``)."""
         emit = [self.emission(o) for o in steps]
         trans = [
-            self.transition(a.lane_ids, b, max(0.0, b.t_s - a.t_s))
+            self.transition(a.lane_ids, b, max(0.0, b.t_s - a.t_s), turn_deg(a, b))
             for a, b in zip(steps, steps[1:], strict=False)
         ]
         return emit, trans
@@ -505,15 +788,41 @@ class LaneModel:
     def decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
         """Viterbi path, smoothed and filtered posteriors of a whole chain."""
         emit, trans = self.chain(steps)
-        path, _ = viterbi(emit, trans)
-        smoothed, log_z, filtered = forward_backward(emit, trans)
+        init = self.initial(steps[0])
+        path, _ = viterbi(emit, trans, init)
+        smoothed, log_z, filtered = forward_backward(emit, trans, init)
         return DecodedChain(
             path=tuple(int(x) for x in path),
-            smoothed=tuple(smoothed),
-            filtered=tuple(filtered),
+            smoothed=tuple(lane_marginal(p) for p in smoothed),
+            filtered=tuple(lane_marginal(p) for p in filtered),
             log_evidence=log_z,
+            offset_m=tuple(self.offset_mean_m(p, o) for p, o in zip(smoothed, steps, strict=True)),
         )
+
+    def offset_mean_m(self, joint: np.ndarray, obs: LaneObservation) -> float:
+        """Posterior mean of the lateral GNSS offset (metres, > 0: the fix lies left of
+        the vehicle) under ``joint`` ``(S, B, L)`` at step ``obs``."""
+        z = offset_grid(self.params)
+        scale_m = np.array(
+            [
+                gnss_sigma_m(obs.accuracy_m, self.params, c) * math.sqrt(share)
+                for c, share, _ in error_hypotheses(self.params)
+            ]
+        )
+        w = joint.sum(axis=2)  # (S, B)
+        return float(np.sum(w * scale_m[:, None] * z[None, :]))
 
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""
         return lane_shift(a.lane_ids, b.lane_ids, i, j, self.successors, self.params)
+
+
+def lane_marginal(joint: np.ndarray) -> np.ndarray:
+    """``(L,)`` lane posterior of a joint ``(S, B, L)`` (the offset and scale summed out)."""
+    p = np.asarray(joint, float).sum(axis=(0, 1))
+    return p / p.sum()
+
+
+def replace_heading(obs: LaneObservation, heading_deg: float | None) -> LaneObservation:
+    """``obs`` with another heading (the previous step's, for :func:`turn_deg`)."""
+    return dataclasses.replace(obs, heading_deg=heading_deg)

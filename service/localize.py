@@ -29,7 +29,13 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from mapmatch.lanemodel import LaneModel, LaneModelParams, LaneObservation
+from mapmatch.lanemodel import (
+    LaneModel,
+    LaneModelParams,
+    LaneObservation,
+    initial_log_state,
+    lane_marginal,
+)
 from model.calibration import Calibration
 from model.preprocess import decode_image_scaled
 from service.track import LaneTrack, map_fingerprint
@@ -270,12 +276,14 @@ class Localizer:
             n = int(match.lane_count)
             obs = self.observe(pred, fix, match, float(t_s))
             prior = self._usable_prior(prior, obs, warnings)
-            post = self.lane_model.step(
-                None if prior is None else prior.probs_from_left,
+            joint = self.lane_model.step(
+                None if prior is None else self._prior_state(prior, warnings),
                 None if prior is None else prior.lane_ids,
                 None if prior is None else prior.t_s,
                 obs,
+                prior_heading_deg=None if prior is None else prior.heading_deg,
             )
+            post = lane_marginal(joint)
             from_left = int(np.argmax(post))
             cam = np.asarray(obs.camera_likelihood, dtype=np.float64)
             lane = LaneEstimate(
@@ -292,7 +300,13 @@ class Localizer:
                 confidence=float(post[from_left]),
             )
             track = LaneTrack(
-                match.road_id, obs.lane_ids, lane.probs_from_left, float(t_s), self.map_id
+                match.road_id,
+                obs.lane_ids,
+                lane.probs_from_left,
+                float(t_s),
+                self.map_id,
+                state=joint,
+                heading_deg=obs.heading_deg,
             )
             position = self.hdmap.snap(match, from_left)
             limit = CORRECTION_WARN_FACTOR * float(fix.accuracy_m)
@@ -330,6 +344,18 @@ class Localizer:
             timings=timings,
             observation=obs,
         )
+
+    def _prior_state(self, prior: LaneTrack, warnings: list[str]) -> np.ndarray:
+        """The prior's joint state; a track without one, or with another grid (the
+        settings changed), keeps its lane posterior and restarts the offset and scale
+        from their priors."""
+        want = (*self.lane_model.cells, prior.lane_count)
+        if prior.state is not None and prior.state.shape == want:
+            return prior.state
+        if prior.state is not None:
+            warnings.append("track's GNSS offset state ignored: the lane model's grid changed")
+        cells = np.exp(initial_log_state(self.params, 1))  # (S, B, 1), sums to 1
+        return cells * np.asarray(prior.probs_from_left, dtype=np.float64)[None, None, :]
 
     def _usable_prior(
         self, prior: LaneTrack | None, obs: LaneObservation, warnings: list[str]

@@ -98,6 +98,20 @@ class Settings(BaseSettings):
     gnss_outlier_share: float = Field(0.02, ge=0.0, lt=1.0)
     #: Successor steps searched to link the lanes of consecutive steps.
     lane_max_hops: int = Field(4, ge=0, le=64)
+    #: Share of the GNSS error variance that is a slowly varying lateral offset (the
+    #: rest is white, independent from fix to fix); 0 takes every fix as independent.
+    gnss_offset_share: float = Field(0.75, ge=0.0, lt=1.0)
+    #: Time constant of the offset's Gauss-Markov drift, s.
+    gnss_offset_tau_s: float = Field(30.0, gt=0.0)
+    #: Offset grid: cells (odd) over +-span stationary sigmas of the offset.
+    gnss_offset_cells: int = Field(15, ge=1, le=101)
+    gnss_offset_span: float = Field(3.0, gt=0.0, le=10.0)
+    #: Factors the stated accuracy may be off by (the true sigma is factor x stated), and
+    #: their prior weights.
+    gnss_scale_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
+    gnss_scale_prior: tuple[float, ...] = (0.25, 0.5, 0.25)
+    #: Prior probability that a receiver's error is white (no offset; every scale again).
+    gnss_white_prior: float = Field(0.3, ge=0.0, lt=1.0)
 
     @field_validator("map_origin", mode="before")
     @classmethod
@@ -132,6 +146,13 @@ class Settings(BaseSettings):
             gnss_sigma_floor_m=self.gnss_sigma_floor_m,
             gnss_outlier_share=self.gnss_outlier_share,
             max_hops=self.lane_max_hops,
+            gnss_offset_share=self.gnss_offset_share,
+            gnss_offset_tau_s=self.gnss_offset_tau_s,
+            gnss_offset_cells=self.gnss_offset_cells,
+            gnss_offset_span=self.gnss_offset_span,
+            gnss_scale_factors=self.gnss_scale_factors,
+            gnss_scale_prior=self.gnss_scale_prior,
+            gnss_white_prior=self.gnss_white_prior,
         )
 
 

@@ -1,13 +1,19 @@
 """Stateless temporal smoothing: the lane model's filter state in a signed track token.
 
 The service keeps no per-client state. Each answer carries a *track token*: the lane
-posterior over the matched carriageway's lanes (counted from the left), the ids of those
-lanes, the road id, the time and the map it belongs to, signed with HMAC-SHA256 under a
-server secret. The next request sends it back and the lane model
+model's joint posterior over (accuracy scale, GNSS offset cell, lane) on the matched
+carriageway, the lane posterior (counted from the left), the ids of those lanes, the road
+id, the travel direction, the time and the map it belongs to, signed with HMAC-SHA256
+under a server secret. The next request sends it back and the lane model
 (:mod:`mapmatch.lanemodel`) runs one forward step from it, the very step the offline
-filter runs, so the online answer equals the batch path's filtered posterior. The
-probabilities travel as JSON floats, which round-trip exactly (``repr``), so nothing is
-lost between two requests.
+filter runs, so the online answer equals the batch path's filtered posterior.
+
+Size: the joint travels as little-endian float32 (4 bytes a cell, base64), at most
+:data:`MAX_STATE_CELLS` cells: with the default grid (3 scales x 15 offset cells) a
+token is about 0.5 KB for two lanes, 1.2 KB for six, and never more than about 23 KB.
+float32 rounding is the only loss: the online posteriors agree with the offline filter
+to within 1e-6 (``tests/service/batch/test_online_offline.py`` measures it). The lane
+probabilities travel as JSON floats, which round-trip exactly (``repr``).
 
 A token that does not verify, or whose payload is out of range in any field, is ignored
 with a warning; :meth:`TrackCodec.decode` never raises.
@@ -24,11 +30,16 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-TOKEN_VERSION = "t2"
+import numpy as np
+
+TOKEN_VERSION = "t3"
 #: Clock disagreement tolerated between the token's time and the request's, seconds.
 CLOCK_SLACK_S = 2.0
 #: Limits of a decoded payload (a signed token still only carries what we minted).
 MAX_LANES = 64
+#: Most cells of a joint state (scales x offset cells x lanes): 23 KB of token at most.
+MAX_STATE_CELLS = 4096
+_STATE_SUM_TOLERANCE = 1e-4  # float32 cells
 MAX_ID_CHARS = 128
 MAX_TIME_S = 1e11
 _SUM_TOLERANCE = 1e-6
@@ -44,6 +55,9 @@ class LaneTrack:
     ``i`` counted from the left in the direction of travel; the entries sum to 1.
     ``t_s`` is seconds on the client's clock (its ``timestamp``) or, when the client sends
     none, the server's Unix time. ``map_id`` identifies the map the ids belong to.
+    ``state``: the lane model's joint posterior ``(S, B, lane_count)`` (float64 in memory,
+    float32 in the token), None when only the lane posterior is known; ``heading_deg``:
+    the travel direction at ``t_s`` (clockwise from north), None when unknown.
     """
 
     road_id: str
@@ -51,6 +65,8 @@ class LaneTrack:
     probs_from_left: tuple[float, ...]
     t_s: float
     map_id: str
+    state: np.ndarray | None = None
+    heading_deg: float | None = None
 
     @property
     def lane_count(self) -> int:
@@ -99,11 +115,49 @@ def _parse(payload: Any) -> LaneTrack | None:
     total = math.fsum(p)
     if abs(total - 1.0) > _SUM_TOLERANCE:
         return None
-    return LaneTrack(r, tuple(ids), tuple(float(x) / total for x in p), float(t), m)
+    h = payload.get("h")
+    if h is not None and not (_is_real(h) and 0.0 <= h < 360.0):
+        return None
+    state = _parse_state(payload.get("c"), payload.get("s"), len(ids))
+    if state is False:
+        return None
+    return LaneTrack(
+        r,
+        tuple(ids),
+        tuple(float(x) / total for x in p),
+        float(t),
+        m,
+        state=state,
+        heading_deg=None if h is None else float(h),
+    )
+
+
+def _parse_state(cells: Any, data: Any, n_lanes: int) -> np.ndarray | None | bool:
+    """The joint ``(S, B, n_lanes)``, None when the payload has none, False when it is
+    malformed."""
+    if cells is None and data is None:
+        return None
+    if not (isinstance(cells, list) and len(cells) == 2 and isinstance(data, str)):
+        return False
+    if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 1 for c in cells):
+        return False
+    size = cells[0] * cells[1] * n_lanes
+    if size > MAX_STATE_CELLS or len(data) != -(-16 * size // 3):  # unpadded base64 of 4 B a cell
+        return False
+    try:
+        arr = np.frombuffer(_unb64(data), dtype="<f4").astype(np.float64)
+    except (ValueError, binascii.Error):
+        return False
+    if arr.size != size or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        return False
+    total = float(arr.sum())
+    if abs(total - 1.0) > _STATE_SUM_TOLERANCE:
+        return False
+    return (arr / total).reshape(cells[0], cells[1], n_lanes)
 
 
 class TrackCodec:
-    """Signs and verifies track tokens: ``t2.<payload b64url>.<hmac b64url>``.
+    """Signs and verifies track tokens: ``t3.<payload b64url>.<hmac b64url>``.
 
     The payload is compact JSON; the signature covers the version and the payload.
     :meth:`decode` never raises on a bad token: it answers ``(None, warning)``.
@@ -134,6 +188,14 @@ class TrackCodec:
             "p": [float(x) for x in track.probs_from_left],
             "t": float(track.t_s),
         }
+        if track.heading_deg is not None:
+            payload["h"] = float(track.heading_deg) % 360.0
+        if track.state is not None:
+            st = np.asarray(track.state, dtype=np.float64)
+            if st.ndim != 3 or st.shape[2] != len(track.lane_ids):
+                raise ValueError("track state shape does not match its lanes")
+            payload["c"] = [int(st.shape[0]), int(st.shape[1])]
+            payload["s"] = _b64(st.astype("<f4").tobytes())
         if _parse(payload) is None:
             raise ValueError("track out of range: cannot encode it")
         return self._seal(payload)

@@ -40,7 +40,7 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -230,12 +230,21 @@ def gnss_error(
 # ------------------------------------------------------------------ methods
 
 
-def _variants(base) -> dict[str, Callable]:
-    """Lane model variants compared (name -> params transform)."""
-    return {"model": lambda p: p}
+def _independent(p):
+    """The lane model before the offset state (main until issue 24): every fix an
+    independent measurement of its stated accuracy."""
+    return replace(
+        p,
+        gnss_offset_share=0.0,
+        gnss_offset_cells=1,
+        gnss_scale_factors=(1.0,),
+        gnss_scale_prior=(1.0,),
+        gnss_white_prior=0.0,
+    )
 
 
-VARIANTS = _variants
+#: Lane model variants compared: name -> parameters from the settings' ones.
+VARIANTS: dict[str, Callable] = {"independent": _independent, "offset": lambda p: p}
 
 
 def _run_condition(trajs, hdmap, models, kind, sigma, stated, args, timing):
@@ -366,7 +375,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"lanenav bench lanes: {path.name}: {e}", file=sys.stderr)
             return 2
         succ = successors_lookup(hdmap)
-        models = {name: LaneModel(fn(base), succ) for name, fn in VARIANTS(base).items()}
+        models = {name: LaneModel(fn(base), succ) for name, fn in VARIANTS.items()}
         trajs = load_trajectories(path, hdmap, args.hz)
         n_truth = sum(sum(1 for x in t.truth if x) for t in trajs)
         print(f"{path.name}: {len(trajs)} vehicles, {n_truth} fixes with a true lane", file=sys.stderr)  # fmt: skip
@@ -381,7 +390,7 @@ def run(args: argparse.Namespace) -> int:
                 agg["correct"][m] += v
         if not long_drive and trajs:
             long_drive = _time_long_drive(trajs, hdmap, models, args)
-    names = ["nearest", *VARIANTS(base)]
+    names = ["nearest", *VARIANTS]
     print(f"\nshare of fixes in the true lane ({sum(t['fixes'] for t in list(totals.values())[:1])} fixes a row, "
           f"{args.hz:g} Hz, {args.seeds} error draws, offset share {args.offset_share:g}, "
           f"drift tau {args.drift_tau:g} s; {'reserved EP0' if args.reserved else 'train recordings'})\n")  # fmt: skip
@@ -393,7 +402,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"| {kind} | {sigma} | {st}x | " + " | ".join(cells) + " |")
     if long_drive:
         steps = int(long_drive["steps"])
-        cells = ", ".join(f"{n} {long_drive[f'{n}_s']:.2f} s" for n in VARIANTS(base))
+        cells = ", ".join(f"{n} {long_drive[f'{n}_s']:.2f} s" for n in VARIANTS)
         print(f"\nlane-model decode of one {steps}-step drive: {cells}")
     report = {
         "files": [f.name for f in files],

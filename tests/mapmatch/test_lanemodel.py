@@ -1,10 +1,15 @@
-"""The lane model: chain algorithms against brute force, emission and transition terms."""
+"""The lane model: chain algorithms against brute force over the joint (scale, offset,
+lane) state, emission and transition terms, and what the offset state is for."""
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+import os
+import subprocess
+import sys
+import textwrap
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -14,18 +19,24 @@ from mapmatch.lanemodel import (
     LaneModel,
     LaneModelParams,
     LaneObservation,
+    StepTransition,
+    error_hypotheses,
     forward_backward,
     forward_step,
     gnss_log_likelihood,
+    initial_log_state,
     lane_offsets_m,
     log_emission,
     log_transition,
     max_lane_changes,
+    offset_log_prior,
+    offset_log_transition,
     viterbi,
 )
 
 
 def _params(**kw) -> LaneModelParams:
+    """Independent fixes (no offset, one scale) unless told otherwise."""
     base = dict(
         lane_change_tau_s=8.0,
         lane_change_min_s=2.0,
@@ -37,89 +48,135 @@ def _params(**kw) -> LaneModelParams:
         gnss_sigma_floor_m=0.5,
         gnss_outlier_share=0.0,
         max_hops=4,
+        gnss_offset_share=0.0,
+        gnss_offset_tau_s=30.0,
+        gnss_offset_cells=1,
+        gnss_offset_span=3.0,
+        gnss_scale_factors=(1.0,),
+        gnss_scale_prior=(1.0,),
+        gnss_white_prior=0.0,
     )
     base.update(kw)
     return LaneModelParams(**base)
 
 
-def _random_chain(rng: np.random.Generator, sizes: list[int]):
-    emit = [np.log(rng.uniform(0.01, 1.0, s)) for s in sizes]
+def _offset_params(**kw) -> LaneModelParams:
+    """The offset state as the settings have it."""
+    base = dict(
+        jump=1e-4,
+        camera_floor=1e-3,
+        gnss_outlier_share=0.02,
+        gnss_offset_share=0.75,
+        gnss_offset_cells=15,
+        gnss_scale_factors=(0.5, 1.0, 2.0),
+        gnss_scale_prior=(0.25, 0.5, 0.25),
+        gnss_white_prior=0.3,
+    )
+    base.update(kw)
+    return _params(**base)
+
+
+def _random_chain(rng: np.random.Generator, sizes: list[int], s: int, b: int):
+    emit = [np.log(rng.uniform(0.01, 1.0, (s, b, n))) for n in sizes]
     trans = []
-    for a, b in itertools.pairwise(sizes):
-        m = rng.uniform(0.01, 1.0, (a, b))
-        trans.append(np.log(m / m.sum(axis=1, keepdims=True)))
-    init = rng.uniform(0.1, 1.0, sizes[0])
+    for na, nb in itertools.pairwise(sizes):
+        m = rng.uniform(0.01, 1.0, (na, nb))
+        o = rng.uniform(0.01, 1.0, (b, b))
+        trans.append(
+            StepTransition(
+                np.log(m / m.sum(axis=1, keepdims=True)), np.log(o / o.sum(axis=1, keepdims=True))
+            )
+        )
+    init = rng.uniform(0.1, 1.0, (s, b, sizes[0]))
     return emit, trans, np.log(init / init.sum())
 
 
+def _paths(sizes, s, b):
+    """Every joint path: the scale fixed, offset cell and lane free per step."""
+    for si in range(s):
+        per_step = [list(itertools.product(range(b), range(n))) for n in sizes]
+        for p in itertools.product(*per_step):
+            yield tuple((si, z, j) for z, j in p)
+
+
 def _joint(path, emit, trans, init) -> float:
-    s = init[path[0]] + emit[0][path[0]]
+    v = init[path[0]] + emit[0][path[0]]
     for t in range(1, len(path)):
-        s += trans[t - 1][path[t - 1], path[t]] + emit[t][path[t]]
-    return s
+        (_, z0, i0), (_, z1, i1) = path[t - 1], path[t]
+        v += trans[t - 1].lane[i0, i1] + trans[t - 1].offset[z0, z1] + emit[t][path[t]]
+    return v
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_viterbi__matches_brute_force(seed: int) -> None:
+@pytest.mark.parametrize("seed", range(4))
+def test_viterbi__matches_brute_force_over_the_joint(seed: int) -> None:
     rng = np.random.default_rng(seed)
-    sizes = [int(x) for x in rng.integers(1, 4, size=5)]
-    emit, trans, init = _random_chain(rng, sizes)
-    paths = list(itertools.product(*[range(s) for s in sizes]))
+    sizes = [int(x) for x in rng.integers(1, 3, size=4)]
+    s, b = int(rng.integers(1, 3)), int(rng.integers(1, 4))
+    emit, trans, init = _random_chain(rng, sizes, s, b)
+    paths = list(_paths(sizes, s, b))
     scores = [_joint(p, emit, trans, init) for p in paths]
     best = paths[int(np.argmax(scores))]
     path, logp = viterbi(emit, trans, init)
-    assert tuple(path.tolist()) == best
+    assert tuple(path.tolist()) == tuple(j for _, _, j in best)
     assert logp == pytest.approx(max(scores), abs=1e-9)
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_forward_backward__matches_brute_force(seed: int) -> None:
+@pytest.mark.parametrize("seed", range(4))
+def test_forward_backward__matches_brute_force_over_the_joint(seed: int) -> None:
     rng = np.random.default_rng(100 + seed)
-    sizes = [int(x) for x in rng.integers(1, 4, size=4)]
-    emit, trans, init = _random_chain(rng, sizes)
-    paths = list(itertools.product(*[range(s) for s in sizes]))
-    joint = np.exp([_joint(p, emit, trans, init) for p in paths])
-    marg = [np.zeros(s) for s in sizes]
-    for p, w in zip(paths, joint, strict=True):
-        for t, s in enumerate(p):
-            marg[t][s] += w
-    post, log_z, _ = forward_backward(emit, trans, init)
-    assert log_z == pytest.approx(math.log(joint.sum()), abs=1e-9)
+    sizes = [int(x) for x in rng.integers(1, 3, size=4)]
+    s, b = int(rng.integers(1, 3)), int(rng.integers(1, 4))
+    emit, trans, init = _random_chain(rng, sizes, s, b)
+    marg = [np.zeros((s, b, n)) for n in sizes]
+    total = 0.0
+    for p in _paths(sizes, s, b):
+        w = math.exp(_joint(p, emit, trans, init))
+        total += w
+        for t, cell in enumerate(p):
+            marg[t][cell] += w
+    post, log_z, filt = forward_backward(emit, trans, init)
+    assert log_z == pytest.approx(math.log(total), abs=1e-9)
     for got, want in zip(post, marg, strict=True):
-        np.testing.assert_allclose(got, want / joint.sum(), atol=1e-12)
+        np.testing.assert_allclose(got, want / total, atol=1e-12)
+    np.testing.assert_allclose(filt[-1], post[-1], atol=1e-12)
 
 
 def test_forward_backward__two_state_closed_form() -> None:
     # two steps, symmetric flip probability q, emissions e0=(a, 1-a), e1=(b, 1-b), uniform init:
     # P(s0=0 | obs) = a (b(1-q) + (1-b) q) / Z
     a, b, q = 0.8, 0.3, 0.1
-    emit = [np.log([a, 1 - a]), np.log([b, 1 - b])]
-    trans = [np.log([[1 - q, q], [q, 1 - q]])]
-    post, _, _ = forward_backward(emit, trans)
+    emit = [np.log([a, 1 - a]).reshape(1, 1, 2), np.log([b, 1 - b]).reshape(1, 1, 2)]
+    trans = [StepTransition(np.log([[1 - q, q], [q, 1 - q]]), np.zeros((1, 1)))]
+    init = np.log(np.full((1, 1, 2), 0.5))
+    post, _, _ = forward_backward(emit, trans, init)
     num0 = a * (b * (1 - q) + (1 - b) * q)
     num1 = (1 - a) * (b * q + (1 - b) * (1 - q))
-    assert post[0][0] == pytest.approx(num0 / (num0 + num1), abs=1e-12)
+    assert post[0][0, 0, 0] == pytest.approx(num0 / (num0 + num1), abs=1e-12)
     # and Viterbi keeps state 0 through: 0.8*0.9*0.3=0.216 > others (0.8*0.1*0.7=0.056, ...)
-    path, _ = viterbi(emit, trans)
+    path, _ = viterbi(emit, trans, init)
     assert path.tolist() == [0, 0]
 
 
 def test_viterbi__long_chain_does_not_underflow() -> None:
-    n = 5000
-    emit = [np.log([0.9, 0.1])] * n
-    trans = [np.log([[0.99, 0.01], [0.01, 0.99]])] * (n - 1)
-    path, logp = viterbi(emit, trans)
-    post, log_z, _ = forward_backward(emit, trans)
+    n = 3000
+    emit = [np.log(np.tile([0.9, 0.1], (2, 3, 1)))] * n
+    off = np.log(np.full((3, 3), 1 / 3))
+    trans = [StepTransition(np.log([[0.99, 0.01], [0.01, 0.99]]), off)] * (n - 1)
+    init = np.log(np.full((2, 3, 2), 1 / 12))
+    path, logp = viterbi(emit, trans, init)
+    post, log_z, _ = forward_backward(emit, trans, init)
     assert np.all(path == 0)
     assert np.isfinite(logp) and np.isfinite(log_z) and logp < -100
     assert all(abs(p.sum() - 1) < 1e-9 for p in post)
 
 
 def test_chain__rejects_mismatched_shapes() -> None:
+    e2, e3 = np.zeros((1, 1, 2)), np.zeros((1, 1, 3))
+    init = np.zeros((1, 1, 2))
     with pytest.raises(ValueError, match="shape"):
-        viterbi([np.zeros(2), np.zeros(3)], [np.zeros((2, 2))])
+        viterbi([e2, e3], [StepTransition(np.zeros((2, 2)), np.zeros((1, 1)))], init)
     with pytest.raises(ValueError, match="transitions"):
-        forward_backward([np.zeros(2)], [np.zeros((2, 2))])
+        forward_backward([e2], [StepTransition(np.zeros((2, 2)), np.zeros((1, 1)))], init)
 
 
 @dataclass(frozen=True)
@@ -161,7 +218,7 @@ def test_lane_offsets__sign_and_size() -> None:
 def test_gnss_log_likelihood__closed_form_with_radius_convention_and_outliers() -> None:
     p = _params(gnss_outlier_share=0.1)
     acc = 3.0  # 68 % radius -> sigma = 3 / 1.5096 = 1.987 m
-    ll = gnss_log_likelihood([3.5, 3.5, 3.5], 0, -1.75, acc, p)  # fix on the 0|1 line
+    ll = gnss_log_likelihood([3.5, 3.5, 3.5], 0, -1.75, acc, p)[0, 0]  # fix on the 0|1 line
     s = acc / RADIUS68_PER_SIGMA
     d = np.array([-1.75, 1.75, 5.25])
     want = 0.9 * np.exp(-0.5 * (d / s) ** 2) / (math.sqrt(2 * math.pi) * s) + 0.1 / 10.5
@@ -173,6 +230,7 @@ def test_gnss_log_likelihood__floor_for_overconfident_receivers() -> None:
     p = _params(gnss_sigma_floor_m=1.0)
     a = gnss_log_likelihood([3.5, 3.5], 0, -1.0, 0.01, p)  # claims 1 cm
     b = gnss_log_likelihood([3.5, 3.5], 0, -1.0, RADIUS68_PER_SIGMA * 1.0, p)  # sigma 1 m
+    assert a.shape == (1, 1, 2)
     np.testing.assert_allclose(a, b)
 
 
@@ -182,7 +240,7 @@ def test_log_emission__camera_and_gnss_multiply() -> None:
     cam = (0.05, 0.05, 0.9)  # the frame says lane 2
     e = log_emission(_obs(lanes, cam=cam, nearest=0, offset=0.0, acc=1.5), p)
     g = gnss_log_likelihood([3.5] * 3, 0, 0.0, 1.5, p)
-    np.testing.assert_allclose(e, np.log(np.array(cam)) + g)
+    np.testing.assert_allclose(e, np.log(np.array(cam))[None, None, :] + g)
     # no frame: GNSS alone
     np.testing.assert_allclose(log_emission(_obs(lanes, nearest=0, acc=1.5), p), g)
 
@@ -242,32 +300,192 @@ def test_lane_transition__unrelated_roads_are_uniform() -> None:
     np.testing.assert_allclose(t, 0.5)
 
 
+def test_max_lane_changes__capped_by_the_lanes_not_by_the_gap() -> None:
+    p = _params()
+    years = 50 * 365 * 86400.0  # a fix of 1970 before one of now
+    assert max_lane_changes(years, None, p, lane_limit=5) == 5
+    assert max_lane_changes(years, 30.0, p, lane_limit=3) == 3
+    assert max_lane_changes(math.inf, None, p, lane_limit=2) == 2
+    assert max_lane_changes(3.0, None, p, lane_limit=9) == 2  # the time bound when smaller
+
+
+def test_lane_transition__decades_between_fixes_stay_small_under_a_memory_cap() -> None:
+    """Regression (issue 21): a gap of decades made the transition allocate arrays the
+    length of the gap (21 GB). Run under a 1.5 GB address-space cap in a subprocess."""
+    code = textwrap.dedent(
+        """
+        import resource, sys
+        resource.setrlimit(resource.RLIMIT_AS, (1_500_000_000, 1_500_000_000))
+        sys.path.insert(0, sys.argv[1])
+        from tests.mapmatch.test_lanemodel import _Lane, _obs, _offset_params, _succ
+        from mapmatch.lanemodel import LaneModel
+        lanes = (_Lane("a"), _Lane("b"), _Lane("c"))
+        model = LaneModel(_offset_params(), _succ(lanes))
+        steps = [_obs(lanes, 0.0), _obs(lanes, 1.7e9), _obs(lanes, 1.7e9 + 1)]
+        dec = model.decode(steps)
+        post = model.step(None, None, None, steps[0])
+        post = model.step(post, steps[0].lane_ids, 0.0, steps[1])
+        print("ok", len(dec.path), post.shape)
+        """
+    )
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    out = subprocess.run(
+        [sys.executable, "-c", code, root], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.startswith("ok 3")
+
+
+def test_offset_transition__stationary_identity_and_turns() -> None:
+    p = _offset_params()
+    prior = np.exp(offset_log_prior(p))
+    for dt in (0.1, 1.0, 10.0, 1e6):
+        t = np.exp(offset_log_transition(dt, 0.0, p))
+        np.testing.assert_allclose(t.sum(axis=1), 1.0, atol=1e-12)
+        np.testing.assert_allclose(prior @ t, prior, atol=0.01)  # the prior is stationary
+    np.testing.assert_allclose(np.exp(offset_log_transition(0.0, 0.0, p)), np.eye(15), atol=1e-9)
+    # a slow drift: after 0.1 s at tau 30 s the offset mostly keeps its cell, but can move
+    t = np.exp(offset_log_transition(0.1, 0.0, p))
+    assert 0.9 < t[7, 7] < 0.999 and t[7, 8] > 1e-4
+    # a U-turn: the lateral offset changes sign; a quarter turn forgets it
+    flip = np.exp(offset_log_transition(0.0, 180.0, p))
+    assert int(np.argmax(flip[2])) == 12
+    np.testing.assert_allclose(np.exp(offset_log_transition(0.0, 90.0, p))[2], prior, atol=1e-9)
+
+
+def test_gnss_log_likelihood__offset_summed_out_is_the_whole_error() -> None:
+    """Summed over its prior, the offset gives back a Gaussian of the whole sigma (to
+    the grid's resolution): the offset splits the error, it does not add to it."""
+    p = _offset_params(gnss_outlier_share=0.0, gnss_offset_cells=61, gnss_offset_span=5.0)
+    acc = 3.0
+    ll = gnss_log_likelihood([3.5, 3.5, 3.5], 0, -1.0, acc, p)  # (6, 61, 3)
+    one_scale = ll[1]  # scale 1 with the offset
+    mixed = np.exp(offset_log_prior(p)) @ np.exp(one_scale)  # (3,)
+    s = acc / RADIUS68_PER_SIGMA
+    d = np.array([-1.0, 2.5, 6.0])
+    want = np.exp(-0.5 * (d / s) ** 2) / (math.sqrt(2 * math.pi) * s)
+    np.testing.assert_allclose(mixed, want, rtol=0.02)
+    assert ll.shape == (len(error_hypotheses(p)), 61, 3)
+
+
 def test_lane_model__online_steps_equal_offline_filter() -> None:
     rng = np.random.default_rng(3)
     a = (_Lane("a0", successors=("b1",)), _Lane("a1", successors=("b2",)))
     b = (_Lane("b0"), _Lane("b1"), _Lane("b2", can_change_left=False))
-    model = LaneModel(_params(jump=1e-4, camera_floor=1e-3), _succ(a + b))
+    model = LaneModel(_offset_params(), _succ(a + b))
     steps = []
     for k in range(12):
         lanes = a if k < 5 else b
         cam = rng.dirichlet(np.ones(len(lanes)))
         steps.append(
-            _obs(lanes, 0.4 * k, tuple(cam), int(rng.integers(len(lanes))), rng.normal(), 2.0)
+            replace(
+                _obs(lanes, 0.7 * k, tuple(cam), int(rng.integers(len(lanes))), rng.normal(), 2.0),
+                heading_deg=10.0 * k,
+            )
         )
     dec = model.decode(steps)
     prior = None
     for k, o in enumerate(steps):
         prev = steps[k - 1] if k else None
         prior = model.step(
-            prior, None if prev is None else prev.lane_ids, None if prev is None else prev.t_s, o
+            prior,
+            None if prev is None else prev.lane_ids,
+            None if prev is None else prev.t_s,
+            o,
+            prior_heading_deg=None if prev is None else prev.heading_deg,
         )
-        np.testing.assert_allclose(prior, dec.filtered[k], rtol=1e-10, atol=1e-13)
+        marginal = prior.sum(axis=(0, 1))
+        np.testing.assert_allclose(marginal, dec.filtered[k], rtol=1e-10, atol=1e-13)
     np.testing.assert_allclose(dec.smoothed[-1], dec.filtered[-1], rtol=1e-10)
 
 
-def test_forward_step__no_prior_is_normalised_emission() -> None:
-    post = forward_step(None, np.log([0.2, 0.6, 0.2]), None)
-    np.testing.assert_allclose(post, [0.2, 0.6, 0.2])
+def test_forward_step__no_prior_is_the_initial_state_times_emission() -> None:
+    p = _offset_params()
+    e = np.log(np.random.default_rng(0).uniform(0.1, 1.0, (6, 15, 3)))
+    init = initial_log_state(p, 3)
+    post = forward_step(None, e, None, init)
+    want = np.exp(init + e)
+    np.testing.assert_allclose(post, want / want.sum())
+
+
+def test_lane_model__without_offset_is_the_independent_fix_hmm() -> None:
+    """One cell and one scale: the joint model is the lane HMM it replaced (checked
+    against the plain independent-fix forward-backward written out here)."""
+    rng = np.random.default_rng(5)
+    lanes = (_Lane("a"), _Lane("b"), _Lane("c"))
+    p = _params(jump=1e-4, gnss_outlier_share=0.02)
+    model = LaneModel(p, _succ(lanes))
+    steps = [_obs(lanes, 1.0 * k, None, 1, rng.normal(0, 1.5), 2.5) for k in range(20)]
+    dec = model.decode(steps)
+    e = [log_emission(o, p)[0, 0] for o in steps]
+    t = [
+        np.exp(log_transition(x.lane_ids, y, 1.0, _succ(lanes), p))
+        for x, y in itertools.pairwise(steps)
+    ]
+    alpha = [np.exp(e[0]) / 3]
+    for k in range(1, 20):
+        alpha.append((alpha[-1] @ t[k - 1]) * np.exp(e[k]))
+    for k in range(20):
+        np.testing.assert_allclose(dec.filtered[k], alpha[k] / alpha[k].sum(), rtol=1e-9)
+
+
+def _widening_road(offset_m: float, n_single: int, n_double: int):
+    """A one-lane road that widens into two lanes (its lane continues as the right one,
+    a new lane opens on the left), lanes 2.8 m wide; the vehicle stays in its lane and
+    every fix lies ``offset_m`` left of it (a constant GNSS offset), 1 Hz."""
+    one = (
+        _Lane("s", width_m=2.8, can_change_left=False, can_change_right=False, successors=("r",)),
+    )
+    two = (_Lane("l", width_m=2.8), _Lane("r", width_m=2.8))
+    jitter = np.random.default_rng(0).normal(0.0, 0.2, n_single + n_double)
+    steps = []
+    for k in range(n_single + n_double):
+        if k < n_single:
+            steps.append(_obs(one, float(k), None, 0, offset_m + jitter[k], 2.5))
+        else:  # offset 1.5 m left of the right lane's centre: 0.1 m into the left lane
+            d = offset_m + jitter[k] - 2.8
+            steps.append(_obs(two, float(k), None, 0, d, 2.5))
+    return one + two, steps
+
+
+def test_lane_model__constant_offset_is_learnt_not_counted_thirty_times() -> None:
+    """A constant 1.5 m offset: the independent-fix model takes thirty fixes 0.1 m over
+    the line as thirty votes for the left lane and moves there; the offset model learns
+    the offset on the one-lane stretch and keeps the vehicle in its lane."""
+    lanes, steps = _widening_road(1.5, 15, 30)
+    succ = _succ(lanes)
+    old = LaneModel(_params(jump=1e-4, camera_floor=1e-3, gnss_outlier_share=0.02), succ).decode(
+        steps
+    )
+    new = LaneModel(_offset_params(), succ).decode(steps)
+    truth = [0] * 15 + [1] * 30  # the right lane of the two-lane road
+    wrong_old = sum(int(a != b) for a, b in zip(old.path, truth, strict=True))
+    wrong_new = sum(int(a != b) for a, b in zip(new.path, truth, strict=True))
+    assert wrong_old >= 20  # it follows the offset into the left lane
+    assert wrong_new == 0
+    assert new.offset_m[20] == pytest.approx(1.5, abs=0.5)  # and it knows the offset
+
+
+def test_lane_model__optimistic_accuracy_does_not_flip_lanes() -> None:
+    """A receiver that states half its true error (white, sigma 1.6 m, says 0.8 m) on a
+    two-lane road: the independent-fix model believes every stray fix and flips lanes;
+    the scale hypotheses learn that the receiver is optimistic."""
+    lanes = (_Lane("l"), _Lane("r"))
+    rng = np.random.default_rng(11)
+    true_sigma = 1.6
+    stated = RADIUS68_PER_SIGMA * true_sigma / 2
+    steps = [
+        _obs(lanes, float(k), None, 1, float(rng.normal(0.0, true_sigma)), stated)
+        for k in range(120)
+    ]
+    succ = _succ(lanes)
+    old = LaneModel(_params(jump=1e-4, camera_floor=1e-3, gnss_outlier_share=0.02), succ).decode(
+        steps
+    )
+    new = LaneModel(_offset_params(), succ).decode(steps)
+    acc_old = np.mean([int(j == 1) for j in old.path])
+    acc_new = np.mean([int(j == 1) for j in new.path])
+    assert acc_new >= 0.95 and acc_new >= acc_old + 0.05, (acc_old, acc_new)
 
 
 def test_params__reject_out_of_range() -> None:
@@ -275,3 +493,7 @@ def test_params__reject_out_of_range() -> None:
         _params(jump=1.0)
     with pytest.raises(ValueError, match="lane_change_tau_s"):
         _params(lane_change_tau_s=0.0)
+    with pytest.raises(ValueError, match="gnss_offset_cells"):
+        _params(gnss_offset_cells=4)
+    with pytest.raises(ValueError, match="gnss_scale_prior"):
+        _params(gnss_scale_factors=(1.0, 2.0), gnss_scale_prior=(1.0,))
