@@ -38,7 +38,7 @@ from mapmatch.lanemodel import (
 )
 from model.calibration import Calibration
 from model.preprocess import decode_image_scaled
-from service.track import LaneTrack, map_fingerprint
+from service.track import MAX_STATE_CELLS, LaneTrack, map_fingerprint
 
 if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run time
     from mapmatch import GnssFix, Guidance, HDMap, RoadMatch, SnappedPosition
@@ -305,7 +305,7 @@ class Localizer:
                 lane.probs_from_left,
                 float(t_s),
                 self.map_id,
-                state=joint,
+                state=joint if joint.size <= MAX_STATE_CELLS else None,
                 heading_deg=obs.heading_deg,
             )
             position = self.hdmap.snap(match, from_left)

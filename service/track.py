@@ -8,12 +8,14 @@ under a server secret. The next request sends it back and the lane model
 (:mod:`mapmatch.lanemodel`) runs one forward step from it, the very step the offline
 filter runs, so the online answer equals the batch path's filtered posterior.
 
-Size: the joint travels as little-endian float32 (4 bytes a cell, base64), at most
-:data:`MAX_STATE_CELLS` cells: with the default grid (3 scales x 15 offset cells) a
-token is about 0.5 KB for two lanes, 1.2 KB for six, and never more than about 23 KB.
-float32 rounding is the only loss: the online posteriors agree with the offline filter
-to within 1e-6 (``tests/service/batch/test_online_offline.py`` measures it). The lane
-probabilities travel as JSON floats, which round-trip exactly (``repr``).
+Size: the joint travels as little-endian float32 (4 bytes a cell, base64 inside the
+base64 payload: about 7.1 bytes of token a cell), at most :data:`MAX_STATE_CELLS` cells
+(a larger state, which no real carriageway needs, travels as the lane posterior alone and
+the offset restarts from its prior). With the default grid (6 receiver hypotheses x 15
+offset cells) a token is about 1.4 KB for two lanes and 4 KB for six, never more than
+about 23 KB. float32 rounding is the only loss: the online posteriors agree with the
+offline filter to within 1e-6 (``tests/service/batch/test_online_offline.py`` checks
+it). The lane probabilities travel as JSON floats, which round-trip exactly (``repr``).
 
 A token that does not verify, or whose payload is out of range in any field, is ignored
 with a warning; :meth:`TrackCodec.decode` never raises.
@@ -37,8 +39,8 @@ TOKEN_VERSION = "t3"
 CLOCK_SLACK_S = 2.0
 #: Limits of a decoded payload (a signed token still only carries what we minted).
 MAX_LANES = 64
-#: Most cells of a joint state (scales x offset cells x lanes): 23 KB of token at most.
-MAX_STATE_CELLS = 4096
+#: Most cells of a joint state (hypotheses x offset cells x lanes): 23 KB of token at most.
+MAX_STATE_CELLS = 3072
 _STATE_SUM_TOLERANCE = 1e-4  # float32 cells
 MAX_ID_CHARS = 128
 MAX_TIME_S = 1e11

@@ -7,7 +7,9 @@ import json
 
 import pytest
 
-from service.track import LaneTrack, TrackCodec, map_fingerprint
+import numpy as np
+
+from service.track import MAX_STATE_CELLS, TOKEN_VERSION, LaneTrack, TrackCodec, map_fingerprint
 
 SECRET = b"0123456789abcdef0123456789abcdef"
 
@@ -28,14 +30,14 @@ def _signed(codec: TrackCodec, payload: dict) -> str:
 
 def _seal_raw(codec: TrackCodec, raw: bytes) -> str:
     body = base64.urlsafe_b64encode(raw).rstrip(b"=").decode()
-    return f"t2.{body}.{codec._sign(body)}"
+    return f"{TOKEN_VERSION}.{body}.{codec._sign(body)}"
 
 
 def test_track_codec__round_trip_is_exact():
     codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
     probs = (0.1234567890123456, 0.6543210987654321, 1 - 0.1234567890123456 - 0.6543210987654321)
     token = codec.encode(LaneTrack("road-7", ("11", "12", "13:inv"), probs, 100.25, "m1"))
-    assert len(token) < 300 and token.startswith("t2.")
+    assert len(token) < 300 and token.startswith(f"{TOKEN_VERSION}.")
     got, warning = codec.decode(token, now_s=101.0)
     assert warning is None and got is not None
     assert got.road_id == "road-7" and got.lane_ids == ("11", "12", "13:inv")
@@ -59,7 +61,8 @@ def _tamper(token: str, **changes: object) -> str:
         (lambda c: TrackCodec(b"x" * 32, "m1", 30.0).encode(_track()), "bad signature"),
         (lambda c: c.encode(_track()) + "x", "bad signature"),
         (lambda c: "garbage", "malformed"),
-        (lambda c: "t2..", "bad signature"),
+        (lambda c: f"{TOKEN_VERSION}..", "bad signature"),
+        (lambda c: "t2.e30.abc", "version"),  # a token of the lane-only model
         (lambda c: "t1.e30.abc", "version"),
         (lambda c: c.encode(_track(t_s=10.0)), "expired"),
         (lambda c: c.encode(_track(t_s=200.0)), "after the request"),
@@ -117,10 +120,68 @@ def test_track_codec__signed_odd_json_is_ignored(raw):
     assert got is None and warning == "track token ignored: malformed"
 
 
+def _joint(n_lanes: int, cells=(3, 15), seed: int = 0) -> np.ndarray:
+    j = np.random.default_rng(seed).uniform(0.0, 1.0, (*cells, n_lanes))
+    j[0, 0, 0] = 1e-30  # tiny cells survive as float32 (or as 0)
+    return j / j.sum()
+
+
+def test_track_codec__joint_state_round_trips_to_float32():
+    codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
+    joint = _joint(3)
+    marg = tuple(float(x) for x in joint.sum(axis=(0, 1)))
+    track = LaneTrack("road-7", ("11", "12", "13:inv"), marg, 100.0, "m1", joint, 271.5)
+    token = codec.encode(track)
+    got, warning = codec.decode(token, now_s=101.0)
+    assert warning is None and got is not None
+    assert got.state.shape == (3, 15, 3) and got.heading_deg == 271.5
+    np.testing.assert_allclose(got.state, joint, rtol=2e-7, atol=1e-37)
+    assert got.state.sum() == pytest.approx(1.0, abs=1e-12)
+    # the stated size: about 7.1 bytes a cell (float32, base64 twice), plus the lane part
+    assert len(token) < 300 + 7.2 * joint.size
+    # the largest state a token may carry stays under 24 KB
+    big = _joint(32, (6, 16))
+    assert big.size == MAX_STATE_CELLS
+    ids = tuple(f"lane-{i}" for i in range(32))
+    m = tuple(float(x) for x in big.sum(axis=(0, 1)))
+    assert len(codec.encode(LaneTrack("r", ids, m, 100.0, "m1", big))) < 24_000
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"c": [3, 15]},  # cells without data
+        {"c": [3, 15], "s": "AAAA"},  # too short
+        {"c": [3, 15, 1], "s": "AAAA"},
+        {"c": [3.0, 15], "s": "AAAA"},
+        {"c": [True, 15], "s": "AAAA"},
+        {"c": [0, 15], "s": ""},
+        {"c": [1000, 1000], "s": "AAAA"},  # more cells than a token may hold
+        {"h": 400.0},
+        {"h": "north"},
+    ],
+)
+def test_track_codec__signed_token_with_a_bad_state_is_ignored(changes):
+    codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
+    got, warning = codec.decode(_signed(codec, {**GOOD, **changes}), now_s=101.0)
+    assert got is None and warning == "track token ignored: malformed"
+
+
+def test_track_codec__signed_state_that_is_not_a_distribution_is_ignored():
+    codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
+    for bad in (np.full(4, 0.5), np.array([1.0, 1.0, -1.0, 0.0]), np.array([np.nan, 1, 0, 0])):
+        data = base64.urlsafe_b64encode(bad.astype("<f4").tobytes()).rstrip(b"=").decode()
+        payload = {**GOOD, "c": [1, 1], "s": data}
+        got, warning = codec.decode(_signed(codec, payload), now_s=101.0)
+        assert got is None and warning == "track token ignored: malformed"
+
+
 def test_track_codec__encode_refuses_what_decode_would():
     codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
     with pytest.raises(ValueError):
         codec.encode(LaneTrack("r", ("a", "b"), (float("nan"), 0.5), 1.0, "m1"))
+    with pytest.raises(ValueError):  # a state of other lanes
+        codec.encode(LaneTrack("r", ("a", "b"), (0.5, 0.5), 1.0, "m1", _joint(3)))
 
 
 def test_map_fingerprint__differs_between_maps():

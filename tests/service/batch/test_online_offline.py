@@ -33,6 +33,7 @@ def test_online_track_equals_offline_filter(hdmap, tmp_path: Path) -> None:
     online = _localizer(hdmap, seed=1)  # the same oracle draws, frame by frame
     codec = TrackCodec(b"k" * 32, online.map_id, ttl_s=30.0)
     token = None
+    direct = None
     track = read_track(track_path)
     for k, f in enumerate(track.fixes):
         img = cv2.imread(str(tmp_path / "drive" / f.image))
@@ -44,8 +45,13 @@ def test_online_track_equals_offline_filter(hdmap, tmp_path: Path) -> None:
             assert warning is None
         loc = online.localize(pred, fix, prior=prior, t_s=f.t_s)
         token = codec.encode(loc.track)
+        # the token carries the joint state as float32: its rounding is the only loss
+        np.testing.assert_allclose(loc.lane.probs_from_left, offline.filtered[k], atol=1e-6)
+        # handed over in memory (float64) the online step is the offline one exactly
+        exact = online.localize(pred, fix, prior=direct, t_s=f.t_s)
+        direct = exact.track
         np.testing.assert_allclose(
-            loc.lane.probs_from_left, offline.filtered[k], rtol=1e-9, atol=1e-12
+            exact.lane.probs_from_left, offline.filtered[k], rtol=1e-9, atol=1e-12
         )
     # and smoothing (forward-backward) uses the future: it differs somewhere
     diffs = [

@@ -50,7 +50,7 @@ def test_localize__jpeg_on_road_answers_lane_position_guidance(client, jpeg_byte
     expected_corr = 0.4 - lane_center_east_m(lane["from_left"])  # > 0: moved left (west)
     assert pos["lateral_correction_m"] == pytest.approx(expected_corr, abs=0.3)
     assert body["guidance"] is not None and body["guidance"]["message"]
-    assert body["track"].startswith("t2.")
+    assert body["track"].startswith("t3.")
     assert set(body["timing_ms"]) == {"decode", "model", "map", "total"}
     assert body["timing_ms"]["total"] >= body["timing_ms"]["model"] > 0
     assert body["model"] == {"name": "egolanenet-test", "version": "random-0"}
