@@ -5,9 +5,8 @@ from __future__ import annotations
 import base64
 import json
 
-import pytest
-
 import numpy as np
+import pytest
 
 from service.track import MAX_STATE_CELLS, TOKEN_VERSION, LaneTrack, TrackCodec, map_fingerprint
 
