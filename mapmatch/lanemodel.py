@@ -73,9 +73,13 @@ line reads as offset drift, while a lane change (a few metres in a few seconds) 
 Without the offset (``gnss_offset_share = 0``) and with one scale (``(1.0,)``) the model
 is the independent-fix lane HMM it replaced, arithmetic for arithmetic.
 
+Offline (:meth:`LaneModel.decode`): forward-backward over the joint gives each step's lane
+posterior; the lane answered is its maximum. Viterbi over the joint is computed too, but
+its single best path commits to one offset history and answers worse (see
+:class:`DecodedChain`).
+
 The online step (:meth:`LaneModel.step`) is exactly the forward recursion of the offline
-filter (:meth:`LaneModel.decode`): the same emission and transition arrays, normalised
-at every step.
+filter: the same emission and transition arrays, normalised at every step.
 """
 
 from __future__ import annotations
@@ -230,17 +234,26 @@ class StepTransition:
 
 @dataclass(frozen=True, slots=True)
 class DecodedChain:
-    """Offline decode of a chain of observations: ``path`` (T,) the Viterbi lanes,
-    ``smoothed`` / ``filtered`` one lane posterior per step (forward-backward / forward
-    only, each summing to 1, the offset and scale summed out), ``offset_m`` the smoothed
-    posterior mean of the lateral GNSS offset per step (metres, > 0: the fix lies left of
-    where the vehicle is), ``log_evidence`` ``log P(observations)``."""
+    """Offline decode of a chain of observations.
+
+    ``path`` (T,): the lane answered at each step, the maximum of its smoothed lane
+    posterior (the decision that maximises the expected number of steps in the right
+    lane). ``viterbi_path`` (T,): the lanes of the single most probable joint path; with
+    the offset in the state that path follows one offset history and is the worse lane
+    answer (``lanenav bench lanes`` measured it below nearest-lane snapping on white
+    error at 10 Hz), so it is kept for inspection only. ``smoothed`` / ``filtered``: one
+    lane posterior per step (forward-backward / forward only, each summing to 1, the
+    receiver hypothesis and the offset summed out). ``offset_m``: the smoothed posterior
+    mean of the lateral GNSS offset per step (metres, > 0: the fix lies left of where the
+    vehicle is). ``log_evidence``: ``log P(observations)``.
+    """
 
     path: tuple[int, ...]
     smoothed: tuple[np.ndarray, ...]
     filtered: tuple[np.ndarray, ...]
     log_evidence: float
     offset_m: tuple[float, ...] = ()
+    viterbi_path: tuple[int, ...] = ()
 
 
 # ------------------------------------------------------------------ geometry and terms
@@ -786,14 +799,17 @@ class LaneModel:
         return emit, trans
 
     def decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
-        """Viterbi path, smoothed and filtered posteriors of a whole chain."""
+        """Lane answers, smoothed and filtered posteriors of a whole chain (and the joint
+        Viterbi path)."""
         emit, trans = self.chain(steps)
         init = self.initial(steps[0])
-        path, _ = viterbi(emit, trans, init)
+        best, _ = viterbi(emit, trans, init)
         smoothed, log_z, filtered = forward_backward(emit, trans, init)
+        lanes = tuple(lane_marginal(p) for p in smoothed)
         return DecodedChain(
-            path=tuple(int(x) for x in path),
-            smoothed=tuple(lane_marginal(p) for p in smoothed),
+            path=tuple(int(np.argmax(p)) for p in lanes),
+            viterbi_path=tuple(int(x) for x in best),
+            smoothed=lanes,
             filtered=tuple(lane_marginal(p) for p in filtered),
             log_evidence=log_z,
             offset_m=tuple(self.offset_mean_m(p, o) for p, o in zip(smoothed, steps, strict=True)),
