@@ -22,6 +22,7 @@ Steps of :meth:`Localizer.localize`:
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -127,6 +128,16 @@ def successors_lookup(hdmap: Any) -> Callable[[str], tuple[str, ...]]:
     return successors
 
 
+def derived_speed_mps(prior: LaneTrack | None, match: RoadMatch, t_s: float) -> float | None:
+    """Speed over ground from the previous fix of the track (its position in the token)
+    to this one, m/s; None without a previous fix or time between them."""
+    if prior is None or prior.fix_xy_m is None or not t_s > prior.t_s:
+        return None
+    dx = float(match.fix_x_m) - prior.fix_xy_m[0]
+    dy = float(match.fix_y_m) - prior.fix_xy_m[1]
+    return math.hypot(dx, dy) / (t_s - prior.t_s)
+
+
 def outside_bounds(hdmap: Any, fix: GnssFix) -> bool:
     """Whether the fix lies outside the map's area (``HDMap.contains``: the lanes'
     bounding box in the local frame, widened by the largest search radius)."""
@@ -188,12 +199,19 @@ class Localizer:
         return self.calibration.lane_likelihood(pred.probs, pred.uncertainty, lane_count)
 
     def observe(
-        self, pred: Any | None, fix: GnssFix, match: RoadMatch, t_s: float
+        self,
+        pred: Any | None,
+        fix: GnssFix,
+        match: RoadMatch,
+        t_s: float,
+        speed_mps: float | None = None,
     ) -> LaneObservation:
         """What one step tells the lane model: the fix's lateral position on ``match``
-        and, with a prediction, the camera's calibrated likelihood."""
+        and, with a prediction, the camera's calibrated likelihood. ``speed_mps``: the
+        fix's own speed if it has one, else this (derived) one."""
         cam = None if pred is None else self.camera_likelihood(pred, int(match.lane_count))
-        return LaneObservation.from_match(match, fix.accuracy_m, t_s, cam, fix.speed_mps)
+        speed = fix.speed_mps if fix.speed_mps is not None else speed_mps
+        return LaneObservation.from_match(match, fix.accuracy_m, t_s, cam, speed)
 
     def localize(
         self,
@@ -274,7 +292,9 @@ class Localizer:
             track = prior
         else:
             n = int(match.lane_count)
-            obs = self.observe(pred, fix, match, float(t_s))
+            obs = self.observe(
+                pred, fix, match, float(t_s), derived_speed_mps(prior, match, float(t_s))
+            )
             prior = self._usable_prior(prior, obs, warnings)
             joint = self.lane_model.step(
                 None if prior is None else self._prior_state(prior, warnings),
@@ -307,6 +327,7 @@ class Localizer:
                 self.map_id,
                 state=joint if joint.size <= MAX_STATE_CELLS else None,
                 heading_deg=obs.heading_deg,
+                fix_xy_m=(float(match.fix_x_m), float(match.fix_y_m)),
             )
             position = self.hdmap.snap(match, from_left)
             limit = CORRECTION_WARN_FACTOR * float(fix.accuracy_m)

@@ -41,6 +41,8 @@ CLOCK_SLACK_S = 2.0
 MAX_LANES = 64
 #: Most cells of a joint state (hypotheses x offset cells x lanes): 23 KB of token at most.
 MAX_STATE_CELLS = 3072
+#: Longest token accepted (the largest state and 64 long lane ids fit).
+MAX_TOKEN_CHARS = 32_768
 _STATE_SUM_TOLERANCE = 1e-4  # float32 cells
 MAX_ID_CHARS = 128
 MAX_TIME_S = 1e11
@@ -59,7 +61,9 @@ class LaneTrack:
     none, the server's Unix time. ``map_id`` identifies the map the ids belong to.
     ``state``: the lane model's joint posterior ``(S, B, lane_count)`` (float64 in memory,
     float32 in the token), None when only the lane posterior is known; ``heading_deg``:
-    the travel direction at ``t_s`` (clockwise from north), None when unknown.
+    the travel direction at ``t_s`` (clockwise from north), None when unknown;
+    ``fix_xy_m``: the raw fix in the map's local frame (metres), for the speed of a
+    client that sends none.
     """
 
     road_id: str
@@ -69,6 +73,7 @@ class LaneTrack:
     map_id: str
     state: np.ndarray | None = None
     heading_deg: float | None = None
+    fix_xy_m: tuple[float, float] | None = None
 
     @property
     def lane_count(self) -> int:
@@ -123,6 +128,11 @@ def _parse(payload: Any) -> LaneTrack | None:
     state = _parse_state(payload.get("c"), payload.get("s"), len(ids))
     if state is False:
         return None
+    xy = payload.get("x")
+    if xy is not None and not (
+        isinstance(xy, list) and len(xy) == 2 and all(_is_real(v) and abs(v) <= 1e8 for v in xy)
+    ):
+        return None
     return LaneTrack(
         r,
         tuple(ids),
@@ -131,6 +141,7 @@ def _parse(payload: Any) -> LaneTrack | None:
         m,
         state=state,
         heading_deg=None if h is None else float(h),
+        fix_xy_m=None if xy is None else (float(xy[0]), float(xy[1])),
     )
 
 
@@ -192,6 +203,8 @@ class TrackCodec:
         }
         if track.heading_deg is not None:
             payload["h"] = float(track.heading_deg) % 360.0
+        if track.fix_xy_m is not None:
+            payload["x"] = [float(track.fix_xy_m[0]), float(track.fix_xy_m[1])]
         if track.state is not None:
             st = np.asarray(track.state, dtype=np.float64)
             if st.ndim != 3 or st.shape[2] != len(track.lane_ids):
@@ -204,6 +217,8 @@ class TrackCodec:
 
     def decode(self, token: str, now_s: float) -> tuple[LaneTrack | None, str | None]:
         """The track in ``token`` at time ``now_s``, or ``(None, reason)`` to start afresh."""
+        if len(token) > MAX_TOKEN_CHARS:
+            return None, _MALFORMED
         parts = token.strip().split(".")
         # compare_digest raises TypeError on non-ASCII str; such a token is malformed anyway
         if not token.isascii() or len(parts) != 3:

@@ -6,7 +6,8 @@ per-frame observation: the network's two heads (run batched through
 carriageway match, the camera's calibrated lane likelihood, the GNSS lateral term and
 the snapped position of the frame alone. The offline stage then decodes the whole drive
 at once with the same lane model (:mod:`mapmatch.lanemodel`) the service steps through
-online: Viterbi for the lanes, forward-backward posteriors as their confidence, and the
+online: forward-backward over lane x GNSS offset, each fix's lane the maximum of its
+smoothed posterior (which is also its confidence), and the
 forward (filtered) posteriors, which equal what ``/localize`` would have answered with
 the track token.
 
@@ -162,6 +163,7 @@ class DriveCorrector:
                     lon_deg=f.lon_deg,
                     heading_deg=f.heading_deg,
                     accuracy_m=f.accuracy_m,
+                    speed_mps=f.speed_mps,
                     t_s=f.t_s,
                 )
             except ValueError as e:

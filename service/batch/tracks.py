@@ -57,6 +57,7 @@ _ALIASES: dict[str, tuple[str, ...]] = {
     "lon": ("lon", "lng", "long", "longitude", "lon_deg"),
     "heading": ("heading", "heading_deg", "course", "bearing"),
     "accuracy": ("accuracy", "accuracy_m", "acc", "hacc", "horizontal_accuracy"),
+    "speed": ("speed", "speed_mps", "speed_m_s", "velocity"),
     "image": ("image", "frame", "file", "filename"),
     "x": ("x", "x_m", "local_x"),
     "y": ("y", "y_m", "local_y"),
@@ -78,6 +79,8 @@ class TrackFix:
     ``row``: 1-based data row in the source (CSV: line number minus the header; GPX and
     GeoJSON: point number). ``t_s``: seconds on the track's clock. ``heading_deg``:
     clockwise from north, ``heading_derived`` True when it was computed from the track.
+    ``speed_mps``: speed over ground (m/s, the row's ``speed``, GPX ``<speed>`` or a
+    ``speed`` extension), ``speed_derived`` True when it was computed from the track.
     ``image``: the frame named by the row (path as written), if any. ``problem``: why the
     fix cannot be used (None when it can).
     """
@@ -91,6 +94,8 @@ class TrackFix:
     image: str | None = None
     heading_derived: bool = False
     problem: str | None = None
+    speed_mps: float | None = None
+    speed_derived: bool = False
 
     @property
     def usable(self) -> bool:
@@ -181,6 +186,7 @@ def _make_fix(
     *,
     need_time: bool = True,
     t_scale: float = 1.0,
+    speed: str | None = None,
 ) -> TrackFix:
     problems: list[str] = []
     t_s = lat_deg = lon_deg = heading_deg = None
@@ -209,6 +215,15 @@ def _make_fix(
             acc = a
     except ValueError:
         warnings.append(f"{where}: bad accuracy {accuracy!r}; using {DEFAULT_ACCURACY_M} m")
+    speed_mps = None
+    try:
+        v = _float(speed)
+        if v is not None:
+            if not 0.0 <= v <= 150.0:
+                raise ValueError
+            speed_mps = v
+    except ValueError:
+        warnings.append(f"{where}: bad speed {speed!r} (m/s, 0..150); derived from the track")
     image = image.strip() if image and image.strip() else None
     return TrackFix(
         row=row,
@@ -219,6 +234,7 @@ def _make_fix(
         accuracy_m=acc,
         image=image,
         problem=f"{where}: " + "; ".join(problems) if problems else None,
+        speed_mps=speed_mps,
     )
 
 
@@ -303,6 +319,7 @@ def _read_csv(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
                 warnings,
                 need_time=has_time,
                 t_scale=t_scale,
+                speed=get(values, "speed"),
             )
         )
     return fixes
@@ -420,6 +437,7 @@ def _read_gpx(path: Path, warnings: list[str], opt: _Options) -> list[TrackFix]:
                 child.get("image"),
                 warnings,
                 need_time=has_time,
+                speed=child.get("speed"),  # GPX 1.0 <speed>, or a speed extension
             )
         )
     return fixes
@@ -650,7 +668,7 @@ def read_track(
             f"{bad} of {len(fixes)} fixes unusable (kept and marked); first: "
             f"{next(f.problem for f in fixes if not f.usable)}"
         )
-    fixes = derive_headings(fixes)
+    fixes = derive_speeds(derive_headings(fixes))
     for w in warnings:
         log.warning(w)
     return Track(path=str(p), fixes=tuple(fixes), warnings=tuple(warnings))
@@ -750,4 +768,29 @@ def derive_headings(fixes: list[TrackFix]) -> list[TrackFix]:
     for k, i in enumerate(idx):
         if out[i].heading_deg is None and np.isfinite(h[k]):
             out[i] = replace(out[i], heading_deg=float(h[k]), heading_derived=True)
+    return out
+
+
+def derive_speeds(fixes: list[TrackFix]) -> list[TrackFix]:
+    """Fill missing speeds of usable fixes from the track: the distance to the
+    neighbouring usable fixes over the time between them (central where both exist);
+    given speeds are kept. GNSS noise makes a derived speed of a standing vehicle about
+    ``sigma * sqrt(2) / dt`` rather than 0: the lane model only bounds lane changes by it."""
+    idx = [i for i, f in enumerate(fixes) if f.usable and f.t_s is not None]
+    if len(idx) < 2 or all(fixes[i].speed_mps is not None for i in idx):
+        return fixes
+    lat = np.array([fixes[i].lat_deg for i in idx])
+    lon = np.array([fixes[i].lon_deg for i in idx])
+    t = np.array([fixes[i].t_s for i in idx], dtype=np.float64)
+    e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
+    lo = np.maximum(np.arange(len(idx)) - 1, 0)
+    hi = np.minimum(np.arange(len(idx)) + 1, len(idx) - 1)
+    dist = np.hypot(e[hi] - e[lo], n[hi] - n[lo])
+    dt = t[hi] - t[lo]
+    out = list(fixes)
+    for k, i in enumerate(idx):
+        if out[i].speed_mps is None and dt[k] > 0:
+            v = float(dist[k] / dt[k])
+            if math.isfinite(v):
+                out[i] = replace(out[i], speed_mps=v, speed_derived=True)
     return out

@@ -17,12 +17,12 @@ from fastapi import Request
 
 from service.errors import InvalidInput, UnsupportedMediaType
 from service.http.state import ServiceState
+from service.track import MAX_TOKEN_CHARS
 
 log = logging.getLogger(__name__)
 
 _JPEG_MAGIC = b"\xff\xd8\xff"
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-_MAX_TRACK_CHARS = 4096
 #: Fix accuracy (68 % radius, m) assumed when the client sends none.
 DEFAULT_ACCURACY_M = 5.0
 
@@ -61,7 +61,7 @@ def read_track(state: ServiceState, track: str | None, now_s: float) -> tuple[An
     fails the request."""
     if not track:
         return None, []
-    if len(track) > _MAX_TRACK_CHARS:
+    if len(track) > MAX_TOKEN_CHARS:
         return None, ["track token ignored: malformed"]
     prior, warning = state.codec.decode(track, now_s)
     if warning:
@@ -79,6 +79,7 @@ def build_call(
     heading: float | None,
     accuracy: float | None,
     timestamp: float | None,
+    speed: float | None,
     target_lane: int | None,
     maneuver: str | None,
     track: str | None,
@@ -97,6 +98,7 @@ def build_call(
         lon_deg=lon,
         heading_deg=heading,
         accuracy_m=accuracy if accuracy is not None else DEFAULT_ACCURACY_M,
+        speed_mps=speed,
         t_s=timestamp,
     )
     return LocalizeCall(data, fix, target_lane, maneuver, prior, now_s, tuple(warnings))

@@ -115,6 +115,15 @@ async def localize(
     timestamp: Annotated[
         float | None, _finite(ge=0.0, le=1e11, description="time of the frame, Unix seconds")
     ] = None,
+    speed: Annotated[
+        float | None,
+        _finite(
+            ge=0.0,
+            le=150.0,
+            description="speed over ground, m/s (default: derived from the previous fix of "
+            "the track)",
+        ),
+    ] = None,
     target_lane: Annotated[
         int | None, Form(ge=0, le=31, description="wanted lane counted from the left")
     ] = None,
@@ -135,6 +144,7 @@ async def localize(
         heading=heading,
         accuracy=accuracy,
         timestamp=timestamp,
+        speed=speed,
         target_lane=target_lane,
         maneuver=maneuver,
         track=track,

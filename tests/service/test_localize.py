@@ -168,3 +168,18 @@ def test_localizer__track_on_unlinked_lanes_restarts_with_a_warning(localizer):
         "another map" in w
         for w in localizer.localize(_prediction("left", 0), _fix(0.1), prior=other).warnings
     )
+
+
+def test_localizer__speed_derived_from_the_previous_fix_of_the_track(localizer):
+    """Without a speed, the step's speed is the distance from the previous fix (kept in
+    the track) over the time; a given speed wins."""
+    import dataclasses as dc
+
+    first = localizer.localize(_prediction("left", 1), _fix(0.0, east_m=0.0))
+    assert first.track.fix_xy_m is not None
+    moved = dc.replace(_fix(2.0), lat_deg=_fix(2.0).lat_deg + 20.0 / 111_200.0)  # 20 m north
+    second = localizer.localize(_prediction("left", 1), moved, prior=first.track)
+    assert second.observation.speed_mps == pytest.approx(10.0, rel=0.02)
+    given = dc.replace(moved, speed_mps=3.0)
+    third = localizer.localize(_prediction("left", 1), given, prior=first.track)
+    assert third.observation.speed_mps == 3.0

@@ -291,3 +291,32 @@ def test_read_track__unusable_files(tmp_path: Path) -> None:
         read_track(_write(tmp_path, "e.csv", ""))
     with pytest.raises(TrackError, match="not a readable GPX"):
         read_track(_write(tmp_path, "b.gpx", "<gpx><trk>"))
+
+
+def test_read_csv__speed_column_kept_bad_one_warned_missing_derived(tmp_path: Path) -> None:
+    rows = ["timestamp,lat,lon,speed"]
+    speeds = ["8.5", "", "-3", "9"]
+    for i, v in enumerate(speeds):
+        rows.append(f"{i},{49.0 + i * 1e-4},8.4,{v}")
+    t = read_track(_write(tmp_path, "t.csv", "\n".join(rows)))
+    f = t.fixes
+    assert f[0].speed_mps == 8.5 and not f[0].speed_derived
+    assert f[3].speed_mps == 9.0
+    # 1e-4 deg of latitude a second: 11.1 m/s, derived from the neighbours
+    assert f[1].speed_derived and f[1].speed_mps == pytest.approx(11.12, abs=0.05)
+    assert f[2].speed_derived and any("line 4" in w and "speed" in w for w in t.warnings)
+
+
+def test_read_gpx__speed_element_and_extension(tmp_path: Path) -> None:
+    gpx = """<?xml version="1.0"?>
+<gpx version="1.1" xmlns="http://www.topografix.com/GPX/1/1"
+ xmlns:gpxtpx="http://www.garmin.com/xmlschemas/TrackPointExtension/v2"><trk><trkseg>
+<trkpt lat="49.0" lon="8.4"><time>2024-05-01T12:00:00Z</time><speed>4.25</speed></trkpt>
+<trkpt lat="49.0001" lon="8.4"><time>2024-05-01T12:00:01Z</time><extensions>
+<gpxtpx:TrackPointExtension><gpxtpx:speed>7.5</gpxtpx:speed></gpxtpx:TrackPointExtension>
+</extensions></trkpt>
+<trkpt lat="49.0002" lon="8.4"><time>2024-05-01T12:00:02Z</time></trkpt>
+</trkseg></trk></gpx>"""
+    t = read_track(_write(tmp_path, "t.gpx", gpx))
+    assert [f.speed_mps for f in t.fixes[:2]] == [4.25, 7.5]
+    assert t.fixes[2].speed_derived and t.fixes[2].speed_mps == pytest.approx(11.12, abs=0.05)

@@ -92,6 +92,18 @@ def test_localize__track_token_round_trip_and_forgery_is_a_warning(client, jpeg_
     assert any("malformed" in w for w in non_ascii.json()["warnings"])
 
 
+def test_localize__speed_is_accepted_and_the_token_keeps_the_joint_state(client, jpeg_bytes):
+    first = _post(client, jpeg_bytes, timestamp=1000.0, speed="12.5")
+    assert first.status_code == 200, first.text
+    second = _post(client, jpeg_bytes, timestamp=1001.0, speed="0", track=first.json()["track"])
+    assert second.status_code == 200
+    assert not any("track" in w for w in second.json()["warnings"])
+    # the joint state makes the token KBs long: the form takes it back
+    assert len(second.json()["track"]) > 1000
+    third = _post(client, jpeg_bytes, timestamp=1002.0, track=second.json()["track"])
+    assert not any("track" in w for w in third.json()["warnings"])
+
+
 def test_localize__same_frames_converge_through_the_track(client, jpeg_bytes):
     """Repeating one frame multiplies its likelihood in: the posterior sharpens."""
     body = _post(client, jpeg_bytes, timestamp=10.0).json()
@@ -135,6 +147,9 @@ _BIG = b"\xff\xd8\xff" + b"\0" * 5000
         ("heading -inf", "jpeg", {"heading": "-inf"}, 422, "invalid_input"),
         ("accuracy zero", "jpeg", {"accuracy": "0"}, 422, "invalid_input"),
         ("timestamp negative", "jpeg", {"timestamp": "-1"}, 422, "invalid_input"),
+        ("speed negative", "jpeg", {"speed": "-0.5"}, 422, "invalid_input"),
+        ("speed NaN", "jpeg", {"speed": "nan"}, 422, "invalid_input"),
+        ("speed over 150 m/s", "jpeg", {"speed": "151"}, 422, "invalid_input"),
         ("target_lane negative", "jpeg", {"target_lane": "-1"}, 422, "invalid_input"),
         ("target_lane not int", "jpeg", {"target_lane": "1.5"}, 422, "invalid_input"),
         ("unknown maneuver", "jpeg", {"maneuver": "u-turn"}, 422, "invalid_input"),
