@@ -111,7 +111,7 @@ class Settings(BaseSettings):
     gnss_scale_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
     gnss_scale_prior: tuple[float, ...] = (0.25, 0.5, 0.25)
     #: Prior probability that a receiver's error is white (no offset; every scale again).
-    gnss_white_prior: float = Field(0.3, ge=0.0, lt=1.0)
+    gnss_white_prior: float = Field(0.5, ge=0.0, lt=1.0)
 
     @field_validator("map_origin", mode="before")
     @classmethod

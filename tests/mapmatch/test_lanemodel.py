@@ -70,7 +70,7 @@ def _offset_params(**kw) -> LaneModelParams:
         gnss_offset_cells=15,
         gnss_scale_factors=(0.5, 1.0, 2.0),
         gnss_scale_prior=(0.25, 0.5, 0.25),
-        gnss_white_prior=0.3,
+        gnss_white_prior=0.5,
     )
     base.update(kw)
     return _params(**base)
