@@ -1,16 +1,20 @@
 """The lane model: one hidden Markov model of the ego lane and the GNSS offset, online and
 offline (pure NumPy).
 
-The hidden state of a step is the triple ``(scale s, offset cell z, lane j)``:
+The hidden state of a step is the triple ``(receiver hypothesis s, offset cell z, lane j)``:
 
 * ``j``: a lane of the matched carriageway, counted from the left in the direction of
   travel;
 * ``z``: the slowly varying lateral part of the GNSS error (multipath, atmosphere, the
   receiver's own filter), in units of its stationary sigma, on a grid of
   ``gnss_offset_cells`` points over ``±gnss_offset_span`` (:func:`offset_grid`);
-* ``s``: which of ``gnss_scale_factors`` the stated accuracy is off by (a receiver that
-  states 2.5 m while it is good to 5 m has ``s = 2``); prior ``gnss_scale_prior``, fixed
-  for a drive (it is a property of the receiver, not of the moment).
+* ``s``: what kind of receiver this is (:func:`error_hypotheses`): one whose error is
+  the offset plus white noise, at a scale of ``gnss_scale_factors`` up to 1 (a receiver
+  that states 2.5 m while it is good to 1.25 m has scale 0.5), or one whose error is
+  white only (prior ``gnss_white_prior``), at every scale (2: it states half its true
+  error); scale priors ``gnss_scale_prior``. Fixed for a drive: it is a property of the
+  receiver, not of the moment. Together with the outlier share this makes the GNSS term
+  robust to a stated accuracy that is off by 2x either way.
 
 The service (one forward step per request, the joint posterior travelling in the track
 token) and the batch path (Viterbi and forward-backward over a whole drive) use this one
@@ -28,8 +32,9 @@ Emission of one step (:func:`log_emission`), the product of two independent sour
   under a Gaussian of the white sigma ``c_s sigma_w``, mixed with a uniform outlier
   density over the carriageway's width (share ``gnss_outlier_share``: errors no Gaussian
   explains). ``sigma = max(c_s gnss_radius_to_sigma accuracy_m, gnss_sigma_floor_m)`` is
-  the per-axis sigma of the whole error; ``sigma_b^2 = gnss_offset_share sigma^2`` is its
-  slowly varying part and ``sigma_w^2 = (1 - gnss_offset_share) sigma^2`` the white part.
+  the per-axis sigma of the whole error; ``sigma_b^2 = share_s sigma^2`` is its slowly
+  varying part and ``sigma_w^2 = (1 - share_s) sigma^2`` the white part, ``share_s`` the
+  hypothesis' offset share (``gnss_offset_share``, or 0 for a white receiver).
 
   Accuracy convention: ``accuracy_m`` is the **68 % horizontal radius**, as phone
   platforms report it (Android ``Location.getAccuracy``, iOS ``horizontalAccuracy``). For
@@ -41,7 +46,7 @@ Emission of one step (:func:`log_emission`), the product of two independent sour
 
 Transition between two steps ``dt_s`` apart, the product of three independent parts:
 
-* the **scale** stays;
+* the **receiver hypothesis** stays;
 * the **offset** is a first-order Gauss-Markov process (:func:`offset_log_transition`):
   ``z' = a z + sqrt(1 - a^2) n``, ``a = exp(-dt_s / gnss_offset_tau_s) cos(dpsi)``,
   ``n ~ N(0, 1)``, discretised on the grid (rows renormalised). ``dpsi`` is the turn of
@@ -70,8 +75,9 @@ thirty. A filter that takes them as independent grows certain of the lane the of
 points to; this one learns the offset instead, and a slow drift of the fixes across a lane
 line reads as offset drift, while a lane change (a few metres in a few seconds) does not.
 
-Without the offset (``gnss_offset_share = 0``) and with one scale (``(1.0,)``) the model
-is the independent-fix lane HMM it replaced, arithmetic for arithmetic.
+Without the offset (``gnss_offset_share = 0``, one cell) and with one scale (``(1.0,)``) the
+model is the independent-fix lane HMM it replaced, arithmetic for arithmetic (a test
+checks it).
 
 Offline (:meth:`LaneModel.decode`): forward-backward over the joint gives each step's lane
 posterior; the lane answered is its maximum. Viterbi over the joint is computed too, but
@@ -297,19 +303,25 @@ def offset_log_prior(params: LaneModelParams) -> np.ndarray:
 def error_hypotheses(params: LaneModelParams) -> tuple[tuple[float, float, float], ...]:
     """The receiver hypotheses ``s``: ``(scale factor, offset share, prior weight)``.
 
-    Every scale of ``gnss_scale_factors`` with the offset share ``gnss_offset_share``,
-    and, with ``gnss_white_prior > 0``, every scale again with no offset at all (a
-    receiver whose error is white: the offset hypotheses would not average its fixes).
+    With the offset (share ``gnss_offset_share``): the scales of ``gnss_scale_factors``
+    up to 1. With ``gnss_white_prior > 0``, a white receiver (no offset at all, so its
+    fixes average) at every scale. Offsets never get a scale over 1: an offset larger
+    than the stated accuracy allows would explain a lane change away, and a wrong lane
+    with a matching offset fits the fixes as well as the right lane does, so the
+    camera's occasional consistent mistake would win (``lanenav bench fusion`` on
+    training maps lost 2.6 points at 1 m with the offset at scale 2). A receiver that
+    understates its error is covered by the white hypotheses' larger scales and the
+    outlier share.
     """
     p = np.asarray(params.gnss_scale_prior, dtype=np.float64)
     p = p / p.sum()
-    w = params.gnss_white_prior
-    out = [
-        (c, params.gnss_offset_share, (1.0 - w) * float(pc))
-        for c, pc in zip(params.gnss_scale_factors, p, strict=True)
-    ]
-    if w > 0 and params.gnss_offset_share > 0:
-        out += [(c, 0.0, w * float(pc)) for c, pc in zip(params.gnss_scale_factors, p, strict=True)]
+    w = params.gnss_white_prior if params.gnss_offset_share > 0 else 0.0
+    pairs = list(zip(params.gnss_scale_factors, p, strict=True))
+    offset = [(c, pc) for c, pc in pairs if c <= 1.0] or [(1.0, 1.0)]
+    total = sum(pc for _, pc in offset)
+    out = [(c, params.gnss_offset_share, (1.0 - w) * pc / total) for c, pc in offset]
+    if w > 0:
+        out += [(c, 0.0, w * float(pc)) for c, pc in pairs]
     return tuple(out)
 
 

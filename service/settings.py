@@ -107,7 +107,8 @@ class Settings(BaseSettings):
     gnss_offset_cells: int = Field(15, ge=1, le=101)
     gnss_offset_span: float = Field(3.0, gt=0.0, le=10.0)
     #: Factors the stated accuracy may be off by (the true sigma is factor x stated), and
-    #: their prior weights.
+    #: their prior weights; the offset hypotheses use the factors up to 1 only (see
+    #: mapmatch.lanemodel.error_hypotheses).
     gnss_scale_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
     gnss_scale_prior: tuple[float, ...] = (0.25, 0.5, 0.25)
     #: Prior probability that a receiver's error is white (no offset; every scale again).

@@ -401,7 +401,7 @@ def test_lane_model__online_steps_equal_offline_filter() -> None:
 
 def test_forward_step__no_prior_is_the_initial_state_times_emission() -> None:
     p = _offset_params()
-    e = np.log(np.random.default_rng(0).uniform(0.1, 1.0, (6, 15, 3)))
+    e = np.log(np.random.default_rng(0).uniform(0.1, 1.0, (len(error_hypotheses(p)), 15, 3)))
     init = initial_log_state(p, 3)
     post = forward_step(None, e, None, init)
     want = np.exp(init + e)
