@@ -91,6 +91,7 @@ filter: the same emission and transition arrays, normalised at every step.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -347,12 +348,19 @@ def offset_log_transition(dt_s: float, turn_deg: float, params: LaneModelParams)
     Each cell holds the probability of the interval it stands for (midpoints between
     cells; the outer cells reach to infinity), not the density at its centre: over a
     short step the offset moves much less than a cell, and only the interval mass keeps
-    that slow drift (the chance of crossing into the next cell) at its true rate.
+    that slow drift (the chance of crossing into the next cell) at its true rate. The
+    coefficient ``a`` is rounded to 1e-4 so that the matrices of a drive come from a
+    small cache (online and offline round alike).
     """
-    z = offset_grid(params)
-    if z.size == 1:
+    if params.gnss_offset_cells == 1:
         return np.zeros((1, 1))
     a = math.exp(-max(dt_s, 0.0) / params.gnss_offset_tau_s) * math.cos(math.radians(turn_deg))
+    return _offset_matrix(round(a, 4), params.gnss_offset_cells, params.gnss_offset_span)
+
+
+@functools.lru_cache(maxsize=8192)
+def _offset_matrix(a: float, cells: int, span: float) -> np.ndarray:
+    z = np.linspace(-span, span, cells)
     sd = math.sqrt(max(1.0 - a * a, 1e-12))
     edges = np.concatenate([[-np.inf], (z[1:] + z[:-1]) / 2.0, [np.inf]])  # (B + 1,)
     u = (edges[None, :] - a * z[:, None]) / sd  # (B, B + 1)
@@ -366,7 +374,9 @@ def offset_log_transition(dt_s: float, turn_deg: float, params: LaneModelParams)
         mass_sf = sf[:, :-1] + np.log1p(-np.exp(sf[:, 1:] - sf[:, :-1]))
     out = np.where(u[:, :-1] > 0, mass_sf, mass)
     out = np.where(np.isnan(out), -np.inf, out)
-    return out - _logsumexp(out, axis=1)[:, None]
+    out = out - _logsumexp(out, axis=1)[:, None]
+    out.setflags(write=False)
+    return out
 
 
 def _log_ndtr(x: np.ndarray) -> np.ndarray:
@@ -400,14 +410,15 @@ def gnss_log_likelihood(
     road_w = max(float(np.sum(widths_m)), 1e-3)
     eps = params.gnss_outlier_share
     hyps = error_hypotheses(params)
-    out = np.empty((len(hyps), z.size, d.size))
-    for si, (c, share, _) in enumerate(hyps):
-        sigma = gnss_sigma_m(accuracy_m, params, c)
-        s_w = sigma * math.sqrt(1.0 - share)
-        r = d[None, :] - sigma * math.sqrt(share) * z[:, None]  # (B, L)
-        gauss = np.exp(-0.5 * (r / s_w) ** 2) / (math.sqrt(2.0 * math.pi) * s_w)
-        out[si] = np.log((1.0 - eps) * gauss + eps / road_w + 1e-300)
-    return out
+    scale = np.array([c for c, _, _ in hyps])[:, None, None]  # (S, 1, 1)
+    share = np.array([sh for _, sh, _ in hyps])[:, None, None]
+    sigma = np.maximum(
+        scale * params.gnss_radius_to_sigma * float(accuracy_m), params.gnss_sigma_floor_m
+    )
+    s_w = sigma * np.sqrt(1.0 - share)
+    r = d[None, None, :] - sigma * np.sqrt(share) * z[None, :, None]  # (S, B, L)
+    gauss = np.exp(-0.5 * (r / s_w) ** 2) / (math.sqrt(2.0 * math.pi) * s_w)
+    return np.log((1.0 - eps) * gauss + eps / road_w + 1e-300)
 
 
 def camera_log_likelihood(likelihood: Sequence[float] | None, n: int, floor: float) -> np.ndarray:
