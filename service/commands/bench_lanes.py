@@ -324,6 +324,41 @@ def _time_long_drive(trajs, hdmap, models, args) -> dict[str, float]:
     return out
 
 
+def _time_map_stage(trajs, hdmap, args) -> dict[str, float]:
+    """Median ``/localize`` map stage (ms) of each variant, chained through its track the
+    way a client sends the token back: ``Localizer.localize`` on a fixed camera
+    prediction, the variants interleaved fix by fix so that both meet the same load."""
+    from mapmatch import GnssFix
+    from mapmatch.lanemodel import RADIUS68_PER_SIGMA
+    from model import LanePrediction
+    from service.localize import Localizer
+    from service.settings import default_lane_model_params
+
+    class _Fixed:  # the camera is not what is timed: a predictor that is never called
+        threshold = 0.5
+        meta = None
+
+    flat = (1 / 3, 1 / 3, 1 / 3)
+    pred = LanePrediction("left", 0, {"left": flat, "right": flat}, {"left": 0.9, "right": 0.9}, False, (0.0, 0.0), (0.0, 1.0, -100.0))  # fmt: skip
+    base = default_lane_model_params()
+    locs = {n: Localizer(_Fixed(), hdmap, params=fn(base)) for n, fn in VARIANTS.items()}
+    times: dict[str, list[float]] = {n: [] for n in VARIANTS}
+    rng = np.random.default_rng(7)
+    acc = RADIUS68_PER_SIGMA * 1.7
+    for tr in trajs:
+        err = gnss_error(tr.t_s, "drift", 1.7, args.offset_share, args.drift_tau, rng)
+        prior = dict.fromkeys(VARIANTS)
+        for k in range(len(tr.t_s)):
+            lat, lon = hdmap.to_wgs84(*(tr.xy_m[k] + err[k]))
+            fix = GnssFix(lat, lon, float(tr.heading_deg[k]), acc, t_s=float(tr.t_s[k]))
+            for name, loc in locs.items():
+                r = loc.localize(pred, fix, prior=prior[name], t_s=float(tr.t_s[k]))
+                prior[name] = r.track
+                if r.match is not None:
+                    times[name].append(r.timings.map_ms)
+    return {f"{n}_map_ms": float(np.median(v)) for n, v in times.items() if v}
+
+
 def _floats(text: str, what: str) -> list[float]:
     try:
         vals = [float(s) for s in text.split(",") if s.strip()]
@@ -390,6 +425,7 @@ def run(args: argparse.Namespace) -> int:
                 agg["correct"][m] += v
         if not long_drive and trajs:
             long_drive = _time_long_drive(trajs, hdmap, models, args)
+            long_drive.update(_time_map_stage(trajs, hdmap, args))
     names = ["nearest", *VARIANTS]
     print(f"\nshare of fixes in the true lane ({sum(t['fixes'] for t in list(totals.values())[:1])} fixes a row, "
           f"{args.hz:g} Hz, {args.seeds} error draws, offset share {args.offset_share:g}, "
@@ -404,6 +440,12 @@ def run(args: argparse.Namespace) -> int:
         steps = int(long_drive["steps"])
         cells = ", ".join(f"{n} {long_drive[f'{n}_s']:.2f} s" for n in VARIANTS)
         print(f"\nlane-model decode of one {steps}-step drive: {cells}")
+        stage = ", ".join(
+            f"{n} {long_drive[f'{n}_map_ms']:.2f} ms"
+            for n in VARIANTS
+            if f"{n}_map_ms" in long_drive
+        )
+        print(f"/localize map stage with the track token (median, Localizer in process): {stage}")
     report = {
         "files": [f.name for f in files],
         "hz": args.hz,
