@@ -17,7 +17,7 @@ The hidden state of a step is the triple ``(receiver hypothesis s, offset cell z
   robust to a stated accuracy that is off by 2x either way.
 
 The service (one forward step per request, the joint posterior travelling in the track
-token) and the batch path (Viterbi and forward-backward over a whole drive) use this one
+token) and the batch path (forward-backward over a whole drive) use this one
 module, so that they cannot disagree. Arrays of a step are ``(S, B, L)``: scales, offset
 cells, lanes.
 

@@ -16,7 +16,7 @@ Methods: ``gnss`` the lane the raw fix lies in (snapping the fix alone); ``camer
 maximum of the calibrated camera likelihood on the matched carriageway; ``fused`` the
 Localizer's single-frame answer (camera x GNSS); ``track`` the Localizer chained through
 its track (what ``/localize`` answers with the token); ``smoothed`` the offline decode of
-the drive (``lanenav correct``: Viterbi over the same lane model). ``fused_uncal`` is the
+the drive (``lanenav correct``: forward-backward over the same lane model). ``fused_uncal`` is the
 single-frame fusion without the calibration (ablation).
 """
 

@@ -13,8 +13,9 @@ error of three kinds, each at several per-axis sigmas ``sigma`` (metres):
 ``share`` is ``--offset-share``. Every fix states the accuracy a phone would, the 68 %
 radius ``1.5096 sigma``, times ``--stated`` (0.5: an optimistic receiver, 2: a
 pessimistic one). Each trajectory is then corrected the way ``lanenav correct`` corrects
-a track without frames: carriageway match, then the lane model's offline decode (Viterbi
-over the whole trajectory).
+a track without frames: carriageway match, then the lane model's offline decode
+(forward-backward over the whole trajectory, each fix's lane the maximum of its smoothed
+posterior).
 
 Truth: the lanelets whose polygon holds the true position and whose direction is within
 45 degrees of the vehicle's yaw; within ``END_SLACK_M`` of a lanelet's end (start) its
