@@ -63,7 +63,7 @@ def settings_from_flags(**flags: Any) -> Settings:
         return Settings(**{k: v for k, v in flags.items() if v is not None})
     except ValidationError as e:
         first = e.errors()[0]
-        field = ".".join(str(p) for p in first["loc"])
+        field = ".".join(str(p) for p in first["loc"]) or "lane model"
         raise ValueError(f"bad setting {field}: {first['msg']}") from None
 
 

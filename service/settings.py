@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneModelParams
@@ -129,6 +129,13 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
+
+    @model_validator(mode="after")
+    def _lane_model_is_valid(self) -> Settings:
+        # the lane model checks what needs several fields (an odd grid, one prior weight a
+        # scale): a bad combination fails here, as one setting error, not at first use
+        self.lane_model_params()
+        return self
 
     def threads_per_process(self) -> int:
         """Intra-op threads of each process's model: ``model_threads`` or a fair share."""

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         settings = load_settings(args)
     except ValidationError as e:
         first = e.errors()[0]
-        field = ".".join(str(p) for p in first["loc"])
+        field = ".".join(str(p) for p in first["loc"]) or "lane model"
         return _fail("bad setting", ValueError(f"{field}: {first['msg']}"))
 
     from mapmatch import MapMatchError, load_map

@@ -468,3 +468,19 @@ def test_pool__model_threads_are_set_on_the_inference_thread():
         assert pool.call(threading.get_ident) == pool.call(threading.get_ident)
     finally:
         pool.shutdown()
+
+
+@pytest.mark.parametrize(
+    ("env", "value"),
+    [("LANENAV_GNSS_OFFSET_CELLS", "4"), ("LANENAV_GNSS_SCALE_PRIOR", "[1.0]")],
+)
+def test_settings__lane_model_combination_is_checked_at_load(monkeypatch, env, value):
+    """A lane-model setting that only fails with the others (an even offset grid, a prior
+    of the wrong length) is a settings error at load, not a traceback at first use."""
+    from pydantic import ValidationError
+
+    from service.settings import Settings
+
+    monkeypatch.setenv(env, value)
+    with pytest.raises(ValidationError, match="gnss_"):
+        Settings()
