@@ -116,3 +116,4 @@ def test_check_frames__matches_hand_labels_by_relative_path(tmp_path):
     # A sub-folder of the labelled root still finds its labels (tail match).
     sub = check_frames(Stub(), tmp_path / "a", 3, labels)
     assert sub["hand_labels"]["labelled_frames"] == 1
+
