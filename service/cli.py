@@ -50,6 +50,7 @@ BENCH_TARGETS: list[tuple[str, str]] = [
     ("service", "HTTP latency and throughput against a local server"),
     ("fusion", "lane accuracy of GNSS, camera and their fusion at several fix noises"),
     ("autolabel", "label quality of lanenav autolabel on simulated drives over the threshold"),
+    ("lanes", "lane accuracy of the lane model on real trajectories with simulated GNSS error"),
 ]
 
 

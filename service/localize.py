@@ -26,6 +26,7 @@ Steps of :meth:`Localizer.localize`:
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -33,10 +34,16 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from mapmatch.lanemodel import LaneModel, LaneModelParams, LaneObservation
+from mapmatch.lanemodel import (
+    LaneModel,
+    LaneModelParams,
+    LaneObservation,
+    initial_log_state,
+    lane_marginal,
+)
 from model.calibration import Calibration
 from model.preprocess import decode_image_scaled
-from service.track import LaneTrack, map_fingerprint
+from service.track import MAX_STATE_CELLS, LaneTrack, map_fingerprint
 
 if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run time
     from mapmatch import GnssFix, Guidance, HDMap, RoadMatch, SnappedPosition
@@ -147,6 +154,16 @@ def successors_lookup(hdmap: Any) -> Callable[[str], tuple[str, ...]]:
     return successors
 
 
+def derived_speed_mps(prior: LaneTrack | None, match: RoadMatch, t_s: float) -> float | None:
+    """Speed over ground from the previous fix of the track (its position in the token)
+    to this one, m/s; None without a previous fix or time between them."""
+    if prior is None or prior.fix_xy_m is None or not t_s > prior.t_s:
+        return None
+    dx = float(match.fix_x_m) - prior.fix_xy_m[0]
+    dy = float(match.fix_y_m) - prior.fix_xy_m[1]
+    return math.hypot(dx, dy) / (t_s - prior.t_s)
+
+
 def outside_bounds(hdmap: Any, fix: GnssFix) -> bool:
     """Whether the fix lies outside the map's area (``HDMap.contains``: the lanes'
     bounding box in the local frame, widened by the largest search radius)."""
@@ -211,16 +228,23 @@ class Localizer:
         return self.calibration.lane_likelihood(pred.probs, pred.uncertainty, lane_count)
 
     def observe(
-        self, pred: Any | None, fix: GnssFix, match: RoadMatch, t_s: float
+        self,
+        pred: Any | None,
+        fix: GnssFix,
+        match: RoadMatch,
+        t_s: float,
+        speed_mps: float | None = None,
     ) -> LaneObservation:
         """What one step tells the lane model: the fix's lateral position on ``match``
         and, with an *accepted* prediction, the camera's calibrated likelihood. A rejected
         (or out-of-domain) frame tells nothing: its camera term is flat, as without a
-        frame, so that a rejection means what it says."""
+        frame, so that a rejection means what it says. ``speed_mps``: the fix's own speed
+        if it has one, else this (derived) one."""
         cam = None
         if pred is not None and pred.accepted:
             cam = self.camera_likelihood(pred, int(match.lane_count))
-        return LaneObservation.from_match(match, fix.accuracy_m, t_s, cam, fix.speed_mps)
+        speed = fix.speed_mps if fix.speed_mps is not None else speed_mps
+        return LaneObservation.from_match(match, fix.accuracy_m, t_s, cam, speed)
 
     def localize(
         self,
@@ -306,14 +330,18 @@ class Localizer:
             track = prior
         else:
             n = int(match.lane_count)
-            obs = self.observe(pred, fix, match, float(t_s))
+            obs = self.observe(
+                pred, fix, match, float(t_s), derived_speed_mps(prior, match, float(t_s))
+            )
             prior = self._usable_prior(prior, obs, warnings)
-            post = self.lane_model.step(
-                None if prior is None else prior.probs_from_left,
+            joint = self.lane_model.step(
+                None if prior is None else self._prior_state(prior, warnings),
                 None if prior is None else prior.lane_ids,
                 None if prior is None else prior.t_s,
                 obs,
+                prior_heading_deg=None if prior is None else prior.heading_deg,
             )
+            post = lane_marginal(joint)
             from_left = int(np.argmax(post))
             image_probs = None
             if pred is not None:
@@ -334,7 +362,14 @@ class Localizer:
                 in_domain=in_domain,
             )
             track = LaneTrack(
-                match.road_id, obs.lane_ids, lane.probs_from_left, float(t_s), self.map_id
+                match.road_id,
+                obs.lane_ids,
+                lane.probs_from_left,
+                float(t_s),
+                self.map_id,
+                state=joint if joint.size <= MAX_STATE_CELLS else None,
+                heading_deg=obs.heading_deg,
+                fix_xy_m=(float(match.fix_x_m), float(match.fix_y_m)),
             )
             position = self.hdmap.snap(match, from_left)
             limit = CORRECTION_WARN_FACTOR * float(fix.accuracy_m)
@@ -430,6 +465,18 @@ class Localizer:
     def _domain_threshold(self) -> float:
         check = getattr(self.predictor, "domain", None)
         return float("nan") if check is None else float(check.threshold)
+
+    def _prior_state(self, prior: LaneTrack, warnings: list[str]) -> np.ndarray:
+        """The prior's joint state; a track without one, or with another grid (the
+        settings changed), keeps its lane posterior and restarts the offset and scale
+        from their priors."""
+        want = (*self.lane_model.cells, prior.lane_count)
+        if prior.state is not None and prior.state.shape == want:
+            return prior.state
+        if prior.state is not None:
+            warnings.append("track's GNSS offset state ignored: the lane model's grid changed")
+        cells = np.exp(initial_log_state(self.params, 1))  # (S, B, 1), sums to 1
+        return cells * np.asarray(prior.probs_from_left, dtype=np.float64)[None, None, :]
 
     def _usable_prior(
         self, prior: LaneTrack | None, obs: LaneObservation, warnings: list[str]

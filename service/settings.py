@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneModelParams
@@ -99,6 +99,21 @@ class Settings(BaseSettings):
     gnss_outlier_share: float = Field(0.02, ge=0.0, lt=1.0)
     #: Successor steps searched to link the lanes of consecutive steps.
     lane_max_hops: int = Field(4, ge=0, le=64)
+    #: Share of the GNSS error variance that is a slowly varying lateral offset (the
+    #: rest is white, independent from fix to fix); 0 takes every fix as independent.
+    gnss_offset_share: float = Field(0.75, ge=0.0, lt=1.0)
+    #: Time constant of the offset's Gauss-Markov drift, s.
+    gnss_offset_tau_s: float = Field(30.0, gt=0.0)
+    #: Offset grid: cells (odd) over +-span stationary sigmas of the offset.
+    gnss_offset_cells: int = Field(15, ge=1, le=101)
+    gnss_offset_span: float = Field(3.0, gt=0.0, le=10.0)
+    #: Factors the stated accuracy may be off by (the true sigma is factor x stated), and
+    #: their prior weights; the offset hypotheses use the factors up to 1 only (see
+    #: mapmatch.lanemodel.error_hypotheses).
+    gnss_scale_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
+    gnss_scale_prior: tuple[float, ...] = (0.25, 0.5, 0.25)
+    #: Prior probability that a receiver's error is white (no offset; every scale again).
+    gnss_white_prior: float = Field(0.5, ge=0.0, lt=1.0)
 
     # --- recorded tracks (lanenav correct; service.limits) ---
     #: A track file larger than this is refused before it is read, bytes.
@@ -129,6 +144,13 @@ class Settings(BaseSettings):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
 
+    @model_validator(mode="after")
+    def _lane_model_is_valid(self) -> Settings:
+        # the lane model checks what needs several fields (an odd grid, one prior weight a
+        # scale): a bad combination fails here, as one setting error, not at first use
+        self.lane_model_params()
+        return self
+
     def threads_per_process(self) -> int:
         """Intra-op threads of each process's model: ``model_threads`` or a fair share."""
         return self.model_threads or max(1, available_cores() // self.workers)
@@ -146,6 +168,13 @@ class Settings(BaseSettings):
             gnss_sigma_floor_m=self.gnss_sigma_floor_m,
             gnss_outlier_share=self.gnss_outlier_share,
             max_hops=self.lane_max_hops,
+            gnss_offset_share=self.gnss_offset_share,
+            gnss_offset_tau_s=self.gnss_offset_tau_s,
+            gnss_offset_cells=self.gnss_offset_cells,
+            gnss_offset_span=self.gnss_offset_span,
+            gnss_scale_factors=self.gnss_scale_factors,
+            gnss_scale_prior=self.gnss_scale_prior,
+            gnss_white_prior=self.gnss_white_prior,
         )
 
     def track_limits(self) -> TrackLimits:

@@ -50,7 +50,7 @@ def test_localize__jpeg_on_road_answers_lane_position_guidance(client, jpeg_byte
     expected_corr = 0.4 - lane_center_east_m(lane["from_left"])  # > 0: moved left (west)
     assert pos["lateral_correction_m"] == pytest.approx(expected_corr, abs=0.3)
     assert body["guidance"] is not None and body["guidance"]["message"]
-    assert body["track"].startswith("t2.")
+    assert body["track"].startswith("t3.")
     assert set(body["timing_ms"]) == {"decode", "model", "map", "total"}
     assert body["timing_ms"]["total"] >= body["timing_ms"]["model"] > 0
     assert body["model"] == {"name": "egolanenet-test", "version": "random-0"}
@@ -90,6 +90,18 @@ def test_localize__track_token_round_trip_and_forgery_is_a_warning(client, jpeg_
     non_ascii = _post(client, jpeg_bytes, timestamp=1001.0, track="t1.a.\u00e9")
     assert non_ascii.status_code == 200
     assert any("malformed" in w for w in non_ascii.json()["warnings"])
+
+
+def test_localize__speed_is_accepted_and_the_token_keeps_the_joint_state(client, jpeg_bytes):
+    first = _post(client, jpeg_bytes, timestamp=1000.0, speed="12.5")
+    assert first.status_code == 200, first.text
+    second = _post(client, jpeg_bytes, timestamp=1001.0, speed="0", track=first.json()["track"])
+    assert second.status_code == 200
+    assert not any("track" in w for w in second.json()["warnings"])
+    # the joint state makes the token KBs long: the form takes it back
+    assert len(second.json()["track"]) > 1000
+    third = _post(client, jpeg_bytes, timestamp=1002.0, track=second.json()["track"])
+    assert not any("track" in w for w in third.json()["warnings"])
 
 
 def test_localize__same_frames_converge_through_the_track(client, jpeg_bytes):
@@ -134,6 +146,9 @@ _BIG = b"\xff\xd8\xff" + b"\0" * 5000
         ("heading -inf", "jpeg", {"heading": "-inf"}, 422, "invalid_input"),
         ("accuracy zero", "jpeg", {"accuracy": "0"}, 422, "invalid_input"),
         ("timestamp negative", "jpeg", {"timestamp": "-1"}, 422, "invalid_input"),
+        ("speed negative", "jpeg", {"speed": "-0.5"}, 422, "invalid_input"),
+        ("speed NaN", "jpeg", {"speed": "nan"}, 422, "invalid_input"),
+        ("speed over 150 m/s", "jpeg", {"speed": "151"}, 422, "invalid_input"),
         ("target_lane negative", "jpeg", {"target_lane": "-1"}, 422, "invalid_input"),
         ("target_lane not int", "jpeg", {"target_lane": "1.5"}, 422, "invalid_input"),
         ("unknown maneuver", "jpeg", {"maneuver": "u-turn"}, 422, "invalid_input"),
@@ -525,3 +540,19 @@ def test_localize__multipart_limits_get_the_envelope_and_a_listed_status(client,
     assert r.json()["error"]["code"] == "bad_request" and r.json()["error"]["message"]
     responses = client.get("/openapi.json").json()["paths"]["/localize"]["post"]["responses"]
     assert "400" in responses
+
+
+@pytest.mark.parametrize(
+    ("env", "value"),
+    [("LANENAV_GNSS_OFFSET_CELLS", "4"), ("LANENAV_GNSS_SCALE_PRIOR", "[1.0]")],
+)
+def test_settings__lane_model_combination_is_checked_at_load(monkeypatch, env, value):
+    """A lane-model setting that only fails with the others (an even offset grid, a prior
+    of the wrong length) is a settings error at load, not a traceback at first use."""
+    from pydantic import ValidationError
+
+    from service.settings import Settings
+
+    monkeypatch.setenv(env, value)
+    with pytest.raises(ValidationError, match="gnss_"):
+        Settings()
