@@ -7,6 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.args import add_weights
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -17,12 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "recursively)",
     )
     parser.add_argument("--out", type=Path, required=True, help="adapted checkpoint (.pt)")
-    parser.add_argument(
-        "--weights",
-        type=Path,
-        default=None,
-        help="checkpoint to adapt (default: the shipped model)",
-    )
+    add_weights(parser)
     parser.add_argument(
         "--batch-size", type=int, default=16, help="frames per forward pass (statistics per batch)"
     )

@@ -12,6 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.args import add_weights
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -94,9 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="local",
         help="local: this process; ray: Ray actors (needs pip install -e '.[ray]')",
     )
-    parser.add_argument(
-        "--weights", type=Path, default=None, help="checkpoint .pt (default: the shipped model)"
-    )
+    add_weights(parser)
     parser.add_argument(
         "--threshold",
         type=float,

@@ -10,10 +10,12 @@ import json
 import sys
 from pathlib import Path
 
+from service.commands.args import add_weights
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", required=True, help="folder of real frames (searched recursively)")
-    p.add_argument("--weights", default=None, help="checkpoint (default: the shipped model)")
+    add_weights(p)
     p.add_argument("--out", default=None, help="write the full report as JSON here")
     p.add_argument(
         "--labels",

@@ -8,8 +8,8 @@ from pathlib import Path
 from service.cli import build_parser
 from service.commands.args import add_map_origin, add_weights
 
-# their owners adopt the helpers after merging (issue 19)
-NOT_YET = {"correct", "eval-real"}
+# every command has adopted the helpers
+NOT_YET: set[str] = set()
 
 
 def _subparsers(parser: argparse.ArgumentParser, prefix: str = ""):
