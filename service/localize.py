@@ -12,9 +12,12 @@ Steps of :meth:`Localizer.localize`:
 2. carriageway match of the fix (``hdmap.match_with_reason``; without a heading the
    match has no heading term, and the answer says so);
 3. with a road: the camera's calibrated lane likelihood over its ``lane_count`` lanes
-   (:meth:`model.calibration.Calibration.lane_likelihood`, both heads) **only for an
-   accepted frame**: a rejected, out-of-domain or missing frame contributes a flat camera
-   term, so the lane then comes from the fix, the map and the track alone. With the GNSS
+   (:meth:`model.calibration.Calibration.lane_likelihood`, both heads) for every frame
+   **in domain**, accepted or not (the calibration was fitted on rejected frames too, so an
+   uncertain frame's likelihood is already nearly flat; a flat term instead cost the fused
+   answer up to 2 points, MODEL.md "Rejected frames"); an out-of-domain or missing frame
+   contributes a flat camera term, so the lane then comes from the fix, the map and the
+   track alone. With the GNSS
    lateral term and the motion since the prior track, one forward step of the lane model
    (:mod:`mapmatch.lanemodel`); lane from the left = posterior maximum, ``confidence`` its
    probability (the one number to threshold: it already accounts for a rejected frame),
@@ -83,7 +86,7 @@ class LaneEstimate:
     ``accepted`` is False for an out-of-domain frame (``in_domain`` False) too, and all
     five are None/False without a frame. ``from_left``/``from_right``/``lane_count`` need
     the map: ``from_left`` is the maximum of the lane model's posterior ``probs_from_left``
-    (camera x GNSS x track, the camera flat unless ``accepted``) and ``confidence`` its
+    (camera x GNSS x track, the camera flat when out of domain) and ``confidence`` its
     probability. ``image_probs_from_left`` is the camera's calibrated likelihood alone
     (normalised; None without a frame), reported even when it was not used. Without a road
     only the chosen head's side is known (``from_left = index`` for the left head,
@@ -236,12 +239,13 @@ class Localizer:
         speed_mps: float | None = None,
     ) -> LaneObservation:
         """What one step tells the lane model: the fix's lateral position on ``match``
-        and, with an *accepted* prediction, the camera's calibrated likelihood. A rejected
-        (or out-of-domain) frame tells nothing: its camera term is flat, as without a
-        frame, so that a rejection means what it says. ``speed_mps``: the fix's own speed
-        if it has one, else this (derived) one."""
+        and, with a prediction in domain, the camera's calibrated likelihood (a rejected
+        frame's is nearly flat by itself: the calibration weighs it by its uncertainty).
+        An out-of-domain frame tells nothing the calibration can vouch for: its camera
+        term is flat, as without a frame. ``speed_mps``: the fix's own speed if it has
+        one, else this (derived) one."""
         cam = None
-        if pred is not None and pred.accepted:
+        if pred is not None and getattr(pred, "in_domain", None) is not False:
             cam = self.camera_likelihood(pred, int(match.lane_count))
         speed = fix.speed_mps if fix.speed_mps is not None else speed_mps
         return LaneObservation.from_match(match, fix.accuracy_m, t_s, cam, speed)
@@ -449,17 +453,18 @@ class Localizer:
             return ["no image: the lane comes from the fix, the map and earlier frames only"]
         if pred.accepted:
             return []
-        ignored = "; the camera is ignored: the lane comes from the fix, the map and earlier frames"
         if getattr(pred, "in_domain", None) is False:
             return [
                 f"frame out of domain: score {pred.domain_score:.2f} over the threshold "
                 f"{self._domain_threshold():.2f} (unlike the frames the model was trained "
-                f"on){ignored}"
+                "on); the camera is ignored: the lane comes from the fix, the map and "
+                "earlier frames"
             ]
         u = pred.uncertainty[pred.head]
         return [
             f"lane decision rejected: uncertainty {u:.2f} of the {pred.head} head is "
-            f"over the threshold {float(self.predictor.threshold):.2f}{ignored}"
+            f"over the threshold {float(self.predictor.threshold):.2f}; the frame counts "
+            "only as much as its calibrated likelihood says (little)"
         ]
 
     def _domain_threshold(self) -> float:

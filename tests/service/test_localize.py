@@ -170,23 +170,34 @@ def test_localizer__track_on_unlinked_lanes_restarts_with_a_warning(localizer):
     )
 
 
-def test_localizer__rejected_frame_leaves_the_lane_to_the_fix(localizer):
-    """Two rejected frames that disagree give the same answer: that of no frame."""
+def test_localizer__rejected_frame_counts_by_its_likelihood_out_of_domain_not_at_all(localizer):
+    """A rejected frame in domain still counts, by its calibrated likelihood (nearly flat
+    for an uncertain frame, so less than an accepted one); an out-of-domain frame gives
+    the answer of no frame at all, whatever it says."""
     fix = _fix(0.0, accuracy_m=8.0, east_m=lane_center_east_m(1))
+    none = localizer.localize(None, fix)
     a = localizer.localize(_prediction("left", 0, u=0.9), fix)
     b = localizer.localize(_prediction("right", 0, u=0.9), fix)
-    none = localizer.localize(None, fix)
-    assert not a.lane.accepted and not b.lane.accepted and not none.lane.accepted
-    assert a.lane.probs_from_left == pytest.approx(b.lane.probs_from_left)
-    assert a.lane.probs_from_left == pytest.approx(none.lane.probs_from_left)
-    assert a.position.lateral_correction_m == pytest.approx(b.position.lateral_correction_m)
-    assert a.lane.confidence == pytest.approx(none.lane.confidence)
+    sure = localizer.localize(_prediction("left", 0, u=0.1), fix)
+    assert not a.lane.accepted and not b.lane.accepted and sure.lane.accepted
+    assert a.lane.probs_from_left != pytest.approx(b.lane.probs_from_left)
+    assert any("calibrated likelihood" in w for w in a.warnings)
+    # the uncertain frame moves the posterior towards its lane, less than the sure one
+    p_none, p_a, p_sure = (r.lane.probs_from_left[0] for r in (none, a, sure))
+    assert p_none < p_a < p_sure
+    ood = [
+        dataclasses.replace(
+            _prediction(head, 0, u=0.1), accepted=False, domain_score=3.0, in_domain=False
+        )
+        for head in ("left", "right")
+    ]
+    x, y = (localizer.localize(p, fix) for p in ood)
+    assert x.lane.probs_from_left == pytest.approx(none.lane.probs_from_left)
+    assert y.lane.probs_from_left == pytest.approx(none.lane.probs_from_left)
+    assert x.lane.confidence == pytest.approx(none.lane.confidence)
     # the camera's own view is still reported, and differs
-    assert a.lane.image_probs_from_left != pytest.approx(b.lane.image_probs_from_left)
-    assert any("camera is ignored" in w for w in a.warnings)
-    # an accepted frame does move the answer
-    c = localizer.localize(_prediction("right", 0, u=0.1), fix)
-    assert c.lane.probs_from_left != pytest.approx(a.lane.probs_from_left)
+    assert x.lane.image_probs_from_left != pytest.approx(y.lane.image_probs_from_left)
+    assert any("camera is ignored" in w for w in x.warnings)
 
 
 def test_localizer__no_image_is_answered_from_gnss_map_and_track(localizer):
