@@ -16,6 +16,11 @@ The hidden state of a step is the triple ``(receiver hypothesis s, offset cell z
   receiver, not of the moment. Together with the outlier share this makes the GNSS term
   robust to a stated accuracy that is off by 2x either way.
 
+The service's default settings (``service/settings.py``) switch the offset and the scale
+hypotheses off (one hypothesis, one cell: every fix independent, the model before issue
+24), because with camera frames the joint state lost on ``lanenav bench fusion`` (see
+``docs/BENCHMARKS.md``, "Lane model v2: default"); the settings turn it on.
+
 The service (one forward step per request, the joint posterior travelling in the track
 token) and the batch path (forward-backward over a whole drive) use this one
 module, so that they cannot disagree. Arrays of a step are ``(S, B, L)``: scales, offset

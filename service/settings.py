@@ -101,19 +101,23 @@ class Settings(BaseSettings):
     lane_max_hops: int = Field(4, ge=0, le=64)
     #: Share of the GNSS error variance that is a slowly varying lateral offset (the
     #: rest is white, independent from fix to fix); 0 takes every fix as independent.
-    gnss_offset_share: float = Field(0.75, ge=0.0, lt=1.0)
+    #: The offset state (issue 24) is off by default: with camera frames it lost to the
+    #: independent-fix model on every row of `lanenav bench fusion` on training maps
+    #: (docs/BENCHMARKS.md, "Lane model v2: default"); 0.75 / 15 cells / factors
+    #: (0.5, 1, 2) / white prior 0.5 is the tested bias-aware setting.
+    gnss_offset_share: float = Field(0.0, ge=0.0, lt=1.0)
     #: Time constant of the offset's Gauss-Markov drift, s.
     gnss_offset_tau_s: float = Field(30.0, gt=0.0)
     #: Offset grid: cells (odd) over +-span stationary sigmas of the offset.
-    gnss_offset_cells: int = Field(15, ge=1, le=101)
+    gnss_offset_cells: int = Field(1, ge=1, le=101)
     gnss_offset_span: float = Field(3.0, gt=0.0, le=10.0)
     #: Factors the stated accuracy may be off by (the true sigma is factor x stated), and
     #: their prior weights; the offset hypotheses use the factors up to 1 only (see
     #: mapmatch.lanemodel.error_hypotheses).
-    gnss_scale_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
-    gnss_scale_prior: tuple[float, ...] = (0.25, 0.5, 0.25)
+    gnss_scale_factors: tuple[float, ...] = (1.0,)
+    gnss_scale_prior: tuple[float, ...] = (1.0,)
     #: Prior probability that a receiver's error is white (no offset; every scale again).
-    gnss_white_prior: float = Field(0.5, ge=0.0, lt=1.0)
+    gnss_white_prior: float = Field(0.0, ge=0.0, lt=1.0)
 
     # --- recorded tracks (lanenav correct; service.limits) ---
     #: A track file larger than this is refused before it is read, bytes.
