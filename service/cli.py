@@ -1,7 +1,9 @@
 """The ``lanenav`` command line.
 
 Each subcommand lives in its own module under ``service/commands/`` and exposes
-``add_arguments(parser)`` and ``run(args) -> int``. Command modules import heavy
+``add_arguments(parser)`` and ``run(args) -> int``; a command refuses bad input by
+raising ``CommandError`` (``service/commands/errors.py``), which :func:`main` prints as one
+line and turns into exit status 2. Command modules import heavy
 dependencies (torch, cv2, shapely) inside ``run`` so that ``lanenav --help`` stays fast.
 ``lanenav bench TARGET`` dispatches to ``service/commands/bench_<target>.py``.
 """
@@ -14,6 +16,8 @@ import logging
 import sys
 import textwrap
 from importlib import metadata
+
+from service.commands.errors import CommandError
 
 DESCRIPTION = (
     "lanenav: lane-level navigation from one camera frame and a coarse GNSS fix "
@@ -94,10 +98,10 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
-def _add_command(sub, name: str, help_text: str, mod) -> None:
+def _add_command(sub, name: str, help_text: str, mod, *, prefix: str = "") -> None:
     p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
     mod.add_arguments(p)
-    p.set_defaults(_run=mod.run)
+    p.set_defaults(_run=mod.run, _command=f"{prefix}{name}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench_sub = bench.add_subparsers(dest="target", required=True, metavar="TARGET")
     for target, help_text in BENCH_TARGETS:
-        _add_command(bench_sub, target, help_text, _load(f"bench_{target}"))
+        _add_command(bench_sub, target, help_text, _load(f"bench_{target}"), prefix="bench ")
     return parser
 
 
@@ -130,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(args._run(args) or 0)
+    except CommandError as e:
+        print(f"lanenav {args._command}: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

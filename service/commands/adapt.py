@@ -4,10 +4,10 @@ the backbone's batch-norm statistics on its frames (:mod:`model.adapt`)."""
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from service.commands.args import add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,16 +32,13 @@ def run(args: argparse.Namespace) -> int:
 
     weights = args.weights or DEFAULT_WEIGHTS
     if args.batch_size < 1:
-        print("lanenav adapt: --batch-size must be >= 1", file=sys.stderr)
-        return 2
+        raise CommandError("--batch-size must be >= 1")
     if args.out.resolve() == Path(weights).resolve():
-        print("lanenav adapt: --out must not overwrite --weights", file=sys.stderr)
-        return 2
+        raise CommandError("--out must not overwrite --weights")
     try:
         res = adapt_checkpoint(weights, args.frames, args.out, batch_size=args.batch_size)
     except (ModelError, OSError, ValueError) as e:
-        print(f"lanenav adapt: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     print(
         f"adapted {res.layers} batch-norm layers of {weights} on {res.frames} frames of "
         f"{args.frames} ({res.skipped} unreadable, skipped) -> {args.out}"

@@ -13,6 +13,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.errors import CommandError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -71,11 +73,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _fail(msg: str) -> int:
-    print(f"lanenav autolabel: {msg}", file=sys.stderr)
-    return 2
-
-
 def _track_file(drive: Path) -> Path:
     return drive / "track.csv" if drive.is_dir() else drive
 
@@ -99,9 +96,9 @@ def run(args: argparse.Namespace) -> int:
     from service.settings import DEFAULT_MAP_PATH
 
     if (args.images or args.video) and len(args.drives) > 1:
-        return _fail("--images and --video apply to a single drive")
+        raise CommandError("--images and --video apply to a single drive")
     if args.video is None and args.video_offset != 0.0:
-        return _fail("--video-offset needs --video")
+        raise CommandError("--video-offset needs --video")
     try:
         options = AutolabelOptions(
             min_posterior=DEFAULT_MIN_POSTERIOR
@@ -111,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except ValueError as e:
         msg = str(e).replace("min_posterior", "--min-posterior").replace("margin_s", "--margin")
-        return _fail(msg)
+        raise CommandError(msg) from e
     map_path = args.map or DEFAULT_MAP_PATH
     try:
         check_out_dir(args.out)
@@ -134,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
             drives.append(label_drive(hdmap, lane_model, track, refs, options, video=args.video))
         summary = write_labelled_folder(args.out, drives, map_path=str(map_path), options=options)
     except (BatchError, MapMatchError, ModelError, OSError, ValueError) as e:
-        return _fail(str(e))
+        raise CommandError(str(e)) from e
     share = summary.kept / summary.fixes if summary.fixes else 0.0
     print(
         f"kept {summary.kept} of {summary.fixes} fixes ({100 * share:.1f} %) at posterior >= "

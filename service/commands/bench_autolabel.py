@@ -16,11 +16,11 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import tempfile
 from pathlib import Path
 
 from service.commands.args import LOOK_CHOICES
+from service.commands.errors import CommandError
 
 #: Training maps with multi-lane carriageways (merges, highways, urban intersections).
 DEFAULT_MAPS = (
@@ -114,20 +114,16 @@ def run(args: argparse.Namespace) -> int:
 
     if args.drives < 1 or not args.seconds > 0 or not args.hz > 0 or not args.sigma > 0:
         msg = "--drives, --seconds, --hz and --sigma must be > 0"
-        print(f"lanenav bench autolabel: {msg}", file=sys.stderr)
-        return 2
+        raise CommandError(f"{msg}")
     if not args.thresholds or not args.margins:
-        print("lanenav bench autolabel: give at least one threshold and margin", file=sys.stderr)
-        return 2
+        raise CommandError("give at least one threshold and margin")
     paths = [Path(p) for p in args.map] if args.map else [MAPS_ROOT / m for m in DEFAULT_MAPS]
     reserved = {p.resolve() for p in eval_maps()}
     for p in paths:
         if p.resolve() in reserved or map_name(p) in RESERVED_FOR_EVAL:
-            print(f"lanenav bench autolabel: {p} is reserved for evaluation", file=sys.stderr)
-            return 2
+            raise CommandError(f"{p} is reserved for evaluation")
         if not p.is_file():
-            print(f"lanenav bench autolabel: no map {p}", file=sys.stderr)
-            return 2
+            raise CommandError(f"no map {p}")
     gnss = gnss_with_sigma(args.sigma)
     loose = AutolabelOptions(min_posterior=min(args.thresholds), margin_s=0.0)
     scored = []
@@ -164,8 +160,7 @@ def run(args: argparse.Namespace) -> int:
                         }
                     )
     except (BatchError, DatagenError, MapMatchError, OSError, ValueError) as e:
-        print(f"lanenav bench autolabel: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     points = label_quality(scored, args.thresholds, args.margins)
     # per drive at the defaults: are wrong labels spread thinly, or whole drives?
     for record, pair in zip(per_map, scored, strict=True):

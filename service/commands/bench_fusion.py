@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 from service.commands.args import add_look, add_mount, add_weights
+from service.commands.errors import CommandError
 
 METHODS = ("gnss", "camera", "fused", "track", "smoothed", "fused_uncal")
 #: GNSS error modes: independent per frame (single-frame figures), or correlated along
@@ -365,8 +366,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         return _run(args)
     except _BenchError as e:
-        print(f"lanenav bench fusion: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
 
 
 def _run(args: argparse.Namespace) -> int:

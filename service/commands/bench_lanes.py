@@ -46,6 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
+from service.commands.errors import CommandError
+
 KINDS = ("white", "constant", "drift")
 RESERVED_TRACK = "DR_USA_Intersection_EP0_vehicle_tracks_000.csv"
 #: Near a lanelet's end, its successors hold the true position too (metres).
@@ -364,9 +366,9 @@ def _floats(text: str, what: str) -> list[float]:
     try:
         vals = [float(s) for s in text.split(",") if s.strip()]
     except ValueError:
-        raise SystemExit(f"lanenav bench lanes: bad {what} {text!r}") from None
+        raise CommandError(f"bad {what} {text!r}") from None
     if not vals or any(not (v > 0) for v in vals):
-        raise SystemExit(f"lanenav bench lanes: {what} must be positive numbers")
+        raise CommandError(f"{what} must be positive numbers")
     return vals
 
 
@@ -377,27 +379,20 @@ def run(args: argparse.Namespace) -> int:
     from service.localize import successors_lookup
     from service.settings import default_lane_model_params
 
-    try:
-        sigmas = _floats(args.sigmas, "--sigmas")
-        stated = _floats(args.stated, "--stated")
-    except SystemExit as e:
-        print(e, file=sys.stderr)
-        return 2
+    sigmas = _floats(args.sigmas, "--sigmas")
+    stated = _floats(args.stated, "--stated")
     kinds = [k.strip() for k in args.kinds.split(",") if k.strip()]
     if not kinds or any(k not in KINDS for k in kinds):
-        print(f"lanenav bench lanes: --kinds must be among {', '.join(KINDS)}", file=sys.stderr)
-        return 2
+        raise CommandError(f"--kinds must be among {', '.join(KINDS)}")
     if not (args.hz > 0 and args.seeds >= 1 and 0 <= args.offset_share < 1):
-        print("lanenav bench lanes: --hz > 0, --seeds >= 1, 0 <= --offset-share < 1", file=sys.stderr)  # fmt: skip
-        return 2
+        raise CommandError("--hz > 0, --seeds >= 1, 0 <= --offset-share < 1")
     tracks_dir, maps_dir = Path(args.tracks), Path(args.maps)
     files = (
         [tracks_dir / RESERVED_TRACK] if args.reserved else sorted(tracks_dir.glob("*_train.csv"))
     )
     files = [f for f in files if f.is_file() and map_for(f, maps_dir).is_file()]
     if not files:
-        print(f"lanenav bench lanes: no INTERACTION tracks with maps in {tracks_dir}", file=sys.stderr)  # fmt: skip
-        return 2
+        raise CommandError(f"no INTERACTION tracks with maps in {tracks_dir}")
     base = default_lane_model_params()
     t_start = time.perf_counter()
     per_file: dict = {}
@@ -408,8 +403,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             hdmap = HDMap.load(map_for(path, maps_dir))
         except (MapMatchError, OSError) as e:
-            print(f"lanenav bench lanes: {path.name}: {e}", file=sys.stderr)
-            return 2
+            raise CommandError(f"{path.name}: {e}") from e
         succ = successors_lookup(hdmap)
         models = {name: LaneModel(fn(base), succ) for name, fn in VARIANTS.items()}
         trajs = load_trajectories(path, hdmap, args.hz)

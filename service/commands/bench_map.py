@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 import time
+
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,8 +62,7 @@ def run(args: argparse.Namespace) -> int:
             if os.path.exists(os.path.join(shared, *rel)):
                 paths.append(os.path.join(shared, *rel))
     if args.fixes < 100:
-        print("lanenav bench map: --fixes must be >= 100", file=sys.stderr)
-        return 2
+        raise CommandError("--fixes must be >= 100")
     print(f"{'map':<22} {'lanes':>5} {'load s':>7} {'mode':<7} {'fixes/s':>10} {'matched':>8}")
     for p in paths:
         try:
@@ -70,8 +70,7 @@ def run(args: argparse.Namespace) -> int:
             m = load_map(p)
             load_s = time.perf_counter() - t0
         except MapLoadError as e:
-            print(f"lanenav bench map: {e}", file=sys.stderr)
-            return 2
+            raise CommandError(str(e)) from e
         rng = np.random.default_rng(args.seed)
         fixes = _fixes(m, args.fixes, rng)
         n_single = min(len(fixes), 3000)

@@ -10,9 +10,9 @@ training samples/s of one optimizer step at a given batch size.
 from __future__ import annotations
 
 import argparse
-import sys
 
 from service.commands.args import add_network_size, add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -125,8 +125,7 @@ def run(args: argparse.Namespace) -> int:
     from service.inference import load_network, random_network
 
     if args.runs < 1:
-        print("lanenav bench model: --runs must be >= 1", file=sys.stderr)
-        return 2
+        raise CommandError("--runs must be >= 1")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
@@ -137,8 +136,7 @@ def run(args: argparse.Namespace) -> int:
             net, cfg, meta = random_network(args.config, seed=0)
             source = f"config {args.config} (random init: timing only)"
     except (ModelError, ValueError) as e:
-        print(f"lanenav bench model: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
 
     x = torch.rand(1, 3, cfg.input_height, cfg.input_width)
     with FlopCounterMode(display=False) as fc, torch.no_grad():
@@ -153,8 +151,7 @@ def run(args: argparse.Namespace) -> int:
     results = {}
     for name in [b.strip() for b in args.backends.split(",") if b.strip()]:
         if name not in ("torch", "onnx"):
-            print(f"lanenav bench model: unknown backend {name!r}", file=sys.stderr)
-            return 2
+            raise CommandError(f"unknown backend {name!r}")
         pred = EgoLanePredictor.from_network(net, meta, backend=name, intra_op_threads=args.threads)
         med, p90 = _percentiles(_latencies_ms(pred, frames, args.warmup))
         results[name] = {

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 from service.commands.args import add_weights
+from service.commands.errors import CommandError
 
 BOUNDARY = "lanenav-bench-boundary-7f3a"
 
@@ -250,8 +251,7 @@ def _thread_probe(threads: int) -> int:
         out = subprocess.run([sys.executable, "-c", _PROBE, case, str(threads)],
                              capture_output=True, text=True, timeout=300)  # fmt: skip
         if out.returncode != 0:
-            print(f"lanenav bench service: probe failed: {out.stderr[-300:]}", file=sys.stderr)
-            return 2
+            raise CommandError(f"probe failed: {out.stderr[-300:]}")
         wall, cpu, tasks = out.stdout.split()
         print(f"{case:>22} {float(wall):>8.2f} {float(cpu):>11.2f} {tasks:>10}")
     return 0
@@ -275,15 +275,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         hdmap = HDMap.load(map_path)
     except (MapMatchError, OSError) as e:
-        print(f"lanenav bench service: cannot load the map: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(f"cannot load the map: {e}") from e
     overrides = {"weights_path": args.weights, "backend": args.backend}
     settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
     try:
         predictor = load_predictor(settings)  # the direct call: this thread, all cores
     except (ModelError, OSError, ValueError) as e:
-        print(f"lanenav bench service: cannot load the weights: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(f"cannot load the weights: {e}") from e
     warm_up(predictor, runs=5)
     image = args.image.read_bytes() if args.image else _synthetic_jpeg()
     lane = hdmap.lane_geometry(hdmap.lane_ids[0]).centerline_m  # every request on a road
@@ -314,8 +312,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 proc = _start_server(port, processes, args, map_path, args.weights)
             except RuntimeError as e:
-                print(f"lanenav bench service: {e}", file=sys.stderr)
-                return 2
+                raise CommandError(str(e)) from e
             request = build_request(port, fields, image)
             try:
                 asyncio.run(_load(port, request, 2 * processes * 5, processes))  # warm-up

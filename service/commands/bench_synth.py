@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from service.commands.args import add_look
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -48,7 +49,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
     import platform
-    import sys
     import time
     from pathlib import Path
 
@@ -69,19 +69,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes.split(",")]
     except ValueError:
-        print(f"lanenav bench synth: error: bad --sizes {args.sizes!r}", file=sys.stderr)
-        return 2
+        raise CommandError(f"error: bad --sizes {args.sizes!r}") from None
     splits = args.splits.split(",")
     for s in splits:
         if s not in SPLITS:
-            print(f"lanenav bench synth: error: unknown split {s!r}", file=sys.stderr)
-            return 2
+            raise CommandError(f"error: unknown split {s!r}")
     if args.views < 1:
-        print("lanenav bench synth: error: --views must be at least 1", file=sys.stderr)
-        return 2
+        raise CommandError("error: --views must be at least 1")
     if args.frames < 1:
-        print("lanenav bench synth: error: --frames must be at least 1", file=sys.stderr)
-        return 2
+        raise CommandError("error: --frames must be at least 1")
     stretches = None
     if args.map is not None:
         from mapmatch import load_map
@@ -89,8 +85,7 @@ def run(args: argparse.Namespace) -> int:
 
         stretches = sample_stretches(load_map(args.map), 64, np.random.default_rng(0))
         if not stretches:
-            print(f"lanenav bench synth: error: {args.map}: no usable road", file=sys.stderr)
-            return 2
+            raise CommandError(f"error: {args.map}: no usable road")
 
     def setup_of(split, rng, size, i):
         if stretches is None:

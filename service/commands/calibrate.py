@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 from service.commands.args import add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -48,16 +48,13 @@ def run(args: argparse.Namespace) -> int:
     splits = list(SPLITS) if args.splits == "all" else [s.strip() for s in args.splits.split(",")]
     unknown = [s for s in splits if s not in SPLITS]
     if unknown:
-        print(f"lanenav calibrate: unknown split(s) {', '.join(unknown)}", file=sys.stderr)
-        return 2
+        raise CommandError(f"unknown split(s) {', '.join(unknown)}")
     if args.count < 4:
-        print("lanenav calibrate: --count must be at least 4", file=sys.stderr)
-        return 2
+        raise CommandError("--count must be at least 4")
     try:
         net, cfg, _meta = load_network(weights)
     except ModelError as e:
-        print(f"lanenav calibrate: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     torch.set_num_threads(max(1, torch.get_num_threads()))
     t0 = time.perf_counter()
     vo = calibration.validation_outputs(
@@ -67,8 +64,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cal, tables = calibration.calibrate(vo)
     except ValueError as e:
-        print(f"lanenav calibrate: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     info = {
         **cal.info,
         "splits": splits,

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from service.commands.args import add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -119,11 +120,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _fail(msg: str) -> int:
-    print(f"lanenav correct: {msg}", file=sys.stderr)
-    return 2
-
-
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -137,23 +133,25 @@ def run(args: argparse.Namespace) -> int:
 
     map_path = args.map or DEFAULT_MAP_PATH
     if args.batch_size < 1:
-        return _fail("--batch-size must be >= 1")
+        raise CommandError("--batch-size must be >= 1")
     if args.plot_grid and args.plot is None:
-        return _fail("--plot-grid needs --plot")
+        raise CommandError("--plot-grid needs --plot")
     if args.video is None and args.video_offset != 0.0:
-        return _fail("--video-offset needs --video")
+        raise CommandError("--video-offset needs --video")
     if not args.assume_speed > 0:
-        return _fail("--assume-speed must be > 0")
+        raise CommandError("--assume-speed must be > 0")
     try:
         origin = None if args.map_origin is None else parse_origin(args.map_origin)
     except ValueError as e:
-        return _fail(f"--map-origin: {e}")
+        raise CommandError(f"--map-origin: {e}") from e
     if args.engine == "ray" and (origin is not None or args.frame == "map"):
-        return _fail("--map-origin and --frame map work with --engine local only")
+        raise CommandError("--map-origin and --frame map work with --engine local only")
     try:
         if args.track.is_dir():
             if args.geojson or args.gpx or args.plot or args.images or args.video:
-                return _fail("--images/--video/--geojson/--gpx/--plot apply to a single drive")
+                raise CommandError(
+                    "--images/--video/--geojson/--gpx/--plot apply to a single drive"
+                )
             jobs = find_drives(args.track, args.out)
         else:
             jobs = [
@@ -175,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
                 check_columns(job.track, args.frame)
             except BatchError as e:
                 if len(jobs) == 1:
-                    return _fail(str(e))
+                    raise CommandError(str(e)) from e
         hdmap = load_map(map_path, origin=origin)
         # Read every track with the map (map-frame tracks need it) and refuse the ones off
         # the map before the model is loaded.
@@ -193,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
                     print(f"warning: {w}", file=sys.stderr)
             except OffMapError as e:
                 if len(jobs) == 1:
-                    return _fail(str(e))
+                    raise CommandError(str(e)) from e
                 early.append({"track": job.track, "error": str(e)})
                 continue
             # Local: the job carries the track read here; Ray re-reads the path in its actors.
@@ -221,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
             results = run_local(corrector, ready, progress=not args.no_progress)
         results = early + list(results)
     except (BatchError, MapMatchError, ModelError, OSError, ValueError) as e:
-        return _fail(str(e))
+        raise CommandError(str(e)) from e
     failed = 0
     for r in results:
         if "error" in r:

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
+
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -18,7 +19,6 @@ def run(args: argparse.Namespace) -> int:
         with open(args.out, "w", encoding="utf-8", newline="\n") as f:
             f.write(text)
     except OSError as e:
-        print(f"lanenav demo-map: cannot write {args.out}: {e.strerror}", file=sys.stderr)
-        return 2
+        raise CommandError(f"cannot write {args.out}: {e.strerror}") from e
     print(f"wrote {args.out} ({len(text.encode())} bytes)")
     return 0

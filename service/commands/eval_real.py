@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from service.commands.args import add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -32,25 +32,21 @@ def run(args: argparse.Namespace) -> int:
 
     root = Path(args.frames)
     if not root.is_dir():
-        print(f"lanenav eval-real: no folder {root}", file=sys.stderr)
-        return 2
+        raise CommandError(f"no folder {root}")
     try:
         predictor = load_predictor(settings_from_flags(weights_path=args.weights, backend="torch"))
     except (ModelError, ValueError) as e:
-        print(f"lanenav eval-real: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     labels_path = Path(args.labels) if args.labels else HAND_LABELS
     hand_labels = None
     if args.labels or HAND_LABELS.is_file():
         try:
             hand_labels = read_hand_labels(labels_path)
         except (OSError, ValueError, KeyError, TypeError) as e:
-            print(f"lanenav eval-real: cannot read hand labels {labels_path}: {e}", file=sys.stderr)
-            return 2
+            raise CommandError(f"cannot read hand labels {labels_path}: {e}") from e
     report = check_frames(predictor, root, predictor.config.num_classes, hand_labels)
     if not report["frames"]:
-        print(f"lanenav eval-real: no JPEG/PNG frames under {root}", file=sys.stderr)
-        return 2
+        raise CommandError(f"no JPEG/PNG frames under {root}")
 
     def pct(v):
         return "-" if v is None else f"{100 * v:.1f} %"

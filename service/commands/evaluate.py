@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from service.commands.args import add_look, add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -111,8 +111,7 @@ def run(args: argparse.Namespace) -> int:
     from service.inference import load_network
 
     if args.count < 1:
-        print("lanenav eval: --count must be >= 1", file=sys.stderr)
-        return 2
+        raise CommandError("--count must be >= 1")
     splits = (
         list(SPLITS)
         if args.splits == "all"
@@ -120,17 +119,12 @@ def run(args: argparse.Namespace) -> int:
     )
     unknown = [s for s in splits if s not in SPLITS]
     if unknown or not splits:
-        print(
-            f"lanenav eval: unknown split(s) {unknown}; choose from {', '.join(SPLITS)}",
-            file=sys.stderr,
-        )
-        return 2
+        raise CommandError(f"unknown split(s) {unknown}; choose from {', '.join(SPLITS)}")
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
     try:
         net, cfg, meta = load_network(weights)
     except ModelError as e:
-        print(f"lanenav eval: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     threshold = args.threshold
     if threshold is None:
         threshold = float(meta.get("threshold", DEFAULT_THRESHOLD))
@@ -144,8 +138,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             stretches = eval_stretches(maps, args.count, args.seed)
         except ValueError as e:
-            print(f"lanenav eval: {e}", file=sys.stderr)
-            return 2
+            raise CommandError(str(e)) from e
     report = evaluate(
         net,
         splits,

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from service.commands.args import add_network_size, add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,7 +46,6 @@ def run(args: argparse.Namespace) -> int:
             meta = attach_sidecars(meta, Path(args.weights or DEFAULT_WEIGHTS))
         out = export_onnx(net, args.out, meta=meta, opset=args.opset)
     except (ModelError, ValueError, OSError) as e:
-        print(f"lanenav export: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     log.info("wrote %s (%.1f MB, opset %d)", out, out.stat().st_size / 1e6, args.opset)
     return 0

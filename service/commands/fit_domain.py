@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 from service.commands.args import add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -49,11 +49,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--dry-run", action="store_true", help="fit and report, but do not write the sidecar"
     )
-
-
-def _fail(msg: str) -> int:
-    print(f"lanenav fit-domain: {msg}", file=sys.stderr)
-    return 2
 
 
 def _real_scores(predictor, root: Path) -> list[dict]:
@@ -112,21 +107,21 @@ def run(args: argparse.Namespace) -> int:
     splits = list(SPLITS) if args.splits == "all" else [s.strip() for s in args.splits.split(",")]
     unknown = [s for s in splits if s not in SPLITS]
     if unknown:
-        return _fail(f"unknown split(s) {', '.join(unknown)}; expected {', '.join(SPLITS)}")
+        raise CommandError(f"unknown split(s) {', '.join(unknown)}; expected {', '.join(SPLITS)}")
     if args.count < 8:
-        return _fail("--count must be at least 8")
+        raise CommandError("--count must be at least 8")
     components = domain.DEFAULT_COMPONENTS if args.components is None else args.components
     if args.real_frames and not Path(args.real_frames).is_dir():
-        return _fail(f"no folder {args.real_frames}")
+        raise CommandError(f"no folder {args.real_frames}")
     try:
         net, _cfg, meta = load_checkpoint(weights)
     except ModelError as e:
-        return _fail(str(e))
+        raise CommandError(str(e)) from e
     t0 = time.perf_counter()
     try:
         result = domain.fit_rendered(net, splits, args.count, args.seed, components)
     except ValueError as e:
-        return _fail(str(e))
+        raise CommandError(str(e)) from e
     check = result.check
     report = {
         **check.info,

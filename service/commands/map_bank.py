@@ -15,6 +15,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from service.commands.errors import CommandError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, help="output .npz bank (overwritten)")
@@ -36,10 +38,7 @@ def run(args: argparse.Namespace) -> int:
     from service.datagen import maps
 
     if args.per_map < 1 or args.ahead <= 0 or args.behind < 0:
-        print(
-            "lanenav map-bank: --per-map must be >= 1, --ahead > 0, --behind >= 0", file=sys.stderr
-        )
-        return 2
+        raise CommandError("--per-map must be >= 1, --ahead > 0, --behind >= 0")
     paths: list[Path] = []
     for m in args.maps:
         if m == "train":
@@ -49,11 +48,9 @@ def run(args: argparse.Namespace) -> int:
         elif Path(m).is_file():
             paths.append(Path(m))
         else:
-            print(f"lanenav map-bank: no such map file {m!r}", file=sys.stderr)
-            return 2
+            raise CommandError(f"no such map file {m!r}")
     if not paths:
-        print(f"lanenav map-bank: no maps found under {maps.MAPS_ROOT}", file=sys.stderr)
-        return 2
+        raise CommandError(f"no maps found under {maps.MAPS_ROOT}")
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     bank = stretch_bank.build_stretch_bank(
@@ -66,8 +63,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         stretch_bank.save_bank(args.out, bank)
     except OSError as e:
-        print(f"lanenav map-bank: cannot write {args.out}: {e.strerror}", file=sys.stderr)
-        return 2
+        raise CommandError(f"cannot write {args.out}: {e.strerror}") from e
     per_map = Counter(s.map_name for s in bank)
     for name, n in per_map.items():
         print(f"{n:5d}  {name}")

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,14 +55,12 @@ def run(args: argparse.Namespace) -> int:
     from mapmatch.errors import MapMatchError
 
     if args.max_warnings is not None and args.max_warnings < 0:
-        print("lanenav map-info: --max-warnings must be >= 0", file=sys.stderr)
-        return 2
+        raise CommandError("--max-warnings must be >= 0")
     try:
         origin = None if args.map_origin is None else parse_origin(args.map_origin)
         hdmap = load_map(args.map, origin=origin)
     except (MapMatchError, ValueError, OSError) as e:
-        print(f"lanenav map-info: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     info = summary(hdmap)
     if args.json:
         print(json.dumps(info, indent=2))

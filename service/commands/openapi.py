@@ -11,6 +11,8 @@ import json
 import sys
 from pathlib import Path
 
+from service.commands.errors import CommandError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -37,7 +39,6 @@ def run(args: argparse.Namespace) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text, encoding="utf-8")
     except OSError as e:
-        print(f"lanenav openapi: cannot write {args.out}: {e.strerror or e}", file=sys.stderr)
-        return 2
+        raise CommandError(f"cannot write {args.out}: {e.strerror or e}") from e
     print(f"wrote {args.out}")
     return 0

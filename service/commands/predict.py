@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from service.commands.args import add_weights
+from service.commands.errors import CommandError
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
@@ -45,7 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _fail(msg: str) -> None:
+def _report_image_failure(msg: str) -> None:
+    # One image that cannot be read does not stop the others (the exit status says 2 at
+    # the end), so this is printed here rather than raised as a CommandError.
     print(f"lanenav predict: {msg}", file=sys.stderr)
 
 
@@ -101,15 +104,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         paths = expand_images(args.images)
     except ValueError as e:
-        _fail(str(e))
-        return 2
+        raise CommandError(str(e)) from e
     try:
         predictor = load_predictor(settings_from_flags(
             weights_path=args.weights, backend=args.backend, threshold=args.threshold
         ))  # fmt: skip
     except (ModelError, ValueError) as e:
-        _fail(str(e))
-        return 2
+        raise CommandError(str(e)) from e
     cfg = predictor.config
     model = {"name": predictor.name, "version": predictor.version, "backend": predictor.backend}
     single = len(args.images) == 1 and len(paths) == 1 and not Path(args.images[0]).is_dir()
@@ -118,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             data = path.read_bytes()
         except OSError as e:
-            _fail(f"cannot read {path}: {e.strerror}")
+            _report_image_failure(f"cannot read {path}: {e.strerror}")
             failed += 1
             continue
         try:
@@ -128,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
             pred = predictor.predict(image, original_size_wh=size_wh)
             t2 = time.perf_counter()
         except (ModelError, ValueError) as e:
-            _fail(f"{path}: {e}" if not single else str(e))
+            _report_image_failure(f"{path}: {e}" if not single else str(e))
             failed += 1
             continue
         out = {

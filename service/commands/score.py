@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from dataclasses import asdict
 from pathlib import Path
+
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,8 +27,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         rep = score(args.truth, args.corrected)
     except BatchError as e:
-        print(f"lanenav score: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     print(json.dumps(_rounded(asdict(rep))) if args.json else rep.as_text())
     return 0
 

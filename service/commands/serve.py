@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from pathlib import Path
 
 from service.commands.args import SHIPPED_WEIGHTS_TEXT, add_map_origin, add_weights
+from service.commands.errors import CommandError
 
 log = logging.getLogger(__name__)
 
@@ -52,10 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _fail(what: str, exc: BaseException) -> int:
+def _refusal(what: str, exc: BaseException) -> CommandError:
+    """``what: reason`` on one line (a pydantic or uvicorn message may span several)."""
     reason = " ".join(str(exc).split()) or type(exc).__name__
-    print(f"lanenav serve: {what}: {reason}", file=sys.stderr)
-    return 2
+    return CommandError(f"{what}: {reason}")
 
 
 def load_settings(args: argparse.Namespace):
@@ -82,18 +82,18 @@ def run(args: argparse.Namespace) -> int:
     except ValidationError as e:
         first = e.errors()[0]
         field = ".".join(str(p) for p in first["loc"]) or "lane model"
-        return _fail("bad setting", ValueError(f"{field}: {first['msg']}"))
+        raise _refusal("bad setting", ValueError(f"{field}: {first['msg']}")) from e
 
     from mapmatch import MapMatchError, load_map
 
     if not settings.map_path.is_file():
-        return _fail(
+        raise _refusal(
             "cannot load the map", FileNotFoundError(f"no map file at {settings.map_path}")
         )
     try:
         hdmap = load_map(settings.map_path, origin=settings.map_origin)
     except (MapMatchError, OSError, ValueError) as e:
-        return _fail("cannot load the map", e)
+        raise _refusal("cannot load the map", e) from e
 
     from model import ModelError
     from service.http.server import configure_process
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         predictor = pool.call(load_predictor, settings)
     except (ModelError, OSError, ValueError, RuntimeError) as e:
         pool.shutdown()
-        return _fail("cannot load the weights", e)
+        raise _refusal("cannot load the weights", e) from e
     if settings.workers > 1:
         pool.shutdown()
         return _serve_processes(settings, predictor)
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         uvicorn.run(app, **uvicorn_options(settings))
     except OSError as e:  # e.g. port in use (uvicorn usually exits itself, with code 1)
-        return _fail("cannot start the server", e)
+        raise _refusal("cannot start the server", e) from e
     return 0
 
 
@@ -159,5 +159,5 @@ def _serve_processes(settings, predictor) -> int:
                 **uvicorn_options(settings),
             )
         except OSError as e:
-            return _fail("cannot start the server", e)
+            raise _refusal("cannot start the server", e) from e
     return 0

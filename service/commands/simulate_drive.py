@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from service.commands.args import add_look, add_map_origin, add_mount
+from service.commands.errors import CommandError
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -83,8 +83,7 @@ def run(args: argparse.Namespace) -> int:
             look=args.look,
         )
     except (DatagenError, MapMatchError, OSError, ValueError) as e:
-        print(f"lanenav simulate-drive: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     print(
         f"wrote {args.out}: {s['frames']} frames ({s['seconds']:.1f} s), {s['fixes']} fixes "
         f"({s['dropped']} dropped), {s['lane_changes']} lane changes, "

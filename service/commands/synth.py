@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from service.commands.args import add_look
+from service.commands.errors import CommandError
 
 
 def _size(text: str) -> tuple[int, int] | None:
@@ -74,11 +75,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _fail(msg: str) -> int:
-    print(f"lanenav synth: error: {msg}", file=sys.stderr)
-    return 2
-
-
 def run(args: argparse.Namespace) -> int:
     from model.synth.splits import SPLITS
     from model.synth.visibility import INVISIBLE_CONTRAST, summarise
@@ -86,17 +82,21 @@ def run(args: argparse.Namespace) -> int:
     from service.datagen.frames_out import frame_maker, map_sources, write_frames
 
     if args.split not in SPLITS:
-        return _fail(f"unknown split {args.split!r}; expected one of {', '.join(SPLITS)}")
+        raise CommandError(
+            f"error: unknown split {args.split!r}; expected one of {', '.join(SPLITS)}"
+        )
     if args.count < 1:
-        return _fail(f"--count must be at least 1, got {args.count}")
+        raise CommandError(f"error: --count must be at least 1, got {args.count}")
     size = None
     if args.size is not None:
         size = _size(args.size)
         if size is None:
-            return _fail(f"--size must be WxH with two integers of at least 8, got {args.size!r}")
+            raise CommandError(
+                f"error: --size must be WxH with two integers of at least 8, got {args.size!r}"
+            )
     out = Path(args.out)
     if (out / "labels.jsonl").exists():
-        return _fail(f"{out} already holds labels.jsonl; choose an empty folder")
+        raise CommandError(f"error: {out} already holds labels.jsonl; choose an empty folder")
     try:
         maps = map_sources(args.maps, args.count, args.seed) if args.maps else []
         for src in maps:
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
             preview=args.preview,
         )
     except DatagenError as e:
-        return _fail(str(e))
+        raise CommandError(f"error: {e}") from e
     print(f"wrote {args.count} frames of {args.split}/{args.part} to {out}")
     if vis:
         st = summarise(vis)

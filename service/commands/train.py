@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
+
+from service.commands.errors import CommandError
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -52,8 +53,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         run_cfg = load_run_config(args.config, args.overrides)
     except ConfigError as e:
-        print(f"lanenav train: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     try:
         stretches = training_stretches(run_cfg.train)
         summary = train(
@@ -65,8 +65,7 @@ def run(args: argparse.Namespace) -> int:
             stretches=stretches,
         )
     except (ModelError, ValueError, FileNotFoundError) as e:
-        print(f"lanenav train: {e}", file=sys.stderr)
-        return 2
+        raise CommandError(str(e)) from e
     print(
         f"best validation F1 {summary['best_f1']:.4f} at {summary['out_dir']}/best.pt "
         f"({summary['step']} steps, {summary['wall_time_s']:.0f} s, stopped: {summary['stop_reason']})"

@@ -101,3 +101,23 @@ def test_map_info__lists_every_warning_and_refuses_bad_files(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("lanenav map-info:") and "supported map formats" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_cli__command_error_is_one_line_and_exit_2(capsys, tmp_path):
+    # a command refuses through CommandError; main names the command (bench included)
+    assert main(["map-info", str(tmp_path / "missing.osm"), "--max-warnings", "-1"]) == 2
+    assert capsys.readouterr().err == "lanenav map-info: --max-warnings must be >= 0\n"
+    assert main(["bench", "map", "--fixes", "5"]) == 2
+    assert capsys.readouterr().err == "lanenav bench map: --fixes must be >= 100\n"
+
+
+def test_cli__command_error_from_a_raising_command(monkeypatch, capsys):
+    from service.commands import demo_map
+    from service.commands.errors import CommandError
+
+    def refuse(args):
+        raise CommandError("no room for the map")
+
+    monkeypatch.setattr(demo_map, "run", refuse)
+    assert main(["demo-map", "--out", "x.osm"]) == 2
+    assert capsys.readouterr().err == "lanenav demo-map: no room for the map\n"
