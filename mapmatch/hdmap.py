@@ -295,6 +295,8 @@ class HDMap:
     def match_batch_with_reasons(
         self, fixes: Sequence[GnssFix]
     ) -> tuple[list[RoadMatch | None], list[str | None]]:
+        """Vectorised ``match_with_reason``: the matches and, for each fix left unmatched,
+        why (None where it matched); same results as one call per fix."""
         return self._match_arrays(fixes)
 
     def _match_arrays(self, fixes: Sequence[GnssFix]):

@@ -7,8 +7,11 @@ vehicle really was at the same timestamps: ``lat``, ``lon``, ``lane_id`` (the ma
 ``lane_from_left`` and ``lane_count`` (empty where the truth is unknown: off the lane
 graph, or a lane outside the matched cross-section). Dropped fixes are missing from both.
 
-``service.datagen.drive`` writes them and ``lanenav bench fusion`` reads them here; the
-offline correction (``service.batch``) reads ``track.csv`` as one of its GNSS formats.
+``service.datagen.drive`` writes them and ``lanenav bench fusion`` reads them here
+(:func:`read_drive`, typed rows); ``lanenav score`` reads ``truth.csv``, and the
+``lanenav correct`` output it is scored against, as text rows (:func:`read_rows`: it joins
+on the timestamp as written and takes an empty cell as unknown). The offline correction
+(``service.batch``) reads ``track.csv`` as one of its GNSS formats.
 """
 
 from __future__ import annotations
@@ -86,6 +89,27 @@ def read_drive(drive_dir: str | Path) -> tuple[list[TrackRow], list[TruthRow]]:
         for r in _csv_rows(d / "truth.csv")
     ]
     return track, truth
+
+
+class DriveFileError(ValueError):
+    """A drive CSV that cannot be read, or lacks a row or a needed column."""
+
+
+def read_rows(path: str | Path, needed: tuple[str, ...]) -> list[dict[str, str]]:
+    """The rows of a CSV with a header as ``{column: text}``; raises :class:`DriveFileError`
+    (naming the file) when it cannot be read, has no rows or lacks a column of ``needed``."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+            header = rows[0].keys() if rows else []
+    except OSError as e:
+        raise DriveFileError(f"{path}: cannot read ({e})") from e
+    missing = [c for c in needed if c not in header]
+    if not rows:
+        raise DriveFileError(f"{path}: no rows")
+    if missing:
+        raise DriveFileError(f"{path}: missing column(s) {', '.join(missing)}")
+    return rows
 
 
 def _csv_rows(path: Path) -> list[dict[str, str]]:

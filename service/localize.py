@@ -46,7 +46,7 @@ from mapmatch.lanemodel import (
 )
 from model.calibration import Calibration
 from model.preprocess import decode_image_scaled
-from service.track import MAX_STATE_CELLS, LaneTrack, map_fingerprint
+from service.track_token import MAX_STATE_CELLS, LaneTrack, map_fingerprint
 
 if TYPE_CHECKING:  # only annotations: the map's types are duck-typed at run time
     from mapmatch import GnssFix, Guidance, HDMap, RoadMatch, SnappedPosition

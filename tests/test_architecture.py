@@ -13,7 +13,7 @@ PACKAGES = ("model", "mapmatch", "service")
 
 #: Layer -> the layers its modules may import (besides the standard library and third-party
 #: packages). ``service`` alone is the shared composition at the top of the package
-#: (``localize``, ``settings``, ``errors``, ``inference``, ``track``, ``rounding``).
+#: (``localize``, ``settings``, ``errors``, ``inference``, ``track_token``, ``rounding``).
 ALLOWED: dict[str, frozenset[str]] = {
     "model": frozenset({"model"}),
     "mapmatch": frozenset({"mapmatch"}),

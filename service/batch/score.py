@@ -11,7 +11,6 @@ missing lane as wrong.
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 from service.batch.errors import BatchError
 from service.batch.geo import enu_m, headings_deg, lateral_errors_m
 from service.batch.tracks import parse_time_s
+from service.drive_files import DriveFileError, read_rows
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,17 +57,9 @@ class ScoreReport:
 
 def _read(path: Path, needed: tuple[str, ...]) -> list[dict[str, str]]:
     try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
-            header = rows[0].keys() if rows else []
-    except OSError as e:
-        raise BatchError(f"{path}: cannot read ({e})") from e
-    missing = [c for c in needed if c not in header]
-    if not rows:
-        raise BatchError(f"{path}: no rows")
-    if missing:
-        raise BatchError(f"{path}: missing column(s) {', '.join(missing)}")
-    return rows
+        return read_rows(path, needed)
+    except DriveFileError as e:
+        raise BatchError(str(e)) from e
 
 
 def _num(s: str | None) -> float:

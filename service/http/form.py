@@ -17,7 +17,7 @@ from fastapi import Request
 
 from service.errors import InvalidInput, UnsupportedMediaType
 from service.http.state import ServiceState
-from service.track import MAX_TOKEN_CHARS
+from service.track_token import MAX_TOKEN_CHARS
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +55,7 @@ async def reject_repeated_fields(request: Request) -> None:
         raise InvalidInput(f"field {names} given more than once; send each field once")
 
 
-def read_track(state: ServiceState, track: str | None, now_s: float) -> tuple[Any, list[str]]:
+def read_track_token(state: ServiceState, track: str | None, now_s: float) -> tuple[Any, list[str]]:
     """The prior lane state of a track token, or None with a warning when it is unusable
     (malformed, forged, expired, another map): a bad token restarts smoothing, it never
     fails the request."""
@@ -92,7 +92,7 @@ def build_call(
     if data is not None and not (data.startswith(_JPEG_MAGIC) or data.startswith(_PNG_MAGIC)):
         raise UnsupportedMediaType("image must be a JPEG or PNG file")
     now_s = timestamp if timestamp is not None else time.time()
-    prior, warnings = read_track(state, track, now_s)
+    prior, warnings = read_track_token(state, track, now_s)
     fix = GnssFix(
         lat_deg=lat,
         lon_deg=lon,

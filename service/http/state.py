@@ -16,7 +16,7 @@ from service.http.schemas import ModelOut
 from service.inference import InferencePool
 from service.localize import Localizer
 from service.settings import Settings
-from service.track import TrackCodec
+from service.track_token import TrackCodec
 
 log = logging.getLogger(__name__)
 

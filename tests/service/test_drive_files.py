@@ -37,3 +37,29 @@ def test_drive_files__round_trip_and_unknown_truth(tmp_path) -> None:
     assert a.t_s == pytest.approx(1714564800.0) and a.lat_deg == pytest.approx(49.012345679)
     assert a.heading_deg == pytest.approx(359.99) and a.accuracy_m == pytest.approx(3.46)
     assert [r.image for r in got_track] == ["frames/000000.jpg", "frames/000001.jpg"]
+
+
+def test_drive_files__read_rows_names_the_file_and_what_is_missing(tmp_path) -> None:
+    from service.drive_files import DriveFileError, read_rows
+
+    ok = tmp_path / "truth.csv"
+    ok.write_text("timestamp,lat,lon\n1.000,48.1,11.5\n")
+    assert read_rows(ok, ("timestamp", "lat")) == [
+        {"timestamp": "1.000", "lat": "48.1", "lon": "11.5"}
+    ]
+    with pytest.raises(DriveFileError, match=r"truth.csv: missing column\(s\) lane_from_left"):
+        read_rows(ok, ("timestamp", "lane_from_left"))
+    empty = tmp_path / "empty.csv"
+    empty.write_text("timestamp,lat,lon\n")
+    with pytest.raises(DriveFileError, match="empty.csv: no rows"):
+        read_rows(empty, ())
+    with pytest.raises(DriveFileError, match="cannot read"):
+        read_rows(tmp_path / "missing.csv", ())
+
+
+def test_score__unreadable_truth_is_a_batch_error(tmp_path) -> None:
+    from service.batch.errors import BatchError
+    from service.batch.score import score
+
+    with pytest.raises(BatchError, match="missing.csv: cannot read"):
+        score(tmp_path / "missing.csv", tmp_path / "corrected.csv")

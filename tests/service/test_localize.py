@@ -156,7 +156,7 @@ def test_localizer__fix_outside_the_map_bounds_says_so(localizer):
 
 
 def test_localizer__track_on_unlinked_lanes_restarts_with_a_warning(localizer):
-    from service.track import LaneTrack
+    from service.track_token import LaneTrack
 
     res = localizer.localize(_prediction("left", 0), _fix(0.0))
     stale = LaneTrack("gone", ("no-such-lane",), (1.0,), 0.0, localizer.map_id)

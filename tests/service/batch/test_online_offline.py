@@ -23,7 +23,7 @@ def _localizer(hdmap, seed: int):
 
 def test_online_track_equals_offline_filter(hdmap, tmp_path: Path) -> None:
     from mapmatch import GnssFix
-    from service.track import TrackCodec
+    from service.track_token import TrackCodec
 
     d = make_drive(hdmap, n=30, seed=4)
     track_path = write_drive(d, tmp_path / "drive")

@@ -8,7 +8,13 @@ import json
 import numpy as np
 import pytest
 
-from service.track import MAX_STATE_CELLS, TOKEN_VERSION, LaneTrack, TrackCodec, map_fingerprint
+from service.track_token import (
+    MAX_STATE_CELLS,
+    TOKEN_VERSION,
+    LaneTrack,
+    TrackCodec,
+    map_fingerprint,
+)
 
 SECRET = b"0123456789abcdef0123456789abcdef"
 

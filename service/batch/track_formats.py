@@ -1,0 +1,705 @@
+"""The track file formats: CSV, GPX, GeoJSON and barefoot JSON rows into :class:`TrackFix`.
+
+Each reader turns every input row into a :class:`TrackFix` (a row that cannot be used
+carries a ``problem`` naming it, never dropped) and adds a warning per repair it made on a
+row (a heading out of range wrapped, a bad heading or accuracy replaced).
+:mod:`service.batch.tracks` puts the rows together into a :class:`~service.batch.tracks.Track`
+and repairs the track as a whole; read a track through its ``read_track``.
+
+Times: a number is seconds (Unix time or any other origin, the track's own clock); a
+``timestamp_ms`` column is milliseconds; a text is ISO 8601 (``2024-05-01T12:00:00.5Z``;
+without a zone it is read as UTC).
+Headings are degrees clockwise from north (``psi_rad``, INTERACTION's yaw counter-clockwise
+from x east, is converted); accuracy is the 68 % horizontal radius in metres (as phones report it; docs/TRACKS.md).
+
+Positions: ``lat``/``lon`` columns (WGS84), or with ``frame="map"`` ``x``/``y`` columns in a
+map's local metres (INTERACTION vehicle tracks), turned into WGS84 by that map's
+``to_wgs84``. A CSV holding several vehicles (a ``track_id`` column, and ``case_id`` in
+INTERACTION's prediction files) needs ``track_id`` to pick one.
+
+Bounds (:class:`service.limits.TrackLimits`): a time beyond ``max_abs_time_s`` marks its
+row unusable, a track of more than ``max_fixes`` rows or points is refused, and a CSV
+field over the csv module's field limit (128 KiB) or a JSON document nested deeper than
+Python's recursion limit is a :class:`TrackError` naming the place, never a traceback.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import re
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+from pathlib import Path
+
+from service.batch.errors import TrackError
+from service.limits import TrackLimits
+
+log = logging.getLogger(__name__)
+
+DEFAULT_ACCURACY_M = 5.0
+#: Speed assumed for tracks without any time (m/s): a city drive.
+DEFAULT_ASSUMED_SPEED_MPS = 10.0
+
+# accepted column names (lower case) for each field
+_ALIASES: dict[str, tuple[str, ...]] = {
+    "timestamp": ("timestamp", "time", "t", "t_s", "timestamp_s", "timestamp_ms"),
+    "lat": ("lat", "latitude", "lat_deg"),
+    "lon": ("lon", "lng", "long", "longitude", "lon_deg"),
+    "heading": ("heading", "heading_deg", "course", "bearing"),
+    "accuracy": ("accuracy", "accuracy_m", "acc", "hacc", "horizontal_accuracy"),
+    "speed": ("speed", "speed_mps", "speed_m_s", "velocity"),
+    "image": ("image", "frame", "file", "filename"),
+    "x": ("x", "x_m", "local_x"),
+    "y": ("y", "y_m", "local_y"),
+    "psi": ("psi_rad", "yaw_rad"),
+    "track_id": ("track_id",),
+    "case_id": ("case_id",),
+}
+FRAMES = ("wgs84", "map")
+#: Columns known and deliberately not read (INTERACTION's extras, what loggers add): no
+#: warning for these. Any other column that no field reads gets one, named.
+_KNOWN_UNUSED: frozenset[str] = frozenset(
+    (
+        "frame_id",
+        "agent_type",
+        "vx",
+        "vy",
+        "length",
+        "width",
+        "speed",
+        "speed_mps",
+        "altitude",
+        "alt",
+        "elevation",
+        "ele",
+        "satellites",
+        "provider",
+        "hdop",
+        "vdop",
+        "pdop",
+        "id",
+    )
+)
+
+
+@dataclass(frozen=True, slots=True)
+class TrackFix:
+    """One row of the input track.
+
+    ``row``: 1-based data row in the source (CSV: line number minus the header; GPX and
+    GeoJSON: point number). ``t_s``: seconds on the track's clock; ``time_text``: the time
+    as the source wrote it (outputs write it back in the same format), None where the
+    time was assumed or given as a number. ``heading_deg``:
+    clockwise from north, ``heading_derived`` True when it was computed from the track.
+    ``speed_mps``: speed over ground (m/s, the row's ``speed``, GPX ``<speed>`` or a
+    ``speed`` extension), ``speed_derived`` True when it was computed from the track.
+    ``image``: the frame named by the row (path as written), if any. ``problem``: why the
+    fix cannot be used (None when it can).
+    """
+
+    row: int
+    t_s: float | None
+    lat_deg: float | None
+    lon_deg: float | None
+    heading_deg: float | None = None
+    accuracy_m: float = DEFAULT_ACCURACY_M
+    image: str | None = None
+    heading_derived: bool = False
+    problem: str | None = None
+    time_text: str | None = None
+    speed_mps: float | None = None
+    speed_derived: bool = False
+
+    @property
+    def usable(self) -> bool:
+        return self.problem is None
+
+
+def parse_time_s(text: str) -> float:
+    """Seconds from a number or an ISO 8601 text; raises ``ValueError`` otherwise."""
+    s = text.strip()
+    if not s:
+        raise ValueError("empty")
+    try:
+        v = float(s)
+    except ValueError:
+        pass
+    else:
+        if not math.isfinite(v):
+            raise ValueError(f"not finite: {s!r:.60}")
+        return v
+    # "2014-09-10 06:54:07+0200" -> fromisoformat wants +02:00
+    s2 = re.sub(r"([+-]\d\d)(\d\d)$", r"\1:\2", s)
+    try:
+        dt = datetime.fromisoformat(s2)
+        if dt.tzinfo is None:
+            dt = dt.replace(tzinfo=UTC)
+        return dt.timestamp()
+    except (ValueError, OverflowError) as e:  # year 1 minus a zone offset overflows
+        raise ValueError(f"not a number or ISO 8601 time: {s!r:.60}") from e
+
+
+def _is_text_time(text: str) -> bool:
+    """A time written as text (ISO 8601), not as a number of seconds."""
+    try:
+        float(text)
+    except ValueError:
+        return True
+    return False
+
+
+def _float(text: str | None) -> float | None:
+    if text is None or not str(text).strip():
+        return None
+    v = float(text)
+    if not math.isfinite(v):
+        raise ValueError("not finite")
+    return v
+
+
+def _coordinate(value, limit: float, name: str, problems: list[str]) -> float | None:
+    """A latitude/longitude in ``[-limit, limit]`` degrees, or None with a problem noted."""
+    try:
+        deg = _float(value)
+        if deg is None:
+            raise ValueError("missing")
+        if not -limit <= deg <= limit:
+            raise ValueError(f"{deg} out of [{-limit:g}, {limit:g}]")
+    except ValueError as e:
+        problems.append(f"bad {name} ({e})")
+        return None
+    return deg
+
+
+def _make_fix(
+    row: int,
+    where: str,
+    t: str | None,
+    lat: str | None,
+    lon: str | None,
+    heading: str | None,
+    accuracy: str | None,
+    image: str | None,
+    warnings: list[str],
+    *,
+    need_time: bool = True,
+    t_scale: float = 1.0,
+    max_abs_time_s: float = math.inf,
+    speed: str | None = None,
+) -> TrackFix:
+    problems: list[str] = []
+    t_s = lat_deg = lon_deg = heading_deg = None
+    acc = DEFAULT_ACCURACY_M
+    if need_time or (t is not None and str(t).strip()):
+        try:
+            if t is None:
+                raise ValueError("missing")
+            t_s = parse_time_s(t) * t_scale
+        except ValueError as e:
+            problems.append(f"unparseable timestamp ({e})")
+        if t_s is not None and not abs(t_s) <= max_abs_time_s:
+            problems.append(
+                f"timestamp {t_s:.6g} s out of range (beyond +-{max_abs_time_s:.6g} s, "
+                "LANENAV_TRACK_MAX_ABS_TIME_S)"
+            )
+            t_s = None
+    lat_deg = _coordinate(lat, 90.0, "latitude", problems)
+    lon_deg = _coordinate(lon, 180.0, "longitude", problems)
+    try:
+        heading_deg = _float(heading)
+        if heading_deg is not None:
+            heading_deg %= 360.0
+    except ValueError:
+        warnings.append(f"{where}: unparseable heading {heading!r}; derived from the track")
+        heading_deg = None
+    try:
+        a = _float(accuracy)
+        if a is not None:
+            if a <= 0:
+                raise ValueError
+            acc = a
+    except ValueError:
+        warnings.append(f"{where}: bad accuracy {accuracy!r}; using {DEFAULT_ACCURACY_M} m")
+    speed_mps = None
+    try:
+        v = _float(speed)
+        if v is not None:
+            if not 0.0 <= v <= 150.0:
+                raise ValueError
+            speed_mps = v
+    except ValueError:
+        warnings.append(f"{where}: bad speed {speed!r} (m/s, 0..150); derived from the track")
+    image = image.strip() if image and image.strip() else None
+    time_text = None
+    if t_s is not None and isinstance(t, str) and t_scale == 1.0 and _is_text_time(t):
+        time_text = t.strip()
+    return TrackFix(
+        time_text=time_text,
+        row=row,
+        t_s=t_s,
+        lat_deg=lat_deg,
+        lon_deg=lon_deg,
+        heading_deg=heading_deg,
+        accuracy_m=acc,
+        image=image,
+        problem=f"{where}: " + "; ".join(problems) if problems else None,
+        speed_mps=speed_mps,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ReadOptions:
+    frame: str
+    to_wgs84: Callable[[float, float], tuple[float, float]] | None
+    track_id: str | None
+    limits: TrackLimits
+
+    def check_count(self, path: Path, count: int, what: str) -> None:
+        """Refuse a track of more than ``limits.max_fixes`` rows or points."""
+        if count > self.limits.max_fixes:
+            raise TrackError(
+                f"{path}: more than {self.limits.max_fixes} {what} in the track "
+                "(LANENAV_TRACK_MAX_FIXES); split the file"
+            )
+
+
+def _psi_to_heading(text: str | None) -> str | None:
+    """INTERACTION's yaw (rad, counter-clockwise from x east) -> degrees clockwise from north."""
+    try:
+        v = _float(text)
+    except ValueError:
+        return None
+    return None if v is None else str((90.0 - math.degrees(v)) % 360.0)
+
+
+def _csv_rows(path: Path, opt: ReadOptions) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """The header and the non-blank rows ``(line number, values)``, read as a stream;
+    every failure (encoding, an over-long field, too many rows) is a :class:`TrackError`."""
+    rows: list[tuple[int, list[str]]] = []
+    line_no = 1
+    try:
+        with path.open(encoding="utf-8-sig", newline="") as f:
+            reader = csv.reader(f)
+            try:
+                header = next(reader)
+            except StopIteration:
+                raise TrackError(
+                    f"{path}: empty file, expected a header with timestamp, lat, lon"
+                ) from None
+            for line_no, values in enumerate(reader, start=2):
+                if any(x.strip() for x in values):
+                    rows.append((line_no, values))
+                    opt.check_count(path, len(rows), "rows")
+    except csv.Error as e:  # a field over csv.field_size_limit(), a NUL byte
+        raise TrackError(f"{path}: line {line_no + 1}: not readable as CSV ({e})") from e
+    except (OSError, UnicodeDecodeError) as e:
+        raise TrackError(f"{path}: cannot read track ({e})") from e
+    return header, rows
+
+
+def read_csv(path: Path, warnings: list[str], opt: ReadOptions) -> list[TrackFix]:
+    header, rows = _csv_rows(path, opt)
+    names = [h.strip().lower() for h in header]
+    col = csv_columns(path, names, opt.frame, warnings)
+    if opt.frame == "map" and opt.to_wgs84 is None:
+        raise TrackError(f"{path}: a track in map metres needs the map to place it")
+
+    def get(values: list[str], field: str) -> str | None:
+        i = col.get(field)
+        return values[i] if i is not None and i < len(values) else None
+
+    rows = _pick_vehicle(path, rows, col, get, opt, warnings)
+    has_time = "timestamp" in col and any((get(v, "timestamp") or "").strip() for _, v in rows)
+    t_scale = 1e-3 if "timestamp" in col and names[col["timestamp"]] == "timestamp_ms" else 1.0
+    fixes = []
+    for line_no, values in rows:
+        where = f"{path.name} line {line_no}"
+        lat, lon = get(values, "lat"), get(values, "lon")
+        if opt.frame == "map":
+            lat, lon = _map_to_wgs84(get(values, "x"), get(values, "y"), opt)
+        heading = get(values, "heading")
+        if heading is None and "psi" in col:
+            heading = _psi_to_heading(get(values, "psi"))
+        fixes.append(
+            _make_fix(
+                line_no - 1,
+                where,
+                get(values, "timestamp"),
+                lat,
+                lon,
+                heading,
+                get(values, "accuracy"),
+                get(values, "image"),
+                warnings,
+                need_time=has_time,
+                t_scale=t_scale,
+                max_abs_time_s=opt.limits.max_abs_time_s,
+                speed=get(values, "speed"),
+            )
+        )
+    return fixes
+
+
+def csv_columns(path: Path, names: list[str], frame: str, warnings: list[str]) -> dict[str, int]:
+    """Field -> column index of a CSV header (lower-cased names). Raises
+    :class:`TrackError` naming the accepted aliases when a position column is missing;
+    warns once, naming them, about columns that no field reads (``Accuracy (m)`` is not
+    ``accuracy``: silently dropping it would change the answer)."""
+    col: dict[str, int] = {}
+    for field, aliases in _ALIASES.items():
+        for alias in aliases:  # the first alias present wins (timestamp before timestamp_ms)
+            if alias in names:
+                col[field] = names.index(alias)
+                break
+    pos = ("x", "y") if frame == "map" else ("lat", "lon")
+    missing = [f for f in pos if f not in col]
+    if missing:
+        hint = (
+            "; tracks in a map's local metres (x, y) need --frame map"
+            if frame != "map" and "x" in col and "y" in col
+            else ""
+        )
+        accepted = "; ".join(f"{f}: {', '.join(_ALIASES[f])}" for f in missing)
+        raise TrackError(
+            f"{path}: missing column(s) {', '.join(missing)} "
+            f"(header is {', '.join(names) or 'empty'}; accepted names: {accepted}){hint}"
+        )
+    used = set(col.values())
+    unused = [
+        (i, n)
+        for i, n in enumerate(names)
+        if i not in used and n not in _KNOWN_UNUSED and not any(n in a for a in _ALIASES.values())
+    ]
+    if unused:
+        parts = []
+        for _, n in unused:
+            field = next((f for f, a in _ALIASES.items() if n.startswith(a[0])), None)
+            hint = f" (rename it to {_ALIASES[field][0]}?)" if field and field not in col else ""
+            parts.append(f"{n!r}{hint}")
+        warnings.append(
+            f"{path.name}: column(s) {', '.join(parts)} not used (not a known name; "
+            "docs/TRACKS.md lists the accepted ones)"
+        )
+    return col
+
+
+def _map_to_wgs84(x: str | None, y: str | None, opt: ReadOptions) -> tuple[str | None, str | None]:
+    """Map metres -> lat/lon texts (None where x or y is not a number: the row is marked)."""
+    try:
+        xf, yf = _float(x), _float(y)
+    except ValueError:
+        return None, None
+    if xf is None or yf is None:
+        return None, None
+    lat, lon = opt.to_wgs84(xf, yf)
+    return repr(float(lat)), repr(float(lon))
+
+
+def _pick_vehicle(path, rows, col, get, opt: ReadOptions, warnings: list[str]):
+    """Rows of one vehicle when the file holds several (``track_id``, ``case_id``)."""
+    if "track_id" not in col:
+        if opt.track_id is not None:
+            raise TrackError(f"{path}: --track-id given but the file has no track_id column")
+        return rows
+
+    def key(values) -> str:
+        t = (get(values, "track_id") or "").strip()
+        c = (get(values, "case_id") or "").strip() if "case_id" in col else ""
+        return f"{_num_text(c)}:{_num_text(t)}" if c else _num_text(t)
+
+    keys = [key(v) for _, v in rows]
+    distinct = list(dict.fromkeys(keys))
+    if opt.track_id is None:
+        if len(distinct) == 1:
+            return rows
+        raise TrackError(
+            f"{path}: holds {len(distinct)} vehicles ({_ids_text(distinct)}); "
+            "choose one with --track-id"
+        )
+    want = opt.track_id.strip()
+    hit = [k for k in distinct if k == want or k.split(":")[-1] == _num_text(want)]
+    if not hit:
+        raise TrackError(f"{path}: no vehicle with track_id {want} ({_ids_text(distinct)})")
+    if len(set(hit)) > 1:
+        raise TrackError(
+            f"{path}: track_id {want} occurs in several cases ({_ids_text(hit)}); "
+            "give --track-id CASE:TRACK"
+        )
+    kinds = {
+        (get(v, "agent_type") or "") for (_, v), k in zip(rows, keys, strict=True) if k == hit[0]
+    }
+    warnings.append(
+        f"vehicle {hit[0]} of {len(distinct)} in the file"
+        + (f" (agent type {', '.join(sorted(kinds))})" if kinds - {""} else "")
+    )
+    return [r for r, k in zip(rows, keys, strict=True) if k == hit[0]]
+
+
+def _num_text(s: str) -> str:
+    """'1.0' -> '1' so that case ids written as floats compare with typed ones."""
+    try:
+        v = float(s)
+    except ValueError:
+        return s
+    return str(int(v)) if v.is_integer() else s
+
+
+def _ids_text(ids: list[str]) -> str:
+    head = ", ".join(ids[:5])
+    return f"track_id {head}" + (f", ... ({len(ids) - 5} more)" if len(ids) > 5 else "")
+
+
+def _local(tag: str) -> str:
+    return tag.rsplit("}", 1)[-1]
+
+
+def _accuracy_from_hdop(hdop: str | None) -> str | None:
+    """GPX carries no accuracy in metres; HDOP times a typical 5 m user range error is
+    the usual stand-in."""
+    try:
+        return None if hdop is None else str(float(hdop) * 5.0)
+    except ValueError:
+        return None
+
+
+_GPX_POINTS = ("trkpt", "rtept", "wpt")
+
+
+def _gpx_points(path: Path, opt: ReadOptions) -> dict[str, list[tuple[dict, dict]]]:
+    """``(attributes, {child tag: text})`` of every trkpt, rtept and wpt, in file order.
+
+    Streamed (``iterparse``, each point cleared once read), so that memory follows the
+    points kept, not the document's tree, and a file of too many points stops early.
+    """
+    by_kind: dict[str, list[tuple[dict, dict]]] = {k: [] for k in _GPX_POINTS}
+    count = 0
+    try:
+        events = ET.iterparse(path, events=("start", "end"))
+        _, root = next(events)
+        if _local(root.tag) != "gpx":
+            raise TrackError(f"{path}: root element is <{_local(root.tag)}>, not <gpx>")
+        for event, el in events:
+            kind = _local(el.tag)
+            if event != "end" or kind not in by_kind:
+                continue
+            child = {_local(c.tag): (c.text or "") for c in el.iter() if c is not el}
+            by_kind[kind].append((dict(el.attrib), child))
+            count += 1
+            opt.check_count(path, count, "points")
+            el.clear()
+    except (OSError, ET.ParseError) as e:
+        raise TrackError(f"{path}: not a readable GPX file ({e})") from e
+    return by_kind
+
+
+def read_gpx(path: Path, warnings: list[str], opt: ReadOptions) -> list[TrackFix]:
+    by_kind = _gpx_points(path, opt)
+    kind = next((k for k in _GPX_POINTS if by_kind[k]), "trkpt")
+    points = by_kind[kind]
+    others = [f"{len(v)} {k}" for k, v in by_kind.items() if v and k != kind]
+    if others:
+        warnings.append(
+            f"{path.name}: read the {len(points)} {kind} points; {' and '.join(others)} not used"
+        )
+    has_time = any(child.get("time", "").strip() for _, child in points)
+    fixes = []
+    for i, (attrib, child) in enumerate(points, start=1):
+        fixes.append(
+            _make_fix(
+                i,
+                f"{path.name} point {i}",
+                child.get("time"),
+                attrib.get("lat"),
+                attrib.get("lon"),
+                child.get("course") or child.get("heading"),
+                child.get("accuracy") or _accuracy_from_hdop(child.get("hdop")),
+                child.get("image"),
+                warnings,
+                need_time=has_time,
+                max_abs_time_s=opt.limits.max_abs_time_s,
+                speed=child.get("speed"),  # GPX 1.0 <speed>, or a speed extension
+            )
+        )
+    return fixes
+
+
+_WKT_POINT = re.compile(r"^\s*POINT\s*\(\s*(\S+)\s+(\S+)\s*\)\s*$", re.IGNORECASE)
+
+
+def _read_barefoot(path: Path, doc: list, warnings: list[str], opt: ReadOptions) -> list[TrackFix]:
+    """barefoot's trace format: a JSON list of ``{"point": "POINT(lon lat)", "time": ...}``."""
+    opt.check_count(path, len(doc), "samples")
+    has_time = any(isinstance(d, dict) and d.get("time") not in (None, "") for d in doc)
+    fixes = []
+    for i, d in enumerate(doc, start=1):
+        where = f"{path.name} sample {i}"
+        if not isinstance(d, dict):
+            raise TrackError(f"{where}: expected an object with 'point' and 'time', got {_kind(d)}")
+        m = _WKT_POINT.match(str(d.get("point", "")))
+        lon, lat = (m.group(1), m.group(2)) if m else (None, None)
+        t = d.get("time")
+        fixes.append(
+            _make_fix(
+                i,
+                where,
+                None if t is None else str(t),
+                lat,
+                lon,
+                None,
+                None,
+                None,
+                warnings,
+                need_time=has_time,
+                max_abs_time_s=opt.limits.max_abs_time_s,
+            )
+        )
+    return fixes
+
+
+def _kind(v) -> str:
+    return {list: "a list", dict: "an object", str: "a string"}.get(type(v), type(v).__name__)
+
+
+_TRACK_GEOMETRIES = ("Point", "MultiPoint", "LineString", "MultiLineString", "GeometryCollection")
+
+
+def read_geojson(path: Path, warnings: list[str], opt: ReadOptions) -> list[TrackFix]:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise TrackError(f"{path}: not a readable GeoJSON file ({e})") from e
+    except RecursionError:
+        raise TrackError(f"{path}: not a readable GeoJSON file (nested too deep)") from None
+    if isinstance(doc, list) and doc and isinstance(doc[0], dict) and "point" in doc[0]:
+        return _read_barefoot(path, doc, warnings, opt)
+    if not isinstance(doc, dict):
+        raise TrackError(f"{path}: expected a GeoJSON object, got {_kind(doc)}")
+    if doc.get("type") == "FeatureCollection":
+        feats = doc.get("features")
+        if not isinstance(feats, list):
+            raise TrackError(f"{path}: 'features' must be a list, got {_kind(feats)}")
+    elif doc.get("type") == "Feature":
+        feats = [doc]
+    elif doc.get("type") in _TRACK_GEOMETRIES:
+        feats = [{"type": "Feature", "properties": {}, "geometry": doc}]
+    else:
+        raise TrackError(f"{path}: not a GeoJSON Feature, FeatureCollection or geometry")
+    # (point number, where, coordinate, time text, properties) in file order
+    pts: list[tuple[str, object, object, dict]] = []
+    multi_parts = 0
+    for n, feat in enumerate(feats, start=1):
+        where = f"{path.name} feature {n}"
+        if not isinstance(feat, dict):
+            raise TrackError(
+                f"{where}: a feature must be an object, got {_kind(feat)} {feat!r:.40}"
+            )
+        props = feat.get("properties")
+        if props is None:
+            props = {}
+        if not isinstance(props, dict):
+            raise TrackError(f"{where}: 'properties' must be an object, got {_kind(props)}")
+        geom = feat.get("geometry")
+        if geom is None:
+            raise TrackError(f"{where}: no geometry")
+        if not isinstance(geom, dict):
+            raise TrackError(f"{where}: 'geometry' must be an object, got {_kind(geom)}")
+        times = props.get("coordTimes", props.get("times"))
+        if times is not None and not isinstance(times, list):
+            raise TrackError(f"{where}: 'coordTimes' must be a list, got {_kind(times)}")
+        multi_parts += _geometry_points(geom, where, times, props, pts)
+        opt.check_count(path, len(pts), "points")
+    if multi_parts:
+        warnings.append(
+            f"{path.name}: {multi_parts} parts of Multi*/GeometryCollection geometries read "
+            "one after the other as one track"
+        )
+    has_time = any(t not in (None, "") for _, _, t, _ in pts)
+    fixes = []
+    for i, (where, c, t, props) in enumerate(pts, start=1):
+
+        def prop(*names: str, props: dict = props) -> str | None:
+            for nm in names:
+                if props.get(nm) is not None and not isinstance(props[nm], list | dict):
+                    return str(props[nm])
+            return None
+
+        lat = lon = None
+        if isinstance(c, list) and len(c) >= 2:
+            lon, lat = c[0], c[1]
+            if isinstance(lon, bool) or isinstance(lat, bool):
+                lon = lat = None
+        fix = _make_fix(
+            i,
+            where,
+            None if t is None else str(t),
+            None if lat is None else str(lat),
+            None if lon is None else str(lon),
+            prop(*_ALIASES["heading"]),
+            prop(*_ALIASES["accuracy"]),
+            prop(*_ALIASES["image"]),
+            warnings,
+            need_time=has_time,
+            max_abs_time_s=opt.limits.max_abs_time_s,
+        )
+        if not (isinstance(c, list) and len(c) >= 2):
+            fix = replace(fix, problem=f"{where}: a position needs [lon, lat], got {c!r:.40}")
+        fixes.append(fix)
+    return fixes
+
+
+def _geometry_points(geom: dict, where: str, times, props: dict, out: list, depth: int = 0) -> int:
+    """Append the positions of a track geometry; returns how many Multi*/collection parts it
+    had beyond the first (0 for plain geometries)."""
+    gt = geom.get("type")
+    coords = geom.get("coordinates")
+    if gt == "Point":
+        t = props.get("time", props.get("timestamp", props.get("t")))
+        out.append((where, coords, t if not isinstance(t, list | dict) else None, props))
+        return 0
+    if gt in ("LineString", "MultiPoint"):
+        if not isinstance(coords, list):
+            raise TrackError(f"{where}: {gt} coordinates must be a list, got {_kind(coords)}")
+        for k, c in enumerate(coords):
+            t = times[k] if times is not None and k < len(times) else None
+            out.append(
+                (f"{where} point {k + 1}", c, t if not isinstance(t, list | dict) else None, props)
+            )
+        return 0
+    if gt == "MultiLineString":
+        if not isinstance(coords, list) or not all(isinstance(x, list) for x in coords):
+            raise TrackError(f"{where}: MultiLineString coordinates must be a list of lines")
+        k = 0
+        for j, line in enumerate(coords):
+            # coordTimes of a multi line: one list per line (or one flat list)
+            lt = times[j] if times and j < len(times) and isinstance(times[j], list) else None
+            for m, c in enumerate(line):
+                if lt is not None:
+                    t = lt[m] if m < len(lt) else None
+                else:
+                    t = (
+                        times[k]
+                        if times and k < len(times) and not isinstance(times[k], list)
+                        else None
+                    )
+                out.append((f"{where} line {j + 1} point {m + 1}", c, t, props))
+                k += 1
+        return max(len(coords) - 1, 0)
+    if gt == "GeometryCollection":
+        parts = geom.get("geometries")
+        if not isinstance(parts, list) or depth > 3:
+            raise TrackError(f"{where}: GeometryCollection 'geometries' must be a list")
+        extra = max(len(parts) - 1, 0)
+        for j, g in enumerate(parts):
+            if not isinstance(g, dict):
+                raise TrackError(f"{where} geometry {j + 1}: must be an object, got {_kind(g)}")
+            extra += _geometry_points(g, f"{where} geometry {j + 1}", None, props, out, depth + 1)
+        return extra
+    raise TrackError(
+        f"{where}: a {gt or 'geometry without type'} is not a track "
+        f"(expected {', '.join(_TRACK_GEOMETRIES)})"
+    )
