@@ -154,43 +154,60 @@ def _hermite(p0, d0, p1, d1, n: int = 12) -> np.ndarray:
     return h00 * p0 + h10 * L * np.asarray(d0) + h01 * p1 + h11 * L * np.asarray(d1)
 
 
-def generate_demo_map() -> str:
-    """The demo city as Lanelet2 OSM text (deterministic)."""
-    frame = LocalFrame.tmerc(*DEMO_ORIGIN)
-    wr = _Writer(frame)
-    path, marks = _ref_path()
-    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-    cum = np.r_[0.0, np.cumsum(seg)]
-    total = float(cum[-1])
-    tan = np.gradient(path, axis=0)
-    tan /= np.linalg.norm(tan, axis=1, keepdims=True)
-    nrm = np.column_stack([-tan[:, 1], tan[:, 0]])  # left of the ring direction
+class _Ring:
+    """The ring's reference path by station: ``at(s, off)`` is the point ``off`` metres
+    left of the ring direction (counter-clockwise) at stations ``s``."""
 
-    def at(s: np.ndarray, off: float) -> np.ndarray:
+    def __init__(self) -> None:
+        path, self.marks = _ref_path()
+        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+        self._cum = np.r_[0.0, np.cumsum(seg)]
+        self.total = float(self._cum[-1])
+        tan = np.gradient(path, axis=0)
+        tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+        self._path = path
+        self._nrm = np.column_stack([-tan[:, 1], tan[:, 0]])  # left of the ring direction
+
+    def at(self, s: np.ndarray, off: float) -> np.ndarray:
         s = np.asarray(s, float)
+        cum, path, nrm = self._cum, self._path, self._nrm
         p = np.column_stack([np.interp(s, cum, path[:, 0]), np.interp(s, cum, path[:, 1])])
         n = np.column_stack([np.interp(s, cum, nrm[:, 0]), np.interp(s, cum, nrm[:, 1])])
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         return p + off * n
 
-    # South side junction box: the cross street's width plus 4 m each side for the corners.
-    box0 = _CROSS_X - _X0 - _R - 2 * LANE_W - 4.0
-    box1 = box0 + 4 * LANE_W + 8.0
-    # (start station, end station, forward lanes (ring direction), backward lanes, kind)
-    sections = [
-        (0.0, box0, 4, 5, "road"),
-        (box0, box1, 4, 5, "box"),
-        (box1, marks[1], 4, 5, "road"),
-        (marks[1], marks[2], 3, 4, "road"),
-        (marks[2], marks[3], 2, 3, "road"),
-        (marks[3], marks[4], 2, 2, "road"),
-        (marks[4], marks[5], 3, 3, "road"),
-        (marks[5], marks[6], 2, 2, "road"),
-        (marks[6], marks[7], 1, 1, "road"),
-        (marks[7], total, 2, 3, "road"),
-    ]
-    ends: dict[tuple[str, int, str], tuple[int, np.ndarray, np.ndarray]] = {}
-    for si, (s0, s1, nf, nb, kind) in enumerate(sections):
+    def sections(self) -> list[tuple[float, float, int, int, str]]:
+        """``(start station, end station, forward lanes (ring direction), backward lanes,
+        kind)`` around the ring; kind ``box`` is the south junction."""
+        marks, total = self.marks, self.total
+        # South side junction box: the cross street's width plus 4 m each side for the corners.
+        box0 = _CROSS_X - _X0 - _R - 2 * LANE_W - 4.0
+        box1 = box0 + 4 * LANE_W + 8.0
+        return [
+            (0.0, box0, 4, 5, "road"),
+            (box0, box1, 4, 5, "box"),
+            (box1, marks[1], 4, 5, "road"),
+            (marks[1], marks[2], 3, 4, "road"),
+            (marks[2], marks[3], 2, 3, "road"),
+            (marks[3], marks[4], 2, 2, "road"),
+            (marks[4], marks[5], 3, 3, "road"),
+            (marks[5], marks[6], 2, 2, "road"),
+            (marks[6], marks[7], 1, 1, "road"),
+            (marks[7], total, 2, 3, "road"),
+        ]
+
+
+#: A lanelet end where a junction turn attaches: (relation id, left point, right point).
+_End = tuple[int, np.ndarray, np.ndarray]
+
+
+def _write_ring(wr: _Writer, ring: _Ring) -> dict[tuple[str, int], _End]:
+    """The ring's boundaries and lanelets, in chunks of at most ``_MAX_LANELET_M``; returns
+    the lanelet ends beside the junction box, keyed ``(side, lane)`` with side one of
+    ``east_in``, ``east_out``, ``west_in``, ``west_out``."""
+    ends: dict[tuple[str, int], _End] = {}
+    at = ring.at
+    for si, (s0, s1, nf, nb, kind) in enumerate(ring.sections()):
         n_chunks = max(1, math.ceil((s1 - s0) / _MAX_LANELET_M))
         edges = np.linspace(s0, s1, n_chunks + 1)
         for ci in range(n_chunks):
@@ -211,41 +228,50 @@ def generate_demo_map() -> str:
             back = [centre] + [
                 wr.way(at(ss[::-1], j * LANE_W), *mark(j, nb)) for j in range(1, nb + 1)
             ]
+            before_box = si == 0 and ci == n_chunks - 1
+            after_box = si == 2 and ci == 0
             for k in range(nf):
                 if virtual and k == 0:
                     continue  # eastbound lane 0 is left-turn only: no straight path
                 rid = wr.lanelet(fwd[k], fwd[k + 1], "straight" if virtual else None)
-                if si == 0 and ci == n_chunks - 1:
-                    ends[("east_in", k, "")] = (
+                if before_box:
+                    ends[("east_in", k)] = (
                         rid,
                         at(ss[-1:], -k * LANE_W)[0],
                         at(ss[-1:], -(k + 1) * LANE_W)[0],
                     )
-                if si == 2 and ci == 0:
-                    ends[("east_out", k, "")] = (
+                if after_box:
+                    ends[("east_out", k)] = (
                         rid,
                         at(ss[:1], -k * LANE_W)[0],
                         at(ss[:1], -(k + 1) * LANE_W)[0],
                     )
             for k in range(nb):
                 rid = wr.lanelet(back[k], back[k + 1], "straight" if virtual else None)
-                if si == 2 and ci == 0:
-                    ends[("west_in", k, "")] = (
+                if after_box:
+                    ends[("west_in", k)] = (
                         rid,
                         at(ss[:1], k * LANE_W)[0],
                         at(ss[:1], (k + 1) * LANE_W)[0],
                     )
-                if si == 0 and ci == n_chunks - 1:
-                    ends[("west_out", k, "")] = (
+                if before_box:
+                    ends[("west_out", k)] = (
                         rid,
                         at(ss[-1:], k * LANE_W)[0],
                         at(ss[-1:], (k + 1) * LANE_W)[0],
                     )
-    # Cross street, northwards from the inner edge of the south side (y = 5 lanes).
+    return ends
+
+
+def _write_cross_street(wr: _Writer) -> tuple[dict[int, _End], dict[int, _End]]:
+    """The 2+2 cross street northwards from the inner edge of the south side (y = 5
+    lanes); returns the ends at the junction of its northbound lanes (their first
+    lanelets) and of its southbound lanes (their last), keyed by lane."""
     y_start = 5 * LANE_W
     n_chunks = math.ceil(_CROSS_LEN / _MAX_LANELET_M)
     ys = np.linspace(y_start, y_start + _CROSS_LEN, n_chunks + 1)
-    north_first, south_last = {}, {}
+    north_first: dict[int, _End] = {}
+    south_last: dict[int, _End] = {}
     for ci in range(n_chunks):
         yy = np.linspace(ys[ci], ys[ci + 1], max(2, math.ceil((ys[ci + 1] - ys[ci]) / _STEP_M) + 1))
 
@@ -279,6 +305,16 @@ def generate_demo_map() -> str:
                     np.array([_CROSS_X - k * LANE_W, y_start]),
                     np.array([_CROSS_X - (k + 1) * LANE_W, y_start]),
                 )
+    return north_first, south_last
+
+
+def _write_turns(
+    wr: _Writer,
+    ring_ends: dict[tuple[str, int], _End],
+    north_first: dict[int, _End],
+    south_last: dict[int, _End],
+) -> None:
+    """The four turning lanelets of the T-junction (virtual boundaries, Hermite curves)."""
     east, west, north, south = (1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)
 
     def connector(src, d0, dst, d1, turn):
@@ -288,8 +324,17 @@ def generate_demo_map() -> str:
         rw = wr.way(_hermite(r0, d0, r1, d1), "virtual", None)
         wr.lanelet(lw, rw, turn)
 
-    connector(ends[("east_in", 0, "")], east, north_first[0], north, "left")
-    connector(ends[("west_in", 4, "")], west, north_first[1], north, "right")
-    connector(south_last[0], south, ends[("east_out", 0, "")], east, "left")
-    connector(south_last[1], south, ends[("west_out", 4, "")], west, "right")
+    connector(ring_ends[("east_in", 0)], east, north_first[0], north, "left")
+    connector(ring_ends[("west_in", 4)], west, north_first[1], north, "right")
+    connector(south_last[0], south, ring_ends[("east_out", 0)], east, "left")
+    connector(south_last[1], south, ring_ends[("west_out", 4)], west, "right")
+
+
+def generate_demo_map() -> str:
+    """The demo city as Lanelet2 OSM text (deterministic: ids are handed out in the order
+    the pieces are written, ring, cross street, turns)."""
+    wr = _Writer(LocalFrame.tmerc(*DEMO_ORIGIN))
+    ring_ends = _write_ring(wr, _Ring())
+    north_first, south_last = _write_cross_street(wr)
+    _write_turns(wr, ring_ends, north_first, south_last)
     return wr.text()
