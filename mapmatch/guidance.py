@@ -56,62 +56,10 @@ def compute_guidance(
     lane to the end of the decision point's lanes, or None if none is within ``lookahead_m``.
     """
     n0 = match.lane_count
-    if (
-        isinstance(lane_from_left, bool)
-        or not isinstance(lane_from_left, int)
-        or not 0 <= lane_from_left < n0
-    ):
-        raise ValueError(f"lane_from_left must be an int in [0, {n0}), got {lane_from_left!r}")
-    if maneuver is not None and maneuver not in MANEUVERS:
-        raise ValueError(f"maneuver must be one of {', '.join(MANEUVERS)}, got {maneuver!r}")
-    if target_lanes is not None:
-        bad = [t for t in target_lanes if not isinstance(t, int) or not 0 <= t < n0]
-        if bad or not target_lanes:
-            raise ValueError(
-                f"target_lanes must be non-empty lanes in [0, {n0}), got {list(target_lanes)!r}"
-            )
-
-    ref = g.by_id[match.lanes[lane_from_left].id]
-    ref_cur = lane_from_left  # index of the reference lane in the current cross-section
-    p = shapely.Point(match.fix_x_m, match.fix_y_m)
-    dist = ref.length_m - ref.line.project(p)
-    found: tuple[int, ...] | None = None
-    decision_dist: float | None = None
-    seen: set[str] = set()
-    x, y = match.fix_x_m, match.fix_y_m
-    while dist <= lookahead_m and ref.id not in seen:
-        seen.add(ref.id)
-        xs = g.cross_section(ref, x, y)
-        r_k = xs.index(ref)
-        shift = r_k - ref_cur
-        exits = [_exits(g, ln) for ln in xs]
-        if all(not e for e in exits):
-            break  # the map ends here
-        if any(e != {"straight"} for e in exits):
-            if maneuver is None and target_lanes is None:
-                ok = [i for i, e in enumerate(exits) if e]
-            elif maneuver is not None and target_lanes is None:
-                ok = [i for i, e in enumerate(exits) if maneuver in e]
-            else:
-                ok = [i for i, e in enumerate(exits) if e]
-            if ok or target_lanes is not None:
-                decision_dist = dist
-                if target_lanes is None:
-                    found = tuple(sorted({min(max(i - shift, 0), n0 - 1) for i in ok}))
-                break
-        # Go on along the reference lane's straight successor; if it ends, along the nearest
-        # lane beside it that continues.
-        cont = [i for i, e in enumerate(exits) if "straight" in e or len(e) == 1]
-        if not cont:
-            break
-        k = min(cont, key=lambda i: (abs(i - r_k), i))
-        lane_k = xs[k]
-        succ = [g.by_id[s] for s in lane_k.successors]
-        nxt = next((s for s in succ if classify_turn(s) == "straight" or len(succ) == 1), succ[0])
-        ref_cur = k - shift
-        ref = nxt
-        x, y = (float(v) for v in ref.centerline[len(ref.centerline) // 2])
-        dist += ref.length_m
+    _check_request(n0, lane_from_left, target_lanes, maneuver)
+    found, decision_dist = _decision_point(
+        g, match, lane_from_left, target_lanes, maneuver, lookahead_m
+    )
     if target_lanes is not None:
         found = tuple(sorted(set(target_lanes)))
     if found is None:
@@ -138,3 +86,77 @@ def compute_guidance(
         distance_m=None if decision_dist is None else float(decision_dist),
         message=_message(action, lanes),
     )
+
+
+def _check_request(
+    n0: int, lane_from_left: int, target_lanes: Sequence[int] | None, maneuver: str | None
+) -> None:
+    """``ValueError`` for a lane, target or manoeuvre that a road of ``n0`` lanes lacks."""
+    if (
+        isinstance(lane_from_left, bool)
+        or not isinstance(lane_from_left, int)
+        or not 0 <= lane_from_left < n0
+    ):
+        raise ValueError(f"lane_from_left must be an int in [0, {n0}), got {lane_from_left!r}")
+    if maneuver is not None and maneuver not in MANEUVERS:
+        raise ValueError(f"maneuver must be one of {', '.join(MANEUVERS)}, got {maneuver!r}")
+    if target_lanes is not None:
+        bad = [t for t in target_lanes if not isinstance(t, int) or not 0 <= t < n0]
+        if bad or not target_lanes:
+            raise ValueError(
+                f"target_lanes must be non-empty lanes in [0, {n0}), got {list(target_lanes)!r}"
+            )
+
+
+def _decision_point(
+    g: LaneGraph,
+    match: RoadMatch,
+    lane_from_left: int,
+    target_lanes: Sequence[int] | None,
+    maneuver: str | None,
+    lookahead_m: float,
+) -> tuple[tuple[int, ...] | None, float | None]:
+    """The look-ahead of the module docstring: the lanes (from the left in ``match``) that
+    offer the manoeuvre at the first decision point, None when none does (or the caller
+    gave ``target_lanes``), and the distance to that point (None: none within
+    ``lookahead_m``)."""
+    n0 = match.lane_count
+    ref = g.by_id[match.lanes[lane_from_left].id]
+    ref_cur = lane_from_left  # index of the reference lane in the current cross-section
+    p = shapely.Point(match.fix_x_m, match.fix_y_m)
+    dist = ref.length_m - ref.line.project(p)
+    seen: set[str] = set()
+    x, y = match.fix_x_m, match.fix_y_m
+    while dist <= lookahead_m and ref.id not in seen:
+        seen.add(ref.id)
+        xs = g.cross_section(ref, x, y)
+        r_k = xs.index(ref)
+        shift = r_k - ref_cur
+        exits = [_exits(g, ln) for ln in xs]
+        if all(not e for e in exits):
+            break  # the map ends here
+        if any(e != {"straight"} for e in exits):
+            if maneuver is None and target_lanes is None:
+                ok = [i for i, e in enumerate(exits) if e]
+            elif maneuver is not None and target_lanes is None:
+                ok = [i for i, e in enumerate(exits) if maneuver in e]
+            else:
+                ok = [i for i, e in enumerate(exits) if e]
+            if ok or target_lanes is not None:
+                if target_lanes is not None:
+                    return None, dist
+                return tuple(sorted({min(max(i - shift, 0), n0 - 1) for i in ok})), dist
+        # Go on along the reference lane's straight successor; if it ends, along the nearest
+        # lane beside it that continues.
+        cont = [i for i, e in enumerate(exits) if "straight" in e or len(e) == 1]
+        if not cont:
+            break
+        k = min(cont, key=lambda i: (abs(i - r_k), i))
+        lane_k = xs[k]
+        succ = [g.by_id[s] for s in lane_k.successors]
+        nxt = next((s for s in succ if classify_turn(s) == "straight" or len(succ) == 1), succ[0])
+        ref_cur = k - shift
+        ref = nxt
+        x, y = (float(v) for v in ref.centerline[len(ref.centerline) // 2])
+        dist += ref.length_m
+    return None, None
