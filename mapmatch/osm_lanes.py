@@ -260,84 +260,14 @@ def load_osm_lanes(path: str, strict: bool = False) -> RawMap:
     frame = LocalFrame.tmerc(
         round(float(lat.min() + lat.max()) / 2, 6), round(float(lon.min() + lon.max()) / 2, 6)
     )
-    for w in ways:
-        x, y = frame.to_local(w.xy[:, 0], w.xy[:, 1])
-        xy = np.column_stack([x, y])
-        keep = np.r_[True, np.linalg.norm(np.diff(xy, axis=0), axis=1) > 0.05]
-        w.xy, w.nodes = xy[keep], [n for n, k in zip(w.nodes, keep, strict=True) if k]
-    # Nodes where ways meet split them into pieces.
-    uses: dict[int, int] = defaultdict(int)
-    for w in ways:
-        for k, n in enumerate(w.nodes):
-            uses[n] += 1 if 0 < k < len(w.nodes) - 1 else 1
-    cws: list[_Carriageway] = []
-    for w in ways:
-        if len(w.nodes) < 2:
-            continue
-        where = f"way {w.id}"
-        wf, wb, w_both, left_edge, reverse = _lane_layout(w, where, problems)
-        if reverse:
-            w.xy, w.nodes = w.xy[::-1].copy(), w.nodes[::-1]
-        cuts = (
-            [0]
-            + [k for k in range(1, len(w.nodes) - 1) if uses[w.nodes[k]] > 1]
-            + [len(w.nodes) - 1]
-        )
-        pieces = list(zip(cuts[:-1], cuts[1:], strict=True))
-        tf = _turns(w, "turn:lanes:forward" if wb else "turn:lanes", len(wf), where, problems)
-        if tf is None and not wb:
-            tf = _turns(w, "turn:lanes:forward", len(wf), where, problems)
-        tb = _turns(w, "turn:lanes:backward", len(wb), where, problems) if wb else None
-        t_c = left_edge - sum(wb) - w_both  # the centre line between the two directions
-        for k_piece, (a, b) in enumerate(pieces):
-            p = w.xy[a : b + 1]
-            if np.linalg.norm(np.diff(p, axis=0), axis=1).sum() < 0.5:
-                continue
-            base = f"w{w.id}.{k_piece}"
-            for forward, widths in ((True, wf), (False, wb)):
-                if not widths:
-                    continue
-                cw = _Carriageway(
-                    name=f"{base}:{'f' if forward else 'b'}",
-                    way=w,
-                    forward=forward,
-                    start_node=w.nodes[a] if forward else w.nodes[b],
-                    end_node=w.nodes[b] if forward else w.nodes[a],
-                    lanes=[],
-                    turns=(tf if forward else tb)
-                    if k_piece == (len(pieces) - 1 if forward else 0)
-                    else None,
-                    widths=widths,
-                    center=p if forward else p[::-1],
-                )
-                edges = np.r_[0.0, np.cumsum(widths)]
-                for j, wid in enumerate(widths):
-                    if forward:
-                        tl, tr = t_c - edges[j], t_c - edges[j + 1]
-                        left, right = offset_polyline(p, tl), offset_polyline(p, tr)
-                        mid = offset_polyline(p, 0.5 * (tl + tr))
-                    else:
-                        tl, tr = t_c + w_both + edges[j], t_c + w_both + edges[j + 1]
-                        left = offset_polyline(p, tl)[::-1]
-                        right = offset_polyline(p, tr)[::-1]
-                        mid = offset_polyline(p, 0.5 * (tl + tr))[::-1]
-                    cw.lanes.append(
-                        RawLane(
-                            id=f"{cw.name}{j}",
-                            left_m=left,
-                            right_m=right,
-                            left_marking="virtual" if j > 0 else "line_thin:solid",
-                            right_marking="virtual" if j < len(widths) - 1 else "road_border",
-                            change_left=True,
-                            change_right=True,
-                            subtype=w.tags.get("highway", "road"),
-                            road_hint=cw.name,
-                            index_hint=j,
-                            centerline_m=mid,
-                            width_m=np.full(len(mid), wid),
-                        )
-                    )
-                cws.append(cw)
+    _to_local(ways, frame)
+    uses = _node_uses(ways)
+    cws = [
+        cw
+        for w in ways
+        if len(w.nodes) >= 2
+        for cw in _way_carriageways(w, uses, f"way {w.id}", problems)
+    ]
     if strict and problems:
         raise MapLoadError(problems, path)
     lanes = _connect(cws, warnings)
@@ -353,6 +283,105 @@ def load_osm_lanes(path: str, strict: bool = False) -> RawMap:
         bounds_deg=bounds,
         precision="approximate",
     )
+
+
+def _to_local(ways: list[_Way], frame: LocalFrame) -> None:
+    """Each way's points in the map's metres, with repeated points (within 5 cm) dropped."""
+    for w in ways:
+        x, y = frame.to_local(w.xy[:, 0], w.xy[:, 1])
+        xy = np.column_stack([x, y])
+        keep = np.r_[True, np.linalg.norm(np.diff(xy, axis=0), axis=1) > 0.05]
+        w.xy, w.nodes = xy[keep], [n for n, k in zip(w.nodes, keep, strict=True) if k]
+
+
+def _node_uses(ways: list[_Way]) -> dict[int, int]:
+    """How many ways pass through or end at each node: nodes where ways meet split them
+    into pieces."""
+    uses: dict[int, int] = defaultdict(int)
+    for w in ways:
+        for k, n in enumerate(w.nodes):
+            uses[n] += 1 if 0 < k < len(w.nodes) - 1 else 1
+    return uses
+
+
+def _way_carriageways(
+    w: _Way, uses: dict[int, int], where: str, problems: list[str]
+) -> list[_Carriageway]:
+    """The carriageways of one way: a piece between junction nodes, per direction with
+    lanes; the turn lanes of a direction go on its last piece."""
+    wf, wb, w_both, left_edge, reverse = _lane_layout(w, where, problems)
+    if reverse:
+        w.xy, w.nodes = w.xy[::-1].copy(), w.nodes[::-1]
+    cuts = (
+        [0] + [k for k in range(1, len(w.nodes) - 1) if uses[w.nodes[k]] > 1] + [len(w.nodes) - 1]
+    )
+    pieces = list(zip(cuts[:-1], cuts[1:], strict=True))
+    tf = _turns(w, "turn:lanes:forward" if wb else "turn:lanes", len(wf), where, problems)
+    if tf is None and not wb:
+        tf = _turns(w, "turn:lanes:forward", len(wf), where, problems)
+    tb = _turns(w, "turn:lanes:backward", len(wb), where, problems) if wb else None
+    t_c = left_edge - sum(wb) - w_both  # the centre line between the two directions
+    out: list[_Carriageway] = []
+    for k_piece, (a, b) in enumerate(pieces):
+        p = w.xy[a : b + 1]
+        if np.linalg.norm(np.diff(p, axis=0), axis=1).sum() < 0.5:
+            continue
+        base = f"w{w.id}.{k_piece}"
+        for forward, widths in ((True, wf), (False, wb)):
+            if not widths:
+                continue
+            cw = _Carriageway(
+                name=f"{base}:{'f' if forward else 'b'}",
+                way=w,
+                forward=forward,
+                start_node=w.nodes[a] if forward else w.nodes[b],
+                end_node=w.nodes[b] if forward else w.nodes[a],
+                lanes=[],
+                turns=(tf if forward else tb)
+                if k_piece == (len(pieces) - 1 if forward else 0)
+                else None,
+                widths=widths,
+                center=p if forward else p[::-1],
+            )
+            cw.lanes.extend(_piece_lanes(cw, p, t_c, w_both))
+            out.append(cw)
+    return out
+
+
+def _piece_lanes(cw: _Carriageway, p: np.ndarray, t_c: float, w_both: float) -> list[RawLane]:
+    """The lanes of carriageway ``cw`` on way piece ``p`` (in the way's direction), left
+    to right in their travel direction; ``t_c`` is the centre line's offset from the way
+    (+ left), ``w_both`` the width of the lanes shared by both directions."""
+    w, widths, forward = cw.way, cw.widths, cw.forward
+    edges = np.r_[0.0, np.cumsum(widths)]
+    lanes = []
+    for j, wid in enumerate(widths):
+        if forward:
+            tl, tr = t_c - edges[j], t_c - edges[j + 1]
+            left, right = offset_polyline(p, tl), offset_polyline(p, tr)
+            mid = offset_polyline(p, 0.5 * (tl + tr))
+        else:
+            tl, tr = t_c + w_both + edges[j], t_c + w_both + edges[j + 1]
+            left = offset_polyline(p, tl)[::-1]
+            right = offset_polyline(p, tr)[::-1]
+            mid = offset_polyline(p, 0.5 * (tl + tr))[::-1]
+        lanes.append(
+            RawLane(
+                id=f"{cw.name}{j}",
+                left_m=left,
+                right_m=right,
+                left_marking="virtual" if j > 0 else "line_thin:solid",
+                right_marking="virtual" if j < len(widths) - 1 else "road_border",
+                change_left=True,
+                change_right=True,
+                subtype=w.tags.get("highway", "road"),
+                road_hint=cw.name,
+                index_hint=j,
+                centerline_m=mid,
+                width_m=np.full(len(mid), wid),
+            )
+        )
+    return lanes
 
 
 def _trim(lane: RawLane, start_m: float, end_m: float) -> None:
