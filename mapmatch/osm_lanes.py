@@ -484,20 +484,19 @@ def _sides(ds: list[float], turns: list[set[str]] | None) -> list[str]:
     return out
 
 
-def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
-    """Successors at every node: direct at two-way meetings, connectors at junctions."""
-    arriving: dict[int, list[_Carriageway]] = defaultdict(list)
-    leaving: dict[int, list[_Carriageway]] = defaultdict(list)
-    for cw in cws:
-        arriving[cw.end_node].append(cw)
-        leaving[cw.start_node].append(cw)
-    # pieces touching a node, counted once per way piece (both directions share a piece)
+def _junction_nodes(cws: list[_Carriageway]) -> set[int]:
+    """Nodes where three or more way pieces meet (both directions share a piece)."""
     degree: dict[int, set[str]] = defaultdict(set)
     for cw in cws:
         piece = cw.name.rsplit(":", 1)[0]
         degree[cw.start_node].add(piece)
         degree[cw.end_node].add(piece)
-    junction = {n for n, ps in degree.items() if len(ps) >= 3}
+    return {n for n, ps in degree.items() if len(ps) >= 3}
+
+
+def _trim_at_junctions(cws: list[_Carriageway], junction: set[int]) -> None:
+    """Shorten lanes by ``JUNCTION_TRIM_M`` at a junction end (at most 40 % of a short
+    piece) to make room for the connectors."""
     for cw in cws:
         trim_a = JUNCTION_TRIM_M if cw.start_node in junction else 0.0
         trim_b = JUNCTION_TRIM_M if cw.end_node in junction else 0.0
@@ -506,6 +505,46 @@ def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
             scale = min(1.0, 0.4 * length / max(trim_a + trim_b, 1e-9))
             for ln in cw.lanes:
                 _trim(ln, trim_a * scale, trim_b * scale)
+
+
+def _turn_plan(
+    a: _Carriageway, outs: list[_Carriageway], ds: list[float]
+) -> list[tuple[_Carriageway, str, list[int]]]:
+    """At a junction, ``(outgoing carriageway, turn class, lanes of a that serve it)``
+    for each road ``a`` may take (heading changes ``ds``); every lane of ``a`` serves one."""
+    n = len(a.lanes)
+    sides = _sides(ds, a.turns)
+    served: set[int] = set()
+    plan = []
+    for b, side in zip(outs, sides, strict=True):
+        if len(outs) == 1:
+            serve = list(range(n))
+        elif a.turns is not None and any(side in t for t in a.turns):
+            serve = [i for i in range(n) if side in a.turns[i]]
+        else:
+            # untagged (or a turn the tags do not name): the edge lane on its side
+            serve = [0] if side == "left" else [n - 1] if side == "right" else list(range(n))
+        served.update(serve)
+        plan.append((b, side, serve))
+    # A lane the tags send nowhere (e.g. "left" with no road to the left) takes the
+    # road nearest in turn order rather than ending the lane graph.
+    rank = {"left": 0, "straight": 1, "right": 2}
+    for i in sorted(set(range(n)) - served):
+        want = min((rank[c] for c in (a.turns[i] if a.turns else {"straight"})), default=1)
+        k = min(range(len(plan)), key=lambda q: (abs(rank[plan[q][1]] - want), q))
+        plan[k][2].append(i)
+    return plan
+
+
+def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
+    """Successors at every node: direct at two-way meetings, connectors at junctions."""
+    arriving: dict[int, list[_Carriageway]] = defaultdict(list)
+    leaving: dict[int, list[_Carriageway]] = defaultdict(list)
+    for cw in cws:
+        arriving[cw.end_node].append(cw)
+        leaving[cw.start_node].append(cw)
+    junction = _junction_nodes(cws)
+    _trim_at_junctions(cws, junction)
     out: list[RawLane] = [ln for cw in cws for ln in cw.lanes]
     succ: dict[str, list[str]] = defaultdict(list)
     connectors: list[RawLane] = []
@@ -517,6 +556,8 @@ def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
             if not cand:
                 continue
             h_in = _heading(a.center[-1] - a.center[-2])
+            # NB: ``outs`` is narrowed to what ``a`` may reach, and the next carriageway
+            # arriving at this node picks its candidates from that narrowed list.
             outs, ds = [], []
             for b in cand:
                 d = (_heading(b.center[1] - b.center[0]) - h_in + 180.0) % 360.0 - 180.0
@@ -531,30 +572,7 @@ def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
                     for i, j in enumerate(_targets(len(a.lanes), len(b.lanes), "straight")):
                         succ[a.lanes[i].id].append(b.lanes[j].id)
                 continue
-            n = len(a.lanes)
-            sides = _sides(ds, a.turns)
-            served: set[int] = set()
-            plan = []
-            for b, side in zip(outs, sides, strict=True):
-                if len(outs) == 1:
-                    serve = list(range(n))
-                elif a.turns is not None and any(side in t for t in a.turns):
-                    serve = [i for i in range(n) if side in a.turns[i]]
-                else:
-                    # untagged (or a turn the tags do not name): the edge lane on its side
-                    serve = (
-                        [0] if side == "left" else [n - 1] if side == "right" else list(range(n))
-                    )
-                served.update(serve)
-                plan.append((b, side, serve))
-            # A lane the tags send nowhere (e.g. "left" with no road to the left) takes the
-            # road nearest in turn order rather than ending the lane graph.
-            rank = {"left": 0, "straight": 1, "right": 2}
-            for i in sorted(set(range(n)) - served):
-                want = min((rank[c] for c in (a.turns[i] if a.turns else {"straight"})), default=1)
-                k = min(range(len(plan)), key=lambda q: (abs(rank[plan[q][1]] - want), q))
-                plan[k][2].append(i)
-            for b, side, serve in plan:
+            for b, side, serve in _turn_plan(a, outs, ds):
                 serve = sorted(set(serve))
                 tgt = _targets(len(serve), len(b.lanes), side)
                 hint = f"{a.name}>{b.name}"
