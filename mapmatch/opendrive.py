@@ -698,6 +698,26 @@ def opendrive_from_root(
     )
 
 
+class _Joins:
+    """Undirected joins between lane ends in s: ``(lane id, "s0"|"s1", lane id, "s0"|"s1")``
+    with the smaller id first, so each join is held once."""
+
+    def __init__(self, ends: dict[tuple[str, int, int], tuple[str, str]]) -> None:
+        self._ends = ends
+        self.joins: set[tuple[str, str, str, str]] = set()
+
+    def end_of(self, road: _Road, k_sec: int, lid: int, at: str) -> str | None:
+        """The id of the lane piece at end ``at`` of lane ``lid`` of section ``k_sec``."""
+        got = self._ends.get((road.id, k_sec, lid))
+        if got is None:
+            return None
+        return got[0] if at == "s0" else got[1]
+
+    def join(self, a: str | None, ea: str, b: str | None, eb: str) -> None:
+        if a and b and a != b:
+            self.joins.add((a, ea, b, eb) if a < b else (b, eb, a, ea))
+
+
 def _link(
     roads: dict[str, _Road],
     root: ET.Element,
@@ -713,73 +733,22 @@ def _link(
     each lane enters at one end and leaves at the other by its travel direction, which turns
     a join into a successor.
     """
-    by_id = {ln.id: ln for ln in lanes}
-
-    def end_of(road: _Road, k_sec: int, lid: int, at: str) -> str | None:
-        got = ends.get((road.id, k_sec, lid))
-        if got is None:
-            return None
-        return got[0] if at == "s0" else got[1]
-
-    joins: set[tuple[str, str, str, str]] = set()
-
-    def join(a: str | None, ea: str, b: str | None, eb: str) -> None:
-        if a and b and a != b:
-            joins.add((a, ea, b, eb) if a < b else (b, eb, a, ea))
-
+    joins = _Joins(ends)
     # Pieces of one section follow each other along s.
     for a_id, b_id in piece_joins:
-        join(a_id, "s1", b_id, "s0")
+        joins.join(a_id, "s1", b_id, "s0")
     for road in roads.values():
-        n = len(road.sections)
-        for k, sec in enumerate(road.sections):
-            for lid, ln in sec.lanes.items():
-                if k + 1 < n and ln.succ is not None:
-                    join(end_of(road, k, lid, "s1"), "s1", end_of(road, k + 1, ln.succ, "s0"), "s0")
-                if k > 0 and ln.pred is not None:
-                    join(end_of(road, k, lid, "s0"), "s0", end_of(road, k - 1, ln.pred, "s1"), "s1")
-        for which, k, at in (("successor", n - 1, "s1"), ("predecessor", 0, "s0")):
-            if which not in road.links or not road.sections:
-                continue
-            etype, oid, cp = road.links[which]
-            if etype != "road" or oid not in roads:
-                continue
-            other = roads[oid]
-            if not other.sections:
-                continue
-            ok, oat = (0, "s0") if (cp or "start") == "start" else (len(other.sections) - 1, "s1")
-            for lid, ln in road.sections[k].lanes.items():
-                tgt = ln.succ if which == "successor" else ln.pred
-                if tgt is not None:
-                    join(end_of(road, k, lid, at), at, end_of(other, ok, tgt, oat), oat)
+        _join_road(road, roads, joins)
     for jn in root.findall("junction"):
-        jid = jn.get("id")
-        for c in jn.findall("connection"):
-            inc, con = roads.get(c.get("incomingRoad", "")), roads.get(c.get("connectingRoad", ""))
-            if inc is None or con is None or not inc.sections or not con.sections:
-                continue
-            # Which end of the incoming road touches the junction.
-            if inc.links.get("successor", (None, None))[:2] == ("junction", jid):
-                ik, iat = len(inc.sections) - 1, "s1"
-            elif inc.links.get("predecessor", (None, None))[:2] == ("junction", jid):
-                ik, iat = 0, "s0"
-            else:
-                continue
-            cp = c.get("contactPoint", "start")
-            ck, cat = (0, "s0") if cp == "start" else (len(con.sections) - 1, "s1")
-            for ll in c.findall("laneLink"):
-                try:
-                    fr, to = int(ll.get("from", "")), int(ll.get("to", ""))
-                except ValueError:
-                    problems.append(f"junction {jid}: bad laneLink {ll.attrib}")
-                    continue
-                join(end_of(inc, ik, fr, iat), iat, end_of(con, ck, to, cat), cat)
+        _join_junction(jn, roads, joins, problems)
+
+    by_id = {ln.id: ln for ln in lanes}
 
     def enters_at(ln: RawLane) -> str:
         return "s0" if plus_s_of[ln.id] else "s1"
 
     succ: dict[str, list[str]] = {}
-    for a, ea, b, eb in joins:
+    for a, ea, b, eb in joins.joins:
         la, lb = by_id[a], by_id[b]
         # a leaves at ea and b enters at eb -> b follows a; and the other way round.
         if ea != enters_at(la) and eb == enters_at(lb):
@@ -789,3 +758,69 @@ def _link(
     for ln in lanes:
         got = succ.get(ln.id)
         ln.successors_hint = tuple(sorted(set(got))) if got else None
+
+
+def _join_road(road: _Road, roads: dict[str, _Road], joins: _Joins) -> None:
+    """Joins from ``road``'s lane links between its sections and its road links to the
+    roads before and after it."""
+    n = len(road.sections)
+    for k, sec in enumerate(road.sections):
+        for lid, ln in sec.lanes.items():
+            if k + 1 < n and ln.succ is not None:
+                joins.join(
+                    joins.end_of(road, k, lid, "s1"),
+                    "s1",
+                    joins.end_of(road, k + 1, ln.succ, "s0"),
+                    "s0",
+                )
+            if k > 0 and ln.pred is not None:
+                joins.join(
+                    joins.end_of(road, k, lid, "s0"),
+                    "s0",
+                    joins.end_of(road, k - 1, ln.pred, "s1"),
+                    "s1",
+                )
+    for which, k, at in (("successor", n - 1, "s1"), ("predecessor", 0, "s0")):
+        if which not in road.links or not road.sections:
+            continue
+        etype, oid, cp = road.links[which]
+        if etype != "road" or oid not in roads:
+            continue
+        other = roads[oid]
+        if not other.sections:
+            continue
+        ok, oat = (0, "s0") if (cp or "start") == "start" else (len(other.sections) - 1, "s1")
+        for lid, ln in road.sections[k].lanes.items():
+            tgt = ln.succ if which == "successor" else ln.pred
+            if tgt is not None:
+                joins.join(
+                    joins.end_of(road, k, lid, at), at, joins.end_of(other, ok, tgt, oat), oat
+                )
+
+
+def _join_junction(
+    jn: ET.Element, roads: dict[str, _Road], joins: _Joins, problems: list[str]
+) -> None:
+    """Joins from a junction's connections: the incoming road's end at the junction to
+    the connecting road's contact end, lane by lane (``laneLink``)."""
+    jid = jn.get("id")
+    for c in jn.findall("connection"):
+        inc, con = roads.get(c.get("incomingRoad", "")), roads.get(c.get("connectingRoad", ""))
+        if inc is None or con is None or not inc.sections or not con.sections:
+            continue
+        # Which end of the incoming road touches the junction.
+        if inc.links.get("successor", (None, None))[:2] == ("junction", jid):
+            ik, iat = len(inc.sections) - 1, "s1"
+        elif inc.links.get("predecessor", (None, None))[:2] == ("junction", jid):
+            ik, iat = 0, "s0"
+        else:
+            continue
+        cp = c.get("contactPoint", "start")
+        ck, cat = (0, "s0") if cp == "start" else (len(con.sections) - 1, "s1")
+        for ll in c.findall("laneLink"):
+            try:
+                fr, to = int(ll.get("from", "")), int(ll.get("to", ""))
+            except ValueError:
+                problems.append(f"junction {jid}: bad laneLink {ll.attrib}")
+                continue
+            joins.join(joins.end_of(inc, ik, fr, iat), iat, joins.end_of(con, ck, to, cat), cat)
