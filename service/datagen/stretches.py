@@ -140,20 +140,10 @@ def sample_stretches(
     why: Counter[str] = Counter()
     drawn = 0
     while len(out) < count and drawn < tries:
-        # Draw and match in batches: one vectorised match per batch, same result as single.
+        # Draw and match in batches (the poses left over once ``count`` are kept are dropped).
         n = min(max(2 * (count - len(out)), 16), tries - drawn)
-        lane_k = rng.choice(len(ids), size=n, p=prob)
-        u = rng.random(n)
         drawn += n
-        poses = [lines[k].at(float(ui) * lines[k].length) for k, ui in zip(lane_k, u, strict=True)]
-        fixes, back = [], []
-        for pos, h in poses:
-            lat, lon = hdmap.to_wgs84(float(pos[0]), float(pos[1]))
-            fixes.append(GnssFix(lat, lon, heading_deg=h, accuracy_m=0.5))
-            back.append(GnssFix(lat, lon, heading_deg=(h + 180.0) % 360.0, accuracy_m=3.0))
-        matches = hdmap.match_batch(fixes)
-        opp = hdmap.match_batch(back) if opposite else [None] * n
-        for k, (pos, h), fix, m, mo in zip(lane_k, poses, fixes, matches, opp, strict=True):
+        for k, (pos, h), fix, m, mo in _draw_poses(hdmap, lines, prob, n, rng, opposite):
             if len(out) >= count:
                 break
             st, reason = _stretch_at(
@@ -173,6 +163,23 @@ def sample_stretches(
         ", ".join(f"{r} {c}" for r, c in why.most_common()) or "none",
     )
     return out
+
+
+def _draw_poses(hdmap: Any, lines: list, prob: np.ndarray, n: int, rng, opposite: bool):
+    """``n`` random poses (lane index, (position, heading)), each with its fix and its
+    match, and the match of the reverse heading (None without ``opposite``)."""
+    lane_k = rng.choice(len(lines), size=n, p=prob)
+    u = rng.random(n)
+    poses = [lines[k].at(float(ui) * lines[k].length) for k, ui in zip(lane_k, u, strict=True)]
+    fixes, back = [], []
+    for pos, h in poses:
+        lat, lon = hdmap.to_wgs84(float(pos[0]), float(pos[1]))
+        fixes.append(GnssFix(lat, lon, heading_deg=h, accuracy_m=0.5))
+        back.append(GnssFix(lat, lon, heading_deg=(h + 180.0) % 360.0, accuracy_m=3.0))
+    # One vectorised match per batch: the same result as one call per fix.
+    matches = hdmap.match_batch(fixes)
+    opp = hdmap.match_batch(back) if opposite else [None] * n
+    return zip(lane_k, poses, fixes, matches, opp, strict=True)
 
 
 def _stretch_at(lanes, lane_id, pos, heading, fix, m, m_opposite, ahead_m, behind_m, marked):
