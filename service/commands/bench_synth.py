@@ -49,15 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
     import platform
-    import time
-    from pathlib import Path
 
     import cv2
-    import numpy as np
-
-    from model.synth.augment import augment_frame
-    from model.synth.dataset import render_setup, resample_view, sample_map_setup, sample_setup
-    from model.synth.splits import SPLITS, frame_rng
 
     cv2.setNumThreads(1)
     try:
@@ -66,6 +59,20 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
+    sizes, splits = _sizes_and_splits(args)
+    stretches = _map_stretches(args.map)
+    for size in sizes:
+        for split in splits:
+            print(json.dumps(_time_split(args, split, size, stretches)), flush=True)
+    print(
+        f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, augment={args.augment}"
+    )
+    return 0
+
+
+def _sizes_and_splits(args: argparse.Namespace) -> tuple[list[tuple[int, ...]], list[str]]:
+    from model.synth.splits import SPLITS
+
     try:
         sizes = [tuple(int(v) for v in s.lower().split("x")) for s in args.sizes.split(",")]
     except ValueError:
@@ -78,56 +85,71 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError("error: --views must be at least 1")
     if args.frames < 1:
         raise CommandError("error: --frames must be at least 1")
-    stretches = None
-    if args.map is not None:
-        from mapmatch import load_map
-        from service.datagen.stretches import sample_stretches
+    return sizes, splits
 
-        stretches = sample_stretches(load_map(args.map), 64, np.random.default_rng(0))
-        if not stretches:
-            raise CommandError(f"error: {args.map}: no usable road")
 
-    def setup_of(split, rng, size, i):
+def _map_stretches(map_path: str | None) -> list | None:
+    """64 stretches of the ``--map`` (seed 0), None without one."""
+    if map_path is None:
+        return None
+    import numpy as np
+
+    from mapmatch import MapMatchError, load_map
+    from service.datagen.stretches import sample_stretches
+
+    try:
+        hdmap = load_map(map_path)
+    except (MapMatchError, OSError, ValueError) as e:
+        raise CommandError(f"error: {e}") from e
+    stretches = sample_stretches(hdmap, 64, np.random.default_rng(0))
+    if not stretches:
+        raise CommandError(f"error: {map_path}: no usable road")
+    return stretches
+
+
+def _time_split(
+    args: argparse.Namespace, split: str, size: tuple[int, ...], stretches: list | None
+) -> dict:
+    """Render ``args.frames`` frames of ``split`` at ``size`` (after 3 untimed warm-up
+    frames); the row of figures printed for them."""
+    import time
+    from pathlib import Path
+
+    from model.synth.augment import augment_frame
+    from model.synth.dataset import render_setup, resample_view, sample_map_setup, sample_setup
+    from model.synth.splits import frame_rng
+
+    def setup_of(rng, i):
         if stretches is None:
             return sample_setup(split, rng, size, look=args.look)
         return sample_map_setup(stretches[i % len(stretches)], split, rng, size, look=args.look)
 
-    rows = []
-    for size in sizes:
-        for split in splits:
-            for i in range(3):  # warm-up
-                rng = frame_rng(split, "val", 99, i)
-                render_setup(setup_of(split, rng, size, i), rng, size, dense=args.dense)
-            c0, w0 = time.process_time(), time.perf_counter()
-            setup = None
-            for i in range(args.frames):
-                rng = frame_rng(split, "train", 7, i)
-                if i % args.views == 0:
-                    setup = setup_of(split, rng, size, i)
-                    view = setup
-                else:
-                    view = resample_view(setup, rng, size)
-                img, lab = render_setup(view, rng, size, dense=args.dense)
-                if args.augment:
-                    augment_frame(img, lab, rng)
-            cpu = time.process_time() - c0
-            wall = time.perf_counter() - w0
-            rows.append(
-                {
-                    "split": split,
-                    "size": f"{size[0]}x{size[1]}",
-                    "frames": args.frames,
-                    "views_per_scene": args.views,
-                    "look": args.look or "mixed",
-                    "dense": args.dense,
-                    "map": args.map and Path(args.map).name,
-                    "fps_per_core": round(args.frames / cpu, 1),
-                    "fps_wall": round(args.frames / wall, 1),
-                    "ms_per_frame_cpu": round(1000 * cpu / args.frames, 2),
-                }
-            )
-            print(json.dumps(rows[-1]), flush=True)
-    print(
-        f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, augment={args.augment}"
-    )
-    return 0
+    for i in range(3):  # warm-up
+        rng = frame_rng(split, "val", 99, i)
+        render_setup(setup_of(rng, i), rng, size, dense=args.dense)
+    c0, w0 = time.process_time(), time.perf_counter()
+    setup = None
+    for i in range(args.frames):
+        rng = frame_rng(split, "train", 7, i)
+        if i % args.views == 0:
+            setup = setup_of(rng, i)
+            view = setup
+        else:
+            view = resample_view(setup, rng, size)
+        img, lab = render_setup(view, rng, size, dense=args.dense)
+        if args.augment:
+            augment_frame(img, lab, rng)
+    cpu = time.process_time() - c0
+    wall = time.perf_counter() - w0
+    return {
+        "split": split,
+        "size": f"{size[0]}x{size[1]}",
+        "frames": args.frames,
+        "views_per_scene": args.views,
+        "look": args.look or "mixed",
+        "dense": args.dense,
+        "map": args.map and Path(args.map).name,
+        "fps_per_core": round(args.frames / cpu, 1),
+        "fps_wall": round(args.frames / wall, 1),
+        "ms_per_frame_cpu": round(1000 * cpu / args.frames, 2),
+    }

@@ -121,3 +121,11 @@ def test_cli__command_error_from_a_raising_command(monkeypatch, capsys):
     monkeypatch.setattr(demo_map, "run", refuse)
     assert main(["demo-map", "--out", "x.osm"]) == 2
     assert capsys.readouterr().err == "lanenav demo-map: no room for the map\n"
+
+
+def test_bench_synth__missing_map_is_one_line_not_a_traceback(capsys, tmp_path):
+    # regression: a map that does not load ended `lanenav bench synth --map` in a traceback
+    assert main(["bench", "synth", "--map", str(tmp_path / "none.osm"), "--frames", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lanenav bench synth: error: ") and "none.osm" in err
+    assert len(err.strip().splitlines()) == 1
