@@ -506,6 +506,19 @@ def _solid_arrays(solids) -> _SolidArrays:
     return _SOLID_CACHE[1]
 
 
+@dataclass(frozen=True, slots=True)
+class _SolidView:
+    """What the solid drawing of one frame needs of the camera and the light."""
+
+    pos: np.ndarray  # camera position (m, world)
+    Rt: np.ndarray  # world -> camera rotation, transposed (row vectors)
+    Kt: np.ndarray  # intrinsics, transposed
+    wid_px: int
+    hgt_px: int
+    ph: Photometric
+    hz_col: np.ndarray  # haze colour (BGR, float)
+
+
 def _draw_solids(
     img,
     cam: Camera,
@@ -521,14 +534,39 @@ def _draw_solids(
     Everything is projected in a few array operations per frame; what is left in Python
     is one OpenCV call per drawn face, window row set or disc, in painter's order.
     """
-    pos = cam.position_m
     if not solids:
         return
     sa = _solid_arrays(solids)
-    Rt, Kt = cam.R.T, cam.K.T
-    # cull whole solids outside the view frustum by their bounding sphere
+    hgt_px, wid_px = img.shape[:2]
+    view = _SolidView(
+        cam.position_m,
+        cam.R.T,
+        cam.K.T,
+        wid_px,
+        hgt_px,
+        ph,
+        np.asarray(haze_color, dtype=np.float64),
+    )
+    keep, rank = _cull_solids(cam, sa, max_dist_m)
+    bsel = np.flatnonzero(keep[sa.b_sol]) if sa.B else np.zeros(0, np.int64)
+    lsel = np.flatnonzero(keep[sa.l_sol]) if sa.L else np.zeros(0, np.int64)
+    # one flat command list; sort key = ((rank * 16 + part) * 64 + face * 12 + band set)
+    keys: list[np.ndarray] = []
+    cmds: list[tuple] = []
+    if len(bsel):
+        _box_commands(view, sa, bsel, rank, keys, cmds)
+    if len(lsel):
+        _disc_commands(view, cam.K[0, 0], sa, lsel, rank, keys, cmds)
+    if cmds:
+        _paint_commands(img, label, cam, keys, cmds)
+
+
+def _cull_solids(cam: Camera, sa: _SolidArrays, max_dist_m: float):
+    """``(keep, rank)`` per solid: inside the view frustum by its bounding sphere and
+    nearer than ``max_dist_m``; the painter's rank (0 = farthest)."""
+    pos = cam.position_m
     anchors, radius = sa.anchors, sa.radius
-    pa = (anchors - pos) @ Rt
+    pa = (anchors - pos) @ cam.R.T
     fx, fy = cam.K[0, 0], cam.K[1, 1]
     cx, cy = cam.K[0, 2], cam.K[1, 2]
     zc = np.maximum(pa[:, 2], 1e-6)
@@ -543,111 +581,135 @@ def _draw_solids(
     # painter's rank: far solids first
     rank = np.empty(len(dist), dtype=np.int64)
     rank[np.argsort(-dist, kind="stable")] = np.arange(len(dist))
-    hgt_px, wid_px = img.shape[:2]
-    sun = ph.sun_dir
-    hz_col = np.asarray(haze_color, dtype=np.float64)
-    bsel = np.flatnonzero(keep[sa.b_sol]) if sa.B else np.zeros(0, np.int64)
-    lsel = np.flatnonzero(keep[sa.l_sol]) if sa.L else np.zeros(0, np.int64)
-    # one flat command list; sort key = ((rank * 16 + part) * 64 + face * 12 + band set)
-    keys: list[np.ndarray] = []
-    cmds: list[tuple] = []
-    if len(bsel):
-        box_key = rank[sa.b_sol[bsel]] * 16 + np.minimum(sa.b_part[bsel], 15)
-        N = sa.N[bsel]
-        vis = np.einsum("bfk,bfk->bf", N, pos - sa.Fmid[bsel]) > 0
-        # project the 8 corners of each box once; faces gather them
-        P = (sa.corners[bsel] - pos) @ Rt  # (B, 8, 3)
-        uv = P @ Kt
-        pxc = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)  # (B, 8, 2)
-        px = pxc[:, _FACE_IDX]  # (B, 5, 4, 2)
-        zin = P[..., 2][:, _FACE_IDX] >= NEAR_M  # (B, 5, 4)
-        all_in = zin.all(-1)
-        x, y = px[..., 0], px[..., 1]
-        inimg = (x.max(-1) >= 0) & (y.max(-1) >= 0) & (x.min(-1) <= wid_px) & (y.min(-1) <= hgt_px)
-        area = 0.5 * np.abs(
-            (x[..., 0] - x[..., 2]) * (y[..., 1] - y[..., 3])
-            - (x[..., 1] - x[..., 3]) * (y[..., 0] - y[..., 2])
-        )
-        # faces under a pixel are skipped (far tail lights) unless cut by the near plane
-        draw = vis & zin.any(-1) & ((inimg & (area > 2.0)) | ~all_in)
-        bi, fi = np.nonzero(draw)
-        if len(bi):
-            lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
-            hz = 1.0 - np.exp(-np.linalg.norm(sa.C[bsel] - pos, axis=1) / ph.haze_m)  # (B,)
-            lam, h1 = lam_all[bi, fi][:, None], hz[bi][:, None]
-            fcol = np.clip(sa.col[bsel[bi], fi] * lam * (1 - h1) + hz_col * h1, 0, 255)
-            fcol = fcol.astype(np.int32).tolist()
-            pxi = np.clip(px[bi, fi] * _SCALE, -2e7, 2e7).astype(np.int32)
-            ain = all_in[bi, fi].tolist()
-            keys.append(box_key[bi] * 64 + fi * 12)
-            for k, ok in enumerate(ain):
-                if ok:
-                    cmds.append((0, pxi[k], fcol[k]))
-                else:  # cut by the near plane: clip in camera coordinates
-                    pc = (sa.F[bsel[bi[k]], fi[k]] - pos) @ Rt
-                    cmds.append((2, pc, fcol[k]))
-        # window bands on visible, large side faces: all bands of a face in one call
-        bands = sa.bands[bsel]
-        bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 30.0, bands, 0)
-        sel_b, sel_f = np.nonzero(
-            draw[:, :4] & all_in[:, :4] & (area[:, :4] > 150.0) & (bands[:, None] > 0)
-        )
-        if len(sel_b):
-            nb = bands[sel_b][:, None]
-            Kb = int(nb.max())
-            j = np.arange(Kb)
-            z0 = (j[None, :] + 0.35) / nb  # (M, K)
-            z1 = (j[None, :] + 0.8) / nb
-            # band corners are affine in the face's corners, so combine in camera space
-            Fc = P[sel_b[:, None], _FACE_IDX[sel_f]]  # (M, 4, 3)
-            b0 = Fc[:, 0]
-            span = Fc[:, 1] - b0
-            hv = Fc[:, 3] - b0
-            q = np.empty((len(sel_b), Kb, 4, 3))
-            for c_, (uu, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
-                q[:, :, c_] = (b0 + uu * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
-            quv = q @ Kt
-            wpx = np.clip(
-                quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7
-            ).astype(np.int32)
-            lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
-            hz = (1.0 - np.exp(-np.linalg.norm(sa.C[bsel[sel_b]] - pos, axis=1) / ph.haze_m))[
-                :, None
-            ]
-            wcol = np.clip(
-                sa.wcol[bsel[sel_b]] * lam_all[sel_b, sel_f][:, None] * (1 - hz) + hz_col * hz,
-                0,
-                255,
-            )
-            wcol = wcol.astype(np.int32).tolist()
-            keys.append(box_key[sel_b] * 64 + sel_f * 12 + 1)
-            for m, n_ in enumerate(bands[sel_b].tolist()):
-                cmds.append((3, list(wpx[m, :n_]), wcol[m]))
-    if len(lsel):
-        bpc = (sa.BC[lsel] - pos) @ Rt
-        rad = sa.brad[lsel]
-        buv = bpc @ Kt
-        bxy = buv[:, :2] / np.maximum(buv[:, 2:3], 1e-6)
-        br = cam.K[0, 0] * rad / np.maximum(bpc[:, 2], 1e-6)
-        ok = (
-            (bpc[:, 2] > NEAR_M + 0.5 * rad)
-            & (bxy[:, 0] + br >= 0)
-            & (bxy[:, 0] - br <= wid_px)
-            & (bxy[:, 1] + br >= 0)
-            & (bxy[:, 1] - br <= hgt_px)
-        )
-        ji = np.flatnonzero(ok)
-        if len(ji):
-            lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
-            hzb = (1.0 - np.exp(-bpc[ji, 2] / ph.haze_m))[:, None]
-            bcol = sa.bcol[lsel[ji]]
-            bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32)
-            xy = np.round(bxy[ji] * _SCALE).clip(-(2**30), 2**30).astype(np.int64).tolist()
-            rr = np.maximum(1, br[ji] * _SCALE).clip(1, 2**30).astype(np.int64).tolist()
-            keys.append(rank[sa.l_sol[lsel[ji]]] * 1024 + np.minimum(sa.l_part[lsel[ji]], 15) * 64)
-            cmds += [(1, (tuple(p), r), c) for p, r, c in zip(xy, rr, bcol.tolist(), strict=True)]
-    if not cmds:
+    return keep, rank
+
+
+def _box_commands(
+    view: _SolidView,
+    sa: _SolidArrays,
+    bsel: np.ndarray,
+    rank: np.ndarray,
+    keys: list[np.ndarray],
+    cmds: list[tuple],
+) -> None:
+    """Commands for the visible faces of the boxes ``bsel`` (kind 0 a projected face,
+    kind 2 a face cut by the near plane, clipped when painted) and their window bands."""
+    pos, Rt, Kt, ph = view.pos, view.Rt, view.Kt, view.ph
+    wid_px, hgt_px, hz_col, sun = view.wid_px, view.hgt_px, view.hz_col, ph.sun_dir
+    box_key = rank[sa.b_sol[bsel]] * 16 + np.minimum(sa.b_part[bsel], 15)
+    N = sa.N[bsel]
+    vis = np.einsum("bfk,bfk->bf", N, pos - sa.Fmid[bsel]) > 0
+    # project the 8 corners of each box once; faces gather them
+    P = (sa.corners[bsel] - pos) @ Rt  # (B, 8, 3)
+    uv = P @ Kt
+    pxc = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)  # (B, 8, 2)
+    px = pxc[:, _FACE_IDX]  # (B, 5, 4, 2)
+    zin = P[..., 2][:, _FACE_IDX] >= NEAR_M  # (B, 5, 4)
+    all_in = zin.all(-1)
+    x, y = px[..., 0], px[..., 1]
+    inimg = (x.max(-1) >= 0) & (y.max(-1) >= 0) & (x.min(-1) <= wid_px) & (y.min(-1) <= hgt_px)
+    area = 0.5 * np.abs(
+        (x[..., 0] - x[..., 2]) * (y[..., 1] - y[..., 3])
+        - (x[..., 1] - x[..., 3]) * (y[..., 0] - y[..., 2])
+    )
+    # faces under a pixel are skipped (far tail lights) unless cut by the near plane
+    draw = vis & zin.any(-1) & ((inimg & (area > 2.0)) | ~all_in)
+    bi, fi = np.nonzero(draw)
+    if len(bi):
+        lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
+        hz = 1.0 - np.exp(-np.linalg.norm(sa.C[bsel] - pos, axis=1) / ph.haze_m)  # (B,)
+        lam, h1 = lam_all[bi, fi][:, None], hz[bi][:, None]
+        fcol = np.clip(sa.col[bsel[bi], fi] * lam * (1 - h1) + hz_col * h1, 0, 255)
+        fcol = fcol.astype(np.int32).tolist()
+        pxi = np.clip(px[bi, fi] * _SCALE, -2e7, 2e7).astype(np.int32)
+        ain = all_in[bi, fi].tolist()
+        keys.append(box_key[bi] * 64 + fi * 12)
+        for k, ok in enumerate(ain):
+            if ok:
+                cmds.append((0, pxi[k], fcol[k]))
+            else:  # cut by the near plane: clip in camera coordinates
+                pc = (sa.F[bsel[bi[k]], fi[k]] - pos) @ Rt
+                cmds.append((2, pc, fcol[k]))
+    # window bands on visible, large side faces: all bands of a face in one call
+    bands = sa.bands[bsel]
+    bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 30.0, bands, 0)
+    sel_b, sel_f = np.nonzero(
+        draw[:, :4] & all_in[:, :4] & (area[:, :4] > 150.0) & (bands[:, None] > 0)
+    )
+    if not len(sel_b):
         return
+    nb = bands[sel_b][:, None]
+    Kb = int(nb.max())
+    j = np.arange(Kb)
+    z0 = (j[None, :] + 0.35) / nb  # (M, K)
+    z1 = (j[None, :] + 0.8) / nb
+    # band corners are affine in the face's corners, so combine in camera space
+    Fc = P[sel_b[:, None], _FACE_IDX[sel_f]]  # (M, 4, 3)
+    b0 = Fc[:, 0]
+    span = Fc[:, 1] - b0
+    hv = Fc[:, 3] - b0
+    q = np.empty((len(sel_b), Kb, 4, 3))
+    for c_, (uu, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
+        q[:, :, c_] = (b0 + uu * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
+    quv = q @ Kt
+    wpx = np.clip(quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7).astype(
+        np.int32
+    )
+    lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
+    hz = (1.0 - np.exp(-np.linalg.norm(sa.C[bsel[sel_b]] - pos, axis=1) / ph.haze_m))[:, None]
+    wcol = np.clip(
+        sa.wcol[bsel[sel_b]] * lam_all[sel_b, sel_f][:, None] * (1 - hz) + hz_col * hz,
+        0,
+        255,
+    )
+    wcol = wcol.astype(np.int32).tolist()
+    keys.append(box_key[sel_b] * 64 + sel_f * 12 + 1)
+    for m, n_ in enumerate(bands[sel_b].tolist()):
+        cmds.append((3, list(wpx[m, :n_]), wcol[m]))
+
+
+def _disc_commands(
+    view: _SolidView,
+    fx: float,
+    sa: _SolidArrays,
+    lsel: np.ndarray,
+    rank: np.ndarray,
+    keys: list[np.ndarray],
+    cmds: list[tuple],
+) -> None:
+    """Commands (kind 1) for the lights ``lsel`` in view: discs facing the camera."""
+    pos, Rt, Kt, ph = view.pos, view.Rt, view.Kt, view.ph
+    wid_px, hgt_px, hz_col, sun = view.wid_px, view.hgt_px, view.hz_col, ph.sun_dir
+    bpc = (sa.BC[lsel] - pos) @ Rt
+    rad = sa.brad[lsel]
+    buv = bpc @ Kt
+    bxy = buv[:, :2] / np.maximum(buv[:, 2:3], 1e-6)
+    br = fx * rad / np.maximum(bpc[:, 2], 1e-6)
+    ok = (
+        (bpc[:, 2] > NEAR_M + 0.5 * rad)
+        & (bxy[:, 0] + br >= 0)
+        & (bxy[:, 0] - br <= wid_px)
+        & (bxy[:, 1] + br >= 0)
+        & (bxy[:, 1] - br <= hgt_px)
+    )
+    ji = np.flatnonzero(ok)
+    if not len(ji):
+        return
+    lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
+    hzb = (1.0 - np.exp(-bpc[ji, 2] / ph.haze_m))[:, None]
+    bcol = sa.bcol[lsel[ji]]
+    bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32)
+    xy = np.round(bxy[ji] * _SCALE).clip(-(2**30), 2**30).astype(np.int64).tolist()
+    rr = np.maximum(1, br[ji] * _SCALE).clip(1, 2**30).astype(np.int64).tolist()
+    keys.append(rank[sa.l_sol[lsel[ji]]] * 1024 + np.minimum(sa.l_part[lsel[ji]], 15) * 64)
+    cmds += [(1, (tuple(p), r), c) for p, r, c in zip(xy, rr, bcol.tolist(), strict=True)]
+
+
+def _paint_commands(
+    img, label: np.ndarray | None, cam: Camera, keys: list[np.ndarray], cmds: list[tuple]
+) -> None:
+    """Paint the commands in the order of their keys (stable), into ``img`` and, flat
+    ``LANE_OFF``, into ``label``."""
     fill_convex, fill_poly, circle = cv2.fillConvexPoly, cv2.fillPoly, cv2.circle
     line8 = cv2.LINE_8
     targets = [(img, None)] if label is None else [(img, None), (label, LANE_OFF)]
