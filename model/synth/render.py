@@ -884,7 +884,42 @@ def render(
     opt = options or RenderOptions()
     labels = frame_labels(scene, camera, mount=mount, orientation=orientation)
     w, h = camera.width_px, camera.height_px
-    hz = np.asarray(labels.horizon)
+    sky_h, sky_z = _sky_bgr(ph, opt)
+    haze_color = tuple(float(v) for v in sky_h)
+    img, low = _background(scene, ph, opt, np.asarray(labels.horizon), w, h, rng, sky_h, sky_z)
+
+    # ground in layer order, then all paint
+    light = ph.ambient + ph.sun_strength * max(0.0, float(ph.sun_dir[2]))
+    label = np.full((h, w), LANE_OFF, np.uint8) if dense else None
+    _draw_ground(img, camera, scene, light, opt.max_dist_m, label, labels.left)
+
+    # distance along the road plane to each low-resolution pixel (1e6 above the horizon)
+    f_px = np.float32(camera.K[0, 0])
+    dist = np.where(
+        low.road,
+        np.float32(labels.camera_height_m) * f_px / np.maximum(low.s, 1e-3),
+        np.float32(1e6),
+    )
+    img = _modulate_ground(img, camera, scene, ph, opt, low, dist, sky_h, haze_color, rng)
+
+    _draw_solids(img, camera, scene.solids, ph, haze_color, label=label)
+    if opt.dirt > 0 or opt.reflection > 0:
+        img = _windscreen(img, rng, opt.dirt, opt.reflection)
+    if cockpit is not None:
+        _draw_cockpit(img, camera, cockpit, ph, tuple(float(v) for v in sky_h), label)
+
+    img = _sensor(img, camera, ph, rng, low, dist)
+    if camera.k1 != 0.0:
+        img = distort(img, camera.K, camera.k1)
+        if label is not None:
+            label = distort(label, camera.K, camera.k1, nearest=True)
+    if label is not None:
+        labels = replace(labels, lane_map=label)
+    return img, labels
+
+
+def _sky_bgr(ph: Photometric, opt: RenderOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Sky colours (float32 BGR) at the horizon and at the zenith, for the light."""
     sky_h, sky_z = (np.asarray(c, np.float32) for c in opt.sky_bgr)
     if ph.condition == "night":
         sky_h, sky_z = sky_h * 0.12, sky_z * 0.06
@@ -893,9 +928,33 @@ def render(
         sky_h = sky_z = np.array([g, g, g * 0.98], np.float32)
     elif ph.condition == "dusk":
         sky_h, sky_z = np.array([120, 160, 235], np.float32), np.array([140, 90, 70], np.float32)
-    haze_color = tuple(float(v) for v in sky_h)
+    return sky_h, sky_z
 
-    # smooth per-pixel fields at 1/4 resolution (they vary slowly; upsampled below)
+
+@dataclass(frozen=True, slots=True)
+class _LowRes:
+    """The 1/4-resolution grid of the smooth per-pixel fields (they vary slowly and are
+    upsampled): ``s`` the signed horizon distance (> 0 road side), ``road`` = ``s > 0``."""
+
+    lw: int
+    lh: int
+    s: np.ndarray
+    road: np.ndarray
+
+
+def _background(
+    scene: Scene,
+    ph: Photometric,
+    opt: RenderOptions,
+    hz: np.ndarray,
+    w: int,
+    h: int,
+    rng: np.random.Generator,
+    sky_h: np.ndarray,
+    sky_z: np.ndarray,
+) -> tuple[np.ndarray, _LowRes]:
+    """The sky gradient (with clouds) above the horizon ``hz`` and the far ground colour
+    below it, as the full-size image; and the low-resolution grid."""
     lw, lh = max(2, w // 4), max(2, h // 4)
     fx = (w / lw, h / lh)
     xs = (np.arange(lw, dtype=np.float32)[None, :] + 0.5) * np.float32(fx[0]) - 0.5
@@ -912,17 +971,25 @@ def render(
     )
     bg[road] = ground_far * 0.55 + sky_h * 0.45
     img = cv2.resize(np.clip(bg, 0, 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_LINEAR)
+    return img, _LowRes(lw, lh, s, road)
 
-    # ground in layer order, then all paint
-    light = ph.ambient + ph.sun_strength * max(0.0, float(ph.sun_dir[2]))
-    label = np.full((h, w), LANE_OFF, np.uint8) if dense else None
-    _draw_ground(img, camera, scene, light, opt.max_dist_m, label, labels.left)
 
-    # ground modulation: texture, haze, wet sheen (low-res), shadows (full-res)
-    f_px = np.float32(camera.K[0, 0])
-    dist = np.where(
-        road, np.float32(labels.camera_height_m) * f_px / np.maximum(s, 1e-3), np.float32(1e6)
-    )
+def _modulate_ground(
+    img: np.ndarray,
+    camera: Camera,
+    scene: Scene,
+    ph: Photometric,
+    opt: RenderOptions,
+    low: _LowRes,
+    dist: np.ndarray,
+    sky_h: np.ndarray,
+    haze_color: tuple[float, ...],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Ground modulation: texture, haze, wet sheen (low-res), grain and shadows
+    (full-res), applied as ``img * mul + add`` in one saturating pass."""
+    w, h = camera.width_px, camera.height_px
+    road, s, lw, lh = low.road, low.s, low.lw, low.lh
     haze = np.where(road, 1.0 - np.exp(-dist / np.float32(ph.haze_m)), 0.0).astype(np.float32)
     tex = smooth_noise(rng, (lw, lh), (max(2, w // 12), max(2, h // 12)))
     mul = np.where(road, (1.0 + np.float32(opt.texture) * tex) * (1 - haze), 1.0).astype(np.float32)
@@ -958,14 +1025,20 @@ def render(
     # img * mul + add, saturated to uint8 in one pass (OpenCV rounds to nearest)
     f = img.astype(np.float32)
     cv2.multiply(f, mul, dst=f)
-    img = cv2.add(f, add, dtype=cv2.CV_8U)
+    return cv2.add(f, add, dtype=cv2.CV_8U)
 
-    _draw_solids(img, camera, scene.solids, ph, haze_color, label=label)
-    if opt.dirt > 0 or opt.reflection > 0:
-        img = _windscreen(img, rng, opt.dirt, opt.reflection)
-    if cockpit is not None:
-        _draw_cockpit(img, camera, cockpit, ph, tuple(float(v) for v in sky_h), label)
 
+def _sensor(
+    img: np.ndarray,
+    camera: Camera,
+    ph: Photometric,
+    rng: np.random.Generator,
+    low: _LowRes,
+    dist: np.ndarray,
+) -> np.ndarray:
+    """The sensor model (``apply_sensor``) with the sun's pixel when it is in view and,
+    at night, the headlights' light falling off along the road."""
+    w, h = camera.width_px, camera.height_px
     sun_px = None
     if ph.sun_elevation_deg > 0:
         sc = camera.R @ ph.sun_dir
@@ -974,16 +1047,11 @@ def render(
             sun_px = (float(u[0] / u[2]), float(u[1] / u[2]))
     light_field = None
     if ph.condition == "night":
-        lf = np.where(road, 0.18 + 1.1 * np.exp(-dist / np.float32(28.0)), 0.18).astype(np.float32)
+        lf = np.where(low.road, 0.18 + 1.1 * np.exp(-dist / np.float32(28.0)), 0.18).astype(
+            np.float32
+        )
         light_field = cv2.resize(lf, (w, h), interpolation=cv2.INTER_LINEAR)
-    img = apply_sensor(img, ph, rng, light_field=light_field, sun_px=sun_px)
-    if camera.k1 != 0.0:
-        img = distort(img, camera.K, camera.k1)
-        if label is not None:
-            label = distort(label, camera.K, camera.k1, nearest=True)
-    if label is not None:
-        labels = replace(labels, lane_map=label)
-    return img, labels
+    return apply_sensor(img, ph, rng, light_field=light_field, sun_px=sun_px)
 
 
 def _windscreen(img: np.ndarray, rng: np.random.Generator, dirt: float, reflection: float):
