@@ -157,65 +157,20 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
     bs = [b for b in boundaries if b.marking.kind != "none"]
     if not bs:
         return [], np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0)
-    lens = np.array([len(b.points_m) for b in bs], dtype=np.int64)
-    first = np.concatenate([[0], np.cumsum(lens)[:-1]])
-    last = first + lens - 1
-    P = np.concatenate([np.asarray(b.points_m, dtype=np.float64) for b in bs])
-    d = np.diff(P[:, :2], axis=0)
-    seg = np.sqrt((d * d).sum(1))
-    seg[last[:-1]] = 0.0  # no segment joins two boundaries
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    bid = np.repeat(np.arange(len(bs)), lens)
-    s_loc = cum - cum[first][bid]
-    totals = s_loc[last].tolist()
-    # right normals, averaged at interior vertices (scene.polyline_normals negated)
-    d = d / np.maximum(seg, 1e-12)[:, None]
-    dprev = np.concatenate([d[:1], d])
-    dnext = np.concatenate([d, d[-1:]])
-    t = dprev + dnext
-    t[first] = dnext[first]
-    t[last] = dprev[last]
-    t /= np.maximum(np.sqrt((t * t).sum(1)), 1e-12)[:, None]
-    nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
+    pl = _Polylines([b.points_m for b in bs])
+    totals = pl.s_loc[pl.last].tolist()
     strips: list = []
     at0, at1, offs, hws, cols, fades = [], [], [], [], [], []
     for k, b in enumerate(bs):
         m = b.marking
         col = COLORS_BGR[m.color]
         fade = 1.0 - (1.0 - 0.55 * m.wear) * m.contrast
-        total = totals[k]
-        stripes = _stripes(m)
         rng = None
-        for off, kind in stripes:
+        for off, kind in _stripes(m):
             if kind == "solid" and m.wear == 0:
-                sl = slice(first[k], last[k] + 1)
-                a = P[sl].copy()
-                c = P[sl].copy()
-                a[:, :2] += nrm[sl] * (off - m.width_m / 2)
-                c[:, :2] += nrm[sl] * (off + m.width_m / 2)
-                a[:, 2] += 0.01
-                c[:, 2] += 0.01
-                strips.append((np.concatenate([a, c[::-1]]), col, fade))
+                strips.append((pl.stripe(k, off, m.width_m), col, fade))
                 continue
-            if kind == "dashed":
-                period = m.dash_m + m.gap_m
-                k0 = math.floor(-m.phase_m / period)
-                starts = m.phase_m + period * np.arange(k0, k0 + int(total / period) + 2)
-                ends = np.minimum(starts + m.dash_m, total)
-                starts = np.minimum(np.maximum(starts, 0.0), total)
-                ends = np.maximum(ends, 0.0)
-            else:
-                n = max(1, int(math.ceil(total / 4.0)))
-                edges = np.linspace(0.0, total, n + 1)
-                starts, ends = edges[:-1], edges[1:]
-            ok = ends - starts > 0.05
-            starts, ends = starts[ok], ends[ok]
-            if m.wear > 0 and len(starts):
-                if rng is None:
-                    seed = int(abs(float(b.points_m[:, :2].sum())) * 1000) % (2**32)
-                    rng = np.random.default_rng(seed)
-                keep = rng.random(len(starts)) >= 0.6 * m.wear
-                starts, ends = starts[keep], ends[keep]
+            starts, ends, rng = _paint_pieces(b, kind, totals[k], rng)
             if not len(starts):
                 continue
             # global arc length: boundary k's stations shifted by k * 1e6 m
@@ -227,21 +182,96 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
             fades.append(np.full(len(starts), fade))
     if not at0:
         return strips, np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0)
-    s_glob = s_loc + bid * 1e6
-    k = sum(len(a) for a in at0)
-    r = _resample_at(
-        np.concatenate([P, nrm], axis=1), s_glob, np.concatenate([*at0, *at1])
-    )  # x, y, z, nx, ny at all starts, then all ends
-    pz = r[:, 2] + 0.01
-    nn = r[:, 3:5] / np.maximum(np.sqrt((r[:, 3:5] ** 2).sum(1)), 1e-12)[:, None]
-    off = np.concatenate(offs)
-    hw = np.concatenate(hws)
-    lo = r[:, :2] + nn * np.tile(off - hw, 2)[:, None]
-    hi = r[:, :2] + nn * np.tile(off + hw, 2)[:, None]
-    q = np.empty((k, 4, 3))
-    q[:, 0, :2], q[:, 1, :2], q[:, 2, :2], q[:, 3, :2] = lo[:k], lo[k:], hi[k:], hi[:k]
-    q[:, 0, 2], q[:, 1, 2], q[:, 2, 2], q[:, 3, 2] = pz[:k], pz[k:], pz[k:], pz[:k]
+    q = pl.quads(
+        np.concatenate(at0), np.concatenate(at1), np.concatenate(offs), np.concatenate(hws)
+    )
     return strips, q, np.concatenate(cols), np.concatenate(fades)
+
+
+class _Polylines:
+    """Several polylines (each ``(n, 3)`` m) concatenated: vertex ``first`` / ``last``
+    index and polyline ``bid`` of each vertex, arc length ``s_loc`` within its polyline
+    and right normals ``nrm`` averaged at interior vertices (``scene.polyline_normals``
+    negated)."""
+
+    def __init__(self, lines) -> None:
+        lens = np.array([len(p) for p in lines], dtype=np.int64)
+        first = np.concatenate([[0], np.cumsum(lens)[:-1]])
+        last = first + lens - 1
+        P = np.concatenate([np.asarray(p, dtype=np.float64) for p in lines])
+        d = np.diff(P[:, :2], axis=0)
+        seg = np.sqrt((d * d).sum(1))
+        seg[last[:-1]] = 0.0  # no segment joins two boundaries
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        bid = np.repeat(np.arange(len(lines)), lens)
+        d = d / np.maximum(seg, 1e-12)[:, None]
+        dprev = np.concatenate([d[:1], d])
+        dnext = np.concatenate([d, d[-1:]])
+        t = dprev + dnext
+        t[first] = dnext[first]
+        t[last] = dprev[last]
+        t /= np.maximum(np.sqrt((t * t).sum(1)), 1e-12)[:, None]
+        self.P, self.first, self.last, self.bid = P, first, last, bid
+        self.s_loc = cum - cum[first][bid]
+        self.nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
+
+    def stripe(self, k: int, off: float, width_m: float) -> np.ndarray:
+        """The whole of polyline ``k`` as a stripe ``width_m`` wide, ``off`` m right of it,
+        lifted 1 cm: one polygon (2n, 3)."""
+        sl = slice(self.first[k], self.last[k] + 1)
+        a = self.P[sl].copy()
+        c = self.P[sl].copy()
+        a[:, :2] += self.nrm[sl] * (off - width_m / 2)
+        c[:, :2] += self.nrm[sl] * (off + width_m / 2)
+        a[:, 2] += 0.01
+        c[:, 2] += 0.01
+        return np.concatenate([a, c[::-1]])
+
+    def quads(self, at0: np.ndarray, at1: np.ndarray, off: np.ndarray, hw: np.ndarray):
+        """Quads (Q, 4, 3) from global stations ``at0`` to ``at1`` (polyline ``k``'s
+        stations shifted by ``k * 1e6`` m), ``off`` right of the line, ``hw`` half wide,
+        lifted 1 cm."""
+        s_glob = self.s_loc + self.bid * 1e6
+        k = len(at0)
+        r = _resample_at(
+            np.concatenate([self.P, self.nrm], axis=1), s_glob, np.concatenate([at0, at1])
+        )  # x, y, z, nx, ny at all starts, then all ends
+        pz = r[:, 2] + 0.01
+        nn = r[:, 3:5] / np.maximum(np.sqrt((r[:, 3:5] ** 2).sum(1)), 1e-12)[:, None]
+        lo = r[:, :2] + nn * np.tile(off - hw, 2)[:, None]
+        hi = r[:, :2] + nn * np.tile(off + hw, 2)[:, None]
+        q = np.empty((k, 4, 3))
+        q[:, 0, :2], q[:, 1, :2], q[:, 2, :2], q[:, 3, :2] = lo[:k], lo[k:], hi[k:], hi[:k]
+        q[:, 0, 2], q[:, 1, 2], q[:, 2, 2], q[:, 3, 2] = pz[:k], pz[k:], pz[k:], pz[:k]
+        return q
+
+
+def _paint_pieces(b, kind: str, total: float, rng):
+    """``(starts, ends, rng)``: stations (m) of the painted pieces of one stripe of
+    boundary ``b`` (dashes, or 4 m pieces of a worn solid line), worn ones dropped.
+    ``rng`` is the boundary's wear generator, seeded from its geometry on first use
+    (None until then) and shared by its stripes."""
+    m = b.marking
+    if kind == "dashed":
+        period = m.dash_m + m.gap_m
+        k0 = math.floor(-m.phase_m / period)
+        starts = m.phase_m + period * np.arange(k0, k0 + int(total / period) + 2)
+        ends = np.minimum(starts + m.dash_m, total)
+        starts = np.minimum(np.maximum(starts, 0.0), total)
+        ends = np.maximum(ends, 0.0)
+    else:
+        n = max(1, int(math.ceil(total / 4.0)))
+        edges = np.linspace(0.0, total, n + 1)
+        starts, ends = edges[:-1], edges[1:]
+    ok = ends - starts > 0.05
+    starts, ends = starts[ok], ends[ok]
+    if m.wear > 0 and len(starts):
+        if rng is None:
+            seed = int(abs(float(b.points_m[:, :2].sum())) * 1000) % (2**32)
+            rng = np.random.default_rng(seed)
+        keep = rng.random(len(starts)) >= 0.6 * m.wear
+        starts, ends = starts[keep], ends[keep]
+    return starts, ends, rng
 
 
 class _GroundArrays:
