@@ -347,52 +347,79 @@ def _draw_ground(
     if label is not None:
         _draw_lane_areas(label, cam, scene, ego)
     ga = _ground_arrays(scene)
-    pos = cam.position_m
-    Rt, Kt = cam.R.T, cam.K.T
     asphalt = np.asarray(scene.asphalt_color_bgr, np.float64) * light
-    line8 = cv2.LINE_8
     if ga.n:
-        # near-plane clip of all polygons at once (Sutherland-Hodgman, one plane)
-        pc = (ga.pts - pos) @ Rt
-        z = pc[:, 2]
-        inside = z >= NEAR_M
-        nxt = pc[ga.nxt]
-        cross = inside != inside[ga.nxt]
-        dz = nxt[:, 2] - z
-        t = np.where(cross, (NEAR_M - z) / np.where(dz == 0, 1.0, dz), 0.0)
-        inter = pc + t[:, None] * (nxt - pc)
-        keep = np.stack([inside, cross], axis=1)
-        cnt = np.add.reduceat(keep.sum(1), ga.starts)
-        kept = np.stack([pc, inter], axis=1)[keep]
-        uv = kept @ Kt
-        px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32)
-        polys = np.split(px, np.cumsum(cnt)[:-1])
-        cols = np.minimum(255, ga.base * light).astype(np.int64)
-        draw = cnt >= 3
-        if ga.is_mark.any():
-            m = ga.is_mark
-            cols[m] = _paint_colors(ga.paint[m], ga.fade[m], asphalt, light)
-            d = np.hypot(ga.pts[:, 0] - pos[0], ga.pts[:, 1] - pos[1]) <= max_dist_m
-            draw &= ~m | np.logical_or.reduceat(d, ga.starts)
-        cols = cols.tolist()
-        fill = cv2.fillPoly
-        for i in np.flatnonzero(draw).tolist():
-            fill(img, [polys[i]], cols[i], line8, _SHIFT)
-        if label is not None:
-            for i in np.flatnonzero(draw & ga.is_mark).tolist():
-                fill(label, [polys[i]], LANE_MARK, line8, _SHIFT)
+        _draw_ground_polygons(img, cam, ga, light, asphalt, max_dist_m, label)
     if label is not None:
         _draw_unpainted_boundaries(label, cam, scene, max_dist_m)
-    if not len(ga.quads):
-        return
+    if len(ga.quads):
+        _draw_paint_quads(img, cam, ga, light, asphalt, max_dist_m, label)
+
+
+def _draw_ground_polygons(
+    img: np.ndarray,
+    cam: Camera,
+    ga: _GroundArrays,
+    light: float,
+    asphalt: np.ndarray,
+    max_dist_m: float,
+    label: np.ndarray | None,
+) -> None:
+    """The ground polygons (surfaces, and solid paint stripes within ``max_dist_m``),
+    clipped at the near plane all at once (Sutherland-Hodgman, one plane)."""
+    pos = cam.position_m
+    line8 = cv2.LINE_8
+    pc = (ga.pts - pos) @ cam.R.T
+    z = pc[:, 2]
+    inside = z >= NEAR_M
+    nxt = pc[ga.nxt]
+    cross = inside != inside[ga.nxt]
+    dz = nxt[:, 2] - z
+    t = np.where(cross, (NEAR_M - z) / np.where(dz == 0, 1.0, dz), 0.0)
+    inter = pc + t[:, None] * (nxt - pc)
+    keep = np.stack([inside, cross], axis=1)
+    cnt = np.add.reduceat(keep.sum(1), ga.starts)
+    kept = np.stack([pc, inter], axis=1)[keep]
+    uv = kept @ cam.K.T
+    px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32)
+    polys = np.split(px, np.cumsum(cnt)[:-1])
+    cols = np.minimum(255, ga.base * light).astype(np.int64)
+    draw = cnt >= 3
+    if ga.is_mark.any():
+        m = ga.is_mark
+        cols[m] = _paint_colors(ga.paint[m], ga.fade[m], asphalt, light)
+        d = np.hypot(ga.pts[:, 0] - pos[0], ga.pts[:, 1] - pos[1]) <= max_dist_m
+        draw &= ~m | np.logical_or.reduceat(d, ga.starts)
+    cols = cols.tolist()
+    fill = cv2.fillPoly
+    for i in np.flatnonzero(draw).tolist():
+        fill(img, [polys[i]], cols[i], line8, _SHIFT)
+    if label is not None:
+        for i in np.flatnonzero(draw & ga.is_mark).tolist():
+            fill(label, [polys[i]], LANE_MARK, line8, _SHIFT)
+
+
+def _draw_paint_quads(
+    img: np.ndarray,
+    cam: Camera,
+    ga: _GroundArrays,
+    light: float,
+    asphalt: np.ndarray,
+    max_dist_m: float,
+    label: np.ndarray | None,
+) -> None:
+    """The paint quads (dashes, worn pieces) within ``max_dist_m``: those wholly in
+    front of the near plane batched by colour, those it cuts clipped one by one."""
+    pos = cam.position_m
+    line8 = cv2.LINE_8
     d = np.hypot(ga.quads[:, 0, 0] - pos[0], ga.quads[:, 0, 1] - pos[1])
     sel = np.flatnonzero(d <= max_dist_m)
     quads = ga.quads[sel]
     q = len(quads)
-    pc = ((quads.reshape(-1, 3) - pos) @ Rt).reshape(q, 4, 3)
+    pc = ((quads.reshape(-1, 3) - pos) @ cam.R.T).reshape(q, 4, 3)
     zin = pc[:, :, 2] >= NEAR_M
     all_in = zin.all(1)
-    uv = pc @ Kt
+    uv = pc @ cam.K.T
     px = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)
     h, w = img.shape[:2]
     x, y = px[..., 0], px[..., 1]
