@@ -802,6 +802,55 @@ def _cockpit_world(cam: Camera, pts: np.ndarray) -> np.ndarray:
     return cam.position_m + pts[:, :1] * rgt + pts[:, 1:2] * fwd + pts[:, 2:3] * up
 
 
+def _draw_hood(
+    img,
+    cam: Camera,
+    ck: Cockpit,
+    light: float,
+    base_y: float,
+    base_z: float,
+    sky_bgr,
+    label: np.ndarray | None,
+) -> None:
+    """The hood in front of the windscreen base ``(base_y, base_z)`` (m, vehicle frame),
+    shaded towards the sky's reflection at its front edge."""
+    n = 24
+    xs = np.linspace(-1, 1, n)
+    # hood: curved front edge, rising back to the windscreen base
+    front = np.stack(
+        [
+            ck.center_x_m + xs * ck.hood_width_m / 2,
+            ck.hood_front_m - 0.25 * xs**2,
+            -ck.hood_drop_m - 0.06 * xs**2,
+        ],
+        axis=1,
+    )
+    back = np.stack(
+        [
+            ck.center_x_m + xs[::-1] * ck.hood_width_m / 2 * 1.05,
+            np.full(n, base_y),
+            np.full(n, base_z),
+        ],
+        axis=1,
+    )
+    poly = np.concatenate([front, back])
+    hood = np.zeros(img.shape[:2], np.uint8)
+    col = tuple(int(c * light) for c in ck.hood_color_bgr)
+    if _fill(hood, cam, _cockpit_world(cam, poly), 255):
+        rows = np.flatnonzero(hood.any(1))
+        if len(rows):
+            r0, r1 = int(rows[0]), int(rows[-1]) + 1
+            # sky reflection on the lacquer, strongest towards the front edge
+            t = np.linspace(0.45, 0.05, r1 - r0, dtype=np.float32)[:, None]
+            base = np.asarray(col, dtype=np.float32)[None, :]
+            refl = np.asarray(sky_bgr, np.float32)[None, :]
+            shade = (base * (1 - t) + refl * t).astype(np.uint8)  # (rows, 3)
+            m = hood[r0:r1, :, None] > 0
+            img[r0:r1] = np.where(m, shade[:, None, :], img[r0:r1])
+            if label is not None:
+                label[r0:r1][m[..., 0]] = LANE_OFF
+
+
 def _draw_cockpit(
     img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr, label: np.ndarray | None = None
 ) -> None:
@@ -813,8 +862,6 @@ def _draw_cockpit(
         if _fill(img, cam, world, col) and label is not None:
             _fill(label, cam, world, LANE_OFF)
 
-    n = 24
-    xs = np.linspace(-1, 1, n)
     light = ph.ambient + 0.5 * ph.sun_strength
     base_y = ck.pillar_y_m  # windscreen base: where the hood ends and the dashboard begins
     base_z = -ck.hood_drop_m * 0.7
@@ -833,39 +880,7 @@ def _draw_cockpit(
     )
     fill(poly, dash_col)
     if ck.hood_front_m > base_y:
-        # hood: curved front edge, rising back to the windscreen base
-        front = np.stack(
-            [
-                ck.center_x_m + xs * ck.hood_width_m / 2,
-                ck.hood_front_m - 0.25 * xs**2,
-                -ck.hood_drop_m - 0.06 * xs**2,
-            ],
-            axis=1,
-        )
-        back = np.stack(
-            [
-                ck.center_x_m + xs[::-1] * ck.hood_width_m / 2 * 1.05,
-                np.full(n, base_y),
-                np.full(n, base_z),
-            ],
-            axis=1,
-        )
-        poly = np.concatenate([front, back])
-        hood = np.zeros(img.shape[:2], np.uint8)
-        col = tuple(int(c * light) for c in ck.hood_color_bgr)
-        if _fill(hood, cam, _cockpit_world(cam, poly), 255):
-            rows = np.flatnonzero(hood.any(1))
-            if len(rows):
-                r0, r1 = int(rows[0]), int(rows[-1]) + 1
-                # sky reflection on the lacquer, strongest towards the front edge
-                t = np.linspace(0.45, 0.05, r1 - r0, dtype=np.float32)[:, None]
-                base = np.asarray(col, dtype=np.float32)[None, :]
-                refl = np.asarray(sky_bgr, np.float32)[None, :]
-                shade = (base * (1 - t) + refl * t).astype(np.uint8)  # (rows, 3)
-                m = hood[r0:r1, :, None] > 0
-                img[r0:r1] = np.where(m, shade[:, None, :], img[r0:r1])
-                if label is not None:
-                    label[r0:r1][m[..., 0]] = LANE_OFF
+        _draw_hood(img, cam, ck, light, base_y, base_z, sky_bgr, label)
     for px in ck.pillar_x_m:
         sgn = 1.0 if px > 0 else -1.0
         poly = np.array(
