@@ -8,7 +8,10 @@ what the default is (``default_text``) and which files it takes.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
+
+from service.commands.errors import CommandError
 
 SHIPPED_WEIGHTS_TEXT = "the shipped model, model/weights/default.pt"
 
@@ -67,3 +70,19 @@ def add_network_size(
     """``--config lite|paper`` (default ``lite``): the size of an untrained network
     (``service.inference.random_network``)."""
     parser.add_argument("--config", choices=("lite", "paper"), default="lite", help=help_text)
+
+
+def split_names(text: str, known: Sequence[str]) -> list[str]:
+    """The splits a ``--splits`` value names: ``all`` (every one of ``known``) or a
+    comma-separated list; :class:`CommandError` for an unknown name or an empty list.
+    ``known`` comes from the caller (``model.synth.SPLITS``), so that ``lanenav --help``
+    does not import the renderer."""
+    if text == "all":
+        return list(known)
+    splits = [s.strip() for s in text.split(",") if s.strip()]
+    unknown = [s for s in splits if s not in known]
+    if unknown or not splits:
+        raise CommandError(
+            f"unknown split(s) {', '.join(unknown) or repr(text)}; choose from {', '.join(known)}"
+        )
+    return splits

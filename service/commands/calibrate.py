@@ -8,7 +8,7 @@ import json
 import time
 from pathlib import Path
 
-from service.commands.args import add_weights
+from service.commands.args import add_weights, split_names
 from service.commands.errors import CommandError
 
 
@@ -45,10 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from service.inference import load_network
 
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
-    splits = list(SPLITS) if args.splits == "all" else [s.strip() for s in args.splits.split(",")]
-    unknown = [s for s in splits if s not in SPLITS]
-    if unknown:
-        raise CommandError(f"unknown split(s) {', '.join(unknown)}")
+    splits = split_names(args.splits, SPLITS)
     if args.count < 4:
         raise CommandError("--count must be at least 4")
     try:

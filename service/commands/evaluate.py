@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from service.commands.args import add_look, add_weights
+from service.commands.args import add_look, add_weights, split_names
 from service.commands.errors import CommandError
 
 
@@ -112,14 +112,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.count < 1:
         raise CommandError("--count must be >= 1")
-    splits = (
-        list(SPLITS)
-        if args.splits == "all"
-        else [s.strip() for s in args.splits.split(",") if s.strip()]
-    )
-    unknown = [s for s in splits if s not in SPLITS]
-    if unknown or not splits:
-        raise CommandError(f"unknown split(s) {unknown}; choose from {', '.join(SPLITS)}")
+    splits = split_names(args.splits, SPLITS)
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
     try:
         net, cfg, meta = load_network(weights)

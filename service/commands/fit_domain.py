@@ -13,7 +13,7 @@ import json
 import time
 from pathlib import Path
 
-from service.commands.args import add_weights
+from service.commands.args import add_weights, split_names
 from service.commands.errors import CommandError
 
 
@@ -104,10 +104,7 @@ def run(args: argparse.Namespace) -> int:
     from model.synth import SPLITS
 
     weights = Path(args.weights) if args.weights else DEFAULT_WEIGHTS
-    splits = list(SPLITS) if args.splits == "all" else [s.strip() for s in args.splits.split(",")]
-    unknown = [s for s in splits if s not in SPLITS]
-    if unknown:
-        raise CommandError(f"unknown split(s) {', '.join(unknown)}; expected {', '.join(SPLITS)}")
+    splits = split_names(args.splits, SPLITS)
     if args.count < 8:
         raise CommandError("--count must be at least 8")
     components = domain.DEFAULT_COMPONENTS if args.components is None else args.components

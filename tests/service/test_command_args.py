@@ -5,8 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import pytest
+
 from service.cli import build_parser
-from service.commands.args import add_map_origin, add_weights
+from service.commands.args import add_map_origin, add_weights, split_names
+from service.commands.errors import CommandError
 
 # every command has adopted the helpers
 NOT_YET: set[str] = set()
@@ -63,3 +66,13 @@ def test_mount_choices__are_the_model_mounts() -> None:
     from service.commands.args import MOUNT_CHOICES
 
     assert tuple(MOUNT_CHOICES) == MOUNT_NAMES == tuple(NOMINAL_MOUNTS)
+
+
+def test_split_names__all_a_list_and_refusals() -> None:
+    known = ("mms-urban", "phone-pan")
+    assert split_names("all", known) == ["mms-urban", "phone-pan"]
+    assert split_names(" phone-pan , mms-urban,", known) == ["phone-pan", "mms-urban"]
+    with pytest.raises(CommandError, match=r"unknown split\(s\) nope; choose from mms-urban"):
+        split_names("mms-urban,nope", known)
+    with pytest.raises(CommandError, match="unknown split"):
+        split_names(" , ", known)
