@@ -47,6 +47,23 @@ def add_map_origin(
     parser.add_argument("--map-origin", default=None, metavar="LAT,LON", help=help_text)
 
 
+def add_frame_sources(
+    parser: argparse.ArgumentParser, *, images_help: str, video_help: str
+) -> None:
+    """``--images DIR`` or ``--video FILE`` (Paths, None when not given; one at most) and
+    ``--video-offset S``: where the camera frames of a recorded drive come from."""
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--images", type=Path, help=images_help)
+    src.add_argument("--video", type=Path, help=video_help)
+    parser.add_argument(
+        "--video-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="seconds into the video at which the first fix was taken",
+    )
+
+
 # The look families of model.synth.look.LOOK_FAMILIES and the mounts of
 # model.synth.mounts.MOUNT_NAMES (tests keep them equal): listed here so that
 # `lanenav --help` does not import the renderer.

@@ -13,6 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.args import add_frame_sources, add_map_origin
 from service.commands.errors import CommandError
 
 
@@ -31,28 +32,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="HD map the drives lie on (default: the bundled demo map); see docs/MAPS.md",
     )
-    parser.add_argument(
-        "--map-origin",
-        default=None,
-        metavar="LAT,LON",
-        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
-        "georeference",
-    )
+    add_map_origin(parser)
     parser.add_argument("--out", type=Path, required=True, help="new (or empty) output folder")
-    src = parser.add_mutually_exclusive_group()
-    src.add_argument(
-        "--images",
-        type=Path,
-        help="folder of frames (one drive only): the files the track's image column names, "
+    add_frame_sources(
+        parser,
+        images_help="folder of frames (one drive only): the files the track's image column names, "
         "or frames named by their time in seconds",
-    )
-    src.add_argument("--video", type=Path, help="video of the drive (one drive only)")
-    parser.add_argument(
-        "--video-offset",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="seconds into the video at which the first fix was taken",
+        video_help="video of the drive (one drive only)",
     )
     parser.add_argument(
         "--min-posterior",

@@ -12,7 +12,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from service.commands.args import add_weights
+from service.commands.args import add_frame_sources, add_map_origin, add_weights
 from service.commands.errors import CommandError
 
 
@@ -34,13 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="HD map: Lanelet2 .osm/.osm_xy, OpenDRIVE .xodr, OpenStreetMap .osm/.osm.pbf or "
         "GeoJSON lanes, see docs/MAPS.md (default: the bundled demo map)",
     )
-    parser.add_argument(
-        "--map-origin",
-        default=None,
-        metavar="LAT,LON",
-        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
-        "georeference (CARLA OpenDRIVE, Lanelet2 with only local_x/local_y)",
-    )
+    add_map_origin(parser)
     parser.add_argument(
         "--frame",
         choices=("wgs84", "map"),
@@ -65,20 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, required=True, help="output CSV (a folder for many drives)"
     )
-    src = parser.add_mutually_exclusive_group()
-    src.add_argument(
-        "--images",
-        type=Path,
-        help="folder of frames: the files the track's image column names, or, without that "
+    add_frame_sources(
+        parser,
+        images_help="folder of frames: the files the track's image column names, or, without that "
         "column, frames named by their time in seconds (1714564800.250.jpg)",
-    )
-    src.add_argument("--video", type=Path, help="video whose frames are sampled at the fix times")
-    parser.add_argument(
-        "--video-offset",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="seconds into the video at which the first fix was taken",
+        video_help="video whose frames are sampled at the fix times",
     )
     parser.add_argument("--geojson", type=Path, help="also write raw + corrected tracks as GeoJSON")
     parser.add_argument("--gpx", type=Path, help="also write raw + corrected tracks as GPX")

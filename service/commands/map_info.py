@@ -11,18 +11,13 @@ import argparse
 import json
 from pathlib import Path
 
+from service.commands.args import add_map_origin
 from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("map", type=Path, help="HD map file (any format of docs/MAPS.md)")
-    parser.add_argument(
-        "--map-origin",
-        default=None,
-        metavar="LAT,LON",
-        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
-        "georeference",
-    )
+    add_map_origin(parser)
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
         "--max-warnings",
