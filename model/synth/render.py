@@ -157,65 +157,20 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
     bs = [b for b in boundaries if b.marking.kind != "none"]
     if not bs:
         return [], np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0)
-    lens = np.array([len(b.points_m) for b in bs], dtype=np.int64)
-    first = np.concatenate([[0], np.cumsum(lens)[:-1]])
-    last = first + lens - 1
-    P = np.concatenate([np.asarray(b.points_m, dtype=np.float64) for b in bs])
-    d = np.diff(P[:, :2], axis=0)
-    seg = np.sqrt((d * d).sum(1))
-    seg[last[:-1]] = 0.0  # no segment joins two boundaries
-    cum = np.concatenate([[0.0], np.cumsum(seg)])
-    bid = np.repeat(np.arange(len(bs)), lens)
-    s_loc = cum - cum[first][bid]
-    totals = s_loc[last].tolist()
-    # right normals, averaged at interior vertices (scene.polyline_normals negated)
-    d = d / np.maximum(seg, 1e-12)[:, None]
-    dprev = np.concatenate([d[:1], d])
-    dnext = np.concatenate([d, d[-1:]])
-    t = dprev + dnext
-    t[first] = dnext[first]
-    t[last] = dprev[last]
-    t /= np.maximum(np.sqrt((t * t).sum(1)), 1e-12)[:, None]
-    nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
+    pl = _Polylines([b.points_m for b in bs])
+    totals = pl.s_loc[pl.last].tolist()
     strips: list = []
     at0, at1, offs, hws, cols, fades = [], [], [], [], [], []
     for k, b in enumerate(bs):
         m = b.marking
         col = COLORS_BGR[m.color]
         fade = 1.0 - (1.0 - 0.55 * m.wear) * m.contrast
-        total = totals[k]
-        stripes = _stripes(m)
         rng = None
-        for off, kind in stripes:
+        for off, kind in _stripes(m):
             if kind == "solid" and m.wear == 0:
-                sl = slice(first[k], last[k] + 1)
-                a = P[sl].copy()
-                c = P[sl].copy()
-                a[:, :2] += nrm[sl] * (off - m.width_m / 2)
-                c[:, :2] += nrm[sl] * (off + m.width_m / 2)
-                a[:, 2] += 0.01
-                c[:, 2] += 0.01
-                strips.append((np.concatenate([a, c[::-1]]), col, fade))
+                strips.append((pl.stripe(k, off, m.width_m), col, fade))
                 continue
-            if kind == "dashed":
-                period = m.dash_m + m.gap_m
-                k0 = math.floor(-m.phase_m / period)
-                starts = m.phase_m + period * np.arange(k0, k0 + int(total / period) + 2)
-                ends = np.minimum(starts + m.dash_m, total)
-                starts = np.minimum(np.maximum(starts, 0.0), total)
-                ends = np.maximum(ends, 0.0)
-            else:
-                n = max(1, int(math.ceil(total / 4.0)))
-                edges = np.linspace(0.0, total, n + 1)
-                starts, ends = edges[:-1], edges[1:]
-            ok = ends - starts > 0.05
-            starts, ends = starts[ok], ends[ok]
-            if m.wear > 0 and len(starts):
-                if rng is None:
-                    seed = int(abs(float(b.points_m[:, :2].sum())) * 1000) % (2**32)
-                    rng = np.random.default_rng(seed)
-                keep = rng.random(len(starts)) >= 0.6 * m.wear
-                starts, ends = starts[keep], ends[keep]
+            starts, ends, rng = _paint_pieces(b, kind, totals[k], rng)
             if not len(starts):
                 continue
             # global arc length: boundary k's stations shifted by k * 1e6 m
@@ -227,21 +182,96 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
             fades.append(np.full(len(starts), fade))
     if not at0:
         return strips, np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0)
-    s_glob = s_loc + bid * 1e6
-    k = sum(len(a) for a in at0)
-    r = _resample_at(
-        np.concatenate([P, nrm], axis=1), s_glob, np.concatenate([*at0, *at1])
-    )  # x, y, z, nx, ny at all starts, then all ends
-    pz = r[:, 2] + 0.01
-    nn = r[:, 3:5] / np.maximum(np.sqrt((r[:, 3:5] ** 2).sum(1)), 1e-12)[:, None]
-    off = np.concatenate(offs)
-    hw = np.concatenate(hws)
-    lo = r[:, :2] + nn * np.tile(off - hw, 2)[:, None]
-    hi = r[:, :2] + nn * np.tile(off + hw, 2)[:, None]
-    q = np.empty((k, 4, 3))
-    q[:, 0, :2], q[:, 1, :2], q[:, 2, :2], q[:, 3, :2] = lo[:k], lo[k:], hi[k:], hi[:k]
-    q[:, 0, 2], q[:, 1, 2], q[:, 2, 2], q[:, 3, 2] = pz[:k], pz[k:], pz[k:], pz[:k]
+    q = pl.quads(
+        np.concatenate(at0), np.concatenate(at1), np.concatenate(offs), np.concatenate(hws)
+    )
     return strips, q, np.concatenate(cols), np.concatenate(fades)
+
+
+class _Polylines:
+    """Several polylines (each ``(n, 3)`` m) concatenated: vertex ``first`` / ``last``
+    index and polyline ``bid`` of each vertex, arc length ``s_loc`` within its polyline
+    and right normals ``nrm`` averaged at interior vertices (``scene.polyline_normals``
+    negated)."""
+
+    def __init__(self, lines) -> None:
+        lens = np.array([len(p) for p in lines], dtype=np.int64)
+        first = np.concatenate([[0], np.cumsum(lens)[:-1]])
+        last = first + lens - 1
+        P = np.concatenate([np.asarray(p, dtype=np.float64) for p in lines])
+        d = np.diff(P[:, :2], axis=0)
+        seg = np.sqrt((d * d).sum(1))
+        seg[last[:-1]] = 0.0  # no segment joins two boundaries
+        cum = np.concatenate([[0.0], np.cumsum(seg)])
+        bid = np.repeat(np.arange(len(lines)), lens)
+        d = d / np.maximum(seg, 1e-12)[:, None]
+        dprev = np.concatenate([d[:1], d])
+        dnext = np.concatenate([d, d[-1:]])
+        t = dprev + dnext
+        t[first] = dnext[first]
+        t[last] = dprev[last]
+        t /= np.maximum(np.sqrt((t * t).sum(1)), 1e-12)[:, None]
+        self.P, self.first, self.last, self.bid = P, first, last, bid
+        self.s_loc = cum - cum[first][bid]
+        self.nrm = np.stack([t[:, 1], -t[:, 0]], axis=1)
+
+    def stripe(self, k: int, off: float, width_m: float) -> np.ndarray:
+        """The whole of polyline ``k`` as a stripe ``width_m`` wide, ``off`` m right of it,
+        lifted 1 cm: one polygon (2n, 3)."""
+        sl = slice(self.first[k], self.last[k] + 1)
+        a = self.P[sl].copy()
+        c = self.P[sl].copy()
+        a[:, :2] += self.nrm[sl] * (off - width_m / 2)
+        c[:, :2] += self.nrm[sl] * (off + width_m / 2)
+        a[:, 2] += 0.01
+        c[:, 2] += 0.01
+        return np.concatenate([a, c[::-1]])
+
+    def quads(self, at0: np.ndarray, at1: np.ndarray, off: np.ndarray, hw: np.ndarray):
+        """Quads (Q, 4, 3) from global stations ``at0`` to ``at1`` (polyline ``k``'s
+        stations shifted by ``k * 1e6`` m), ``off`` right of the line, ``hw`` half wide,
+        lifted 1 cm."""
+        s_glob = self.s_loc + self.bid * 1e6
+        k = len(at0)
+        r = _resample_at(
+            np.concatenate([self.P, self.nrm], axis=1), s_glob, np.concatenate([at0, at1])
+        )  # x, y, z, nx, ny at all starts, then all ends
+        pz = r[:, 2] + 0.01
+        nn = r[:, 3:5] / np.maximum(np.sqrt((r[:, 3:5] ** 2).sum(1)), 1e-12)[:, None]
+        lo = r[:, :2] + nn * np.tile(off - hw, 2)[:, None]
+        hi = r[:, :2] + nn * np.tile(off + hw, 2)[:, None]
+        q = np.empty((k, 4, 3))
+        q[:, 0, :2], q[:, 1, :2], q[:, 2, :2], q[:, 3, :2] = lo[:k], lo[k:], hi[k:], hi[:k]
+        q[:, 0, 2], q[:, 1, 2], q[:, 2, 2], q[:, 3, 2] = pz[:k], pz[k:], pz[k:], pz[:k]
+        return q
+
+
+def _paint_pieces(b, kind: str, total: float, rng):
+    """``(starts, ends, rng)``: stations (m) of the painted pieces of one stripe of
+    boundary ``b`` (dashes, or 4 m pieces of a worn solid line), worn ones dropped.
+    ``rng`` is the boundary's wear generator, seeded from its geometry on first use
+    (None until then) and shared by its stripes."""
+    m = b.marking
+    if kind == "dashed":
+        period = m.dash_m + m.gap_m
+        k0 = math.floor(-m.phase_m / period)
+        starts = m.phase_m + period * np.arange(k0, k0 + int(total / period) + 2)
+        ends = np.minimum(starts + m.dash_m, total)
+        starts = np.minimum(np.maximum(starts, 0.0), total)
+        ends = np.maximum(ends, 0.0)
+    else:
+        n = max(1, int(math.ceil(total / 4.0)))
+        edges = np.linspace(0.0, total, n + 1)
+        starts, ends = edges[:-1], edges[1:]
+    ok = ends - starts > 0.05
+    starts, ends = starts[ok], ends[ok]
+    if m.wear > 0 and len(starts):
+        if rng is None:
+            seed = int(abs(float(b.points_m[:, :2].sum())) * 1000) % (2**32)
+            rng = np.random.default_rng(seed)
+        keep = rng.random(len(starts)) >= 0.6 * m.wear
+        starts, ends = starts[keep], ends[keep]
+    return starts, ends, rng
 
 
 class _GroundArrays:
@@ -317,52 +347,79 @@ def _draw_ground(
     if label is not None:
         _draw_lane_areas(label, cam, scene, ego)
     ga = _ground_arrays(scene)
-    pos = cam.position_m
-    Rt, Kt = cam.R.T, cam.K.T
     asphalt = np.asarray(scene.asphalt_color_bgr, np.float64) * light
-    line8 = cv2.LINE_8
     if ga.n:
-        # near-plane clip of all polygons at once (Sutherland-Hodgman, one plane)
-        pc = (ga.pts - pos) @ Rt
-        z = pc[:, 2]
-        inside = z >= NEAR_M
-        nxt = pc[ga.nxt]
-        cross = inside != inside[ga.nxt]
-        dz = nxt[:, 2] - z
-        t = np.where(cross, (NEAR_M - z) / np.where(dz == 0, 1.0, dz), 0.0)
-        inter = pc + t[:, None] * (nxt - pc)
-        keep = np.stack([inside, cross], axis=1)
-        cnt = np.add.reduceat(keep.sum(1), ga.starts)
-        kept = np.stack([pc, inter], axis=1)[keep]
-        uv = kept @ Kt
-        px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32)
-        polys = np.split(px, np.cumsum(cnt)[:-1])
-        cols = np.minimum(255, ga.base * light).astype(np.int64)
-        draw = cnt >= 3
-        if ga.is_mark.any():
-            m = ga.is_mark
-            cols[m] = _paint_colors(ga.paint[m], ga.fade[m], asphalt, light)
-            d = np.hypot(ga.pts[:, 0] - pos[0], ga.pts[:, 1] - pos[1]) <= max_dist_m
-            draw &= ~m | np.logical_or.reduceat(d, ga.starts)
-        cols = cols.tolist()
-        fill = cv2.fillPoly
-        for i in np.flatnonzero(draw).tolist():
-            fill(img, [polys[i]], cols[i], line8, _SHIFT)
-        if label is not None:
-            for i in np.flatnonzero(draw & ga.is_mark).tolist():
-                fill(label, [polys[i]], LANE_MARK, line8, _SHIFT)
+        _draw_ground_polygons(img, cam, ga, light, asphalt, max_dist_m, label)
     if label is not None:
         _draw_unpainted_boundaries(label, cam, scene, max_dist_m)
-    if not len(ga.quads):
-        return
+    if len(ga.quads):
+        _draw_paint_quads(img, cam, ga, light, asphalt, max_dist_m, label)
+
+
+def _draw_ground_polygons(
+    img: np.ndarray,
+    cam: Camera,
+    ga: _GroundArrays,
+    light: float,
+    asphalt: np.ndarray,
+    max_dist_m: float,
+    label: np.ndarray | None,
+) -> None:
+    """The ground polygons (surfaces, and solid paint stripes within ``max_dist_m``),
+    clipped at the near plane all at once (Sutherland-Hodgman, one plane)."""
+    pos = cam.position_m
+    line8 = cv2.LINE_8
+    pc = (ga.pts - pos) @ cam.R.T
+    z = pc[:, 2]
+    inside = z >= NEAR_M
+    nxt = pc[ga.nxt]
+    cross = inside != inside[ga.nxt]
+    dz = nxt[:, 2] - z
+    t = np.where(cross, (NEAR_M - z) / np.where(dz == 0, 1.0, dz), 0.0)
+    inter = pc + t[:, None] * (nxt - pc)
+    keep = np.stack([inside, cross], axis=1)
+    cnt = np.add.reduceat(keep.sum(1), ga.starts)
+    kept = np.stack([pc, inter], axis=1)[keep]
+    uv = kept @ cam.K.T
+    px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32)
+    polys = np.split(px, np.cumsum(cnt)[:-1])
+    cols = np.minimum(255, ga.base * light).astype(np.int64)
+    draw = cnt >= 3
+    if ga.is_mark.any():
+        m = ga.is_mark
+        cols[m] = _paint_colors(ga.paint[m], ga.fade[m], asphalt, light)
+        d = np.hypot(ga.pts[:, 0] - pos[0], ga.pts[:, 1] - pos[1]) <= max_dist_m
+        draw &= ~m | np.logical_or.reduceat(d, ga.starts)
+    cols = cols.tolist()
+    fill = cv2.fillPoly
+    for i in np.flatnonzero(draw).tolist():
+        fill(img, [polys[i]], cols[i], line8, _SHIFT)
+    if label is not None:
+        for i in np.flatnonzero(draw & ga.is_mark).tolist():
+            fill(label, [polys[i]], LANE_MARK, line8, _SHIFT)
+
+
+def _draw_paint_quads(
+    img: np.ndarray,
+    cam: Camera,
+    ga: _GroundArrays,
+    light: float,
+    asphalt: np.ndarray,
+    max_dist_m: float,
+    label: np.ndarray | None,
+) -> None:
+    """The paint quads (dashes, worn pieces) within ``max_dist_m``: those wholly in
+    front of the near plane batched by colour, those it cuts clipped one by one."""
+    pos = cam.position_m
+    line8 = cv2.LINE_8
     d = np.hypot(ga.quads[:, 0, 0] - pos[0], ga.quads[:, 0, 1] - pos[1])
     sel = np.flatnonzero(d <= max_dist_m)
     quads = ga.quads[sel]
     q = len(quads)
-    pc = ((quads.reshape(-1, 3) - pos) @ Rt).reshape(q, 4, 3)
+    pc = ((quads.reshape(-1, 3) - pos) @ cam.R.T).reshape(q, 4, 3)
     zin = pc[:, :, 2] >= NEAR_M
     all_in = zin.all(1)
-    uv = pc @ Kt
+    uv = pc @ cam.K.T
     px = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)
     h, w = img.shape[:2]
     x, y = px[..., 0], px[..., 1]
@@ -506,6 +563,19 @@ def _solid_arrays(solids) -> _SolidArrays:
     return _SOLID_CACHE[1]
 
 
+@dataclass(frozen=True, slots=True)
+class _SolidView:
+    """What the solid drawing of one frame needs of the camera and the light."""
+
+    pos: np.ndarray  # camera position (m, world)
+    Rt: np.ndarray  # world -> camera rotation, transposed (row vectors)
+    Kt: np.ndarray  # intrinsics, transposed
+    wid_px: int
+    hgt_px: int
+    ph: Photometric
+    hz_col: np.ndarray  # haze colour (BGR, float)
+
+
 def _draw_solids(
     img,
     cam: Camera,
@@ -521,14 +591,39 @@ def _draw_solids(
     Everything is projected in a few array operations per frame; what is left in Python
     is one OpenCV call per drawn face, window row set or disc, in painter's order.
     """
-    pos = cam.position_m
     if not solids:
         return
     sa = _solid_arrays(solids)
-    Rt, Kt = cam.R.T, cam.K.T
-    # cull whole solids outside the view frustum by their bounding sphere
+    hgt_px, wid_px = img.shape[:2]
+    view = _SolidView(
+        cam.position_m,
+        cam.R.T,
+        cam.K.T,
+        wid_px,
+        hgt_px,
+        ph,
+        np.asarray(haze_color, dtype=np.float64),
+    )
+    keep, rank = _cull_solids(cam, sa, max_dist_m)
+    bsel = np.flatnonzero(keep[sa.b_sol]) if sa.B else np.zeros(0, np.int64)
+    lsel = np.flatnonzero(keep[sa.l_sol]) if sa.L else np.zeros(0, np.int64)
+    # one flat command list; sort key = ((rank * 16 + part) * 64 + face * 12 + band set)
+    keys: list[np.ndarray] = []
+    cmds: list[tuple] = []
+    if len(bsel):
+        _box_commands(view, sa, bsel, rank, keys, cmds)
+    if len(lsel):
+        _disc_commands(view, cam.K[0, 0], sa, lsel, rank, keys, cmds)
+    if cmds:
+        _paint_commands(img, label, cam, keys, cmds)
+
+
+def _cull_solids(cam: Camera, sa: _SolidArrays, max_dist_m: float):
+    """``(keep, rank)`` per solid: inside the view frustum by its bounding sphere and
+    nearer than ``max_dist_m``; the painter's rank (0 = farthest)."""
+    pos = cam.position_m
     anchors, radius = sa.anchors, sa.radius
-    pa = (anchors - pos) @ Rt
+    pa = (anchors - pos) @ cam.R.T
     fx, fy = cam.K[0, 0], cam.K[1, 1]
     cx, cy = cam.K[0, 2], cam.K[1, 2]
     zc = np.maximum(pa[:, 2], 1e-6)
@@ -543,111 +638,135 @@ def _draw_solids(
     # painter's rank: far solids first
     rank = np.empty(len(dist), dtype=np.int64)
     rank[np.argsort(-dist, kind="stable")] = np.arange(len(dist))
-    hgt_px, wid_px = img.shape[:2]
-    sun = ph.sun_dir
-    hz_col = np.asarray(haze_color, dtype=np.float64)
-    bsel = np.flatnonzero(keep[sa.b_sol]) if sa.B else np.zeros(0, np.int64)
-    lsel = np.flatnonzero(keep[sa.l_sol]) if sa.L else np.zeros(0, np.int64)
-    # one flat command list; sort key = ((rank * 16 + part) * 64 + face * 12 + band set)
-    keys: list[np.ndarray] = []
-    cmds: list[tuple] = []
-    if len(bsel):
-        box_key = rank[sa.b_sol[bsel]] * 16 + np.minimum(sa.b_part[bsel], 15)
-        N = sa.N[bsel]
-        vis = np.einsum("bfk,bfk->bf", N, pos - sa.Fmid[bsel]) > 0
-        # project the 8 corners of each box once; faces gather them
-        P = (sa.corners[bsel] - pos) @ Rt  # (B, 8, 3)
-        uv = P @ Kt
-        pxc = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)  # (B, 8, 2)
-        px = pxc[:, _FACE_IDX]  # (B, 5, 4, 2)
-        zin = P[..., 2][:, _FACE_IDX] >= NEAR_M  # (B, 5, 4)
-        all_in = zin.all(-1)
-        x, y = px[..., 0], px[..., 1]
-        inimg = (x.max(-1) >= 0) & (y.max(-1) >= 0) & (x.min(-1) <= wid_px) & (y.min(-1) <= hgt_px)
-        area = 0.5 * np.abs(
-            (x[..., 0] - x[..., 2]) * (y[..., 1] - y[..., 3])
-            - (x[..., 1] - x[..., 3]) * (y[..., 0] - y[..., 2])
-        )
-        # faces under a pixel are skipped (far tail lights) unless cut by the near plane
-        draw = vis & zin.any(-1) & ((inimg & (area > 2.0)) | ~all_in)
-        bi, fi = np.nonzero(draw)
-        if len(bi):
-            lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
-            hz = 1.0 - np.exp(-np.linalg.norm(sa.C[bsel] - pos, axis=1) / ph.haze_m)  # (B,)
-            lam, h1 = lam_all[bi, fi][:, None], hz[bi][:, None]
-            fcol = np.clip(sa.col[bsel[bi], fi] * lam * (1 - h1) + hz_col * h1, 0, 255)
-            fcol = fcol.astype(np.int32).tolist()
-            pxi = np.clip(px[bi, fi] * _SCALE, -2e7, 2e7).astype(np.int32)
-            ain = all_in[bi, fi].tolist()
-            keys.append(box_key[bi] * 64 + fi * 12)
-            for k, ok in enumerate(ain):
-                if ok:
-                    cmds.append((0, pxi[k], fcol[k]))
-                else:  # cut by the near plane: clip in camera coordinates
-                    pc = (sa.F[bsel[bi[k]], fi[k]] - pos) @ Rt
-                    cmds.append((2, pc, fcol[k]))
-        # window bands on visible, large side faces: all bands of a face in one call
-        bands = sa.bands[bsel]
-        bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 30.0, bands, 0)
-        sel_b, sel_f = np.nonzero(
-            draw[:, :4] & all_in[:, :4] & (area[:, :4] > 150.0) & (bands[:, None] > 0)
-        )
-        if len(sel_b):
-            nb = bands[sel_b][:, None]
-            Kb = int(nb.max())
-            j = np.arange(Kb)
-            z0 = (j[None, :] + 0.35) / nb  # (M, K)
-            z1 = (j[None, :] + 0.8) / nb
-            # band corners are affine in the face's corners, so combine in camera space
-            Fc = P[sel_b[:, None], _FACE_IDX[sel_f]]  # (M, 4, 3)
-            b0 = Fc[:, 0]
-            span = Fc[:, 1] - b0
-            hv = Fc[:, 3] - b0
-            q = np.empty((len(sel_b), Kb, 4, 3))
-            for c_, (uu, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
-                q[:, :, c_] = (b0 + uu * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
-            quv = q @ Kt
-            wpx = np.clip(
-                quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7
-            ).astype(np.int32)
-            lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
-            hz = (1.0 - np.exp(-np.linalg.norm(sa.C[bsel[sel_b]] - pos, axis=1) / ph.haze_m))[
-                :, None
-            ]
-            wcol = np.clip(
-                sa.wcol[bsel[sel_b]] * lam_all[sel_b, sel_f][:, None] * (1 - hz) + hz_col * hz,
-                0,
-                255,
-            )
-            wcol = wcol.astype(np.int32).tolist()
-            keys.append(box_key[sel_b] * 64 + sel_f * 12 + 1)
-            for m, n_ in enumerate(bands[sel_b].tolist()):
-                cmds.append((3, list(wpx[m, :n_]), wcol[m]))
-    if len(lsel):
-        bpc = (sa.BC[lsel] - pos) @ Rt
-        rad = sa.brad[lsel]
-        buv = bpc @ Kt
-        bxy = buv[:, :2] / np.maximum(buv[:, 2:3], 1e-6)
-        br = cam.K[0, 0] * rad / np.maximum(bpc[:, 2], 1e-6)
-        ok = (
-            (bpc[:, 2] > NEAR_M + 0.5 * rad)
-            & (bxy[:, 0] + br >= 0)
-            & (bxy[:, 0] - br <= wid_px)
-            & (bxy[:, 1] + br >= 0)
-            & (bxy[:, 1] - br <= hgt_px)
-        )
-        ji = np.flatnonzero(ok)
-        if len(ji):
-            lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
-            hzb = (1.0 - np.exp(-bpc[ji, 2] / ph.haze_m))[:, None]
-            bcol = sa.bcol[lsel[ji]]
-            bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32)
-            xy = np.round(bxy[ji] * _SCALE).clip(-(2**30), 2**30).astype(np.int64).tolist()
-            rr = np.maximum(1, br[ji] * _SCALE).clip(1, 2**30).astype(np.int64).tolist()
-            keys.append(rank[sa.l_sol[lsel[ji]]] * 1024 + np.minimum(sa.l_part[lsel[ji]], 15) * 64)
-            cmds += [(1, (tuple(p), r), c) for p, r, c in zip(xy, rr, bcol.tolist(), strict=True)]
-    if not cmds:
+    return keep, rank
+
+
+def _box_commands(
+    view: _SolidView,
+    sa: _SolidArrays,
+    bsel: np.ndarray,
+    rank: np.ndarray,
+    keys: list[np.ndarray],
+    cmds: list[tuple],
+) -> None:
+    """Commands for the visible faces of the boxes ``bsel`` (kind 0 a projected face,
+    kind 2 a face cut by the near plane, clipped when painted) and their window bands."""
+    pos, Rt, Kt, ph = view.pos, view.Rt, view.Kt, view.ph
+    wid_px, hgt_px, hz_col, sun = view.wid_px, view.hgt_px, view.hz_col, ph.sun_dir
+    box_key = rank[sa.b_sol[bsel]] * 16 + np.minimum(sa.b_part[bsel], 15)
+    N = sa.N[bsel]
+    vis = np.einsum("bfk,bfk->bf", N, pos - sa.Fmid[bsel]) > 0
+    # project the 8 corners of each box once; faces gather them
+    P = (sa.corners[bsel] - pos) @ Rt  # (B, 8, 3)
+    uv = P @ Kt
+    pxc = uv[..., :2] / np.maximum(uv[..., 2:3], 1e-6)  # (B, 8, 2)
+    px = pxc[:, _FACE_IDX]  # (B, 5, 4, 2)
+    zin = P[..., 2][:, _FACE_IDX] >= NEAR_M  # (B, 5, 4)
+    all_in = zin.all(-1)
+    x, y = px[..., 0], px[..., 1]
+    inimg = (x.max(-1) >= 0) & (y.max(-1) >= 0) & (x.min(-1) <= wid_px) & (y.min(-1) <= hgt_px)
+    area = 0.5 * np.abs(
+        (x[..., 0] - x[..., 2]) * (y[..., 1] - y[..., 3])
+        - (x[..., 1] - x[..., 3]) * (y[..., 0] - y[..., 2])
+    )
+    # faces under a pixel are skipped (far tail lights) unless cut by the near plane
+    draw = vis & zin.any(-1) & ((inimg & (area > 2.0)) | ~all_in)
+    bi, fi = np.nonzero(draw)
+    if len(bi):
+        lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
+        hz = 1.0 - np.exp(-np.linalg.norm(sa.C[bsel] - pos, axis=1) / ph.haze_m)  # (B,)
+        lam, h1 = lam_all[bi, fi][:, None], hz[bi][:, None]
+        fcol = np.clip(sa.col[bsel[bi], fi] * lam * (1 - h1) + hz_col * h1, 0, 255)
+        fcol = fcol.astype(np.int32).tolist()
+        pxi = np.clip(px[bi, fi] * _SCALE, -2e7, 2e7).astype(np.int32)
+        ain = all_in[bi, fi].tolist()
+        keys.append(box_key[bi] * 64 + fi * 12)
+        for k, ok in enumerate(ain):
+            if ok:
+                cmds.append((0, pxi[k], fcol[k]))
+            else:  # cut by the near plane: clip in camera coordinates
+                pc = (sa.F[bsel[bi[k]], fi[k]] - pos) @ Rt
+                cmds.append((2, pc, fcol[k]))
+    # window bands on visible, large side faces: all bands of a face in one call
+    bands = sa.bands[bsel]
+    bands = np.where((area[:, :4].max(1) * 0.4 / np.maximum(bands, 1)) > 30.0, bands, 0)
+    sel_b, sel_f = np.nonzero(
+        draw[:, :4] & all_in[:, :4] & (area[:, :4] > 150.0) & (bands[:, None] > 0)
+    )
+    if not len(sel_b):
         return
+    nb = bands[sel_b][:, None]
+    Kb = int(nb.max())
+    j = np.arange(Kb)
+    z0 = (j[None, :] + 0.35) / nb  # (M, K)
+    z1 = (j[None, :] + 0.8) / nb
+    # band corners are affine in the face's corners, so combine in camera space
+    Fc = P[sel_b[:, None], _FACE_IDX[sel_f]]  # (M, 4, 3)
+    b0 = Fc[:, 0]
+    span = Fc[:, 1] - b0
+    hv = Fc[:, 3] - b0
+    q = np.empty((len(sel_b), Kb, 4, 3))
+    for c_, (uu, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
+        q[:, :, c_] = (b0 + uu * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
+    quv = q @ Kt
+    wpx = np.clip(quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7).astype(
+        np.int32
+    )
+    lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
+    hz = (1.0 - np.exp(-np.linalg.norm(sa.C[bsel[sel_b]] - pos, axis=1) / ph.haze_m))[:, None]
+    wcol = np.clip(
+        sa.wcol[bsel[sel_b]] * lam_all[sel_b, sel_f][:, None] * (1 - hz) + hz_col * hz,
+        0,
+        255,
+    )
+    wcol = wcol.astype(np.int32).tolist()
+    keys.append(box_key[sel_b] * 64 + sel_f * 12 + 1)
+    for m, n_ in enumerate(bands[sel_b].tolist()):
+        cmds.append((3, list(wpx[m, :n_]), wcol[m]))
+
+
+def _disc_commands(
+    view: _SolidView,
+    fx: float,
+    sa: _SolidArrays,
+    lsel: np.ndarray,
+    rank: np.ndarray,
+    keys: list[np.ndarray],
+    cmds: list[tuple],
+) -> None:
+    """Commands (kind 1) for the lights ``lsel`` in view: discs facing the camera."""
+    pos, Rt, Kt, ph = view.pos, view.Rt, view.Kt, view.ph
+    wid_px, hgt_px, hz_col, sun = view.wid_px, view.hgt_px, view.hz_col, ph.sun_dir
+    bpc = (sa.BC[lsel] - pos) @ Rt
+    rad = sa.brad[lsel]
+    buv = bpc @ Kt
+    bxy = buv[:, :2] / np.maximum(buv[:, 2:3], 1e-6)
+    br = fx * rad / np.maximum(bpc[:, 2], 1e-6)
+    ok = (
+        (bpc[:, 2] > NEAR_M + 0.5 * rad)
+        & (bxy[:, 0] + br >= 0)
+        & (bxy[:, 0] - br <= wid_px)
+        & (bxy[:, 1] + br >= 0)
+        & (bxy[:, 1] - br <= hgt_px)
+    )
+    ji = np.flatnonzero(ok)
+    if not len(ji):
+        return
+    lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
+    hzb = (1.0 - np.exp(-bpc[ji, 2] / ph.haze_m))[:, None]
+    bcol = sa.bcol[lsel[ji]]
+    bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32)
+    xy = np.round(bxy[ji] * _SCALE).clip(-(2**30), 2**30).astype(np.int64).tolist()
+    rr = np.maximum(1, br[ji] * _SCALE).clip(1, 2**30).astype(np.int64).tolist()
+    keys.append(rank[sa.l_sol[lsel[ji]]] * 1024 + np.minimum(sa.l_part[lsel[ji]], 15) * 64)
+    cmds += [(1, (tuple(p), r), c) for p, r, c in zip(xy, rr, bcol.tolist(), strict=True)]
+
+
+def _paint_commands(
+    img, label: np.ndarray | None, cam: Camera, keys: list[np.ndarray], cmds: list[tuple]
+) -> None:
+    """Paint the commands in the order of their keys (stable), into ``img`` and, flat
+    ``LANE_OFF``, into ``label``."""
     fill_convex, fill_poly, circle = cv2.fillConvexPoly, cv2.fillPoly, cv2.circle
     line8 = cv2.LINE_8
     targets = [(img, None)] if label is None else [(img, None), (label, LANE_OFF)]
@@ -683,6 +802,55 @@ def _cockpit_world(cam: Camera, pts: np.ndarray) -> np.ndarray:
     return cam.position_m + pts[:, :1] * rgt + pts[:, 1:2] * fwd + pts[:, 2:3] * up
 
 
+def _draw_hood(
+    img,
+    cam: Camera,
+    ck: Cockpit,
+    light: float,
+    base_y: float,
+    base_z: float,
+    sky_bgr,
+    label: np.ndarray | None,
+) -> None:
+    """The hood in front of the windscreen base ``(base_y, base_z)`` (m, vehicle frame),
+    shaded towards the sky's reflection at its front edge."""
+    n = 24
+    xs = np.linspace(-1, 1, n)
+    # hood: curved front edge, rising back to the windscreen base
+    front = np.stack(
+        [
+            ck.center_x_m + xs * ck.hood_width_m / 2,
+            ck.hood_front_m - 0.25 * xs**2,
+            -ck.hood_drop_m - 0.06 * xs**2,
+        ],
+        axis=1,
+    )
+    back = np.stack(
+        [
+            ck.center_x_m + xs[::-1] * ck.hood_width_m / 2 * 1.05,
+            np.full(n, base_y),
+            np.full(n, base_z),
+        ],
+        axis=1,
+    )
+    poly = np.concatenate([front, back])
+    hood = np.zeros(img.shape[:2], np.uint8)
+    col = tuple(int(c * light) for c in ck.hood_color_bgr)
+    if _fill(hood, cam, _cockpit_world(cam, poly), 255):
+        rows = np.flatnonzero(hood.any(1))
+        if len(rows):
+            r0, r1 = int(rows[0]), int(rows[-1]) + 1
+            # sky reflection on the lacquer, strongest towards the front edge
+            t = np.linspace(0.45, 0.05, r1 - r0, dtype=np.float32)[:, None]
+            base = np.asarray(col, dtype=np.float32)[None, :]
+            refl = np.asarray(sky_bgr, np.float32)[None, :]
+            shade = (base * (1 - t) + refl * t).astype(np.uint8)  # (rows, 3)
+            m = hood[r0:r1, :, None] > 0
+            img[r0:r1] = np.where(m, shade[:, None, :], img[r0:r1])
+            if label is not None:
+                label[r0:r1][m[..., 0]] = LANE_OFF
+
+
 def _draw_cockpit(
     img, cam: Camera, ck: Cockpit, ph: Photometric, sky_bgr, label: np.ndarray | None = None
 ) -> None:
@@ -694,8 +862,6 @@ def _draw_cockpit(
         if _fill(img, cam, world, col) and label is not None:
             _fill(label, cam, world, LANE_OFF)
 
-    n = 24
-    xs = np.linspace(-1, 1, n)
     light = ph.ambient + 0.5 * ph.sun_strength
     base_y = ck.pillar_y_m  # windscreen base: where the hood ends and the dashboard begins
     base_z = -ck.hood_drop_m * 0.7
@@ -714,39 +880,7 @@ def _draw_cockpit(
     )
     fill(poly, dash_col)
     if ck.hood_front_m > base_y:
-        # hood: curved front edge, rising back to the windscreen base
-        front = np.stack(
-            [
-                ck.center_x_m + xs * ck.hood_width_m / 2,
-                ck.hood_front_m - 0.25 * xs**2,
-                -ck.hood_drop_m - 0.06 * xs**2,
-            ],
-            axis=1,
-        )
-        back = np.stack(
-            [
-                ck.center_x_m + xs[::-1] * ck.hood_width_m / 2 * 1.05,
-                np.full(n, base_y),
-                np.full(n, base_z),
-            ],
-            axis=1,
-        )
-        poly = np.concatenate([front, back])
-        hood = np.zeros(img.shape[:2], np.uint8)
-        col = tuple(int(c * light) for c in ck.hood_color_bgr)
-        if _fill(hood, cam, _cockpit_world(cam, poly), 255):
-            rows = np.flatnonzero(hood.any(1))
-            if len(rows):
-                r0, r1 = int(rows[0]), int(rows[-1]) + 1
-                # sky reflection on the lacquer, strongest towards the front edge
-                t = np.linspace(0.45, 0.05, r1 - r0, dtype=np.float32)[:, None]
-                base = np.asarray(col, dtype=np.float32)[None, :]
-                refl = np.asarray(sky_bgr, np.float32)[None, :]
-                shade = (base * (1 - t) + refl * t).astype(np.uint8)  # (rows, 3)
-                m = hood[r0:r1, :, None] > 0
-                img[r0:r1] = np.where(m, shade[:, None, :], img[r0:r1])
-                if label is not None:
-                    label[r0:r1][m[..., 0]] = LANE_OFF
+        _draw_hood(img, cam, ck, light, base_y, base_z, sky_bgr, label)
     for px in ck.pillar_x_m:
         sgn = 1.0 if px > 0 else -1.0
         poly = np.array(
@@ -822,7 +956,42 @@ def render(
     opt = options or RenderOptions()
     labels = frame_labels(scene, camera, mount=mount, orientation=orientation)
     w, h = camera.width_px, camera.height_px
-    hz = np.asarray(labels.horizon)
+    sky_h, sky_z = _sky_bgr(ph, opt)
+    haze_color = tuple(float(v) for v in sky_h)
+    img, low = _background(scene, ph, opt, np.asarray(labels.horizon), w, h, rng, sky_h, sky_z)
+
+    # ground in layer order, then all paint
+    light = ph.ambient + ph.sun_strength * max(0.0, float(ph.sun_dir[2]))
+    label = np.full((h, w), LANE_OFF, np.uint8) if dense else None
+    _draw_ground(img, camera, scene, light, opt.max_dist_m, label, labels.left)
+
+    # distance along the road plane to each low-resolution pixel (1e6 above the horizon)
+    f_px = np.float32(camera.K[0, 0])
+    dist = np.where(
+        low.road,
+        np.float32(labels.camera_height_m) * f_px / np.maximum(low.s, 1e-3),
+        np.float32(1e6),
+    )
+    img = _modulate_ground(img, camera, scene, ph, opt, low, dist, sky_h, haze_color, rng)
+
+    _draw_solids(img, camera, scene.solids, ph, haze_color, label=label)
+    if opt.dirt > 0 or opt.reflection > 0:
+        img = _windscreen(img, rng, opt.dirt, opt.reflection)
+    if cockpit is not None:
+        _draw_cockpit(img, camera, cockpit, ph, tuple(float(v) for v in sky_h), label)
+
+    img = _sensor(img, camera, ph, rng, low, dist)
+    if camera.k1 != 0.0:
+        img = distort(img, camera.K, camera.k1)
+        if label is not None:
+            label = distort(label, camera.K, camera.k1, nearest=True)
+    if label is not None:
+        labels = replace(labels, lane_map=label)
+    return img, labels
+
+
+def _sky_bgr(ph: Photometric, opt: RenderOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Sky colours (float32 BGR) at the horizon and at the zenith, for the light."""
     sky_h, sky_z = (np.asarray(c, np.float32) for c in opt.sky_bgr)
     if ph.condition == "night":
         sky_h, sky_z = sky_h * 0.12, sky_z * 0.06
@@ -831,9 +1000,33 @@ def render(
         sky_h = sky_z = np.array([g, g, g * 0.98], np.float32)
     elif ph.condition == "dusk":
         sky_h, sky_z = np.array([120, 160, 235], np.float32), np.array([140, 90, 70], np.float32)
-    haze_color = tuple(float(v) for v in sky_h)
+    return sky_h, sky_z
 
-    # smooth per-pixel fields at 1/4 resolution (they vary slowly; upsampled below)
+
+@dataclass(frozen=True, slots=True)
+class _LowRes:
+    """The 1/4-resolution grid of the smooth per-pixel fields (they vary slowly and are
+    upsampled): ``s`` the signed horizon distance (> 0 road side), ``road`` = ``s > 0``."""
+
+    lw: int
+    lh: int
+    s: np.ndarray
+    road: np.ndarray
+
+
+def _background(
+    scene: Scene,
+    ph: Photometric,
+    opt: RenderOptions,
+    hz: np.ndarray,
+    w: int,
+    h: int,
+    rng: np.random.Generator,
+    sky_h: np.ndarray,
+    sky_z: np.ndarray,
+) -> tuple[np.ndarray, _LowRes]:
+    """The sky gradient (with clouds) above the horizon ``hz`` and the far ground colour
+    below it, as the full-size image; and the low-resolution grid."""
     lw, lh = max(2, w // 4), max(2, h // 4)
     fx = (w / lw, h / lh)
     xs = (np.arange(lw, dtype=np.float32)[None, :] + 0.5) * np.float32(fx[0]) - 0.5
@@ -850,17 +1043,25 @@ def render(
     )
     bg[road] = ground_far * 0.55 + sky_h * 0.45
     img = cv2.resize(np.clip(bg, 0, 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_LINEAR)
+    return img, _LowRes(lw, lh, s, road)
 
-    # ground in layer order, then all paint
-    light = ph.ambient + ph.sun_strength * max(0.0, float(ph.sun_dir[2]))
-    label = np.full((h, w), LANE_OFF, np.uint8) if dense else None
-    _draw_ground(img, camera, scene, light, opt.max_dist_m, label, labels.left)
 
-    # ground modulation: texture, haze, wet sheen (low-res), shadows (full-res)
-    f_px = np.float32(camera.K[0, 0])
-    dist = np.where(
-        road, np.float32(labels.camera_height_m) * f_px / np.maximum(s, 1e-3), np.float32(1e6)
-    )
+def _modulate_ground(
+    img: np.ndarray,
+    camera: Camera,
+    scene: Scene,
+    ph: Photometric,
+    opt: RenderOptions,
+    low: _LowRes,
+    dist: np.ndarray,
+    sky_h: np.ndarray,
+    haze_color: tuple[float, ...],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Ground modulation: texture, haze, wet sheen (low-res), grain and shadows
+    (full-res), applied as ``img * mul + add`` in one saturating pass."""
+    w, h = camera.width_px, camera.height_px
+    road, s, lw, lh = low.road, low.s, low.lw, low.lh
     haze = np.where(road, 1.0 - np.exp(-dist / np.float32(ph.haze_m)), 0.0).astype(np.float32)
     tex = smooth_noise(rng, (lw, lh), (max(2, w // 12), max(2, h // 12)))
     mul = np.where(road, (1.0 + np.float32(opt.texture) * tex) * (1 - haze), 1.0).astype(np.float32)
@@ -896,14 +1097,20 @@ def render(
     # img * mul + add, saturated to uint8 in one pass (OpenCV rounds to nearest)
     f = img.astype(np.float32)
     cv2.multiply(f, mul, dst=f)
-    img = cv2.add(f, add, dtype=cv2.CV_8U)
+    return cv2.add(f, add, dtype=cv2.CV_8U)
 
-    _draw_solids(img, camera, scene.solids, ph, haze_color, label=label)
-    if opt.dirt > 0 or opt.reflection > 0:
-        img = _windscreen(img, rng, opt.dirt, opt.reflection)
-    if cockpit is not None:
-        _draw_cockpit(img, camera, cockpit, ph, tuple(float(v) for v in sky_h), label)
 
+def _sensor(
+    img: np.ndarray,
+    camera: Camera,
+    ph: Photometric,
+    rng: np.random.Generator,
+    low: _LowRes,
+    dist: np.ndarray,
+) -> np.ndarray:
+    """The sensor model (``apply_sensor``) with the sun's pixel when it is in view and,
+    at night, the headlights' light falling off along the road."""
+    w, h = camera.width_px, camera.height_px
     sun_px = None
     if ph.sun_elevation_deg > 0:
         sc = camera.R @ ph.sun_dir
@@ -912,16 +1119,11 @@ def render(
             sun_px = (float(u[0] / u[2]), float(u[1] / u[2]))
     light_field = None
     if ph.condition == "night":
-        lf = np.where(road, 0.18 + 1.1 * np.exp(-dist / np.float32(28.0)), 0.18).astype(np.float32)
+        lf = np.where(low.road, 0.18 + 1.1 * np.exp(-dist / np.float32(28.0)), 0.18).astype(
+            np.float32
+        )
         light_field = cv2.resize(lf, (w, h), interpolation=cv2.INTER_LINEAR)
-    img = apply_sensor(img, ph, rng, light_field=light_field, sun_px=sun_px)
-    if camera.k1 != 0.0:
-        img = distort(img, camera.K, camera.k1)
-        if label is not None:
-            label = distort(label, camera.K, camera.k1, nearest=True)
-    if label is not None:
-        labels = replace(labels, lane_map=label)
-    return img, labels
+    return apply_sensor(img, ph, rng, light_field=light_field, sun_px=sun_px)
 
 
 def _windscreen(img: np.ndarray, rng: np.random.Generator, dirt: float, reflection: float):

@@ -8,7 +8,10 @@ what the default is (``default_text``) and which files it takes.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Sequence
 from pathlib import Path
+
+from service.commands.errors import CommandError
 
 SHIPPED_WEIGHTS_TEXT = "the shipped model, model/weights/default.pt"
 
@@ -44,6 +47,23 @@ def add_map_origin(
     parser.add_argument("--map-origin", default=None, metavar="LAT,LON", help=help_text)
 
 
+def add_frame_sources(
+    parser: argparse.ArgumentParser, *, images_help: str, video_help: str
+) -> None:
+    """``--images DIR`` or ``--video FILE`` (Paths, None when not given; one at most) and
+    ``--video-offset S``: where the camera frames of a recorded drive come from."""
+    src = parser.add_mutually_exclusive_group()
+    src.add_argument("--images", type=Path, help=images_help)
+    src.add_argument("--video", type=Path, help=video_help)
+    parser.add_argument(
+        "--video-offset",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="seconds into the video at which the first fix was taken",
+    )
+
+
 # The look families of model.synth.look.LOOK_FAMILIES and the mounts of
 # model.synth.mounts.MOUNT_NAMES (tests keep them equal): listed here so that
 # `lanenav --help` does not import the renderer.
@@ -67,3 +87,19 @@ def add_network_size(
     """``--config lite|paper`` (default ``lite``): the size of an untrained network
     (``service.inference.random_network``)."""
     parser.add_argument("--config", choices=("lite", "paper"), default="lite", help=help_text)
+
+
+def split_names(text: str, known: Sequence[str]) -> list[str]:
+    """The splits a ``--splits`` value names: ``all`` (every one of ``known``) or a
+    comma-separated list; :class:`CommandError` for an unknown name or an empty list.
+    ``known`` comes from the caller (``model.synth.SPLITS``), so that ``lanenav --help``
+    does not import the renderer."""
+    if text == "all":
+        return list(known)
+    splits = [s.strip() for s in text.split(",") if s.strip()]
+    unknown = [s for s in splits if s not in known]
+    if unknown or not splits:
+        raise CommandError(
+            f"unknown split(s) {', '.join(unknown) or repr(text)}; choose from {', '.join(known)}"
+        )
+    return splits

@@ -13,6 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from service.commands.args import add_frame_sources, add_map_origin
+from service.commands.errors import CommandError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -29,28 +32,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="HD map the drives lie on (default: the bundled demo map); see docs/MAPS.md",
     )
-    parser.add_argument(
-        "--map-origin",
-        default=None,
-        metavar="LAT,LON",
-        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
-        "georeference",
-    )
+    add_map_origin(parser)
     parser.add_argument("--out", type=Path, required=True, help="new (or empty) output folder")
-    src = parser.add_mutually_exclusive_group()
-    src.add_argument(
-        "--images",
-        type=Path,
-        help="folder of frames (one drive only): the files the track's image column names, "
+    add_frame_sources(
+        parser,
+        images_help="folder of frames (one drive only): the files the track's image column names, "
         "or frames named by their time in seconds",
-    )
-    src.add_argument("--video", type=Path, help="video of the drive (one drive only)")
-    parser.add_argument(
-        "--video-offset",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="seconds into the video at which the first fix was taken",
+        video_help="video of the drive (one drive only)",
     )
     parser.add_argument(
         "--min-posterior",
@@ -69,11 +57,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="keep a frame only this many seconds or more away from a decoded lane change "
         "(default: see MODEL.md 'Fleet self-training'; the summary prints it)",
     )
-
-
-def _fail(msg: str) -> int:
-    print(f"lanenav autolabel: {msg}", file=sys.stderr)
-    return 2
 
 
 def _track_file(drive: Path) -> Path:
@@ -99,9 +82,9 @@ def run(args: argparse.Namespace) -> int:
     from service.settings import DEFAULT_MAP_PATH
 
     if (args.images or args.video) and len(args.drives) > 1:
-        return _fail("--images and --video apply to a single drive")
+        raise CommandError("--images and --video apply to a single drive")
     if args.video is None and args.video_offset != 0.0:
-        return _fail("--video-offset needs --video")
+        raise CommandError("--video-offset needs --video")
     try:
         options = AutolabelOptions(
             min_posterior=DEFAULT_MIN_POSTERIOR
@@ -111,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         )
     except ValueError as e:
         msg = str(e).replace("min_posterior", "--min-posterior").replace("margin_s", "--margin")
-        return _fail(msg)
+        raise CommandError(msg) from e
     map_path = args.map or DEFAULT_MAP_PATH
     try:
         check_out_dir(args.out)
@@ -134,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
             drives.append(label_drive(hdmap, lane_model, track, refs, options, video=args.video))
         summary = write_labelled_folder(args.out, drives, map_path=str(map_path), options=options)
     except (BatchError, MapMatchError, ModelError, OSError, ValueError) as e:
-        return _fail(str(e))
+        raise CommandError(str(e)) from e
     share = summary.kept / summary.fixes if summary.fixes else 0.0
     print(
         f"kept {summary.kept} of {summary.fixes} fixes ({100 * share:.1f} %) at posterior >= "

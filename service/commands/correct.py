@@ -12,7 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from service.commands.args import add_weights
+from service.commands.args import add_frame_sources, add_map_origin, add_weights
+from service.commands.errors import CommandError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,13 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="HD map: Lanelet2 .osm/.osm_xy, OpenDRIVE .xodr, OpenStreetMap .osm/.osm.pbf or "
         "GeoJSON lanes, see docs/MAPS.md (default: the bundled demo map)",
     )
-    parser.add_argument(
-        "--map-origin",
-        default=None,
-        metavar="LAT,LON",
-        help="degrees where the map's local (0, 0) lies, for maps in metres without a usable "
-        "georeference (CARLA OpenDRIVE, Lanelet2 with only local_x/local_y)",
-    )
+    add_map_origin(parser)
     parser.add_argument(
         "--frame",
         choices=("wgs84", "map"),
@@ -64,20 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, required=True, help="output CSV (a folder for many drives)"
     )
-    src = parser.add_mutually_exclusive_group()
-    src.add_argument(
-        "--images",
-        type=Path,
-        help="folder of frames: the files the track's image column names, or, without that "
+    add_frame_sources(
+        parser,
+        images_help="folder of frames: the files the track's image column names, or, without that "
         "column, frames named by their time in seconds (1714564800.250.jpg)",
-    )
-    src.add_argument("--video", type=Path, help="video whose frames are sampled at the fix times")
-    parser.add_argument(
-        "--video-offset",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="seconds into the video at which the first fix was taken",
+        video_help="video whose frames are sampled at the fix times",
     )
     parser.add_argument("--geojson", type=Path, help="also write raw + corrected tracks as GeoJSON")
     parser.add_argument("--gpx", type=Path, help="also write raw + corrected tracks as GPX")
@@ -119,11 +105,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _fail(msg: str) -> int:
-    print(f"lanenav correct: {msg}", file=sys.stderr)
-    return 2
-
-
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
@@ -137,23 +118,25 @@ def run(args: argparse.Namespace) -> int:
 
     map_path = args.map or DEFAULT_MAP_PATH
     if args.batch_size < 1:
-        return _fail("--batch-size must be >= 1")
+        raise CommandError("--batch-size must be >= 1")
     if args.plot_grid and args.plot is None:
-        return _fail("--plot-grid needs --plot")
+        raise CommandError("--plot-grid needs --plot")
     if args.video is None and args.video_offset != 0.0:
-        return _fail("--video-offset needs --video")
+        raise CommandError("--video-offset needs --video")
     if not args.assume_speed > 0:
-        return _fail("--assume-speed must be > 0")
+        raise CommandError("--assume-speed must be > 0")
     try:
         origin = None if args.map_origin is None else parse_origin(args.map_origin)
     except ValueError as e:
-        return _fail(f"--map-origin: {e}")
+        raise CommandError(f"--map-origin: {e}") from e
     if args.engine == "ray" and (origin is not None or args.frame == "map"):
-        return _fail("--map-origin and --frame map work with --engine local only")
+        raise CommandError("--map-origin and --frame map work with --engine local only")
     try:
         if args.track.is_dir():
             if args.geojson or args.gpx or args.plot or args.images or args.video:
-                return _fail("--images/--video/--geojson/--gpx/--plot apply to a single drive")
+                raise CommandError(
+                    "--images/--video/--geojson/--gpx/--plot apply to a single drive"
+                )
             jobs = find_drives(args.track, args.out)
         else:
             jobs = [
@@ -175,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
                 check_columns(job.track, args.frame)
             except BatchError as e:
                 if len(jobs) == 1:
-                    return _fail(str(e))
+                    raise CommandError(str(e)) from e
         hdmap = load_map(map_path, origin=origin)
         # Read every track with the map (map-frame tracks need it) and refuse the ones off
         # the map before the model is loaded.
@@ -193,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
                     print(f"warning: {w}", file=sys.stderr)
             except OffMapError as e:
                 if len(jobs) == 1:
-                    return _fail(str(e))
+                    raise CommandError(str(e)) from e
                 early.append({"track": job.track, "error": str(e)})
                 continue
             # Local: the job carries the track read here; Ray re-reads the path in its actors.
@@ -221,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
             results = run_local(corrector, ready, progress=not args.no_progress)
         results = early + list(results)
     except (BatchError, MapMatchError, ModelError, OSError, ValueError) as e:
-        return _fail(str(e))
+        raise CommandError(str(e)) from e
     failed = 0
     for r in results:
         if "error" in r:
