@@ -14,6 +14,7 @@ mkdir -p runs/eval
 arm() {
   name=$1; shift
   $TRAIN --out "runs/v3_$name" "$@" > "runs/v3_$name.log" 2>&1
+  [ -z "${SKIP_EVAL:-}" ] || return 0
   lanenav eval --weights "runs/v3_$name/best.pt" $EVAL --out "runs/eval/v3_$name.json" > "runs/eval/v3_$name.log" 2>&1
 }
 run() {
@@ -22,6 +23,10 @@ run() {
     c) arm c ;;
     # (d) as (c) with the stem and stages 1-3 frozen (weights and BN statistics)
     d) arm d --set train.freeze_stages=3 ;;
+    # the backbone's learning rate, at a short equal budget (1 100 s each, side by side,
+    # validation at the end only; run with SKIP_EVAL=1): 0.2x (as c) against 1x
+    short_lr02) arm short_lr02 --set train.max_seconds=1100 --set train.val_every=100000 ;;
+    short_lr1) arm short_lr1 --set train.max_seconds=1100 --set train.val_every=100000 --set train.backbone_lr_scale=1.0 ;;
     *) echo "configs/backbone_arms.sh: unknown arm $1" >&2; exit 2 ;;
   esac
 }

@@ -92,7 +92,24 @@ def test_localize__track_token_round_trip_and_forgery_is_a_warning(client, jpeg_
     assert any("malformed" in w for w in non_ascii.json()["warnings"])
 
 
-def test_localize__speed_is_accepted_and_the_token_keeps_the_joint_state(client, jpeg_bytes):
+#: The bias-aware lane model of issue 24 (off by default, docs/SERVICE.md).
+BIAS_AWARE = dict(
+    gnss_offset_share=0.75,
+    gnss_offset_cells=15,
+    gnss_scale_factors=(0.5, 1.0, 2.0),
+    gnss_scale_prior=(0.25, 0.5, 0.25),
+    gnss_white_prior=0.5,
+)
+
+
+@pytest.fixture()
+def bias_client(predictor, hdmap):
+    with make_client(predictor, hdmap, **BIAS_AWARE) as c:
+        yield c
+
+
+def test_localize__speed_is_accepted_and_the_token_keeps_the_joint_state(bias_client, jpeg_bytes):
+    client = bias_client
     first = _post(client, jpeg_bytes, timestamp=1000.0, speed="12.5")
     assert first.status_code == 200, first.text
     second = _post(client, jpeg_bytes, timestamp=1001.0, speed="0", track=first.json()["track"])
@@ -544,7 +561,7 @@ def test_localize__multipart_limits_get_the_envelope_and_a_listed_status(client,
 
 @pytest.mark.parametrize(
     ("env", "value"),
-    [("LANENAV_GNSS_OFFSET_CELLS", "4"), ("LANENAV_GNSS_SCALE_PRIOR", "[1.0]")],
+    [("LANENAV_GNSS_OFFSET_CELLS", "4"), ("LANENAV_GNSS_SCALE_PRIOR", "[0.5, 0.5]")],
 )
 def test_settings__lane_model_combination_is_checked_at_load(monkeypatch, env, value):
     """A lane-model setting that only fails with the others (an even offset grid, a prior
