@@ -145,7 +145,7 @@ def adapt_checkpoint(
         raise AdaptError(
             f"{frames_dir}: none of the {len(paths)} frames could be read; first: {problems[0]}"
         ) from None
-    from model.calibration import file_sha256
+    from model.sidecar import file_sha256
 
     meta = dict(meta)
     meta.pop("calibration", None)

@@ -28,8 +28,6 @@ other weights is ignored with a warning.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import math
 import os
@@ -40,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from model import sidecar
 from model.fusion import fuse_heads_batch
 
 log = logging.getLogger(__name__)
@@ -251,50 +250,23 @@ def fit(
 
 
 def sidecar_path(weights: str | os.PathLike) -> Path:
-    p = Path(weights)
-    return p.with_name(p.name + SIDECAR_SUFFIX)
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return sidecar.sidecar_path(weights, SIDECAR_SUFFIX)
 
 
 def save(calibration: Calibration, weights: str | os.PathLike) -> Path:
     """Write the sidecar of ``weights`` (with the weights' SHA-256)."""
-    out = sidecar_path(weights)
-    d = calibration.to_dict()
-    d["weights_sha256"] = file_sha256(weights)
-    d["weights_file"] = Path(weights).name
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(d, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, out)
-    return out
+    return sidecar.write_sidecar(weights, SIDECAR_SUFFIX, calibration.to_dict(), indent=2)
 
 
 def load_sidecar(weights: str | os.PathLike) -> Calibration | None:
     """The sidecar's calibration, or None when there is none or it does not fit."""
-    path = sidecar_path(weights)
-    if not path.is_file():
-        return None
-    try:
-        d = json.loads(path.read_text())
-        cal = Calibration.from_dict(d)
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        log.warning("%s ignored (%s): lane likelihood uncalibrated", path, e)
-        return None
-    if d.get("weights_sha256") != file_sha256(weights):
-        log.warning(
-            "%s was fitted for other weights: lane likelihood uncalibrated until "
-            "`lanenav calibrate --weights %s` is run",
-            path,
-            weights,
-        )
-        return None
-    return cal
+    return sidecar.read_sidecar(
+        weights,
+        SIDECAR_SUFFIX,
+        Calibration.from_dict,
+        without="lane likelihood uncalibrated",
+        refit="lanenav calibrate",
+    )
 
 
 def attach(meta: dict[str, Any], weights: str | os.PathLike) -> dict[str, Any]:

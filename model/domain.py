@@ -29,7 +29,6 @@ without a sidecar (or with one fitted for other weights) the predictor reports
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Sequence
@@ -39,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from model.calibration import file_sha256
+from model import sidecar
 
 log = logging.getLogger(__name__)
 
@@ -321,42 +320,23 @@ def network_features(net: Any, images_rgb: np.ndarray, batch_size: int = 64) -> 
 
 
 def sidecar_path(weights: str | os.PathLike) -> Path:
-    p = Path(weights)
-    return p.with_name(p.name + SIDECAR_SUFFIX)
+    return sidecar.sidecar_path(weights, SIDECAR_SUFFIX)
 
 
 def save(check: DomainCheck, weights: str | os.PathLike) -> Path:
     """Write the sidecar of ``weights`` (with the weights' SHA-256)."""
-    out = sidecar_path(weights)
-    d = check.to_dict()
-    d["weights_sha256"] = file_sha256(weights)
-    d["weights_file"] = Path(weights).name
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(d, sort_keys=True) + "\n")
-    os.replace(tmp, out)
-    return out
+    return sidecar.write_sidecar(weights, SIDECAR_SUFFIX, check.to_dict())
 
 
 def load_sidecar(weights: str | os.PathLike) -> DomainCheck | None:
     """The sidecar's check, or None when there is none or it does not fit the weights."""
-    path = sidecar_path(weights)
-    if not path.is_file():
-        return None
-    try:
-        d = json.loads(path.read_text())
-        check = DomainCheck.from_dict(d)
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        log.warning("%s ignored (%s): no domain check", path, e)
-        return None
-    if d.get("weights_sha256") != file_sha256(weights):
-        log.warning(
-            "%s was fitted for other weights: no domain check until "
-            "`lanenav fit-domain --weights %s` is run",
-            path,
-            weights,
-        )
-        return None
-    return check
+    return sidecar.read_sidecar(
+        weights,
+        SIDECAR_SUFFIX,
+        DomainCheck.from_dict,
+        without="no domain check",
+        refit="lanenav fit-domain",
+    )
 
 
 def attach(meta: dict[str, Any], weights: str | os.PathLike) -> dict[str, Any]:

@@ -150,7 +150,6 @@ def decode_without_camera(
     (``LaneObservation.from_match`` without a camera likelihood, ``LaneModel.decode``,
     ``LaneModel.shift``), so that a change of that API is adapted here only.
     """
-    from mapmatch import GnssFix
 
     skipped: dict[int, str] = {}
     chain: list[tuple[int, Any, LaneObservation]] = []
@@ -159,13 +158,7 @@ def decode_without_camera(
             skipped[k] = UNUSABLE
             continue
         try:
-            fix = GnssFix(
-                lat_deg=f.lat_deg,
-                lon_deg=f.lon_deg,
-                heading_deg=f.heading_deg,
-                accuracy_m=f.accuracy_m,
-                t_s=f.t_s,
-            )
+            fix = f.gnss_fix()
         except (TypeError, ValueError):
             skipped[k] = UNUSABLE
             continue

@@ -163,7 +163,6 @@ class DriveCorrector:
         progress: bool = False,
     ) -> CorrectionResult:
         """Correct ``track`` with one :class:`FrameRef` per fix (see :mod:`frames`)."""
-        from mapmatch import GnssFix
 
         if len(refs) != len(track.fixes):
             raise ValueError("one frame reference per fix is needed")
@@ -174,14 +173,7 @@ class DriveCorrector:
                 pre_notes[k] = [f.problem or "unusable"]
                 continue
             try:
-                gf = GnssFix(
-                    lat_deg=f.lat_deg,
-                    lon_deg=f.lon_deg,
-                    heading_deg=f.heading_deg,
-                    accuracy_m=f.accuracy_m,
-                    speed_mps=f.speed_mps,
-                    t_s=f.t_s,
-                )
+                gf = f.gnss_fix()
             except ValueError as e:
                 pre_notes[k] = [f"row {f.row}: {e}"]
                 continue

@@ -119,6 +119,20 @@ class TrackFix:
     def usable(self) -> bool:
         return self.problem is None
 
+    def gnss_fix(self):
+        """The row as the lane model's :class:`mapmatch.types.GnssFix` (raises
+        ``ValueError``/``TypeError`` on values the fix refuses)."""
+        from mapmatch.types import GnssFix
+
+        return GnssFix(
+            lat_deg=self.lat_deg,
+            lon_deg=self.lon_deg,
+            heading_deg=self.heading_deg,
+            accuracy_m=self.accuracy_m,
+            speed_mps=self.speed_mps,
+            t_s=self.t_s,
+        )
+
 
 def parse_time_s(text: str) -> float:
     """Seconds from a number or an ISO 8601 text; raises ``ValueError`` otherwise."""

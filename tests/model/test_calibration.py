@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from model import calibration
+from model import calibration, sidecar
 from model.calibration import Calibration, fit, reliability, scale_evidence
 from model.checkpoint import save_checkpoint
 from model.fusion import fuse_heads, fuse_heads_batch
@@ -114,7 +114,7 @@ def test_sidecar__predictor_loads_it_and_ignores_one_for_other_weights(tmp_path)
     assert "calibration" not in EgoLanePredictor.from_pretrained(w).meta
     side.write_text("{not json")
     assert calibration.load_sidecar(w) is None
-    d = cal.to_dict() | {"weights_sha256": calibration.file_sha256(w)}
+    d = cal.to_dict() | {"weights_sha256": sidecar.file_sha256(w)}
     side.write_text(json.dumps(d))
     assert calibration.load_sidecar(w) == cal
 
