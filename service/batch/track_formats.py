@@ -36,6 +36,8 @@ from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
+import numpy as np
+
 from service.batch.errors import TrackError
 from service.limits import TrackLimits
 
@@ -306,7 +308,7 @@ def _csv_rows(path: Path, opt: ReadOptions) -> tuple[list[str], list[tuple[int, 
                     f"{path}: empty file, expected a header with timestamp, lat, lon"
                 ) from None
             for line_no, values in enumerate(reader, start=2):
-                if any(x.strip() for x in values):
+                if "".join(values).strip():  # any(x.strip() ...), in C
                     rows.append((line_no, values))
                     opt.check_count(path, len(rows), "rows")
     except csv.Error as e:  # a field over csv.field_size_limit(), a NUL byte
@@ -328,35 +330,170 @@ def read_csv(path: Path, warnings: list[str], opt: ReadOptions) -> list[TrackFix
         return values[i] if i is not None and i < len(values) else None
 
     rows = _pick_vehicle(path, rows, col, get, opt, warnings)
-    has_time = "timestamp" in col and any((get(v, "timestamp") or "").strip() for _, v in rows)
+
+    def column(field: str) -> list[str | None]:
+        i = col.get(field)
+        if i is None:
+            return [None] * len(rows)
+        return [v[i] if i < len(v) else None for _, v in rows]
+
+    times = column("timestamp")
+    has_time = "timestamp" in col and any(t and t.strip() for t in times)
     t_scale = 1e-3 if "timestamp" in col and names[col["timestamp"]] == "timestamp_ms" else 1.0
-    fixes = []
-    for line_no, values in rows:
-        where = f"{path.name} line {line_no}"
-        lat, lon = get(values, "lat"), get(values, "lon")
-        if opt.frame == "map":
-            lat, lon = _map_to_wgs84(get(values, "x"), get(values, "y"), opt)
-        heading = get(values, "heading")
-        if heading is None and "psi" in col:
-            heading = _psi_to_heading(get(values, "psi"))
-        fixes.append(
-            _make_fix(
-                line_no - 1,
-                where,
-                get(values, "timestamp"),
-                lat,
-                lon,
-                heading,
-                get(values, "accuracy"),
-                get(values, "image"),
-                warnings,
-                need_time=has_time,
-                t_scale=t_scale,
-                max_abs_time_s=opt.limits.max_abs_time_s,
-                speed=get(values, "speed"),
-            )
+    if opt.frame == "map":
+        placed = [_map_to_wgs84(x, y, opt) for x, y in zip(column("x"), column("y"), strict=True)]
+        lat = [la for la, _ in placed]
+        lon = [lo for _, lo in placed]
+    else:
+        lat, lon = column("lat"), column("lon")
+    heading = column("heading")
+    if "psi" in col:
+        heading = [
+            _psi_to_heading(p) if h is None else h
+            for h, p in zip(heading, column("psi"), strict=True)
+        ]
+    return _make_fixes(
+        [line_no - 1 for line_no, _ in rows],
+        lambda k: f"{path.name} line {rows[k][0]}",
+        _FixTexts(times, lat, lon, heading, column("accuracy"), column("image"), column("speed")),
+        warnings,
+        need_time=has_time,
+        t_scale=t_scale,
+        max_abs_time_s=opt.limits.max_abs_time_s,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class _FixTexts:
+    """The fields of a track's rows as the source wrote them, one list per field (None
+    where the row has no such field): what :func:`_make_fix` takes row by row."""
+
+    t: list[str | None]
+    lat: list[str | None]
+    lon: list[str | None]
+    heading: list[str | None]
+    accuracy: list[str | None]
+    image: list[str | None]
+    speed: list[str | None]
+
+
+def _make_fixes(
+    rows: list[int],
+    where: Callable[[int], str],
+    texts: _FixTexts,
+    warnings: list[str],
+    *,
+    need_time: bool,
+    t_scale: float,
+    max_abs_time_s: float,
+) -> list[TrackFix]:
+    """:func:`_make_fix` for every row, in bulk: the rows that need no repair and no
+    problem (a number or ISO time in range, both coordinates, the optional fields blank or
+    valid) are parsed column by column and built directly; every other row goes through
+    :func:`_make_fix` itself, in row order, so that its problem and warnings are exactly
+    the row-by-row ones. ``where(k)``: the place of row ``k`` for messages (built only for
+    the rows that need it)."""
+    n = len(rows)
+    t_val, t_blank = _column_floats(texts.t)
+    lat, _ = _column_floats(texts.lat)  # blank or not a number: NaN, never in range
+    lon, _ = _column_floats(texts.lon)
+    hdg, hdg_blank = _column_floats(texts.heading)
+    acc, acc_blank = _column_floats(texts.accuracy)
+    spd, spd_blank = _column_floats(texts.speed)
+    with np.errstate(invalid="ignore"):
+        clean = np.abs(lat) <= 90.0
+        clean &= np.abs(lon) <= 180.0
+        clean &= hdg_blank | np.isfinite(hdg)
+        clean &= acc_blank | (np.isfinite(acc) & (acc > 0.0))
+        clean &= spd_blank | ((spd >= 0.0) & (spd <= 150.0))
+        t_s = t_val * t_scale
+        t_number = np.isfinite(t_val)
+        clean &= ~(t_blank & need_time)
+        clean &= ~t_number | (np.abs(t_s) <= max_abs_time_s)
+    t_list = _or_default(t_s, t_blank, None)
+    # The times that are no finite numbers (ISO texts), one by one as _make_fix reads them
+    time_text: list[str | None] = [None] * n
+    for k in np.flatnonzero(clean & ~t_blank & ~t_number).tolist():
+        t = texts.t[k]
+        try:
+            v = parse_time_s(t) * t_scale
+        except ValueError:
+            v = math.nan
+        if not abs(v) <= max_abs_time_s:
+            clean[k] = False
+            continue
+        t_list[k] = v
+        if t_scale == 1.0 and _is_text_time(t):
+            time_text[k] = t.strip()
+    lat_list, lon_list = lat.tolist(), lon.tolist()
+    hdg_list = [None if h is None else h % 360.0 for h in _or_default(hdg, hdg_blank, None)]
+    acc_list = _or_default(acc, acc_blank, DEFAULT_ACCURACY_M)
+    spd_list = _or_default(spd, spd_blank, None)
+    img_list = [i.strip() if i and i.strip() else None for i in texts.image]
+    columns = (rows, t_list, lat_list, lon_list, hdg_list, acc_list, img_list, time_text, spd_list)
+    fixes: list[TrackFix | None] = [
+        TrackFix(
+            row=r,
+            t_s=t,
+            lat_deg=la,
+            lon_deg=lo,
+            heading_deg=h,
+            accuracy_m=a,
+            image=im,
+            time_text=tt,
+            speed_mps=v,
+        )
+        if ok
+        else None
+        for ok, r, t, la, lo, h, a, im, tt, v in zip(clean.tolist(), *columns, strict=True)
+    ]
+    # Only these rows warn, so that building the others first keeps the warnings' order.
+    for k in np.flatnonzero(~clean).tolist():
+        fixes[k] = _make_fix(
+            rows[k],
+            where(k),
+            texts.t[k],
+            texts.lat[k],
+            texts.lon[k],
+            texts.heading[k],
+            texts.accuracy[k],
+            texts.image[k],
+            warnings,
+            need_time=need_time,
+            t_scale=t_scale,
+            max_abs_time_s=max_abs_time_s,
+            speed=texts.speed[k],
         )
     return fixes
+
+
+def _column_floats(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray]:
+    """``(values, blank)`` of a column: the numbers (NaN where blank or not a number; a
+    text ``inf`` or ``nan`` stays non-finite) and where the text is missing or blank."""
+    if texts.count(None) == len(texts):  # a column the file does not have
+        return np.full(len(texts), np.nan), np.ones(len(texts), dtype=bool)
+    try:
+        values = list(map(float, texts))  # the usual column: a number in every row
+    except (ValueError, TypeError):
+        values = [_float_or_nan(t) for t in texts]
+        blank = np.array([t is None or not t.strip() for t in texts], dtype=bool)
+    else:
+        blank = np.zeros(len(texts), dtype=bool)  # float() refuses a blank text
+    return np.array(values, dtype=np.float64), blank
+
+
+def _or_default(values: np.ndarray, blank: np.ndarray, default: float | None) -> list:
+    """``values`` as Python floats, ``default`` where ``blank``."""
+    if not blank.any():
+        return values.tolist()
+    return [default if b else v for v, b in zip(values.tolist(), blank.tolist(), strict=True)]
+
+
+def _float_or_nan(text: str | None) -> float:
+    try:
+        return float(text)
+    except (ValueError, TypeError):
+        return math.nan
 
 
 def csv_columns(path: Path, names: list[str], frame: str, warnings: list[str]) -> dict[str, int]:

@@ -25,7 +25,8 @@ import csv
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
+from operator import attrgetter
 from pathlib import Path
 
 import numpy as np
@@ -287,7 +288,7 @@ def derive_headings(fixes: list[TrackFix]) -> list[TrackFix]:
     out = list(fixes)
     for k, i in enumerate(idx):
         if out[i].heading_deg is None and np.isfinite(h[k]):
-            out[i] = replace(out[i], heading_deg=float(h[k]), heading_derived=True)
+            out[i] = _evolve(out[i], heading_deg=float(h[k]), heading_derived=True)
     return out
 
 
@@ -312,5 +313,19 @@ def derive_speeds(fixes: list[TrackFix]) -> list[TrackFix]:
         if out[i].speed_mps is None and dt[k] > 0:
             v = float(dist[k] / dt[k])
             if math.isfinite(v):
-                out[i] = replace(out[i], speed_mps=v, speed_derived=True)
+                out[i] = _evolve(out[i], speed_mps=v, speed_derived=True)
     return out
+
+
+_FIX_FIELDS = tuple(f.name for f in fields(TrackFix))
+_FIX_INDEX = {name: i for i, name in enumerate(_FIX_FIELDS)}
+_fix_values = attrgetter(*_FIX_FIELDS)
+
+
+def _evolve(fix: TrackFix, **changes) -> TrackFix:
+    """``dataclasses.replace`` for a :class:`TrackFix`, without its per-call look at the
+    fields: a track derives a heading or speed for every row (200 000 for a long drive)."""
+    values = list(_fix_values(fix))
+    for name, value in changes.items():
+        values[_FIX_INDEX[name]] = value
+    return TrackFix(*values)
