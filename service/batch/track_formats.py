@@ -318,7 +318,11 @@ def _csv_rows(path: Path, opt: ReadOptions) -> tuple[list[str], list[tuple[int, 
     return header, rows
 
 
-def read_csv(path: Path, warnings: list[str], opt: ReadOptions) -> list[TrackFix]:
+def read_csv(
+    path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = True
+) -> list[TrackFix]:
+    """The rows of a CSV track. ``bulk=False`` reads every row through :func:`_make_fix`
+    (the same fixes and warnings, slower: the reference for benchmarks)."""
     header, rows = _csv_rows(path, opt)
     names = [h.strip().lower() for h in header]
     col = csv_columns(path, names, opt.frame, warnings)
@@ -360,6 +364,7 @@ def read_csv(path: Path, warnings: list[str], opt: ReadOptions) -> list[TrackFix
         need_time=has_time,
         t_scale=t_scale,
         max_abs_time_s=opt.limits.max_abs_time_s,
+        bulk=bulk,
     )
 
 
@@ -386,13 +391,14 @@ def _make_fixes(
     need_time: bool,
     t_scale: float,
     max_abs_time_s: float,
+    bulk: bool = True,
 ) -> list[TrackFix]:
     """:func:`_make_fix` for every row, in bulk: the rows that need no repair and no
     problem (a number or ISO time in range, both coordinates, the optional fields blank or
     valid) are parsed column by column and built directly; every other row goes through
     :func:`_make_fix` itself, in row order, so that its problem and warnings are exactly
     the row-by-row ones. ``where(k)``: the place of row ``k`` for messages (built only for
-    the rows that need it)."""
+    the rows that need it). ``bulk=False``: every row through :func:`_make_fix`."""
     n = len(rows)
     t_val, t_blank = _column_floats(texts.t)
     lat, _ = _column_floats(texts.lat)  # blank or not a number: NaN, never in range
@@ -410,6 +416,7 @@ def _make_fixes(
         t_number = np.isfinite(t_val)
         clean &= ~(t_blank & need_time)
         clean &= ~t_number | (np.abs(t_s) <= max_abs_time_s)
+    clean &= bulk
     t_list = _or_default(t_s, t_blank, None)
     # The times that are no finite numbers (ISO texts), one by one as _make_fix reads them
     time_text: list[str | None] = [None] * n

@@ -1,4 +1,5 @@
-"""``lanenav bench map``: map match + snap fixes per second, single fix and batch."""
+"""``lanenav bench map``: map match + snap fixes per second, single fix and batch; with
+``--read-rows N``, reading an N-row track CSV instead (bulk against row by row)."""
 
 from __future__ import annotations
 
@@ -19,6 +20,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="HD map file, repeatable (default: the demo map, and from ../shared if present: "
         "mapping_example.osm, CARLA Town04.xodr, helsinki.osm.pbf)",
+    )
+    parser.add_argument(
+        "--read-rows",
+        type=int,
+        default=None,
+        metavar="N",
+        help="instead: seconds to read a track CSV of N rows (a standing car, ISO or numeric "
+        "times), the bulk reader against the row-by-row one, and the whole read_track",
     )
 
 
@@ -42,8 +51,67 @@ def _fixes(hdmap, n: int, rng):
     return out
 
 
+def _bench_read(n: int) -> None:
+    """Read the same N-row CSVs through ``read_csv`` row by row and in bulk, then whole
+    (``read_track``: order, derived headings and speeds), best of 3 each."""
+    import tempfile
+    from pathlib import Path
+
+    from service.batch.track_formats import ReadOptions, read_csv
+    from service.batch.tracks import read_track
+    from service.settings import default_track_limits
+
+    limits = default_track_limits()
+    opt = ReadOptions("wgs84", None, None, limits)
+
+    def best(f) -> float:
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            f()
+            times.append(time.perf_counter() - t0)
+        return min(times)
+
+    print(
+        f"{'times':<8} {'rows':>7} {'by row s':>9} {'bulk s':>7} {'ratio':>6} {'read_track s':>13}"
+    )
+    with tempfile.TemporaryDirectory() as d:
+        for kind in ("numeric", "iso"):
+            p = Path(d) / f"standing_{kind}.csv"
+            stamp = (
+                (lambda i: f"{i * 0.1:.1f}")
+                if kind == "numeric"
+                # 0.1 s apart from midnight: distinct times for up to 864 000 rows
+                else (
+                    lambda i: (
+                        f"2024-05-01T{i // 36000:02d}:{i // 600 % 60:02d}:{i % 600 / 10:04.1f}Z"
+                    )
+                )
+            )
+            lines = ["timestamp,lat,lon,accuracy"]
+            lines += [f"{stamp(i)},50.93748,6.96186,3" for i in range(n)]
+            p.write_text("\n".join(lines) + "\n")
+            by_row = best(lambda p=p: read_csv(p, [], opt, bulk=False))
+            bulk = best(lambda p=p: read_csv(p, [], opt))
+            whole = best(lambda p=p: read_track(p, limits=limits))
+            print(
+                f"{kind:<8} {n:>7} {by_row:>9.2f} {bulk:>7.2f} {by_row / bulk:>6.1f} {whole:>13.2f}"
+            )
+
+
 def run(args: argparse.Namespace) -> int:
     import os
+
+    if args.read_rows is not None:
+        if not 1 <= args.read_rows <= 800_000:  # under the 1 000 000 fixes of a track
+            raise CommandError("--read-rows must be in 1..800000")
+        from service.batch.errors import TrackError
+
+        try:
+            _bench_read(args.read_rows)
+        except TrackError as e:  # LANENAV_TRACK_MAX_FIXES below the rows asked for
+            raise CommandError(str(e)) from e
+        return 0
 
     import numpy as np
 
