@@ -26,12 +26,14 @@ Python's recursion limit is a :class:`TrackError` naming the place, never a trac
 from __future__ import annotations
 
 import csv
+import gc
 import json
 import logging
 import math
 import re
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -268,6 +270,20 @@ def _make_fix(
     )
 
 
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """No cyclic garbage collection while a track is read: reading makes hundreds of
+    thousands of objects and no cycles, and every collection would walk all of them again
+    (a third of a 200 000-row read). Collection resumes after, as it was."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
 @dataclass(frozen=True, slots=True)
 class ReadOptions:
     frame: str
@@ -335,11 +351,16 @@ def read_csv(
 
     rows = _pick_vehicle(path, rows, col, get, opt, warnings)
 
+    values = [v for _, v in rows]
+    shortest = min(map(len, values), default=0)
+
     def column(field: str) -> list[str | None]:
         i = col.get(field)
         if i is None:
-            return [None] * len(rows)
-        return [v[i] if i < len(v) else None for _, v in rows]
+            return [None] * len(values)
+        if i < shortest:  # every row has the field: no per-row length check
+            return [v[i] for v in values]
+        return [v[i] if i < len(v) else None for v in values]
 
     times = column("timestamp")
     has_time = "timestamp" in col and any(t and t.strip() for t in times)
@@ -439,19 +460,8 @@ def _make_fixes(
     img_list = [i.strip() if i and i.strip() else None for i in texts.image]
     columns = (rows, t_list, lat_list, lon_list, hdg_list, acc_list, img_list, time_text, spd_list)
     fixes: list[TrackFix | None] = [
-        TrackFix(
-            row=r,
-            t_s=t,
-            lat_deg=la,
-            lon_deg=lo,
-            heading_deg=h,
-            accuracy_m=a,
-            image=im,
-            time_text=tt,
-            speed_mps=v,
-        )
-        if ok
-        else None
+        # positional (the order of TrackFix's fields): 200 000 calls by keyword cost 0.2 s
+        TrackFix(r, t, la, lo, h, a, im, False, None, tt, v, False) if ok else None
         for ok, r, t, la, lo, h, a, im, tt, v in zip(clean.tolist(), *columns, strict=True)
     ]
     # Only these rows warn, so that building the others first keeps the warnings' order.

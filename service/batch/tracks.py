@@ -40,6 +40,7 @@ from service.batch.track_formats import (
     ReadOptions,
     TrackFix,
     csv_columns,
+    gc_paused,
     parse_time_s,
     read_csv,
     read_geojson,
@@ -167,6 +168,17 @@ def read_track(
     suffix = p.suffix.lower()
     if frame == "map" and suffix in (".gpx", ".geojson", ".json"):
         raise TrackError(f"{p}: --frame map applies to CSV tracks with x, y columns")
+    with gc_paused():
+        fixes = _read_fixes(p, suffix, warnings, opt, assumed_speed_mps)
+    for w in warnings:
+        log.warning(w)
+    return Track(path=str(p), fixes=tuple(fixes), warnings=tuple(warnings))
+
+
+def _read_fixes(
+    p: Path, suffix: str, warnings: list[str], opt: ReadOptions, assumed_speed_mps: float
+) -> list[TrackFix]:
+    """The rows of the file, ordered and repaired as a track (see the module docstring)."""
     if suffix == ".gpx":
         fixes = read_gpx(p, warnings, opt)
     elif suffix in (".geojson", ".json"):
@@ -189,10 +201,7 @@ def read_track(
             f"{bad} of {len(fixes)} fixes unusable (kept and marked); first: "
             f"{next(f.problem for f in fixes if not f.usable)}"
         )
-    fixes = derive_speeds(derive_headings(fixes))
-    for w in warnings:
-        log.warning(w)
-    return Track(path=str(p), fixes=tuple(fixes), warnings=tuple(warnings))
+    return derive_speeds(derive_headings(fixes))
 
 
 def _assume_times(
@@ -286,9 +295,9 @@ def derive_headings(fixes: list[TrackFix]) -> list[TrackFix]:
     e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
     h = headings_deg(e, n)
     out = list(fixes)
-    for k, i in enumerate(idx):
-        if out[i].heading_deg is None and np.isfinite(h[k]):
-            out[i] = _evolve(out[i], heading_deg=float(h[k]), heading_derived=True)
+    for i, hk in zip(idx, h.tolist(), strict=True):  # Python floats: no NumPy scalar per row
+        if out[i].heading_deg is None and math.isfinite(hk):
+            out[i] = _evolve(out[i], heading_deg=hk, heading_derived=True)
     return out
 
 
@@ -308,12 +317,12 @@ def derive_speeds(fixes: list[TrackFix]) -> list[TrackFix]:
     hi = np.minimum(np.arange(len(idx)) + 1, len(idx) - 1)
     dist = np.hypot(e[hi] - e[lo], n[hi] - n[lo])
     dt = t[hi] - t[lo]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed = dist / dt  # IEEE division, the same in bulk as one by one
     out = list(fixes)
-    for k, i in enumerate(idx):
-        if out[i].speed_mps is None and dt[k] > 0:
-            v = float(dist[k] / dt[k])
-            if math.isfinite(v):
-                out[i] = _evolve(out[i], speed_mps=v, speed_derived=True)
+    for i, dtk, v in zip(idx, dt.tolist(), speed.tolist(), strict=True):
+        if out[i].speed_mps is None and dtk > 0 and math.isfinite(v):
+            out[i] = _evolve(out[i], speed_mps=v, speed_derived=True)
     return out
 
 

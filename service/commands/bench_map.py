@@ -57,7 +57,7 @@ def _bench_read(n: int) -> None:
     import tempfile
     from pathlib import Path
 
-    from service.batch.track_formats import ReadOptions, read_csv
+    from service.batch.track_formats import ReadOptions, gc_paused, read_csv
     from service.batch.tracks import read_track
     from service.settings import default_track_limits
 
@@ -68,7 +68,8 @@ def _bench_read(n: int) -> None:
         times = []
         for _ in range(3):
             t0 = time.perf_counter()
-            f()
+            with gc_paused():  # as read_track reads, for both readers
+                f()
             times.append(time.perf_counter() - t0)
         return min(times)
 

@@ -218,3 +218,14 @@ def test_read_track__derived_fields_equal_dataclasses_replace(tmp_path: Path) ->
     f = t.fixes[3]
     changes = {"heading_deg": 12.5, "heading_derived": False, "speed_mps": 1.0, "problem": "x"}
     assert astuple(tracks._evolve(f, **changes)) == astuple(replace(f, **changes))
+
+
+def test_bench_map__read_rows_reports_both_readers_and_refuses_bad_counts(capsys) -> None:
+    from service.cli import main
+
+    assert main(["bench", "map", "--read-rows", "50"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split()[:2] == ["times", "rows"]
+    assert [ln.split()[:2] for ln in lines[1:]] == [["numeric", "50"], ["iso", "50"]]
+    assert main(["bench", "map", "--read-rows", "0"]) == 2
+    assert capsys.readouterr().err == "lanenav bench map: --read-rows must be in 1..800000\n"
