@@ -22,12 +22,6 @@ log = logging.getLogger(__name__)
 BACKBONE_INITS = ("", "imagenet")
 
 
-def backbone_stages(net: EgoLaneNet) -> list[nn.Module]:
-    """The backbone's stem and stages, input to output (ResNet18: stem, layer1-4;
-    EfficientNet-Lite0: stem, stages 1-7, head convolution)."""
-    return net.backbone.stages()
-
-
 def init_backbone(net: EgoLaneNet, how: str) -> None:
     """``how = "imagenet"``: load the ImageNet weights that ship in a registry wheel
     (EfficientNet-Lite0 only: no ResNet18 weights ship in a package here)."""
@@ -47,7 +41,9 @@ def init_backbone(net: EgoLaneNet, how: str) -> None:
 def freeze_stages(net: EgoLaneNet, n: int) -> list[nn.Module]:
     """Freeze the stem and the first ``n`` stages (weights and BN statistics); return the
     frozen modules for :func:`set_train_mode`."""
-    stages = backbone_stages(net)
+    stages = (
+        net.backbone.stages()
+    )  # stem first (ResNet18: + layer1-4; EfficientNet: + 7 stages, head)
     if n < 0 or n >= len(stages):
         raise ValueError(
             f"train.freeze_stages must be in [0, {len(stages) - 1}] for {net.cfg.backbone}, got {n}"
@@ -81,7 +77,6 @@ def param_groups(net: EgoLaneNet, lr: float, backbone_lr_scale: float) -> list[d
 
 __all__ = [
     "BACKBONE_INITS",
-    "backbone_stages",
     "freeze_stages",
     "init_backbone",
     "param_groups",

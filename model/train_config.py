@@ -123,9 +123,11 @@ class TrainConfig:
             raise ConfigError(f"train.map_share must be in [0, 1], got {self.map_share}")
         if self.map_share > 0 and not self.map_bank:
             raise ConfigError("train.map_share > 0 needs train.map_bank (a stretch bank path)")
-        if self.backbone_init not in ("", "imagenet"):
+        from model.finetune import BACKBONE_INITS
+
+        if self.backbone_init not in BACKBONE_INITS:
             raise ConfigError(
-                f"train.backbone_init must be '' or 'imagenet', got {self.backbone_init!r}"
+                f"train.backbone_init must be one of {BACKBONE_INITS}, got {self.backbone_init!r}"
             )
         if not (self.backbone_lr_scale > 0):
             raise ConfigError(f"train.backbone_lr_scale must be > 0, got {self.backbone_lr_scale}")

@@ -181,3 +181,15 @@ def wait_ready(proc, base: str, within_s: float = 60) -> None:
         if time.monotonic() > deadline:
             pytest.fail(f"server not ready within {within_s} s")
         time.sleep(0.2)
+
+
+def stop_server(proc, within_s: float = 20) -> None:
+    """Terminate a ``lanenav serve`` process; kill it if it has not exited in ``within_s``."""
+    import subprocess
+
+    proc.terminate()
+    try:
+        proc.wait(within_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)

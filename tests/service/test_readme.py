@@ -20,7 +20,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.conftest import wait_ready
+from tests.service.conftest import stop_server, wait_ready
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "README.md"
@@ -85,12 +85,7 @@ def demo_server():
         wait_ready(proc, base, within_s=60)
         yield base
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_server(proc, 15)
 
 
 def test_readme__quick_start_runs_twice_as_pasted(demo_server, tmp_path):

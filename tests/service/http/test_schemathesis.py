@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, settings
 
-from tests.service.conftest import wait_ready
+from tests.service.conftest import stop_server, wait_ready
 
 schemathesis = pytest.importorskip("schemathesis")
 from schemathesis.checks import not_a_server_error  # noqa: E402
@@ -46,12 +46,7 @@ def live_base(checkpoint_path, map_path):
         wait_ready(proc, base)
         yield base
     finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_server(proc, 20)
 
 
 @schema.parametrize()

@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.service.conftest import offset_deg, wait_ready
+from tests.service.conftest import offset_deg, stop_server, wait_ready
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -81,12 +81,7 @@ def test_serve__real_uvicorn_answers_localize(checkpoint_path, map_path, jpeg_by
             metrics = c.get("/metrics").text
             assert 'route="/localize",status="200"} 2' in metrics
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_server(proc, 15)
     assert proc.returncode in (0, -15)
 
 
@@ -150,12 +145,7 @@ def live_server(checkpoint_path, map_path, tmp_path_factory):
             wait_ready(proc, base)
             yield port, base, log_path
         finally:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+            stop_server(proc, 20)
 
 
 def _dribble(port: int, head: bytes, tail: bytes, every_s: float, give_up_s: float):
@@ -283,12 +273,7 @@ def test_serve__workers_are_processes_sharing_one_secret(checkpoint_path, map_pa
             assert not any("track token" in w for w in r.json()["warnings"]), r.json()["warnings"]
             token = r.json()["track"]
     finally:
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_server(proc, 30)
 
 
 def _exchange(port: int, data: bytes, wait_s: float) -> tuple[float | None, bytes]:
