@@ -21,6 +21,11 @@ run() {
   case $1 in
     # (c) full fine-tune, backbone at 0.2x the heads' rate
     c) arm c ;;
+    # session 2 (a quiet CPU, 6 000 s each, side by side, one thread each):
+    # (a) ResNet18-lite from scratch, same recipe otherwise
+    a) arm a --set model.backbone=resnet18 --set train.backbone_init= --set train.steps=3000 --set train.max_seconds=6000 ;;
+    # (c1) as (c) with the whole network at lr 5e-4 (the issue's probe recipe)
+    c1) arm c1 --set train.backbone_lr_scale=1.0 --set train.steps=3000 --set train.max_seconds=6000 ;;
     # (d) as (c) with the stem and stages 1-3 frozen (weights and BN statistics)
     d) arm d --set train.freeze_stages=3 ;;
     # the backbone's learning rate, at a short equal budget (1 100 s each, side by side,
