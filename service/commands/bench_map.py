@@ -1,12 +1,54 @@
-"""``lanenav bench map``: map match + snap fixes per second, single fix and batch; with
-``--read-rows N``, reading an N-row track CSV instead (bulk against row by row)."""
+"""``lanenav bench map``: the map side of the service and of batch correction, per map.
+
+Rows (one process, one thread; fixes on the map, see below):
+
+* ``single`` / ``batch``: match + snap of random fixes, one call per fix / one
+  ``match_batch`` + ``snap_batch`` over all of them (fixes/s);
+* ``stage``: the ``/localize`` map stage of one fix (ms, p50 and p95): the track token
+  decoded, match, the lane model's forward step, snap, guidance, the next token encoded;
+  ``Localizer.localize`` on a fixed camera prediction (the network is not what is timed),
+  fix after fix along simulated drives, each request sending the previous answer's token;
+* ``snap``: batch snapping of a long track (``match_batch`` + ``snap_batch`` of the drives'
+  fixes, fixes/s);
+* ``decode``: the lane model's offline decode of that track (``LaneModel.decode``: Viterbi
+  and forward-backward, the lane model of the settings; fixes/s).
+
+The drives are ``service.datagen.drive.DriveSimulator`` routes (12 m/s, lane changes) at
+10 Hz, 60 s each, laid end to end in time, with the drive simulator's GNSS error.
+
+``--baseline DIR``: the same measurements on the code of another source tree (``git
+worktree add DIR <commit>``), in the same run: two worker processes, one importing
+``mapmatch``/``service`` from ``DIR`` and one from this tree, each loading the maps once,
+and every measurement taken alternately in one and then the other (``--rounds`` times,
+the best kept) so that both meet the same load on a shared machine. The workers use only
+APIs that both trees have.
+
+``--read-rows N``: instead, reading an N-row track CSV (bulk against row by row).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 from service.commands.errors import CommandError
+
+MODES = ("single", "batch", "stage", "snap", "decode")
+#: Unit of each mode's figure; "ms" rows are better when lower.
+UNITS = {
+    "single": "fixes/s",
+    "batch": "fixes/s",
+    "stage": "ms",
+    "snap": "fixes/s",
+    "decode": "fixes/s",
+}
+DRIVE_S = 60.0
+DRIVE_HZ = 10.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +64,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "mapping_example.osm, CARLA Town04.xodr, helsinki.osm.pbf)",
     )
     parser.add_argument(
+        "--mode",
+        action="append",
+        choices=MODES,
+        default=None,
+        help="rows to measure, repeatable (default: all)",
+    )
+    parser.add_argument(
+        "--track-fixes",
+        type=int,
+        default=20000,
+        help="fixes of the long track of the snap and decode rows (default 20000)",
+    )
+    parser.add_argument(
+        "--stage-fixes",
+        type=int,
+        default=600,
+        help="requests timed for the stage row (default 600)",
+    )
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="also measure the code of the source tree DIR, alternately in the same run",
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=3, help="alternations with --baseline, best kept"
+    )
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="print a cProfile of each measurement (top 25 by cumulative time)",
+    )
+    parser.add_argument(
         "--read-rows",
         type=int,
         default=None,
@@ -29,6 +105,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="instead: seconds to read a track CSV of N rows (a standing car, ISO or numeric "
         "times), the bulk reader against the row-by-row one, and the whole read_track",
     )
+
+
+# ------------------------------------------------------------------ inputs
 
 
 def _fixes(hdmap, n: int, rng):
@@ -51,11 +130,220 @@ def _fixes(hdmap, n: int, rng):
     return out
 
 
+def _drive_fixes(hdmap, n: int, seed: int):
+    """``n`` timed fixes of simulated drives laid end to end (see the module docstring)."""
+    import math
+
+    import numpy as np
+
+    from mapmatch import GnssFix
+    from service.datagen.drive import DriveSimulator, GnssErrorModel, gnss_errors
+
+    rng = np.random.default_rng(seed)
+    model = GnssErrorModel()
+    acc = 1.5 * math.sqrt(model.lateral_bias_sigma_m**2 + model.walk_sigma_m**2 + model.white_sigma_m**2)  # fmt: skip
+    out: list = []
+    t0 = 0.0
+    while len(out) < n:
+        poses = DriveSimulator(hdmap, rng).plan(DRIVE_S, DRIVE_HZ)
+        if len(poses) < 2:
+            continue
+        dx, dy, _keep = gnss_errors(poses, model, DRIVE_HZ, rng)
+        base = t0 - poses[0].t_s
+        for k, p in enumerate(poses):
+            lat, lon = hdmap.to_wgs84(p.x_m + float(dx[k]), p.y_m + float(dy[k]))
+            head = (p.heading_deg + float(rng.normal(0.0, model.heading_sigma_deg))) % 360.0
+            out.append(GnssFix(lat, lon, head, acc, t_s=base + p.t_s))
+        t0 = out[-1].t_s + 5.0  # the next drive starts 5 s later: a new track
+    return out[:n]
+
+
+# ------------------------------------------------------------------ measurements
+
+
+class _Bench:
+    """The inputs of one map, built once; each ``measure_*`` returns its figure."""
+
+    def __init__(self, path: str, args: dict) -> None:
+        import numpy as np
+
+        from mapmatch import load_map
+
+        t0 = time.perf_counter()
+        self.hdmap = load_map(path)
+        self.load_s = time.perf_counter() - t0
+        self.args = args
+        self.random = _fixes(self.hdmap, args["fixes"], np.random.default_rng(args["seed"]))
+        self.track = _drive_fixes(self.hdmap, args["track_fixes"], args["seed"])
+
+    def head(self) -> dict:
+        return {"map": self.hdmap.name, "lanes": len(self.hdmap.lane_ids), "load_s": self.load_s}
+
+    def measure_single(self) -> dict:
+        m = self.hdmap
+        fixes = self.random[:3000]
+        t0 = time.perf_counter()
+        ok = 0
+        for f in fixes:
+            r = m.match(f)
+            if r is not None:
+                m.snap(r, r.nearest_lane_index)
+                ok += 1
+        return {"value": len(fixes) / (time.perf_counter() - t0), "matched": ok / len(fixes)}
+
+    def _batch(self, fixes) -> dict:
+        m = self.hdmap
+        t0 = time.perf_counter()
+        rs = m.match_batch(fixes)
+        good = [r for r in rs if r is not None]
+        m.snap_batch(good, [r.nearest_lane_index for r in good])
+        return {"value": len(fixes) / (time.perf_counter() - t0), "matched": len(good) / len(rs)}
+
+    def measure_batch(self) -> dict:
+        return self._batch(self.random)
+
+    def measure_snap(self) -> dict:
+        return self._batch(self.track)
+
+    def measure_decode(self) -> dict:
+        from mapmatch.lanemodel import LaneModel, LaneObservation
+        from service.localize import successors_lookup
+        from service.settings import default_lane_model_params
+
+        ms = self.hdmap.match_batch(self.track)
+        obs = [
+            LaneObservation.from_match(m, f.accuracy_m, f.t_s)
+            for f, m in zip(self.track, ms, strict=True)
+            if m is not None
+        ]
+        model = LaneModel(default_lane_model_params(), successors_lookup(self.hdmap))
+        t0 = time.perf_counter()
+        model.decode(obs)
+        return {"value": len(obs) / (time.perf_counter() - t0), "matched": len(obs) / len(ms)}
+
+    def measure_stage(self) -> dict:
+        import numpy as np
+
+        from model import LanePrediction
+        from service.localize import Localizer
+        from service.track_token import TrackCodec
+
+        class _Fixed:  # never called: the prediction is passed in
+            threshold = 0.5
+            meta = None
+
+        flat = (0.2, 0.5, 0.3)
+        pred = LanePrediction("left", 1, {"left": flat, "right": flat}, {"left": 0.3, "right": 0.4}, True, (0.0, 0.0), (0.0, 1.0, -100.0))  # fmt: skip
+        loc = Localizer(_Fixed(), self.hdmap)
+        codec = TrackCodec(b"bench-map-stage-secret", loc.map_id, 60.0)
+        n = self.args["stage_fixes"]
+        fixes = self.track[: n + 50]
+        times = []
+        token = None
+        for f in fixes:
+            t0 = time.perf_counter()
+            prior = None if token is None else codec.decode(token, f.t_s)[0]
+            r = loc.localize(pred, f, prior=prior, t_s=f.t_s, maneuver="straight")
+            token = None if r.track is None else codec.encode(r.track)
+            times.append(time.perf_counter() - t0)
+        ms = np.array(times[50:]) * 1e3  # the first requests warm the caches
+        return {"value": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}
+
+    def measure(self, mode: str, profile: bool = False) -> dict:
+        fn = getattr(self, f"measure_{mode}")
+        if not profile:
+            return fn()
+        import cProfile
+        import io
+        import pstats
+
+        pr = cProfile.Profile()
+        out = pr.runcall(fn)
+        s = io.StringIO()
+        pstats.Stats(pr, stream=s).sort_stats("cumulative").print_stats(25)
+        print(s.getvalue(), file=sys.stderr)
+        return out
+
+
+def _worker() -> None:
+    """Line protocol of a ``--baseline`` worker: ``{"map": path}`` loads, ``{"mode": m}``
+    measures; one JSON answer per line on stdout."""
+    bench = None
+    cfg = json.loads(sys.stdin.readline())
+    for line in sys.stdin:
+        req = json.loads(line)
+        if "map" in req:
+            bench = _Bench(req["map"], cfg)
+            print(json.dumps(bench.head()), flush=True)
+        else:
+            assert bench is not None
+            print(json.dumps(bench.measure(req["mode"])), flush=True)
+
+
+# The worker imports this file by path with ``mapmatch``/``service`` from its own tree.
+_WORKER_MAIN = """
+import importlib.util, sys
+sys.path.insert(0, sys.argv[1])
+spec = importlib.util.spec_from_file_location("_lanenav_bench_map", sys.argv[2])
+mod = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(mod)
+mod._worker()
+"""
+
+
+class _Worker:
+    def __init__(self, src: Path, cfg: dict) -> None:
+        env = dict(os.environ, PYTHONPATH=str(src))
+        self.p = subprocess.Popen(
+            [sys.executable, "-c", _WORKER_MAIN, str(src), __file__],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        self._send(cfg, answer=False)
+
+    def _send(self, req: dict, answer: bool = True) -> dict:
+        assert self.p.stdin is not None and self.p.stdout is not None
+        self.p.stdin.write(json.dumps(req) + "\n")
+        self.p.stdin.flush()
+        if not answer:
+            return {}
+        line = self.p.stdout.readline()
+        if not line:
+            raise CommandError(f"bench worker of {self.src_name()} stopped (see above)")
+        return json.loads(line)
+
+    def src_name(self) -> str:
+        return str(self.p.args[3])
+
+    def load(self, path: str) -> dict:
+        return self._send({"map": path})
+
+    def measure(self, mode: str) -> dict:
+        return self._send({"mode": mode})
+
+    def close(self) -> None:
+        if self.p.stdin is not None:
+            self.p.stdin.close()
+        self.p.wait(timeout=60)
+
+
+def _best(mode: str, results: list[dict]) -> dict:
+    key = (lambda r: r["value"]) if UNITS.get(mode, "fixes/s") == "ms" else (lambda r: -r["value"])
+    return min(results, key=key)
+
+
+def _fmt(mode: str, r: dict) -> str:
+    if UNITS.get(mode, "fixes/s") == "ms":
+        return f"{r['value']:>9.3f} ms (p95 {r['p95']:.3f})"
+    return f"{r['value']:>9.0f} fixes/s ({r['matched']:.3f} matched)"
+
+
 def _bench_read(n: int) -> None:
     """Read the same N-row CSVs through ``read_csv`` row by row and in bulk, then whole
     (``read_track``: order, derived headings and speeds), best of 3 each."""
     import tempfile
-    from pathlib import Path
 
     from service.batch.track_formats import ReadOptions, gc_paused, read_csv
     from service.batch.tracks import read_track
@@ -100,9 +388,22 @@ def _bench_read(n: int) -> None:
             )
 
 
-def run(args: argparse.Namespace) -> int:
-    import os
+def _default_maps() -> list[str]:
+    from mapmatch.demo_map import demo_map_path
 
+    paths = [str(demo_map_path())]
+    shared = os.path.join("..", "shared", "data", "maps")
+    for rel in (
+        ("lanelet2", "fzi_lanelet2", "mapping_example.osm"),
+        ("opendrive", "carla", "Town04.xodr"),  # a large OpenDRIVE map: 1306 lanes
+        ("osm", "helsinki.osm.pbf"),  # OpenStreetMap lanes
+    ):
+        if os.path.exists(os.path.join(shared, *rel)):
+            paths.append(os.path.join(shared, *rel))
+    return paths
+
+
+def run(args: argparse.Namespace) -> int:
     if args.read_rows is not None:
         if not 1 <= args.read_rows <= 800_000:  # under the 1 000 000 fixes of a track
             raise CommandError("--read-rows must be in 1..800000")
@@ -114,49 +415,64 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(str(e)) from e
         return 0
 
-    import numpy as np
+    from mapmatch import MapLoadError
 
-    from mapmatch import MapLoadError, load_map
-    from mapmatch.demo_map import demo_map_path
-
-    paths = args.map
-    if not paths:
-        paths = [demo_map_path()]
-        shared = os.path.join("..", "shared", "data", "maps")
-        for rel in (
-            ("lanelet2", "fzi_lanelet2", "mapping_example.osm"),
-            ("opendrive", "carla", "Town04.xodr"),  # a large OpenDRIVE map: 1306 lanes
-            ("osm", "helsinki.osm.pbf"),  # OpenStreetMap lanes
-        ):
-            if os.path.exists(os.path.join(shared, *rel)):
-                paths.append(os.path.join(shared, *rel))
     if args.fixes < 100:
         raise CommandError("--fixes must be >= 100")
-    print(f"{'map':<22} {'lanes':>5} {'load s':>7} {'mode':<7} {'fixes/s':>10} {'matched':>8}")
+    if args.track_fixes < 100 or args.stage_fixes < 10:
+        raise CommandError("--track-fixes must be >= 100 and --stage-fixes >= 10")
+    if args.rounds < 1:
+        raise CommandError("--rounds must be >= 1")
+    if args.baseline is not None and not (args.baseline / "mapmatch" / "hdmap.py").is_file():
+        raise CommandError(f"--baseline {args.baseline}: not a lanenav source tree")
+    modes = args.mode or list(MODES)
+    paths = args.map or _default_maps()
     for p in paths:
-        try:
-            t0 = time.perf_counter()
-            m = load_map(p)
-            load_s = time.perf_counter() - t0
-        except MapLoadError as e:
-            raise CommandError(str(e)) from e
-        rng = np.random.default_rng(args.seed)
-        fixes = _fixes(m, args.fixes, rng)
-        n_single = min(len(fixes), 3000)
-        t0 = time.perf_counter()
-        ok = 0
-        for f in fixes[:n_single]:
-            r = m.match(f)
-            if r is not None:
-                m.snap(r, r.nearest_lane_index)
-                ok += 1
-        single = n_single / (time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        rs = m.match_batch(fixes)
-        good = [r for r in rs if r is not None]
-        m.snap_batch(good, [r.nearest_lane_index for r in good])
-        batch = len(fixes) / (time.perf_counter() - t0)
-        head = f"{m.name:<22} {len(m.lane_ids):>5} {load_s:>7.2f}"
-        print(f"{head} {'single':<7} {single:>10.0f} {ok / n_single:>8.3f}")
-        print(f"{head} {'batch':<7} {batch:>10.0f} {len(good) / len(rs):>8.3f}")
+        if not os.path.isfile(p):
+            raise CommandError(f"{p}: no such map file")
+    cfg = {
+        "fixes": args.fixes,
+        "seed": args.seed,
+        "track_fixes": args.track_fixes,
+        "stage_fixes": args.stage_fixes,
+    }
+    if args.baseline is None:
+        print(f"{'map':<22} {'lanes':>5} {'load s':>7} {'mode':<7} figure")
+        for p in paths:
+            try:
+                b = _Bench(p, cfg)
+            except MapLoadError as e:
+                raise CommandError(str(e)) from e
+            h = b.head()
+            for mode in modes:
+                r = b.measure(mode, profile=args.profile)
+                print(
+                    f"{h['map']:<22} {h['lanes']:>5} {h['load_s']:>7.2f} {mode:<7} {_fmt(mode, r)}"
+                )
+        return 0
+
+    here = Path(__file__).resolve().parents[2]
+    print(
+        f"{'map':<22} {'lanes':>5} {'mode':<7} {'baseline':>40} {'this tree':>40} {'speed-up':>8}"
+    )
+    workers = {"baseline": _Worker(args.baseline.resolve(), cfg), "this": _Worker(here, cfg)}
+    try:
+        for p in paths:
+            h = {k: w.load(os.path.abspath(p)) for k, w in workers.items()}["this"]
+            for mode in modes:
+                res: dict[str, list[dict]] = {k: [] for k in workers}
+                for _ in range(args.rounds):
+                    for k, w in workers.items():
+                        res[k].append(w.measure(mode))
+                base, new = _best(mode, res["baseline"]), _best(mode, res["this"])
+                ms = UNITS.get(mode, "fixes/s") == "ms"
+                up = base["value"] / new["value"] if ms else new["value"] / base["value"]
+                print(
+                    f"{h['map']:<22} {h['lanes']:>5} {mode:<7} {_fmt(mode, base):>40} "
+                    f"{_fmt(mode, new):>40} {up:>7.2f}x",
+                    flush=True,
+                )
+    finally:
+        for w in workers.values():
+            w.close()
     return 0
