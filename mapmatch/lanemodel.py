@@ -238,10 +238,24 @@ class LaneObservation:
 @dataclass(frozen=True, slots=True)
 class StepTransition:
     """Log transition between two steps, in its independent factors: ``lane``
-    ``(L_a, L_b)`` and ``offset`` ``(B, B)`` (the scale stays)."""
+    ``(L_a, L_b)`` and ``offset`` ``(B, B)`` (the scale stays).
+
+    ``lane_p`` / ``offset_p``: the same in probability, computed once (a drive's steps
+    share transitions: :meth:`LaneModel.transition` caches them). ``offset_stays``: the
+    offset factor is exactly ``log 1`` on one cell (no offset in the state), so the
+    recursions may skip it without changing a bit."""
 
     lane: np.ndarray
     offset: np.ndarray
+    lane_p: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    offset_p: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    offset_stays: bool = dataclasses.field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lane_p", np.exp(self.lane))
+        object.__setattr__(self, "offset_p", np.exp(self.offset))
+        stays = np.shape(self.offset) == (1, 1) and float(self.offset[0, 0]) == 0.0
+        object.__setattr__(self, "offset_stays", stays)
 
 
 @dataclass(frozen=True, slots=True)
@@ -306,6 +320,7 @@ def offset_log_prior(params: LaneModelParams) -> np.ndarray:
     return offset_log_transition(math.inf, 0.0, params)[0]
 
 
+@functools.lru_cache(maxsize=64)  # params are frozen: one computation per settings
 def error_hypotheses(params: LaneModelParams) -> tuple[tuple[float, float, float], ...]:
     """The receiver hypotheses ``s``: ``(scale factor, offset share, prior weight)``.
 
@@ -357,10 +372,24 @@ def offset_log_transition(dt_s: float, turn_deg: float, params: LaneModelParams)
     coefficient ``a`` is rounded to 1e-4 so that the matrices of a drive come from a
     small cache (online and offline round alike).
     """
+    a = _offset_coefficient(dt_s, turn_deg, params)
+    if a is None:
+        return _NO_OFFSET
+    return _offset_matrix(a, params.gnss_offset_cells, params.gnss_offset_span)
+
+
+#: The offset transition of a one-cell grid (no offset in the state): log 1.
+_NO_OFFSET = np.zeros((1, 1))
+_NO_OFFSET.setflags(write=False)
+
+
+def _offset_coefficient(dt_s: float, turn_deg: float, params: LaneModelParams) -> float | None:
+    """The rounded ``a`` of :func:`offset_log_transition` (None for a one-cell grid): the
+    one number its matrix depends on."""
     if params.gnss_offset_cells == 1:
-        return np.zeros((1, 1))
+        return None
     a = math.exp(-max(dt_s, 0.0) / params.gnss_offset_tau_s) * math.cos(math.radians(turn_deg))
-    return _offset_matrix(round(a, 4), params.gnss_offset_cells, params.gnss_offset_span)
+    return round(a, 4)
 
 
 @functools.lru_cache(maxsize=8192)
@@ -410,18 +439,49 @@ def gnss_log_likelihood(
 ) -> np.ndarray:
     """``log p(fix | s, z, lane j)`` ``(S, B, L)`` of the lateral offset (densities per
     metre)."""
-    d = lane_offsets_m(widths_m, nearest_index, lateral_offset_m)  # (L,)
-    z = offset_grid(params)  # (B,)
-    road_w = max(float(np.sum(widths_m)), 1e-3)
-    eps = params.gnss_outlier_share
-    hyps = error_hypotheses(params)
-    scale = np.array([c for c, _, _ in hyps])[:, None, None]  # (S, 1, 1)
-    share = np.array([sh for _, sh, _ in hyps])[:, None, None]
-    sigma = np.maximum(
-        scale * params.gnss_radius_to_sigma * float(accuracy_m), params.gnss_sigma_floor_m
+    w = [float(x) for x in widths_m]
+    d, road_w = _lane_layout(w, nearest_index, lateral_offset_m)
+    n = len(w)
+    return _gnss_log_likelihood_flat(
+        np.array(d), np.full(n, road_w), np.full(n, float(accuracy_m)), params
     )
+
+
+def _lane_layout(widths_m: list[float], nearest_index: int, lateral_offset_m: float):
+    """``(d, road width)``: :func:`lane_offsets_m` as a list (the same sums in the same
+    order as ``np.cumsum``) and the carriageway's width (floored at 1 mm)."""
+    centres = []
+    run = 0.0
+    for w in widths_m:
+        run += w
+        centres.append(run - w / 2.0)
+    c0 = centres[nearest_index]
+    return [lateral_offset_m + (c - c0) for c in centres], max(run, 1e-3)
+
+
+@functools.lru_cache(maxsize=64)
+def _gnss_constants(params: LaneModelParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(scale (S, 1, 1), share (S, 1, 1), z (B,))`` of :func:`gnss_log_likelihood`."""
+    hyps = error_hypotheses(params)
+    scale = np.array([c for c, _, _ in hyps])[:, None, None]
+    share = np.array([sh for _, sh, _ in hyps])[:, None, None]
+    out = (scale, share, offset_grid(params))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _gnss_log_likelihood_flat(
+    d: np.ndarray, road_w: np.ndarray, accuracy_m: np.ndarray, params: LaneModelParams
+) -> np.ndarray:
+    """:func:`gnss_log_likelihood` of many lanes at once, ``(S, B, K)``: ``d`` (K,) the
+    fix's offset from each lane, ``road_w`` and ``accuracy_m`` (K,) those of the lane's
+    step. Elementwise, so each step's values are those of a call on that step alone."""
+    scale, share, z = _gnss_constants(params)
+    eps = params.gnss_outlier_share
+    sigma = np.maximum(scale * params.gnss_radius_to_sigma * accuracy_m, params.gnss_sigma_floor_m)
     s_w = sigma * np.sqrt(1.0 - share)
-    r = d[None, None, :] - sigma * np.sqrt(share) * z[None, :, None]  # (S, B, L)
+    r = d[None, None, :] - sigma * np.sqrt(share) * z[None, :, None]  # (S, B, K)
     gauss = np.exp(-0.5 * (r / s_w) ** 2) / (math.sqrt(2.0 * math.pi) * s_w)
     return np.log((1.0 - eps) * gauss + eps / road_w + 1e-300)
 
@@ -430,21 +490,56 @@ def camera_log_likelihood(likelihood: Sequence[float] | None, n: int, floor: flo
     """``log`` of the floored, normalised camera likelihood ``(n,)``; zeros without one."""
     if likelihood is None:
         return np.zeros(n)
-    c = np.asarray(likelihood, dtype=np.float64)
-    if c.shape != (n,) or not np.all(np.isfinite(c)) or np.any(c < 0) or c.sum() <= 0:
+    c = _camera_values(likelihood, n)
+    return np.log(floor + (1.0 - floor) * np.array(c) / sum(c))
+
+
+def _camera_values(likelihood: Sequence[float], n: int) -> list[float]:
+    """The camera likelihood as floats, checked (``ValueError``)."""
+    c = [float(x) for x in likelihood]
+    if len(c) != n or not all(0.0 <= x < math.inf for x in c) or not sum(c) > 0:
         raise ValueError(f"camera likelihood must be {n} finite non-negative values")
-    return np.log(floor + (1.0 - floor) * c / c.sum())
+    return c
 
 
 def log_emission(obs: LaneObservation, params: LaneModelParams) -> np.ndarray:
     """Log emission ``(S, B, L)`` of one step: camera term + GNSS lateral term."""
-    widths = [lane.width_m for lane in obs.lanes]
-    if not 1 <= len(widths) <= MAX_STATE_LANES:
-        raise ValueError(f"a step needs 1..{MAX_STATE_LANES} lanes, got {len(widths)}")
-    cam = camera_log_likelihood(obs.camera_likelihood, len(widths), params.camera_floor)
-    return cam[None, None, :] + gnss_log_likelihood(
-        widths, obs.nearest_lane_index, obs.lateral_offset_m, obs.accuracy_m, params
-    )
+    return log_emissions([obs], params)[0]
+
+
+def log_emissions(steps: Sequence[LaneObservation], params: LaneModelParams) -> list[np.ndarray]:
+    """:func:`log_emission` of every step, computed in one vectorised pass over the lanes
+    of all steps (the same values: the arithmetic is elementwise, the per-step sums run
+    in one order)."""
+    d: list[float] = []
+    road: list[float] = []
+    acc: list[float] = []
+    cam: list[float] = []
+    cam_at: list[int] = []  # where the camera's values of a step go in ``cam``/``d``
+    sizes: list[int] = []
+    floor = params.camera_floor
+    for obs in steps:
+        widths = [float(lane.width_m) for lane in obs.lanes]
+        n = len(widths)
+        if not 1 <= n <= MAX_STATE_LANES:
+            raise ValueError(f"a step needs 1..{MAX_STATE_LANES} lanes, got {n}")
+        dj, road_w = _lane_layout(widths, obs.nearest_lane_index, obs.lateral_offset_m)
+        if obs.camera_likelihood is not None:
+            c = _camera_values(obs.camera_likelihood, n)
+            total = sum(c)
+            cam_at.extend(range(len(d), len(d) + n))
+            cam.extend(floor + (1.0 - floor) * x / total for x in c)
+        d.extend(dj)
+        road.extend([road_w] * n)
+        acc.extend([float(obs.accuracy_m)] * n)
+        sizes.append(n)
+    out = _gnss_log_likelihood_flat(np.array(d), np.array(road), np.array(acc), params)
+    if cam_at:
+        cam_term = np.zeros(len(d))
+        cam_term[cam_at] = np.log(cam)
+        out = cam_term[None, None, :] + out
+    ends = np.cumsum(sizes).tolist()
+    return [out[:, :, e - n : e] for e, n in zip(ends, sizes, strict=True)]
 
 
 def turn_deg(a: LaneObservation, b: LaneObservation) -> float:
@@ -619,14 +714,16 @@ def _check(log_emit: Sequence[np.ndarray], trans: Sequence[StepTransition]) -> N
 
 def _predict(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """``(S, B, L_b)`` probability after one transition from ``prob`` ``(S, B, L_a)``."""
-    lanes = prob @ np.exp(tr.lane)  # (S, B, L_b)
-    return np.einsum("szj,zy->syj", lanes, np.exp(tr.offset))
+    lanes = prob @ tr.lane_p  # (S, B, L_b)
+    if tr.offset_stays:  # times exactly 1
+        return lanes
+    return np.einsum("szj,zy->syj", lanes, tr.offset_p)
 
 
 def _retro(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """The backward contraction: ``(S, B, L_a)`` from ``prob`` ``(S, B, L_b)``."""
-    cells = np.einsum("zy,syj->szj", np.exp(tr.offset), prob)
-    return cells @ np.exp(tr.lane).T
+    cells = prob if tr.offset_stays else np.einsum("zy,syj->szj", tr.offset_p, prob)
+    return cells @ tr.lane_p.T
 
 
 def _normalised_exp(log_p: np.ndarray) -> tuple[np.ndarray, float]:
@@ -648,14 +745,18 @@ def viterbi(
     """
     _check(log_emit, trans)
     delta = np.asarray(log_init, float) + log_emit[0]  # (S, B, L)
-    back: list[tuple[np.ndarray, np.ndarray]] = []
+    back: list[tuple[np.ndarray, np.ndarray | None]] = []
     for t, tr in enumerate(trans):
         by_lane = delta[:, :, :, None] + tr.lane[None, None]  # (S, B, La, Lb)
         arg_i = np.argmax(by_lane, axis=2)  # (S, B, Lb)
-        best_i = np.take_along_axis(by_lane, arg_i[:, :, None, :], axis=2)[:, :, 0, :]
-        by_cell = best_i[:, :, None, :] + tr.offset[None, :, :, None]  # (S, B, B', Lb)
-        arg_z = np.argmax(by_cell, axis=1)  # (S, B', Lb)
-        delta = np.take_along_axis(by_cell, arg_z[:, None], axis=1)[:, 0] + log_emit[t + 1]
+        best_i = by_lane.max(axis=2)  # the values at arg_i
+        if tr.offset_stays:  # one cell, + log 1: it stays
+            arg_z = None
+            delta = best_i + log_emit[t + 1]
+        else:
+            by_cell = best_i[:, :, None, :] + tr.offset[None, :, :, None]  # (S, B, B', Lb)
+            arg_z = np.argmax(by_cell, axis=1)  # (S, B', Lb)
+            delta = by_cell.max(axis=1) + log_emit[t + 1]
         back.append((arg_i, arg_z))
     s, z, j = np.unravel_index(int(np.argmax(delta)), delta.shape)
     best = float(delta[s, z, j])
@@ -663,7 +764,8 @@ def viterbi(
     path[-1] = j
     for t in range(len(back) - 1, -1, -1):
         arg_i, arg_z = back[t]
-        z = arg_z[s, z, j]
+        if arg_z is not None:
+            z = arg_z[s, z, j]
         j = arg_i[s, z, j]
         path[t] = j
     return path, best
@@ -673,7 +775,11 @@ def _forward(pred: np.ndarray, log_emit: np.ndarray) -> tuple[np.ndarray, float]
     """``(post, log c)``: the normalised ``pred * exp(log_emit)`` and the log of its
     normaliser. When nothing the prediction allows explains the step (possible only with
     ``jump = 0``) the chain starts afresh from the emission alone."""
-    e, m = _normalised_exp(np.asarray(log_emit, dtype=np.float64))
+    return _forward_scaled(pred, *_normalised_exp(np.asarray(log_emit, dtype=np.float64)))
+
+
+def _forward_scaled(pred: np.ndarray, e: np.ndarray, m: float) -> tuple[np.ndarray, float]:
+    """:func:`_forward` on the emission given as ``exp(log_emit - m)`` and ``m``."""
     a = pred * e
     total = float(a.sum())
     if not total > 0:
@@ -718,21 +824,60 @@ def forward_backward(
     """
     _check(log_emit, trans)
     filt: list[np.ndarray] = []
+    emit, peaks = _normalised_exps(log_emit)  # used again by the backward pass
     log_z = 0.0
     for t in range(len(log_emit)):
         pred = np.exp(np.asarray(log_init, float)) if t == 0 else _predict(filt[-1], trans[t - 1])
-        post_t, log_c = _forward(pred, log_emit[t])
+        post_t, log_c = _forward_scaled(pred, emit[t], peaks[t])
         filt.append(post_t)
         log_z += log_c
-    emit = [_normalised_exp(np.asarray(e, float))[0] for e in log_emit]
-    post = [filt[-1]]
-    beta = np.ones(log_emit[-1].shape)
+    betas = [np.ones(log_emit[-1].shape)]  # from the last step back, reversed below
     for t in range(len(trans) - 1, -1, -1):
-        beta = _retro(emit[t + 1] * beta, trans[t])
+        beta = _retro(emit[t + 1] * betas[-1], trans[t])
         beta /= max(float(beta.max()), 1e-300)
-        p = filt[t] * beta
-        post.insert(0, p / p.sum())
+        betas.append(beta)
+    betas.reverse()
+    # filt * beta of every step normalised in one pass; the last step is filt itself
+    post = _normalised_steps(filt[:-1], betas[:-1]) + [filt[-1]]
     return post, log_z, filt
+
+
+def _concat_steps(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, list[int], np.ndarray]:
+    """``(S, B, sum L_t)``, the sizes ``L_t`` and the ends of the steps of a chain."""
+    sizes = [np.shape(a)[2] for a in arrays]
+    return np.concatenate(arrays, axis=2), sizes, np.cumsum(sizes)
+
+
+def _split_steps(flat: np.ndarray, sizes: list[int], ends: np.ndarray) -> list[np.ndarray]:
+    return [flat[..., b - n : b] for b, n in zip(ends.tolist(), sizes, strict=True)]
+
+
+def _normalised_steps(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """``a[t] * b[t] / sum(a[t] * b[t])`` for every step ``t``, in whole-chain passes."""
+    if not a:
+        return []
+    fa, sizes, ends = _concat_steps(a)
+    p = fa * np.concatenate(b, axis=2)
+    totals = np.add.reduceat(p.sum(axis=(0, 1)), ends - sizes)
+    return _split_steps(p / np.repeat(totals, sizes), sizes, ends)
+
+
+def lane_marginals(joints: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """:func:`lane_marginal` of every step of a chain, in whole-chain passes."""
+    if not joints:
+        return []
+    flat, sizes, ends = _concat_steps([np.asarray(j, dtype=np.float64) for j in joints])
+    p = flat.sum(axis=(0, 1))  # (K,)
+    return _split_steps(p / np.repeat(np.add.reduceat(p, ends - sizes), sizes), sizes, ends)
+
+
+def _normalised_exps(log_emit: Sequence[np.ndarray]) -> tuple[list[np.ndarray], list[float]]:
+    """:func:`_normalised_exp` of every step, in a few whole-chain passes (the same
+    values: a maximum and an elementwise ``exp``). Steps must share ``(S, B)``."""
+    flat, sizes, ends = _concat_steps([np.asarray(e, dtype=np.float64) for e in log_emit])
+    peaks = np.maximum.reduceat(flat.max(axis=(0, 1)), ends - sizes)  # (T,)
+    e = np.exp(flat - np.repeat(peaks, sizes))
+    return _split_steps(e, sizes, ends), peaks.tolist()
 
 
 # ------------------------------------------------------------------ the model
@@ -751,6 +896,11 @@ class LaneModel:
         self.params = params
         self._successors_of = successors_of
         self._succ_cache: dict[str, tuple[str, ...]] = {}
+        # Consecutive steps of a drive mostly share their carriageways and time step, so
+        # their transitions repeat: each is computed once under an exact key of all it
+        # depends on (bounded: cleared when full).
+        self._trans_cache: dict[tuple, StepTransition] = {}
+        self._linked_cache: dict[tuple, bool] = {}
 
     @property
     def cells(self) -> tuple[int, int]:
@@ -780,16 +930,41 @@ class LaneModel:
         turn: float = 0.0,
     ) -> StepTransition:
         """From the lanes ``prev_ids`` to ``obs``'s, ``dt_s`` seconds and ``turn``
-        degrees of travel direction later."""
-        return StepTransition(
-            lane=log_transition(prev_ids, obs, dt_s, self.successors, self.params),
-            offset=offset_log_transition(dt_s, turn, self.params),
-        )
+        degrees of travel direction later (the arrays are shared: read-only)."""
+        return self._transition(tuple(prev_ids), _lane_key(obs), obs, dt_s, turn)
+
+    def _transition(
+        self, ids_a: tuple[str, ...], lanes_b: tuple, obs: LaneObservation, dt_s: float, turn: float
+    ) -> StepTransition:
+        """:meth:`transition`, with ``lanes_b`` = ``_lane_key(obs)``."""
+        # log_transition reads dt_s, the crossing limit, the ids and the crossable
+        # boundaries of the current lanes, nothing else; the offset part its coefficient.
+        k_max = max_lane_changes(dt_s, obs.speed_mps, self.params, len(ids_a) + len(obs.lanes))
+        key = (ids_a, lanes_b, float(dt_s), k_max, _offset_coefficient(dt_s, turn, self.params))
+        tr = self._trans_cache.get(key)
+        if tr is None:
+            lane = log_transition(ids_a, obs, dt_s, self.successors, self.params)
+            lane.setflags(write=False)
+            tr = StepTransition(lane=lane, offset=offset_log_transition(dt_s, turn, self.params))
+            for a in (tr.lane_p, tr.offset_p):
+                a.setflags(write=False)
+            if len(self._trans_cache) >= 20_000:
+                self._trans_cache.clear()
+            self._trans_cache[key] = tr
+        return tr
 
     def linked(self, prev_ids: Sequence[str], obs: LaneObservation) -> bool:
         """Whether the lane graph links any of ``prev_ids`` to ``obs``'s lanes (else the
         lane transition is uniform)."""
-        return bool(_continuations(prev_ids, obs.lane_ids, self.successors, self.params.max_hops))
+        key = (tuple(prev_ids), obs.lane_ids)
+        hit = self._linked_cache.get(key)
+        if hit is None:
+            if len(self._linked_cache) >= 20_000:
+                self._linked_cache.clear()
+            hit = self._linked_cache[key] = bool(
+                _continuations(key[0], key[1], self.successors, self.params.max_hops)
+            )
+        return hit
 
     def step(
         self,
@@ -819,10 +994,11 @@ class LaneModel:
     ) -> tuple[list[np.ndarray], list[StepTransition]]:
         """Log emissions and transitions of a chain of observations (times must not go
         backwards; a backwards step counts as ``dt = 0``)."""
-        emit = [self.emission(o) for o in steps]
+        emit = log_emissions(steps, self.params)
+        keys = [_lane_key(o) for o in steps]
         trans = [
-            self.transition(a.lane_ids, b, max(0.0, b.t_s - a.t_s), turn_deg(a, b))
-            for a, b in zip(steps, steps[1:], strict=False)
+            self._transition(ka[0], kb, b, max(0.0, b.t_s - a.t_s), turn_deg(a, b))
+            for a, b, ka, kb in zip(steps, steps[1:], keys, keys[1:], strict=False)
         ]
         return emit, trans
 
@@ -833,12 +1009,12 @@ class LaneModel:
         init = self.initial(steps[0])
         best, _ = viterbi(emit, trans, init)
         smoothed, log_z, filtered = forward_backward(emit, trans, init)
-        lanes = tuple(lane_marginal(p) for p in smoothed)
+        lanes = tuple(lane_marginals(smoothed))
         return DecodedChain(
             path=tuple(int(np.argmax(p)) for p in lanes),
             viterbi_path=tuple(int(x) for x in best),
             smoothed=lanes,
-            filtered=tuple(lane_marginal(p) for p in filtered),
+            filtered=tuple(lane_marginals(filtered)),
             log_evidence=log_z,
             offset_m=tuple(self.offset_mean_m(p, o) for p, o in zip(smoothed, steps, strict=True)),
         )
@@ -846,11 +1022,14 @@ class LaneModel:
     def offset_mean_m(self, joint: np.ndarray, obs: LaneObservation) -> float:
         """Posterior mean of the lateral GNSS offset (metres, > 0: the fix lies left of
         the vehicle) under ``joint`` ``(S, B, L)`` at step ``obs``."""
-        z = offset_grid(self.params)
+        hyps = error_hypotheses(self.params)
+        if all(share == 0.0 for _, share, _ in hyps):
+            return 0.0  # no offset in the state (every term below is a product with 0)
+        z = _gnss_constants(self.params)[2]
         scale_m = np.array(
             [
                 gnss_sigma_m(obs.accuracy_m, self.params, c) * math.sqrt(share)
-                for c, share, _ in error_hypotheses(self.params)
+                for c, share, _ in hyps
             ]
         )
         w = joint.sum(axis=2)  # (S, B)
@@ -859,6 +1038,16 @@ class LaneModel:
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""
         return lane_shift(a.lane_ids, b.lane_ids, i, j, self.successors, self.params)
+
+
+def _lane_key(obs: LaneObservation) -> tuple[tuple[str, ...], tuple[tuple[bool, bool], ...]]:
+    """What a lane transition reads of the lanes it goes to: their ids and which of
+    their boundaries may be crossed."""
+    lanes = obs.lanes
+    return (
+        tuple(str(x.id) for x in lanes),
+        tuple((bool(x.can_change_left), bool(x.can_change_right)) for x in lanes),
+    )
 
 
 def lane_marginal(joint: np.ndarray) -> np.ndarray:
