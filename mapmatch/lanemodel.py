@@ -95,10 +95,12 @@ filter: the same emission and transition arrays, normalised at every step.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
+import gc
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -1005,6 +1007,10 @@ class LaneModel:
     def decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
         """Lane answers, smoothed and filtered posteriors of a whole chain (and the joint
         Viterbi path)."""
+        with _no_cyclic_gc():
+            return self._decode(steps)
+
+    def _decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
         emit, trans = self.chain(steps)
         init = self.initial(steps[0])
         best, _ = viterbi(emit, trans, init)
@@ -1038,6 +1044,22 @@ class LaneModel:
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""
         return lane_shift(a.lane_ids, b.lane_ids, i, j, self.successors, self.params)
+
+
+@contextlib.contextmanager
+def _no_cyclic_gc() -> Iterator[None]:
+    """No cyclic garbage collection during a decode: it makes tens of thousands of
+    tuples and arrays (no cycles) while the caller holds as many observations, and each
+    collection walks them all again (a third of a 10 000-step decode, ``lanenav bench
+    map``). Collection resumes after, as it was. (``service.batch.track_formats.
+    gc_paused`` does the same for reading a track.)"""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def _lane_key(obs: LaneObservation) -> tuple[tuple[str, ...], tuple[tuple[bool, bool], ...]]:
