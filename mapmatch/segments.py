@@ -132,13 +132,26 @@ class SegmentIndex:
         """
         boxes = shapely.box(x - radius_m, y - radius_m, x + radius_m, y + radius_m)
         fix, seg = self.tree.query(boxes)
+        # The query answers fix by fix, segments in tree order: sorted by fix, then
+        # segment (so by lane, then segment), the pairs are grouped for the reduction, and
+        # the segment gathers of the projection run through memory in order.
+        order = np.argsort(fix * len(self.lane) + seg)
+        fix, seg = fix[order], seg[order]
         dist, t, fx, fy = self._project(fix, seg, x, y)
-        # A lane is within the radius iff its nearest segment is, so the rows further away
-        # can go before the reduction without changing any kept lane's minimum.
-        ok = dist <= radius_m[fix]
-        fix, seg = fix[ok], seg[ok]
-        key = fix * self.lane_count + self.lane[seg]
-        return self._reduce(key, fix, seg, dist[ok], t[ok], fx[ok], fy[ok])
+        p = self._reduce(fix * self.lane_count + self.lane[seg], fix, seg, dist, t, fx, fy, True)
+        # A lane is within the radius iff its nearest segment is: the rows further away do
+        # not change any kept lane's minimum, so they are dropped after the reduction.
+        ok = p.dist_m <= radius_m[p.fix]
+        if ok.all():
+            return p
+        return Projections(
+            fix=p.fix[ok],
+            lane=p.lane[ok],
+            dist_m=p.dist_m[ok],
+            station_m=p.station_m[ok],
+            seg=p.seg[ok],
+            foot_m=p.foot_m[ok],
+        )
 
     def onto(self, x: np.ndarray, y: np.ndarray, lane: np.ndarray) -> Projections:
         """Project point ``(x[k], y[k])`` onto lane ``lane[k]`` (all its segments), row k."""
