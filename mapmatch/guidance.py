@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import shapely
 
-from mapmatch.lanegraph import Lane, LaneGraph, classify_turn
+from mapmatch.lanegraph import Lane, LaneGraph
 from mapmatch.types import Guidance, RoadMatch
 
 MANEUVERS = ("straight", "left", "right")
@@ -31,7 +31,7 @@ def _exits(g: LaneGraph, ln: Lane) -> set[str]:
         return set()
     if len(succ) == 1 and succ[0].turn_direction not in ("left", "right"):
         return {"straight"}
-    return {classify_turn(s) for s in succ}
+    return {s.turn for s in succ}  # classify_turn, computed at load
 
 
 def _message(action: str, lanes: int) -> str:
@@ -154,7 +154,7 @@ def _decision_point(
         k = min(cont, key=lambda i: (abs(i - r_k), i))
         lane_k = xs[k]
         succ = [g.by_id[s] for s in lane_k.successors]
-        nxt = next((s for s in succ if classify_turn(s) == "straight" or len(succ) == 1), succ[0])
+        nxt = next((s for s in succ if s.turn == "straight" or len(succ) == 1), succ[0])
         ref_cur = k - shift
         ref = nxt
         x, y = (float(v) for v in ref.centerline[len(ref.centerline) // 2])

@@ -270,11 +270,10 @@ class HDMap:
         hit = self._xs_cache.get(ln.index)
         if hit is not None:
             return hit
-        xs = self._g.cross_section(ln, x, y)
-        out = tuple(o.index for o in xs)
-        # Only unambiguous cross-sections (one neighbour per side all the way) are cached;
-        # split neighbours depend on where along the lane the fix is.
-        if all(len(o.left_ids) <= 1 and len(o.right_ids) <= 1 for o in xs):
+        out = tuple(o.index for o in self._g.cross_section(ln, x, y))
+        # Only cross-sections the same all along the lane are kept (split neighbours
+        # depend on where along the lane the fix is).
+        if self._g.cross_section_is_fixed(ln):
             self._xs_cache[ln.index] = out
         return out
 

@@ -219,6 +219,7 @@ class Lane:
         "right_ids",
         "road_id",
         "turn_direction",
+        "turn",
     )
 
     def __init__(self, raw: RawLane, index: int) -> None:
@@ -251,6 +252,9 @@ class Lane:
         self.right_ids: list[str] = []
         self.road_id = ""
         self.turn_direction = raw.turn_direction
+        #: ``classify_turn`` of this lane, set once the graph is built (guidance reads it
+        #: for every lane it looks ahead through).
+        self.turn = ""
 
     def heading_at(self, s_m: float) -> float:
         """Travel direction (deg cw from north) at arc length ``s_m`` along the centerline."""
@@ -307,6 +311,11 @@ class LaneGraph:
         self._link_neighbours()
         self._name_roads()
         self._build_arrays()
+        for ln in self.lanes:
+            ln.turn = classify_turn(ln)
+        # Cross-sections that do not depend on where along the lane the point is (one
+        # neighbour a side all the way out), by lane index: most of a map's.
+        self._fixed_xs: dict[int, tuple[Lane, ...]] = {}
 
     # -- successors ------------------------------------------------------------------------
     def _link_successors(self) -> None:
@@ -474,6 +483,21 @@ class LaneGraph:
 
     def cross_section(self, lane: Lane, x: float, y: float) -> list[Lane]:
         """Same-direction lanes beside ``lane`` at the point, ordered left to right."""
+        hit = self._fixed_xs.get(lane.index)
+        if hit is not None:
+            return list(hit)
+        xs = self._walk_cross_section(lane, x, y)
+        # The point only decides between split neighbours; without any, the answer holds
+        # all along the lane.
+        if all(len(o.left_ids) <= 1 and len(o.right_ids) <= 1 for o in xs):
+            self._fixed_xs[lane.index] = tuple(xs)
+        return xs
+
+    def cross_section_is_fixed(self, lane: Lane) -> bool:
+        """Whether ``lane``'s cross-section is the same all along it (known once asked)."""
+        return lane.index in self._fixed_xs
+
+    def _walk_cross_section(self, lane: Lane, x: float, y: float) -> list[Lane]:
         p = shapely.Point(x, y)
 
         def pick(ids: list[str], seen: set[str]) -> Lane | None:

@@ -349,7 +349,12 @@ class Localizer:
             from_left = int(np.argmax(post))
             image_probs = None
             if pred is not None:
-                cam = self.camera_likelihood(pred, n)
+                # the observation holds it already when the frame is in domain
+                cam = (
+                    np.array(obs.camera_likelihood)
+                    if obs.camera_likelihood is not None
+                    else self.camera_likelihood(pred, n)
+                )
                 image_probs = tuple(float(p) for p in cam / cam.sum())
             lane = LaneEstimate(
                 head=head,
