@@ -33,6 +33,7 @@ from mapmatch.errors import MapLoadError, MapMatchError
 from mapmatch.frame import LocalFrame
 from mapmatch.lanegraph import Lane, LaneGraph
 from mapmatch.loading import read_raw_map
+from mapmatch.nogc import no_cyclic_gc
 from mapmatch.segments import group_starts
 from mapmatch.types import (
     RADIUS68_PER_SIGMA,
@@ -289,14 +290,15 @@ class HDMap:
 
     def match_batch(self, fixes: Sequence[GnssFix]) -> list[RoadMatch | None]:
         """Vectorised ``match`` over many fixes (shapely 2 / numpy); same results."""
-        return self._match_arrays(fixes)[0]
+        return self.match_batch_with_reasons(fixes)[0]
 
     def match_batch_with_reasons(
         self, fixes: Sequence[GnssFix]
     ) -> tuple[list[RoadMatch | None], list[str | None]]:
         """Vectorised ``match_with_reason``: the matches and, for each fix left unmatched,
         why (None where it matched); same results as one call per fix."""
-        return self._match_arrays(fixes)
+        with no_cyclic_gc():  # a match and its lane infos a fix, no cycles
+            return self._match_arrays(fixes)
 
     def _match_arrays(self, fixes: Sequence[GnssFix]):
         n = len(fixes)
@@ -446,16 +448,19 @@ class HDMap:
         if len(matches) != len(lanes_from_left):
             raise ValueError("matches and lanes_from_left differ in length")
         n = len(matches)
-        if n == 0:
-            return []
-        if n > BATCH_CHUNK:
+        with no_cyclic_gc():  # a position a fix, no cycles
             return [
                 s
                 for a in range(0, n, BATCH_CHUNK)
-                for s in self.snap_batch(
+                for s in self._snap_arrays(
                     matches[a : a + BATCH_CHUNK], lanes_from_left[a : a + BATCH_CHUNK]
                 )
             ]
+
+    def _snap_arrays(
+        self, matches: Sequence[RoadMatch], lanes_from_left: Sequence[int]
+    ) -> list[SnappedPosition]:
+        n = len(matches)
         index_of = self._index_of
         idx = np.empty(n, np.int64)
         for i, (m, k) in enumerate(zip(matches, lanes_from_left, strict=True)):
@@ -481,11 +486,12 @@ class HDMap:
         heads = g.seg_heading_deg[p.seg].tolist()
         corr = corr.tolist()
         lane_ids = self._lane_ids
+        idx_l = idx.tolist()
         return [
             SnappedPosition(
                 lat_deg=lat[i],
                 lon_deg=lon[i],
-                lane_id=lane_ids[int(idx[i])],
+                lane_id=lane_ids[idx_l[i]],
                 road_id=matches[i].road_id,
                 lateral_correction_m=corr[i],
                 heading_deg=heads[i],

@@ -95,17 +95,16 @@ filter: the same emission and transition arrays, normalised at every step.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
-import gc
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from mapmatch.nogc import no_cyclic_gc
 from mapmatch.types import RADIUS68_PER_SIGMA  # noqa: F401  (re-exported; defined with GnssFix)
 
 #: Most lanes a state array may span (a token or a map asking for more is refused).
@@ -1007,7 +1006,7 @@ class LaneModel:
     def decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
         """Lane answers, smoothed and filtered posteriors of a whole chain (and the joint
         Viterbi path)."""
-        with _no_cyclic_gc():
+        with no_cyclic_gc():  # tens of thousands of small objects, no cycles
             return self._decode(steps)
 
     def _decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
@@ -1044,22 +1043,6 @@ class LaneModel:
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""
         return lane_shift(a.lane_ids, b.lane_ids, i, j, self.successors, self.params)
-
-
-@contextlib.contextmanager
-def _no_cyclic_gc() -> Iterator[None]:
-    """No cyclic garbage collection during a decode: it makes tens of thousands of
-    tuples and arrays (no cycles) while the caller holds as many observations, and each
-    collection walks them all again (a third of a 10 000-step decode, ``lanenav bench
-    map``). Collection resumes after, as it was. (``service.batch.track_formats.
-    gc_paused`` does the same for reading a track.)"""
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if enabled:
-            gc.enable()
 
 
 def _lane_key(obs: LaneObservation) -> tuple[tuple[str, ...], tuple[tuple[bool, bool], ...]]:
