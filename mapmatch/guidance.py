@@ -15,6 +15,7 @@ its end. ``maneuver=None`` means follow the road: every lane that does not end i
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import shapely
 
@@ -108,6 +109,56 @@ def _check_request(
             )
 
 
+@dataclass(frozen=True, slots=True)
+class _Step:
+    """What the look-ahead reads at one reference lane: its cross-section ``xs``, where
+    the reference lane sits in it (``r_k``), the lanes that offer any exit (``ok_any``)
+    or each manoeuvre (``ok_by``), whether the map ends (``ends``) or a decision point is
+    here (``decision``), and where the walk goes on: lane ``k`` of ``xs`` into ``nxt``
+    (None: nowhere)."""
+
+    r_k: int
+    ends: bool
+    decision: bool
+    ok_any: tuple[int, ...]
+    ok_by: dict[str, tuple[int, ...]]
+    k: int | None
+    nxt: Lane | None
+
+
+def _step(g: LaneGraph, ref: Lane, x: float, y: float) -> _Step:
+    xs = g.cross_section(ref, x, y)
+    exits = [_exits(g, ln) for ln in xs]
+    # Go on along the reference lane's straight successor; if it ends, along the nearest
+    # lane beside it that continues.
+    r_k = xs.index(ref)
+    cont = [i for i, e in enumerate(exits) if "straight" in e or len(e) == 1]
+    k = nxt = None
+    if cont:
+        k = min(cont, key=lambda i: (abs(i - r_k), i))
+        succ = [g.by_id[s] for s in xs[k].successors]
+        nxt = next((s for s in succ if s.turn == "straight" or len(succ) == 1), succ[0])
+    return _Step(
+        r_k=r_k,
+        ends=all(not e for e in exits),
+        decision=any(e != {"straight"} for e in exits),
+        ok_any=tuple(i for i, e in enumerate(exits) if e),
+        ok_by={m: tuple(i for i, e in enumerate(exits) if m in e) for m in MANEUVERS},
+        k=k,
+        nxt=nxt,
+    )
+
+
+def _step_at_mid(g: LaneGraph, ref: Lane) -> _Step:
+    """The step of a lane the walk enters (read at its middle point): the same for every
+    request, so computed once per lane (``LaneGraph.lookahead_steps``)."""
+    hit = g.lookahead_steps.get(ref.index)
+    if hit is None:
+        x, y = (float(v) for v in ref.centerline[len(ref.centerline) // 2])
+        hit = g.lookahead_steps[ref.index] = _step(g, ref, x, y)
+    return hit
+
+
 def _decision_point(
     g: LaneGraph,
     match: RoadMatch,
@@ -126,37 +177,29 @@ def _decision_point(
     p = shapely.Point(match.fix_x_m, match.fix_y_m)
     dist = ref.length_m - ref.line.project(p)
     seen: set[str] = set()
-    x, y = match.fix_x_m, match.fix_y_m
+    # the first cross-section is the one at the fix, unless it is the same all along
+    if g.cross_section_is_fixed(ref):
+        st = _step_at_mid(g, ref)
+    else:
+        st = _step(g, ref, match.fix_x_m, match.fix_y_m)
     while dist <= lookahead_m and ref.id not in seen:
         seen.add(ref.id)
-        xs = g.cross_section(ref, x, y)
-        r_k = xs.index(ref)
-        shift = r_k - ref_cur
-        exits = [_exits(g, ln) for ln in xs]
-        if all(not e for e in exits):
+        shift = st.r_k - ref_cur
+        if st.ends:
             break  # the map ends here
-        if any(e != {"straight"} for e in exits):
-            if maneuver is None and target_lanes is None:
-                ok = [i for i, e in enumerate(exits) if e]
-            elif maneuver is not None and target_lanes is None:
-                ok = [i for i, e in enumerate(exits) if maneuver in e]
+        if st.decision:
+            if maneuver is not None and target_lanes is None:
+                ok = st.ok_by[maneuver]
             else:
-                ok = [i for i, e in enumerate(exits) if e]
+                ok = st.ok_any
             if ok or target_lanes is not None:
                 if target_lanes is not None:
                     return None, dist
                 return tuple(sorted({min(max(i - shift, 0), n0 - 1) for i in ok})), dist
-        # Go on along the reference lane's straight successor; if it ends, along the nearest
-        # lane beside it that continues.
-        cont = [i for i, e in enumerate(exits) if "straight" in e or len(e) == 1]
-        if not cont:
+        if st.k is None or st.nxt is None:
             break
-        k = min(cont, key=lambda i: (abs(i - r_k), i))
-        lane_k = xs[k]
-        succ = [g.by_id[s] for s in lane_k.successors]
-        nxt = next((s for s in succ if s.turn == "straight" or len(succ) == 1), succ[0])
-        ref_cur = k - shift
-        ref = nxt
-        x, y = (float(v) for v in ref.centerline[len(ref.centerline) // 2])
+        ref_cur = st.k - shift
+        ref = st.nxt
+        st = _step_at_mid(g, ref)
         dist += ref.length_m
     return None, None

@@ -316,6 +316,9 @@ class LaneGraph:
         # Cross-sections that do not depend on where along the lane the point is (one
         # neighbour a side all the way out), by lane index: most of a map's.
         self._fixed_xs: dict[int, tuple[Lane, ...]] = {}
+        #: ``mapmatch.guidance``'s look-ahead step at each lane it has walked into, by
+        #: lane index (it depends on the lane alone; filled on first use).
+        self.lookahead_steps: dict[int, object] = {}
 
     # -- successors ------------------------------------------------------------------------
     def _link_successors(self) -> None:

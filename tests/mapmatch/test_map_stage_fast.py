@@ -65,17 +65,14 @@ def _check_map(hdmap: HDMap, seed: int, monkeypatch) -> None:
         lane = g.by_id[m.lanes[m.nearest_lane_index].id]
         cached = g.cross_section(lane, m.fix_x_m, m.fix_y_m)
         assert cached == g._walk_cross_section(lane, m.fix_x_m, m.fix_y_m)
-    asks = [(k, man) for k in range(3) for man in (None, "straight", "left", "right")]
+    asks = [(k, man) for k in range(4) for man in (None, "straight", "left", "right")]
     fast = [
         hdmap.guidance(m, min(k, m.lane_count - 1), maneuver=man)
         for m in matches
         for k, man in asks
     ]
     # the straightforward path: every cross-section walked, every turn classified again
-    monkeypatch.setattr(LaneGraph, "cross_section", LaneGraph._walk_cross_section)
-    monkeypatch.setattr(
-        guidance_mod, "_exits", lambda g_, ln: _exits_classified(g_, ln), raising=True
-    )
+    monkeypatch.setattr(guidance_mod, "_decision_point", _decision_point_walked)
     slow = [
         hdmap.guidance(m, min(k, m.lane_count - 1), maneuver=man)
         for m in matches
@@ -92,6 +89,48 @@ def _exits_classified(g: LaneGraph, ln) -> set[str]:
     if len(succ) == 1 and succ[0].turn_direction not in ("left", "right"):
         return {"straight"}
     return {classify_turn(s) for s in succ}
+
+
+def _decision_point_walked(g, match, lane_from_left, target_lanes, maneuver, lookahead_m):
+    """``mapmatch.guidance._decision_point`` before issue 22: every step walked afresh."""
+    import shapely
+
+    n0 = match.lane_count
+    ref = g.by_id[match.lanes[lane_from_left].id]
+    ref_cur = lane_from_left
+    dist = ref.length_m - ref.line.project(shapely.Point(match.fix_x_m, match.fix_y_m))
+    seen: set[str] = set()
+    x, y = match.fix_x_m, match.fix_y_m
+    while dist <= lookahead_m and ref.id not in seen:
+        seen.add(ref.id)
+        xs = g._walk_cross_section(ref, x, y)
+        r_k = xs.index(ref)
+        shift = r_k - ref_cur
+        exits = [_exits_classified(g, ln) for ln in xs]
+        if all(not e for e in exits):
+            break
+        if any(e != {"straight"} for e in exits):
+            if maneuver is None and target_lanes is None:
+                ok = [i for i, e in enumerate(exits) if e]
+            elif maneuver is not None and target_lanes is None:
+                ok = [i for i, e in enumerate(exits) if maneuver in e]
+            else:
+                ok = [i for i, e in enumerate(exits) if e]
+            if ok or target_lanes is not None:
+                if target_lanes is not None:
+                    return None, dist
+                return tuple(sorted({min(max(i - shift, 0), n0 - 1) for i in ok})), dist
+        cont = [i for i, e in enumerate(exits) if "straight" in e or len(e) == 1]
+        if not cont:
+            break
+        k = min(cont, key=lambda i: (abs(i - r_k), i))
+        succ = [g.by_id[s] for s in xs[k].successors]
+        nxt = next((s for s in succ if classify_turn(s) == "straight" or len(succ) == 1), succ[0])
+        ref_cur = k - shift
+        ref = nxt
+        x, y = (float(v) for v in ref.centerline[len(ref.centerline) // 2])
+        dist += ref.length_m
+    return None, None
 
 
 def test_map_stage__prepared_structures_answer_as_before_on_demo_map(monkeypatch) -> None:
