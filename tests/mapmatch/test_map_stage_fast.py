@@ -66,20 +66,20 @@ def _check_map(hdmap: HDMap, seed: int, monkeypatch) -> None:
         cached = g.cross_section(lane, m.fix_x_m, m.fix_y_m)
         assert cached == g._walk_cross_section(lane, m.fix_x_m, m.fix_y_m)
     asks = [(k, man) for k in range(4) for man in (None, "straight", "left", "right")]
-    fast = [
-        hdmap.guidance(m, min(k, m.lane_count - 1), maneuver=man)
-        for m in matches
-        for k, man in asks
-    ]
+    fast = _guidance(hdmap, matches, asks)
     # the straightforward path: every cross-section walked, every turn classified again
     monkeypatch.setattr(guidance_mod, "_decision_point", _decision_point_walked)
-    slow = [
-        hdmap.guidance(m, min(k, m.lane_count - 1), maneuver=man)
-        for m in matches
-        for k, man in asks
-    ]
+    slow = _guidance(hdmap, matches, asks)
     assert fast == slow
     assert any(gd.action != "keep" for gd in fast) and any(gd.distance_m for gd in fast)
+
+
+def _guidance(hdmap, matches, asks):
+    out = []
+    for m in matches:
+        out += [hdmap.guidance(m, min(k, m.lane_count - 1), maneuver=man) for k, man in asks]
+        out.append(hdmap.guidance(m, 0, target_lanes=[m.lane_count - 1]))
+    return out
 
 
 def _exits_classified(g: LaneGraph, ln) -> set[str]:
