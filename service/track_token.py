@@ -158,10 +158,20 @@ def _parse_state(cells: Any, data: Any, n_lanes: int) -> np.ndarray | None | boo
     if size > MAX_STATE_CELLS or len(data) != -(-16 * size // 3):  # unpadded base64 of 4 B a cell
         return False
     try:
-        arr = np.frombuffer(_unb64(data), dtype="<f4").astype(np.float64)
+        arr = np.frombuffer(_unb64(data), dtype="<f4")
     except (ValueError, binascii.Error):
         return False
-    if arr.size != size or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+    return _state_of_cells(arr, cells, n_lanes)
+
+
+def _state_of_cells(arr_f4: np.ndarray, cells: list[int], n_lanes: int) -> np.ndarray | bool:
+    """The joint ``(S, B, n_lanes)`` of the token's float32 cells, False when they are
+    not a distribution of that size (what :meth:`TrackCodec.encode` checks before it
+    mints a token, so that it never mints one that decode refuses)."""
+    arr = arr_f4.astype(np.float64)
+    if arr.size != cells[0] * cells[1] * n_lanes or arr.size > MAX_STATE_CELLS:
+        return False
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
         return False
     total = float(arr.sum())
     if abs(total - 1.0) > _STATE_SUM_TOLERANCE:
@@ -205,14 +215,20 @@ class TrackCodec:
             payload["h"] = float(track.heading_deg) % 360.0
         if track.fix_xy_m is not None:
             payload["x"] = [float(track.fix_xy_m[0]), float(track.fix_xy_m[1])]
+        # Every field is checked as decode checks it; the state on its float32 cells
+        # rather than through a base64 round trip of them.
+        if _parse(payload) is None:
+            raise ValueError("track out of range: cannot encode it")
         if track.state is not None:
             st = np.asarray(track.state, dtype=np.float64)
             if st.ndim != 3 or st.shape[2] != len(track.lane_ids):
                 raise ValueError("track state shape does not match its lanes")
-            payload["c"] = [int(st.shape[0]), int(st.shape[1])]
-            payload["s"] = _b64(st.astype("<f4").tobytes())
-        if _parse(payload) is None:
-            raise ValueError("track out of range: cannot encode it")
+            cells = [int(st.shape[0]), int(st.shape[1])]
+            f4 = st.astype("<f4")
+            if _state_of_cells(f4.ravel(), cells, len(track.lane_ids)) is False:
+                raise ValueError("track out of range: cannot encode it")
+            payload["c"] = cells
+            payload["s"] = _b64(f4.tobytes())
         return self._seal(payload)
 
     def decode(self, token: str, now_s: float) -> tuple[LaneTrack | None, str | None]:

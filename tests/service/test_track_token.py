@@ -189,6 +189,22 @@ def test_track_codec__encode_refuses_what_decode_would():
         codec.encode(LaneTrack("r", ("a", "b"), (0.5, 0.5), 1.0, "m1", _joint(3)))
 
 
+def test_track_codec__encode_refuses_a_state_decode_would_refuse():
+    # encode checks the state on its float32 cells, not through a decode of its token
+    codec = TrackCodec(SECRET, "m1", ttl_s=30.0)
+    for bad in (np.full(4, 0.5), np.array([1.0, 1.0, -1.0, 0.0]), np.array([np.nan, 1, 0, 0])):
+        with pytest.raises(ValueError, match="out of range"):
+            codec.encode(LaneTrack("r", ("a", "b"), (0.5, 0.5), 1.0, "m1", bad.reshape(1, 2, 2)))
+    big = _joint(2, (40, 40))  # 3200 cells: more than a token may hold
+    with pytest.raises(ValueError, match="out of range"):
+        codec.encode(LaneTrack("r", ("a", "b"), (0.5, 0.5), 1.0, "m1", big))
+    ok = _joint(2, (1, 3))
+    got, warning = codec.decode(
+        codec.encode(LaneTrack("r", ("a", "b"), (0.5, 0.5), 1.0, "m1", ok)), 1.0
+    )
+    assert warning is None and got is not None and got.state.shape == (1, 3, 2)
+
+
 def test_map_fingerprint__differs_between_maps():
     a = map_fingerprint("demo", (8.0, 49.0, 8.1, 49.1))
     assert a == map_fingerprint("demo", (8.0, 49.0, 8.1, 49.1))
