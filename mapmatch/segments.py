@@ -76,6 +76,25 @@ class SegmentIndex:
             s0[first : first + n] = np.r_[0.0, np.cumsum(seg)[:-1]]
         self.s0 = s0  # (S,) arc length at the segment start within its lane
         self.tree = shapely.STRtree(shapely.linestrings(np.stack([a, b], axis=1)))
+        self._build_chunks(a, b, counts)
+
+    def _build_chunks(self, a: np.ndarray, b: np.ndarray, counts: np.ndarray) -> None:
+        """Runs of ``CHUNK_SEGMENTS`` consecutive segments of a lane with their bounding
+        boxes, for :meth:`onto` to skip the parts of a long lane far from the point."""
+        n_chunks = -(-counts // CHUNK_SEGMENTS)  # (L,) ceil
+        self.lane_chunk_first = np.r_[0, np.cumsum(n_chunks)[:-1]].astype(np.int64)
+        self.lane_chunk_count = n_chunks
+        chunk_lane = np.repeat(np.arange(len(counts), dtype=np.int64), n_chunks)
+        within = np.arange(len(chunk_lane)) - np.repeat(self.lane_chunk_first, n_chunks)
+        self.chunk_seg_first = self.lane_seg_first[chunk_lane] + within * CHUNK_SEGMENTS
+        self.chunk_seg_count = np.minimum(
+            CHUNK_SEGMENTS,
+            self.lane_seg_first[chunk_lane] + counts[chunk_lane] - self.chunk_seg_first,
+        )
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        self.chunk_lo = np.minimum.reduceat(lo, self.chunk_seg_first, axis=0)  # (C, 2)
+        self.chunk_hi = np.maximum.reduceat(hi, self.chunk_seg_first, axis=0)
+        self.chunk_start = a[self.chunk_seg_first]  # (C, 2) a point of the lane
 
     def _project(self, fix: np.ndarray, seg: np.ndarray, x: np.ndarray, y: np.ndarray):
         """Distance, foot parameter t in [0, 1] and foot point of fixes on segments."""
@@ -154,12 +173,44 @@ class SegmentIndex:
         )
 
     def onto(self, x: np.ndarray, y: np.ndarray, lane: np.ndarray) -> Projections:
-        """Project point ``(x[k], y[k])`` onto lane ``lane[k]`` (all its segments), row k."""
+        """Project point ``(x[k], y[k])`` onto lane ``lane[k]``, row k: the nearest point of
+        all its segments.
+
+        Only the chunks of the lane whose bounding box lies no farther than the nearest
+        chunk start (a point of the lane) are projected on: the nearest point, and every
+        segment tied with it, lies in one of them, so the answer is that of all segments.
+        """
         k = len(lane)
-        counts = self.lane_seg_count[lane]
-        row = np.repeat(np.arange(k, dtype=np.int64), counts)
-        # Segment ids: each row's first segment plus 0..count-1.
-        within = np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
-        seg = self.lane_seg_first[lane][row] + within
+        counts = self.lane_chunk_count[lane]
+        crow = np.repeat(np.arange(k, dtype=np.int64), counts)  # (row, chunk) pairs
+        chunk = _ranges(self.lane_chunk_first[lane], counts)
+        px, py = x[crow], y[crow]
+        lo, hi = self.chunk_lo[chunk], self.chunk_hi[chunk]
+        gap_x = np.maximum(np.maximum(lo[:, 0] - px, px - hi[:, 0]), 0.0)
+        gap_y = np.maximum(np.maximum(lo[:, 1] - py, py - hi[:, 1]), 0.0)
+        lower = np.hypot(gap_x, gap_y)
+        start = self.chunk_start[chunk]
+        upper = np.minimum.reduceat(np.hypot(start[:, 0] - px, start[:, 1] - py), _starts(counts))
+        # (a micrometre of slack: the bound and the projection round differently)
+        keep = lower <= np.repeat(upper, counts) + 1e-6
+        crow, chunk = crow[keep], chunk[keep]
+        n_seg = self.chunk_seg_count[chunk]
+        row = np.repeat(crow, n_seg)
+        seg = _ranges(self.chunk_seg_first[chunk], n_seg)
         dist, t, fx, fy = self._project(row, seg, x, y)
         return self._reduce(row, row, seg, dist, t, fx, fy, grouped=True)
+
+
+#: Segments of a chunk (:meth:`SegmentIndex.onto`): long lanes (OpenDRIVE, a vertex every
+#: metre) have hundreds, of which a point's nearest lies in one or two chunks.
+CHUNK_SEGMENTS = 16
+
+
+def _starts(counts: np.ndarray) -> np.ndarray:
+    return np.cumsum(counts) - counts
+
+
+def _ranges(first: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``first[i] + 0..counts[i]-1`` for every ``i``, concatenated."""
+    total = int(counts.sum())
+    return np.repeat(first - _starts(counts), counts) + np.arange(total)

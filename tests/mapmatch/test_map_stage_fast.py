@@ -32,6 +32,43 @@ def _near_before_issue_22(idx: SegmentIndex, x, y, radius_m) -> Projections:
     return idx._reduce(key, fix, seg, dist[ok], t[ok], fx[ok], fy[ok])
 
 
+def _onto_every_segment(idx: SegmentIndex, x, y, lane) -> Projections:
+    """``SegmentIndex.onto`` as it was: every segment of the lane projected on."""
+    counts = idx.lane_seg_count[lane]
+    row = np.repeat(np.arange(len(lane), dtype=np.int64), counts)
+    within = np.arange(len(row)) - np.repeat(np.cumsum(counts) - counts, counts)
+    seg = idx.lane_seg_first[lane][row] + within
+    dist, t, fx, fy = idx._project(row, seg, x, y)
+    return idx._reduce(row, row, seg, dist, t, fx, fy, grouped=True)
+
+
+def _assert_same(got: Projections, want: Projections) -> None:
+    for name in ("fix", "lane", "dist_m", "station_m", "seg", "foot_m"):
+        assert np.array_equal(getattr(got, name), getattr(want, name)), name
+
+
+def test_onto__chunks_skipped_give_every_segment_s_answer() -> None:
+    rng = np.random.default_rng(9)
+    # long wiggly lanes, a closed loop (a point equally near both ends), and a lane that
+    # doubles back on itself (ties between far-apart chunks)
+    lines = [
+        np.cumsum(rng.normal(0.0, 1.0, (int(rng.integers(2, 400)), 2)), axis=0) for _ in range(12)
+    ]
+    ang = np.linspace(0.0, 2 * np.pi, 181)
+    lines.append(np.column_stack([10 * np.cos(ang), 10 * np.sin(ang)]))
+    out = np.column_stack([np.linspace(0, 60, 61), np.zeros(61)])
+    lines.append(np.vstack([out, out[-2::-1] + [0.0, 2.0]]))
+    idx = SegmentIndex(lines)
+    n = 3000
+    lane = rng.integers(0, len(lines), n)
+    lane[:200] = len(lines) - 2
+    lane[200:400] = len(lines) - 1
+    x, y = rng.uniform(-40, 70, n), rng.uniform(-40, 40, n)
+    x[:50], y[:50] = 0.0, 0.0  # the loop's centre: every segment at 10 m
+    y[200:300] = 1.0  # midway between the two runs of the doubled lane
+    _assert_same(idx.onto(x, y, lane), _onto_every_segment(idx, x, y, lane))
+
+
 def _fixes_near_lanes(hdmap: HDMap, n: int, seed: int) -> list[GnssFix]:
     rng = np.random.default_rng(seed)
     ids = hdmap.lane_ids
@@ -60,6 +97,10 @@ def _check_map(hdmap: HDMap, seed: int, monkeypatch) -> None:
         assert np.array_equal(getattr(got, name), getattr(want, name)), name
     matches = [m for m in hdmap.match_batch(fixes) if m is not None]
     assert len(matches) > 200
+    # projection onto every lane of each cross-section, as before
+    pairs = [(m.fix_x_m, m.fix_y_m, g.by_id[ln.id].index) for m in matches for ln in m.lanes]
+    px, py, pl = (np.array(v) for v in zip(*pairs, strict=True))
+    _assert_same(g.segments.onto(px, py, pl), _onto_every_segment(g.segments, px, py, pl))
     # cross-sections: the cached answer is the walk at the fix
     for m in matches:
         lane = g.by_id[m.lanes[m.nearest_lane_index].id]
