@@ -144,9 +144,13 @@ def _drive_fixes(hdmap, n: int, seed: int):
     acc = 1.5 * math.sqrt(model.lateral_bias_sigma_m**2 + model.walk_sigma_m**2 + model.white_sigma_m**2)  # fmt: skip
     out: list = []
     t0 = 0.0
+    failed = 0
     while len(out) < n:
         poses = DriveSimulator(hdmap, rng).plan(DRIVE_S, DRIVE_HZ)
         if len(poses) < 2:
+            failed += 1
+            if failed > 50:
+                raise CommandError(f"{hdmap.name}: could not plan drives (lane graph too short)")
             continue
         dx, dy, _keep = gnss_errors(poses, model, DRIVE_HZ, rng)
         base = t0 - poses[0].t_s
