@@ -98,15 +98,24 @@ class SegmentIndex:
 
     def _project(self, fix: np.ndarray, seg: np.ndarray, x: np.ndarray, y: np.ndarray):
         """Distance, foot parameter t in [0, 1] and foot point of fixes on segments."""
+        # The arithmetic of ``t = ((xf - ax) dx + (yf - ay) dy) / len^2``, ``f = a + t d``,
+        # ``dist = |p - f|`` in place on the gathered copies: a third of the temporaries.
         ax, ay, dx, dy = self.ax[seg], self.ay[seg], self.dx[seg], self.dy[seg]
         xf, yf = x[fix], y[fix]
-        t = (xf - ax) * dx
-        t += (yf - ay) * dy
+        t = np.subtract(xf, ax)
+        t *= dx
+        tmp = np.subtract(yf, ay)
+        tmp *= dy
+        t += tmp
         t *= self.inv_len2[seg]
         np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
-        fx, fy = ax + t * dx, ay + t * dy
-        dist = np.hypot(xf - fx, yf - fy)
-        return dist, t, fx, fy
+        dx *= t
+        ax += dx  # the foot point's x
+        dy *= t
+        ay += dy
+        xf -= ax
+        yf -= ay
+        return np.hypot(xf, yf, out=xf), t, ax, ay
 
     def _reduce(self, key, fix, seg, dist, t, fx, fy, grouped: bool = False) -> Projections:
         """Keep, per key (a fix-lane pair), the nearest segment; the first one on exact ties.
