@@ -427,6 +427,8 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError("--track-fixes must be >= 100 and --stage-fixes >= 10")
     if args.rounds < 1:
         raise CommandError("--rounds must be >= 1")
+    if args.profile and args.baseline is not None:
+        raise CommandError("--profile profiles this tree alone: leave out --baseline")
     if args.baseline is not None and not (args.baseline / "mapmatch" / "hdmap.py").is_file():
         raise CommandError(f"--baseline {args.baseline}: not a lanenav source tree")
     modes = args.mode or list(MODES)

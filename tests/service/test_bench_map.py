@@ -26,6 +26,10 @@ def test_bench_map__refuses_bad_arguments_in_one_line(capsys, tmp_path) -> None:
         (["--baseline", str(tmp_path)], f"--baseline {tmp_path}: not a lanenav source tree"),
         (["--track-fixes", "5"], "--track-fixes must be >= 100 and --stage-fixes >= 10"),
         (["--rounds", "0"], "--rounds must be >= 1"),
+        (
+            ["--profile", "--baseline", "."],
+            "--profile profiles this tree alone: leave out --baseline",
+        ),
         (["--map", str(tmp_path / "none.osm")], f"{tmp_path / 'none.osm'}: no such map file"),
     ):
         assert main(["bench", "map", *extra]) == 2
