@@ -34,8 +34,9 @@ import re
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from datetime import UTC, datetime
+from operator import attrgetter
 from pathlib import Path
 
 import numpy as np
@@ -138,6 +139,51 @@ class TrackFix:
         )
 
 
+_FIX_FIELDS = tuple(f.name for f in fields(TrackFix))
+_fix_values = attrgetter(*_FIX_FIELDS)
+
+
+class FixColumns:
+    """A track's fixes as columns, one list per :class:`TrackFix` field and named as it:
+    what the CSV reader fills and :mod:`service.batch.tracks` orders and completes
+    (derived headings and speeds) before each row becomes a :class:`TrackFix`, once.
+    Building each fix twice, read and then derived, was a third of a 200 000-row read.
+    A working table of one read, so mutable; never kept or passed beyond it."""
+
+    __slots__ = _FIX_FIELDS
+
+    def __init__(self, *columns: list) -> None:
+        if len(columns) != len(_FIX_FIELDS) or len({len(c) for c in columns}) > 1:
+            raise ValueError(f"expected {len(_FIX_FIELDS)} columns of one length")
+        for name, column in zip(_FIX_FIELDS, columns, strict=True):
+            setattr(self, name, column)
+
+    @classmethod
+    def of(cls, fixes: list[TrackFix]) -> FixColumns:
+        if not fixes:
+            return cls(*([] for _ in _FIX_FIELDS))
+        return cls(*map(list, zip(*map(_fix_values, fixes), strict=True)))
+
+    def __len__(self) -> int:
+        return len(self.row)
+
+    def columns(self) -> tuple[list, ...]:
+        return tuple(getattr(self, name) for name in _FIX_FIELDS)
+
+    def put(self, k: int, fix: TrackFix) -> None:
+        """Row ``k`` becomes ``fix``."""
+        for column, value in zip(self.columns(), _fix_values(fix), strict=True):
+            column[k] = value
+
+    def take(self, order: list[int]) -> FixColumns:
+        """The rows in ``order``."""
+        return FixColumns(*([column[i] for i in order] for column in self.columns()))
+
+    def fixes(self) -> list[TrackFix]:
+        # positional, in the order of TrackFix's fields: by keyword costs 0.2 s a 200 000 rows
+        return list(map(TrackFix, *self.columns()))
+
+
 def parse_time_s(text: str) -> float:
     """Seconds from a number or an ISO 8601 text; raises ``ValueError`` otherwise."""
     s = text.strip()
@@ -160,6 +206,100 @@ def parse_time_s(text: str) -> float:
         return dt.timestamp()
     except (ValueError, OverflowError) as e:  # year 1 minus a zone offset overflows
         raise ValueError(f"not a number or ISO 8601 time: {s!r:.60}") from e
+
+
+#: The longest ISO text :func:`iso_times_s` reads ("2024-05-01T12:00:00.123456+02:00").
+_ISO_MAX_CHARS = 32
+#: Rows parsed at a time by :func:`iso_times_s` (a chunk takes 8 MiB).
+_ISO_CHUNK_ROWS = 1 << 16
+_DAYS_IN_MONTH = np.array([0, 31, 28, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31])
+
+
+def iso_times_s(texts: list[str | None]) -> np.ndarray:
+    """:func:`parse_time_s` of ISO 8601 texts, in bulk: seconds (N,), the same float as
+    ``parse_time_s`` gives, where the stripped text has the strict common form
+    ``YYYY-MM-DD[T ]HH:MM:SS[.f]`` (1 to 6 fraction digits) with no zone (UTC), ``Z``,
+    ``+HH:MM`` or ``+HHMM`` and every field is in range; NaN for every other text, which
+    ``parse_time_s`` reads one by one (its other forms, and the ones it refuses).
+
+    Exact, not close: the time is counted in integer microseconds (the proleptic Gregorian
+    calendar, as :mod:`datetime`) and divided by 1e6 once, which is what
+    ``datetime.timestamp()`` does for an aware time; only counts below 2**53 µs (the year
+    2255), where that division is the same in floats, are read here.
+    """
+    out = np.full(len(texts), np.nan)
+    stripped = [t.strip() if t is not None and len(t) <= 2 * _ISO_MAX_CHARS else "" for t in texts]
+    length = np.fromiter(map(len, stripped), dtype=np.int64, count=len(stripped))
+    rows = np.flatnonzero((length >= 19) & (length <= _ISO_MAX_CHARS))
+    for start in range(0, rows.size, _ISO_CHUNK_ROWS):
+        k = rows[start : start + _ISO_CHUNK_ROWS]
+        chars = np.array([stripped[i] for i in k.tolist()], dtype=f"U{_ISO_MAX_CHARS}")
+        out[k] = _iso_chunk_s(chars.view(np.uint32).reshape(k.size, _ISO_MAX_CHARS), length[k])
+    return out
+
+
+def _iso_chunk_s(chars: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """:func:`iso_times_s` of one chunk: ``chars`` (N, 32) the texts' code points, zero
+    after each text's ``length`` characters."""
+    c = chars.astype(np.int64)
+    d = c - ord("0")
+    digit = (d >= 0) & (d <= 9)
+    n = np.arange(c.shape[0])
+
+    def number(*cols: int) -> np.ndarray:
+        v = np.zeros(c.shape[0], dtype=np.int64)
+        for j in cols:
+            v = v * 10 + d[:, j]
+        return v
+
+    ok = digit[:, [0, 1, 2, 3, 5, 6, 8, 9, 11, 12, 14, 15, 17, 18]].all(axis=1)
+    for j, sep in ((4, "-"), (7, "-"), (13, ":"), (16, ":")):
+        ok &= c[:, j] == ord(sep)
+    ok &= (c[:, 10] == ord("T")) | (c[:, 10] == ord(" "))
+    # fraction: "." and its digits (a 7th digit is refused: datetime truncates it)
+    has_fraction = c[:, 19] == ord(".")
+    run = np.cumprod(digit[:, 20:27], axis=1).sum(axis=1)
+    ok &= ~has_fraction | ((run >= 1) & (run <= 6))
+    places = np.arange(6)
+    used = has_fraction[:, None] & (places < run[:, None])
+    fraction_us = (np.where(used, d[:, 20:26], 0) * 10 ** (5 - places)).sum(axis=1)
+    # zone: none, "Z", "+HHMM" or "+HH:MM"
+    z = np.where(has_fraction, 20 + run, 19)
+    zone_len = length - z
+
+    def at(offset: int) -> np.ndarray:  # the code point ``offset`` places into the zone
+        return c[n, np.minimum(z + offset, c.shape[1] - 1)]
+
+    def dig(offset: int) -> np.ndarray:  # its digit, -99 where it is none
+        return np.where(digit[n, np.minimum(z + offset, c.shape[1] - 1)], at(offset) - 48, -99)
+
+    sign = np.where(at(0) == ord("+"), 1, np.where(at(0) == ord("-"), -1, 0))
+    colon = zone_len == 6
+    zone_h = dig(1) * 10 + dig(2)
+    zone_m = np.where(colon, dig(4) * 10 + dig(5), dig(3) * 10 + dig(4))
+    no_zone = zone_len == 0
+    utc = (zone_len == 1) & (at(0) == ord("Z"))
+    offset = (sign != 0) & ((zone_len == 5) | (colon & (at(3) == ord(":"))))
+    offset &= (zone_h >= 0) & (zone_h <= 23) & (zone_m >= 0) & (zone_m <= 59)
+    ok &= no_zone | utc | offset
+    offset_s = np.where(offset, sign * (zone_h * 3600 + zone_m * 60), 0)
+
+    year, month, day = number(0, 1, 2, 3), number(5, 6), number(8, 9)
+    hour, minute, second = number(11, 12), number(14, 15), number(17, 18)
+    ok &= (year >= 1) & (month >= 1) & (month <= 12) & (day >= 1)
+    leap = (year % 4 == 0) & ((year % 100 != 0) | (year % 400 == 0))
+    month_days = _DAYS_IN_MONTH[np.clip(month, 0, 12)] + (leap & (month == 2))
+    ok &= (day <= month_days) & (hour <= 23) & (minute <= 59) & (second <= 59)
+    # days from 1970-01-01 of a proleptic Gregorian date (H. Hinnant, days_from_civil)
+    y = year - (month <= 2)
+    era = y // 400
+    yoe = y - era * 400
+    doy = (153 * ((month + 9) % 12) + 2) // 5 + day - 1
+    days = era * 146097 + yoe * 365 + yoe // 4 - yoe // 100 + doy - 719468
+    seconds = days * 86400 + hour * 3600 + minute * 60 + second - offset_s
+    us = seconds * 1_000_000 + fraction_us
+    ok &= np.abs(us) < 2**53
+    return np.where(ok, us.astype(np.float64) / 1e6, np.nan)
 
 
 def _is_text_time(text: str) -> bool:
@@ -334,11 +474,10 @@ def _csv_rows(path: Path, opt: ReadOptions) -> tuple[list[str], list[tuple[int, 
     return header, rows
 
 
-def read_csv(
-    path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = True
-) -> list[TrackFix]:
-    """The rows of a CSV track. ``bulk=False`` reads every row through :func:`_make_fix`
-    (the same fixes and warnings, slower: the reference for benchmarks)."""
+def read_csv(path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = True) -> FixColumns:
+    """The rows of a CSV track, as columns (``.fixes()`` makes them :class:`TrackFix`).
+    ``bulk=False`` reads every row through :func:`_make_fix` (the same fixes and warnings,
+    slower: the reference for benchmarks)."""
     header, rows = _csv_rows(path, opt)
     names = [h.strip().lower() for h in header]
     col = csv_columns(path, names, opt.frame, warnings)
@@ -352,12 +491,17 @@ def read_csv(
     rows = _pick_vehicle(path, rows, col, get, opt, warnings)
 
     values = [v for _, v in rows]
-    shortest = min(map(len, values), default=0)
+    widths = set(map(len, values))
+    # rows of one width (the usual file) are cut into columns in one go, in C
+    by_column = list(zip(*values, strict=True)) if len(widths) == 1 else None
+    shortest = min(widths, default=0)
 
     def column(field: str) -> list[str | None]:
         i = col.get(field)
         if i is None:
             return [None] * len(values)
+        if by_column is not None and i < len(by_column):
+            return list(by_column[i])
         if i < shortest:  # every row has the field: no per-row length check
             return [v[i] for v in values]
         return [v[i] if i < len(v) else None for v in values]
@@ -413,15 +557,17 @@ def _make_fixes(
     t_scale: float,
     max_abs_time_s: float,
     bulk: bool = True,
-) -> list[TrackFix]:
+) -> FixColumns:
     """:func:`_make_fix` for every row, in bulk: the rows that need no repair and no
     problem (a number or ISO time in range, both coordinates, the optional fields blank or
-    valid) are parsed column by column and built directly; every other row goes through
-    :func:`_make_fix` itself, in row order, so that its problem and warnings are exactly
-    the row-by-row ones. ``where(k)``: the place of row ``k`` for messages (built only for
-    the rows that need it). ``bulk=False``: every row through :func:`_make_fix`."""
+    valid) are parsed column by column; every other row goes through :func:`_make_fix`
+    itself, in row order, so that its problem and warnings are exactly the row-by-row
+    ones. ISO times of the strict common forms are parsed in bulk too
+    (:func:`iso_times_s`), the others one by one. ``where(k)``: the place of row ``k``
+    for messages (built only for the rows that need it). ``bulk=False``: every row
+    through :func:`_make_fix`."""
     n = len(rows)
-    t_val, t_blank = _column_floats(texts.t)
+    t_val, t_blank, t_iso = _time_column(texts.t)
     lat, _ = _column_floats(texts.lat)  # blank or not a number: NaN, never in range
     lon, _ = _column_floats(texts.lon)
     hdg, hdg_blank = _column_floats(texts.heading)
@@ -433,15 +579,18 @@ def _make_fixes(
         clean &= hdg_blank | np.isfinite(hdg)
         clean &= acc_blank | (np.isfinite(acc) & (acc > 0.0))
         clean &= spd_blank | ((spd >= 0.0) & (spd <= 150.0))
-        t_s = t_val * t_scale
         t_number = np.isfinite(t_val)
+        t_s = np.where(t_number, t_val, t_iso) * t_scale
         clean &= ~(t_blank & need_time)
-        clean &= ~t_number | (np.abs(t_s) <= max_abs_time_s)
+        clean &= t_blank | (np.abs(t_s) <= max_abs_time_s) | ~(t_number | np.isfinite(t_iso))
     clean &= bulk
     t_list = _or_default(t_s, t_blank, None)
-    # The times that are no finite numbers (ISO texts), one by one as _make_fix reads them
     time_text: list[str | None] = [None] * n
-    for k in np.flatnonzero(clean & ~t_blank & ~t_number).tolist():
+    if t_scale == 1.0:  # a time in milliseconds is written back as a number
+        for k in np.flatnonzero(clean & np.isfinite(t_iso)).tolist():
+            time_text[k] = texts.t[k].strip()
+    # The other texts that are no finite numbers, one by one as _make_fix reads them
+    for k in np.flatnonzero(clean & ~t_blank & ~t_number & ~np.isfinite(t_iso)).tolist():
         t = texts.t[k]
         try:
             v = parse_time_s(t) * t_scale
@@ -453,35 +602,44 @@ def _make_fixes(
         t_list[k] = v
         if t_scale == 1.0 and _is_text_time(t):
             time_text[k] = t.strip()
-    lat_list, lon_list = lat.tolist(), lon.tolist()
     hdg_list = [None if h is None else h % 360.0 for h in _or_default(hdg, hdg_blank, None)]
-    acc_list = _or_default(acc, acc_blank, DEFAULT_ACCURACY_M)
-    spd_list = _or_default(spd, spd_blank, None)
-    img_list = [i.strip() if i and i.strip() else None for i in texts.image]
-    columns = (rows, t_list, lat_list, lon_list, hdg_list, acc_list, img_list, time_text, spd_list)
-    fixes: list[TrackFix | None] = [
-        # positional (the order of TrackFix's fields): 200 000 calls by keyword cost 0.2 s
-        TrackFix(r, t, la, lo, h, a, im, False, None, tt, v, False) if ok else None
-        for ok, r, t, la, lo, h, a, im, tt, v in zip(clean.tolist(), *columns, strict=True)
-    ]
-    # Only these rows warn, so that building the others first keeps the warnings' order.
+    out = FixColumns(
+        rows,
+        t_list,
+        lat.tolist(),
+        lon.tolist(),
+        hdg_list,
+        _or_default(acc, acc_blank, DEFAULT_ACCURACY_M),
+        [None] * n
+        if texts.image.count(None) == n
+        else [i.strip() if i and i.strip() else None for i in texts.image],
+        [False] * n,
+        [None] * n,
+        time_text,
+        _or_default(spd, spd_blank, None),
+        [False] * n,
+    )
+    # Only these rows warn, in row order: the warnings' order is the row-by-row one.
     for k in np.flatnonzero(~clean).tolist():
-        fixes[k] = _make_fix(
-            rows[k],
-            where(k),
-            texts.t[k],
-            texts.lat[k],
-            texts.lon[k],
-            texts.heading[k],
-            texts.accuracy[k],
-            texts.image[k],
-            warnings,
-            need_time=need_time,
-            t_scale=t_scale,
-            max_abs_time_s=max_abs_time_s,
-            speed=texts.speed[k],
+        out.put(
+            k,
+            _make_fix(
+                rows[k],
+                where(k),
+                texts.t[k],
+                texts.lat[k],
+                texts.lon[k],
+                texts.heading[k],
+                texts.accuracy[k],
+                texts.image[k],
+                warnings,
+                need_time=need_time,
+                t_scale=t_scale,
+                max_abs_time_s=max_abs_time_s,
+                speed=texts.speed[k],
+            ),
         )
-    return fixes
+    return out
 
 
 def _column_floats(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray]:
@@ -497,6 +655,31 @@ def _column_floats(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray]:
     else:
         blank = np.zeros(len(texts), dtype=bool)  # float() refuses a blank text
     return np.array(values, dtype=np.float64), blank
+
+
+def _time_column(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(numbers, blank, iso)`` of the time column: :func:`_column_floats`, and the
+    seconds of the texts :func:`iso_times_s` reads (NaN elsewhere). A text it reads is
+    no number, so ``float()`` is not tried on it (an exception a row costs)."""
+    try:
+        values = np.array(list(map(float, texts)), dtype=np.float64)
+    except (ValueError, TypeError):
+        pass
+    else:  # every row a number (float() refuses a blank text)
+        return values, np.zeros(len(texts), dtype=bool), np.full(len(texts), np.nan)
+    if texts.count(None) == len(texts):
+        return (
+            np.full(len(texts), np.nan),
+            np.ones(len(texts), dtype=bool),
+            np.full(len(texts), np.nan),
+        )
+    iso = iso_times_s(texts)
+    values = [
+        math.nan if read else _float_or_nan(t)
+        for t, read in zip(texts, np.isfinite(iso).tolist(), strict=True)
+    ]
+    blank = np.array([t is None or not t.strip() for t in texts], dtype=bool)
+    return np.array(values, dtype=np.float64), blank, iso
 
 
 def _or_default(values: np.ndarray, blank: np.ndarray, default: float | None) -> list:

@@ -25,8 +25,7 @@ import csv
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
-from operator import attrgetter
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +36,7 @@ from service.batch.track_formats import (
     DEFAULT_ACCURACY_M,
     DEFAULT_ASSUMED_SPEED_MPS,
     FRAMES,
+    FixColumns,
     ReadOptions,
     TrackFix,
     csv_columns,
@@ -58,8 +58,6 @@ __all__ = [
     "TrackFix",
     "check_columns",
     "check_on_map",
-    "derive_headings",
-    "derive_speeds",
     "parse_time_s",
     "read_track",
 ]
@@ -178,54 +176,54 @@ def read_track(
 def _read_fixes(
     p: Path, suffix: str, warnings: list[str], opt: ReadOptions, assumed_speed_mps: float
 ) -> list[TrackFix]:
-    """The rows of the file, ordered and repaired as a track (see the module docstring)."""
+    """The rows of the file, ordered and repaired as a track (see the module docstring):
+    on columns, each row made a :class:`TrackFix` once, at the end."""
     if suffix == ".gpx":
-        fixes = read_gpx(p, warnings, opt)
+        cols = FixColumns.of(read_gpx(p, warnings, opt))
     elif suffix in (".geojson", ".json"):
-        fixes = read_geojson(p, warnings, opt)
+        cols = FixColumns.of(read_geojson(p, warnings, opt))
     else:
-        fixes = read_csv(p, warnings, opt)
-    if not fixes:
+        cols = read_csv(p, warnings, opt)
+    if not len(cols):
         raise TrackError(f"{p}: no fixes in the track")
-    if all(f.t_s is None for f in fixes):
-        fixes = _assume_times(fixes, assumed_speed_mps, warnings, p.name)
-    fixes = _order(fixes, warnings)
-    usable = [f for f in fixes if f.usable]
+    if cols.t_s.count(None) == len(cols):
+        _assume_times(cols, assumed_speed_mps, warnings, p.name)
+    cols = _order(cols, warnings)
+    usable = cols.problem.count(None)
     if not usable:
-        raise TrackError(
-            f"{p}: none of the {len(fixes)} fixes is usable; first: {fixes[0].problem}"
-        )
-    bad = len(fixes) - len(usable)
+        raise TrackError(f"{p}: none of the {len(cols)} fixes is usable; first: {cols.problem[0]}")
+    bad = len(cols) - usable
     if bad:
         warnings.append(
-            f"{bad} of {len(fixes)} fixes unusable (kept and marked); first: "
-            f"{next(f.problem for f in fixes if not f.usable)}"
+            f"{bad} of {len(cols)} fixes unusable (kept and marked); first: "
+            f"{next(q for q in cols.problem if q is not None)}"
         )
-    return derive_speeds(derive_headings(fixes))
+    _derive_motion(cols)
+    return cols.fixes()
 
 
-def _assume_times(
-    fixes: list[TrackFix], speed_mps: float, warnings: list[str], name: str
-) -> list[TrackFix]:
+def _usable(cols: FixColumns) -> list[int]:
+    return [i for i, q in enumerate(cols.problem) if q is None]
+
+
+def _assume_times(cols: FixColumns, speed_mps: float, warnings: list[str], name: str) -> None:
     """Times for a track that has none: ordered points at a constant speed."""
-    ok = [i for i, f in enumerate(fixes) if f.usable]
+    ok = _usable(cols)
     if not ok:
-        return fixes
-    lat = np.array([fixes[i].lat_deg for i in ok])
-    lon = np.array([fixes[i].lon_deg for i in ok])
+        return
+    lat = np.array(cols.lat_deg, dtype=np.float64)[ok]
+    lon = np.array(cols.lon_deg, dtype=np.float64)[ok]
     e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
     s = np.r_[0.0, np.cumsum(np.hypot(np.diff(e), np.diff(n)))]
     # Standing still still takes time: at least 0.1 s between points keeps them distinct.
     t = np.cumsum(np.r_[0.0, np.maximum(np.diff(s) / speed_mps, 0.1)])
-    out = list(fixes)
-    for k, i in enumerate(ok):
-        out[i] = replace(out[i], t_s=float(t[k]))
+    for i, tk in zip(ok, t.tolist(), strict=True):
+        cols.t_s[i] = tk
     warnings.append(
         f"{name} has no times: its {len(ok)} points are taken in file order at an assumed "
         f"{speed_mps:g} m/s (--assume-speed to change it; add a timestamp column, GPX <time> "
         "or GeoJSON coordTimes for real times)"
     )
-    return out
 
 
 def check_on_map(track: Track, hdmap) -> list[str]:
@@ -253,88 +251,64 @@ def check_on_map(track: Track, hdmap) -> list[str]:
     return []
 
 
-def _order(fixes: list[TrackFix], warnings: list[str]) -> list[TrackFix]:
+def _order(cols: FixColumns, warnings: list[str]) -> FixColumns:
     """Sort by time (stable), mark later duplicates of a time; rows without a time
     stay after the row that precedes them in the file."""
-    keys = []
-    last = -math.inf
-    for f in fixes:
-        if f.t_s is not None:
-            last = f.t_s
-        keys.append(last)
-    first_unsorted = next(
-        (fixes[i].row for i in range(1, len(fixes)) if keys[i] < keys[i - 1]), None
-    )
-    if first_unsorted is not None:
-        warnings.append(f"rows not in time order (first at row {first_unsorted}); sorted by time")
-    order = sorted(range(len(fixes)), key=lambda i: keys[i])
-    out: list[TrackFix] = []
-    seen: dict[float, int] = {}
-    for i in order:
-        f = fixes[i]
-        if f.t_s is not None and f.usable:
-            if f.t_s in seen:
-                f = replace(
-                    f,
-                    problem=f"row {f.row}: duplicate timestamp {f.t_s} (first at row {seen[f.t_s]})",
-                )
-            else:
-                seen[f.t_s] = f.row
-        out.append(f)
-    return out
+    t = np.array(cols.t_s, dtype=np.float64)  # None -> NaN
+    timed = ~np.isnan(t)
+    idx = np.arange(t.size)
+    last = np.maximum.accumulate(np.where(timed, idx, -1))
+    keys = np.where(last >= 0, t[np.maximum(last, 0)], -np.inf)  # the last time so far
+    down = np.flatnonzero(keys[1:] < keys[:-1])
+    if down.size:
+        warnings.append(
+            f"rows not in time order (first at row {cols.row[down[0] + 1]}); sorted by time"
+        )
+        order = np.argsort(keys, kind="stable")
+        cols, t, timed = cols.take(order.tolist()), t[order], timed[order]
+    # later duplicates of a usable fix's time (in time order) are marked; -0.0 is 0.0
+    check = np.flatnonzero(timed & np.array([q is None for q in cols.problem], dtype=bool))
+    _, first, group = np.unique(t[check], return_index=True, return_inverse=True)
+    for j in np.flatnonzero(first[group] != np.arange(check.size)).tolist():
+        k, k0 = int(check[j]), int(check[first[group[j]]])
+        cols.problem[k] = (
+            f"row {cols.row[k]}: duplicate timestamp {cols.t_s[k]} (first at row {cols.row[k0]})"
+        )
+    return cols
 
 
-def derive_headings(fixes: list[TrackFix]) -> list[TrackFix]:
-    """Fill missing headings of usable fixes from the track's own path (see
-    :func:`service.batch.geo.headings_deg`); given headings are kept."""
-    idx = [i for i, f in enumerate(fixes) if f.usable]
-    if not idx or all(fixes[i].heading_deg is not None for i in idx):
-        return fixes
-    lat = np.array([fixes[i].lat_deg for i in idx])
-    lon = np.array([fixes[i].lon_deg for i in idx])
-    e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
-    h = headings_deg(e, n)
-    out = list(fixes)
-    for i, hk in zip(idx, h.tolist(), strict=True):  # Python floats: no NumPy scalar per row
-        if out[i].heading_deg is None and math.isfinite(hk):
-            out[i] = _evolve(out[i], heading_deg=hk, heading_derived=True)
-    return out
-
-
-def derive_speeds(fixes: list[TrackFix]) -> list[TrackFix]:
-    """Fill missing speeds of usable fixes from the track: the distance to the
-    neighbouring usable fixes over the time between them (central where both exist);
-    given speeds are kept. GNSS noise makes a derived speed of a standing vehicle about
-    ``sigma * sqrt(2) / dt`` rather than 0: the lane model only bounds lane changes by it."""
-    idx = [i for i, f in enumerate(fixes) if f.usable and f.t_s is not None]
-    if len(idx) < 2 or all(fixes[i].speed_mps is not None for i in idx):
-        return fixes
-    lat = np.array([fixes[i].lat_deg for i in idx])
-    lon = np.array([fixes[i].lon_deg for i in idx])
-    t = np.array([fixes[i].t_s for i in idx], dtype=np.float64)
-    e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
-    lo = np.maximum(np.arange(len(idx)) - 1, 0)
-    hi = np.minimum(np.arange(len(idx)) + 1, len(idx) - 1)
+def _derive_motion(cols: FixColumns) -> None:
+    """Fill missing headings and speeds of usable fixes from the track's own path; given
+    ones are kept. Headings: see :func:`service.batch.geo.headings_deg`. Speeds: the
+    distance to the neighbouring usable fixes with a time over the time between them
+    (central where both exist). GNSS noise makes a derived speed of a standing vehicle
+    about ``sigma * sqrt(2) / dt`` rather than 0: the lane model only bounds lane changes
+    by it."""
+    usable = _usable(cols)
+    heading, speed = cols.heading_deg, cols.speed_mps
+    lat = np.array(cols.lat_deg, dtype=np.float64)  # None (unusable rows) -> NaN
+    lon = np.array(cols.lon_deg, dtype=np.float64)
+    local: tuple[np.ndarray, np.ndarray] | None = None  # metres of the usable fixes
+    if usable and any(heading[i] is None for i in usable):
+        local = enu_m(lat[usable], lon[usable], lat[usable[0]], lon[usable[0]])
+        for i, hk in zip(usable, headings_deg(*local).tolist(), strict=True):  # Python floats
+            if heading[i] is None and math.isfinite(hk):
+                heading[i] = hk
+                cols.heading_derived[i] = True
+    timed = [i for i in usable if cols.t_s[i] is not None]
+    if len(timed) < 2 or all(speed[i] is not None for i in timed):
+        return
+    if local is None or len(timed) < len(usable):  # the same frame as each alone
+        local = enu_m(lat[timed], lon[timed], lat[timed[0]], lon[timed[0]])
+    e, n = local
+    t = np.array(cols.t_s, dtype=np.float64)[timed]
+    lo = np.maximum(np.arange(len(timed)) - 1, 0)
+    hi = np.minimum(np.arange(len(timed)) + 1, len(timed) - 1)
     dist = np.hypot(e[hi] - e[lo], n[hi] - n[lo])
     dt = t[hi] - t[lo]
     with np.errstate(divide="ignore", invalid="ignore"):
-        speed = dist / dt  # IEEE division, the same in bulk as one by one
-    out = list(fixes)
-    for i, dtk, v in zip(idx, dt.tolist(), speed.tolist(), strict=True):
-        if out[i].speed_mps is None and dtk > 0 and math.isfinite(v):
-            out[i] = _evolve(out[i], speed_mps=v, speed_derived=True)
-    return out
-
-
-_FIX_FIELDS = tuple(f.name for f in fields(TrackFix))
-_FIX_INDEX = {name: i for i, name in enumerate(_FIX_FIELDS)}
-_fix_values = attrgetter(*_FIX_FIELDS)
-
-
-def _evolve(fix: TrackFix, **changes) -> TrackFix:
-    """``dataclasses.replace`` for a :class:`TrackFix`, without its per-call look at the
-    fields: a track derives a heading or speed for every row (200 000 for a long drive)."""
-    values = list(_fix_values(fix))
-    for name, value in changes.items():
-        values[_FIX_INDEX[name]] = value
-    return TrackFix(*values)
+        v = dist / dt  # IEEE division, the same in bulk as one by one
+    for i, dtk, vk in zip(timed, dt.tolist(), v.tolist(), strict=True):
+        if speed[i] is None and dtk > 0 and math.isfinite(vk):
+            speed[i] = vk
+            cols.speed_derived[i] = True

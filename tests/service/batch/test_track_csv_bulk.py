@@ -1,14 +1,17 @@
 """The bulk CSV reader equals the row-by-row one: every field of every fix, every warning.
 
-The reference below is ``read_csv`` as it was before the columns were parsed in bulk (one
-``_make_fix`` per row), kept here verbatim so that any difference in a field, a problem
-text, a warning or its order fails a test.
+The references below are ``read_csv`` as it was before the columns were parsed in bulk (one
+``_make_fix`` per row) and ``read_track``'s repair of the whole track as it was before it
+worked on columns (one ``TrackFix`` per row, rebuilt by ``dataclasses.replace`` for each
+repair), kept here verbatim so that any difference in a field, a problem text, a warning or
+its order fails a test.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import astuple, replace
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +20,7 @@ import pytest
 from service.batch import track_formats as tf
 from service.batch import tracks
 from service.batch.errors import TrackError
+from service.batch.geo import enu_m, headings_deg
 from service.limits import TrackLimits
 
 LIMITS = TrackLimits(max_bytes=10**9, max_fixes=10**6, max_abs_time_s=1e10, split_gap_s=30.0)
@@ -66,6 +70,117 @@ def _read_by_row(path: Path, warnings: list[str], opt: tf.ReadOptions) -> list[t
     return fixes
 
 
+def _read_track_by_row(path: Path) -> tracks.Track:
+    """``read_track`` of a CSV before it worked on columns (commit d50acce; headings and
+    speeds derived with ``dataclasses.replace``, which ``_evolve`` was tested to equal)."""
+    opt = tf.ReadOptions("wgs84", None, None, LIMITS)
+    warnings: list[str] = []
+    fixes = _read_by_row(path, warnings, opt)
+    if not fixes:
+        raise TrackError(f"{path}: no fixes in the track")
+    if all(f.t_s is None for f in fixes):
+        fixes = _assume_times(fixes, tf.DEFAULT_ASSUMED_SPEED_MPS, warnings, path.name)
+    fixes = _order(fixes, warnings)
+    usable = [f for f in fixes if f.usable]
+    if not usable:
+        raise TrackError(
+            f"{path}: none of the {len(fixes)} fixes is usable; first: {fixes[0].problem}"
+        )
+    bad = len(fixes) - len(usable)
+    if bad:
+        warnings.append(
+            f"{bad} of {len(fixes)} fixes unusable (kept and marked); first: "
+            f"{next(f.problem for f in fixes if not f.usable)}"
+        )
+    fixes = _derive_speeds(_derive_headings(fixes))
+    return tracks.Track(path=str(path), fixes=tuple(fixes), warnings=tuple(warnings))
+
+
+def _assume_times(fixes, speed_mps, warnings, name):
+    ok = [i for i, f in enumerate(fixes) if f.usable]
+    if not ok:
+        return fixes
+    lat = np.array([fixes[i].lat_deg for i in ok])
+    lon = np.array([fixes[i].lon_deg for i in ok])
+    e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
+    s = np.r_[0.0, np.cumsum(np.hypot(np.diff(e), np.diff(n)))]
+    t = np.cumsum(np.r_[0.0, np.maximum(np.diff(s) / speed_mps, 0.1)])
+    out = list(fixes)
+    for k, i in enumerate(ok):
+        out[i] = replace(out[i], t_s=float(t[k]))
+    warnings.append(
+        f"{name} has no times: its {len(ok)} points are taken in file order at an assumed "
+        f"{speed_mps:g} m/s (--assume-speed to change it; add a timestamp column, GPX <time> "
+        "or GeoJSON coordTimes for real times)"
+    )
+    return out
+
+
+def _order(fixes, warnings):
+    keys = []
+    last = -math.inf
+    for f in fixes:
+        if f.t_s is not None:
+            last = f.t_s
+        keys.append(last)
+    first_unsorted = next(
+        (fixes[i].row for i in range(1, len(fixes)) if keys[i] < keys[i - 1]), None
+    )
+    if first_unsorted is not None:
+        warnings.append(f"rows not in time order (first at row {first_unsorted}); sorted by time")
+    order = sorted(range(len(fixes)), key=lambda i: keys[i])
+    out = []
+    seen: dict[float, int] = {}
+    for i in order:
+        f = fixes[i]
+        if f.t_s is not None and f.usable:
+            if f.t_s in seen:
+                f = replace(
+                    f,
+                    problem=f"row {f.row}: duplicate timestamp {f.t_s} (first at row {seen[f.t_s]})",
+                )
+            else:
+                seen[f.t_s] = f.row
+        out.append(f)
+    return out
+
+
+def _derive_headings(fixes):
+    idx = [i for i, f in enumerate(fixes) if f.usable]
+    if not idx or all(fixes[i].heading_deg is not None for i in idx):
+        return fixes
+    lat = np.array([fixes[i].lat_deg for i in idx])
+    lon = np.array([fixes[i].lon_deg for i in idx])
+    e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
+    h = headings_deg(e, n)
+    out = list(fixes)
+    for k, i in enumerate(idx):
+        if out[i].heading_deg is None and np.isfinite(h[k]):
+            out[i] = replace(out[i], heading_deg=float(h[k]), heading_derived=True)
+    return out
+
+
+def _derive_speeds(fixes):
+    idx = [i for i, f in enumerate(fixes) if f.usable and f.t_s is not None]
+    if len(idx) < 2 or all(fixes[i].speed_mps is not None for i in idx):
+        return fixes
+    lat = np.array([fixes[i].lat_deg for i in idx])
+    lon = np.array([fixes[i].lon_deg for i in idx])
+    t = np.array([fixes[i].t_s for i in idx], dtype=np.float64)
+    e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
+    lo = np.maximum(np.arange(len(idx)) - 1, 0)
+    hi = np.minimum(np.arange(len(idx)) + 1, len(idx) - 1)
+    dist = np.hypot(e[hi] - e[lo], n[hi] - n[lo])
+    dt = t[hi] - t[lo]
+    out = list(fixes)
+    for k, i in enumerate(idx):
+        if out[i].speed_mps is None and dt[k] > 0:
+            v = float(dist[k] / dt[k])
+            if math.isfinite(v):
+                out[i] = replace(out[i], speed_mps=v, speed_derived=True)
+    return out
+
+
 def _same_type_and_value(a: tf.TrackFix, b: tf.TrackFix) -> bool:
     """Equal fields of equal types (a NumPy float would compare equal to a float but print
     and serialise differently), NaN equal to NaN."""
@@ -84,7 +199,7 @@ def _assert_same(path: Path, **kw) -> list[tf.TrackFix]:
     w_ref: list[str] = []
     w_new: list[str] = []
     ref = _read_by_row(path, w_ref, opt)
-    new = tf.read_csv(path, w_new, opt)
+    new = tf.read_csv(path, w_new, opt).fixes()
     assert w_new == w_ref
     assert len(new) == len(ref)
     for a, b in zip(new, ref, strict=True):
@@ -112,6 +227,23 @@ _TIMES = [
     "2014-09-10 06:54:07+0200",
     "2024-13-01T00:00:00",
     "0001-01-01T00:00:00+01:00",
+    # ISO forms read in bulk, and near misses that go row by row (or are refused)
+    "2024-05-01T12:00:00Z",
+    "2024-05-01 12:00:00.123456-05:30",
+    "2024-05-01T12:00:00.1234567Z",
+    "2024-02-29T23:59:59.999+23:59",
+    "2023-02-29T00:00:00",
+    "2024-05-01T24:00:00",
+    "2024-05-01T12:00:60Z",
+    "2024-05-01T12:00:00+24:00",
+    "2024-05-01T12:00:00z",
+    "2024-05-01T12:00:00,5",
+    "2024-05-01T12:00",
+    "2024-05-01",
+    "2024-05-01x12:00:00",
+    "1969-12-31T23:59:59.9Z",
+    "2255-06-01T00:00:00Z",
+    "9999-12-31T23:59:59.999999-23:59",
 ]
 _LATS = ["49.0", " 49.00001 ", "", "x", "90", "-90", "90.0001", "nan", "inf", "1e-320", "-0"]
 _LONS = ["8.4", "8.40001", "", "y", "180", "-180.5", "nan", "-inf", "0x10", "8_4"]
@@ -121,7 +253,26 @@ _SPEEDS = ["", "0", "8.5", "150", "150.1", "-3", "fast", "nan", "inf"]
 _IMAGES = ["", "a.jpg", "  b.png ", "   "]
 
 
-def _random_csv(rng: np.random.Generator, header: list[str], n: int, messy: float) -> str:
+#: The zones and fractions of the good ISO times the random tracks are written with.
+_ZONES = ["", "Z", "+02:00", "-0530", "+00:00", "-23:59"]
+_FRACTIONS = ["", ".5", ".25", ".123456", ".000001", ".1234567"]
+
+
+def _iso_time(rng: np.random.Generator, t_s: float) -> str:
+    """``t_s`` (Unix seconds, whole tenths) as an ISO text in a random zone and form."""
+    zone = _ZONES[int(rng.integers(len(_ZONES)))]
+    sign = -1 if zone.startswith("-") else 1
+    digits = zone.replace(":", "")[1:]
+    offset_s = sign * (int(digits[:2]) * 3600 + int(digits[2:]) * 60) if digits else 0
+    local = datetime.fromtimestamp(t_s, UTC) + timedelta(seconds=offset_s)
+    fraction = _FRACTIONS[int(rng.integers(len(_FRACTIONS)))]
+    sep = "T" if rng.random() < 0.8 else " "
+    return local.strftime(f"%Y-%m-%d{sep}%H:%M:%S") + fraction + zone
+
+
+def _random_csv(
+    rng: np.random.Generator, header: list[str], n: int, messy: float, *, iso: bool = False
+) -> str:
     pools = {
         "time": _TIMES,
         "timestamp": _TIMES,
@@ -148,6 +299,8 @@ def _random_csv(rng: np.random.Generator, header: list[str], n: int, messy: floa
                 cells.append(str(int(rng.integers(100))))
             elif rng.random() < messy:
                 cells.append(pool[int(rng.integers(len(pool)))])
+            elif pool is _TIMES and iso:
+                cells.append(_iso_time(rng, 1714564800.0 + 0.1 * k))
             elif pool is _TIMES:
                 cells.append(repr(100.0 + 0.1 * k) if rng.random() < 0.8 else f"{k}.25")
             elif pool is _IMAGES:
@@ -207,17 +360,68 @@ def test_read_csv__bulk_equals_row_by_row_in_map_metres(tmp_path: Path) -> None:
     assert sum(f.usable for f in fixes) == 7
 
 
-def test_read_track__derived_fields_equal_dataclasses_replace(tmp_path: Path) -> None:
-    p = tmp_path / "drive.csv"
-    p.write_text(
-        "timestamp,lat,lon,speed\n"
-        + "\n".join(f"{k},{49.0 + 1e-5 * k},8.4,{'' if k % 2 else 7.5}" for k in range(20))
-    )
-    t = tracks.read_track(p, limits=LIMITS)
-    assert any(f.speed_derived for f in t.fixes) and any(f.heading_derived for f in t.fixes)
-    f = t.fixes[3]
-    changes = {"heading_deg": 12.5, "heading_derived": False, "speed_mps": 1.0, "problem": "x"}
-    assert astuple(tracks._evolve(f, **changes)) == astuple(replace(f, **changes))
+def _assert_same_track(path: Path) -> tracks.Track:
+    ref = _read_track_by_row(path)
+    new = tracks.read_track(path, limits=LIMITS)
+    assert new.warnings == ref.warnings
+    assert len(new.fixes) == len(ref.fixes)
+    for a, b in zip(new.fixes, ref.fixes, strict=True):
+        assert _same_type_and_value(a, b), (a, b)
+    return new
+
+
+@pytest.mark.parametrize("iso", [False, True])
+@pytest.mark.parametrize("messy", [0.0, 0.05, 0.5])
+@pytest.mark.parametrize("h", range(len(_HEADERS)))
+def test_read_track__equals_row_by_row(tmp_path: Path, h: int, messy: float, iso: bool) -> None:
+    # order, duplicates, assumed times and derived headings and speeds, on the same rows
+    rng = np.random.default_rng(1000 + 100 * h + int(messy * 10) + iso)
+    p = tmp_path / "track.csv"
+    p.write_text(_random_csv(rng, _HEADERS[h], 300, messy, iso=iso))
+    try:
+        ref = _read_track_by_row(p)
+    except TrackError as e:
+        with pytest.raises(TrackError) as got:
+            tracks.read_track(p, limits=LIMITS)
+        assert str(got.value) == str(e)
+        return
+    _assert_same_track(p)
+    if iso and messy == 0.0 and _HEADERS[h][0] in ("timestamp", "Time"):
+        assert ref.fixes[0].time_text is not None  # the ISO texts are read in bulk
+
+
+def test_read_track__equals_row_by_row_when_unsorted_with_duplicates(tmp_path: Path) -> None:
+    rng = np.random.default_rng(7)
+    lines = _random_csv(rng, ["timestamp", "lat", "lon", "speed"], 300, 0.0, iso=True)
+    head, *rows = lines.strip().split("\n")
+    rows += rows[10:40]  # duplicates of times, after the others
+    order = rng.permutation(len(rows))
+    p = tmp_path / "shuffled.csv"
+    p.write_text("\n".join([head] + [rows[k] for k in order]) + "\n")
+    t = _assert_same_track(p)
+    assert any("not in time order" in w for w in t.warnings)
+    assert sum(bool(f.problem and "duplicate timestamp" in f.problem) for f in t.fixes) >= 20
+
+
+def test_read_track__equals_row_by_row_without_times(tmp_path: Path) -> None:
+    p = tmp_path / "route.csv"
+    p.write_text("lat,lon\n" + "\n".join(f"{49.0 + 1e-5 * k},8.4" for k in range(50)) + "\nx,8.4\n")
+    t = _assert_same_track(p)
+    assert any("has no times" in w for w in t.warnings)
+
+
+def test_iso_times_s__equals_parse_time_s(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    texts = [_iso_time(rng, float(t)) for t in rng.uniform(-2e9, 4e9, 2000).round(1)]
+    texts += _TIMES + [None, "", " 2024-05-01T12:00:00Z "]
+    got = tf.iso_times_s(texts)
+    read = 0
+    for text, v in zip(texts, got.tolist(), strict=True):
+        if math.isnan(v):
+            continue
+        read += 1
+        assert v == tf.parse_time_s(text), text
+    assert read > 1500  # the common forms are read here, not one by one
 
 
 def test_bench_map__read_rows_reports_both_readers_and_refuses_bad_counts(capsys) -> None:
