@@ -227,21 +227,30 @@ def iso_times_s(texts: list[str | None]) -> np.ndarray:
     ``datetime.timestamp()`` does for an aware time; only counts below 2**53 µs (the year
     2255), where that division is the same in floats, are read here.
     """
-    out = np.full(len(texts), np.nan)
-    stripped = [t.strip() if t is not None and len(t) <= 2 * _ISO_MAX_CHARS else "" for t in texts]
+    if texts.count(None):
+        texts = ["" if t is None else t for t in texts]
+    return _iso_stripped_s(list(map(str.strip, texts)))
+
+
+def _iso_stripped_s(stripped: list[str]) -> np.ndarray:
+    """:func:`iso_times_s` of stripped texts."""
+    out = np.full(len(stripped), np.nan)
     length = np.fromiter(map(len, stripped), dtype=np.int64, count=len(stripped))
-    rows = np.flatnonzero((length >= 19) & (length <= _ISO_MAX_CHARS))
+    fits = (length >= 19) & (length <= _ISO_MAX_CHARS)
+    rows = np.flatnonzero(fits)
     for start in range(0, rows.size, _ISO_CHUNK_ROWS):
         k = rows[start : start + _ISO_CHUNK_ROWS]
-        chars = np.array([stripped[i] for i in k.tolist()], dtype=f"U{_ISO_MAX_CHARS}")
-        out[k] = _iso_chunk_s(chars.view(np.uint32).reshape(k.size, _ISO_MAX_CHARS), length[k])
+        chunk = stripped[start : start + k.size] if fits.all() else [stripped[i] for i in k]
+        chars = np.array(chunk, dtype=f"U{_ISO_MAX_CHARS}").view(np.uint32)
+        out[k] = _iso_chunk_s(chars.reshape(k.size, _ISO_MAX_CHARS), length[k])
     return out
 
 
-def _iso_chunk_s(chars: np.ndarray, length: np.ndarray) -> np.ndarray:
-    """:func:`iso_times_s` of one chunk: ``chars`` (N, 32) the texts' code points, zero
-    after each text's ``length`` characters."""
-    c = chars.astype(np.int64)
+def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
+    """:func:`iso_times_s` of one chunk: ``code`` (N, 32) the texts' code points, zero
+    after each text's ``length`` (19 to 32) characters."""
+    ok = (code < 128).all(axis=1)
+    c = code.astype(np.int16)
     d = c - ord("0")
     digit = (d >= 0) & (d <= 9)
     n = np.arange(c.shape[0])
@@ -252,37 +261,33 @@ def _iso_chunk_s(chars: np.ndarray, length: np.ndarray) -> np.ndarray:
             v = v * 10 + d[:, j]
         return v
 
-    ok = digit[:, [0, 1, 2, 3, 5, 6, 8, 9, 11, 12, 14, 15, 17, 18]].all(axis=1)
+    ok &= digit[:, [0, 1, 2, 3, 5, 6, 8, 9, 11, 12, 14, 15, 17, 18]].all(axis=1)
     for j, sep in ((4, "-"), (7, "-"), (13, ":"), (16, ":")):
         ok &= c[:, j] == ord(sep)
     ok &= (c[:, 10] == ord("T")) | (c[:, 10] == ord(" "))
-    # fraction: "." and its digits (a 7th digit is refused: datetime truncates it)
-    has_fraction = c[:, 19] == ord(".")
-    run = np.cumprod(digit[:, 20:27], axis=1).sum(axis=1)
-    ok &= ~has_fraction | ((run >= 1) & (run <= 6))
-    places = np.arange(6)
-    used = has_fraction[:, None] & (places < run[:, None])
-    fraction_us = (np.where(used, d[:, 20:26], 0) * 10 ** (5 - places)).sum(axis=1)
-    # zone: none, "Z", "+HHMM" or "+HH:MM"
-    z = np.where(has_fraction, 20 + run, 19)
-    zone_len = length - z
-
-    def at(offset: int) -> np.ndarray:  # the code point ``offset`` places into the zone
-        return c[n, np.minimum(z + offset, c.shape[1] - 1)]
-
-    def dig(offset: int) -> np.ndarray:  # its digit, -99 where it is none
-        return np.where(digit[n, np.minimum(z + offset, c.shape[1] - 1)], at(offset) - 48, -99)
-
-    sign = np.where(at(0) == ord("+"), 1, np.where(at(0) == ord("-"), -1, 0))
-    colon = zone_len == 6
-    zone_h = dig(1) * 10 + dig(2)
-    zone_m = np.where(colon, dig(4) * 10 + dig(5), dig(3) * 10 + dig(4))
-    no_zone = zone_len == 0
-    utc = (zone_len == 1) & (at(0) == ord("Z"))
-    offset = (sign != 0) & ((zone_len == 5) | (colon & (at(3) == ord(":"))))
-    offset &= (zone_h >= 0) & (zone_h <= 23) & (zone_m >= 0) & (zone_m <= 59)
-    ok &= no_zone | utc | offset
-    offset_s = np.where(offset, sign * (zone_h * 3600 + zone_m * 60), 0)
+    # the zone, from the end: none (a digit last), "Z", "+HH:MM" or "+HHMM"
+    tail = c[n[:, None], length[:, None] + np.arange(-6, 0)]
+    tail_d = tail.astype(np.int64) - ord("0")
+    tail_digit = (tail_d >= 0) & (tail_d <= 9)
+    plus, minus = tail == ord("+"), tail == ord("-")
+    utc = tail[:, 5] == ord("Z")
+    colon = (plus[:, 0] | minus[:, 0]) & (tail[:, 3] == ord(":"))
+    colon &= tail_digit[:, [1, 2, 4, 5]].all(axis=1)
+    compact = (plus[:, 1] | minus[:, 1]) & tail_digit[:, 2:].all(axis=1)
+    zone_len = np.select([utc, colon, compact], [1, 6, 5], 0)
+    ok &= utc | colon | compact | tail_digit[:, 5]
+    sign = np.where(colon, np.where(plus[:, 0], 1, -1), np.where(plus[:, 1], 1, -1))
+    zone_h = np.where(colon, tail_d[:, 1] * 10 + tail_d[:, 2], tail_d[:, 2] * 10 + tail_d[:, 3])
+    zone_m = tail_d[:, 4] * 10 + tail_d[:, 5]
+    ok &= ~(colon | compact) | ((zone_h <= 23) & (zone_m <= 59))
+    offset_s = np.where(colon | compact, sign * (zone_h * 3600 + zone_m * 60), 0)
+    # the fraction: "." and 1 to 6 digits before the zone (datetime truncates a 7th)
+    end = length - zone_len
+    places = np.arange(20, 26)
+    used = places < end[:, None]
+    ok &= (end == 19) | ((c[:, 19] == ord(".")) & (end >= 21) & (end <= 26))
+    ok &= (digit[:, 20:26] | ~used).all(axis=1)
+    fraction_us = (np.where(used, d[:, 20:26], 0) * 10 ** (25 - places)).sum(axis=1)
 
     year, month, day = number(0, 1, 2, 3), number(5, 6), number(8, 9)
     hour, minute, second = number(11, 12), number(14, 15), number(17, 18)
@@ -661,25 +666,23 @@ def _time_column(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray, np.nd
     """``(numbers, blank, iso)`` of the time column: :func:`_column_floats`, and the
     seconds of the texts :func:`iso_times_s` reads (NaN elsewhere). A text it reads is
     no number, so ``float()`` is not tried on it (an exception a row costs)."""
+    n = len(texts)
     try:
         values = np.array(list(map(float, texts)), dtype=np.float64)
     except (ValueError, TypeError):
         pass
     else:  # every row a number (float() refuses a blank text)
-        return values, np.zeros(len(texts), dtype=bool), np.full(len(texts), np.nan)
-    if texts.count(None) == len(texts):
-        return (
-            np.full(len(texts), np.nan),
-            np.ones(len(texts), dtype=bool),
-            np.full(len(texts), np.nan),
-        )
+        return values, np.zeros(n, dtype=bool), np.full(n, np.nan)
+    if texts.count(None) == n:
+        return np.full(n, np.nan), np.ones(n, dtype=bool), np.full(n, np.nan)
     iso = iso_times_s(texts)
-    values = [
-        math.nan if read else _float_or_nan(t)
-        for t, read in zip(texts, np.isfinite(iso).tolist(), strict=True)
-    ]
-    blank = np.array([t is None or not t.strip() for t in texts], dtype=bool)
-    return np.array(values, dtype=np.float64), blank, iso
+    values = np.full(n, np.nan)
+    blank = np.zeros(n, dtype=bool)
+    for k in np.flatnonzero(np.isnan(iso)).tolist():  # the texts not read as ISO
+        t = texts[k]
+        values[k] = _float_or_nan(t)
+        blank[k] = t is None or not t.strip()
+    return values, blank, iso
 
 
 def _or_default(values: np.ndarray, blank: np.ndarray, default: float | None) -> list:

@@ -254,7 +254,7 @@ _IMAGES = ["", "a.jpg", "  b.png ", "   "]
 
 
 #: The zones and fractions of the good ISO times the random tracks are written with.
-_ZONES = ["", "Z", "+02:00", "-0530", "+00:00", "-23:59"]
+_ZONES = ["", "Z", "+02:00", "-0530", "+00:00", "-23:59", "+23:59", "+1400"]
 _FRACTIONS = ["", ".5", ".25", ".123456", ".000001", ".1234567"]
 
 
@@ -410,10 +410,29 @@ def test_read_track__equals_row_by_row_without_times(tmp_path: Path) -> None:
     assert any("has no times" in w for w in t.warnings)
 
 
+#: year, month, day, hour, minute, second: from below to beyond each range
+_ISO_FIELD_RANGES = [(0, 10000), (0, 14), (0, 33), (0, 25), (0, 61), (0, 61)]
+
+
 def test_iso_times_s__equals_parse_time_s(tmp_path: Path) -> None:
     rng = np.random.default_rng(3)
     texts = [_iso_time(rng, float(t)) for t in rng.uniform(-2e9, 4e9, 2000).round(1)]
     texts += _TIMES + [None, "", " 2024-05-01T12:00:00Z "]
+    # every field near and beyond its range, in every form: read exactly or left to parse_time_s
+    for _ in range(3000):
+        y, mo, d, h, mi, s = (int(rng.integers(lo, hi)) for lo, hi in _ISO_FIELD_RANGES)
+        sep = "T T x"[int(rng.integers(5))]
+        frac = ["", ".5", ",5", "." + "7" * int(rng.integers(8))][int(rng.integers(4))]
+        zone = _ZONES + [
+            "z",
+            "+24:00",
+            "+02",
+            f"+{int(rng.integers(30)):02d}:{int(rng.integers(70)):02d}",
+        ]
+        texts.append(
+            f"{y:04d}-{mo:02d}-{d:02d}{sep}{h:02d}:{mi:02d}:{s:02d}{frac}"
+            + zone[int(rng.integers(len(zone)))]
+        )
     got = tf.iso_times_s(texts)
     read = 0
     for text, v in zip(texts, got.tolist(), strict=True):
