@@ -52,8 +52,10 @@ def _fixes(hdmap, n: int, rng):
 
 
 def _bench_read(n: int) -> None:
-    """Read the same N-row CSVs through ``read_csv`` row by row and in bulk, then whole
-    (``read_track``: order, derived headings and speeds), best of 3 each."""
+    """Read the same N-row CSVs through ``read_csv`` row by row and in bulk (to its
+    columns: row by row builds a ``TrackFix`` per row, bulk none), then whole
+    (``read_track``: order, derived headings and speeds, one ``TrackFix`` per row), best of
+    3 each."""
     import tempfile
     from pathlib import Path
 
