@@ -15,7 +15,7 @@ from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneModelParams
-from service.limits import TrackLimits
+from service.limits import TrackLimits, VideoLimits
 
 #: Bundled Lanelet2 demo map (written by ``lanenav demo-map``, shipped as package data).
 DEFAULT_MAP_PATH = Path(__file__).resolve().parent.parent / "mapmatch" / "data" / "demo_city.osm"
@@ -131,6 +131,9 @@ class Settings(BaseSettings):
     #: (the lane model restarts from the GNSS term), seconds; at most an hour, so that no
     #: transition is ever sized by a longer gap.
     track_split_gap_s: float = Field(300.0, gt=0.0, le=3600.0)
+    #: Frames one drive may read from its --video (in order, up to the last one sampled):
+    #: two hours at 30 frames/s.
+    video_max_frames: int = Field(216_000, ge=1)
 
     @field_validator("map_origin", mode="before")
     @classmethod
@@ -189,6 +192,15 @@ class Settings(BaseSettings):
             max_abs_time_s=self.track_max_abs_time_s,
             split_gap_s=self.track_split_gap_s,
         )
+
+    def video_limits(self) -> VideoLimits:
+        """The bounds on a drive's video (their one home is here)."""
+        return VideoLimits(max_frames=self.video_max_frames)
+
+
+def default_video_limits() -> VideoLimits:
+    """The bounds on a drive's video from the environment and the defaults above."""
+    return Settings().video_limits()
 
 
 def default_track_limits() -> TrackLimits:

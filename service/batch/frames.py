@@ -17,6 +17,12 @@ Sources:
 * ``--video FILE --video-offset S``: the fix at time ``t`` takes the frame shown at video
   time ``t - t_first + S`` (``t_first``: the first usable fix; ``S`` is how far into the
   video the first fix was taken), read through ``cv2.VideoCapture`` sequentially.
+
+Bounds (:class:`service.limits.VideoLimits`, from the settings): a video whose frames
+(as the file declares them) have more pixels than one decoded image may
+(``model.preprocess.MAX_DECODED_PIXELS``) is refused, and so is a drive that would read
+more than ``max_frames`` of its video (every frame up to the last one sampled), before
+a frame is decoded: a :class:`FrameError` saying by how much, never a decode without end.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ import numpy as np
 
 from service.batch.errors import FrameError
 from service.batch.tracks import TrackFix, parse_time_s
+from service.limits import VideoLimits
+from service.settings import default_video_limits
 
 log = logging.getLogger(__name__)
 
@@ -66,13 +74,17 @@ def plan_frames(
     video: str | Path | None = None,
     video_offset_s: float = 0.0,
     tolerance_s: float = 0.5,
+    video_limits: VideoLimits | None = None,
 ) -> list[FrameRef]:
     """One :class:`FrameRef` per fix (same order). Raises :class:`FrameError` when the
-    source cannot be used at all (folder or video missing, unreadable, no frame in time)."""
+    source cannot be used at all (folder or video missing, unreadable, no frame in time,
+    a video over ``video_limits``, default: the settings')."""
     if images_dir is not None and video is not None:
         raise FrameError("give --images or --video, not both")
     if video is not None:
-        return _plan_video(fixes, Path(video), video_offset_s)
+        return _plan_video(
+            fixes, Path(video), video_offset_s, video_limits or default_video_limits()
+        )
     has_column = any(f.image for f in fixes)
     if images_dir is not None:
         d = Path(images_dir)
@@ -131,7 +143,15 @@ def _plan_by_time(fixes: Sequence[TrackFix], d: Path, tolerance_s: float) -> lis
     return refs
 
 
-def _video_info(path: Path) -> tuple[float, int]:
+@dataclass(frozen=True, slots=True)
+class _VideoInfo:
+    fps: float
+    frames: int
+    width_px: int
+    height_px: int
+
+
+def _video_info(path: Path) -> _VideoInfo:
     import cv2
 
     if not path.is_file():
@@ -142,15 +162,27 @@ def _video_info(path: Path) -> tuple[float, int]:
             raise FrameError(f"{path}: cannot open video")
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         count = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        width = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0)
+        height = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
     finally:
         cap.release()
     if not fps > 0 or count <= 0:
         raise FrameError(f"{path}: unreadable video (fps {fps}, {count} frames)")
-    return fps, count
+    return _VideoInfo(fps, count, width, height)
 
 
-def _plan_video(fixes: Sequence[TrackFix], path: Path, offset_s: float) -> list[FrameRef]:
-    fps, count = _video_info(path)
+def _plan_video(
+    fixes: Sequence[TrackFix], path: Path, offset_s: float, limits: VideoLimits
+) -> list[FrameRef]:
+    from model.preprocess import MAX_DECODED_PIXELS
+
+    info = _video_info(path)
+    if info.width_px * info.height_px > MAX_DECODED_PIXELS:
+        raise FrameError(
+            f"{path}: frames of {info.width_px}x{info.height_px} px, over the "
+            f"{MAX_DECODED_PIXELS / 1e6:g} MP one decoded frame may have"
+        )
+    fps, count = info.fps, info.frames
     duration = count / fps
     t0 = next((f.t_s for f in fixes if f.usable and f.t_s is not None), None)
     refs = []
@@ -174,6 +206,14 @@ def _plan_video(fixes: Sequence[TrackFix], path: Path, offset_s: float) -> list[
             )
         else:
             refs.append(FrameRef(video_index=idx, name=f"{path.name}@{idx}"))
+    # read in order: the frames up to the last one sampled are all decoded
+    read = 1 + max((r.video_index for r in refs if r.video_index is not None), default=-1)
+    if read > limits.max_frames:
+        raise FrameError(
+            f"{path}: the track samples the video up to frame {read} ({read / fps:.0f} s at "
+            f"{fps:g} frames/s), over the {limits.max_frames} frames one drive may read "
+            "(LANENAV_VIDEO_MAX_FRAMES); split the track and the video"
+        )
     if late:
         log.warning(
             "%s is shorter than the track: %d fixes past its end (%.2f s)", path, late, duration

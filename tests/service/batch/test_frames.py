@@ -11,6 +11,7 @@ import pytest
 from service.batch.errors import FrameError
 from service.batch.frames import iter_frames, plan_frames
 from service.batch.tracks import read_track
+from service.limits import VideoLimits
 
 
 def _video(path: Path, n: int, fps: float = 10.0) -> Path:
@@ -51,6 +52,35 @@ def test_video__missing_or_broken(tmp_path: Path) -> None:
     (tmp_path / "bad.mp4").write_bytes(b"\x00" * 100)
     with pytest.raises(FrameError, match="bad.mp4"):
         plan_frames(track.fixes, track_path=tmp_path / "t.csv", video=tmp_path / "bad.mp4")
+
+
+def test_video__frames_read_are_bounded(tmp_path: Path, monkeypatch) -> None:
+    # A track 3 s long on a 30-frame video at 10 fps reads frames 0..29: over a bound of 20
+    # it is refused before a frame is decoded, naming the setting; at 30 it is planned.
+    video = _video(tmp_path / "v.mp4", 30)
+    track = read_track(_track(tmp_path / "t.csv", [0.0, 1.0, 2.0, 2.9]))
+    plan = dict(track_path=tmp_path / "t.csv", video=video)
+    refs = plan_frames(track.fixes, **plan, video_limits=VideoLimits(max_frames=30))
+    assert [r.video_index for r in refs] == [0, 10, 20, 29]
+    with pytest.raises(FrameError, match=r"up to frame 30 \(3 s at 10 frames/s\), over the 20 "):
+        plan_frames(track.fixes, **plan, video_limits=VideoLimits(max_frames=20))
+    monkeypatch.setenv("LANENAV_VIDEO_MAX_FRAMES", "25")  # the default comes from the settings
+    with pytest.raises(FrameError, match="LANENAV_VIDEO_MAX_FRAMES"):
+        plan_frames(track.fixes, **plan)
+    # frames past the end of the video are not read: they do not count
+    long = read_track(_track(tmp_path / "long.csv", [0.0, 1.0, 1e5]))
+    refs = plan_frames(long.fixes, **plan, video_limits=VideoLimits(max_frames=11))
+    assert refs[2].video_index is None and "past the end" in refs[2].note
+
+
+def test_video__frames_over_the_decoded_pixel_limit_refused(tmp_path: Path, monkeypatch) -> None:
+    import model.preprocess
+
+    video = _video(tmp_path / "v.mp4", 5)  # 64 x 48 = 3072 px
+    track = read_track(_track(tmp_path / "t.csv", [0.0, 0.1]))
+    monkeypatch.setattr(model.preprocess, "MAX_DECODED_PIXELS", 3000)
+    with pytest.raises(FrameError, match="frames of 64x48 px, over the 0.003 MP"):
+        plan_frames(track.fixes, track_path=tmp_path / "t.csv", video=video)
 
 
 def test_images__matched_by_time_in_file_name(tmp_path: Path) -> None:
