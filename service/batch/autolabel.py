@@ -34,14 +34,14 @@ import logging
 import math
 import shutil
 from collections import Counter
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mapmatch.lanemodel import LaneModel, LaneObservation
+from mapmatch.lanemodel import LaneModel, LaneModelParams, LaneObservation
 from service.batch.errors import BatchError
 from service.batch.frames import FrameRef, iter_frames
 from service.batch.tracks import Track
@@ -199,9 +199,47 @@ def decode_without_camera(
     return decoded, skipped
 
 
-def lane_model_for(hdmap: Any) -> LaneModel:
-    """The service's lane model on ``hdmap`` (parameters from the settings)."""
-    return LaneModel(default_lane_model_params(), successors_lookup(hdmap))
+def _independent(p: LaneModelParams) -> LaneModelParams:
+    """Every fix an independent measurement of its stated accuracy (lane model v1, the
+    service's default): no GNSS offset in the state, one scale."""
+    return replace(
+        p,
+        gnss_offset_share=0.0,
+        gnss_offset_cells=1,
+        gnss_scale_factors=(1.0,),
+        gnss_scale_prior=(1.0,),
+        gnss_white_prior=0.0,
+    )
+
+
+def _offset(p: LaneModelParams) -> LaneModelParams:
+    """The lateral GNSS offset in the state (lane model v2): issue 24's tested setting
+    (docs/BENCHMARKS.md "Lane model v2: default"), the other parameters the settings'."""
+    return replace(
+        p,
+        gnss_offset_share=0.75,
+        gnss_offset_cells=15,
+        gnss_scale_factors=(0.5, 1.0, 2.0),
+        gnss_scale_prior=(0.25, 0.5, 0.25),
+        gnss_white_prior=0.5,
+    )
+
+
+#: The lane models a drive can be decoded with, from the settings' parameters:
+#: ``settings`` as they are (the service's model), ``independent`` (v1) and ``offset``
+#: (v2) whatever the settings say about the GNSS error.
+LANE_MODELS: dict[str, Callable[[LaneModelParams], LaneModelParams]] = {
+    "settings": lambda p: p,
+    "independent": _independent,
+    "offset": _offset,
+}
+
+
+def lane_model_for(hdmap: Any, kind: str = "settings") -> LaneModel:
+    """A lane model of :data:`LANE_MODELS` on ``hdmap``."""
+    if kind not in LANE_MODELS:
+        raise ValueError(f"lane model must be one of {', '.join(LANE_MODELS)}, got {kind!r}")
+    return LaneModel(LANE_MODELS[kind](default_lane_model_params()), successors_lookup(hdmap))
 
 
 # ------------------------------------------------------------------ decisions
@@ -466,6 +504,7 @@ def label_quality(
 __all__ = [
     "DEFAULT_MARGIN_S",
     "DEFAULT_MIN_POSTERIOR",
+    "LANE_MODELS",
     "REASONS",
     "AutolabelOptions",
     "DecodedFix",

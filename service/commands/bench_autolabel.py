@@ -72,6 +72,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--look", choices=LOOK_CHOICES, default="plain", help="look family of the frames"
     )
+    parser.add_argument(
+        "--lane-model",
+        default="settings",
+        help="comma-separated lane models to decode every drive with, one curve each on the "
+        "same drives: settings (the settings' own), independent (v1: every fix independent), "
+        "offset (v2: the GNSS offset in the state)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the curve as JSON here")
 
 
@@ -99,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
     from service.batch.autolabel import (
         DEFAULT_MARGIN_S,
         DEFAULT_MIN_POSTERIOR,
+        LANE_MODELS,
         AutolabelOptions,
         label_drive,
         label_quality,
@@ -117,6 +125,12 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"{msg}")
     if not args.thresholds or not args.margins:
         raise CommandError("give at least one threshold and margin")
+    kinds = [k.strip() for k in args.lane_model.split(",") if k.strip()]
+    unknown = [k for k in kinds if k not in LANE_MODELS]
+    if not kinds or unknown:
+        raise CommandError(
+            f"--lane-model: expected some of {', '.join(LANE_MODELS)}, got {args.lane_model!r}"
+        )
     paths = [Path(p) for p in args.map] if args.map else [MAPS_ROOT / m for m in DEFAULT_MAPS]
     reserved = {p.resolve() for p in eval_maps()}
     for p in paths:
@@ -126,13 +140,13 @@ def run(args: argparse.Namespace) -> int:
             raise CommandError(f"no map {p}")
     gnss = gnss_with_sigma(args.sigma)
     loose = AutolabelOptions(min_posterior=min(args.thresholds), margin_s=0.0)
-    scored = []
+    scored: dict[str, list] = {k: [] for k in kinds}  # lane model -> (drive, truth) pairs
     per_map = []
     try:
         with tempfile.TemporaryDirectory(prefix="lanenav-bench-autolabel-") as tmp:
             for m, path in enumerate(paths):
                 hdmap = load_map(path)
-                lane_model = lane_model_for(hdmap)
+                lane_models = {k: lane_model_for(hdmap, k) for k in kinds}
                 for d in range(args.drives):
                     seed = args.seed + 1000 * m + d
                     out = Path(tmp) / f"{m:02d}_{d:02d}"
@@ -149,8 +163,10 @@ def run(args: argparse.Namespace) -> int:
                     )
                     track = read_track(out / "track.csv")
                     refs = plan_frames(track.fixes, track_path=out / "track.csv")
-                    drive = label_drive(hdmap, lane_model, track, refs, loose)
-                    scored.append((drive, read_truth(out / "truth.csv")))
+                    truth = read_truth(out / "truth.csv")
+                    for k, lane_model in lane_models.items():
+                        drive = label_drive(hdmap, lane_model, track, refs, loose)
+                        scored[k].append((drive, truth))
                     per_map.append(
                         {
                             "map": map_name(path),
@@ -161,23 +177,36 @@ def run(args: argparse.Namespace) -> int:
                     )
     except (BatchError, DatagenError, MapMatchError, OSError, ValueError) as e:
         raise CommandError(str(e)) from e
-    points = label_quality(scored, args.thresholds, args.margins)
-    # per drive at the defaults: are wrong labels spread thinly, or whole drives?
-    for record, pair in zip(per_map, scored, strict=True):
-        (q,) = label_quality([pair], [DEFAULT_MIN_POSTERIOR], [DEFAULT_MARGIN_S])
-        record.update(kept_at_default=q.kept, correct_at_default=q.correct)
-    fixes = sum(len(d.labels) for d, _ in scored)
+    fixes = sum(r["fixes"] for r in per_map)
     changes = sum(r["lane_changes"] for r in per_map)
     print(
-        f"{len(scored)} drives on {len(paths)} training maps, {fixes} fixes, {changes} true "
+        f"{len(per_map)} drives on {len(paths)} training maps, {fixes} fixes, {changes} true "
         f"lane changes; GNSS lateral sigma {args.sigma:g} m, look {args.look}"
     )
-    with_kept = [r for r in per_map if r["kept_at_default"]]
+    curves = {}
+    for k in kinds:
+        points = label_quality(scored[k], args.thresholds, args.margins)
+        # per drive at the defaults: are wrong labels spread thinly, or whole drives?
+        drives = []
+        for record, pair in zip(per_map, scored[k], strict=True):
+            (q,) = label_quality([pair], [DEFAULT_MIN_POSTERIOR], [DEFAULT_MARGIN_S])
+            drives.append({**record, "kept_at_default": q.kept, "correct_at_default": q.correct})
+        _print_curve(k, points, drives, DEFAULT_MIN_POSTERIOR, DEFAULT_MARGIN_S)
+        curves[k] = {"drives": drives, "points": [_point_json(p) for p in points]}
+    if args.json:
+        doc = {"sigma_m": args.sigma, "look": args.look, "lane_models": curves}
+        args.json.write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+def _print_curve(kind: str, points, drives: list[dict], min_posterior: float, margin_s: float):
+    with_kept = [r for r in drives if r["kept_at_default"]]
     clean = sum(1 for r in with_kept if r["correct_at_default"] == r["kept_at_default"])
     bad = sum(1 for r in with_kept if r["correct_at_default"] < 0.5 * r["kept_at_default"])
+    print(f"\nlane model: {kind}")
     print(
-        f"at the defaults (posterior >= {DEFAULT_MIN_POSTERIOR:g}, margin {DEFAULT_MARGIN_S:g} "
-        f"s) {len(with_kept)} drives keep frames: every label right in {clean}, most labels "
+        f"at the defaults (posterior >= {min_posterior:g}, margin {margin_s:g} s) "
+        f"{len(with_kept)} drives keep frames: every label right in {clean}, most labels "
         f"wrong in {bad}"
     )
     print(
@@ -194,28 +223,15 @@ def run(args: argparse.Namespace) -> int:
             f"{pct(p.correct_share)} ({p.correct}/{p.kept}) | {p.kept_multi}, "
             f"{pct(p.correct_share_multi)} |"
         )
-    if args.json:
-        args.json.write_text(
-            json.dumps(
-                {
-                    "sigma_m": args.sigma,
-                    "look": args.look,
-                    "drives": per_map,
-                    "points": [
-                        {
-                            "min_posterior": p.min_posterior,
-                            "margin_s": p.margin_s,
-                            "fixes": p.fixes,
-                            "kept": p.kept,
-                            "correct": p.correct,
-                            "kept_multi": p.kept_multi,
-                            "correct_multi": p.correct_multi,
-                        }
-                        for p in points
-                    ],
-                },
-                indent=2,
-            )
-            + "\n"
-        )
-    return 0
+
+
+def _point_json(p) -> dict:
+    return {
+        "min_posterior": p.min_posterior,
+        "margin_s": p.margin_s,
+        "fixes": p.fixes,
+        "kept": p.kept,
+        "correct": p.correct,
+        "kept_multi": p.kept_multi,
+        "correct_multi": p.correct_multi,
+    }

@@ -197,3 +197,37 @@ def test_bench_autolabel__refuses_a_reserved_map(capsys):
     reserved = MAPS_ROOT / RESERVED_FOR_EVAL[0]
     assert main(["bench", "autolabel", "--map", str(reserved), "--drives", "1"]) == 2
     assert "reserved for evaluation" in capsys.readouterr().err
+
+
+def test_lane_model_for__variants_whatever_the_settings(hdmap, monkeypatch):
+    from service.batch.autolabel import lane_model_for
+
+    monkeypatch.setenv("LANENAV_GNSS_OFFSET_SHARE", "0.5")
+    monkeypatch.setenv("LANENAV_GNSS_OFFSET_CELLS", "5")
+    assert lane_model_for(hdmap, "settings").params.gnss_offset_share == 0.5
+    v1 = lane_model_for(hdmap, "independent").params
+    assert (v1.gnss_offset_share, v1.gnss_offset_cells, v1.gnss_scale_factors) == (0.0, 1, (1.0,))
+    v2 = lane_model_for(hdmap, "offset").params
+    assert (v2.gnss_offset_share, v2.gnss_offset_cells, v2.gnss_white_prior) == (0.75, 15, 0.5)
+    assert v2.lane_change_tau_s == v1.lane_change_tau_s  # the rest from the settings
+    with pytest.raises(ValueError, match="lane model must be one of"):
+        lane_model_for(hdmap, "v3")
+
+
+def test_bench_autolabel__one_curve_per_lane_model_on_the_same_drives(map_path, tmp_path, capsys):
+    out = tmp_path / "curve.json"
+    argv = ["bench", "autolabel", "--map", str(map_path), "--drives", "1", "--seconds", "8"]
+    argv += ["--thresholds", "0.5,0.99", "--margins", "0", "--json", str(out)]
+    assert main([*argv, "--lane-model", "independent,offset"]) == 0
+    text = capsys.readouterr().out
+    assert "lane model: independent" in text and "lane model: offset" in text
+    doc = json.loads(out.read_text())
+    curves = doc["lane_models"]
+    assert list(curves) == ["independent", "offset"]
+    fixes = {c["points"][0]["fixes"] for c in curves.values()}
+    assert len(fixes) == 1 and fixes.pop() > 0  # the same drives, every fix counted
+    for c in curves.values():
+        loose, strict = c["points"]
+        assert strict["kept"] <= loose["kept"] <= loose["fixes"]
+    assert main([*argv, "--lane-model", "v3"]) == 2
+    assert "--lane-model: expected some of settings, independent, offset" in capsys.readouterr().err
