@@ -9,7 +9,8 @@ camera**: that is what makes the labels independent of the network they will tra
 Per fix (:func:`label_drive`):
 
 1. decode the drive with the lane model and no camera term (:func:`decode_without_camera`,
-   the one call into the lane model);
+   the one call into the lane model); by default the model with the lateral GNSS offset
+   in its state (:data:`DEFAULT_LANE_MODEL`), since no frame is used;
 2. keep the fix when its smoothed posterior of the decoded (Viterbi) lane is at least
    ``min_posterior`` and it lies at least ``margin_s`` seconds from every lane change of
    the decoded sequence (the moment of a change is the least certain part of a drive,
@@ -53,9 +54,16 @@ log = logging.getLogger(__name__)
 #: Default smoothed-posterior threshold and lane-change margin (seconds): the pair of
 #: ``lanenav bench autolabel``'s grid with the most correct labels among those that keep
 #: at least 40 % of the fixes, on simulated drives of the training maps at GNSS sigma
-#: 2.5 m (MODEL.md "Fleet self-training"). The simulator's lane changes take 4 s.
-DEFAULT_MIN_POSTERIOR = 0.999
+#: 2.5 m, decoded with the default lane model (MODEL.md "Fleet self-training"). The
+#: simulator's lane changes take 4 s.
+DEFAULT_MIN_POSTERIOR = 0.98
 DEFAULT_MARGIN_S = 5.0
+#: The lane model autolabel decodes with (:data:`LANE_MODELS`): the GNSS offset in the
+#: state. Autolabel decodes without the camera, the case where the offset state helps
+#: (a lasting GNSS error is counted once, not once per fix); it kept more correct labels
+#: than the independent-fix model at every kept share of the curve (MODEL.md). The
+#: service (``/localize``, ``lanenav correct``) keeps the settings' model.
+DEFAULT_LANE_MODEL = "offset"
 
 # Why a fix was not kept, in the order the checks run (one reason per fix).
 UNUSABLE = "unusable fix"
@@ -69,14 +77,56 @@ MANIFEST_FORMAT = "lanenav.autolabel"
 MANIFEST_VERSION = 1
 
 
+def _independent(p: LaneModelParams) -> LaneModelParams:
+    """Every fix an independent measurement of its stated accuracy (lane model v1, the
+    service's default): no GNSS offset in the state, one scale."""
+    return replace(
+        p,
+        gnss_offset_share=0.0,
+        gnss_offset_cells=1,
+        gnss_scale_factors=(1.0,),
+        gnss_scale_prior=(1.0,),
+        gnss_white_prior=0.0,
+    )
+
+
+def _offset(p: LaneModelParams) -> LaneModelParams:
+    """The lateral GNSS offset in the state (lane model v2): issue 24's tested setting
+    (docs/BENCHMARKS.md "Lane model v2: default"), the other parameters the settings'."""
+    return replace(
+        p,
+        gnss_offset_share=0.75,
+        gnss_offset_cells=15,
+        gnss_scale_factors=(0.5, 1.0, 2.0),
+        gnss_scale_prior=(0.25, 0.5, 0.25),
+        gnss_white_prior=0.5,
+    )
+
+
+#: The lane models a drive can be decoded with, from the settings' parameters:
+#: ``settings`` as they are (the service's model), ``independent`` (v1) and ``offset``
+#: (v2) whatever the settings say about the GNSS error.
+LANE_MODELS: dict[str, Callable[[LaneModelParams], LaneModelParams]] = {
+    "settings": lambda p: p,
+    "independent": _independent,
+    "offset": _offset,
+}
+
+
 @dataclass(frozen=True, slots=True)
 class AutolabelOptions:
-    """``min_posterior`` in (0, 1]; ``margin_s`` >= 0 seconds (see the module docstring)."""
+    """``min_posterior`` in (0, 1]; ``margin_s`` >= 0 seconds (see the module docstring);
+    ``lane_model`` one of :data:`LANE_MODELS`, what the drives are decoded with."""
 
     min_posterior: float = DEFAULT_MIN_POSTERIOR
     margin_s: float = DEFAULT_MARGIN_S
+    lane_model: str = DEFAULT_LANE_MODEL
 
     def __post_init__(self) -> None:
+        if self.lane_model not in LANE_MODELS:
+            raise ValueError(
+                f"lane_model must be one of {', '.join(LANE_MODELS)}, got {self.lane_model!r}"
+            )
         if not 0.0 < self.min_posterior <= 1.0:
             raise ValueError(f"min_posterior must be in (0, 1], got {self.min_posterior}")
         if not (self.margin_s >= 0.0 and math.isfinite(self.margin_s)):
@@ -199,43 +249,7 @@ def decode_without_camera(
     return decoded, skipped
 
 
-def _independent(p: LaneModelParams) -> LaneModelParams:
-    """Every fix an independent measurement of its stated accuracy (lane model v1, the
-    service's default): no GNSS offset in the state, one scale."""
-    return replace(
-        p,
-        gnss_offset_share=0.0,
-        gnss_offset_cells=1,
-        gnss_scale_factors=(1.0,),
-        gnss_scale_prior=(1.0,),
-        gnss_white_prior=0.0,
-    )
-
-
-def _offset(p: LaneModelParams) -> LaneModelParams:
-    """The lateral GNSS offset in the state (lane model v2): issue 24's tested setting
-    (docs/BENCHMARKS.md "Lane model v2: default"), the other parameters the settings'."""
-    return replace(
-        p,
-        gnss_offset_share=0.75,
-        gnss_offset_cells=15,
-        gnss_scale_factors=(0.5, 1.0, 2.0),
-        gnss_scale_prior=(0.25, 0.5, 0.25),
-        gnss_white_prior=0.5,
-    )
-
-
-#: The lane models a drive can be decoded with, from the settings' parameters:
-#: ``settings`` as they are (the service's model), ``independent`` (v1) and ``offset``
-#: (v2) whatever the settings say about the GNSS error.
-LANE_MODELS: dict[str, Callable[[LaneModelParams], LaneModelParams]] = {
-    "settings": lambda p: p,
-    "independent": _independent,
-    "offset": _offset,
-}
-
-
-def lane_model_for(hdmap: Any, kind: str = "settings") -> LaneModel:
+def lane_model_for(hdmap: Any, kind: str = DEFAULT_LANE_MODEL) -> LaneModel:
     """A lane model of :data:`LANE_MODELS` on ``hdmap``."""
     if kind not in LANE_MODELS:
         raise ValueError(f"lane model must be one of {', '.join(LANE_MODELS)}, got {kind!r}")
@@ -402,6 +416,7 @@ def write_labelled_folder(
         "map": map_path,
         "min_posterior": options.min_posterior,
         "margin_s": options.margin_s,
+        "lane_model": options.lane_model,
         "drives": per_drive,
         "files": files,
     }
@@ -502,6 +517,7 @@ def label_quality(
 
 
 __all__ = [
+    "DEFAULT_LANE_MODEL",
     "DEFAULT_MARGIN_S",
     "DEFAULT_MIN_POSTERIOR",
     "LANE_MODELS",

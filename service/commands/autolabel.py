@@ -58,6 +58,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: see MODEL.md 'Fleet self-training'; the summary prints it)",
     )
 
+    parser.add_argument(
+        "--lane-model",
+        default=None,
+        metavar="KIND",
+        help="lane model to decode with: offset (the GNSS offset in the state; the default, "
+        "measured best without frames, MODEL.md 'Fleet self-training'), independent (every "
+        "fix independent) or settings (the service's own, from LANENAV_GNSS_*)",
+    )
+
 
 def _track_file(drive: Path) -> Path:
     return drive / "track.csv" if drive.is_dir() else drive
@@ -68,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from mapmatch.errors import MapMatchError
     from model.errors import ModelError
     from service.batch.autolabel import (
+        DEFAULT_LANE_MODEL,
         DEFAULT_MARGIN_S,
         DEFAULT_MIN_POSTERIOR,
         AutolabelOptions,
@@ -91,16 +101,18 @@ def run(args: argparse.Namespace) -> int:
             if args.min_posterior is None
             else args.min_posterior,
             margin_s=DEFAULT_MARGIN_S if args.margin is None else args.margin,
+            lane_model=DEFAULT_LANE_MODEL if args.lane_model is None else args.lane_model,
         )
     except ValueError as e:
         msg = str(e).replace("min_posterior", "--min-posterior").replace("margin_s", "--margin")
+        msg = msg.replace("lane_model", "--lane-model")
         raise CommandError(msg) from e
     map_path = args.map or DEFAULT_MAP_PATH
     try:
         check_out_dir(args.out)
         origin = None if args.map_origin is None else parse_origin(args.map_origin)
         hdmap = load_map(map_path, origin=origin)
-        lane_model = lane_model_for(hdmap)
+        lane_model = lane_model_for(hdmap, options.lane_model)
         drives = []
         for drive in args.drives:
             path = _track_file(drive)
@@ -121,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
     share = summary.kept / summary.fixes if summary.fixes else 0.0
     print(
         f"kept {summary.kept} of {summary.fixes} fixes ({100 * share:.1f} %) at posterior >= "
-        f"{options.min_posterior:g}, >= {options.margin_s:g} s from a lane change -> {args.out}"
+        f"{options.min_posterior:g}, >= {options.margin_s:g} s from a lane change (lane model "
+        f"{options.lane_model}) -> {args.out}"
     )
     for reason, n in summary.reasons.items():
         print(f"  not kept, {reason}: {n}")

@@ -74,10 +74,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--lane-model",
-        default="settings",
+        default="offset",
         help="comma-separated lane models to decode every drive with, one curve each on the "
-        "same drives: settings (the settings' own), independent (v1: every fix independent), "
-        "offset (v2: the GNSS offset in the state)",
+        "same drives: offset (v2: the GNSS offset in the state, autolabel's default), "
+        "independent (v1: every fix independent), settings (the settings' own, the service's)",
     )
     parser.add_argument("--json", type=Path, default=None, help="write the curve as JSON here")
 

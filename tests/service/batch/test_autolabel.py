@@ -65,6 +65,7 @@ def test_autolabel__kept_frames_carry_the_simulators_true_lane(labelled, drive_d
         # the file is the frame the track names, byte for byte
         assert (labelled / row["file"]).read_bytes() == (drive_dir / src["image"]).read_bytes()
         assert src["track"] == str(drive_dir / "track.csv") and src["map_lane_id"]
+    assert manifest["lane_model"] == "offset"  # autolabel's own default, not the service's
 
 
 def test_autolabel__folder_reads_as_training_data(labelled):
@@ -94,6 +95,7 @@ def test_autolabel__bad_input_is_one_line_and_exit_2(
         ([track, "--out", str(labelled)], "not an empty folder"),
         ([str(tmp_path / "nope.csv"), "--out", str(tmp_path / "c")], "not found"),
         ([track, track, "--images", str(drive_dir), "--out", str(tmp_path / "d")], "single"),
+        ([track, "--out", str(tmp_path / "e"), "--lane-model", "v3"], "--lane-model"),
     ]
     before = sorted(p.name for p in labelled.iterdir())
     for argv, words in cases:
@@ -124,7 +126,8 @@ def test_decide__one_reason_per_fix_in_order():
 
 
 def test_autolabel_options__refuse_out_of_range():
-    for kw in ({"min_posterior": 0.0}, {"min_posterior": 1.01}, {"margin_s": -0.5}):
+    bad = ({"min_posterior": 0.0}, {"min_posterior": 1.01}, {"margin_s": -0.5}, {"lane_model": "x"})
+    for kw in bad:
         with pytest.raises(ValueError):
             AutolabelOptions(**kw)
 
