@@ -4,8 +4,8 @@ Drives come from :func:`service.datagen.drive.simulate_drive` (the path of ``lan
 simulate-drive``) on training maps only (the maps reserved for evaluation are refused),
 with the simulator's usual GNSS error (a lateral bias per drive, a Gauss-Markov walk,
 white noise, dropouts) scaled so that its lateral sigma is ``--sigma`` metres. Each
-drive is decoded once without the camera (:func:`service.batch.autolabel.label_drive`)
-and scored against the simulator's truth over a grid of posterior thresholds and
+drive is decoded without the camera (:func:`service.batch.autolabel.label_drive`), once
+per ``--lane-model`` (one curve each, on the same drives), and scored against the simulator's truth over a grid of posterior thresholds and
 lane-change margins: the share of fixes kept, and the share of kept fixes whose label
 (left and right) equals the truth. Frames play no part in the labels, so they are
 rendered small.
