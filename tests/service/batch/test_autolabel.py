@@ -65,6 +65,7 @@ def test_autolabel__kept_frames_carry_the_simulators_true_lane(labelled, drive_d
         # the file is the frame the track names, byte for byte
         assert (labelled / row["file"]).read_bytes() == (drive_dir / src["image"]).read_bytes()
         assert src["track"] == str(drive_dir / "track.csv") and src["map_lane_id"]
+    assert manifest["lane_model"] == "offset"  # autolabel's own default, not the service's
 
 
 def test_autolabel__folder_reads_as_training_data(labelled):
@@ -94,6 +95,7 @@ def test_autolabel__bad_input_is_one_line_and_exit_2(
         ([track, "--out", str(labelled)], "not an empty folder"),
         ([str(tmp_path / "nope.csv"), "--out", str(tmp_path / "c")], "not found"),
         ([track, track, "--images", str(drive_dir), "--out", str(tmp_path / "d")], "single"),
+        ([track, "--out", str(tmp_path / "e"), "--lane-model", "v3"], "--lane-model"),
     ]
     before = sorted(p.name for p in labelled.iterdir())
     for argv, words in cases:
@@ -124,7 +126,8 @@ def test_decide__one_reason_per_fix_in_order():
 
 
 def test_autolabel_options__refuse_out_of_range():
-    for kw in ({"min_posterior": 0.0}, {"min_posterior": 1.01}, {"margin_s": -0.5}):
+    bad = ({"min_posterior": 0.0}, {"min_posterior": 1.01}, {"margin_s": -0.5}, {"lane_model": "x"})
+    for kw in bad:
         with pytest.raises(ValueError):
             AutolabelOptions(**kw)
 
@@ -197,3 +200,37 @@ def test_bench_autolabel__refuses_a_reserved_map(capsys):
     reserved = MAPS_ROOT / RESERVED_FOR_EVAL[0]
     assert main(["bench", "autolabel", "--map", str(reserved), "--drives", "1"]) == 2
     assert "reserved for evaluation" in capsys.readouterr().err
+
+
+def test_lane_model_for__variants_whatever_the_settings(hdmap, monkeypatch):
+    from service.batch.autolabel import lane_model_for
+
+    monkeypatch.setenv("LANENAV_GNSS_OFFSET_SHARE", "0.5")
+    monkeypatch.setenv("LANENAV_GNSS_OFFSET_CELLS", "5")
+    assert lane_model_for(hdmap, "settings").params.gnss_offset_share == 0.5
+    v1 = lane_model_for(hdmap, "independent").params
+    assert (v1.gnss_offset_share, v1.gnss_offset_cells, v1.gnss_scale_factors) == (0.0, 1, (1.0,))
+    v2 = lane_model_for(hdmap, "offset").params
+    assert (v2.gnss_offset_share, v2.gnss_offset_cells, v2.gnss_white_prior) == (0.75, 15, 0.5)
+    assert v2.lane_change_tau_s == v1.lane_change_tau_s  # the rest from the settings
+    with pytest.raises(ValueError, match="lane model must be one of"):
+        lane_model_for(hdmap, "v3")
+
+
+def test_bench_autolabel__one_curve_per_lane_model_on_the_same_drives(map_path, tmp_path, capsys):
+    out = tmp_path / "curve.json"
+    argv = ["bench", "autolabel", "--map", str(map_path), "--drives", "1", "--seconds", "8"]
+    argv += ["--thresholds", "0.5,0.99", "--margins", "0", "--json", str(out)]
+    assert main([*argv, "--lane-model", "independent,offset"]) == 0
+    text = capsys.readouterr().out
+    assert "lane model: independent" in text and "lane model: offset" in text
+    doc = json.loads(out.read_text())
+    curves = doc["lane_models"]
+    assert list(curves) == ["independent", "offset"]
+    fixes = {c["points"][0]["fixes"] for c in curves.values()}
+    assert len(fixes) == 1 and fixes.pop() > 0  # the same drives, every fix counted
+    for c in curves.values():
+        loose, strict = c["points"]
+        assert strict["kept"] <= loose["kept"] <= loose["fixes"]
+    assert main([*argv, "--lane-model", "v3"]) == 2
+    assert "--lane-model: expected some of settings, independent, offset" in capsys.readouterr().err
