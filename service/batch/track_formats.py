@@ -26,14 +26,12 @@ Python's recursion limit is a :class:`TrackError` naming the place, never a trac
 from __future__ import annotations
 
 import csv
-import gc
 import json
 import logging
 import math
 import re
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from datetime import UTC, datetime
 from operator import attrgetter
@@ -413,20 +411,6 @@ def _make_fix(
         problem=f"{where}: " + "; ".join(problems) if problems else None,
         speed_mps=speed_mps,
     )
-
-
-@contextmanager
-def gc_paused() -> Iterator[None]:
-    """No cyclic garbage collection while a track is read: reading makes hundreds of
-    thousands of objects and no cycles, and every collection would walk all of them again
-    (a third of a 200 000-row read). Collection resumes after, as it was."""
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if enabled:
-            gc.enable()
 
 
 @dataclass(frozen=True, slots=True)

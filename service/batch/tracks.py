@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapmatch.nogc import no_cyclic_gc
 from service.batch.errors import TrackError
 from service.batch.geo import enu_m, headings_deg
 from service.batch.track_formats import (
@@ -40,7 +41,6 @@ from service.batch.track_formats import (
     ReadOptions,
     TrackFix,
     csv_columns,
-    gc_paused,
     parse_time_s,
     read_csv,
     read_geojson,
@@ -166,7 +166,7 @@ def read_track(
     suffix = p.suffix.lower()
     if frame == "map" and suffix in (".gpx", ".geojson", ".json"):
         raise TrackError(f"{p}: --frame map applies to CSV tracks with x, y columns")
-    with gc_paused():
+    with no_cyclic_gc():
         fixes = _read_fixes(p, suffix, warnings, opt, assumed_speed_mps)
     for w in warnings:
         log.warning(w)

@@ -351,7 +351,8 @@ def _bench_read(n: int) -> None:
     3 each."""
     import tempfile
 
-    from service.batch.track_formats import ReadOptions, gc_paused, read_csv
+    from mapmatch.nogc import no_cyclic_gc
+    from service.batch.track_formats import ReadOptions, read_csv
     from service.batch.tracks import read_track
     from service.settings import default_track_limits
 
@@ -362,7 +363,7 @@ def _bench_read(n: int) -> None:
         times = []
         for _ in range(3):
             t0 = time.perf_counter()
-            with gc_paused():  # as read_track reads, for both readers
+            with no_cyclic_gc():  # as read_track reads, for both readers
                 f()
             times.append(time.perf_counter() - t0)
         return min(times)
