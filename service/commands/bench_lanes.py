@@ -41,11 +41,12 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from service.batch.autolabel import LANE_MODELS
 from service.commands.errors import CommandError
 
 KINDS = ("white", "constant", "drift")
@@ -233,21 +234,9 @@ def gnss_error(
 # ------------------------------------------------------------------ methods
 
 
-def _independent(p):
-    """The lane model before the offset state (main until issue 24): every fix an
-    independent measurement of its stated accuracy."""
-    return replace(
-        p,
-        gnss_offset_share=0.0,
-        gnss_offset_cells=1,
-        gnss_scale_factors=(1.0,),
-        gnss_scale_prior=(1.0,),
-        gnss_white_prior=0.0,
-    )
-
-
 #: Lane model variants compared: name -> parameters from the settings' ones.
-VARIANTS: dict[str, Callable] = {"independent": _independent, "offset": lambda p: p}
+#: ``independent`` is autolabel's v1 set (one definition); ``offset`` the settings as they are.
+VARIANTS: dict[str, Callable] = {"independent": LANE_MODELS["independent"], "offset": lambda p: p}
 
 
 def _run_condition(trajs, hdmap, models, kind, sigma, stated, args, timing):
