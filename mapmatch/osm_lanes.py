@@ -556,23 +556,22 @@ def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
             if not cand:
                 continue
             h_in = _heading(a.center[-1] - a.center[-2])
-            # NB: ``outs`` is narrowed to what ``a`` may reach, and the next carriageway
-            # arriving at this node picks its candidates from that narrowed list.
-            outs, ds = [], []
+            # What ``a`` may reach; ``outs`` itself stays whole for the next arrival.
+            reach, ds = [], []
             for b in cand:
                 d = (_heading(b.center[1] - b.center[0]) - h_in + 180.0) % 360.0 - 180.0
                 if abs(d) <= UTURN_DEG:
-                    outs.append(b)
+                    reach.append(b)
                     ds.append(d)
-            if not outs:
+            if not reach:
                 continue
             if node not in junction:
                 # two ways meeting: lanes go on directly
-                for b in outs:
+                for b in reach:
                     for i, j in enumerate(_targets(len(a.lanes), len(b.lanes), "straight")):
                         succ[a.lanes[i].id].append(b.lanes[j].id)
                 continue
-            for b, side, serve in _turn_plan(a, outs, ds):
+            for b, side, serve in _turn_plan(a, reach, ds):
                 serve = sorted(set(serve))
                 tgt = _targets(len(serve), len(b.lanes), side)
                 hint = f"{a.name}>{b.name}"

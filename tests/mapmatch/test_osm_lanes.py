@@ -225,3 +225,38 @@ def test_helsinki__turn_lanes_targets(helsinki):
     assert r.lane_count == 4 and r.lanes[0].id == lane0
     assert helsinki.guidance(r, 3, maneuver="left").target_lanes == (0, 1)
     assert helsinki.guidance(r, 0, maneuver="straight").target_lanes == (2, 3)
+
+
+# ---------------------------------------------------------------------------------------
+# The lane graph through junctions and split ways
+
+
+def _roads_after_junction(m, lane_id: str) -> set[str]:
+    """Carriageways (lane id up to the lane index) that the connectors leaving
+    ``lane_id`` lead into."""
+    out = set()
+    for c in m.lane_info(lane_id).successors:
+        for s in m.lane_info(c).successors:
+            out.add(s.rstrip("0123456789"))
+    return out
+
+
+def test_osm__every_arm_of_a_crossing_reaches_the_other_three(tmp_path):
+    """Regression: the outgoing carriageways narrowed for one arriving carriageway were
+    reused for the next one at the same node, so the second arm lost the reverse
+    direction of the first (here its straight-on road)."""
+    two_way = {"highway": "residential"}
+    p, _ = _osm(
+        tmp_path,
+        {
+            1: ([(0.0, 0.0), (100.0, 0.0)], two_way),  # west arm
+            2: ([(100.0, 0.0), (200.0, 0.0)], two_way),  # east arm
+            3: ([(100.0, 0.0), (100.0, 100.0)], two_way),  # north arm
+            4: ([(100.0, 0.0), (100.0, -100.0)], two_way),  # south arm
+        },
+    )
+    m = load_map(p)
+    arriving = {"w1.0:f": "w1.0:b", "w2.0:b": "w2.0:f", "w3.0:b": "w3.0:f", "w4.0:b": "w4.0:f"}
+    leaving = set(arriving.values())
+    for a, own_reverse in arriving.items():
+        assert _roads_after_junction(m, f"{a}0") == leaving - {own_reverse}, a
