@@ -23,8 +23,16 @@ whose lanes are offsets of the way:
   that ends at the junction say which lanes serve which turn (``left``, ``slight_left``,
   ``sharp_left`` -> left, likewise right, ``through``/none -> straight); without it the
   leftmost lane turns left, the rightmost turns right, every lane goes straight; the lanes
-  of a road are trimmed back by ``JUNCTION_TRIM_M`` at junctions to leave room for them;
-- at a node where exactly two ways meet, lanes continue directly.
+  of a road are trimmed back by ``JUNCTION_TRIM_M`` at junctions to leave room for them.
+  The connectors of one turn are one carriageway that spans the road it joins: every lane
+  of that road is reached (from the serving lane whose target is nearest), so a fix in the
+  junction is answered among the lanes the car may be entering, with the lane model's
+  doubt between them, not as a one-lane road;
+- at a node where exactly two ways meet (a way split mid-road), lanes continue lane to
+  lane: the same lane when the counts match; lanes added open on the side ``turn:lanes``
+  of the wider way puts a turn pocket (leading left-only lanes), else on the right; lanes
+  that end are those ``turn:lanes`` mark ``merge_to_right`` at the left edge, else the
+  right edge; each joins its nearest lane (see ``_through_pairs``).
 
 Lane ids are ``"w<way>.<piece>:<f|b><k>"`` (k from the left in travel direction, 0-based),
 connectors ``"<from lane>><to lane>"``; carriageways ``"w<way>.<piece>:<f|b>"``. Every lane is
@@ -121,6 +129,9 @@ class _Carriageway:
     end_node: int
     lanes: list[RawLane]
     turns: list[set[str]] | None  # per lane, from turn:lanes (only on the way's last piece)
+    #: per lane, the raw ``turn:lanes`` tokens of the way's direction (on every piece): a
+    #: split way's lanes that start or end there (pockets, merges) are told by them
+    lane_tokens: list[set[str]] | None
     widths: list[float]
     center: np.ndarray  # way piece in travel direction (untrimmed), for headings
 
@@ -232,7 +243,11 @@ def _lane_layout(w: _Way, where: str, problems: list[str]):
     return wf, wb, w_both, left_edge, oneway == "-1"
 
 
-def _turns(w: _Way, key: str, n: int, where: str, problems: list[str]) -> list[set[str]] | None:
+def _turn_tokens(
+    w: _Way, key: str, n: int, where: str, problems: list[str]
+) -> list[set[str]] | None:
+    """The raw tokens of ``turn:lanes``-style tag ``key`` per lane (``"none"`` for an empty
+    lane), or None when the way has no such tag or it does not give ``n`` lanes."""
     v = w.tags.get(key)
     if v is None:
         return None
@@ -240,13 +255,16 @@ def _turns(w: _Way, key: str, n: int, where: str, problems: list[str]) -> list[s
     if len(parts) != n:
         problems.append(f"{where}: {key}={v!r} has {len(parts)} lanes, not {n}; ignored")
         return None
-    out = []
-    for p in parts:
-        kinds = {
-            _TURN.get(tok.strip(), "straight") for tok in p.split(";") if tok.strip() != "reverse"
-        }
-        out.append(kinds or {"straight"})
-    return out
+    return [{tok.strip() or "none" for tok in p.split(";")} for p in parts]
+
+
+def _turn_classes(tokens: list[set[str]] | None) -> list[set[str]] | None:
+    """Per lane, the turn classes (``left``/``straight``/``right``) its tokens serve."""
+    if tokens is None:
+        return None
+    return [
+        {_TURN.get(t, "straight") for t in ts if t != "reverse"} or {"straight"} for ts in tokens
+    ]
 
 
 def load_osm_lanes(path: str, strict: bool = False) -> RawMap:
@@ -316,10 +334,10 @@ def _way_carriageways(
         [0] + [k for k in range(1, len(w.nodes) - 1) if uses[w.nodes[k]] > 1] + [len(w.nodes) - 1]
     )
     pieces = list(zip(cuts[:-1], cuts[1:], strict=True))
-    tf = _turns(w, "turn:lanes:forward" if wb else "turn:lanes", len(wf), where, problems)
+    tf = _turn_tokens(w, "turn:lanes:forward" if wb else "turn:lanes", len(wf), where, problems)
     if tf is None and not wb:
-        tf = _turns(w, "turn:lanes:forward", len(wf), where, problems)
-    tb = _turns(w, "turn:lanes:backward", len(wb), where, problems) if wb else None
+        tf = _turn_tokens(w, "turn:lanes:forward", len(wf), where, problems)
+    tb = _turn_tokens(w, "turn:lanes:backward", len(wb), where, problems) if wb else None
     t_c = left_edge - sum(wb) - w_both  # the centre line between the two directions
     out: list[_Carriageway] = []
     for k_piece, (a, b) in enumerate(pieces):
@@ -337,9 +355,10 @@ def _way_carriageways(
                 start_node=w.nodes[a] if forward else w.nodes[b],
                 end_node=w.nodes[b] if forward else w.nodes[a],
                 lanes=[],
-                turns=(tf if forward else tb)
+                turns=_turn_classes(tf if forward else tb)
                 if k_piece == (len(pieces) - 1 if forward else 0)
                 else None,
+                lane_tokens=tf if forward else tb,
                 widths=widths,
                 center=p if forward else p[::-1],
             )
@@ -447,6 +466,64 @@ def _targets(n_from: int, lanes_out: int, side: str) -> list[int]:
     return [
         round(i * (lanes_out - 1) / (n_from - 1)) if lanes_out > 1 else 0 for i in range(n_from)
     ]
+
+
+def _connector_pairs(serve: list[int], n_out: int, side: str) -> list[tuple[int, int]]:
+    """``(incoming lane, outgoing lane)`` of each connector of one turn, left to right.
+
+    Each serving lane (sorted) goes to its target (:func:`_targets`), and every outgoing
+    lane no serving lane targets is reached from the serving lane whose target is nearest:
+    a turn's connectors span the carriageway they join, so a fix on them is answered
+    among that carriageway's lanes (where the car may still end up) instead of among the
+    few serving lanes (one, for a turn from the edge lane: a lane count of 1 and a
+    certain lane inside a junction, which nothing measured). The order (by outgoing, then
+    incoming lane) keeps connectors from crossing."""
+    tgt = _targets(len(serve), n_out, side)
+    pairs = set(zip(serve, tgt, strict=True))
+    for j in set(range(n_out)) - set(tgt):
+        q = min(range(len(serve)), key=lambda q: (abs(tgt[q] - j), q))
+        pairs.add((serve[q], j))
+    return sorted(pairs, key=lambda p: (p[1], p[0]))
+
+
+def _edge_lanes(tokens: list[set[str]] | None, side: str, kinds: set[str]) -> int:
+    """How many lanes at the ``side`` edge (``"left"``/``"right"``) have ``turn:lanes``
+    tokens all among ``kinds``."""
+    if not tokens:
+        return 0
+    seq = tokens if side == "left" else tokens[::-1]
+    k = 0
+    while k < len(seq) and seq[k] <= kinds:
+        k += 1
+    return k
+
+
+_LEFT_ONLY = {"left", "slight_left", "sharp_left"}
+
+
+def _through_pairs(a: _Carriageway, b: _Carriageway) -> list[tuple[int, int]]:
+    """``(lane of a, lane of b)`` where a road goes on from ``a`` into ``b`` (a way
+    split mid-road): lane to lane when the counts match. Where ``b`` has more lanes, the
+    added ones open on the side its ``turn:lanes`` give turn-only lanes (a left pocket:
+    leading ``left`` lanes without ``through``), else on the right (right-hand traffic: the
+    lanes keep the road's centre line), and the edge lane of ``a`` beside them branches
+    into them. Where ``b`` has fewer, the ending lanes are those ``a``'s ``turn:lanes``
+    mark ``merge_to_right`` at the left edge (else at the right edge: ``merge_to_left`` or
+    untagged), and each joins its nearest lane of ``b``. Every lane of each side has a
+    partner, so the lane graph neither ends nor starts lanes out of nowhere."""
+    na, nb = len(a.lanes), len(b.lanes)
+    if na == nb:
+        return [(i, i) for i in range(na)]
+    if nb > na:
+        extra = nb - na
+        first = min(_edge_lanes(b.lane_tokens, "left", _LEFT_ONLY), extra)  # a left pocket
+        pairs = [(i, i + first) for i in range(na)]
+        pairs += [(0, j) for j in range(first)]
+        pairs += [(na - 1, j) for j in range(first + na, nb)]
+        return sorted(pairs, key=lambda p: (p[1], p[0]))
+    extra = na - nb
+    drop_left = min(_edge_lanes(a.lane_tokens, "left", {"merge_to_right"}), extra)
+    return [(i, min(max(i - drop_left, 0), nb - 1)) for i in range(na)]
 
 
 def _sides(ds: list[float], turns: list[set[str]] | None) -> list[str]:
@@ -568,14 +645,14 @@ def _connect(cws: list[_Carriageway], warnings: list[str]) -> list[RawLane]:
             if node not in junction:
                 # two ways meeting: lanes go on directly
                 for b in reach:
-                    for i, j in enumerate(_targets(len(a.lanes), len(b.lanes), "straight")):
+                    for i, j in _through_pairs(a, b):
                         succ[a.lanes[i].id].append(b.lanes[j].id)
                 continue
             for b, side, serve in _turn_plan(a, reach, ds):
-                serve = sorted(set(serve))
-                tgt = _targets(len(serve), len(b.lanes), side)
                 hint = f"{a.name}>{b.name}"
-                for k, (i, j) in enumerate(zip(serve, tgt, strict=True)):
+                for k, (i, j) in enumerate(
+                    _connector_pairs(sorted(set(serve)), len(b.lanes), side)
+                ):
                     c = _connector(
                         a.lanes[i], b.lanes[j], side, f"{a.lanes[i].id}>{b.lanes[j].id}", hint, k
                     )

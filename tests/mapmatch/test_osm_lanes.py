@@ -260,3 +260,75 @@ def test_osm__every_arm_of_a_crossing_reaches_the_other_three(tmp_path):
     leaving = set(arriving.values())
     for a, own_reverse in arriving.items():
         assert _roads_after_junction(m, f"{a}0") == leaving - {own_reverse}, a
+
+
+def _succ(m, lane_id: str) -> tuple[str, ...]:
+    return tuple(sorted(m.lane_info(lane_id).successors))
+
+
+def _split(tmp_path, lanes_a: int, lanes_b: int, turn_a: str | None, turn_b: str | None):
+    """One one-way road split mid-road into two ways (no junction at the node)."""
+    a = {"highway": "primary", "oneway": "yes", "lanes": str(lanes_a)}
+    b = {"highway": "primary", "oneway": "yes", "lanes": str(lanes_b)}
+    if turn_a:
+        a["turn:lanes"] = turn_a
+    if turn_b:
+        b["turn:lanes"] = turn_b
+    p, _ = _osm(
+        tmp_path, {1: ([(0.0, 0.0), (100.0, 0.0)], a), 2: ([(100.0, 0.0), (200.0, 0.0)], b)}
+    )
+    return load_map(p)
+
+
+@pytest.mark.parametrize(
+    ("lanes_a", "lanes_b", "turn_a", "turn_b", "want"),
+    [
+        # same count: lane k goes on as lane k
+        (3, 3, None, None, [("w2.0:f0",), ("w2.0:f1",), ("w2.0:f2",)]),
+        # a lane added, untagged: on the right, the right lane branches into it
+        (2, 3, None, None, [("w2.0:f0",), ("w2.0:f1", "w2.0:f2")]),
+        # a left-turn pocket opens (turn:lanes on the wider way): on the left
+        (2, 3, None, "left|through|through", [("w2.0:f0", "w2.0:f1"), ("w2.0:f2",)]),
+        # a lane ends, untagged: the right lane joins its neighbour
+        (3, 2, None, None, [("w2.0:f0",), ("w2.0:f1",), ("w2.0:f1",)]),
+        # the left lane merges to the right (turn:lanes on the ending way)
+        (3, 2, "merge_to_right|through|through", None, [("w2.0:f0",), ("w2.0:f0",), ("w2.0:f1",)]),
+    ],
+)
+def test_osm__split_way_continues_lane_to_lane(tmp_path, lanes_a, lanes_b, turn_a, turn_b, want):
+    m = _split(tmp_path, lanes_a, lanes_b, turn_a, turn_b)
+    assert [_succ(m, f"w1.0:f{i}") for i in range(lanes_a)] == want
+    # every lane of the second way is reached: no lane starts out of nowhere
+    assert all(m.lane_info(f"w2.0:f{j}").predecessors for j in range(lanes_b))
+
+
+def test_osm__turn_connectors_span_the_carriageway_they_join(tmp_path):
+    """A left turn from the one lane that serves it into a road of two lanes: the turn's
+    connectors are that road's two lanes (its lane count, each continuing into its lane),
+    not one connector answered as a carriageway of one lane (a certain lane inside a
+    junction)."""
+    one_way3 = {"highway": "primary", "oneway": "yes", "lanes": "3"}
+    two_way4 = {"highway": "primary", "lanes": "4"}
+    p, _ = _osm(
+        tmp_path,
+        {
+            1: ([(0.0, 0.0), (200.0, 0.0)], one_way3),
+            2: ([(200.0, 0.0), (350.0, 0.0)], one_way3),
+            3: ([(200.0, 0.0), (200.0, 150.0)], two_way4),  # north: the left turn
+            4: ([(200.0, 0.0), (200.0, -150.0)], two_way4),  # south: the right turn
+        },
+    )
+    m = load_map(p)
+    left = [c for c in m.lane_info("w1.0:f0").successors if ">w3.0:f" in c]
+    assert sorted(left) == ["w1.0:f0>w3.0:f0", "w1.0:f0>w3.0:f1"]
+    c = m.lane_geometry("w1.0:f0>w3.0:f1").centerline_m
+    k = len(c) // 2
+    d = c[k + 1] - c[k]
+    lat, lon = m.to_wgs84(*c[k])  # the map's own local frame
+    r = m.match(GnssFix(lat, lon, heading_deg=float(np.degrees(np.arctan2(d[0], d[1])))))
+    assert r.road_id == "w1.0:f>w3.0:f"
+    assert r.lane_count == 2
+    assert [ln.successors for ln in r.lanes] == [("w3.0:f0",), ("w3.0:f1",)]
+    # the right turn from the right lane likewise spans the south road's two lanes
+    right = [c for c in m.lane_info("w1.0:f2").successors if ">w4.0:f" in c]
+    assert sorted(right) == ["w1.0:f2>w4.0:f0", "w1.0:f2>w4.0:f1"]
