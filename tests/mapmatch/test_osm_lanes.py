@@ -332,3 +332,18 @@ def test_osm__turn_connectors_span_the_carriageway_they_join(tmp_path):
     # the right turn from the right lane likewise spans the south road's two lanes
     right = [c for c in m.lane_info("w1.0:f2").successors if ">w4.0:f" in c]
     assert sorted(right) == ["w1.0:f2>w4.0:f0", "w1.0:f2>w4.0:f1"]
+
+
+def test_helsinki__every_turn_reaches_every_lane_it_joins(helsinki):
+    """No connector carriageway narrower than the road it leads into: each turn at each
+    junction of the extract reaches all of that road's lanes."""
+    lanes_of: dict[str, set[str]] = {}
+    reached: dict[tuple[str, str], set[str]] = {}
+    for lid in helsinki.lane_ids:
+        if ">" in lid:
+            src, dst = lid.split(">")
+            reached.setdefault((src.rstrip("0123456789"), dst.rstrip("0123456789")), set()).add(dst)
+        else:
+            lanes_of.setdefault(lid.rstrip("0123456789"), set()).add(lid)
+    assert len(reached) > 1000
+    assert all(dsts == lanes_of[b] for (_a, b), dsts in reached.items())
