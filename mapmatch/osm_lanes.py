@@ -478,6 +478,8 @@ def _connector_pairs(serve: list[int], n_out: int, side: str) -> list[tuple[int,
     few serving lanes (one, for a turn from the edge lane: a lane count of 1 and a
     certain lane inside a junction, which nothing measured). The order (by outgoing, then
     incoming lane) keeps connectors from crossing."""
+    if not serve:
+        return []
     tgt = _targets(len(serve), n_out, side)
     pairs = set(zip(serve, tgt, strict=True))
     for j in set(range(n_out)) - set(tgt):
