@@ -475,9 +475,10 @@ def _connector_pairs(serve: list[int], n_out: int, side: str) -> list[tuple[int,
     lane no serving lane targets is reached from the serving lane whose target is nearest:
     a turn's connectors span the carriageway they join, so a fix on them is answered
     among that carriageway's lanes (where the car may still end up) instead of among the
-    few serving lanes (one, for a turn from the edge lane: a lane count of 1 and a
-    certain lane inside a junction, which nothing measured). The order (by outgoing, then
-    incoming lane) keeps connectors from crossing."""
+    few serving lanes (one, for a turn from the edge lane: a carriageway of one lane, so a
+    lane answered with certainty inside a junction, where nothing has told it apart from
+    the other lanes of the road ahead). The order (by outgoing, then incoming lane) keeps
+    connectors from crossing."""
     if not serve:
         return []
     tgt = _targets(len(serve), n_out, side)
