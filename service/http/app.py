@@ -23,6 +23,7 @@ from fastapi import FastAPI
 
 from service import errors
 from service.http.docs import install_docs
+from service.http.image_body import install_openapi
 from service.http.metrics import Metrics
 from service.http.middleware import (
     METRICS_STATE_KEY,
@@ -100,6 +101,7 @@ def create_app(
     app.include_router(health)
     app.include_router(api)
     install_docs(app)
+    install_openapi(app)
     # Last added is outermost: request context wraps the body limit.
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestContextMiddleware, metrics=metrics)

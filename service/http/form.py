@@ -1,8 +1,12 @@
-"""The ``POST /localize`` form below the router: repeated fields, the image's media type,
-the track token and the GNSS fix, turned into one :class:`LocalizeCall`.
+"""The fields of ``POST /localize`` below the router: repeated fields, the image's media
+type, the track token and the GNSS fix, turned into one :class:`LocalizeCall`.
 
-FastAPI validates each field's type and range (the route declares them, which also
-makes the OpenAPI contract); what needs the whole form lives here.
+The fields come either as a multipart form (the image as its ``image`` part) or, in the
+multipart-free request, as query parameters beside a raw ``image/jpeg`` / ``image/png``
+body. FastAPI validates each field's type and range (the routes declare them, which also
+makes the OpenAPI contract); :data:`FIELD_LIMITS` is the one source of those limits for
+both kinds, so that both give the same answer and the same errors. What needs the whole
+request lives here.
 """
 
 from __future__ import annotations
@@ -26,6 +30,27 @@ _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 #: Fix accuracy (68 % radius, m) assumed when the client sends none.
 DEFAULT_ACCURACY_M = 5.0
 
+#: Range and description of each field: the keywords of its ``Form(...)`` (multipart) and
+#: of its ``Query(...)`` (multipart-free request). Floats refuse inf and nan.
+FIELD_LIMITS: dict[str, dict[str, Any]] = {
+    "lat": {"ge": -90.0, "le": 90.0, "allow_inf_nan": False,
+            "description": "latitude, degrees WGS84"},
+    "lon": {"ge": -180.0, "le": 180.0, "allow_inf_nan": False,
+            "description": "longitude, degrees WGS84"},
+    "heading": {"ge": 0.0, "le": 360.0, "allow_inf_nan": False,
+                "description": "degrees clockwise from north"},
+    "accuracy": {"gt": 0.0, "le": 10_000.0, "allow_inf_nan": False,
+                 "description": "fix accuracy (68 % horizontal radius), m"},
+    "timestamp": {"ge": 0.0, "le": 1e11, "allow_inf_nan": False,
+                  "description": "time of the frame, Unix seconds"},
+    "speed": {"ge": 0.0, "le": 150.0, "allow_inf_nan": False,
+              "description": "speed over ground, m/s (default: derived from the previous "
+              "fix of the track)"},
+    "target_lane": {"ge": 0, "le": 31, "description": "wanted lane counted from the left"},
+    "maneuver": {"description": "next manoeuvre (exclusive with target_lane)"},
+    "track": {"description": "the `track` token of the previous answer"},
+}  # fmt: skip
+
 
 @dataclass(frozen=True, slots=True)
 class LocalizeCall:
@@ -41,6 +66,13 @@ class LocalizeCall:
     warnings: tuple[str, ...]
 
 
+def _reject_repeated(items: list[tuple[str, Any]]) -> None:
+    repeated = sorted(k for k, n in Counter(k for k, _ in items).items() if n > 1)
+    if repeated:
+        names = ", ".join(f"'{k}'" for k in repeated)
+        raise InvalidInput(f"field {names} given more than once; send each field once")
+
+
 async def reject_repeated_fields(request: Request) -> None:
     """422 naming the field when a form field is sent more than once.
 
@@ -48,11 +80,12 @@ async def reject_repeated_fields(request: Request) -> None:
     silently be ``lat=2``: a client bug that must not pass as a valid fix. The form is
     already parsed (and cached on the request) when dependencies run.
     """
-    form = await request.form()
-    repeated = sorted(k for k, n in Counter(k for k, _ in form.multi_items()).items() if n > 1)
-    if repeated:
-        names = ", ".join(f"'{k}'" for k in repeated)
-        raise InvalidInput(f"field {names} given more than once; send each field once")
+    _reject_repeated((await request.form()).multi_items())
+
+
+async def reject_repeated_query(request: Request) -> None:
+    """The same for the query parameters of the multipart-free request."""
+    _reject_repeated(request.query_params.multi_items())
 
 
 def read_track_token(state: ServiceState, track: str | None, now_s: float) -> tuple[Any, list[str]]:

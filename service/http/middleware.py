@@ -1,5 +1,5 @@
-"""ASGI middleware of the app: request context (id, metrics, access log, the 500 answer)
-and the body size limit.
+"""ASGI middleware of the app: request context (id, metrics, access log, ``Server-Timing``,
+the 500 answer) and the body size limit.
 
 The access log is written here, not by uvicorn (whose access log is switched off by
 ``lanenav serve``): uvicorn logs the raw query string, and a client that puts its API key
@@ -23,6 +23,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service import errors
 from service.errors import PayloadTooLarge
+from service.http import timing
 from service.http.metrics import Metrics
 
 log = logging.getLogger(__name__)
@@ -111,6 +112,7 @@ class BodyLimitMiddleware:
                     return
         received = 0
         max_bytes = self.max_bytes
+        clock = timing.of(scope)
 
         async def counting_receive() -> Message:
             nonlocal received
@@ -119,13 +121,16 @@ class BodyLimitMiddleware:
                 received += len(message.get("body", b""))
                 if received > max_bytes:
                     raise PayloadTooLarge(max_bytes)
+                if clock is not None and not message.get("more_body", False):
+                    clock.body_done()
             return message
 
         await self.app(scope, counting_receive, send)
 
 
 class RequestContextMiddleware:
-    """Request id, request metrics, the access log, and the 500 answer for the unexpected.
+    """Request id, request metrics, the access log, ``Server-Timing``
+    (:mod:`service.http.timing`), and the 500 answer for the unexpected.
 
     Outermost layer: an exception that got past every handler is logged with the request
     id and answered 500 with the envelope (no internals), here rather than in Starlette's
@@ -143,7 +148,10 @@ class RequestContextMiddleware:
         t0 = time.perf_counter()
         incoming = dict(scope.get("headers", ())).get(b"x-request-id", b"").decode("latin-1")
         request_id = incoming if _REQUEST_ID.match(incoming) else uuid.uuid4().hex[:16]
-        scope.setdefault("state", {})["request_id"] = request_id
+        clock = timing.ServerTiming(scope)
+        state = scope.setdefault("state", {})
+        state["request_id"] = request_id
+        state[timing.STATE_KEY] = clock
         status = 500
         started = False
 
@@ -155,6 +163,7 @@ class RequestContextMiddleware:
                 message["headers"] = [
                     *message.get("headers", []),
                     (b"x-request-id", request_id.encode()),
+                    (b"server-timing", clock.header(time.perf_counter())),
                 ]
             await send(message)
 

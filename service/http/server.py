@@ -32,6 +32,7 @@ import json
 import logging
 import os
 import secrets
+import time
 from typing import Any
 
 import h11
@@ -39,9 +40,16 @@ from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from service.http.metrics import Metrics
 from service.http.middleware import METRICS_STATE_KEY, READ_TIMEOUT_KEY
+from service.http.timing import FIRST_BYTE_KEY
 from service.settings import Settings
+from service.track_token import MAX_TOKEN_CHARS
 
 log = logging.getLogger(__name__)
+
+#: Longest request head (request line and headers) the HTTP parser takes, bytes: h11's
+#: default (16 KiB) plus room for the longest track token the service accepts, so that the
+#: multipart-free request can carry it in its query string, like the form in its body.
+MAX_HEAD_BYTES = 16 * 1024 + MAX_TOKEN_CHARS
 
 
 def _raw_error(status: int, reason: str, code: str, message: str) -> bytes:
@@ -66,15 +74,29 @@ class ReadDeadlineProtocol(H11Protocol):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._read_timer: asyncio.TimerHandle | None = None
+        self._first_byte_s: float | None = None
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
         self._arm()
 
+    def data_received(self, data: bytes) -> None:
+        # the first bytes of a request, for its Server-Timing "head" stage
+        # (service/http/timing.py); bytes that arrive while a request is in progress
+        # belong to it (its body) or to a pipelined one, whose clock starts when parsed
+        if self._first_byte_s is None and self.conn.their_state is h11.IDLE:
+            self._first_byte_s = time.perf_counter()
+        super().data_received(data)
+
     def handle_events(self) -> None:
         # Called on new bytes and, for a pipelined request, when the request before it is
         # answered: either way the request now being read gets its deadline.
+        cycle = self.cycle
         super().handle_events()
+        if self.cycle is not None and self.cycle is not cycle:  # a head parsed, its app task made
+            first = self._first_byte_s
+            self.cycle.scope[FIRST_BYTE_KEY] = first if first is not None else time.perf_counter()
+            self._first_byte_s = None
         state = self.conn.their_state
         if state in (h11.DONE, h11.MUST_CLOSE, h11.CLOSED, h11.ERROR):
             self._disarm()  # the whole request is in (or the connection is over)
@@ -160,6 +182,7 @@ def uvicorn_options(settings: Settings) -> dict[str, Any]:
         "host": settings.host,
         "port": settings.port,
         "http": ReadDeadlineProtocol,
+        "h11_max_incomplete_event_size": MAX_HEAD_BYTES,
         # service.http.middleware writes the access log (with credentials redacted)
         "access_log": False,
         "log_level": "info",
