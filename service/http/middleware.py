@@ -6,7 +6,8 @@ The access log is written here, not by uvicorn (whose access log is switched off
 there (``?api_key=...``) must not find it in the log. Query parameters named like a
 credential are redacted (:func:`redact_query`), and every client-supplied string is
 logged through :func:`printable`: a ``%0a`` in a path must not forge a log line, nor an
-escape sequence repaint a terminal.
+escape sequence repaint a terminal. The position and track token of the multipart-free
+``POST /localize`` are redacted too (the multipart request logs no fix either).
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 #: Query parameter names whose values never reach a log: keys, tokens, secrets, passwords,
 #: signatures, credentials (any spelling: ``api_key``, ``apiKey``, ``X-API-Key``, ``token``).
 _SECRET_NAME = re.compile(r"key|token|secret|passw|pwd|auth|sig|credential|session", re.I)
+#: Query parameters of the multipart-free ``POST /localize`` that say where a vehicle is
+#: (the position, the track token holding its lane state): a log keeps no more of a
+#: client's whereabouts than the multipart request leaves there, which is nothing.
+_WHEREABOUTS = frozenset({"lat", "lon", "track"})
 
 
 # C0 and C1 controls, DEL, the Unicode line and paragraph separators, and the backslash
@@ -61,12 +66,14 @@ def printable(text: str, limit: int = 2048) -> str:
 
 
 def redact_query(query: str) -> str:
-    """``query`` with the values of credential-like parameters replaced by ``REDACTED``."""
+    """``query`` with the values of credential-like parameters and of the fix's position
+    and track replaced by ``REDACTED``."""
     if not query:
         return ""
     parts = []
     for name, value in parse_qsl(query, keep_blank_values=True):
-        shown = "REDACTED" if _SECRET_NAME.search(name) else value
+        hidden = _SECRET_NAME.search(name) or name.lower() in _WHEREABOUTS
+        shown = "REDACTED" if hidden else value
         parts.append(f"{quote(name, safe='')}={quote(shown, safe='')}")
     return "&".join(parts)
 

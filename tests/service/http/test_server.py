@@ -373,3 +373,103 @@ def test_serve__control_characters_in_a_path_cannot_forge_a_log_line(live_server
     assert not any(line.startswith("INFO lanenav.access: forged") for line in lines)
     hit = [line for line in lines if "/nowhere" in line]
     assert hit and "\\nINFO lanenav.access: forged\\x1b[31m" in hit[0], hit
+
+
+# --- the multipart-free request through the real server (issue 22) ----------------------
+
+_KEY = {"X-API-Key": "live-key"}
+
+
+def _fix(**changes: str | None) -> dict[str, str]:
+    lat, lon = offset_deg(0.4, 150.0)
+    fields = {"lat": str(lat), "lon": str(lon), "heading": "0", "timestamp": "1000", **changes}
+    return {k: v for k, v in fields.items() if v is not None}
+
+
+def _raw(c: httpx.Client, image: bytes, fields: dict[str, str], ctype: str = "image/jpeg"):
+    return c.post(
+        "/localize", params=fields, content=image, headers={**_KEY, "content-type": ctype}
+    )
+
+
+def _form(c: httpx.Client, image: bytes | None, fields: dict[str, str]):
+    files = {"image": ("frame.jpg", image, "image/jpeg")} if image is not None else None
+    return c.post("/localize", data=fields, files=files, headers=_KEY)
+
+
+def test_serve__image_body_gets_the_multipart_answer(live_server, jpeg_bytes):
+    _, base, _ = live_server
+    with httpx.Client(base_url=base, timeout=30) as c:
+        form, raw = _form(c, jpeg_bytes, _fix()), _raw(c, jpeg_bytes, _fix())
+        assert form.status_code == raw.status_code == 200, raw.text
+        a, b = form.json(), raw.json()
+        assert {k: v for k, v in a.items() if k != "timing_ms"} == {
+            k: v for k, v in b.items() if k != "timing_ms"
+        }
+        # the server's protocol stamped the first byte: the head stage is there
+        assert raw.headers["server-timing"].startswith("head;dur=")
+        # the token of a multipart answer, in the query of the next frame
+        nxt = _raw(c, jpeg_bytes, _fix(timestamp="1000.5", track=a["track"]))
+        assert nxt.status_code == 200 and not any("track" in w for w in nxt.json()["warnings"])
+
+
+@pytest.mark.parametrize(
+    ("case", "changes", "ctype", "image", "status", "code"),
+    [
+        ("missing lat", {"lat": None}, "image/jpeg", "jpeg", 422, "invalid_input"),
+        ("missing lon", {"lon": None}, "image/jpeg", "jpeg", 422, "invalid_input"),
+        ("bad query value", {"heading": "east"}, "image/jpeg", "jpeg", 422, "invalid_input"),
+        ("wrong content type", {}, "image/gif", "jpeg", 415, "unsupported_media_type"),
+        ("empty body", {}, "image/jpeg", b"", 415, "unsupported_media_type"),
+    ],
+)
+def test_serve__image_body_errors(
+    live_server, jpeg_bytes, case, changes, ctype, image, status, code
+):
+    _, base, _ = live_server
+    image = jpeg_bytes if image == "jpeg" else image
+    with httpx.Client(base_url=base, timeout=30) as c:
+        r = _raw(c, image, _fix(**changes), ctype)
+    assert r.status_code == status, (case, r.text)
+    assert r.json()["error"]["code"] == code
+
+
+def test_serve__image_body_over_the_limit_is_413_before_it_is_sent(live_server):
+    """A declared length over LANENAV_MAX_BODY_BYTES (10 MiB): answered from the head."""
+    port, _, _ = live_server
+    query = "&".join(f"{k}={v}" for k, v in _fix().items())
+    head = (
+        f"POST /localize?{query} HTTP/1.1\r\nHost: x\r\nX-API-Key: live-key\r\n"
+        f"Content-Type: image/jpeg\r\nContent-Length: {11 * 1024 * 1024}\r\n\r\n"
+    ).encode()
+    _, answer = _exchange(port, head + b"\xff\xd8\xff", wait_s=5.0)
+    status, _, rest = answer.partition(b"\r\n")
+    assert status.startswith(b"HTTP/1.1 413"), answer[:300]
+    body = rest.partition(b"\r\n\r\n")[2].decode()
+    first, _ = json.JSONDecoder().raw_decode(body)  # (a 408 may follow: the rest never came)
+    assert first["error"]["code"] == "payload_too_large"
+
+
+def test_serve__the_longest_track_token_fits_in_the_query(live_server, jpeg_bytes):
+    """A token of up to MAX_TOKEN_CHARS fits in the request head (h11's 16 KiB would not):
+    a malformed one is ignored with a warning, as in a form, never a 400."""
+    from service.track_token import MAX_TOKEN_CHARS
+
+    _, base, _ = live_server
+    with httpx.Client(base_url=base, timeout=30) as c:
+        r = _raw(c, jpeg_bytes, _fix(track="t3." + "A" * (MAX_TOKEN_CHARS - 3)))
+    assert r.status_code == 200, r.text[:300]
+    assert any("track token ignored" in w for w in r.json()["warnings"])
+
+
+def test_serve__the_position_in_the_query_never_reaches_the_log(live_server, jpeg_bytes):
+    _, base, log_path = live_server
+    fields = _fix(lat="49.0012345678")
+    with httpx.Client(base_url=base, timeout=30) as c:
+        assert _raw(c, jpeg_bytes, fields).status_code == 200
+    deadline = time.monotonic() + 5
+    while "lat=REDACTED" not in log_path.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    text = log_path.read_text()
+    assert "lat=REDACTED" in text and "lon=REDACTED" in text, text[-2000:]
+    assert "49.0012345678" not in text and fields["lon"] not in text
