@@ -1,16 +1,22 @@
 """``lanenav bench service``: the HTTP service against the direct call, and its scaling.
 
+Both kinds of ``POST /localize`` are measured: the multipart form and the multipart-free
+request (the frame as an ``image/jpeg`` body, the fix in the query).
+
 1. **The ratio.** ``lanenav serve`` (one process, a real uvicorn on 127.0.0.1) is sent
-   real multipart ``POST /localize`` requests by one keep-alive client, in blocks that
+   real ``POST /localize`` requests by one keep-alive client, in blocks of each kind that
    alternate with blocks of the direct call in this process on the same frame (decode +
-   predict, the two stages the issue compares), so both see the same load on a shared
-   machine. Printed: HTTP p50 / direct p50 (target <= 1.15), and where the difference
-   goes (the server's own decode, model and map stages from ``timing_ms``; the rest is
-   HTTP, multipart and the event loop).
-2. **The table.** For each process count (``--processes``, ``lanenav serve --workers``)
-   and each client count (``--concurrency``): throughput of answered requests, p50/p95
-   latency of the 200s, and the share of 503 (overload: the queue, ``--queue-size``,
-   is full; 503 answers do not enter the latency columns).
+   predict, the two stages the issue compares), so all see the same load on a shared
+   machine. Printed: HTTP p50 / direct p50 per kind (target <= 1.15).
+2. **The profile** (``--profile``: the ratio and this only): where one request's time
+   goes, p50 per stage and kind, from the server's own clock (the answer's ``timing_ms``
+   and its ``Server-Timing`` header, ``service/http/timing.py``) and the client's.
+3. **The table.** For each process count (``--processes``, ``lanenav serve --workers``)
+   the throughput of as many processes calling decode + predict directly (the
+   reference, ``cores / N`` threads each as in the server), then for each client count
+   (``--concurrency``) and kind: throughput of answered requests and its ratio to the
+   reference, p50/p95 latency of the 200s, and the share of 503 (overload: the queue,
+   ``--queue-size``, is full; 503 answers do not enter the latency columns).
 
 The clients are raw keep-alive sockets with the request bytes built once (an HTTP
 library would spend more of the 2 shared cores than the server does per request).
@@ -62,6 +68,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--block", type=int, default=20, help="calls per ratio block")
     parser.add_argument("--json", action="store_true", help="also print the results as JSON")
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="only the ratio and the per-stage profile of one request (server's and "
+        "client's clock), one server process",
+    )
     parser.add_argument(
         "--thread-probe",
         action="store_true",
@@ -121,16 +133,47 @@ def build_request(port: int, fields: dict[str, str], image: bytes) -> bytes:
     return head.encode() + body
 
 
-async def _exchange(reader, writer, request: bytes) -> tuple[int, bytes]:
+def build_image_request(port: int, fields: dict[str, str], image: bytes) -> bytes:
+    """One complete multipart-free ``POST /localize`` (the JPEG as the body, the fields
+    in the query, keep-alive) as bytes."""
+    from urllib.parse import urlencode
+
+    head = (
+        f"POST /localize?{urlencode(fields)} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
+        f"Content-Type: image/jpeg\r\nContent-Length: {len(image)}\r\n\r\n"
+    )
+    return head.encode() + image
+
+
+#: The request kinds, in the order they are measured and printed.
+KINDS = {"multipart": build_request, "image body": build_image_request}
+
+
+def server_timing(value: bytes) -> dict[str, float]:
+    """``{stage: ms}`` of a ``Server-Timing`` header value (``name;dur=ms, ...``)."""
+    stages = {}
+    for part in value.decode("ascii").split(","):
+        name, _, dur = part.strip().partition(";dur=")
+        if dur:
+            stages[name] = float(dur)
+    return stages
+
+
+async def _exchange(reader, writer, request: bytes) -> tuple[int, dict[str, float], bytes]:
+    """``(status, Server-Timing stages, body)`` of one request on a kept-alive connection."""
     writer.write(request)
     head = await reader.readuntil(b"\r\n\r\n")
     lines = head.split(b"\r\n")
     status = int(lines[0].split()[1])
     length = 0
+    stages: dict[str, float] = {}
     for line in lines[1:]:
-        if line[:15].lower() == b"content-length:":
+        name = line[:15].lower()
+        if name == b"content-length:":
             length = int(line[15:])
-    return status, await reader.readexactly(length)
+        elif name == b"server-timing: ":
+            stages = server_timing(line[15:])
+    return status, stages, await reader.readexactly(length)
 
 
 async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
@@ -138,7 +181,7 @@ async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
     import asyncio
 
     latencies: list[float] = []
-    stages: list[dict[str, float]] = []
+    stages: list[dict[str, float]] = []  # timing_ms and Server-Timing of each 200
     counts = {"ok": 0, "overloaded": 0, "other": 0}
     remaining = n
 
@@ -149,12 +192,12 @@ async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
             while remaining > 0:
                 remaining -= 1
                 t0 = time.perf_counter()
-                status, body = await _exchange(reader, writer, request)
+                status, header, body = await _exchange(reader, writer, request)
                 ms = (time.perf_counter() - t0) * 1e3
                 if status == 200:
                     counts["ok"] += 1
                     latencies.append(ms)
-                    stages.append(json.loads(body)["timing_ms"])
+                    stages.append({**json.loads(body)["timing_ms"], **header, "client": ms})
                 elif status == 503:
                     counts["overloaded"] += 1
                     await asyncio.sleep(0.001)  # a real client would honour Retry-After
@@ -257,6 +300,61 @@ def _thread_probe(threads: int) -> int:
     return 0
 
 
+# One process of the direct-throughput reference: decode + predict in a loop, ``threads``
+# model threads, started on "go" from stdin so that all processes run at once.
+_DIRECT = """
+import sys, time
+from service.inference import load_predictor, warm_up
+from service.settings import Settings
+from model.preprocess import decode_image_scaled
+weights, backend, threads, calls, image = sys.argv[1:6]
+kw = {"model_threads": int(threads), "backend": backend}
+if weights:
+    kw["weights_path"] = weights
+p = load_predictor(Settings(**kw))
+warm_up(p, runs=5)
+data = open(image, "rb").read()
+min_wh = (p.config.input_width, p.config.input_height)
+print("ready", flush=True)
+sys.stdin.readline()
+t0 = time.perf_counter()
+for _ in range(int(calls)):
+    frame, size_wh = decode_image_scaled(data, min_wh)
+    p.predict(frame, size_wh)
+print(time.perf_counter() - t0, flush=True)
+"""
+
+
+def _direct_throughput(processes: int, calls: int, args, image_path: Path, backend: str) -> dict:
+    """``processes`` processes calling decode + predict ``calls`` times each, at once, with
+    ``cores / processes`` model threads each (as ``lanenav serve --workers``)."""
+    from service.settings import available_cores
+
+    threads = max(1, available_cores() // processes)
+    argv = [sys.executable, "-c", _DIRECT, str(args.weights or ""), backend, str(threads),
+            str(calls), str(image_path)]  # fmt: skip
+    procs = [
+        subprocess.Popen(
+            argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )  # fmt: skip
+        for _ in range(processes)
+    ]
+    try:
+        for proc in procs:
+            if proc.stdout.readline().strip() != "ready":
+                raise CommandError(f"direct process failed: {proc.stderr.read()[-300:]}")
+        for proc in procs:
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
+        walls = [float(proc.stdout.readline()) for proc in procs]
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+    return {"processes": processes, "threads": threads, "calls": calls * processes,
+            "per_s": calls * processes / max(walls)}  # fmt: skip
+
+
 def run(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -283,7 +381,10 @@ def run(args: argparse.Namespace) -> int:
     except (ModelError, OSError, ValueError) as e:
         raise CommandError(f"cannot load the weights: {e}") from e
     warm_up(predictor, runs=5)
-    image = args.image.read_bytes() if args.image else _synthetic_jpeg()
+    try:
+        image = args.image.read_bytes() if args.image else _synthetic_jpeg()
+    except OSError as e:
+        raise CommandError(f"cannot read the image: {e}") from e
     lane = hdmap.lane_geometry(hdmap.lane_ids[0]).centerline_m  # every request on a road
     x, y = lane[len(lane) // 2]
     lat, lon = hdmap.to_wgs84(float(x), float(y))
@@ -298,78 +399,118 @@ def run(args: argparse.Namespace) -> int:
         return (time.perf_counter() - t0) * 1e3
 
     levels = [int(c) for c in args.concurrency.split(",") if c.strip()]
-    process_counts = [int(p) for p in args.processes.split(",") if p.strip()]
+    process_counts = (
+        [1] if args.profile else [int(p) for p in args.processes.split(",") if p.strip()]
+    )
     cores = available_cores()
     print(
         f"lanenav bench service: map {hdmap.name}, frame {len(image)} B, backend "
         f"{predictor.backend}, model {predictor.name} {predictor.version}, {cores} cores, "
         f"load average {os.getloadavg()[0]:.1f}"
     )
-    results: dict = {"cores": cores, "backend": predictor.backend, "table": []}
-    with tempfile.TemporaryDirectory(prefix="lanenav-bench-"):
+    results: dict = {"cores": cores, "backend": predictor.backend, "table": [], "direct": []}
+    with tempfile.TemporaryDirectory(prefix="lanenav-bench-") as tmp:
+        image_path = Path(tmp) / "frame.jpg"
+        image_path.write_bytes(image)
         for processes in process_counts:
+            if not args.profile:
+                direct = _direct_throughput(processes, args.requests // processes + 1, args,
+                                            image_path, predictor.backend)  # fmt: skip
+                results["direct"].append(direct)
             port = _free_port()
             try:
                 proc = _start_server(port, processes, args, map_path, args.weights)
             except RuntimeError as e:
                 raise CommandError(str(e)) from e
-            request = build_request(port, fields, image)
+            requests = {kind: build(port, fields, image) for kind, build in KINDS.items()}
             try:
-                asyncio.run(_load(port, request, 2 * processes * 5, processes))  # warm-up
+                for request in requests.values():  # warm-up
+                    asyncio.run(_load(port, request, 2 * processes * 5, processes))
                 if processes == 1:
-                    results["ratio"] = _ratio(args, port, request, direct_once)
+                    results["ratio"] = _ratio(args, port, requests, direct_once)
                     _print_ratio(results["ratio"])
+                    if args.profile:
+                        _print_profile(results["ratio"])
+                        break
                 for conc in levels:
-                    r = asyncio.run(_load(port, request, args.requests, conc))
-                    results["table"].append(_cell(processes, conc, r))
+                    for kind, request in requests.items():
+                        r = asyncio.run(_load(port, request, args.requests, conc))
+                        cell = _cell(processes, conc, kind, r)
+                        cell["of_direct"] = cell["answered_per_s"] / direct["per_s"]
+                        results["table"].append(cell)
             finally:
                 _stop(proc)
-    _print_table(results["table"], cores, args.queue_size)
+    if not args.profile:
+        _print_table(results["table"], results["direct"], cores, args.queue_size)
     if args.json:
         print(json.dumps(results, indent=2))
     return 0
 
 
-def _ratio(args, port: int, request: bytes, direct_once) -> dict:
-    """Alternating blocks: HTTP at concurrency 1, then the direct call, ``ratio_blocks``
-    times; medians over all blocks."""
+#: Rows of the profile: (label, stage key), p50 of each over the 200s of a kind.
+_PROFILE_ROWS = (
+    ("client: round trip", "client"),
+    ("server: HTTP head (first byte to app)", "head"),
+    ("server: body received", "body"),
+    ("server: parse (multipart, fields, deps)", "parse"),
+    ("server: hand-off to inference and back", "handoff"),
+    ("server: decode (timing_ms)", "decode"),
+    ("server: model (timing_ms)", "model"),
+    ("server: map (timing_ms)", "map"),
+    ("server: respond (token, answer, JSON)", "respond"),
+    ("server: app (app call to response start)", "app"),
+    ("outside the server's clock", "outside"),
+)
+
+
+def _ratio(args, port: int, requests: dict[str, bytes], direct_once) -> dict:
+    """Alternating blocks: each request kind at concurrency 1, then the direct call,
+    ``ratio_blocks`` times; medians over all blocks."""
     import asyncio
 
-    http, direct, stages = [], [], []
+    stages: dict[str, list[dict[str, float]]] = {kind: [] for kind in requests}
+    direct: list[float] = []
     for _ in range(args.ratio_blocks):
-        r = asyncio.run(_load(port, request, args.block, 1))
-        http += r["latencies"]
-        stages += r["stages"]
+        for kind, request in requests.items():
+            stages[kind] += asyncio.run(_load(port, request, args.block, 1))["stages"]
         direct += [direct_once() for _ in range(args.block)]
-    med = {k: _pct([s[k] for s in stages], 50) for k in ("decode", "model", "map", "total")}
-    p50_http, p50_direct = _pct(http, 50), _pct(direct, 50)
-    return {
-        "http_p50_ms": p50_http,
-        "direct_p50_ms": p50_direct,
-        "ratio": p50_http / p50_direct,
-        "server_stage_p50_ms": med,
-        "calls": len(http),
-    }
+    p50_direct = _pct(direct, 50)
+    out: dict = {"direct_p50_ms": p50_direct, "calls": len(direct), "kinds": {}}
+    for kind, rows in stages.items():
+        for row in rows:  # the client's time the server's clock does not see
+            row["outside"] = row["client"] - row.get("head", 0.0) - row.get("app", 0.0)
+        p50 = {key: _pct([r[key] for r in rows if key in r], 50) for _, key in _PROFILE_ROWS}
+        out["kinds"][kind] = {"http_p50_ms": p50["client"],
+                              "ratio": p50["client"] / p50_direct, "stage_p50_ms": p50}  # fmt: skip
+    return out
 
 
 def _print_ratio(r: dict) -> None:
-    m = r["server_stage_p50_ms"]
-    print(
-        f"concurrency 1, keep-alive, {r['calls']} calls each, alternating blocks:\n"
-        f"  HTTP p50 {r['http_p50_ms']:.2f} ms / direct decode+predict p50 "
-        f"{r['direct_p50_ms']:.2f} ms = {r['ratio']:.3f} (target <= 1.15)\n"
-        f"  server stages p50: decode {m['decode']:.2f}, model {m['model']:.2f}, map "
-        f"{m['map']:.2f}, total {m['total']:.2f} ms; HTTP + multipart + event loop "
-        f"{r['http_p50_ms'] - m['total']:.2f} ms"
-    )
+    print(f"concurrency 1, keep-alive, {r['calls']} calls each, alternating blocks:")
+    for kind, k in r["kinds"].items():
+        print(
+            f"  {kind:>10}: HTTP p50 {k['http_p50_ms']:.2f} ms / direct decode+predict p50 "
+            f"{r['direct_p50_ms']:.2f} ms = {k['ratio']:.3f} (target <= 1.15)"
+        )
 
 
-def _cell(processes: int, conc: int, r: dict) -> dict:
+def _print_profile(r: dict) -> None:
+    kinds = list(r["kinds"])
+    print("\nwhere the time goes, p50 ms per stage (the p50s of the parts need not add up):")
+    print(f"{'stage':<44}" + "".join(f"{k:>12}" for k in kinds))
+    for label, key in _PROFILE_ROWS:
+        values = "".join(f"{r['kinds'][k]['stage_p50_ms'][key]:>12.2f}" for k in kinds)
+        print(f"{label:<44}{values}")
+    print(f"{'direct decode + predict (bench process)':<44}{r['direct_p50_ms']:>12.2f}")
+
+
+def _cell(processes: int, conc: int, kind: str, r: dict) -> dict:
     c = r["counts"]
     n = c["ok"] + c["overloaded"] + c["other"]
     return {
         "processes": processes,
         "clients": conc,
+        "kind": kind,
         "requests": n,
         "answered_per_s": c["ok"] / r["wall_s"],
         "p50_ms": _pct(r["latencies"], 50),
@@ -380,13 +521,18 @@ def _cell(processes: int, conc: int, r: dict) -> dict:
     }
 
 
-def _print_table(table: list[dict], cores: int, queue: int) -> None:
+def _print_table(table: list[dict], direct: list[dict], cores: int, queue: int) -> None:
     print(
         f"\nqueue {queue} per process, {cores} cores shared by the server processes and the clients"
     )
-    print(f"{'processes':>9} {'clients':>7} {'requests':>8} {'200/s':>7} {'p50 ms':>8} "
-          f"{'p95 ms':>8} {'503 share':>9} {'other':>5} {'srv model':>9}")  # fmt: skip
+    for d in direct:
+        print(f"direct reference: {d['processes']} processes x {d['threads']} threads calling "
+              f"decode + predict: {d['per_s']:.1f} calls/s ({d['calls']} calls)")  # fmt: skip
+    print(f"{'processes':>9} {'clients':>7} {'kind':>10} {'requests':>8} {'200/s':>7} "
+          f"{'of direct':>9} {'p50 ms':>8} {'p95 ms':>8} {'503 share':>9} {'other':>5} "
+          f"{'srv model':>9}")  # fmt: skip
     for t in table:
-        print(f"{t['processes']:>9} {t['clients']:>7} {t['requests']:>8} {t['answered_per_s']:>7.1f} "
-              f"{t['p50_ms']:>8.1f} {t['p95_ms']:>8.1f} {100 * t['share_503']:>8.1f}% "
-              f"{t['other_errors']:>5} {t['server_model_p50_ms']:>9.1f}")  # fmt: skip
+        print(f"{t['processes']:>9} {t['clients']:>7} {t['kind']:>10} {t['requests']:>8} "
+              f"{t['answered_per_s']:>7.1f} {t['of_direct']:>9.2f} {t['p50_ms']:>8.1f} "
+              f"{t['p95_ms']:>8.1f} {100 * t['share_503']:>8.1f}% {t['other_errors']:>5} "
+              f"{t['server_model_p50_ms']:>9.1f}")  # fmt: skip

@@ -150,10 +150,7 @@ async def _answer(request: Request, state: ServiceState, call: LocalizeCall) -> 
     state.metrics.observe_stages(result.timings.as_dict())
     state.metrics.observe_decision(result.lane.accepted)
     token = state.codec.encode(result.track) if result.track is not None else None
-    response = localize_response(result, call.warnings, token, state.model_info)
-    if clock is not None:
-        clock.route_returned()
-    return response
+    return localize_response(result, call.warnings, token, state.model_info)
 
 
 def _route_started(request: Request) -> None:

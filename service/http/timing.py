@@ -18,8 +18,8 @@ Stages, each from the previous mark (absent when the request never got that far)
   field validation, dependencies (auth, state);
 * ``handoff``: the wait for the inference thread, both ways, outside ``timing_ms.total``;
 * ``infer``: ``timing_ms.total`` itself (decode, model, map);
-* ``respond``: from the route's return until the response started: the answer's model
-  validated and encoded as JSON;
+* ``respond``: from the inference's end until the response started: the track token
+  signed, the answer built, validated and encoded as JSON;
 * ``app``: from the app's call to the response start, all of the above but ``head``.
 """
 
@@ -41,7 +41,7 @@ class ServerTiming:
     """The marks of one request, set by the layers it passes (all ``perf_counter`` s)."""
 
     __slots__ = ("first_byte_s", "app_s", "body_s", "route_s", "infer_ms", "handoff_ms",
-                 "returned_s")  # fmt: skip
+                 "inferred_s")  # fmt: skip
 
     def __init__(self, scope: Scope) -> None:
         self.app_s = time.perf_counter()
@@ -50,7 +50,7 @@ class ServerTiming:
         self.route_s: float | None = None
         self.infer_ms: float | None = None
         self.handoff_ms: float | None = None
-        self.returned_s: float | None = None
+        self.inferred_s: float | None = None
 
     def body_done(self) -> None:
         """The last body byte has reached the app."""
@@ -63,11 +63,9 @@ class ServerTiming:
     def inferred(self, waited_s: float, total_ms: float) -> None:
         """The inference thread's work took ``total_ms`` of the ``waited_s`` the route
         waited for it; the rest is the hand-off."""
+        self.inferred_s = time.perf_counter()
         self.infer_ms = total_ms
         self.handoff_ms = max(0.0, waited_s * 1e3 - total_ms)
-
-    def route_returned(self) -> None:
-        self.returned_s = time.perf_counter()
 
     def header(self, now_s: float) -> bytes:
         """The ``Server-Timing`` value at the response start ``now_s``."""
@@ -81,8 +79,8 @@ class ServerTiming:
                 last = mark
         if self.handoff_ms is not None and self.infer_ms is not None:
             parts += [("handoff", self.handoff_ms), ("infer", self.infer_ms)]
-        if self.returned_s is not None:
-            parts.append(("respond", (now_s - self.returned_s) * 1e3))
+        if self.inferred_s is not None:
+            parts.append(("respond", (now_s - self.inferred_s) * 1e3))
         parts.append(("app", (now_s - self.app_s) * 1e3))
         return ", ".join(f"{name};dur={ms:.3f}" for name, ms in parts).encode("ascii")
 
