@@ -75,6 +75,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "client's clock), one server process",
     )
     parser.add_argument(
+        "--http-variants",
+        action="store_true",
+        help="only the HTTP fast paths: the ratio of each request kind for uvicorn with "
+        "h11 (the service's protocol, with its read deadline) or httptools (uvicorn's "
+        "own, without it) on the asyncio or uvloop event loop, one server each, "
+        "alternating blocks (httptools and uvloop must be installed)",
+    )
+    parser.add_argument(
         "--thread-probe",
         action="store_true",
         help="only the torch threading probe: the same model on the main thread, on an "
@@ -213,8 +221,6 @@ async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
 
 
 def _start_server(port: int, processes: int, args, map_path: Path, weights: Path | None):
-    import httpx
-
     env = {
         **os.environ,
         "LANENAV_QUEUE_SIZE": str(args.queue_size),
@@ -226,16 +232,32 @@ def _start_server(port: int, processes: int, args, map_path: Path, weights: Path
         cmd += ["--weights", str(weights)]
     if args.backend:
         cmd += ["--backend", args.backend]
-    proc = subprocess.Popen(
-        cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
-    )
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=_log_file(), text=True)
+    _wait_ready(proc, port)
+    return proc
+
+
+def _log_file():
+    # a file, not a pipe: nobody reads a pipe while the server logs a line per request,
+    # and a full pipe would stall it
+    return tempfile.TemporaryFile("w+")
+
+
+def _tail(proc) -> str:
+    proc.stderr.seek(0)
+    return proc.stderr.read().strip()[-300:]
+
+
+def _wait_ready(proc, port: int) -> None:
+    import httpx
+
     deadline = time.monotonic() + 120
     while True:
         if proc.poll() is not None:
-            raise RuntimeError(f"server exited: {proc.stderr.read().strip()[-300:]}")
+            raise RuntimeError(f"server exited: {_tail(proc)}")
         try:
             if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
-                return proc
+                return
         except httpx.TransportError:
             pass
         if time.monotonic() > deadline:
@@ -297,6 +319,103 @@ def _thread_probe(threads: int) -> int:
             raise CommandError(f"probe failed: {out.stderr[-300:]}")
         wall, cpu, tasks = out.stdout.split()
         print(f"{case:>22} {float(wall):>8.2f} {float(cpu):>11.2f} {tasks:>10}")
+    return 0
+
+
+# One server of --http-variants: built as `lanenav serve` builds its one process, run
+# with the given HTTP protocol and event loop.
+_VARIANT_SERVER = """
+import sys, uvicorn
+from mapmatch import load_map
+from service.http.app import create_app
+from service.http.server import configure_process, uvicorn_options
+from service.inference import InferencePool, load_predictor, warm_up
+from service.settings import Settings
+port, map_path, weights, backend, http, loop = sys.argv[1:7]
+kw = {"port": int(port), "map_path": map_path}
+kw.update({k: v for k, v in (("weights_path", weights), ("backend", backend)) if v})
+settings = Settings(**kw)
+configure_process(settings)
+pool = InferencePool(settings.queue_size, settings.retry_after_s, settings.threads_per_process())
+predictor = pool.call(load_predictor, settings)
+pool.call(warm_up, predictor)
+app = create_app(settings, predictor=predictor, hdmap=load_map(settings.map_path), pool=pool)
+options = {**uvicorn_options(settings), "loop": loop, "log_level": "warning"}
+if http == "httptools":
+    options["http"] = "httptools"
+    del options["h11_max_incomplete_event_size"]
+uvicorn.run(app, **options)
+"""
+#: (HTTP protocol, event loop) of --http-variants; the first is the service's default.
+HTTP_VARIANTS = (("h11", "asyncio"), ("h11", "uvloop"), ("httptools", "asyncio"),
+                 ("httptools", "uvloop"))  # fmt: skip
+
+
+def _start_variant(port: int, http: str, loop: str, args, map_path: Path):
+    env = {**os.environ, "LANENAV_SECRET": "bench-secret-0123456789abcdef"}
+    argv = [sys.executable, "-c", _VARIANT_SERVER, str(port), str(map_path),
+            str(args.weights or ""), args.backend or "", http, loop]  # fmt: skip
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=_log_file(),
+                            text=True)  # fmt: skip
+    try:
+        _wait_ready(proc, port)
+    except RuntimeError as e:
+        raise CommandError(f"{http} on {loop}: {e}") from e
+    return proc
+
+
+def _http_variants(args, map_path: Path, fields, image: bytes, direct_once) -> int:
+    """The ratio of each (protocol, loop) variant, all servers up at once, blocks of each
+    variant and kind alternating with blocks of the direct call."""
+    import asyncio
+    import importlib.util
+
+    missing = [m for m in ("httptools", "uvloop") if importlib.util.find_spec(m) is None]
+    if missing:
+        raise CommandError(f"--http-variants needs {' and '.join(missing)} installed")
+    servers = {}
+    try:
+        for http, loop in HTTP_VARIANTS:
+            port = _free_port()
+            servers[(http, loop)] = (port, _start_variant(port, http, loop, args, map_path))
+        requests = {
+            (variant, kind): build(port, fields, image)
+            for variant, (port, _) in servers.items()
+            for kind, build in KINDS.items()
+        }
+        for (variant, _), request in requests.items():  # warm-up
+            asyncio.run(_load(servers[variant][0], request, 10, 1))
+        client: dict = {key: [] for key in requests}
+        direct: list[float] = []
+        for _ in range(args.ratio_blocks):
+            for (variant, kind), request in requests.items():
+                r = asyncio.run(_load(servers[variant][0], request, args.block, 1))
+                client[(variant, kind)] += r["stages"]
+            direct += [direct_once() for _ in range(args.block)]
+    finally:
+        for _, proc in servers.values():
+            _stop(proc)
+    p50_direct = _pct(direct, 50)
+    print(f"HTTP fast paths: one server per variant, concurrency 1, "
+          f"{len(direct)} calls each, alternating blocks; direct decode+predict p50 "
+          f"{p50_direct:.2f} ms")  # fmt: skip
+    print(
+        "p50 ms; not inference = round trip - timing_ms.total; edge = head + body + parse "
+        "(Server-Timing); outside = round trip - head - app"
+    )
+    print(f"{'protocol':>10} {'loop':>8} {'kind':>10} {'HTTP':>8} {'ratio':>6} "
+          f"{'not inference':>13} {'hand-off':>8} {'edge':>6} {'respond':>7} "
+          f"{'outside':>7}")  # fmt: skip
+    for (variant, kind), rows in client.items():
+        p50 = _pct([r["client"] for r in rows], 50)
+        rest = _pct([r["client"] - r["total"] for r in rows], 50)
+        handoff = _pct([r["handoff"] for r in rows], 50)
+        edge = _pct([r.get("head", 0.0) + r["body"] + r["parse"] for r in rows], 50)
+        respond = _pct([r["respond"] for r in rows], 50)
+        outside = _pct([r["client"] - r.get("head", 0.0) - r["app"] for r in rows], 50)
+        print(f"{variant[0]:>10} {variant[1]:>8} {kind:>10} {p50:>8.2f} {p50 / p50_direct:>6.3f} "
+              f"{rest:>13.2f} {handoff:>8.2f} {edge:>6.2f} {respond:>7.2f} "
+              f"{outside:>7.2f}")  # fmt: skip
     return 0
 
 
@@ -398,6 +517,8 @@ def run(args: argparse.Namespace) -> int:
         predictor.predict(frame, size_wh)
         return (time.perf_counter() - t0) * 1e3
 
+    if args.http_variants:
+        return _http_variants(args, map_path, fields, image, direct_once)
     levels = [int(c) for c in args.concurrency.split(",") if c.strip()]
     process_counts = (
         [1] if args.profile else [int(p) for p in args.processes.split(",") if p.strip()]
