@@ -4,7 +4,8 @@ A backend that already holds the JPEG or PNG bytes sends them as the body
 (``Content-Type: image/jpeg`` or ``image/png``) and the fix as query parameters, the same
 fields with the same limits as the form (:data:`service.http.form.FIELD_LIMITS`). No
 multipart envelope is built or parsed, and the body reaches the decoder without being
-copied by the app (``request.body()`` of a body that arrived in one piece is that piece).
+copied by the app when it arrived in one ASGI message (uvicorn hands the app the bytes it
+collected until the app asked; otherwise the pieces are joined once).
 
 Two routes share the path and the method; the request's media type picks one
 (:class:`ImageBodyRoute` matches only an ``image/*`` body, and is registered before the
@@ -58,7 +59,10 @@ async def read_image_body(request: Request) -> bytes:
             f"Content-Type {kind!r} is not accepted: send the frame as image/jpeg or "
             "image/png, or as the image part of multipart/form-data"
         )
-    return await request.body()
+    # not request.body(): it joins the chunks with the stream's closing b"", a copy of the
+    # image even when it arrived in one piece
+    chunks = [chunk async for chunk in request.stream() if chunk]
+    return chunks[0] if len(chunks) == 1 else b"".join(chunks)  # one copy at most
 
 
 def _only(app: FastAPI, image_body: bool) -> list[Any]:

@@ -174,3 +174,40 @@ def test_image_body__the_openapi_operation_offers_both_kinds(client):
 def test_redact_query__hides_the_position_and_the_track_token():
     line = redact_query("lat=49.1&lon=8.4&heading=90&track=t3.abc&api_key=k")
     assert line == "lat=REDACTED&lon=REDACTED&heading=90&track=REDACTED&api_key=REDACTED"
+
+
+def test_image_body__the_decoder_gets_the_bytes_the_server_delivered(predictor, hdmap, jpeg_bytes):
+    """No copy in the app: the bytes object of the (one-message) body is the one the
+    decoder reads, and ``cv2.imdecode`` reads it in place (``np.frombuffer``)."""
+    from unittest import mock
+
+    from fastapi.testclient import TestClient
+
+    import model.preprocess as preprocess
+    from service.http.app import create_app
+    from service.settings import Settings
+
+    app = create_app(Settings(secret="x" * 20, model_threads=1), predictor=predictor, hdmap=hdmap)
+    delivered: list[bytes] = []
+
+    async def recording(scope, receive, send):
+        async def receive_and_record():
+            message = await receive()
+            if message["type"] == "http.request":
+                delivered.append(message["body"])
+            return message
+
+        await app(scope, receive_and_record if scope["type"] == "http" else receive, send)
+
+    decoded: list[object] = []
+    imdecode = preprocess.cv2.imdecode
+
+    def spy(buf, flags):
+        decoded.append(buf.base)
+        return imdecode(buf, flags)
+
+    with TestClient(recording) as c, mock.patch.object(preprocess.cv2, "imdecode", spy):
+        r = _raw(c, jpeg_bytes, _fields())
+    assert r.status_code == 200, r.text
+    assert len(delivered) == 1 and len(decoded) == 1
+    assert decoded[0] is delivered[0]
