@@ -106,8 +106,11 @@ def test_readme__quick_start_runs_twice_as_pasted(demo_server, tmp_path):
         assert first["track"] and second["position"] is not None
         # the second request carried the first answer's token, and it was accepted
         assert not [w for w in second["warnings"] if w.startswith("track token ignored")]
+        # the multipart-free request of the same frame and fix: the same lane and position
+        third = json.loads((cwd / "demo" / "answer3.json").read_text())
+        assert (third["lane"], third["position"]) == (first["lane"], first["position"])
         # what the terminal shows: the pretty-printed answers
-        assert r.stdout.count('"lane": {') == 2
+        assert r.stdout.count('"lane": {') == 3
         assert time.monotonic() - t0 < 60
     # the interactive API page the README points to
     page = httpx.get(f"{demo_server}/docs", timeout=10)

@@ -473,3 +473,14 @@ def test_serve__the_position_in_the_query_never_reaches_the_log(live_server, jpe
     text = log_path.read_text()
     assert "lat=REDACTED" in text and "lon=REDACTED" in text, text[-2000:]
     assert "49.0012345678" not in text and fields["lon"] not in text
+
+
+def test_serve__a_head_over_the_limit_gets_the_400_envelope(live_server):
+    from service.http.server import MAX_HEAD_BYTES
+
+    port, _, _ = live_server
+    head = f"POST /localize?track={'A' * MAX_HEAD_BYTES} HTTP/1.1\r\nHost: x\r\n\r\n".encode()
+    _, answer = _exchange(port, head, wait_s=5.0)
+    status, _, rest = answer.partition(b"\r\n")
+    assert status.startswith(b"HTTP/1.1 400"), answer[:300]
+    assert json.loads(rest.partition(b"\r\n\r\n")[2])["error"]["code"] == "bad_request"
