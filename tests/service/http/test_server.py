@@ -478,8 +478,11 @@ def test_serve__the_position_in_the_query_never_reaches_the_log(live_server, jpe
 def test_serve__a_head_over_the_limit_gets_the_400_envelope(live_server):
     from service.http.server import MAX_HEAD_BYTES
 
+    # h11 applies the bound to a head still incomplete after a read (asyncio reads up to
+    # 256 KiB at once): a head longer than one read is one that cannot be complete
     port, _, _ = live_server
-    head = f"POST /localize?track={'A' * MAX_HEAD_BYTES} HTTP/1.1\r\nHost: x\r\n\r\n".encode()
+    long = "A" * max(MAX_HEAD_BYTES, 300_000)
+    head = f"POST /localize?track={long} HTTP/1.1\r\nHost: x\r\n\r\n".encode()
     _, answer = _exchange(port, head, wait_s=5.0)
     status, _, rest = answer.partition(b"\r\n")
     assert status.startswith(b"HTTP/1.1 400"), answer[:300]
