@@ -38,6 +38,8 @@ from service.commands.args import add_weights
 from service.commands.errors import CommandError
 
 BOUNDARY = "lanenav-bench-boundary-7f3a"
+#: How long a server may take to be ready (N model loads on a shared, busy machine).
+READY_WITHIN_S = 300
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -232,7 +234,9 @@ def _start_server(port: int, processes: int, args, map_path: Path, weights: Path
         cmd += ["--weights", str(weights)]
     if args.backend:
         cmd += ["--backend", args.backend]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=_log_file(), text=True)
+    # its own process group: --workers N children go with it when it has to be killed
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=_log_file(),
+                            text=True, start_new_session=True)  # fmt: skip
     _wait_ready(proc, port)
     return proc
 
@@ -251,7 +255,7 @@ def _tail(proc) -> str:
 def _wait_ready(proc, port: int) -> None:
     import httpx
 
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + READY_WITHIN_S
     while True:
         if proc.poll() is not None:
             raise RuntimeError(f"server exited: {_tail(proc)}")
@@ -261,9 +265,20 @@ def _wait_ready(proc, port: int) -> None:
         except httpx.TransportError:
             pass
         if time.monotonic() > deadline:
-            proc.kill()
-            raise RuntimeError("server not ready in 120 s")
+            _kill(proc)
+            raise RuntimeError(f"server not ready in {READY_WITHIN_S} s")
         time.sleep(0.3)
+
+
+def _kill(proc) -> None:
+    """The server and every process it started (its process group)."""
+    import signal
+
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
 
 
 def _stop(proc) -> None:
@@ -271,7 +286,7 @@ def _stop(proc) -> None:
     try:
         proc.wait(20)
     except subprocess.TimeoutExpired:
-        proc.kill()
+        _kill(proc)
 
 
 # One fresh process per case: libgomp's spin policy depends on how many OpenMP threads
@@ -356,7 +371,7 @@ def _start_variant(port: int, http: str, loop: str, args, map_path: Path):
     argv = [sys.executable, "-c", _VARIANT_SERVER, str(port), str(map_path),
             str(args.weights or ""), args.backend or "", http, loop]  # fmt: skip
     proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=_log_file(),
-                            text=True)  # fmt: skip
+                            text=True, start_new_session=True)  # fmt: skip
     try:
         _wait_ready(proc, port)
     except RuntimeError as e:
