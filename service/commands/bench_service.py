@@ -515,6 +515,13 @@ def run(args: argparse.Namespace) -> int:
     except (ModelError, OSError, ValueError) as e:
         raise CommandError(f"cannot load the weights: {e}") from e
     warm_up(predictor, runs=5)
+    scratch = tempfile.TemporaryDirectory(prefix="lanenav-bench-")  # removed at exit
+    if predictor.backend == "onnx" and (args.weights is None or args.weights.suffix != ".onnx"):
+        # one ONNX file for every server and direct process: each loads it in seconds
+        # instead of exporting the network again (`lanenav serve --workers N` does the
+        # same for its children)
+        args.weights = Path(scratch.name) / "model.onnx"
+        args.weights.write_bytes(predictor.onnx_bytes())
     try:
         image = args.image.read_bytes() if args.image else _synthetic_jpeg()
     except OSError as e:
@@ -545,37 +552,37 @@ def run(args: argparse.Namespace) -> int:
         f"load average {os.getloadavg()[0]:.1f}"
     )
     results: dict = {"cores": cores, "backend": predictor.backend, "table": [], "direct": []}
-    with tempfile.TemporaryDirectory(prefix="lanenav-bench-") as tmp:
-        image_path = Path(tmp) / "frame.jpg"
-        image_path.write_bytes(image)
-        for processes in process_counts:
-            if not args.profile:
-                direct = _direct_throughput(processes, args.requests // processes + 1, args,
-                                            image_path, predictor.backend)  # fmt: skip
-                results["direct"].append(direct)
-            port = _free_port()
-            try:
-                proc = _start_server(port, processes, args, map_path, args.weights)
-            except RuntimeError as e:
-                raise CommandError(str(e)) from e
-            requests = {kind: build(port, fields, image) for kind, build in KINDS.items()}
-            try:
-                for request in requests.values():  # warm-up
-                    asyncio.run(_load(port, request, 2 * processes * 5, processes))
-                if processes == 1:
-                    results["ratio"] = _ratio(args, port, requests, direct_once)
-                    _print_ratio(results["ratio"])
-                    if args.profile:
-                        _print_profile(results["ratio"])
-                        break
-                for conc in levels:
-                    for kind, request in requests.items():
-                        r = asyncio.run(_load(port, request, args.requests, conc))
-                        cell = _cell(processes, conc, kind, r)
-                        cell["of_direct"] = cell["answered_per_s"] / direct["per_s"]
-                        results["table"].append(cell)
-            finally:
-                _stop(proc)
+    image_path = Path(scratch.name) / "frame.jpg"
+    image_path.write_bytes(image)
+    for processes in process_counts:
+        if not args.profile:
+            direct = _direct_throughput(processes, args.requests // processes + 1, args,
+                                        image_path, predictor.backend)  # fmt: skip
+            results["direct"].append(direct)
+            _print_direct(direct)
+        port = _free_port()
+        try:
+            proc = _start_server(port, processes, args, map_path, args.weights)
+        except RuntimeError as e:
+            raise CommandError(str(e)) from e
+        requests = {kind: build(port, fields, image) for kind, build in KINDS.items()}
+        try:
+            for request in requests.values():  # warm-up
+                asyncio.run(_load(port, request, 2 * processes * 5, processes))
+            if processes == 1:
+                results["ratio"] = _ratio(args, port, requests, direct_once)
+                _print_ratio(results["ratio"])
+                if args.profile:
+                    _print_profile(results["ratio"])
+                    break
+            for conc in levels:
+                for kind, request in requests.items():
+                    r = asyncio.run(_load(port, request, args.requests, conc))
+                    cell = _cell(processes, conc, kind, r)
+                    cell["of_direct"] = cell["answered_per_s"] / direct["per_s"]
+                    results["table"].append(cell)
+        finally:
+            _stop(proc)
     if not args.profile:
         _print_table(results["table"], results["direct"], cores, args.queue_size)
     if args.json:
@@ -657,13 +664,17 @@ def _cell(processes: int, conc: int, kind: str, r: dict) -> dict:
     }
 
 
+def _print_direct(d: dict) -> None:
+    print(f"direct reference: {d['processes']} processes x {d['threads']} threads calling "
+          f"decode + predict: {d['per_s']:.1f} calls/s ({d['calls']} calls)", flush=True)  # fmt: skip
+
+
 def _print_table(table: list[dict], direct: list[dict], cores: int, queue: int) -> None:
     print(
         f"\nqueue {queue} per process, {cores} cores shared by the server processes and the clients"
     )
     for d in direct:
-        print(f"direct reference: {d['processes']} processes x {d['threads']} threads calling "
-              f"decode + predict: {d['per_s']:.1f} calls/s ({d['calls']} calls)")  # fmt: skip
+        _print_direct(d)
     print(f"{'processes':>9} {'clients':>7} {'kind':>10} {'requests':>8} {'200/s':>7} "
           f"{'of direct':>9} {'p50 ms':>8} {'p95 ms':>8} {'503 share':>9} {'other':>5} "
           f"{'srv model':>9}")  # fmt: skip
