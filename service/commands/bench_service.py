@@ -39,7 +39,7 @@ from service.commands.errors import CommandError
 
 BOUNDARY = "lanenav-bench-boundary-7f3a"
 #: How long a server may take to be ready (N model loads on a shared, busy machine).
-READY_WITHIN_S = 300
+READY_WITHIN_S = 900
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -78,6 +78,14 @@ def redact_query(query: str) -> str:
     return "&".join(parts)
 
 
+def _too_large(limit_bytes: int) -> PayloadTooLarge:
+    # The rest of the body is never read: the server closes the connection after the
+    # answer instead of waiting for bytes it would only discard (until the read deadline).
+    exc = PayloadTooLarge(limit_bytes)
+    exc.headers = {"Connection": "close"}
+    return exc
+
+
 class BodyLimitMiddleware:
     """413 for bodies over ``max_bytes``, decided before the body is read in full.
 
@@ -112,7 +120,7 @@ class BodyLimitMiddleware:
                 except ValueError:
                     declared = -1
                 if declared < 0 or declared > self.max_bytes:
-                    exc = PayloadTooLarge(self.max_bytes)
+                    exc = _too_large(self.max_bytes)
                     if declared < 0:
                         exc.message = "invalid Content-Length header"
                     await errors.response_for(exc)(scope, receive, send)
@@ -127,7 +135,7 @@ class BodyLimitMiddleware:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > max_bytes:
-                    raise PayloadTooLarge(max_bytes)
+                    raise _too_large(max_bytes)
                 if clock is not None and not message.get("more_body", False):
                     clock.body_done()
             return message

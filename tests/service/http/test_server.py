@@ -442,12 +442,15 @@ def test_serve__image_body_over_the_limit_is_413_before_it_is_sent(live_server):
         f"POST /localize?{query} HTTP/1.1\r\nHost: x\r\nX-API-Key: live-key\r\n"
         f"Content-Type: image/jpeg\r\nContent-Length: {11 * 1024 * 1024}\r\n\r\n"
     ).encode()
-    _, answer = _exchange(port, head + b"\xff\xd8\xff", wait_s=5.0)
+    closed_after_s, answer = _exchange(port, head + b"\xff\xd8\xff", wait_s=5.0)
     status, _, rest = answer.partition(b"\r\n")
     assert status.startswith(b"HTTP/1.1 413"), answer[:300]
-    body = rest.partition(b"\r\n\r\n")[2].decode()
-    first, _ = json.JSONDecoder().raw_decode(body)  # (a 408 may follow: the rest never came)
-    assert first["error"]["code"] == "payload_too_large"
+    headers, _, body = rest.partition(b"\r\n\r\n")
+    assert json.loads(body)["error"]["code"] == "payload_too_large"
+    # the body it refused is not read: the connection is closed at once, not kept waiting
+    # for bytes that would only be discarded (it used to be held until the read deadline
+    # answered a second time, 408)
+    assert b"connection: close" in headers.lower() and closed_after_s is not None
 
 
 def test_serve__the_longest_track_token_fits_in_the_query(live_server, jpeg_bytes):
