@@ -134,7 +134,12 @@ def _serve_processes(settings, predictor) -> int:
 
     import uvicorn
 
-    from service.http.server import child_environment, export_environment, uvicorn_options
+    from service.http.server import (
+        WORKER_HEALTHCHECK_S,
+        child_environment,
+        export_environment,
+        uvicorn_options,
+    )
 
     with tempfile.TemporaryDirectory(prefix="lanenav-serve-") as tmp:
         weights = settings.weights_path
@@ -156,6 +161,7 @@ def _serve_processes(settings, predictor) -> int:
                 "service.http.app:create_app_from_env",
                 factory=True,
                 workers=settings.workers,
+                timeout_worker_healthcheck=WORKER_HEALTHCHECK_S,
                 **uvicorn_options(settings),
             )
         except OSError as e:

@@ -46,6 +46,12 @@ from service.track_token import MAX_TOKEN_CHARS
 
 log = logging.getLogger(__name__)
 
+#: Seconds a ``--workers N`` process may take to answer its supervisor's health check,
+#: while it starts (interpreter, imports, model) and afterwards. uvicorn's default, 5 s,
+#: is less than a spawned interpreter takes merely to start on a busy shared machine:
+#: the supervisor then kills each worker before it is up and starts another, for ever.
+WORKER_HEALTHCHECK_S = 120
+
 #: Longest request head (request line and headers) the HTTP parser takes, bytes: h11's
 #: default (16 KiB) plus room for the longest track token the service accepts, so that the
 #: multipart-free request can carry it in its query string, like the form in its body.

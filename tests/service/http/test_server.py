@@ -276,6 +276,36 @@ def test_serve__workers_are_processes_sharing_one_secret(checkpoint_path, map_pa
         stop_server(proc, 30)
 
 
+_SLOW_WORKER_START = """
+import sys, time
+if "--multiprocessing-fork" in sys.argv:  # a spawned worker process, before anything else
+    time.sleep(10)
+"""
+
+
+@pytest.mark.slow  # two model loads after a 10 s stall each: minutes on a busy box
+def test_serve__workers_slower_to_start_than_uvicorns_health_check_come_up(
+    tmp_path, checkpoint_path, map_path
+):
+    """Worker processes that take longer than uvicorn's default health-check timeout (5 s)
+    to start, as any does on a starved machine: they used to be killed and restarted for
+    ever, and the server never became ready."""
+    (tmp_path / "sitecustomize.py").write_text(_SLOW_WORKER_START, encoding="utf-8")
+    port = _free_port()
+    pythonpath = os.pathsep.join(p for p in (str(tmp_path), os.environ.get("PYTHONPATH")) if p)
+    env = {**os.environ, "PYTHONPATH": pythonpath, "LANENAV_MODEL_THREADS": "1",
+           "LANENAV_SECRET": "server-test-secret-0123456789"}  # fmt: skip
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve", "--port", str(port), "--workers", "2",
+         "--map", str(map_path), "--weights", str(checkpoint_path)],
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        wait_ready(proc, f"http://127.0.0.1:{port}", within_s=400)
+    finally:
+        stop_server(proc, 30)
+
+
 def _exchange(port: int, data: bytes, wait_s: float) -> tuple[float | None, bytes]:
     """Send ``data`` at once and read until the server closes (seconds until then, or None
     when it still held the connection after ``wait_s``) ."""
