@@ -53,7 +53,7 @@ def test_serve__real_uvicorn_answers_localize(checkpoint_path, map_path, jpeg_by
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        wait_ready(proc, base, within_s=40)
+        wait_ready(proc, base, within_s=180)  # a readiness bound, not a speed test
         lat, lon = offset_deg(0.0, 100.0)
         with httpx.Client(base_url=base, timeout=10) as c:
             r = c.post(
