@@ -5,9 +5,9 @@ request (the frame as an ``image/jpeg`` body, the fix in the query).
 
 1. **The ratio.** ``lanenav serve`` (one process, a real uvicorn on 127.0.0.1) is sent
    real ``POST /localize`` requests by one keep-alive client, in blocks of each kind that
-   alternate with blocks of the direct call in this process on the same frame (decode +
-   predict, the two stages the issue compares), so all see the same load on a shared
-   machine. Printed: HTTP p50 / direct p50 per kind (target <= 1.15).
+   alternate with blocks of the direct call on the same frame (decode + predict, the two
+   stages the issue compares) in a process of its own, with the server's threads, so all
+   see the same load on a shared machine. Printed: HTTP p50 / direct p50 per kind (target <= 1.15).
 2. **The profile** (``--profile``: the ratio and this only): where one request's time
    goes, p50 per stage and kind, from the server's own clock (the answer's ``timing_ms``
    and its ``Server-Timing`` header, ``service/http/timing.py``) and the client's.
@@ -459,6 +459,55 @@ print(time.perf_counter() - t0, flush=True)
 """
 
 
+# The direct call of the ratio: its own process, like the server's (in the bench process,
+# beside the clients and a child server, the same call once ran 5x slower than in a fresh
+# process a minute later). Blocks of calls on request: a line "N" in, N latencies (ms) out.
+_DIRECT_BLOCKS = """
+import sys, time
+from service.inference import load_predictor, warm_up
+from service.settings import Settings
+from model.preprocess import decode_image_scaled
+weights, backend, image = sys.argv[1:4]
+kw = {k: v for k, v in (("weights_path", weights), ("backend", backend)) if v}
+p = load_predictor(Settings(**kw))
+warm_up(p, runs=5)
+data = open(image, "rb").read()
+min_wh = (p.config.input_width, p.config.input_height)
+print("ready", flush=True)
+for line in sys.stdin:
+    ms = []
+    for _ in range(int(line)):
+        t0 = time.perf_counter()
+        frame, size_wh = decode_image_scaled(data, min_wh)
+        p.predict(frame, size_wh)
+        ms.append((time.perf_counter() - t0) * 1e3)
+    print(" ".join(f"{m:.4f}" for m in ms), flush=True)
+"""
+
+
+class DirectCalls:
+    """A process calling decode + predict in blocks (the reference of the ratio), with the
+    threads of one ``lanenav serve`` process."""
+
+    def __init__(self, args, image_path: Path, backend: str) -> None:
+        argv = [sys.executable, "-c", _DIRECT_BLOCKS, str(args.weights or ""), backend,
+                str(image_path)]  # fmt: skip
+        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=_log_file(), text=True)  # fmt: skip
+        if self.proc.stdout.readline().strip() != "ready":
+            self.close()
+            raise CommandError(f"direct process failed: {_tail(self.proc)}")
+
+    def block(self, n: int) -> list[float]:
+        self.proc.stdin.write(f"{n}\n")
+        self.proc.stdin.flush()
+        return [float(v) for v in self.proc.stdout.readline().split()]
+
+    def close(self) -> None:
+        self.proc.kill()
+        self.proc.wait()
+
+
 def _direct_throughput(processes: int, calls: int, args, image_path: Path, backend: str) -> dict:
     """``processes`` processes calling decode + predict ``calls`` times each, at once, with
     ``cores / processes`` model threads each (as ``lanenav serve --workers``)."""
@@ -570,7 +619,11 @@ def run(args: argparse.Namespace) -> int:
             for request in requests.values():  # warm-up
                 asyncio.run(_load(port, request, 2 * processes * 5, processes))
             if processes == 1:
-                results["ratio"] = _ratio(args, port, requests, direct_once)
+                direct_calls = DirectCalls(args, image_path, predictor.backend)
+                try:
+                    results["ratio"] = _ratio(args, port, requests, direct_calls)
+                finally:
+                    direct_calls.close()
                 _print_ratio(results["ratio"])
                 if args.profile:
                     _print_profile(results["ratio"])
@@ -606,7 +659,7 @@ _PROFILE_ROWS = (
 )
 
 
-def _ratio(args, port: int, requests: dict[str, bytes], direct_once) -> dict:
+def _ratio(args, port: int, requests: dict[str, bytes], direct_calls: DirectCalls) -> dict:
     """Alternating blocks: each request kind at concurrency 1, then the direct call,
     ``ratio_blocks`` times; medians over all blocks."""
     import asyncio
@@ -616,7 +669,7 @@ def _ratio(args, port: int, requests: dict[str, bytes], direct_once) -> dict:
     for _ in range(args.ratio_blocks):
         for kind, request in requests.items():
             stages[kind] += asyncio.run(_load(port, request, args.block, 1))["stages"]
-        direct += [direct_once() for _ in range(args.block)]
+        direct += direct_calls.block(args.block)
     p50_direct = _pct(direct, 50)
     out: dict = {"direct_p50_ms": p50_direct, "calls": len(direct), "kinds": {}}
     for kind, rows in stages.items():
@@ -644,7 +697,7 @@ def _print_profile(r: dict) -> None:
     for label, key in _PROFILE_ROWS:
         values = "".join(f"{r['kinds'][k]['stage_p50_ms'][key]:>12.2f}" for k in kinds)
         print(f"{label:<44}{values}")
-    print(f"{'direct decode + predict (bench process)':<44}{r['direct_p50_ms']:>12.2f}")
+    print(f"{'direct decode + predict (its own process)':<44}{r['direct_p50_ms']:>12.2f}")
 
 
 def _cell(processes: int, conc: int, kind: str, r: dict) -> dict:
