@@ -1,12 +1,13 @@
-"""ASGI middleware of the app: request context (id, metrics, access log, the 500 answer)
-and the body size limit.
+"""ASGI middleware of the app: request context (id, metrics, access log, ``Server-Timing``,
+the 500 answer) and the body size limit.
 
 The access log is written here, not by uvicorn (whose access log is switched off by
 ``lanenav serve``): uvicorn logs the raw query string, and a client that puts its API key
 there (``?api_key=...``) must not find it in the log. Query parameters named like a
 credential are redacted (:func:`redact_query`), and every client-supplied string is
 logged through :func:`printable`: a ``%0a`` in a path must not forge a log line, nor an
-escape sequence repaint a terminal.
+escape sequence repaint a terminal. The position and track token of the multipart-free
+``POST /localize`` are redacted too (the multipart request logs no fix either).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service import errors
 from service.errors import PayloadTooLarge
+from service.http import timing
 from service.http.metrics import Metrics
 
 log = logging.getLogger(__name__)
@@ -39,6 +41,10 @@ _REQUEST_ID = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 #: Query parameter names whose values never reach a log: keys, tokens, secrets, passwords,
 #: signatures, credentials (any spelling: ``api_key``, ``apiKey``, ``X-API-Key``, ``token``).
 _SECRET_NAME = re.compile(r"key|token|secret|passw|pwd|auth|sig|credential|session", re.I)
+#: Query parameters of the multipart-free ``POST /localize`` that say where a vehicle is
+#: (the position, the track token holding its lane state): a log keeps no more of a
+#: client's whereabouts than the multipart request leaves there, which is nothing.
+_WHEREABOUTS = frozenset({"lat", "lon", "track"})
 
 
 # C0 and C1 controls, DEL, the Unicode line and paragraph separators, and the backslash
@@ -60,14 +66,24 @@ def printable(text: str, limit: int = 2048) -> str:
 
 
 def redact_query(query: str) -> str:
-    """``query`` with the values of credential-like parameters replaced by ``REDACTED``."""
+    """``query`` with the values of credential-like parameters and of the fix's position
+    and track replaced by ``REDACTED``."""
     if not query:
         return ""
     parts = []
     for name, value in parse_qsl(query, keep_blank_values=True):
-        shown = "REDACTED" if _SECRET_NAME.search(name) else value
+        hidden = _SECRET_NAME.search(name) or name.lower() in _WHEREABOUTS
+        shown = "REDACTED" if hidden else value
         parts.append(f"{quote(name, safe='')}={quote(shown, safe='')}")
     return "&".join(parts)
+
+
+def _too_large(limit_bytes: int) -> PayloadTooLarge:
+    # The rest of the body is never read: the server closes the connection after the
+    # answer instead of waiting for bytes it would only discard (until the read deadline).
+    exc = PayloadTooLarge(limit_bytes)
+    exc.headers = {"Connection": "close"}
+    return exc
 
 
 class BodyLimitMiddleware:
@@ -104,13 +120,14 @@ class BodyLimitMiddleware:
                 except ValueError:
                     declared = -1
                 if declared < 0 or declared > self.max_bytes:
-                    exc = PayloadTooLarge(self.max_bytes)
+                    exc = _too_large(self.max_bytes)
                     if declared < 0:
                         exc.message = "invalid Content-Length header"
                     await errors.response_for(exc)(scope, receive, send)
                     return
         received = 0
         max_bytes = self.max_bytes
+        clock = timing.of(scope)
 
         async def counting_receive() -> Message:
             nonlocal received
@@ -118,14 +135,17 @@ class BodyLimitMiddleware:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > max_bytes:
-                    raise PayloadTooLarge(max_bytes)
+                    raise _too_large(max_bytes)
+                if clock is not None and not message.get("more_body", False):
+                    clock.body_done()
             return message
 
         await self.app(scope, counting_receive, send)
 
 
 class RequestContextMiddleware:
-    """Request id, request metrics, the access log, and the 500 answer for the unexpected.
+    """Request id, request metrics, the access log, ``Server-Timing``
+    (:mod:`service.http.timing`), and the 500 answer for the unexpected.
 
     Outermost layer: an exception that got past every handler is logged with the request
     id and answered 500 with the envelope (no internals), here rather than in Starlette's
@@ -143,7 +163,10 @@ class RequestContextMiddleware:
         t0 = time.perf_counter()
         incoming = dict(scope.get("headers", ())).get(b"x-request-id", b"").decode("latin-1")
         request_id = incoming if _REQUEST_ID.match(incoming) else uuid.uuid4().hex[:16]
-        scope.setdefault("state", {})["request_id"] = request_id
+        clock = timing.ServerTiming(scope)
+        state = scope.setdefault("state", {})
+        state["request_id"] = request_id
+        state[timing.STATE_KEY] = clock
         status = 500
         started = False
 
@@ -155,6 +178,7 @@ class RequestContextMiddleware:
                 message["headers"] = [
                     *message.get("headers", []),
                     (b"x-request-id", request_id.encode()),
+                    (b"server-timing", clock.header(time.perf_counter())),
                 ]
             await send(message)
 
