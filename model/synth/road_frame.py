@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+_FEW = 8  # up to this many stations, RoadFrame.point computes in plain floats
+
 
 class RoadFrame:
     """Station/lateral coordinates along the reference line.
@@ -26,13 +28,24 @@ class RoadFrame:
     def __init__(self, s: np.ndarray, xyz: np.ndarray, heading_rad: np.ndarray):
         self.s, self.xyz, self.heading = s, xyz, heading_rad
         self._table = np.column_stack([xyz, heading_rad])
+        self._cos, self._sin = np.cos(heading_rad), np.sin(heading_rad)
         # plain-float copies for the scalar paths (numpy calls cost microseconds each)
         self._s_list = s.tolist()
         self._xyz_list = xyz.tolist()
         self._h_list = heading_rad.tolist()
+        self._table_list = self._table.tolist()
 
     def point(self, s, lat) -> np.ndarray:
+        if s is self.s:
+            # at its own stations the interpolation weights are exactly 0 and 1, so the
+            # table itself is the interpolated value (strips along the whole road)
+            out = self.xyz.copy()
+            out[:, 0] += self._cos * lat
+            out[:, 1] -= self._sin * lat
+            return out
         s = np.atleast_1d(np.asarray(s, dtype=np.float64))
+        if len(s) <= _FEW:
+            return self._point_few(s.tolist(), lat)
         lat = np.asarray(lat, dtype=np.float64)
         # one index search for all four interpolated quantities (clamped at the ends)
         # (np.minimum/np.maximum: np.clip's Python dispatch costs more than the work here)
@@ -44,6 +57,29 @@ class RoadFrame:
         out[:, 0] += np.cos(q[:, 3]) * lat
         out[:, 1] -= np.sin(q[:, 3]) * lat
         return out
+
+    def _point_few(self, ss: list[float], lat) -> np.ndarray:
+        """:meth:`point` for a few stations in plain floats: the same operations in the
+        same order as the array path (IEEE-identical results, a tenth of the time)."""
+        if isinstance(lat, np.ndarray) and lat.ndim:
+            lats = np.broadcast_to(lat, (len(ss),)).tolist()
+        else:
+            lats = [float(lat)] * len(ss)
+        sl, tab, last = self._s_list, self._table_list, len(self._s_list) - 2
+        rows = []
+        for s, la in zip(ss, lats, strict=True):
+            i = min(max(bisect.bisect_left(sl, s) - 1, 0), last)
+            t = min(max((s - sl[i]) / (sl[i + 1] - sl[i]), 0.0), 1.0)
+            a, b, u = tab[i], tab[i + 1], 1 - t
+            h = a[3] * u + b[3] * t
+            rows.append(
+                (
+                    a[0] * u + b[0] * t + math.cos(h) * la,
+                    a[1] * u + b[1] * t - math.sin(h) * la,
+                    a[2] * u + b[2] * t,
+                )
+            )
+        return np.array(rows)
 
     def point1(self, s: float, lat: float) -> np.ndarray:
         """:meth:`point` for one scalar station (fast path), (3,)."""
