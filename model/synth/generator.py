@@ -250,10 +250,8 @@ class _SceneBuilder:
         self.surfaces.append(Surface(np.concatenate([a, b[::-1]]), color, layer, kind))
 
     def station_poly(self, s0, s1, l0, l1, dz) -> np.ndarray:
-        poly = strip_polygon(
-            self.rf.point(np.array([s0, s1]), np.full(2, l0)),
-            self.rf.point(np.array([s0, s1]), np.full(2, l1)),
-        )
+        # the strip between (s0..s1, l0) and (s0..s1, l1), in strip_polygon's order
+        poly = self.rf.point(np.array([s0, s1, s1, s0]), np.array([l0, l0, l1, l1]))
         poly[:, 2] += dz
         return poly
 
