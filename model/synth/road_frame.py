@@ -36,16 +36,21 @@ class RoadFrame:
         self._table_list = self._table.tolist()
 
     def point(self, s, lat) -> np.ndarray:
-        if s is self.s:
+        if s is not self.s:
+            s = np.atleast_1d(np.asarray(s, dtype=np.float64))
+            if len(s) <= _FEW:
+                return self._point_few(s.tolist(), lat)
+        if s is self.s or (len(s) == len(self.s) and np.array_equal(s, self.s)):
             # at its own stations the interpolation weights are exactly 0 and 1, so the
-            # table itself is the interpolated value (strips along the whole road)
+            # table itself is the interpolated value (lines and strips along the road)
             out = self.xyz.copy()
             out[:, 0] += self._cos * lat
             out[:, 1] -= self._sin * lat
             return out
-        s = np.atleast_1d(np.asarray(s, dtype=np.float64))
-        if len(s) <= _FEW:
-            return self._point_few(s.tolist(), lat)
+        return self._point_arrays(s, lat)
+
+    def _point_arrays(self, s: np.ndarray, lat) -> np.ndarray:
+        """:meth:`point` for any stations ``s`` (K,), in array operations."""
         lat = np.asarray(lat, dtype=np.float64)
         # one index search for all four interpolated quantities (clamped at the ends)
         # (np.minimum/np.maximum: np.clip's Python dispatch costs more than the work here)
