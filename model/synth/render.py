@@ -769,25 +769,27 @@ def _paint_commands(
     ``LANE_OFF``, into ``label``."""
     fill_convex, fill_poly, circle = cv2.fillConvexPoly, cv2.fillPoly, cv2.circle
     line8 = cv2.LINE_8
-    targets = [(img, None)] if label is None else [(img, None), (label, LANE_OFF)]
+    dense = label is not None
     for j in np.argsort(np.concatenate(keys), kind="stable").tolist():
         kd, geo, col = cmds[j]
-        if kd == 2:
+        if kd == 0:
+            fill_convex(img, geo, col, line8, _SHIFT)
+            if dense:
+                fill_convex(label, geo, LANE_OFF, line8, _SHIFT)
+        elif kd == 1:
+            circle(img, geo[0], geo[1], col, -1, line8, _SHIFT)
+            if dense:
+                circle(label, geo[0], geo[1], LANE_OFF, -1, line8, _SHIFT)
+        elif kd == 3:  # window bands lie on a face: nothing new for the label
+            fill_poly(img, geo, col, line8, _SHIFT)
+        else:  # kind 2: a face cut by the near plane
             c = clip_polygon_near(geo)
             if c is None:
                 continue
-            kd, geo = 4, [_to_px(cam, c)]
-        for im, flat in targets:
-            value = col if flat is None else flat
-            if kd == 0:
-                fill_convex(im, geo, value, line8, _SHIFT)
-            elif kd == 1:
-                circle(im, geo[0], geo[1], value, -1, line8, _SHIFT)
-            elif kd == 3:
-                if flat is None:  # window bands lie on a face: nothing new for the label
-                    fill_poly(im, geo, value, line8, _SHIFT)
-            else:
-                fill_poly(im, geo, value, line8, _SHIFT)
+            geo = [_to_px(cam, c)]
+            fill_poly(img, geo, col, line8, _SHIFT)
+            if dense:
+                fill_poly(label, geo, LANE_OFF, line8, _SHIFT)
 
 
 # --------------------------------------------------------------------------------------
