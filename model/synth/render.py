@@ -160,7 +160,7 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
     pl = _Polylines([b.points_m for b in bs])
     totals = pl.s_loc[pl.last].tolist()
     strips: list = []
-    at0, at1, offs, hws, cols, fades = [], [], [], [], [], []
+    at0, at1, pieces = [], [], []  # stations of the pieces; per stripe (k, off, hw, col, fade, n)
     for k, b in enumerate(bs):
         m = b.marking
         col = COLORS_BGR[m.color]
@@ -171,21 +171,23 @@ def _scene_paint(boundaries) -> tuple[list, np.ndarray, np.ndarray, np.ndarray]:
                 strips.append((pl.stripe(k, off, m.width_m), col, fade))
                 continue
             starts, ends, rng = _paint_pieces(b, kind, totals[k], rng)
-            if not len(starts):
-                continue
-            # global arc length: boundary k's stations shifted by k * 1e6 m
-            at0.append(starts + k * 1e6)
-            at1.append(ends + k * 1e6)
-            offs.append(np.full(len(starts), off))
-            hws.append(np.full(len(starts), m.width_m / 2))
-            cols.append(np.broadcast_to(np.asarray(col, np.float64), (len(starts), 3)))
-            fades.append(np.full(len(starts), fade))
+            if len(starts):
+                at0.append(starts)
+                at1.append(ends)
+                pieces.append((k * 1e6, off, m.width_m / 2, col, fade, len(starts)))
     if not at0:
         return strips, np.zeros((0, 4, 3)), np.zeros((0, 3)), np.zeros(0)
+    # per-piece values of each stripe, repeated in one go; the global arc length is
+    # boundary k's station shifted by k * 1e6 m
+    shift, offs, hws, cols, fades, counts = zip(*pieces, strict=True)
     q = pl.quads(
-        np.concatenate(at0), np.concatenate(at1), np.concatenate(offs), np.concatenate(hws)
+        np.concatenate(at0) + np.repeat(shift, counts),
+        np.concatenate(at1) + np.repeat(shift, counts),
+        np.repeat(offs, counts),
+        np.repeat(hws, counts),
     )
-    return strips, q, np.concatenate(cols), np.concatenate(fades)
+    cols = np.repeat(np.asarray(cols, np.float64), counts, axis=0)
+    return strips, q, cols, np.repeat(fades, counts).astype(np.float64)
 
 
 class _Polylines:
