@@ -4,7 +4,10 @@ Prints, per backend (torch eager, ONNX Runtime CPU), median and p90 ms per frame
 batch 1, FLOPs per frame (``torch.utils.flop_counter.FlopCounterMode``, multiply-add = 2
 FLOPs), achieved GFLOP/s, and a reference GFLOP/s of a large float32 matrix product
 measured in the same run (the machine's practical ceiling). Optionally (``--train``)
-training samples/s of one optimizer step at a given batch size.
+training samples/s of one optimizer step at a given batch size. ``--pipeline CONFIG``
+times the whole training step of a training config instead (rendering in the DataLoader
+workers, then the model step) at each of ``--workers``: where a step's time goes, data or
+model, and frames per second.
 """
 
 from __future__ import annotations
@@ -38,6 +41,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0,
         metavar="BATCH",
         help="also time training steps of this batch size (0: no)",
+    )
+    parser.add_argument(
+        "--pipeline",
+        default=None,
+        metavar="CONFIG",
+        help="instead: time whole training steps (data + model) of this training TOML",
+    )
+    parser.add_argument(
+        "--workers",
+        default="0,1,2",
+        help="with --pipeline: comma-separated train.workers values, each timed in turn",
+    )
+    parser.add_argument(
+        "--steps", type=int, default=5, help="with --pipeline: timed steps per workers value"
+    )
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="with --pipeline: times through the workers list"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="with --pipeline: override a config value (as in lanenav train)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -112,6 +140,138 @@ def _time_training(cfg, batch: int, steps: int = 8) -> dict:
     }
 
 
+def _pipeline_config(args: argparse.Namespace):
+    """The training config of ``--pipeline`` with its overrides, the workers values and
+    the map stretches its ``map_share`` needs."""
+    import dataclasses
+
+    from model.train_config import ConfigError, load_run_config
+    from service.commands.train import training_stretches
+
+    try:
+        workers = [int(w) for w in args.workers.split(",") if w.strip()]
+    except ValueError:
+        raise CommandError(f"bad --workers {args.workers!r}: comma-separated integers") from None
+    if not workers or min(workers) < 0:
+        raise CommandError("--workers needs integers >= 0")
+    if args.steps < 1 or args.rounds < 1:
+        raise CommandError("--steps and --rounds must be >= 1")
+    try:
+        run_cfg = load_run_config(args.pipeline, args.overrides)
+        # timing only: the weights a run starts from do not change a step's cost
+        tc = dataclasses.replace(run_cfg.train, init_weights="", backbone_init="")
+        run_cfg = dataclasses.replace(run_cfg, train=tc)
+        stretches = training_stretches(tc)
+    except (ConfigError, ValueError, OSError) as e:
+        raise CommandError(str(e)) from e
+    return run_cfg, workers, stretches
+
+
+def _time_pipeline(run_cfg, workers: int, steps: int, stretches) -> dict:
+    """``steps`` training steps of ``run_cfg`` with ``workers`` DataLoader workers (after
+    two untimed ones: worker start-up, first allocations): per step the time spent
+    waiting for the batch (rendering, augmentation, collation; with workers, whatever
+    they have not prefetched) and in the optimiser step, wall-clock seconds."""
+    import dataclasses
+    import tempfile
+    import time
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+    from torch.utils.data import DataLoader
+
+    from model.finetune import set_train_mode
+
+    # the step and the loader exactly as model.train.train builds them (its private
+    # parts: the timed step must be the training step itself, not a copy of it)
+    from model.train import _build, _Progress, _Run, make_stream
+
+    run_cfg = dataclasses.replace(
+        run_cfg, train=dataclasses.replace(run_cfg.train, workers=workers)
+    )
+    tc = run_cfg.train
+    torch.manual_seed(tc.seed)
+    parts = _build(run_cfg, "cpu", fresh=True, budget_spent=lambda: 0.0)
+    loader = DataLoader(
+        make_stream(run_cfg, 0, stretches),
+        batch_size=tc.batch_size,
+        num_workers=workers,
+        persistent_workers=workers > 0,
+        prefetch_factor=4 if workers > 0 else None,
+    )
+    data_s, model_s = [], []
+    with tempfile.TemporaryDirectory() as out:
+        r = _Run(run_cfg, Path(out), "cpu", parts, _Progress(), {})
+        set_train_mode(parts.net, parts.frozen)
+        it = iter(loader)
+        for i in range(steps + 2):
+            t0 = time.perf_counter()
+            batch = next(it)
+            t1 = time.perf_counter()
+            r.step(batch)
+            t2 = time.perf_counter()
+            if i >= 2:
+                data_s.append(t1 - t0)
+                model_s.append(t2 - t1)
+        del it
+    step_s = float(np.sum(data_s) + np.sum(model_s)) / steps
+    return {
+        "workers": workers,
+        "steps": steps,
+        "batch": tc.batch_size,
+        "data_s_per_step": float(np.mean(data_s)),
+        "model_s_per_step": float(np.mean(model_s)),
+        "data_share": float(np.sum(data_s)) / (step_s * steps),
+        "frames_per_s": tc.batch_size / step_s,
+    }
+
+
+def _run_pipeline(args: argparse.Namespace) -> int:
+    import json
+    import os
+
+    import torch
+
+    run_cfg, workers, stretches = _pipeline_config(args)
+    tc, mc = run_cfg.train, run_cfg.model
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    rows = []
+    for rnd in range(args.rounds):
+        for w in workers:
+            row = {"round": rnd, **_time_pipeline(run_cfg, w, args.steps, stretches)}
+            rows.append(row)
+            if not args.json:
+                print(
+                    f"workers {w}: {row['data_s_per_step']:.3f} s data + "
+                    f"{row['model_s_per_step']:.3f} s model per step of {row['batch']} "
+                    f"({row['data_share']:.0%} waiting for data), "
+                    f"{row['frames_per_s']:.1f} frames/s",
+                    flush=True,
+                )
+    report = {
+        "config": args.pipeline,
+        "input_wh": [mc.input_width, mc.input_height],
+        "threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "load_average": list(os.getloadavg()),
+        "map_share": tc.map_share,
+        "dense": tc.aux_dense_weight > 0,
+        "augment": tc.augment,
+        "rows": rows,
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(
+            f"# {args.pipeline}: {mc.input_width}x{mc.input_height}, batch {tc.batch_size}, "
+            f"torch threads {report['threads']} of {report['cpu_count']} cores, load average "
+            + " ".join(f"{v:.1f}" for v in report["load_average"])
+        )
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     import json
     import os
@@ -124,6 +284,8 @@ def run(args: argparse.Namespace) -> int:
     from model import EgoLanePredictor, ModelError
     from service.inference import load_network, random_network
 
+    if args.pipeline:
+        return _run_pipeline(args)
     if args.runs < 1:
         raise CommandError("--runs must be >= 1")
     if args.threads is not None:

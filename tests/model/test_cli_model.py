@@ -97,3 +97,45 @@ def test_bench_model_cli__training_step_per_memory_format(weights, capsys):
         assert r["samples_per_s"] == pytest.approx(2 / r["median_s"])
     ratio = t["formats"]["channels_last"]["median_s"] / t["formats"]["contiguous"]["median_s"]
     assert t["channels_last_ratio"] == pytest.approx(ratio)
+
+
+_TINY_RUN = """[model]
+input_width = 96
+input_height = 64
+base_width = 8
+attention_heads = 2
+head_dim = 8
+context_dim = 16
+mlp_dim = 16
+
+[train]
+splits = { "mms-urban" = 1.0 }
+batch_size = 2
+threads = 1
+aux_dense_weight = 0.5
+"""
+
+
+def test_bench_model_cli__pipeline_splits_a_step_into_data_and_model(tmp_path, capsys):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(_TINY_RUN)
+    rc = main(["bench", "model", "--pipeline", str(cfg), "--workers", "0,1", "--steps", "2",
+               "--json"])  # fmt: skip
+    rep = json.loads(capsys.readouterr().out)
+    assert rc == 0 and rep["dense"] and rep["input_wh"] == [96, 64]
+    assert [r["workers"] for r in rep["rows"]] == [0, 1]
+    for r in rep["rows"]:
+        step = r["data_s_per_step"] + r["model_s_per_step"]
+        assert r["data_s_per_step"] > 0 and r["model_s_per_step"] > 0
+        assert r["frames_per_s"] == pytest.approx(2 / step)
+        assert r["data_share"] == pytest.approx(r["data_s_per_step"] / step)
+
+
+def test_bench_model_cli__pipeline_bad_input_is_one_clear_line(tmp_path, capsys):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(_TINY_RUN)
+    assert main(["bench", "model", "--pipeline", str(cfg), "--workers", "one"]) == 2
+    assert "--workers" in capsys.readouterr().err
+    assert main(["bench", "model", "--pipeline", str(tmp_path / "none.toml")]) == 2
+    cfg.write_text(_TINY_RUN + "map_share = 0.5\nmap_bank = ''\n")
+    assert main(["bench", "model", "--pipeline", str(cfg)]) == 2
