@@ -614,13 +614,21 @@ class _SceneBuilder:
                     ph_m = rng.uniform(6, 9)
                     head = rf.heading_deg(st)
                     pole = Box(base, (0.18, 0.18, ph_m), 0.0, (120, 120, 125))
-                    lamp_at = base + np.array([0.0, 0.0, ph_m])
+                    # the lamp's arm, in plain floats in the order of the array expressions
+                    # (base + up * ph_m, then across by the arm): the same results
                     hh = math.radians(head)
-                    lamp_at[:2] += np.array([math.cos(hh), -math.sin(hh)]) * (-side * 1.2)
-                    lamp = Box(lamp_at, (0.5, 1.6, 0.15), head + 90.0, (90, 90, 95))
+                    bx, by, bz = base.tolist()
+                    arm = -side * 1.2
+                    lx, ly, lz = (
+                        bx + 0.0 + math.cos(hh) * arm,
+                        by + 0.0 - math.sin(hh) * arm,
+                        bz + ph_m,
+                    )
+                    lamp = Box(np.array((lx, ly, lz)), (0.5, 1.6, 0.15), head + 90.0, (90, 90, 95))
                     parts: tuple = (pole, lamp)
                     if self.night:
-                        glow = Billboard(lamp_at - np.array([0.0, 0.0, 0.1]), 0.35, (200, 240, 255))
+                        glow_at = np.array((lx - 0.0, ly - 0.0, lz - 0.1))
+                        glow = Billboard(glow_at, 0.35, (200, 240, 255))
                         parts = (*parts, glow)
                     self.solids.append(Solid(base, parts, kind="pole"))
             if rng.random() < tree_rate:

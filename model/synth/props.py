@@ -147,16 +147,16 @@ def make_tree(
     parts: list[Box | Billboard] = [
         Box(base.copy(), (0.3, 0.3, h_trunk + r * 0.5), 0.0, (40, 55, 70))
     ]
+    bx, by, bz = (float(v) for v in base)  # plain floats: base + offset, as the arrays did
     for _ in range(3):
-        off = np.array(
-            [rng.normal(0, r * 0.3), rng.normal(0, r * 0.3), h_trunk + r * rng.uniform(0.6, 1.1)]
-        )
-        parts.append(Billboard(base + off, r * rng.uniform(0.6, 0.9), jitter_color(rng, green, 18)))
+        ox, oy = rng.normal(0, r * 0.3), rng.normal(0, r * 0.3)
+        oz = h_trunk + r * rng.uniform(0.6, 1.1)
+        centre = np.array((bx + ox, by + oy, bz + oz))
+        parts.append(Billboard(centre, r * rng.uniform(0.6, 0.9), jitter_color(rng, green, 18)))
     shadows = []
-    if sun[2] > 0.05:
-        c = base[:2] - sun[:2] / sun[2] * (h_trunk + r)
-        pts = np.stack(
-            [c[0] + r * _RING_COS, c[1] + r * _RING_SIN, np.full(10, base[2] + 0.02)], axis=1
-        )
+    sx, sy, sz = (float(v) for v in sun)
+    if sz > 0.05:
+        cx, cy = bx - sx / sz * (h_trunk + r), by - sy / sz * (h_trunk + r)
+        pts = np.stack([cx + r * _RING_COS, cy + r * _RING_SIN, np.full(10, bz + 0.02)], axis=1)
         shadows.append(Shadow(pts, 0.5))
     return Solid(base, tuple(parts), kind="tree"), shadows
