@@ -251,7 +251,7 @@ class _SceneBuilder:
 
     def station_poly(self, s0, s1, l0, l1, dz) -> np.ndarray:
         # the strip between (s0..s1, l0) and (s0..s1, l1), in strip_polygon's order
-        poly = self.rf.point(np.array([s0, s1, s1, s0]), np.array([l0, l0, l1, l1]))
+        poly = self.rf.point((s0, s1, s1, s0), (l0, l0, l1, l1))
         poly[:, 2] += dz
         return poly
 
@@ -524,7 +524,7 @@ class _SceneBuilder:
                     self.surfaces.append(Surface(poly, paint, 6, "arrow"))
         if look.tyre_tracks > 0:  # wheel paths: darker (or polished) bands along each lane
             d = int(look.tyre_tracks) * (1 if rng.random() < 0.8 else -1)
-            dark = jitter_color(rng, tuple(int(np.clip(c - d, 0, 255)) for c in self.asphalt), 3)
+            dark = jitter_color(rng, tuple(min(max(int(c) - d, 0), 255) for c in self.asphalt), 3)
             for i in range(lay.n):
                 c = 0.5 * (lay.offsets[i] + lay.offsets[i + 1])
                 for off in (-0.85, 0.85):

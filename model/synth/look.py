@@ -137,7 +137,7 @@ def _pick(rng: np.random.Generator, seq):
 
 def _grey(rng: np.random.Generator, lo: int, hi: int, tint: int = 4) -> tuple[int, int, int]:
     g = float(rng.uniform(lo, hi))
-    return tuple(int(np.clip(g + rng.uniform(-tint, tint), 0, 255)) for _ in range(3))
+    return tuple(int(min(max(g + rng.uniform(-tint, tint), 0), 255)) for _ in range(3))
 
 
 def _any_color(rng: np.random.Generator) -> tuple[int, int, int]:

@@ -36,6 +36,12 @@ _SHIFT = 4  # cv2 sub-pixel bits
 _SCALE = float(1 << _SHIFT)
 
 
+def _clip(a, lo, hi):
+    """``np.clip(a, lo, hi)``, the same values (clip is minimum of maximum), without its
+    Python dispatch, which costs several times the work on a frame's small arrays."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 @dataclass(frozen=True, slots=True)
 class Cockpit:
     """The camera car's own body, in the vehicle frame relative to the camera
@@ -86,7 +92,7 @@ def clip_polygon_near(pc: np.ndarray, near: float = NEAR_M) -> np.ndarray | None
 def _to_px(cam: Camera, pc: np.ndarray) -> np.ndarray:
     uv = pc @ cam.K.T
     px = uv[:, :2] / uv[:, 2:3]
-    return np.clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
+    return _clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
 
 
 def _fill(img: np.ndarray, cam: Camera, pts_world: np.ndarray, color) -> bool:
@@ -105,16 +111,17 @@ def _fill_convex_batch(img: np.ndarray, cam: Camera, polys: list[np.ndarray], co
     pc = cam.to_camera(np.concatenate(polys))
     front = pc[:, 2] >= NEAR_M
     uv = pc @ cam.K.T
-    px = np.clip(uv[:, :2] / np.maximum(uv[:, 2:3], 1e-6) * _SCALE, -2e7, 2e7).astype(np.int32)
+    px = _clip(uv[:, :2] / np.maximum(uv[:, 2:3], 1e-6) * _SCALE, -2e7, 2e7).astype(np.int32)
+    starts = np.cumsum([0, *lens[:-1]])
+    n_front = np.add.reduceat(front, starts).tolist()  # vertices in front, per polygon
     start = 0
     fill = cv2.fillConvexPoly
-    for n, col in zip(lens, colors, strict=True):
+    for n, nf, col in zip(lens, n_front, colors, strict=True):
         sl = slice(start, start + n)
         start += n
-        f = front[sl]
-        if f.all():
+        if nf == n:
             fill(img, px[sl], col, cv2.LINE_8, _SHIFT)
-        elif f.any():
+        elif nf:
             c = clip_polygon_near(pc[sl])
             if c is not None:
                 cv2.fillPoly(img, [_to_px(cam, c)], col, lineType=cv2.LINE_8, shift=_SHIFT)
@@ -127,9 +134,9 @@ def _fill_convex_batch(img: np.ndarray, cam: Camera, polys: list[np.ndarray], co
 def _resample_at(table: np.ndarray, s: np.ndarray, at: np.ndarray) -> np.ndarray:
     """Rows of ``table`` (N, C), given at arc lengths ``s`` (N,), linearly interpolated
     at the arc lengths ``at`` (K,) (clamped to the ends), (K, C)."""
-    i = np.clip(np.searchsorted(s, at, side="right") - 1, 0, len(s) - 2)
+    i = _clip(np.searchsorted(s, at, side="right") - 1, 0, len(s) - 2)
     ds = np.maximum(s[i + 1] - s[i], 1e-12)
-    t = np.clip((at - s[i]) / ds, 0.0, 1.0)[:, None]
+    t = _clip((at - s[i]) / ds, 0.0, 1.0)[:, None]
     return table[i] + t * (table[i + 1] - table[i])
 
 
@@ -328,7 +335,7 @@ def _ground_arrays(scene: Scene) -> _GroundArrays:
 def _paint_colors(paint, fade, asphalt, light) -> np.ndarray:
     """Worn paint: fades towards the asphalt, (K, 3) int."""
     f = fade[:, None]
-    return np.clip(paint * light * (1 - f) + asphalt * f, 0, 255).astype(np.int64)
+    return _clip(paint * light * (1 - f) + asphalt * f, 0, 255).astype(np.int64)
 
 
 def _draw_ground(
@@ -383,7 +390,7 @@ def _draw_ground_polygons(
     cnt = np.add.reduceat(keep.sum(1), ga.starts)
     kept = np.stack([pc, inter], axis=1)[keep]
     uv = kept @ cam.K.T
-    px = np.clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32)
+    px = _clip(uv[:, :2] / uv[:, 2:3] * _SCALE, -2e7, 2e7).astype(np.int32)
     polys = np.split(px, np.cumsum(cnt)[:-1])
     cols = np.minimum(255, ga.base * light).astype(np.int64)
     draw = cnt >= 3
@@ -435,7 +442,7 @@ def _draw_paint_quads(
     if ok.any():
         # one fillPoly per paint colour: pieces of paint never overlap, so the even-odd
         # fill of several contours equals drawing them one by one
-        pxi = np.clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
+        pxi = _clip(px * _SCALE, -2e7, 2e7).astype(np.int32)
         ck = (cols[:, 0] << 16) | (cols[:, 1] << 8) | cols[:, 2]
         ck_ok = ck[ok]
         pxi_ok = pxi[ok]
@@ -678,9 +685,9 @@ def _box_commands(
         lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
         hz = 1.0 - np.exp(-np.linalg.norm(sa.C[bsel] - pos, axis=1) / ph.haze_m)  # (B,)
         lam, h1 = lam_all[bi, fi][:, None], hz[bi][:, None]
-        fcol = np.clip(sa.col[bsel[bi], fi] * lam * (1 - h1) + hz_col * h1, 0, 255)
+        fcol = _clip(sa.col[bsel[bi], fi] * lam * (1 - h1) + hz_col * h1, 0, 255)
         fcol = fcol.astype(np.int32).tolist()
-        pxi = np.clip(px[bi, fi] * _SCALE, -2e7, 2e7).astype(np.int32)
+        pxi = _clip(px[bi, fi] * _SCALE, -2e7, 2e7).astype(np.int32)
         ain = all_in[bi, fi].tolist()
         keys.append(box_key[bi] * 64 + fi * 12)
         for k, ok in enumerate(ain):
@@ -711,12 +718,10 @@ def _box_commands(
     for c_, (uu, zz) in enumerate(((0.04, z0), (0.96, z0), (0.96, z1), (0.04, z1))):
         q[:, :, c_] = (b0 + uu * span)[:, None, :] + zz[:, :, None] * hv[:, None, :]
     quv = q @ Kt
-    wpx = np.clip(quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7).astype(
-        np.int32
-    )
+    wpx = _clip(quv[..., :2] / np.maximum(quv[..., 2:3], 1e-6) * _SCALE, -2e7, 2e7).astype(np.int32)
     lam_all = ph.ambient + ph.sun_strength * np.maximum(0.0, N @ sun) + 0.08 * N[..., 2]
     hz = (1.0 - np.exp(-np.linalg.norm(sa.C[bsel[sel_b]] - pos, axis=1) / ph.haze_m))[:, None]
-    wcol = np.clip(
+    wcol = _clip(
         sa.wcol[bsel[sel_b]] * lam_all[sel_b, sel_f][:, None] * (1 - hz) + hz_col * hz,
         0,
         255,
@@ -757,7 +762,7 @@ def _disc_commands(
     lamb = ph.ambient + ph.sun_strength * max(0.0, float(sun[2])) + 0.08
     hzb = (1.0 - np.exp(-bpc[ji, 2] / ph.haze_m))[:, None]
     bcol = sa.bcol[lsel[ji]]
-    bcol = np.clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32)
+    bcol = _clip(bcol * lamb * (1 - hzb) + hz_col * hzb, 0, 255).astype(np.int32)
     xy = np.round(bxy[ji] * _SCALE).clip(-(2**30), 2**30).astype(np.int64).tolist()
     rr = np.maximum(1, br[ji] * _SCALE).clip(1, 2**30).astype(np.int64).tolist()
     keys.append(rank[sa.l_sol[lsel[ji]]] * 1024 + np.minimum(sa.l_part[lsel[ji]], 15) * 64)
@@ -1037,16 +1042,16 @@ def _background(
     ys = (np.arange(lh, dtype=np.float32)[:, None] + 0.5) * np.float32(fx[1]) - 0.5
     s = np.float32(hz[0]) * xs + np.float32(hz[1]) * ys + np.float32(hz[2])  # > 0: road side
     road = s > 0
-    t = np.clip(-s / np.float32(0.7 * h), 0, 1)[..., None]
+    t = _clip(-s / np.float32(0.7 * h), 0, 1)[..., None]
     bg = sky_h * (1 - t) + sky_z * t
     if ph.condition != "night" and opt.clouds:
-        clouds = np.clip(smooth_noise(rng, (lw, lh), (7, 5)), 0, None)[..., None]
+        clouds = np.maximum(smooth_noise(rng, (lw, lh), (7, 5)), 0)[..., None]
         bg += (np.float32(250) - bg) * clouds * np.float32(0.4) * t
     ground_far = np.asarray(scene.ground_color_bgr, np.float32) * np.float32(
         ph.ambient + 0.3 * ph.sun_strength
     )
     bg[road] = ground_far * 0.55 + sky_h * 0.45
-    img = cv2.resize(np.clip(bg, 0, 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_LINEAR)
+    img = cv2.resize(_clip(bg, 0, 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_LINEAR)
     return img, _LowRes(lw, lh, s, road)
 
 
@@ -1137,15 +1142,15 @@ def _windscreen(img: np.ndarray, rng: np.random.Generator, dirt: float, reflecti
     lw, lh = max(2, w // 4), max(2, h // 4)
     f = img.astype(np.float32)
     if dirt > 0:
-        blot = np.clip(smooth_noise(rng, (lw, lh), (9, 6)) - 0.6, 0, None) * np.float32(dirt)
+        blot = np.maximum(smooth_noise(rng, (lw, lh), (9, 6)) - 0.6, 0) * np.float32(dirt)
         a = cv2.resize(np.minimum(blot, 0.9), (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
         f = f * (1 - a) + np.float32(40.0) * a
     if reflection > 0:
-        veil = np.clip(smooth_noise(rng, (lw, lh), (4, 3)) * 0.5 + 0.5, 0, 1)
+        veil = _clip(smooth_noise(rng, (lw, lh), (4, 3)) * 0.5 + 0.5, 0, 1)
         ramp = np.linspace(0.3, 1.0, lh, dtype=np.float32)[:, None]
         veil = cv2.resize(veil * ramp, (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
         f += np.float32(255.0 * reflection * 0.6) * veil
-    return np.clip(f, 0, 255).astype(np.uint8)
+    return _clip(f, 0, 255).astype(np.uint8)
 
 
 def distort(img: np.ndarray, K: np.ndarray, k1: float, *, nearest: bool = False) -> np.ndarray:

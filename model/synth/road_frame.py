@@ -22,7 +22,8 @@ class RoadFrame:
     """Station/lateral coordinates along the reference line.
 
     ``point(s, l)``: world point (K, 3) at arc length ``s`` and lateral offset ``l``
-    (> 0: right of the travel direction), on the road surface.
+    (> 0: right of the travel direction), on the road surface; ``s`` a scalar, an array
+    (K,) or a tuple of a few floats (``l`` then a scalar or a tuple as long).
     """
 
     def __init__(self, s: np.ndarray, xyz: np.ndarray, heading_rad: np.ndarray):
@@ -36,6 +37,8 @@ class RoadFrame:
         self._table_list = self._table.tolist()
 
     def point(self, s, lat) -> np.ndarray:
+        if isinstance(s, tuple) and len(s) <= _FEW:  # a few stations as plain floats
+            return self._point_few(s, lat)
         if s is not self.s:
             s = np.atleast_1d(np.asarray(s, dtype=np.float64))
             if len(s) <= _FEW:
@@ -63,10 +66,12 @@ class RoadFrame:
         out[:, 1] -= np.sin(q[:, 3]) * lat
         return out
 
-    def _point_few(self, ss: list[float], lat) -> np.ndarray:
+    def _point_few(self, ss, lat) -> np.ndarray:
         """:meth:`point` for a few stations in plain floats: the same operations in the
         same order as the array path (IEEE-identical results, a tenth of the time)."""
-        if isinstance(lat, np.ndarray) and lat.ndim:
+        if isinstance(lat, tuple):
+            lats = lat
+        elif isinstance(lat, np.ndarray) and lat.ndim:
             lats = np.broadcast_to(lat, (len(ss),)).tolist()
         else:
             lats = [float(lat)] * len(ss)

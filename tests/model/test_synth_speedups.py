@@ -26,6 +26,8 @@ def test_road_frame_point__few_stations_match_the_array_path():
             lat = rng.uniform(-30, 30, k)
             np.testing.assert_array_equal(rf.point(s, lat), rf._point_arrays(s, lat))
             np.testing.assert_array_equal(rf.point(s, 1.5), rf._point_arrays(s, 1.5))
+            as_tuples = rf.point(tuple(s.tolist()), tuple(lat.tolist()))
+            np.testing.assert_array_equal(as_tuples, rf._point_arrays(s, lat))
         assert rf.point(7.25, -2.0).shape == (1, 3)
 
 
