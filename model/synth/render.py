@@ -72,6 +72,13 @@ class Cockpit:
 
 def clip_polygon_near(pc: np.ndarray, near: float = NEAR_M) -> np.ndarray | None:
     """Sutherland-Hodgman clip of a camera-frame polygon (N, 3) against ``z >= near``."""
+    if len(pc) <= _FEW_VERTICES:
+        return _clip_few_near(pc, near)
+    return _clip_near_arrays(pc, near)
+
+
+def _clip_near_arrays(pc: np.ndarray, near: float) -> np.ndarray | None:
+    """:func:`clip_polygon_near` in array operations (any polygon)."""
     inside = pc[:, 2] >= near
     if inside.all():
         return pc
@@ -87,6 +94,33 @@ def clip_polygon_near(pc: np.ndarray, near: float = NEAR_M) -> np.ndarray | None
     keep = np.stack([inside, cross], axis=1).reshape(-1)
     out = pts[keep]
     return out if len(out) >= 3 else None
+
+
+_FEW_VERTICES = 8  # up to this many, clip_polygon_near computes in plain floats
+
+
+def _clip_few_near(pc: np.ndarray, near: float) -> np.ndarray | None:
+    """:func:`clip_polygon_near` of a small polygon in plain floats: the same operations
+    on each vertex and edge as the array code (IEEE-identical results)."""
+    pts = pc.tolist()
+    inside = [p[2] >= near for p in pts]
+    if all(inside):
+        return pc
+    if not any(inside):
+        return None
+    out = []
+    n = len(pts)
+    for k in range(n):
+        p, q = pts[k], pts[(k + 1) % n]
+        if inside[k]:
+            out.append(p)
+        if inside[k] != inside[(k + 1) % n]:
+            dz = q[2] - p[2]
+            t = (near - p[2]) / (dz if dz != 0 else 1.0)
+            out.append(
+                [p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1]), p[2] + t * (q[2] - p[2])]
+            )
+    return np.array(out) if len(out) >= 3 else None
 
 
 def _to_px(cam: Camera, pc: np.ndarray) -> np.ndarray:

@@ -40,3 +40,22 @@ def test_road_frame_point__own_stations_match_the_array_path():
         # stations that are not its own take the array path (and interpolate)
         s = rf.s + 0.5
         np.testing.assert_array_equal(rf.point(s, 3.0), rf._point_arrays(s, 3.0))
+
+
+def test_clip_polygon_near__few_vertices_match_the_array_path():
+    from model.synth.render import NEAR_M, _clip_few_near, _clip_near_arrays
+
+    rng = np.random.default_rng(1)
+    cut = 0
+    for _ in range(500):
+        n = int(rng.integers(3, 9))
+        pc = rng.normal(0, 2, (n, 3))
+        pc[:, 2] += rng.uniform(-2, 3)
+        if rng.random() < 0.2:
+            pc[0, 2] = pc[1, 2] = NEAR_M  # an edge on the plane: dz = 0
+        few, arr = _clip_few_near(pc, NEAR_M), _clip_near_arrays(pc, NEAR_M)
+        assert (few is None) == (arr is None)
+        if few is not None:
+            np.testing.assert_array_equal(few, arr)
+            cut += few is not pc
+    assert cut > 100  # most polygons were really cut
