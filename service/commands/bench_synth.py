@@ -39,6 +39,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="draw the road geometry from this HD map (stretches sampled once, not timed)",
     )
     parser.add_argument(
+        "--profile",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also print the N functions with the most own time (cProfile; its overhead "
+        "inflates Python-heavy functions, so read shares, not milliseconds)",
+    )
+    parser.add_argument(
         "--views",
         type=int,
         default=1,
@@ -127,20 +135,26 @@ def _time_split(
     for i in range(3):  # warm-up
         rng = frame_rng(split, "val", 99, i)
         render_setup(setup_of(rng, i), rng, size, dense=args.dense)
+
+    def frames() -> None:
+        setup = None
+        for i in range(args.frames):
+            rng = frame_rng(split, "train", 7, i)
+            if i % args.views == 0:
+                setup = setup_of(rng, i)
+                view = setup
+            else:
+                view = resample_view(setup, rng, size)
+            img, lab = render_setup(view, rng, size, dense=args.dense)
+            if args.augment:
+                augment_frame(img, lab, rng)
+
     c0, w0 = time.process_time(), time.perf_counter()
-    setup = None
-    for i in range(args.frames):
-        rng = frame_rng(split, "train", 7, i)
-        if i % args.views == 0:
-            setup = setup_of(rng, i)
-            view = setup
-        else:
-            view = resample_view(setup, rng, size)
-        img, lab = render_setup(view, rng, size, dense=args.dense)
-        if args.augment:
-            augment_frame(img, lab, rng)
+    frames()
     cpu = time.process_time() - c0
     wall = time.perf_counter() - w0
+    if args.profile > 0:
+        _print_profile(frames, args.profile, f"{split} {size[0]}x{size[1]}")
     return {
         "split": split,
         "size": f"{size[0]}x{size[1]}",
@@ -153,3 +167,20 @@ def _time_split(
         "fps_wall": round(args.frames / wall, 1),
         "ms_per_frame_cpu": round(1000 * cpu / args.frames, 2),
     }
+
+
+def _print_profile(frames, top: int, title: str) -> None:
+    """Run ``frames()`` again under cProfile and print the ``top`` functions by own time,
+    as shares of the profiled total, with their cumulative shares."""
+    import cProfile
+    import pstats
+
+    prof = cProfile.Profile()
+    prof.runcall(frames)
+    stats = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tt, ct, callers)}
+    total = sum(v[2] for v in stats.values())
+    rows = sorted(stats.items(), key=lambda kv: -kv[1][2])[:top]
+    print(f"# profile {title}: own time share, cumulative share, calls, function")
+    for (file, line, name), (_, nc, tt, ct, _) in rows:
+        where = f"{file.rsplit('/', 3)[-1] if '/' in file else file}:{line}" if line else file
+        print(f"#  {tt / total:6.1%} {ct / total:7.1%} {nc:8d}  {name} ({where})")

@@ -125,6 +125,17 @@ def test_bench_synth__reports_fps(capsys):
     assert row["size"] == "48x32" and row["fps_per_core"] > 0
 
 
+def test_bench_synth__profile_lists_the_top_functions(capsys):
+    argv = ["bench", "synth", "--frames", "2", "--sizes", "48x32", "--splits", "mms-rural"]
+    assert main([*argv, "--dense", "--profile", "4"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = [ln for ln in lines if ln.startswith("#  ")]
+    assert lines[0].startswith("# profile mms-rural 48x32") and len(rows) == 4
+    shares = [float(r.split()[1].rstrip("%")) for r in rows]
+    assert shares == sorted(shares, reverse=True) and 0 < sum(shares) <= 100
+    assert json.loads(lines[len(rows) + 1])["dense"] is True
+
+
 def test_synth_cli__look_choices_are_the_families():
     from model.synth.look import LOOK_FAMILIES
     from service.commands.args import LOOK_CHOICES
