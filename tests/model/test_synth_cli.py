@@ -136,6 +136,19 @@ def test_bench_synth__profile_lists_the_top_functions(capsys):
     assert json.loads(lines[len(rows) + 1])["dense"] is True
 
 
+def test_bench_synth__against_another_tree_interleaves_and_compares_frames(capsys):
+    root = Path(__file__).resolve().parents[2]  # this tree: the same renderer twice
+    argv = ["bench", "synth", "--frames", "3", "--sizes", "48x32", "--splits", "mms-rural"]
+    assert main([*argv, "--dense", "--augment", "--against", str(root)]) == 0
+    row = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert row["identical_frames"] == 3 and row["against_fps_per_core"] > 0
+    assert row["speedup"] == pytest.approx(row["fps_per_core"] / row["against_fps_per_core"], 0.05)
+    import model.synth.dataset as ds
+
+    assert Path(ds.__file__).is_relative_to(root)  # this package's modules are back
+    assert main([*argv, "--against", str(root / "docs")]) == 2
+
+
 def test_synth_cli__look_choices_are_the_families():
     from model.synth.look import LOOK_FAMILIES
     from service.commands.args import LOOK_CHOICES
