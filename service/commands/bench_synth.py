@@ -185,7 +185,11 @@ def _time_split(
 
 
 def _same_frame(a, b) -> bool:
-    """Whether two ``(image, FrameLabels)`` frames are equal in pixels, labels and lane map."""
+    """Whether two ``(image, FrameLabels)`` frames are equal in pixels, labels and lane map
+    (labels as their JSON text, so that NaN fields, e.g. an unknown lane width, compare
+    equal)."""
+    import json
+
     import numpy as np
 
     (ia, la), (ib, lb) = a, b
@@ -194,7 +198,10 @@ def _same_frame(a, b) -> bool:
         and lb.lane_map is not None
         and np.array_equal(la.lane_map, lb.lane_map)
     )
-    return bool(np.array_equal(ia, ib) and la.to_dict() == lb.to_dict() and maps)
+    same_labels = json.dumps(la.to_dict(), sort_keys=True) == json.dumps(
+        lb.to_dict(), sort_keys=True
+    )
+    return bool(np.array_equal(ia, ib) and same_labels and maps)
 
 
 class _frame_renderer:

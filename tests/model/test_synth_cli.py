@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -225,3 +226,17 @@ def test_synth_cli__unloadable_map_is_one_line_error(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "lanenav synth: error:" in err[0]
+
+
+def test_bench_synth__same_frame_compares_unknown_labels_as_equal():
+    from model.synth.dataset import render_frame
+    from service.commands.bench_synth import _same_frame
+
+    img, lab = render_frame("mms-urban", "val", 0, 0, (48, 32), dense=True)
+    unknown = replace(lab, lateral_m=float("nan"), lane_width_m=float("nan"))
+    again = replace(lab, lateral_m=float("nan"), lane_width_m=float("nan"))
+    assert _same_frame((img, unknown), (img.copy(), again))
+    assert not _same_frame((img, lab), (img, unknown))
+    other = img.copy()
+    other[0, 0, 0] ^= 1
+    assert not _same_frame((img, lab), (other, lab))
