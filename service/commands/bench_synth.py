@@ -266,6 +266,8 @@ def _renderer_of(tree: str):
         mods = tuple(
             importlib.import_module(f"model.synth.{m}") for m in ("augment", "dataset", "splits")
         )
+    except (ImportError, SyntaxError) as e:
+        raise CommandError(f"error: --against {tree}: its renderer does not import: {e}") from e
     finally:
         for k in [k for k in sys.modules if ours(k)]:
             del sys.modules[k]

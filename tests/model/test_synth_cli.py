@@ -150,6 +150,19 @@ def test_bench_synth__against_another_tree_interleaves_and_compares_frames(capsy
     assert main([*argv, "--against", str(root / "docs")]) == 2
 
 
+def test_bench_synth__against_a_tree_that_does_not_import_is_a_clear_error(tmp_path, capsys):
+    synth = tmp_path / "model" / "synth"
+    synth.mkdir(parents=True)
+    (synth / "__init__.py").write_text("")
+    (synth / "dataset.py").write_text("import no_such_module_here\n")
+    argv = ["bench", "synth", "--frames", "1", "--sizes", "48x32", "--splits", "mms-rural"]
+    assert main([*argv, "--against", str(tmp_path)]) == 2
+    assert "does not import" in capsys.readouterr().err
+    import model.synth.dataset as ds
+
+    assert hasattr(ds, "render_setup")  # this package's modules are back
+
+
 def test_synth_cli__look_choices_are_the_families():
     from model.synth.look import LOOK_FAMILIES
     from service.commands.args import LOOK_CHOICES
