@@ -2,7 +2,9 @@
 
 Rendering runs single-threaded (``cv2.setNumThreads(1)``, one torch thread); the figure
 is frames per CPU-second of this process, which is what one core delivers even when the
-machine is shared (wall-clock rate is printed too).
+machine is shared (wall-clock rate is printed too). ``--against DIR`` times another
+tree's renderer frame by frame beside this one (the ratio of two renderers under the same
+load, and whether they drew the same frames); ``--profile N`` prints where the time goes.
 """
 
 from __future__ import annotations
