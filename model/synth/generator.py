@@ -250,10 +250,8 @@ class _SceneBuilder:
         self.surfaces.append(Surface(np.concatenate([a, b[::-1]]), color, layer, kind))
 
     def station_poly(self, s0, s1, l0, l1, dz) -> np.ndarray:
-        poly = strip_polygon(
-            self.rf.point(np.array([s0, s1]), np.full(2, l0)),
-            self.rf.point(np.array([s0, s1]), np.full(2, l1)),
-        )
+        # the strip between (s0..s1, l0) and (s0..s1, l1), in strip_polygon's order
+        poly = self.rf.point((s0, s1, s1, s0), (l0, l0, l1, l1))
         poly[:, 2] += dz
         return poly
 
@@ -526,7 +524,7 @@ class _SceneBuilder:
                     self.surfaces.append(Surface(poly, paint, 6, "arrow"))
         if look.tyre_tracks > 0:  # wheel paths: darker (or polished) bands along each lane
             d = int(look.tyre_tracks) * (1 if rng.random() < 0.8 else -1)
-            dark = jitter_color(rng, tuple(int(np.clip(c - d, 0, 255)) for c in self.asphalt), 3)
+            dark = jitter_color(rng, tuple(min(max(int(c) - d, 0), 255) for c in self.asphalt), 3)
             for i in range(lay.n):
                 c = 0.5 * (lay.offsets[i] + lay.offsets[i + 1])
                 for off in (-0.85, 0.85):
@@ -616,13 +614,21 @@ class _SceneBuilder:
                     ph_m = rng.uniform(6, 9)
                     head = rf.heading_deg(st)
                     pole = Box(base, (0.18, 0.18, ph_m), 0.0, (120, 120, 125))
-                    lamp_at = base + np.array([0.0, 0.0, ph_m])
+                    # the lamp's arm, in plain floats in the order of the array expressions
+                    # (base + up * ph_m, then across by the arm): the same results
                     hh = math.radians(head)
-                    lamp_at[:2] += np.array([math.cos(hh), -math.sin(hh)]) * (-side * 1.2)
-                    lamp = Box(lamp_at, (0.5, 1.6, 0.15), head + 90.0, (90, 90, 95))
+                    bx, by, bz = base.tolist()
+                    arm = -side * 1.2
+                    lx, ly, lz = (
+                        bx + 0.0 + math.cos(hh) * arm,
+                        by + 0.0 - math.sin(hh) * arm,
+                        bz + ph_m,
+                    )
+                    lamp = Box(np.array((lx, ly, lz)), (0.5, 1.6, 0.15), head + 90.0, (90, 90, 95))
                     parts: tuple = (pole, lamp)
                     if self.night:
-                        glow = Billboard(lamp_at - np.array([0.0, 0.0, 0.1]), 0.35, (200, 240, 255))
+                        glow_at = np.array((lx - 0.0, ly - 0.0, lz - 0.1))
+                        glow = Billboard(glow_at, 0.35, (200, 240, 255))
                         parts = (*parts, glow)
                     self.solids.append(Solid(base, parts, kind="pole"))
             if rng.random() < tree_rate:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -125,6 +126,43 @@ def test_bench_synth__reports_fps(capsys):
     assert row["size"] == "48x32" and row["fps_per_core"] > 0
 
 
+def test_bench_synth__profile_lists_the_top_functions(capsys):
+    argv = ["bench", "synth", "--frames", "2", "--sizes", "48x32", "--splits", "mms-rural"]
+    assert main([*argv, "--dense", "--profile", "4"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    rows = [ln for ln in lines if ln.startswith("#  ")]
+    assert lines[0].startswith("# profile mms-rural 48x32") and len(rows) == 4
+    shares = [float(r.split()[1].rstrip("%")) for r in rows]
+    assert shares == sorted(shares, reverse=True) and 0 < sum(shares) <= 100
+    assert json.loads(lines[len(rows) + 1])["dense"] is True
+
+
+def test_bench_synth__against_another_tree_interleaves_and_compares_frames(capsys):
+    root = Path(__file__).resolve().parents[2]  # this tree: the same renderer twice
+    argv = ["bench", "synth", "--frames", "3", "--sizes", "48x32", "--splits", "mms-rural"]
+    assert main([*argv, "--dense", "--augment", "--against", str(root)]) == 0
+    row = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert row["identical_frames"] == 3 and row["against_fps_per_core"] > 0
+    assert row["speedup"] == pytest.approx(row["fps_per_core"] / row["against_fps_per_core"], 0.05)
+    import model.synth.dataset as ds
+
+    assert Path(ds.__file__).is_relative_to(root)  # this package's modules are back
+    assert main([*argv, "--against", str(root / "docs")]) == 2
+
+
+def test_bench_synth__against_a_tree_that_does_not_import_is_a_clear_error(tmp_path, capsys):
+    synth = tmp_path / "model" / "synth"
+    synth.mkdir(parents=True)
+    (synth / "__init__.py").write_text("")
+    (synth / "dataset.py").write_text("import no_such_module_here\n")
+    argv = ["bench", "synth", "--frames", "1", "--sizes", "48x32", "--splits", "mms-rural"]
+    assert main([*argv, "--against", str(tmp_path)]) == 2
+    assert "does not import" in capsys.readouterr().err
+    import model.synth.dataset as ds
+
+    assert hasattr(ds, "render_setup")  # this package's modules are back
+
+
 def test_synth_cli__look_choices_are_the_families():
     from model.synth.look import LOOK_FAMILIES
     from service.commands.args import LOOK_CHOICES
@@ -201,3 +239,17 @@ def test_synth_cli__unloadable_map_is_one_line_error(tmp_path, capsys):
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "lanenav synth: error:" in err[0]
+
+
+def test_bench_synth__same_frame_compares_unknown_labels_as_equal():
+    from model.synth.dataset import render_frame
+    from service.commands.bench_synth import _same_frame
+
+    img, lab = render_frame("mms-urban", "val", 0, 0, (48, 32), dense=True)
+    unknown = replace(lab, lateral_m=float("nan"), lane_width_m=float("nan"))
+    again = replace(lab, lateral_m=float("nan"), lane_width_m=float("nan"))
+    assert _same_frame((img, unknown), (img.copy(), again))
+    assert not _same_frame((img, lab), (img, unknown))
+    other = img.copy()
+    other[0, 0, 0] ^= 1
+    assert not _same_frame((img, lab), (other, lab))
