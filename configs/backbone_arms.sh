@@ -26,9 +26,11 @@ run() {
     a) arm a --set model.backbone=resnet18 --set train.backbone_init= --set train.steps=3000 --set train.max_seconds=6000 ;;
     # (c1) as (c) with the whole network at lr 5e-4 (the issue's probe recipe)
     c1) arm c1 --set train.backbone_lr_scale=1.0 --set train.steps=3000 --set train.max_seconds=6000 ;;
-    # (c2) c1 continued: warm start from its last checkpoint (committed as float16), lr 3e-4,
-    # 2 100 s on the then quiet machine (two threads)
-    c2) arm c2 --set train.backbone_init= --set train.init_weights=model/weights/warmstart/effnet_c1_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=3e-4 --set train.warmup_steps=50 --set train.steps=1500 --set train.max_seconds=2100 --set train.threads=2 ;;
+    # (c2) c1 continued: warm start from its last checkpoint (float16, in git history:
+    # git show 0c726f0:model/weights/warmstart/effnet_c1_20261217.pt > runs/effnet_c1_20261217.pt),
+    # lr 3e-4, 2 100 s on the then quiet machine (two threads). c2's own last checkpoint is
+    # model/weights/warmstart/effnet_c2_20261217.pt: the next run continues from it the same way.
+    c2) arm c2 --set train.backbone_init= --set train.init_weights=runs/effnet_c1_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=3e-4 --set train.warmup_steps=50 --set train.steps=1500 --set train.max_seconds=2100 --set train.threads=2 ;;
     # (d) as (c) with the stem and stages 1-3 frozen (weights and BN statistics)
     d) arm d --set train.freeze_stages=3 ;;
     # the backbone's learning rate, at a short equal budget (1 100 s each, side by side,
