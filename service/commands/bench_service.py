@@ -552,6 +552,11 @@ def run(args: argparse.Namespace) -> int:
     from service.inference import load_predictor, warm_up
     from service.settings import DEFAULT_MAP_PATH, Settings
 
+    # the frame first: a wrong --image path should not wait for the map and the model
+    try:
+        image = args.image.read_bytes() if args.image else _synthetic_jpeg()
+    except OSError as e:
+        raise CommandError(f"cannot read the image: {e}") from e
     map_path = args.map or DEFAULT_MAP_PATH
     try:
         hdmap = HDMap.load(map_path)
@@ -571,10 +576,6 @@ def run(args: argparse.Namespace) -> int:
         # same for its children)
         args.weights = Path(scratch.name) / "model.onnx"
         args.weights.write_bytes(predictor.onnx_bytes())
-    try:
-        image = args.image.read_bytes() if args.image else _synthetic_jpeg()
-    except OSError as e:
-        raise CommandError(f"cannot read the image: {e}") from e
     lane = hdmap.lane_geometry(hdmap.lane_ids[0]).centerline_m  # every request on a road
     x, y = lane[len(lane) // 2]
     lat, lon = hdmap.to_wgs84(float(x), float(y))

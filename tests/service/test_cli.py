@@ -129,3 +129,19 @@ def test_bench_synth__missing_map_is_one_line_not_a_traceback(capsys, tmp_path):
     err = capsys.readouterr().err
     assert err.startswith("lanenav bench synth: error: ") and "none.osm" in err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_bench_service__missing_image_is_refused_before_the_model_loads(
+    capsys, tmp_path, monkeypatch
+):
+    # regression: a wrong --image was reported only after the map and the model had loaded
+    import service.inference
+
+    def no_model(*a, **k):
+        raise AssertionError("the model was loaded before --image was checked")
+
+    monkeypatch.setattr(service.inference, "load_predictor", no_model)
+    assert main(["bench", "service", "--image", str(tmp_path / "none.jpg")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot read the image" in err and "none.jpg" in err
+    assert len(err.strip().splitlines()) == 1
