@@ -7,7 +7,6 @@ own clipping and rasterising code.
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
@@ -25,8 +24,9 @@ from model.synth.generator import SceneRecipe, make_scene
 from model.synth.labels import LANE_EGO, LANE_MARK, LANE_OFF, frame_labels
 from model.synth.look import HELD_OUT_LOOK, LOOK_FAMILIES, TRAIN_LOOKS, Look, sample_look
 from model.synth.render import render
-from model.synth.scene import Marking, RoadStretch, SynthError, scene_from_polylines
+from model.synth.scene import Marking, SynthError, scene_from_polylines
 from model.synth.stream import DENSE_CLASSES, SynthStream, dense_targets
+from tests.model.synth_fingerprint import curved_stretch
 
 SIZE = (192, 128)
 
@@ -236,33 +236,9 @@ def test_stream_yields_dense_targets_at_the_stride():
 # ----------------------------------------------------------------------------- map stretches
 
 
-def _curved_stretch(ego=1, lanes=3) -> RoadStretch:
-    """A left-curving carriageway in a map frame (x east, y north) heading north-east."""
-    t = np.linspace(-0.05, 0.6, 120)
-    R = 300.0
-    centre = np.column_stack([R - R * np.cos(t), R * np.sin(t)])
-    tang = np.column_stack([np.sin(t), np.cos(t)])
-    right = np.column_stack([tang[:, 1], -tang[:, 0]])
-    h = math.radians(45.0)
-    rot = np.array([[math.cos(h), math.sin(h)], [-math.sin(h), math.cos(h)]])
-    bounds = tuple(((centre + right * (3.5 * i - 1.75 * lanes)) @ rot.T) for i in range(lanes + 1))
-    k = int(np.argmin(np.abs(t)))
-    pos = 0.5 * (bounds[ego][k] + bounds[ego + 1][k])
-    d = bounds[0][k + 1] - bounds[0][k]
-    return RoadStretch(
-        boundaries_m=bounds,
-        markings=("solid",) + ("dashed",) * (lanes - 1) + ("solid",),
-        position_m=pos,
-        heading_deg=math.degrees(math.atan2(d[0], d[1])) % 360,
-        ego_lane=ego,
-        lane_count=lanes,
-        lane_id="L1",
-    )
-
-
 @pytest.mark.parametrize("ego", [0, 1, 2])
 def test_map_stretch_frames_have_the_maps_labels(ego):
-    st = _curved_stretch(ego=ego)
+    st = curved_stretch(ego=ego)
     for i in range(4):
         img, lab = render_map_frame(st, "mms-urban", np.random.default_rng(i), SIZE, dense=True)
         assert (lab.left, lab.right, lab.lane_count) == (ego, 2 - ego, 3)
@@ -270,14 +246,14 @@ def test_map_stretch_frames_have_the_maps_labels(ego):
 
 
 def test_map_setup_keeps_the_stretch_and_its_heading():
-    st = _curved_stretch()
+    st = curved_stretch()
     setup = sample_map_setup(st, "phone-pan", np.random.default_rng(0), SIZE)
     assert setup.stretch is st and setup.ego_lane == 1
     assert abs(((setup.road.heading_deg(0.0) - st.heading_deg) + 180) % 360 - 180) < 2.0
 
 
 def test_stream_mixes_map_stretches():
-    st = _curved_stretch()
+    st = curved_stretch()
     s = SynthStream("mms-urban", input_size=SIZE, stretches=[st], map_share=1.0, augment=False)
     for i in range(3):
         out = s.sample(i)
