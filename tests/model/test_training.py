@@ -165,7 +165,7 @@ def test_train_with_the_progress_bar_on(tmp_path, capsys):
 
 
 def test_train_with_dense_heads_looks_and_map_stretches(tmp_path):
-    from tests.model.test_synth_looks import _curved_stretch
+    from tests.model.synth_fingerprint import curved_stretch
 
     run = _synth_cfg(
         "train.steps=3",
@@ -175,7 +175,7 @@ def test_train_with_dense_heads_looks_and_map_stretches(tmp_path):
         "train.map_share=0.5",
         'train.map_bank="unused.npz"',
     )
-    summary = train(run, tmp_path, progress=False, stretches=[_curved_stretch()])
+    summary = train(run, tmp_path, progress=False, stretches=[curved_stretch()])
     assert summary["step"] == 3
     rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     train_rows = [r for r in rows if r["kind"] == "train"]
@@ -193,7 +193,7 @@ def test_train_with_dense_heads_looks_and_map_stretches(tmp_path):
         'train.map_bank="unused.npz"',
     )
     s2 = train(
-        longer, tmp_path, resume=tmp_path / "last.pt", progress=False, stretches=[_curved_stretch()]
+        longer, tmp_path, resume=tmp_path / "last.pt", progress=False, stretches=[curved_stretch()]
     )
     assert s2["step"] == 4
 
