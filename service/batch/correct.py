@@ -140,18 +140,23 @@ class DriveCorrector:
         images_dir: str | Path | None = None,
         video: str | Path | None = None,
         video_offset_s: float = 0.0,
+        frames: Sequence[FrameRef] | None = None,
         progress: bool = False,
     ) -> CorrectionResult:
-        """Read, plan frames, correct. Raises ``TrackError``/``FrameError`` when the track
-        or the frame source cannot be used at all."""
+        """Read, plan frames (unless ``frames`` were planned already), correct. Raises
+        ``TrackError``/``FrameError`` when the track or the frame source cannot be used at
+        all."""
         track = read_track(track_path)
-        refs = plan_frames(
-            track.fixes,
-            track_path=track_path,
-            images_dir=images_dir,
-            video=video,
-            video_offset_s=video_offset_s,
-        )
+        if frames is not None:
+            refs = list(frames)
+        else:
+            refs = plan_frames(
+                track.fixes,
+                track_path=track_path,
+                images_dir=images_dir,
+                video=video,
+                video_offset_s=video_offset_s,
+            )
         return self.correct(track, refs, video=video, progress=progress)
 
     def correct(

@@ -22,7 +22,9 @@ TRACK_SUFFIXES = (".csv", ".gpx", ".geojson")
 class DriveJob:
     """One drive to correct: the track, its frame source and where the outputs go.
     ``video_offset_s``: see :mod:`service.batch.frames`; ``plot_grid``: a lat/lon grid on
-    the plot."""
+    the plot; ``frames``: the frames already planned for the track's fixes
+    (:func:`service.batch.frames.plan_frames`, local engine), or None to plan them when
+    the drive is corrected."""
 
     track: str
     out_csv: str
@@ -33,6 +35,7 @@ class DriveJob:
     gpx: str | None = None
     plot: str | None = None
     plot_grid: bool = False
+    frames: tuple[Any, ...] | None = None
 
 
 def find_drives(folder: str | Path, out_dir: str | Path) -> list[DriveJob]:
@@ -63,6 +66,7 @@ def run_job(corrector: Any, job: DriveJob, progress: bool = False) -> dict[str, 
         images_dir=job.images_dir,
         video=job.video,
         video_offset_s=job.video_offset_s,
+        frames=job.frames,
         progress=progress,
     )
     Path(job.out_csv).parent.mkdir(parents=True, exist_ok=True)

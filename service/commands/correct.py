@@ -3,7 +3,9 @@
 The tracks' CSV headers are checked before the map loads (a missing column is reported at
 once, not after seconds of map loading). Tracks are then read here, with the map (a track in map metres needs it) and checked against the
 map's extent before any correction: a track wholly off the map stops with exit code 2, the
-map's bounds and the track's extent (instead of "0 matched").
+map's bounds and the track's extent (instead of "0 matched"). Their frames are planned
+next (images folder, image column, video), still before the model loads, so that a wrong
+frame source is reported at once.
 """
 
 from __future__ import annotations
@@ -111,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     from mapmatch import load_map, parse_origin
     from mapmatch.errors import MapMatchError
     from model.errors import ModelError
-    from service.batch.errors import BatchError
+    from service.batch.errors import BatchError, FrameError
+    from service.batch.frames import plan_frames
     from service.batch.jobs import DriveJob, find_drives, run_local
     from service.batch.tracks import OffMapError, check_columns, check_on_map, read_track
     from service.settings import DEFAULT_MAP_PATH
@@ -160,8 +163,9 @@ def run(args: argparse.Namespace) -> int:
                 if len(jobs) == 1:
                     raise CommandError(str(e)) from e
         hdmap = load_map(map_path, origin=origin)
-        # Read every track with the map (map-frame tracks need it) and refuse the ones off
-        # the map before the model is loaded.
+        # Read every track with the map (map-frame tracks need it), refuse the ones off
+        # the map and plan their frames (a missing folder, an unreadable or oversized
+        # video) before the model is loaded.
         ready, early = [], []
         for job in jobs:
             try:
@@ -174,13 +178,23 @@ def run(args: argparse.Namespace) -> int:
                 )
                 for w in check_on_map(track, hdmap):
                     print(f"warning: {w}", file=sys.stderr)
-            except OffMapError as e:
+                frames = plan_frames(
+                    track.fixes,
+                    track_path=job.track,
+                    images_dir=job.images_dir,
+                    video=job.video,
+                    video_offset_s=job.video_offset_s,
+                )
+            except (OffMapError, FrameError) as e:
                 if len(jobs) == 1:
                     raise CommandError(str(e)) from e
                 early.append({"track": job.track, "error": str(e)})
                 continue
-            # Local: the job carries the track read here; Ray re-reads the path in its actors.
-            ready.append(job if args.engine == "ray" else replace(job, track=track))
+            # Local: the job carries the track and frames planned here; Ray re-reads the
+            # path and plans again in its actors.
+            if args.engine != "ray":
+                job = replace(job, track=track, frames=tuple(frames))
+            ready.append(job)
         if not ready:
             results = []
         elif args.engine == "ray":

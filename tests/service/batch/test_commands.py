@@ -113,6 +113,19 @@ def test_correct_cli__track_columns_are_checked_before_the_map_loads(
     assert rc == 2 and "missing column(s) lat, lon" in err and "none.osm" not in err
 
 
+def test_correct_cli__frames_are_planned_before_the_model_loads(
+    map_path, hdmap, tmp_path, capsys
+) -> None:
+    track = write_drive(make_drive(hdmap, n=3), tmp_path / "d", with_frames=False)
+    # the weights do not exist: the missing images folder is reported first, at once
+    rc = main(["correct", str(track), "--map", str(map_path), "--out", str(tmp_path / "o.csv"),
+               "--images", str(tmp_path / "no_frames"), "--weights", str(tmp_path / "none.pt")])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and "no_frames: images folder not found" in err and "none.pt" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o.csv").exists()
+
+
 def test_correct_cli__csv_keeps_iso_times_and_has_precision_and_confidence(
     checkpoint_path, map_path, hdmap, tmp_path, capsys
 ) -> None:
