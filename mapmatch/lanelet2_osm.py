@@ -102,9 +102,8 @@ def load_lanelet2_osm(
     if not lanes:
         raise MapLoadError(problems or ["no drivable lanelets (road, highway, ...)"], path)
     if problems:
-        log.warning(
-            "%s: %d problems (see HDMap.warnings), first: %s", path, len(problems), problems[0]
-        )
+        # debug only: HDMap.load shows the map's warnings (these among them) once
+        log.debug("%s: %d problems, first: %s", path, len(problems), problems[0])
     lat_arr, lon_arr = nodes.frame.to_wgs84(nodes.xy[:, 0], nodes.xy[:, 1])
     bounds = (
         float(np.min(lon_arr)),

@@ -539,7 +539,8 @@ def _frame(
         f"placement assumed: {reason}; the file's origin is put at lat {lat0:.7f}, "
         f"lon {lon0:.7f} with x east, y north{hint}"
     )
-    log.warning("%s", warnings[-1])  # the command line shows it: the user must know
+    # not logged here: HDMap.load shows the map's warnings, this one among them, once
+    log.debug("%s", warnings[-1])
     return LocalFrame.tmerc(lat0, lon0), np.zeros(2)
 
 
@@ -691,7 +692,7 @@ def opendrive_from_root(
     lat, lon = frame.to_wgs84(all_xy[:, 0], all_xy[:, 1])
     bounds = (float(np.min(lon)), float(np.min(lat)), float(np.max(lon)), float(np.max(lat)))
     if problems:
-        log.warning("%s: %d problems, first: %s", path, len(problems), problems[0])
+        log.debug("%s: %d problems, first: %s", path, len(problems), problems[0])
     name = os.path.splitext(os.path.basename(path))[0]
     return RawMap(
         name=name, frame=frame, lanes=lanes, warnings=warnings + problems, bounds_deg=bounds

@@ -286,3 +286,19 @@ def test_load__warnings_are_shown_not_only_counted(tmp_path, caplog):
     assert len(m.warnings) == 4 and len(shown) == 1
     assert m.warnings[0] in shown[0] and m.warnings[2] in shown[0]
     assert m.warnings[3] not in shown[0] and "1 more: `lanenav map-info" in shown[0]
+
+
+def test_load__each_warning_is_logged_once(tmp_path, caplog):
+    """The readers' problems reach the log once, through HDMap.load, not once more from
+    the format reader (a map of 27 problems printed its first one twice)."""
+    import logging
+
+    bad = [
+        "<relation id='2000'><member type='way' ref='999' role='left' /><member type='way' ref='101' role='right' /><tag k='type' v='lanelet' /><tag k='subtype' v='road' /></relation>",
+    ]
+    p, _ = _two_lane_osm(tmp_path, bad)
+    with caplog.at_level(logging.WARNING, logger="mapmatch"):
+        m = HDMap.load(p)
+    assert len(m.warnings) == 1
+    logged = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(logged) == 1 and m.warnings[0] in logged[0].getMessage()
