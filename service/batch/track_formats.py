@@ -25,7 +25,6 @@ Python's recursion limit is a :class:`TrackError` naming the place, never a trac
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -39,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from service.batch.csv_table import CsvTable, read_table
 from service.batch.errors import TrackError
 from service.limits import TrackLimits
 
@@ -438,62 +438,20 @@ def _psi_to_heading(text: str | None) -> str | None:
     return None if v is None else str((90.0 - math.degrees(v)) % 360.0)
 
 
-def _csv_rows(path: Path, opt: ReadOptions) -> tuple[list[str], list[tuple[int, list[str]]]]:
-    """The header and the non-blank rows ``(line number, values)``, read as a stream;
-    every failure (encoding, an over-long field, too many rows) is a :class:`TrackError`."""
-    rows: list[tuple[int, list[str]]] = []
-    line_no = 1
-    try:
-        with path.open(encoding="utf-8-sig", newline="") as f:
-            reader = csv.reader(f)
-            try:
-                header = next(reader)
-            except StopIteration:
-                raise TrackError(
-                    f"{path}: empty file, expected a header with timestamp, lat, lon"
-                ) from None
-            for line_no, values in enumerate(reader, start=2):
-                if "".join(values).strip():  # any(x.strip() ...), in C
-                    rows.append((line_no, values))
-                    opt.check_count(path, len(rows), "rows")
-    except csv.Error as e:  # a field over csv.field_size_limit(), a NUL byte
-        raise TrackError(f"{path}: line {line_no + 1}: not readable as CSV ({e})") from e
-    except (OSError, UnicodeDecodeError) as e:
-        raise TrackError(f"{path}: cannot read track ({e})") from e
-    return header, rows
-
-
 def read_csv(path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = True) -> FixColumns:
     """The rows of a CSV track, as columns (``.fixes()`` makes them :class:`TrackFix`).
     ``bulk=False`` reads every row through :func:`_make_fix` (the same fixes and warnings,
     slower: the reference for benchmarks)."""
-    header, rows = _csv_rows(path, opt)
-    names = [h.strip().lower() for h in header]
+    table = read_table(path, lambda count: opt.check_count(path, count, "rows"))
+    names = [h.strip().lower() for h in table.header]
     col = csv_columns(path, names, opt.frame, warnings)
     if opt.frame == "map" and opt.to_wgs84 is None:
         raise TrackError(f"{path}: a track in map metres needs the map to place it")
-
-    def get(values: list[str], field: str) -> str | None:
-        i = col.get(field)
-        return values[i] if i is not None and i < len(values) else None
-
-    rows = _pick_vehicle(path, rows, col, get, opt, warnings)
-
-    values = [v for _, v in rows]
-    widths = set(map(len, values))
-    # rows of one width (the usual file) are cut into columns in one go, in C
-    by_column = list(zip(*values, strict=True)) if len(widths) == 1 else None
-    shortest = min(widths, default=0)
+    table = _pick_vehicle(path, table, col, opt, warnings)
 
     def column(field: str) -> list[str | None]:
         i = col.get(field)
-        if i is None:
-            return [None] * len(values)
-        if by_column is not None and i < len(by_column):
-            return list(by_column[i])
-        if i < shortest:  # every row has the field: no per-row length check
-            return [v[i] for v in values]
-        return [v[i] if i < len(v) else None for v in values]
+        return [None] * len(table) if i is None else table.columns[i]
 
     times = column("timestamp")
     has_time = "timestamp" in col and any(t and t.strip() for t in times)
@@ -510,9 +468,10 @@ def read_csv(path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = 
             _psi_to_heading(p) if h is None else h
             for h, p in zip(heading, column("psi"), strict=True)
         ]
+    line_no = table.line_no
     return _make_fixes(
-        [line_no - 1 for line_no, _ in rows],
-        lambda k: f"{path.name} line {rows[k][0]}",
+        [k - 1 for k in line_no],
+        lambda k: f"{path.name} line {line_no[k]}",
         _FixTexts(times, lat, lon, heading, column("accuracy"), column("image"), column("speed")),
         warnings,
         need_time=has_time,
@@ -738,23 +697,28 @@ def _map_to_wgs84(x: str | None, y: str | None, opt: ReadOptions) -> tuple[str |
     return repr(float(lat)), repr(float(lon))
 
 
-def _pick_vehicle(path, rows, col, get, opt: ReadOptions, warnings: list[str]):
+def _pick_vehicle(
+    path: Path, table: CsvTable, col: dict[str, int], opt: ReadOptions, warnings: list[str]
+) -> CsvTable:
     """Rows of one vehicle when the file holds several (``track_id``, ``case_id``)."""
     if "track_id" not in col:
         if opt.track_id is not None:
             raise TrackError(f"{path}: --track-id given but the file has no track_id column")
-        return rows
+        return table
 
-    def key(values) -> str:
-        t = (get(values, "track_id") or "").strip()
-        c = (get(values, "case_id") or "").strip() if "case_id" in col else ""
+    def column(field: str) -> list[str | None]:
+        return table.columns[col[field]] if field in col else [None] * len(table)
+
+    def key(track: str | None, case: str | None) -> str:
+        t = (track or "").strip()
+        c = (case or "").strip() if "case_id" in col else ""
         return f"{_num_text(c)}:{_num_text(t)}" if c else _num_text(t)
 
-    keys = [key(v) for _, v in rows]
+    keys = list(map(key, column("track_id"), column("case_id")))
     distinct = list(dict.fromkeys(keys))
     if opt.track_id is None:
         if len(distinct) == 1:
-            return rows
+            return table
         raise TrackError(
             f"{path}: holds {len(distinct)} vehicles ({_ids_text(distinct)}); "
             "choose one with --track-id"
@@ -768,14 +732,13 @@ def _pick_vehicle(path, rows, col, get, opt: ReadOptions, warnings: list[str]):
             f"{path}: track_id {want} occurs in several cases ({_ids_text(hit)}); "
             "give --track-id CASE:TRACK"
         )
-    kinds = {
-        (get(v, "agent_type") or "") for (_, v), k in zip(rows, keys, strict=True) if k == hit[0]
-    }
+    keep = [k for k, key_k in enumerate(keys) if key_k == hit[0]]
+    kinds = {(a or "") for a in map(column("agent_type").__getitem__, keep)}
     warnings.append(
         f"vehicle {hit[0]} of {len(distinct)} in the file"
         + (f" (agent type {', '.join(sorted(kinds))})" if kinds - {""} else "")
     )
-    return [r for r, k in zip(rows, keys, strict=True) if k == hit[0]]
+    return table.take(keep)
 
 
 def _num_text(s: str) -> str:

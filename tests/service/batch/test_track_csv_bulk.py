@@ -9,6 +9,7 @@ its order fails a test.
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import astuple, replace
 from datetime import UTC, datetime, timedelta
@@ -28,7 +29,7 @@ LIMITS = TrackLimits(max_bytes=10**9, max_fixes=10**6, max_abs_time_s=1e10, spli
 
 def _read_by_row(path: Path, warnings: list[str], opt: tf.ReadOptions) -> list[tf.TrackFix]:
     """The row-by-row reader (``read_csv`` of commit f21d481)."""
-    header, rows = tf._csv_rows(path, opt)
+    header, rows = _csv_rows(path, opt)
     names = [h.strip().lower() for h in header]
     col = tf.csv_columns(path, names, opt.frame, warnings)
     if opt.frame == "map" and opt.to_wgs84 is None:
@@ -38,7 +39,7 @@ def _read_by_row(path: Path, warnings: list[str], opt: tf.ReadOptions) -> list[t
         i = col.get(field)
         return values[i] if i is not None and i < len(values) else None
 
-    rows = tf._pick_vehicle(path, rows, col, get, opt, warnings)
+    rows = _pick_vehicle(path, rows, col, get, opt, warnings)
     has_time = "timestamp" in col and any((get(v, "timestamp") or "").strip() for _, v in rows)
     t_scale = 1e-3 if "timestamp" in col and names[col["timestamp"]] == "timestamp_ms" else 1.0
     fixes = []
@@ -68,6 +69,72 @@ def _read_by_row(path: Path, warnings: list[str], opt: tf.ReadOptions) -> list[t
             )
         )
     return fixes
+
+
+def _csv_rows(path: Path, opt: tf.ReadOptions) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """``_csv_rows`` of commit d4cc4cc: the header and the non-blank rows ``(line number,
+    values)``, through the csv module row by row;
+    every failure (encoding, an over-long field, too many rows) is a :class:`TrackError`."""
+    rows: list[tuple[int, list[str]]] = []
+    line_no = 1
+    try:
+        with path.open(encoding="utf-8-sig", newline="") as f:
+            reader = csv.reader(f)
+            try:
+                header = next(reader)
+            except StopIteration:
+                raise TrackError(
+                    f"{path}: empty file, expected a header with timestamp, lat, lon"
+                ) from None
+            for line_no, values in enumerate(reader, start=2):
+                if "".join(values).strip():  # any(x.strip() ...), in C
+                    rows.append((line_no, values))
+                    opt.check_count(path, len(rows), "rows")
+    except csv.Error as e:  # a field over csv.field_size_limit(), a NUL byte
+        raise TrackError(f"{path}: line {line_no + 1}: not readable as CSV ({e})") from e
+    except (OSError, UnicodeDecodeError) as e:
+        raise TrackError(f"{path}: cannot read track ({e})") from e
+    return header, rows
+
+
+def _pick_vehicle(path, rows, col, get, opt: tf.ReadOptions, warnings: list[str]):
+    """``_pick_vehicle`` of commit d4cc4cc: rows of one vehicle when the file holds several (``track_id``, ``case_id``)."""
+    if "track_id" not in col:
+        if opt.track_id is not None:
+            raise TrackError(f"{path}: --track-id given but the file has no track_id column")
+        return rows
+
+    def key(values) -> str:
+        t = (get(values, "track_id") or "").strip()
+        c = (get(values, "case_id") or "").strip() if "case_id" in col else ""
+        return f"{tf._num_text(c)}:{tf._num_text(t)}" if c else tf._num_text(t)
+
+    keys = [key(v) for _, v in rows]
+    distinct = list(dict.fromkeys(keys))
+    if opt.track_id is None:
+        if len(distinct) == 1:
+            return rows
+        raise TrackError(
+            f"{path}: holds {len(distinct)} vehicles ({tf._ids_text(distinct)}); "
+            "choose one with --track-id"
+        )
+    want = opt.track_id.strip()
+    hit = [k for k in distinct if k == want or k.split(":")[-1] == tf._num_text(want)]
+    if not hit:
+        raise TrackError(f"{path}: no vehicle with track_id {want} ({tf._ids_text(distinct)})")
+    if len(set(hit)) > 1:
+        raise TrackError(
+            f"{path}: track_id {want} occurs in several cases ({tf._ids_text(hit)}); "
+            "give --track-id CASE:TRACK"
+        )
+    kinds = {
+        (get(v, "agent_type") or "") for (_, v), k in zip(rows, keys, strict=True) if k == hit[0]
+    }
+    warnings.append(
+        f"vehicle {hit[0]} of {len(distinct)} in the file"
+        + (f" (agent type {', '.join(sorted(kinds))})" if kinds - {""} else "")
+    )
+    return [r for r, k in zip(rows, keys, strict=True) if k == hit[0]]
 
 
 def _read_track_by_row(path: Path) -> tracks.Track:
