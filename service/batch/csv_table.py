@@ -30,9 +30,10 @@ _BLOCK_CHARS = 1 << 22
 #: What the csv module reads other than as a field's text (the default dialect: quote
 #: '"', no escape character, records ended by CR, LF or CRLF; NUL is an error).
 _SPECIAL = re.compile(r'["\r\x00]')
-#: A line of only commas and white space (``str.isspace``, the same set as ``\s``): a
-#: blank row, which the reader skips.
-_BLANK_LINE = re.compile(r"^[\s,]*$", re.MULTILINE)
+#: Where a blank row (only commas and white space: ``\s`` is the set of ``str.isspace``)
+#: may start after a line end: a comma or a white space, a line end included. (A search
+#: for whole blank lines tries every position, ten times slower.)
+_BLANK_START = re.compile(r"\n[\s,]")
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,7 +155,7 @@ def _split_table(path: Path, check_rows: Callable[[int], None]) -> CsvTable | No
                     line_no = 2
                 first = line_no
                 line_no += len(lines)
-                if _BLANK_LINE.search(text):  # the header too: at worst, rows kept one by one
+                if _may_have_blank_line(text):  # the header too: at worst, rows looked at
                     keep = [k for k, ln in enumerate(lines) if ln.replace(",", "").strip()]
                     lines = [lines[k] for k in keep]
                     line_nos.extend(first + k for k in keep)
@@ -171,6 +172,17 @@ def _split_table(path: Path, check_rows: Callable[[int], None]) -> CsvTable | No
     if header is None:
         return None
     return CsvTable(header, line_nos, columns)
+
+
+def _may_have_blank_line(text: str) -> bool:
+    """False only where no line of ``text`` is blank (see ``_BLANK_START``)."""
+    return (
+        not text
+        or text[0] == ","
+        or text[0].isspace()
+        or text.endswith("\n")
+        or _BLANK_START.search(text) is not None
+    )
 
 
 def _add_lines(columns: list[list[str | None]], lines: list[str]) -> None:

@@ -33,6 +33,7 @@ import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from datetime import UTC, datetime
+from itertools import repeat
 from operator import attrgetter
 from pathlib import Path
 
@@ -141,6 +142,52 @@ _FIX_FIELDS = tuple(f.name for f in fields(TrackFix))
 _fix_values = attrgetter(*_FIX_FIELDS)
 
 
+class _UnfrozenFix:
+    """:class:`TrackFix`'s layout (the same slots, in the same order) without its frozen
+    ``__setattr__``, so that its ``__init__`` stores each field directly. A frozen
+    dataclass's ``__init__`` calls ``object.__setattr__`` once a field, in Python: two
+    thirds of making 200 000 fixes. :meth:`FixColumns.fixes` makes these and turns each
+    into a TrackFix by assigning ``__class__`` (allowed between classes of one layout),
+    so no ``_UnfrozenFix`` outlives it. TrackFix has no ``__post_init__`` to skip."""
+
+    __slots__ = _FIX_FIELDS
+
+    def __init__(
+        self,
+        row,
+        t_s,
+        lat_deg,
+        lon_deg,
+        heading_deg,
+        accuracy_m,
+        image,
+        heading_derived,
+        problem,
+        time_text,
+        speed_mps,
+        speed_derived,
+    ) -> None:
+        self.row = row
+        self.t_s = t_s
+        self.lat_deg = lat_deg
+        self.lon_deg = lon_deg
+        self.heading_deg = heading_deg
+        self.accuracy_m = accuracy_m
+        self.image = image
+        self.heading_derived = heading_derived
+        self.problem = problem
+        self.time_text = time_text
+        self.speed_mps = speed_mps
+        self.speed_derived = speed_derived
+
+
+# a field added to TrackFix and not here would be left unset, or set under another name
+if _UnfrozenFix.__init__.__code__.co_varnames[1:13] != _FIX_FIELDS or hasattr(
+    TrackFix, "__post_init__"
+):
+    raise TypeError("_UnfrozenFix must take TrackFix's fields, in order")
+
+
 class FixColumns:
     """A track's fixes as columns, one list per :class:`TrackFix` field and named as it:
     what the CSV reader fills and :mod:`service.batch.tracks` orders and completes
@@ -165,6 +212,14 @@ class FixColumns:
     def __len__(self) -> int:
         return len(self.row)
 
+    def floats(self, name: str) -> np.ndarray:
+        """The column ``name`` (floats and None) as float64 (N,), None as NaN."""
+        column = getattr(self, name)
+        n = len(column)
+        if n and column[0] is None and column.count(None) == n:  # a field no row has
+            return np.full(n, np.nan)
+        return np.fromiter(column, dtype=np.float64, count=n)  # faster than np.array
+
     def columns(self) -> tuple[list, ...]:
         return tuple(getattr(self, name) for name in _FIX_FIELDS)
 
@@ -175,11 +230,13 @@ class FixColumns:
 
     def take(self, order: list[int]) -> FixColumns:
         """The rows in ``order``."""
-        return FixColumns(*([column[i] for i in order] for column in self.columns()))
+        return FixColumns(*(list(map(column.__getitem__, order)) for column in self.columns()))
 
     def fixes(self) -> list[TrackFix]:
-        # positional, in the order of TrackFix's fields: by keyword costs 0.2 s a 200 000 rows
-        return list(map(TrackFix, *self.columns()))
+        """The rows as :class:`TrackFix` (made as :class:`_UnfrozenFix`, then turned)."""
+        out = list(map(_UnfrozenFix, *self.columns()))
+        any(map(setattr, out, repeat("__class__"), repeat(TrackFix)))  # setattr: None
+        return out
 
 
 def parse_time_s(text: str) -> float:
@@ -470,7 +527,7 @@ def read_csv(path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = 
         ]
     line_no = table.line_no
     return _make_fixes(
-        [k - 1 for k in line_no],
+        list(map((-1).__add__, line_no)),
         lambda k: f"{path.name} line {line_no[k]}",
         _FixTexts(times, lat, lon, heading, column("accuracy"), column("image"), column("speed")),
         warnings,
@@ -550,7 +607,9 @@ def _make_fixes(
         t_list[k] = v
         if t_scale == 1.0 and _is_text_time(t):
             time_text[k] = t.strip()
-    hdg_list = [None if h is None else h % 360.0 for h in _or_default(hdg, hdg_blank, None)]
+    with np.errstate(invalid="ignore"):  # inf: not clean, its row read by _make_fix
+        # np.remainder is Python's float %: fmod, then the divisor's sign (0.0 for -0.0)
+        hdg_list = _or_default(np.remainder(hdg, 360.0), hdg_blank, None)
     out = FixColumns(
         rows,
         t_list,
@@ -602,7 +661,7 @@ def _column_floats(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray]:
         blank = np.array([t is None or not t.strip() for t in texts], dtype=bool)
     else:
         blank = np.zeros(len(texts), dtype=bool)  # float() refuses a blank text
-    return np.array(values, dtype=np.float64), blank
+    return np.fromiter(values, dtype=np.float64, count=len(values)), blank
 
 
 def _time_column(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -611,7 +670,7 @@ def _time_column(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray, np.nd
     no number, so ``float()`` is not tried on it (an exception a row costs)."""
     n = len(texts)
     try:
-        values = np.array(list(map(float, texts)), dtype=np.float64)
+        values = np.fromiter(list(map(float, texts)), dtype=np.float64, count=n)
     except (ValueError, TypeError):
         pass
     else:  # every row a number (float() refuses a blank text)
@@ -632,6 +691,8 @@ def _or_default(values: np.ndarray, blank: np.ndarray, default: float | None) ->
     """``values`` as Python floats, ``default`` where ``blank``."""
     if not blank.any():
         return values.tolist()
+    if blank.all():  # a column the file does not have, or leaves blank
+        return [default] * blank.size
     return [default if b else v for v, b in zip(values.tolist(), blank.tolist(), strict=True)]
 
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import csv
 import logging
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -202,25 +201,36 @@ def _read_fixes(
     return cols.fixes()
 
 
-def _usable(cols: FixColumns) -> list[int]:
-    return [i for i, q in enumerate(cols.problem) if q is None]
+def _usable(cols: FixColumns) -> np.ndarray:
+    """The indices (N,) of the usable rows."""
+    n = len(cols)
+    if cols.problem.count(None) == n:  # the usual track: no row to look at
+        return np.arange(n)
+    return np.flatnonzero(np.fromiter((q is None for q in cols.problem), dtype=bool, count=n))
+
+
+def _set(column: list, rows: np.ndarray, values: list) -> None:
+    """``column[k] = value`` for each of the distinct ``rows`` and its value, in C."""
+    if rows.size == len(column):  # every row (in order: rows are sorted)
+        column[:] = values
+    else:
+        any(map(column.__setitem__, rows.tolist(), values))  # every call returns None
 
 
 def _assume_times(cols: FixColumns, speed_mps: float, warnings: list[str], name: str) -> None:
     """Times for a track that has none: ordered points at a constant speed."""
     ok = _usable(cols)
-    if not ok:
+    if not ok.size:
         return
-    lat = np.array(cols.lat_deg, dtype=np.float64)[ok]
-    lon = np.array(cols.lon_deg, dtype=np.float64)[ok]
+    lat = cols.floats("lat_deg")[ok]
+    lon = cols.floats("lon_deg")[ok]
     e, n = enu_m(lat, lon, float(lat[0]), float(lon[0]))
     s = np.r_[0.0, np.cumsum(np.hypot(np.diff(e), np.diff(n)))]
     # Standing still still takes time: at least 0.1 s between points keeps them distinct.
     t = np.cumsum(np.r_[0.0, np.maximum(np.diff(s) / speed_mps, 0.1)])
-    for i, tk in zip(ok, t.tolist(), strict=True):
-        cols.t_s[i] = tk
+    _set(cols.t_s, ok, t.tolist())
     warnings.append(
-        f"{name} has no times: its {len(ok)} points are taken in file order at an assumed "
+        f"{name} has no times: its {ok.size} points are taken in file order at an assumed "
         f"{speed_mps:g} m/s (--assume-speed to change it; add a timestamp column, GPX <time> "
         "or GeoJSON coordTimes for real times)"
     )
@@ -254,7 +264,7 @@ def check_on_map(track: Track, hdmap) -> list[str]:
 def _order(cols: FixColumns, warnings: list[str]) -> FixColumns:
     """Sort by time (stable), mark later duplicates of a time; rows without a time
     stay after the row that precedes them in the file."""
-    t = np.array(cols.t_s, dtype=np.float64)  # None -> NaN
+    t = cols.floats("t_s")  # None -> NaN
     timed = ~np.isnan(t)
     idx = np.arange(t.size)
     last = np.maximum.accumulate(np.where(timed, idx, -1))
@@ -267,7 +277,9 @@ def _order(cols: FixColumns, warnings: list[str]) -> FixColumns:
         order = np.argsort(keys, kind="stable")
         cols, t, timed = cols.take(order.tolist()), t[order], timed[order]
     # later duplicates of a usable fix's time (in time order) are marked; -0.0 is 0.0
-    check = np.flatnonzero(timed & np.array([q is None for q in cols.problem], dtype=bool))
+    usable = np.zeros(t.size, dtype=bool)
+    usable[_usable(cols)] = True
+    check = np.flatnonzero(timed & usable)
     _, first, group = np.unique(t[check], return_index=True, return_inverse=True)
     for j in np.flatnonzero(first[group] != np.arange(check.size)).tolist():
         k, k0 = int(check[j]), int(check[first[group[j]]])
@@ -285,30 +297,32 @@ def _derive_motion(cols: FixColumns) -> None:
     about ``sigma * sqrt(2) / dt`` rather than 0: the lane model only bounds lane changes
     by it."""
     usable = _usable(cols)
-    heading, speed = cols.heading_deg, cols.speed_mps
-    lat = np.array(cols.lat_deg, dtype=np.float64)  # None (unusable rows) -> NaN
-    lon = np.array(cols.lon_deg, dtype=np.float64)
+    lat = cols.floats("lat_deg")  # None (unusable rows) -> NaN
+    lon = cols.floats("lon_deg")
+    # None -> NaN: a given heading, speed or time is finite (the readers refuse others)
+    no_heading = np.isnan(cols.floats("heading_deg")[usable])
     local: tuple[np.ndarray, np.ndarray] | None = None  # metres of the usable fixes
-    if usable and any(heading[i] is None for i in usable):
+    if no_heading.any():
         local = enu_m(lat[usable], lon[usable], lat[usable[0]], lon[usable[0]])
-        for i, hk in zip(usable, headings_deg(*local).tolist(), strict=True):  # Python floats
-            if heading[i] is None and math.isfinite(hk):
-                heading[i] = hk
-                cols.heading_derived[i] = True
-    timed = [i for i in usable if cols.t_s[i] is not None]
-    if len(timed) < 2 or all(speed[i] is not None for i in timed):
+        h = headings_deg(*local)
+        fill = no_heading & np.isfinite(h)
+        _set(cols.heading_deg, usable[fill], h[fill].tolist())  # Python floats
+        _set(cols.heading_derived, usable[fill], [True] * int(fill.sum()))
+    t = cols.floats("t_s")
+    timed = usable[~np.isnan(t[usable])]
+    no_speed = np.isnan(cols.floats("speed_mps")[timed])
+    if timed.size < 2 or not no_speed.any():
         return
-    if local is None or len(timed) < len(usable):  # the same frame as each alone
+    if local is None or timed.size < usable.size:  # the same frame as each alone
         local = enu_m(lat[timed], lon[timed], lat[timed[0]], lon[timed[0]])
     e, n = local
-    t = np.array(cols.t_s, dtype=np.float64)[timed]
-    lo = np.maximum(np.arange(len(timed)) - 1, 0)
-    hi = np.minimum(np.arange(len(timed)) + 1, len(timed) - 1)
+    t = t[timed]
+    lo = np.maximum(np.arange(timed.size) - 1, 0)
+    hi = np.minimum(np.arange(timed.size) + 1, timed.size - 1)
     dist = np.hypot(e[hi] - e[lo], n[hi] - n[lo])
     dt = t[hi] - t[lo]
     with np.errstate(divide="ignore", invalid="ignore"):
         v = dist / dt  # IEEE division, the same in bulk as one by one
-    for i, dtk, vk in zip(timed, dt.tolist(), v.tolist(), strict=True):
-        if speed[i] is None and dtk > 0 and math.isfinite(vk):
-            speed[i] = vk
-            cols.speed_derived[i] = True
+    fill = no_speed & (dt > 0) & np.isfinite(v)
+    _set(cols.speed_mps, timed[fill], v[fill].tolist())
+    _set(cols.speed_derived, timed[fill], [True] * int(fill.sum()))

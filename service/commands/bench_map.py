@@ -23,7 +23,8 @@ and every measurement taken alternately in one and then the other (``--rounds`` 
 the best kept) so that both meet the same load on a shared machine. The workers use only
 APIs that both trees have.
 
-``--read-rows N``: instead, reading an N-row track CSV (bulk against row by row).
+``--read-rows N``: instead, reading an N-row track CSV (bulk against row by row); with
+``--baseline DIR``, the whole ``read_track`` of DIR's code against this tree's, alternately.
 """
 
 from __future__ import annotations
@@ -271,7 +272,8 @@ class _Bench:
 
 def _worker() -> None:
     """Line protocol of a ``--baseline`` worker: ``{"map": path}`` loads, ``{"mode": m}``
-    measures; one JSON answer per line on stdout."""
+    measures, ``{"read": path}`` times a ``read_track``; one JSON answer per line on
+    stdout."""
     bench = None
     cfg = json.loads(sys.stdin.readline())
     for line in sys.stdin:
@@ -279,6 +281,8 @@ def _worker() -> None:
         if "map" in req:
             bench = _Bench(req["map"], cfg)
             print(json.dumps(bench.head()), flush=True)
+        elif "read" in req:
+            print(json.dumps({"value": _time_read_track(req["read"])}), flush=True)
         else:
             assert bench is not None
             print(json.dumps(bench.measure(req["mode"])), flush=True)
@@ -327,6 +331,9 @@ class _Worker:
     def measure(self, mode: str) -> dict:
         return self._send({"mode": mode})
 
+    def read(self, path: str) -> float:
+        return self._send({"read": path})["value"]
+
     def close(self) -> None:
         if self.p.stdin is not None:
             self.p.stdin.close()
@@ -344,6 +351,37 @@ def _fmt(mode: str, r: dict) -> str:
     return f"{r['value']:>9.0f} fixes/s ({r['matched']:.3f} matched)"
 
 
+def _write_read_tracks(d: Path, n: int) -> list[tuple[str, Path]]:
+    """The N-row track CSVs of ``--read-rows`` (a standing car), numeric and ISO times."""
+    out = []
+    for kind in ("numeric", "iso"):
+        p = d / f"standing_{kind}.csv"
+        stamp = (
+            (lambda i: f"{i * 0.1:.1f}")
+            if kind == "numeric"
+            # 0.1 s apart from midnight: distinct times for up to 864 000 rows
+            else (
+                lambda i: f"2024-05-01T{i // 36000:02d}:{i // 600 % 60:02d}:{i % 600 / 10:04.1f}Z"
+            )
+        )
+        lines = ["timestamp,lat,lon,accuracy"]
+        lines += [f"{stamp(i)},50.93748,6.96186,3" for i in range(n)]
+        p.write_text("\n".join(lines) + "\n")
+        out.append((kind, p))
+    return out
+
+
+def _time_read_track(path: str) -> float:
+    """Seconds of one whole ``read_track`` of ``path`` (the settings' limits)."""
+    from service.batch.tracks import read_track
+    from service.settings import default_track_limits
+
+    limits = default_track_limits()
+    t0 = time.perf_counter()
+    read_track(path, limits=limits)
+    return time.perf_counter() - t0
+
+
 def _bench_read(n: int) -> None:
     """Read the same N-row CSVs through ``read_csv`` row by row and in bulk (to its
     columns: row by row builds a ``TrackFix`` per row, bulk none), then whole
@@ -353,11 +391,9 @@ def _bench_read(n: int) -> None:
 
     from mapmatch.nogc import no_cyclic_gc
     from service.batch.track_formats import ReadOptions, read_csv
-    from service.batch.tracks import read_track
     from service.settings import default_track_limits
 
-    limits = default_track_limits()
-    opt = ReadOptions("wgs84", None, None, limits)
+    opt = ReadOptions("wgs84", None, None, default_track_limits())
 
     def best(f) -> float:
         times = []
@@ -372,27 +408,35 @@ def _bench_read(n: int) -> None:
         f"{'times':<8} {'rows':>7} {'by row s':>9} {'bulk s':>7} {'ratio':>6} {'read_track s':>13}"
     )
     with tempfile.TemporaryDirectory() as d:
-        for kind in ("numeric", "iso"):
-            p = Path(d) / f"standing_{kind}.csv"
-            stamp = (
-                (lambda i: f"{i * 0.1:.1f}")
-                if kind == "numeric"
-                # 0.1 s apart from midnight: distinct times for up to 864 000 rows
-                else (
-                    lambda i: (
-                        f"2024-05-01T{i // 36000:02d}:{i // 600 % 60:02d}:{i % 600 / 10:04.1f}Z"
-                    )
-                )
-            )
-            lines = ["timestamp,lat,lon,accuracy"]
-            lines += [f"{stamp(i)},50.93748,6.96186,3" for i in range(n)]
-            p.write_text("\n".join(lines) + "\n")
+        for kind, p in _write_read_tracks(Path(d), n):
             by_row = best(lambda p=p: read_csv(p, [], opt, bulk=False))
             bulk = best(lambda p=p: read_csv(p, [], opt))
-            whole = best(lambda p=p: read_track(p, limits=limits))
+            whole = min(_time_read_track(str(p)) for _ in range(3))
             print(
                 f"{kind:<8} {n:>7} {by_row:>9.2f} {bulk:>7.2f} {by_row / bulk:>6.1f} {whole:>13.2f}"
             )
+
+
+def _bench_read_baseline(n: int, baseline: Path, rounds: int) -> None:
+    """``read_track`` of the same N-row CSVs by the code of ``baseline`` and of this tree,
+    alternately (``--rounds`` times each, the best kept; see the module docstring)."""
+    import tempfile
+
+    here = Path(__file__).resolve().parents[2]
+    print(f"{'times':<8} {'rows':>7} {'baseline s':>11} {'this tree s':>12} {'ratio':>6}")
+    workers = {"baseline": _Worker(baseline.resolve(), {}), "this": _Worker(here, {})}
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            for kind, p in _write_read_tracks(Path(d), n):
+                res: dict[str, list[float]] = {k: [] for k in workers}
+                for _ in range(rounds):
+                    for k, w in workers.items():
+                        res[k].append(w.read(str(p)))
+                base, new = min(res["baseline"]), min(res["this"])
+                print(f"{kind:<8} {n:>7} {base:>11.3f} {new:>12.3f} {new / base:>6.2f}", flush=True)
+    finally:
+        for w in workers.values():
+            w.close()
 
 
 def _default_maps() -> list[str]:
@@ -414,11 +458,26 @@ def run(args: argparse.Namespace) -> int:
     if args.read_rows is not None:
         if not 1 <= args.read_rows <= 800_000:  # under the 1 000 000 fixes of a track
             raise CommandError("--read-rows must be in 1..800000")
+        if args.rounds < 1:
+            raise CommandError("--rounds must be >= 1")
+        tree = args.baseline
+        if tree is not None and not (tree / "service" / "batch" / "tracks.py").is_file():
+            raise CommandError(f"--baseline {tree}: not a lanenav source tree")
         from service.batch.errors import TrackError
+        from service.settings import default_track_limits
+
+        max_fixes = default_track_limits().max_fixes
+        if args.read_rows > max_fixes:  # checked here, not in a worker's traceback
+            raise CommandError(
+                f"--read-rows {args.read_rows}: over LANENAV_TRACK_MAX_FIXES ({max_fixes})"
+            )
 
         try:
-            _bench_read(args.read_rows)
-        except TrackError as e:  # LANENAV_TRACK_MAX_FIXES below the rows asked for
+            if args.baseline is None:
+                _bench_read(args.read_rows)
+            else:
+                _bench_read_baseline(args.read_rows, args.baseline, args.rounds)
+        except TrackError as e:  # a track the bench wrote and cannot read
             raise CommandError(str(e)) from e
         return 0
 

@@ -519,3 +519,25 @@ def test_bench_map__read_rows_reports_both_readers_and_refuses_bad_counts(capsys
     assert [ln.split()[:2] for ln in lines[1:]] == [["numeric", "50"], ["iso", "50"]]
     assert main(["bench", "map", "--read-rows", "0"]) == 2
     assert capsys.readouterr().err == "lanenav bench map: --read-rows must be in 1..800000\n"
+
+
+def test_remainder__is_python_float_modulo() -> None:
+    # the bulk reader wraps headings with np.remainder where _make_fix uses %
+    rng = np.random.default_rng(5)
+    edge = [0.0, -0.0, 360.0, -360.0, 720.0, -1e-300, 1e300, -1e300, 5e-324, -5e-324]
+    edge += [359.99999999999994, -359.99999999999994, -1e-14, 1e-14]
+    x = np.concatenate([rng.normal(0, 1e3, 20000), rng.normal(0, 1e-12, 2000), edge])
+    for v, got in zip(x.tolist(), np.remainder(x, 360.0).tolist(), strict=True):
+        want = v % 360.0
+        assert (got, math.copysign(1.0, got)) == (want, math.copysign(1.0, want)), v
+
+
+def test_fix_columns__fixes_are_track_fixes_equal_to_constructed_ones() -> None:
+    values = (7, 1.5, 49.0, 8.4, 90.0, 3.0, "a.jpg", True, None, "t", 2.0, False)
+    cols = tf.FixColumns(*([v] for v in values))
+    (fix,) = cols.fixes()
+    want = tf.TrackFix(*values)
+    assert type(fix) is tf.TrackFix
+    assert fix == want and hash(fix) == hash(want) and repr(fix) == repr(want)
+    with pytest.raises(AttributeError):  # still frozen (FrozenInstanceError)
+        fix.row = 8
