@@ -296,16 +296,22 @@ def _iso_stripped_s(stripped: list[str]) -> np.ndarray:
     for start in range(0, rows.size, _ISO_CHUNK_ROWS):
         k = rows[start : start + _ISO_CHUNK_ROWS]
         chunk = stripped[start : start + k.size] if fits.all() else [stripped[i] for i in k]
-        chars = np.array(chunk, dtype=f"U{_ISO_MAX_CHARS}").view(np.uint32)
+        try:  # a byte a character, a quarter of the memory the code points take
+            chars = np.array(chunk, dtype=f"S{_ISO_MAX_CHARS}").view(np.uint8)
+        except UnicodeEncodeError:  # a text that is not ASCII (then not ISO: refused below)
+            chars = np.array(chunk, dtype=f"U{_ISO_MAX_CHARS}").view(np.uint32)
         out[k] = _iso_chunk_s(chars.reshape(k.size, _ISO_MAX_CHARS), length[k])
     return out
 
 
 def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
     """:func:`iso_times_s` of one chunk: ``code`` (N, 32) the texts' code points, zero
-    after each text's ``length`` (19 to 32) characters."""
-    ok = (code < 128).all(axis=1)
-    c = code.astype(np.int16)
+    after each text's ``length`` (19 to 32) characters: bytes (uint8) of ASCII texts, or
+    code points (uint32)."""
+    ok = (code < 128).all(axis=1) if code.dtype != np.uint8 else np.ones(len(code), dtype=bool)
+    # the date, the time and the fraction are in the first 26 characters; the zone is
+    # read from the end (``tail``)
+    c = code[:, :26].astype(np.int16)
     d = c - ord("0")
     digit = (d >= 0) & (d <= 9)
     n = np.arange(c.shape[0])
@@ -321,7 +327,7 @@ def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
         ok &= c[:, j] == ord(sep)
     ok &= (c[:, 10] == ord("T")) | (c[:, 10] == ord(" "))
     # the zone, from the end: none (a digit last), "Z", "+HH:MM" or "+HHMM"
-    tail = c[n[:, None], length[:, None] + np.arange(-6, 0)]
+    tail = code[n[:, None], length[:, None] + np.arange(-6, 0)].astype(np.int16)
     tail_d = tail.astype(np.int64) - ord("0")
     tail_digit = (tail_d >= 0) & (tail_d <= 9)
     plus, minus = tail == ord("+"), tail == ord("-")
@@ -592,8 +598,12 @@ def _make_fixes(
     t_list = _or_default(t_s, t_blank, None)
     time_text: list[str | None] = [None] * n
     if t_scale == 1.0:  # a time in milliseconds is written back as a number
-        for k in np.flatnonzero(clean & np.isfinite(t_iso)).tolist():
-            time_text[k] = texts.t[k].strip()
+        iso_rows = np.flatnonzero(clean & np.isfinite(t_iso))
+        if iso_rows.size == n:  # the usual ISO track
+            time_text = list(map(str.strip, texts.t))
+        else:
+            for k in iso_rows.tolist():
+                time_text[k] = texts.t[k].strip()
     # The other texts that are no finite numbers, one by one as _make_fix reads them
     for k in np.flatnonzero(clean & ~t_blank & ~t_number & ~np.isfinite(t_iso)).tolist():
         t = texts.t[k]
@@ -609,7 +619,8 @@ def _make_fixes(
             time_text[k] = t.strip()
     with np.errstate(invalid="ignore"):  # inf: not clean, its row read by _make_fix
         # np.remainder is Python's float %: fmod, then the divisor's sign (0.0 for -0.0)
-        hdg_list = _or_default(np.remainder(hdg, 360.0), hdg_blank, None)
+        wrapped = hdg if hdg_blank.all() else np.remainder(hdg, 360.0)
+        hdg_list = _or_default(wrapped, hdg_blank, None)
     out = FixColumns(
         rows,
         t_list,
@@ -652,7 +663,8 @@ def _make_fixes(
 def _column_floats(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray]:
     """``(values, blank)`` of a column: the numbers (NaN where blank or not a number; a
     text ``inf`` or ``nan`` stays non-finite) and where the text is missing or blank."""
-    if texts.count(None) == len(texts):  # a column the file does not have
+    n = len(texts)
+    if n and texts[0] is None and texts.count(None) == n:  # a column the file does not have
         return np.full(len(texts), np.nan), np.ones(len(texts), dtype=bool)
     try:
         values = list(map(float, texts))  # the usual column: a number in every row

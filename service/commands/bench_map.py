@@ -96,7 +96,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--profile",
         action="store_true",
-        help="print a cProfile of each measurement (top 25 by cumulative time)",
+        help="print a cProfile of each measurement (top 25 by cumulative time; with "
+        "--read-rows, of one more read_track of each track, by internal time)",
     )
     parser.add_argument(
         "--read-rows",
@@ -282,7 +283,7 @@ def _worker() -> None:
             bench = _Bench(req["map"], cfg)
             print(json.dumps(bench.head()), flush=True)
         elif "read" in req:
-            print(json.dumps({"value": _time_read_track(req["read"])}), flush=True)
+            print(json.dumps({"value": _time_read_track(req["read"])}), flush=True)  # [wall, cpu]
         else:
             assert bench is not None
             print(json.dumps(bench.measure(req["mode"])), flush=True)
@@ -331,7 +332,8 @@ class _Worker:
     def measure(self, mode: str) -> dict:
         return self._send({"mode": mode})
 
-    def read(self, path: str) -> float:
+    def read(self, path: str) -> list[float]:
+        """Wall and CPU seconds of a ``read_track`` of ``path``."""
         return self._send({"read": path})["value"]
 
     def close(self) -> None:
@@ -371,22 +373,24 @@ def _write_read_tracks(d: Path, n: int) -> list[tuple[str, Path]]:
     return out
 
 
-def _time_read_track(path: str) -> float:
-    """Seconds of one whole ``read_track`` of ``path`` (the settings' limits)."""
+def _time_read_track(path: str) -> tuple[float, float]:
+    """Wall and CPU seconds of one whole ``read_track`` of ``path`` (the settings'
+    limits). CPU time leaves out the waits for a core on a loaded machine."""
     from service.batch.tracks import read_track
     from service.settings import default_track_limits
 
     limits = default_track_limits()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     read_track(path, limits=limits)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
-def _bench_read(n: int) -> None:
+def _bench_read(n: int, profile: bool = False) -> None:
     """Read the same N-row CSVs through ``read_csv`` row by row and in bulk (to its
     columns: row by row builds a ``TrackFix`` per row, bulk none), then whole
     (``read_track``: order, derived headings and speeds, one ``TrackFix`` per row), best of
-    3 each."""
+    3 each. ``profile``: then a cProfile of one more ``read_track`` of each (stderr, top
+    25 by internal time, the cyclic collector paused as ``read_track`` pauses it)."""
     import tempfile
 
     from mapmatch.nogc import no_cyclic_gc
@@ -411,10 +415,29 @@ def _bench_read(n: int) -> None:
         for kind, p in _write_read_tracks(Path(d), n):
             by_row = best(lambda p=p: read_csv(p, [], opt, bulk=False))
             bulk = best(lambda p=p: read_csv(p, [], opt))
-            whole = min(_time_read_track(str(p)) for _ in range(3))
+            whole = min(_time_read_track(str(p))[0] for _ in range(3))
             print(
-                f"{kind:<8} {n:>7} {by_row:>9.2f} {bulk:>7.2f} {by_row / bulk:>6.1f} {whole:>13.2f}"
+                f"{kind:<8} {n:>7} {by_row:>9.2f} {bulk:>7.2f} {by_row / bulk:>6.1f} {whole:>13.2f}",
+                flush=True,
             )
+            if profile:
+                _profile_read_track(str(p), kind)
+
+
+def _profile_read_track(path: str, kind: str) -> None:
+    import cProfile
+    import io
+    import pstats
+
+    from service.batch.tracks import read_track
+    from service.settings import default_track_limits
+
+    limits = default_track_limits()
+    pr = cProfile.Profile()
+    pr.runcall(read_track, path, limits=limits)
+    s = io.StringIO()
+    pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(25)
+    print(f"read_track, {kind} times:\n{s.getvalue()}", file=sys.stderr, flush=True)
 
 
 def _bench_read_baseline(n: int, baseline: Path, rounds: int) -> None:
@@ -423,17 +446,27 @@ def _bench_read_baseline(n: int, baseline: Path, rounds: int) -> None:
     import tempfile
 
     here = Path(__file__).resolve().parents[2]
-    print(f"{'times':<8} {'rows':>7} {'baseline s':>11} {'this tree s':>12} {'ratio':>6}")
+    print(
+        f"{'times':<8} {'rows':>7} {'baseline s':>11} {'this tree s':>12} {'ratio':>6} "
+        f"{'baseline cpu s':>15} {'this tree cpu s':>16} {'cpu ratio':>9}"
+    )
     workers = {"baseline": _Worker(baseline.resolve(), {}), "this": _Worker(here, {})}
     try:
         with tempfile.TemporaryDirectory() as d:
             for kind, p in _write_read_tracks(Path(d), n):
-                res: dict[str, list[float]] = {k: [] for k in workers}
+                res: dict[str, list[list[float]]] = {k: [] for k in workers}
                 for _ in range(rounds):
                     for k, w in workers.items():
                         res[k].append(w.read(str(p)))
-                base, new = min(res["baseline"]), min(res["this"])
-                print(f"{kind:<8} {n:>7} {base:>11.3f} {new:>12.3f} {new / base:>6.2f}", flush=True)
+                # the best of the rounds, wall and CPU each
+                (base, base_cpu), (new, new_cpu) = (
+                    [min(r[j] for r in res[k]) for j in (0, 1)] for k in ("baseline", "this")
+                )
+                print(
+                    f"{kind:<8} {n:>7} {base:>11.3f} {new:>12.3f} {new / base:>6.2f} "
+                    f"{base_cpu:>15.3f} {new_cpu:>16.3f} {new_cpu / base_cpu:>9.2f}",
+                    flush=True,
+                )
     finally:
         for w in workers.values():
             w.close()
@@ -461,6 +494,8 @@ def run(args: argparse.Namespace) -> int:
         if args.rounds < 1:
             raise CommandError("--rounds must be >= 1")
         tree = args.baseline
+        if args.profile and tree is not None:
+            raise CommandError("--profile profiles this tree alone: leave out --baseline")
         if tree is not None and not (tree / "service" / "batch" / "tracks.py").is_file():
             raise CommandError(f"--baseline {tree}: not a lanenav source tree")
         from service.batch.errors import TrackError
@@ -474,7 +509,7 @@ def run(args: argparse.Namespace) -> int:
 
         try:
             if args.baseline is None:
-                _bench_read(args.read_rows)
+                _bench_read(args.read_rows, profile=args.profile)
             else:
                 _bench_read_baseline(args.read_rows, args.baseline, args.rounds)
         except TrackError as e:  # a track the bench wrote and cannot read

@@ -541,3 +541,29 @@ def test_fix_columns__fixes_are_track_fixes_equal_to_constructed_ones() -> None:
     assert fix == want and hash(fix) == hash(want) and repr(fix) == repr(want)
     with pytest.raises(AttributeError):  # still frozen (FrozenInstanceError)
         fix.row = 8
+
+
+def test_bench_map__read_rows_against_a_baseline_tree_and_refusals(capsys) -> None:
+    from service.cli import main
+
+    here = Path(__file__).resolve().parents[3]
+    assert (
+        main(["bench", "map", "--read-rows", "30", "--baseline", str(here), "--rounds", "1"]) == 0
+    )
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split()[:4] == ["times", "rows", "baseline", "s"]
+    assert [ln.split()[:2] for ln in lines[1:]] == [["numeric", "30"], ["iso", "30"]]
+    assert all(float(x) > 0 for ln in lines[1:] for x in ln.split()[2:])
+    assert main(["bench", "map", "--read-rows", "30", "--baseline", str(here), "--profile"]) == 2
+    assert "leave out --baseline" in capsys.readouterr().err
+    assert main(["bench", "map", "--read-rows", "30", "--baseline", str(here / "docs")]) == 2
+    assert "not a lanenav source tree" in capsys.readouterr().err
+
+
+def test_bench_map__read_rows_profile_goes_to_stderr(capsys) -> None:
+    from service.cli import main
+
+    assert main(["bench", "map", "--read-rows", "30", "--profile"]) == 0
+    out = capsys.readouterr()
+    assert len(out.out.strip().splitlines()) == 3
+    assert out.err.count("read_track, ") == 2 and "tottime" in out.err
