@@ -14,13 +14,17 @@
   ignored, as the codecs ignore them: phones append motion-photo video or maker data
   after a JPEG's EOI. No structural check of our own second-guesses the codec (one used
   to reject a PNG with bytes after IEND while it passed a cut JPEG with an EOI appended).
-  Limit of the rule: libjpeg decodes a scan that is cut and then followed by an EOI
-  marker (it fills the rest grey and only warns, which OpenCV does not report). Two checks
-  of our own catch what that warning would have said (:func:`_check_complete`): a scan
-  with fewer entropy-coded bytes than its blocks need at the least, and a decode whose
-  last row of blocks is libjpeg's exact fill grey (128, 128, 128) under an image that is
-  not; both are :class:`ImageDecodeError`;
-* the JPEG marker stream is walked once, in bounded time and memory
+  The header walk follows the JPEG's marker structure to its end-of-image marker (below),
+  so a JPEG cut anywhere before EOI is refused exactly, before it is decoded, as libjpeg
+  would after decoding it. Limit of the rule: libjpeg decodes a scan that is cut and
+  then followed by an EOI marker (it fills the rest grey and only warns, which neither
+  OpenCV nor Pillow reports). Knowing exactly whether a scan holds all its blocks takes
+  decoding its Huffman codes, which is the decode itself. Two checks of our own catch
+  most of what that warning would have said (:func:`_check_complete`): a scan with fewer
+  entropy-coded bytes than its blocks need at the least, and a decode whose last row of
+  blocks is libjpeg's exact fill grey (128, 128, 128) under an image that is not; both
+  are :class:`ImageDecodeError`. A cut inside the last row of blocks passes both;
+* the JPEG marker stream is walked once, to EOI, in bounded time and memory
   (:func:`_jpeg_header`): at most ``MAX_JPEG_MARKERS`` markers in the file (restart
   markers aside) and ``MAX_JPEG_HEADER_BYTES`` before the frame header, else
   :class:`ImageDecodeError`; what the decode will allocate is estimated from the header
@@ -107,8 +111,7 @@ def _exif_orientation(segment: bytes) -> int:
 @dataclass(frozen=True, slots=True)
 class _JpegHeader:
     """What the marker stream says before the image data. ``sampling``: ``(h, v)`` factors
-    per component; ``scan_bytes``: bytes from the first scan to the end-of-image marker
-    (or the end of the data)."""
+    per component; ``scan_bytes``: bytes from the first scan to the end-of-image marker."""
 
     width: int
     height: int
@@ -187,15 +190,35 @@ def _jpeg_header(data: bytes) -> _JpegHeader:
 
 
 def _scan_end(data: bytes, start: int, markers_left: int) -> int:
-    """Offset of the end-of-image marker after ``start`` (the data's length if none);
-    :class:`ImageDecodeError` past ``markers_left`` more markers (the scans, tables and
-    comments of a progressive file)."""
-    for k, m in enumerate(_SCAN_MARKER.finditer(data, start)):
-        if data[m.start() + 1] == 0xD9:
-            return m.start()
-        if k >= markers_left:
-            raise ImageDecodeError(f"JPEG has more than {MAX_JPEG_MARKERS} markers")
-    return len(data)
+    """Offset of the end-of-image marker, reached through the marker structure from the
+    first scan's entropy-coded data at ``start``: each run of entropy-coded data ends at
+    the next marker that is no stuffed 0x00, fill byte or restart marker (found at C
+    speed), and each segment after it (the tables, comments and further scans of a
+    progressive file) is skipped by its length. :class:`ImageDecodeError` where the data
+    ends first (a cut file; libjpeg refuses it too, after decoding it) or past
+    ``markers_left`` more markers."""
+    n = len(data)
+    pos = start
+    for _ in range(markers_left + 1):
+        m = _SCAN_MARKER.search(data, pos)
+        if m is None:
+            break
+        pos = m.start()
+        marker = data[pos + 1]
+        if marker == 0xD9:
+            return pos
+        if marker in (0xD8, 0x01):  # no length field (libjpeg refuses a second SOI)
+            pos += 2
+            continue
+        if pos + 4 > n:
+            break
+        (length,) = struct.unpack(">H", data[pos + 2 : pos + 4])
+        if length < 2:
+            raise ImageDecodeError(f"corrupt JPEG: bad segment length at byte {pos}")
+        pos += 2 + length  # a scan's entropy-coded data follows its header
+    else:
+        raise ImageDecodeError(f"JPEG has more than {MAX_JPEG_MARKERS} markers")
+    raise ImageDecodeError("truncated JPEG: the data ends before its end-of-image marker")
 
 
 # EXIF orientation -> the edge of the upright image that holds the file's last pixel row
