@@ -29,7 +29,7 @@ from service.batch.errors import TrackError
 _BLOCK_CHARS = 1 << 22
 #: What the csv module reads other than as a field's text (the default dialect: quote
 #: '"', no escape character, records ended by CR, LF or CRLF; NUL is an error).
-_SPECIAL = re.compile(r'["\r\x00]')
+_SPECIAL = ('"', "\r", "\x00")
 #: Where a blank row (only commas and white space: ``\s`` is the set of ``str.isspace``)
 #: may start after a line end: a comma or a white space, a line end included. (A search
 #: for whole blank lines tries every position, ten times slower.)
@@ -142,10 +142,10 @@ def _split_table(path: Path, check_rows: Callable[[int], None]) -> CsvTable | No
                     break
                 else:
                     pending = ""  # the last line, without a line end
-                if _SPECIAL.search(text):
+                if any(c in text for c in _SPECIAL):  # one memchr each
                     return None
                 lines = text.split("\n")
-                if max(map(len, lines)) > limit:
+                if len(text) > limit and max(map(len, lines)) > limit:
                     return None
                 if header is None:
                     if not lines[0]:  # the csv module reads this as no columns
@@ -155,7 +155,7 @@ def _split_table(path: Path, check_rows: Callable[[int], None]) -> CsvTable | No
                     line_no = 2
                 first = line_no
                 line_no += len(lines)
-                if _may_have_blank_line(text):  # the header too: at worst, rows looked at
+                if _may_have_blank_line(text, lines):  # rows looked at one by one
                     keep = [k for k, ln in enumerate(lines) if ln.replace(",", "").strip()]
                     lines = [lines[k] for k in keep]
                     line_nos.extend(first + k for k in keep)
@@ -174,8 +174,11 @@ def _split_table(path: Path, check_rows: Callable[[int], None]) -> CsvTable | No
     return CsvTable(header, line_nos, columns)
 
 
-def _may_have_blank_line(text: str) -> bool:
-    """False only where no line of ``text`` is blank (see ``_BLANK_START``)."""
+def _may_have_blank_line(text: str, lines: list[str]) -> bool:
+    """False only where no line of ``lines`` (``text`` is the header, if any, and these
+    lines) is blank. In ASCII, white space and the comma sort at or before ","."""
+    if text.isascii():
+        return bool(lines) and min(lines)[:1] <= ","
     return (
         not text
         or text[0] == ","

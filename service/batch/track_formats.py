@@ -327,7 +327,10 @@ def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
         ok &= c[:, j] == ord(sep)
     ok &= (c[:, 10] == ord("T")) | (c[:, 10] == ord(" "))
     # the zone, from the end: none (a digit last), "Z", "+HH:MM" or "+HHMM"
-    tail = code[n[:, None], length[:, None] + np.arange(-6, 0)].astype(np.int16)
+    if length.size and (length == length[0]).all():  # the usual chunk: a slice, no gather
+        tail = code[:, length[0] - 6 : length[0]].astype(np.int16)
+    else:
+        tail = code[n[:, None], length[:, None] + np.arange(-6, 0)].astype(np.int16)
     tail_d = tail.astype(np.int64) - ord("0")
     tail_digit = (tail_d >= 0) & (tail_d <= 9)
     plus, minus = tail == ord("+"), tail == ord("-")
@@ -344,11 +347,12 @@ def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
     offset_s = np.where(colon | compact, sign * (zone_h * 3600 + zone_m * 60), 0)
     # the fraction: "." and 1 to 6 digits before the zone (datetime truncates a 7th)
     end = length - zone_len
-    places = np.arange(20, 26)
-    used = places < end[:, None]
     ok &= (end == 19) | ((c[:, 19] == ord(".")) & (end >= 21) & (end <= 26))
-    ok &= (digit[:, 20:26] | ~used).all(axis=1)
-    fraction_us = (np.where(used, d[:, 20:26], 0) * 10 ** (25 - places)).sum(axis=1)
+    fraction_us = np.zeros(c.shape[0], dtype=np.int64)
+    for j in range(20, 26):  # digit j is worth 10**(25 - j) us where the text has it
+        used = j < end
+        ok &= digit[:, j] | ~used
+        fraction_us = fraction_us * 10 + np.where(used, d[:, j], 0)
 
     year, month, day = number(0, 1, 2, 3), number(5, 6), number(8, 9)
     hour, minute, second = number(11, 12), number(14, 15), number(17, 18)

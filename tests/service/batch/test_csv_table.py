@@ -66,12 +66,16 @@ _CELLS = ["1", "2.5", "", " ", "  x ", "a b", "\t", "\u00a0", "\u2028", "\x1c", 
 _ODD = ['"', '"q,uoted"', "\r", "\x00", "a\rb", '""']
 
 
-def _random_text(rng: np.random.Generator, odd: float) -> str:
+_ASCII_CELLS = [c for c in _CELLS if c.isascii()] + ["+1", "-2", ",", "\x1f", "\x0b"]
+
+
+def _random_text(rng: np.random.Generator, odd: float, ascii_only: bool = False) -> str:
     width = int(rng.integers(1, 6))
     lines = [",".join(f"h{i}" for i in range(width))]
+    cells = _ASCII_CELLS if ascii_only else _CELLS
     for _ in range(int(rng.integers(0, 60))):
         w = width if rng.random() < 0.8 else int(rng.integers(0, width + 3))
-        pool = _ODD + _CELLS if rng.random() < odd else _CELLS
+        pool = _ODD + cells if rng.random() < odd else cells
         lines.append(",".join(pool[int(rng.integers(len(pool)))] for _ in range(w)))
     end = ["\n", "\r\n", ""][int(rng.integers(3))] if rng.random() < odd else "\n"
     return end.join(lines) + ("\n" if rng.random() < 0.7 else "")
@@ -86,7 +90,7 @@ def test_read_table__equals_the_csv_module(tmp_path: Path, monkeypatch, odd, blo
     split = 0
     for k in range(150):
         p = tmp_path / f"t{k}.csv"
-        text = _random_text(rng, odd)
+        text = _random_text(rng, odd, ascii_only=k % 2 == 0)
         p.write_bytes((b"\xef\xbb\xbf" if k % 7 == 0 else b"") + text.encode())
         _assert_same(p)
         split += csv_table._split_table(p, lambda n: None) is not None
