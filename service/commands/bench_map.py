@@ -97,7 +97,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--profile",
         action="store_true",
         help="print a cProfile of each measurement (top 25 by cumulative time; with "
-        "--read-rows, of one more read_track of each track, by internal time)",
+        "--read-rows, of one more read_track of each track in each tree, by internal time)",
     )
     parser.add_argument(
         "--read-rows",
@@ -282,6 +282,9 @@ def _worker() -> None:
         if "map" in req:
             bench = _Bench(req["map"], cfg)
             print(json.dumps(bench.head()), flush=True)
+        elif "profile" in req:
+            _profile_read_track(req["profile"], req["label"])
+            print("{}", flush=True)
         elif "read" in req:
             print(json.dumps({"value": _time_read_track(req["read"])}), flush=True)  # [wall, cpu]
         else:
@@ -331,6 +334,10 @@ class _Worker:
 
     def measure(self, mode: str) -> dict:
         return self._send({"mode": mode})
+
+    def profile(self, path: str, label: str) -> None:
+        """A cProfile of a ``read_track`` of ``path``, printed on the worker's stderr."""
+        self._send({"profile": path, "label": label})
 
     def read(self, path: str) -> list[float]:
         """Wall and CPU seconds of a ``read_track`` of ``path``."""
@@ -421,7 +428,7 @@ def _bench_read(n: int, profile: bool = False) -> None:
                 flush=True,
             )
             if profile:
-                _profile_read_track(str(p), kind)
+                _profile_read_track(str(p), f"{kind} times")
 
 
 def _profile_read_track(path: str, kind: str) -> None:
@@ -437,12 +444,13 @@ def _profile_read_track(path: str, kind: str) -> None:
     pr.runcall(read_track, path, limits=limits)
     s = io.StringIO()
     pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(25)
-    print(f"read_track, {kind} times:\n{s.getvalue()}", file=sys.stderr, flush=True)
+    print(f"read_track, {kind}:\n{s.getvalue()}", file=sys.stderr, flush=True)
 
 
-def _bench_read_baseline(n: int, baseline: Path, rounds: int) -> None:
+def _bench_read_baseline(n: int, baseline: Path, rounds: int, profile: bool = False) -> None:
     """``read_track`` of the same N-row CSVs by the code of ``baseline`` and of this tree,
-    alternately (``--rounds`` times each, the best kept; see the module docstring)."""
+    alternately (``--rounds`` times each, the best kept; see the module docstring).
+    ``profile``: then a cProfile of one more ``read_track`` of each track in each tree."""
     import tempfile
 
     here = Path(__file__).resolve().parents[2]
@@ -467,6 +475,9 @@ def _bench_read_baseline(n: int, baseline: Path, rounds: int) -> None:
                     f"{base_cpu:>15.3f} {new_cpu:>16.3f} {new_cpu / base_cpu:>9.2f}",
                     flush=True,
                 )
+                if profile:
+                    for k, w in workers.items():
+                        w.profile(str(p), f"{kind} times, {k} tree")
     finally:
         for w in workers.values():
             w.close()
@@ -494,8 +505,6 @@ def run(args: argparse.Namespace) -> int:
         if args.rounds < 1:
             raise CommandError("--rounds must be >= 1")
         tree = args.baseline
-        if args.profile and tree is not None:
-            raise CommandError("--profile profiles this tree alone: leave out --baseline")
         if tree is not None and not (tree / "service" / "batch" / "tracks.py").is_file():
             raise CommandError(f"--baseline {tree}: not a lanenav source tree")
         from service.batch.errors import TrackError
@@ -511,7 +520,7 @@ def run(args: argparse.Namespace) -> int:
             if args.baseline is None:
                 _bench_read(args.read_rows, profile=args.profile)
             else:
-                _bench_read_baseline(args.read_rows, args.baseline, args.rounds)
+                _bench_read_baseline(args.read_rows, args.baseline, args.rounds, args.profile)
         except TrackError as e:  # a track the bench wrote and cannot read
             raise CommandError(str(e)) from e
         return 0

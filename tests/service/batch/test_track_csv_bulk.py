@@ -554,8 +554,6 @@ def test_bench_map__read_rows_against_a_baseline_tree_and_refusals(capsys) -> No
     assert lines[0].split()[:4] == ["times", "rows", "baseline", "s"]
     assert [ln.split()[:2] for ln in lines[1:]] == [["numeric", "30"], ["iso", "30"]]
     assert all(float(x) > 0 for ln in lines[1:] for x in ln.split()[2:])
-    assert main(["bench", "map", "--read-rows", "30", "--baseline", str(here), "--profile"]) == 2
-    assert "leave out --baseline" in capsys.readouterr().err
     assert main(["bench", "map", "--read-rows", "30", "--baseline", str(here / "docs")]) == 2
     assert "not a lanenav source tree" in capsys.readouterr().err
 
@@ -567,3 +565,14 @@ def test_bench_map__read_rows_profile_goes_to_stderr(capsys) -> None:
     out = capsys.readouterr()
     assert len(out.out.strip().splitlines()) == 3
     assert out.err.count("read_track, ") == 2 and "tottime" in out.err
+
+
+def test_bench_map__read_rows_profiles_both_trees(capfd) -> None:
+    from service.cli import main
+
+    here = str(Path(__file__).resolve().parents[3])
+    args = ["bench", "map", "--read-rows", "30", "--baseline", here, "--rounds", "1"]
+    assert main([*args, "--profile"]) == 0
+    err = capfd.readouterr().err  # the workers' stderr
+    for label in ("numeric times, baseline tree", "iso times, this tree"):
+        assert f"read_track, {label}:" in err
