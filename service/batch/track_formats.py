@@ -25,7 +25,6 @@ Python's recursion limit is a :class:`TrackError` naming the place, never a trac
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -34,11 +33,13 @@ import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass, fields, replace
 from datetime import UTC, datetime
+from itertools import repeat
 from operator import attrgetter
 from pathlib import Path
 
 import numpy as np
 
+from service.batch.csv_table import CsvTable, read_table
 from service.batch.errors import TrackError
 from service.limits import TrackLimits
 
@@ -141,6 +142,52 @@ _FIX_FIELDS = tuple(f.name for f in fields(TrackFix))
 _fix_values = attrgetter(*_FIX_FIELDS)
 
 
+class _UnfrozenFix:
+    """:class:`TrackFix`'s layout (the same slots, in the same order) without its frozen
+    ``__setattr__``, so that its ``__init__`` stores each field directly. A frozen
+    dataclass's ``__init__`` calls ``object.__setattr__`` once a field, in Python: two
+    thirds of making 200 000 fixes. :meth:`FixColumns.fixes` makes these and turns each
+    into a TrackFix by assigning ``__class__`` (allowed between classes of one layout),
+    so no ``_UnfrozenFix`` outlives it. TrackFix has no ``__post_init__`` to skip."""
+
+    __slots__ = _FIX_FIELDS
+
+    def __init__(
+        self,
+        row,
+        t_s,
+        lat_deg,
+        lon_deg,
+        heading_deg,
+        accuracy_m,
+        image,
+        heading_derived,
+        problem,
+        time_text,
+        speed_mps,
+        speed_derived,
+    ) -> None:
+        self.row = row
+        self.t_s = t_s
+        self.lat_deg = lat_deg
+        self.lon_deg = lon_deg
+        self.heading_deg = heading_deg
+        self.accuracy_m = accuracy_m
+        self.image = image
+        self.heading_derived = heading_derived
+        self.problem = problem
+        self.time_text = time_text
+        self.speed_mps = speed_mps
+        self.speed_derived = speed_derived
+
+
+# a field added to TrackFix and not here would be left unset, or set under another name
+if _UnfrozenFix.__init__.__code__.co_varnames[1:13] != _FIX_FIELDS or hasattr(
+    TrackFix, "__post_init__"
+):
+    raise TypeError("_UnfrozenFix must take TrackFix's fields, in order")
+
+
 class FixColumns:
     """A track's fixes as columns, one list per :class:`TrackFix` field and named as it:
     what the CSV reader fills and :mod:`service.batch.tracks` orders and completes
@@ -165,6 +212,14 @@ class FixColumns:
     def __len__(self) -> int:
         return len(self.row)
 
+    def floats(self, name: str) -> np.ndarray:
+        """The column ``name`` (floats and None) as float64 (N,), None as NaN."""
+        column = getattr(self, name)
+        n = len(column)
+        if n and column[0] is None and column.count(None) == n:  # a field no row has
+            return np.full(n, np.nan)
+        return np.fromiter(column, dtype=np.float64, count=n)  # faster than np.array
+
     def columns(self) -> tuple[list, ...]:
         return tuple(getattr(self, name) for name in _FIX_FIELDS)
 
@@ -175,11 +230,13 @@ class FixColumns:
 
     def take(self, order: list[int]) -> FixColumns:
         """The rows in ``order``."""
-        return FixColumns(*([column[i] for i in order] for column in self.columns()))
+        return FixColumns(*(list(map(column.__getitem__, order)) for column in self.columns()))
 
     def fixes(self) -> list[TrackFix]:
-        # positional, in the order of TrackFix's fields: by keyword costs 0.2 s a 200 000 rows
-        return list(map(TrackFix, *self.columns()))
+        """The rows as :class:`TrackFix` (made as :class:`_UnfrozenFix`, then turned)."""
+        out = list(map(_UnfrozenFix, *self.columns()))
+        any(map(setattr, out, repeat("__class__"), repeat(TrackFix)))  # setattr: None
+        return out
 
 
 def parse_time_s(text: str) -> float:
@@ -239,16 +296,22 @@ def _iso_stripped_s(stripped: list[str]) -> np.ndarray:
     for start in range(0, rows.size, _ISO_CHUNK_ROWS):
         k = rows[start : start + _ISO_CHUNK_ROWS]
         chunk = stripped[start : start + k.size] if fits.all() else [stripped[i] for i in k]
-        chars = np.array(chunk, dtype=f"U{_ISO_MAX_CHARS}").view(np.uint32)
+        try:  # a byte a character, a quarter of the memory the code points take
+            chars = np.array(chunk, dtype=f"S{_ISO_MAX_CHARS}").view(np.uint8)
+        except UnicodeEncodeError:  # a text that is not ASCII (then not ISO: refused below)
+            chars = np.array(chunk, dtype=f"U{_ISO_MAX_CHARS}").view(np.uint32)
         out[k] = _iso_chunk_s(chars.reshape(k.size, _ISO_MAX_CHARS), length[k])
     return out
 
 
 def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
     """:func:`iso_times_s` of one chunk: ``code`` (N, 32) the texts' code points, zero
-    after each text's ``length`` (19 to 32) characters."""
-    ok = (code < 128).all(axis=1)
-    c = code.astype(np.int16)
+    after each text's ``length`` (19 to 32) characters: bytes (uint8) of ASCII texts, or
+    code points (uint32)."""
+    ok = (code < 128).all(axis=1) if code.dtype != np.uint8 else np.ones(len(code), dtype=bool)
+    # the date, the time and the fraction are in the first 26 characters; the zone is
+    # read from the end (``tail``)
+    c = code[:, :26].astype(np.int16)
     d = c - ord("0")
     digit = (d >= 0) & (d <= 9)
     n = np.arange(c.shape[0])
@@ -264,7 +327,10 @@ def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
         ok &= c[:, j] == ord(sep)
     ok &= (c[:, 10] == ord("T")) | (c[:, 10] == ord(" "))
     # the zone, from the end: none (a digit last), "Z", "+HH:MM" or "+HHMM"
-    tail = c[n[:, None], length[:, None] + np.arange(-6, 0)]
+    if length.size and (length == length[0]).all():  # the usual chunk: a slice, no gather
+        tail = code[:, length[0] - 6 : length[0]].astype(np.int16)
+    else:
+        tail = code[n[:, None], length[:, None] + np.arange(-6, 0)].astype(np.int16)
     tail_d = tail.astype(np.int64) - ord("0")
     tail_digit = (tail_d >= 0) & (tail_d <= 9)
     plus, minus = tail == ord("+"), tail == ord("-")
@@ -281,11 +347,12 @@ def _iso_chunk_s(code: np.ndarray, length: np.ndarray) -> np.ndarray:
     offset_s = np.where(colon | compact, sign * (zone_h * 3600 + zone_m * 60), 0)
     # the fraction: "." and 1 to 6 digits before the zone (datetime truncates a 7th)
     end = length - zone_len
-    places = np.arange(20, 26)
-    used = places < end[:, None]
     ok &= (end == 19) | ((c[:, 19] == ord(".")) & (end >= 21) & (end <= 26))
-    ok &= (digit[:, 20:26] | ~used).all(axis=1)
-    fraction_us = (np.where(used, d[:, 20:26], 0) * 10 ** (25 - places)).sum(axis=1)
+    fraction_us = np.zeros(c.shape[0], dtype=np.int64)
+    for j in range(20, 26):  # digit j is worth 10**(25 - j) us where the text has it
+        used = j < end
+        ok &= digit[:, j] | ~used
+        fraction_us = fraction_us * 10 + np.where(used, d[:, j], 0)
 
     year, month, day = number(0, 1, 2, 3), number(5, 6), number(8, 9)
     hour, minute, second = number(11, 12), number(14, 15), number(17, 18)
@@ -438,62 +505,20 @@ def _psi_to_heading(text: str | None) -> str | None:
     return None if v is None else str((90.0 - math.degrees(v)) % 360.0)
 
 
-def _csv_rows(path: Path, opt: ReadOptions) -> tuple[list[str], list[tuple[int, list[str]]]]:
-    """The header and the non-blank rows ``(line number, values)``, read as a stream;
-    every failure (encoding, an over-long field, too many rows) is a :class:`TrackError`."""
-    rows: list[tuple[int, list[str]]] = []
-    line_no = 1
-    try:
-        with path.open(encoding="utf-8-sig", newline="") as f:
-            reader = csv.reader(f)
-            try:
-                header = next(reader)
-            except StopIteration:
-                raise TrackError(
-                    f"{path}: empty file, expected a header with timestamp, lat, lon"
-                ) from None
-            for line_no, values in enumerate(reader, start=2):
-                if "".join(values).strip():  # any(x.strip() ...), in C
-                    rows.append((line_no, values))
-                    opt.check_count(path, len(rows), "rows")
-    except csv.Error as e:  # a field over csv.field_size_limit(), a NUL byte
-        raise TrackError(f"{path}: line {line_no + 1}: not readable as CSV ({e})") from e
-    except (OSError, UnicodeDecodeError) as e:
-        raise TrackError(f"{path}: cannot read track ({e})") from e
-    return header, rows
-
-
 def read_csv(path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = True) -> FixColumns:
     """The rows of a CSV track, as columns (``.fixes()`` makes them :class:`TrackFix`).
     ``bulk=False`` reads every row through :func:`_make_fix` (the same fixes and warnings,
     slower: the reference for benchmarks)."""
-    header, rows = _csv_rows(path, opt)
-    names = [h.strip().lower() for h in header]
+    table = read_table(path, lambda count: opt.check_count(path, count, "rows"))
+    names = [h.strip().lower() for h in table.header]
     col = csv_columns(path, names, opt.frame, warnings)
     if opt.frame == "map" and opt.to_wgs84 is None:
         raise TrackError(f"{path}: a track in map metres needs the map to place it")
-
-    def get(values: list[str], field: str) -> str | None:
-        i = col.get(field)
-        return values[i] if i is not None and i < len(values) else None
-
-    rows = _pick_vehicle(path, rows, col, get, opt, warnings)
-
-    values = [v for _, v in rows]
-    widths = set(map(len, values))
-    # rows of one width (the usual file) are cut into columns in one go, in C
-    by_column = list(zip(*values, strict=True)) if len(widths) == 1 else None
-    shortest = min(widths, default=0)
+    table = _pick_vehicle(path, table, col, opt, warnings)
 
     def column(field: str) -> list[str | None]:
         i = col.get(field)
-        if i is None:
-            return [None] * len(values)
-        if by_column is not None and i < len(by_column):
-            return list(by_column[i])
-        if i < shortest:  # every row has the field: no per-row length check
-            return [v[i] for v in values]
-        return [v[i] if i < len(v) else None for v in values]
+        return [None] * len(table) if i is None else table.columns[i]
 
     times = column("timestamp")
     has_time = "timestamp" in col and any(t and t.strip() for t in times)
@@ -510,9 +535,10 @@ def read_csv(path: Path, warnings: list[str], opt: ReadOptions, *, bulk: bool = 
             _psi_to_heading(p) if h is None else h
             for h, p in zip(heading, column("psi"), strict=True)
         ]
+    line_no = table.line_no
     return _make_fixes(
-        [line_no - 1 for line_no, _ in rows],
-        lambda k: f"{path.name} line {rows[k][0]}",
+        list(map((-1).__add__, line_no)),
+        lambda k: f"{path.name} line {line_no[k]}",
         _FixTexts(times, lat, lon, heading, column("accuracy"), column("image"), column("speed")),
         warnings,
         need_time=has_time,
@@ -576,8 +602,12 @@ def _make_fixes(
     t_list = _or_default(t_s, t_blank, None)
     time_text: list[str | None] = [None] * n
     if t_scale == 1.0:  # a time in milliseconds is written back as a number
-        for k in np.flatnonzero(clean & np.isfinite(t_iso)).tolist():
-            time_text[k] = texts.t[k].strip()
+        iso_rows = np.flatnonzero(clean & np.isfinite(t_iso))
+        if iso_rows.size == n:  # the usual ISO track
+            time_text = list(map(str.strip, texts.t))
+        else:
+            for k in iso_rows.tolist():
+                time_text[k] = texts.t[k].strip()
     # The other texts that are no finite numbers, one by one as _make_fix reads them
     for k in np.flatnonzero(clean & ~t_blank & ~t_number & ~np.isfinite(t_iso)).tolist():
         t = texts.t[k]
@@ -591,7 +621,10 @@ def _make_fixes(
         t_list[k] = v
         if t_scale == 1.0 and _is_text_time(t):
             time_text[k] = t.strip()
-    hdg_list = [None if h is None else h % 360.0 for h in _or_default(hdg, hdg_blank, None)]
+    with np.errstate(invalid="ignore"):  # inf: not clean, its row read by _make_fix
+        # np.remainder is Python's float %: fmod, then the divisor's sign (0.0 for -0.0)
+        wrapped = hdg if hdg_blank.all() else np.remainder(hdg, 360.0)
+        hdg_list = _or_default(wrapped, hdg_blank, None)
     out = FixColumns(
         rows,
         t_list,
@@ -634,7 +667,8 @@ def _make_fixes(
 def _column_floats(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray]:
     """``(values, blank)`` of a column: the numbers (NaN where blank or not a number; a
     text ``inf`` or ``nan`` stays non-finite) and where the text is missing or blank."""
-    if texts.count(None) == len(texts):  # a column the file does not have
+    n = len(texts)
+    if n and texts[0] is None and texts.count(None) == n:  # a column the file does not have
         return np.full(len(texts), np.nan), np.ones(len(texts), dtype=bool)
     try:
         values = list(map(float, texts))  # the usual column: a number in every row
@@ -643,7 +677,7 @@ def _column_floats(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray]:
         blank = np.array([t is None or not t.strip() for t in texts], dtype=bool)
     else:
         blank = np.zeros(len(texts), dtype=bool)  # float() refuses a blank text
-    return np.array(values, dtype=np.float64), blank
+    return np.fromiter(values, dtype=np.float64, count=len(values)), blank
 
 
 def _time_column(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -652,7 +686,7 @@ def _time_column(texts: list[str | None]) -> tuple[np.ndarray, np.ndarray, np.nd
     no number, so ``float()`` is not tried on it (an exception a row costs)."""
     n = len(texts)
     try:
-        values = np.array(list(map(float, texts)), dtype=np.float64)
+        values = np.fromiter(list(map(float, texts)), dtype=np.float64, count=n)
     except (ValueError, TypeError):
         pass
     else:  # every row a number (float() refuses a blank text)
@@ -673,6 +707,8 @@ def _or_default(values: np.ndarray, blank: np.ndarray, default: float | None) ->
     """``values`` as Python floats, ``default`` where ``blank``."""
     if not blank.any():
         return values.tolist()
+    if blank.all():  # a column the file does not have, or leaves blank
+        return [default] * blank.size
     return [default if b else v for v, b in zip(values.tolist(), blank.tolist(), strict=True)]
 
 
@@ -738,23 +774,28 @@ def _map_to_wgs84(x: str | None, y: str | None, opt: ReadOptions) -> tuple[str |
     return repr(float(lat)), repr(float(lon))
 
 
-def _pick_vehicle(path, rows, col, get, opt: ReadOptions, warnings: list[str]):
+def _pick_vehicle(
+    path: Path, table: CsvTable, col: dict[str, int], opt: ReadOptions, warnings: list[str]
+) -> CsvTable:
     """Rows of one vehicle when the file holds several (``track_id``, ``case_id``)."""
     if "track_id" not in col:
         if opt.track_id is not None:
             raise TrackError(f"{path}: --track-id given but the file has no track_id column")
-        return rows
+        return table
 
-    def key(values) -> str:
-        t = (get(values, "track_id") or "").strip()
-        c = (get(values, "case_id") or "").strip() if "case_id" in col else ""
+    def column(field: str) -> list[str | None]:
+        return table.columns[col[field]] if field in col else [None] * len(table)
+
+    def key(track: str | None, case: str | None) -> str:
+        t = (track or "").strip()
+        c = (case or "").strip() if "case_id" in col else ""
         return f"{_num_text(c)}:{_num_text(t)}" if c else _num_text(t)
 
-    keys = [key(v) for _, v in rows]
+    keys = list(map(key, column("track_id"), column("case_id")))
     distinct = list(dict.fromkeys(keys))
     if opt.track_id is None:
         if len(distinct) == 1:
-            return rows
+            return table
         raise TrackError(
             f"{path}: holds {len(distinct)} vehicles ({_ids_text(distinct)}); "
             "choose one with --track-id"
@@ -768,14 +809,13 @@ def _pick_vehicle(path, rows, col, get, opt: ReadOptions, warnings: list[str]):
             f"{path}: track_id {want} occurs in several cases ({_ids_text(hit)}); "
             "give --track-id CASE:TRACK"
         )
-    kinds = {
-        (get(v, "agent_type") or "") for (_, v), k in zip(rows, keys, strict=True) if k == hit[0]
-    }
+    keep = [k for k, key_k in enumerate(keys) if key_k == hit[0]]
+    kinds = {(a or "") for a in map(column("agent_type").__getitem__, keep)}
     warnings.append(
         f"vehicle {hit[0]} of {len(distinct)} in the file"
         + (f" (agent type {', '.join(sorted(kinds))})" if kinds - {""} else "")
     )
-    return [r for r, k in zip(rows, keys, strict=True) if k == hit[0]]
+    return table.take(keep)
 
 
 def _num_text(s: str) -> str:

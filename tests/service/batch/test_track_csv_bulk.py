@@ -9,6 +9,7 @@ its order fails a test.
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import astuple, replace
 from datetime import UTC, datetime, timedelta
@@ -28,7 +29,7 @@ LIMITS = TrackLimits(max_bytes=10**9, max_fixes=10**6, max_abs_time_s=1e10, spli
 
 def _read_by_row(path: Path, warnings: list[str], opt: tf.ReadOptions) -> list[tf.TrackFix]:
     """The row-by-row reader (``read_csv`` of commit f21d481)."""
-    header, rows = tf._csv_rows(path, opt)
+    header, rows = _csv_rows(path, opt)
     names = [h.strip().lower() for h in header]
     col = tf.csv_columns(path, names, opt.frame, warnings)
     if opt.frame == "map" and opt.to_wgs84 is None:
@@ -38,7 +39,7 @@ def _read_by_row(path: Path, warnings: list[str], opt: tf.ReadOptions) -> list[t
         i = col.get(field)
         return values[i] if i is not None and i < len(values) else None
 
-    rows = tf._pick_vehicle(path, rows, col, get, opt, warnings)
+    rows = _pick_vehicle(path, rows, col, get, opt, warnings)
     has_time = "timestamp" in col and any((get(v, "timestamp") or "").strip() for _, v in rows)
     t_scale = 1e-3 if "timestamp" in col and names[col["timestamp"]] == "timestamp_ms" else 1.0
     fixes = []
@@ -68,6 +69,72 @@ def _read_by_row(path: Path, warnings: list[str], opt: tf.ReadOptions) -> list[t
             )
         )
     return fixes
+
+
+def _csv_rows(path: Path, opt: tf.ReadOptions) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """``_csv_rows`` of commit d4cc4cc: the header and the non-blank rows ``(line number,
+    values)``, through the csv module row by row;
+    every failure (encoding, an over-long field, too many rows) is a :class:`TrackError`."""
+    rows: list[tuple[int, list[str]]] = []
+    line_no = 1
+    try:
+        with path.open(encoding="utf-8-sig", newline="") as f:
+            reader = csv.reader(f)
+            try:
+                header = next(reader)
+            except StopIteration:
+                raise TrackError(
+                    f"{path}: empty file, expected a header with timestamp, lat, lon"
+                ) from None
+            for line_no, values in enumerate(reader, start=2):
+                if "".join(values).strip():  # any(x.strip() ...), in C
+                    rows.append((line_no, values))
+                    opt.check_count(path, len(rows), "rows")
+    except csv.Error as e:  # a field over csv.field_size_limit(), a NUL byte
+        raise TrackError(f"{path}: line {line_no + 1}: not readable as CSV ({e})") from e
+    except (OSError, UnicodeDecodeError) as e:
+        raise TrackError(f"{path}: cannot read track ({e})") from e
+    return header, rows
+
+
+def _pick_vehicle(path, rows, col, get, opt: tf.ReadOptions, warnings: list[str]):
+    """``_pick_vehicle`` of commit d4cc4cc: rows of one vehicle when the file holds several (``track_id``, ``case_id``)."""
+    if "track_id" not in col:
+        if opt.track_id is not None:
+            raise TrackError(f"{path}: --track-id given but the file has no track_id column")
+        return rows
+
+    def key(values) -> str:
+        t = (get(values, "track_id") or "").strip()
+        c = (get(values, "case_id") or "").strip() if "case_id" in col else ""
+        return f"{tf._num_text(c)}:{tf._num_text(t)}" if c else tf._num_text(t)
+
+    keys = [key(v) for _, v in rows]
+    distinct = list(dict.fromkeys(keys))
+    if opt.track_id is None:
+        if len(distinct) == 1:
+            return rows
+        raise TrackError(
+            f"{path}: holds {len(distinct)} vehicles ({tf._ids_text(distinct)}); "
+            "choose one with --track-id"
+        )
+    want = opt.track_id.strip()
+    hit = [k for k in distinct if k == want or k.split(":")[-1] == tf._num_text(want)]
+    if not hit:
+        raise TrackError(f"{path}: no vehicle with track_id {want} ({tf._ids_text(distinct)})")
+    if len(set(hit)) > 1:
+        raise TrackError(
+            f"{path}: track_id {want} occurs in several cases ({tf._ids_text(hit)}); "
+            "give --track-id CASE:TRACK"
+        )
+    kinds = {
+        (get(v, "agent_type") or "") for (_, v), k in zip(rows, keys, strict=True) if k == hit[0]
+    }
+    warnings.append(
+        f"vehicle {hit[0]} of {len(distinct)} in the file"
+        + (f" (agent type {', '.join(sorted(kinds))})" if kinds - {""} else "")
+    )
+    return [r for r, k in zip(rows, keys, strict=True) if k == hit[0]]
 
 
 def _read_track_by_row(path: Path) -> tracks.Track:
@@ -452,3 +519,60 @@ def test_bench_map__read_rows_reports_both_readers_and_refuses_bad_counts(capsys
     assert [ln.split()[:2] for ln in lines[1:]] == [["numeric", "50"], ["iso", "50"]]
     assert main(["bench", "map", "--read-rows", "0"]) == 2
     assert capsys.readouterr().err == "lanenav bench map: --read-rows must be in 1..800000\n"
+
+
+def test_remainder__is_python_float_modulo() -> None:
+    # the bulk reader wraps headings with np.remainder where _make_fix uses %
+    rng = np.random.default_rng(5)
+    edge = [0.0, -0.0, 360.0, -360.0, 720.0, -1e-300, 1e300, -1e300, 5e-324, -5e-324]
+    edge += [359.99999999999994, -359.99999999999994, -1e-14, 1e-14]
+    x = np.concatenate([rng.normal(0, 1e3, 20000), rng.normal(0, 1e-12, 2000), edge])
+    for v, got in zip(x.tolist(), np.remainder(x, 360.0).tolist(), strict=True):
+        want = v % 360.0
+        assert (got, math.copysign(1.0, got)) == (want, math.copysign(1.0, want)), v
+
+
+def test_fix_columns__fixes_are_track_fixes_equal_to_constructed_ones() -> None:
+    values = (7, 1.5, 49.0, 8.4, 90.0, 3.0, "a.jpg", True, None, "t", 2.0, False)
+    cols = tf.FixColumns(*([v] for v in values))
+    (fix,) = cols.fixes()
+    want = tf.TrackFix(*values)
+    assert type(fix) is tf.TrackFix
+    assert fix == want and hash(fix) == hash(want) and repr(fix) == repr(want)
+    with pytest.raises(AttributeError):  # still frozen (FrozenInstanceError)
+        fix.row = 8
+
+
+def test_bench_map__read_rows_against_a_baseline_tree_and_refusals(capsys) -> None:
+    from service.cli import main
+
+    here = Path(__file__).resolve().parents[3]
+    assert (
+        main(["bench", "map", "--read-rows", "30", "--baseline", str(here), "--rounds", "1"]) == 0
+    )
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split()[:4] == ["times", "rows", "baseline", "s"]
+    assert [ln.split()[:2] for ln in lines[1:]] == [["numeric", "30"], ["iso", "30"]]
+    assert all(float(x) > 0 for ln in lines[1:] for x in ln.split()[2:])
+    assert main(["bench", "map", "--read-rows", "30", "--baseline", str(here / "docs")]) == 2
+    assert "not a lanenav source tree" in capsys.readouterr().err
+
+
+def test_bench_map__read_rows_profile_goes_to_stderr(capsys) -> None:
+    from service.cli import main
+
+    assert main(["bench", "map", "--read-rows", "30", "--profile"]) == 0
+    out = capsys.readouterr()
+    assert len(out.out.strip().splitlines()) == 3
+    assert out.err.count("read_track, ") == 2 and "tottime" in out.err
+
+
+def test_bench_map__read_rows_profiles_both_trees(capfd) -> None:
+    from service.cli import main
+
+    here = str(Path(__file__).resolve().parents[3])
+    args = ["bench", "map", "--read-rows", "30", "--baseline", here, "--rounds", "1"]
+    assert main([*args, "--profile"]) == 0
+    err = capfd.readouterr().err  # the workers' stderr
+    for label in ("numeric times, baseline tree", "iso times, this tree"):
+        assert f"read_track, {label}:" in err
