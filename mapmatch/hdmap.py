@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import operator
 import os
 from collections.abc import Sequence
 
@@ -34,6 +35,7 @@ from mapmatch.frame import LocalFrame
 from mapmatch.lanegraph import Lane, LaneGraph
 from mapmatch.loading import read_raw_map
 from mapmatch.nogc import no_cyclic_gc
+from mapmatch.records import from_columns
 from mapmatch.segments import group_starts
 from mapmatch.types import (
     RADIUS68_PER_SIGMA,
@@ -60,6 +62,24 @@ SHOWN_WARNINGS = 3
 
 def _radius_m(accuracy_m):
     return np.minimum(5.0 + 3.0 * np.asarray(accuracy_m, dtype=float), MAX_RADIUS_M)
+
+
+_LAT = operator.attrgetter("lat_deg")
+_LON = operator.attrgetter("lon_deg")
+_ACC = operator.attrgetter("accuracy_m")
+_HEADING = operator.attrgetter("heading_deg")
+_FIX_X = operator.attrgetter("fix_x_m")
+_FIX_Y = operator.attrgetter("fix_y_m")
+_ROAD_ID = operator.attrgetter("road_id")
+
+
+def _first_extreme(reduce: np.ufunc, value: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Per run of equal ``group`` values, the index of the first row whose ``value`` is the
+    run's extreme (``np.maximum`` or ``np.minimum``); ``value`` has no NaN."""
+    start = group_starts(group)
+    counts = np.diff(np.r_[start, len(group)])
+    best = (value == np.repeat(reduce.reduceat(value, start), counts)).nonzero()[0]
+    return best[group_starts(group[best])]
 
 
 class HDMap:
@@ -314,12 +334,10 @@ class HDMap:
                 matches += m
                 reasons += r
             return matches, reasons
-        lat = np.fromiter((f.lat_deg for f in fixes), float, n)
-        lon = np.fromiter((f.lon_deg for f in fixes), float, n)
-        acc = np.fromiter((f.accuracy_m for f in fixes), float, n)
-        hdg = np.fromiter(
-            (np.nan if f.heading_deg is None else f.heading_deg for f in fixes), float, n
-        )
+        lat = np.fromiter(map(_LAT, fixes), float, n)
+        lon = np.fromiter(map(_LON, fixes), float, n)
+        acc = np.fromiter(map(_ACC, fixes), float, n)
+        hdg = np.array(list(map(_HEADING, fixes)), dtype=float)  # None -> NaN
         # One pyproj call for all fixes.
         x, y = self._frame.to_local(lat, lon)
         x, y = np.asarray(x, float).reshape(n), np.asarray(y, float).reshape(n)
@@ -336,19 +354,22 @@ class HDMap:
         ll = -0.5 * (c.dist_m / sigma) ** 2
         h = hdg[qi]
         has_h = ~np.isnan(h)
-        dh = np.where(has_h, (lane_h - np.where(has_h, h, 0.0) + 180.0) % 360.0 - 180.0, 0.0)
-        ll = ll + np.where(has_h, KAPPA * (np.cos(np.radians(dh)) - 1.0), 0.0)
+        if has_h.all():  # the same values as below, without the masks
+            dh = (lane_h - h + 180.0) % 360.0 - 180.0
+            ll = ll + KAPPA * (np.cos(np.radians(dh)) - 1.0)
+        else:
+            dh = np.where(has_h, (lane_h - np.where(has_h, h, 0.0) + 180.0) % 360.0 - 180.0, 0.0)
+            ll = ll + np.where(has_h, KAPPA * (np.cos(np.radians(dh)) - 1.0), 0.0)
         # Lengthwise neighbours (predecessor/successor) are as close as the lane itself near
         # its ends; the lane whose area holds the fix is preferred.
         inside_area = shapely.contains_xy(g.polygons[lj], x[qi], y[qi])
         ll = ll - np.where(inside_area, 0.0, OUTSIDE_PENALTY)
         ok = ~has_h | (np.abs(dh) <= HEADING_GATE_DEG)
         qv, lv, llv = qi[ok], lj[ok], ll[ok]
-        # Best lane per fix; lexsort is stable, so equal scores go to the lower lane index.
-        order = np.lexsort((-llv, qv))
-        qv, lv, llv = qv[order], lv[order], llv[order]
-        first = group_starts(qv)
-        best_q, best_l, best_ll = qv[first], lv[first], llv[first]
+        # Best lane per fix (rows come by fix, then lane): equal scores go to the lower
+        # lane index.
+        top = _first_extreme(np.maximum, llv, qv)
+        best_q, best_l, best_ll = qv[top], lv[top], llv[top]
         has_cand = np.zeros(n, bool)
         has_cand[qi] = True
         for i in np.flatnonzero(~has_cand):
@@ -405,31 +426,32 @@ class HDMap:
         inside = d2 - 0.5 * w
         # The lane holding the raw fix: smallest inside per cross-section, the first on ties.
         grp = np.repeat(np.arange(nb), sizes)
-        j = np.lexsort((inside, grp))[start]
+        j = _first_extreme(np.minimum, inside, grp)
         pos_in = np.arange(total) - np.repeat(start, sizes)
         info_key = self._info_keys(pair_lane, w, pos_in > 0, pos_in < np.repeat(sizes, sizes) - 1)
         cache = self._info_cache
         infos = [cache.get(k) or self._info_from_key(k) for k in info_key.tolist()]
-        road_ids = self._road_ids
-        startl, endl = start.tolist(), (start + sizes).tolist()
-        s_j, head_j = s2[j].tolist(), g.seg_heading_deg[seg2[j]].tolist()
-        off_j, near_j = offset[j].tolist(), (j - start).tolist()
-        ll_b = best_ll.tolist()
-        for k, q in enumerate(bq):
-            a, b = startl[k], endl[k]
-            matches[q] = RoadMatch(
-                road_id=road_ids[bl[k]],
-                lanes=tuple(infos[a:b]),
-                lane_count=b - a,
-                station_m=s_j[k],
-                nearest_lane_index=near_j[k],
-                heading_deg=head_j[k],
-                lateral_offset_m=off_j[k],
-                fix_x_m=xl[q],
-                fix_y_m=yl[q],
-                log_likelihood=ll_b[k],
-                map_precision=self.map_precision,
-            )
+        ends = (start + sizes).tolist()
+        lanes_of = [tuple(infos[a:b]) for a, b in zip(start.tolist(), ends, strict=True)]
+        built = from_columns(
+            RoadMatch,
+            nb,
+            {
+                "road_id": [self._road_ids[l_] for l_ in bl],
+                "lanes": lanes_of,
+                "lane_count": sizes.tolist(),
+                "station_m": s2[j].tolist(),
+                "nearest_lane_index": (j - start).tolist(),
+                "heading_deg": g.seg_heading_deg[seg2[j]].tolist(),
+                "lateral_offset_m": offset[j].tolist(),
+                "fix_x_m": x[best_q].tolist(),
+                "fix_y_m": y[best_q].tolist(),
+                "log_likelihood": best_ll.tolist(),
+            },
+            map_precision=self.map_precision,
+        )
+        for q, m in zip(bq, built, strict=True):
+            matches[q] = m
         return matches, reasons
 
     # -- snapping --------------------------------------------------------------------------
@@ -462,43 +484,40 @@ class HDMap:
     ) -> list[SnappedPosition]:
         n = len(matches)
         index_of = self._index_of
-        idx = np.empty(n, np.int64)
-        for i, (m, k) in enumerate(zip(matches, lanes_from_left, strict=True)):
+        idx_l: list[int] = []
+        for m, k in zip(matches, lanes_from_left, strict=True):
             if (
-                isinstance(k, bool)
-                or not isinstance(k, int | np.integer)
-                or not 0 <= k < m.lane_count
-            ):
+                type(k) is not int and (isinstance(k, bool) or not isinstance(k, int | np.integer))
+            ) or not 0 <= k < m.lane_count:
                 raise ValueError(f"lane_from_left must be an int in [0, {m.lane_count}), got {k!r}")
-            lid = m.lanes[int(k)].id
-            if lid not in index_of:
+            lid = m.lanes[k].id
+            i = index_of.get(lid)
+            if i is None:
                 raise MapMatchError(f"unknown lane id {lid!r}")
-            idx[i] = index_of[lid]
+            idx_l.append(i)
+        idx = np.array(idx_l, np.int64)
         g = self._g
-        x = np.fromiter((m.fix_x_m for m in matches), float, n)
-        y = np.fromiter((m.fix_y_m for m in matches), float, n)
+        x = np.fromiter(map(_FIX_X, matches), float, n)
+        y = np.fromiter(map(_FIX_Y, matches), float, n)
         p = g.segments.onto(x, y, idx)
         foot = p.foot_m
         tan = g.segments.tan[p.seg]
         corr = tan[:, 0] * (foot[:, 1] - y) - tan[:, 1] * (foot[:, 0] - x)
         lat, lon = self._frame.to_wgs84(foot[:, 0], foot[:, 1])
-        lat, lon = np.atleast_1d(lat).tolist(), np.atleast_1d(lon).tolist()
-        heads = g.seg_heading_deg[p.seg].tolist()
-        corr = corr.tolist()
         lane_ids = self._lane_ids
-        idx_l = idx.tolist()
-        return [
-            SnappedPosition(
-                lat_deg=lat[i],
-                lon_deg=lon[i],
-                lane_id=lane_ids[idx_l[i]],
-                road_id=matches[i].road_id,
-                lateral_correction_m=corr[i],
-                heading_deg=heads[i],
-                map_precision=self.map_precision,
-            )
-            for i in range(n)
-        ]
+        return from_columns(
+            SnappedPosition,
+            n,
+            {
+                "lat_deg": np.atleast_1d(lat).tolist(),
+                "lon_deg": np.atleast_1d(lon).tolist(),
+                "lane_id": [lane_ids[i] for i in idx_l],
+                "road_id": list(map(_ROAD_ID, matches)),
+                "lateral_correction_m": corr.tolist(),
+                "heading_deg": g.seg_heading_deg[p.seg].tolist(),
+            },
+            map_precision=self.map_precision,
+        )
 
     # -- guidance --------------------------------------------------------------------------
     def guidance(
