@@ -203,29 +203,41 @@ class SegmentGrid:
         )
 
     # -- queries ---------------------------------------------------------------------------
-    def _lower(self, chunk: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """Distance from each point to its chunk's bounding box (a lower bound)."""
-        gx = np.maximum(np.maximum(self.lo_x[chunk] - px, px - self.hi_x[chunk]), 0.0)
-        gy = np.maximum(np.maximum(self.lo_y[chunk] - py, py - self.hi_y[chunk]), 0.0)
-        return np.hypot(gx, gy, out=gx)
-
     def _prune(self, row, chunk, x, y, key, cap=None):
         """Keep the (row, chunk) pairs whose box lies no farther than the nearest vertex of
         the same ``key`` (a (fix, lane) pair; rows sorted by key), nor than ``cap[row]``.
 
-        Returns the kept rows, chunks and the per-key vertex bound (with its key starts).
+        Returns the rows and chunks kept and, per run of equal ``key``, the vertex bound.
+        Squared distances (``np.hypot`` costs four times as much): the slack covers their
+        rounding as it covers the bounds'.
         """
-        px, py = x[row], y[row]
-        lower = self._lower(chunk, px, py)
-        vert = np.hypot(self.vx[chunk] - px, self.vy[chunk] - py)
+        px, py = x.take(row), y.take(row)
+        gx = self.lo_x.take(chunk)
+        gx -= px
+        np.maximum(gx, np.subtract(px, self.hi_x.take(chunk)), out=gx)
+        np.maximum(gx, 0.0, out=gx)
+        gy = self.lo_y.take(chunk)
+        gy -= py
+        np.maximum(gy, np.subtract(py, self.hi_y.take(chunk)), out=gy)
+        np.maximum(gy, 0.0, out=gy)
+        gx *= gx
+        gy *= gy
+        gx += gy  # squared distance to the box
+        vx = self.vx.take(chunk)
+        vx -= px
+        vy = self.vy.take(chunk)
+        vy -= py
+        vx *= vx
+        vy *= vy
+        vx += vy  # squared distance to the chunk's vertex
         gs = group_starts(key)
         counts = np.diff(np.r_[gs, len(key)])
-        upper = np.minimum.reduceat(vert, gs) if len(key) else vert
-        bound = np.repeat(upper, counts)
-        if cap is not None:
-            np.minimum(bound, cap[row], out=bound)
-        keep = lower <= bound + BOUND_SLACK_M
-        return row[keep], chunk[keep], upper, gs
+        upper = np.sqrt(np.minimum.reduceat(vx, gs)) if len(key) else vx
+        bound = upper if cap is None else np.minimum(upper, cap.take(row.take(gs)))
+        bound = bound + BOUND_SLACK_M
+        bound *= bound
+        keep = np.flatnonzero(gx <= np.repeat(bound, counts))
+        return row.take(keep), chunk.take(keep), upper
 
     def chunks_near(
         self, x: np.ndarray, y: np.ndarray, radius_m: np.ndarray
@@ -246,7 +258,7 @@ class SegmentGrid:
             if sel is not None:
                 row = sel[row]
             key = row * self.lane_count + self.chunk_lane[chunk]
-            row, chunk, _, _ = self._prune(row, chunk, x, y, key, radius_m)
+            row, chunk, _ = self._prune(row, chunk, x, y, key, radius_m)
             parts.append((row, chunk))
         if len(parts) == 1:
             return parts[0]
@@ -277,7 +289,7 @@ class SegmentGrid:
         cnt = np.where(cnt > 0, hi - lo, 0)
         row = np.repeat(np.arange(k, dtype=np.int64), cnt)
         chunk = level.items[ranges(lo, cnt)]
-        row, chunk, upper, gs = self._prune(row, chunk, x, y, row)
+        row, chunk, upper = self._prune(row, chunk, x, y, row)
         listed = np.flatnonzero(cnt)
         answered = np.zeros(k, bool)
         answered[listed[upper + BOUND_SLACK_M <= level.radius_m]] = True
@@ -288,7 +300,7 @@ class SegmentGrid:
         n_ch = self.lane_chunk_count[lane[rest]]
         row2 = np.repeat(rest, n_ch)
         chunk2 = ranges(self.lane_chunk_first[lane[rest]], n_ch)
-        row2, chunk2, _, _ = self._prune(row2, chunk2, x, y, row2)
+        row2, chunk2, _ = self._prune(row2, chunk2, x, y, row2)
         row = np.concatenate([row[ok], row2])
         chunk = np.concatenate([chunk[ok], chunk2])
         order = np.argsort(row, kind="stable")

@@ -93,35 +93,50 @@ class SegmentIndex:
             return Projections(i, i, e, e, i, np.zeros((0, 2)))
         # t = ((xf - ax) dx + (yf - ay) dy) / len^2 clipped to [0, 1], f = a + t d,
         # dist = |p - f|: (P, K) rows, in place on the gathered copies.
-        ax, ay = self._c_ax[chunk], self._c_ay[chunk]
-        dx, dy = self._c_dx[chunk], self._c_dy[chunk]
-        xf, yf = x[row][:, None], y[row][:, None]
+        ax, ay = np.take(self._c_ax, chunk, axis=0), np.take(self._c_ay, chunk, axis=0)
+        dx, dy = np.take(self._c_dx, chunk, axis=0), np.take(self._c_dy, chunk, axis=0)
+        xf = np.repeat(x.take(row), k).reshape(-1, k)
+        yf = np.repeat(y.take(row), k).reshape(-1, k)
         t = np.subtract(xf, ax)
         t *= dx
         tmp = np.subtract(yf, ay)
         tmp *= dy
         t += tmp
-        t *= self._c_inv_len2[chunk]
+        t *= np.take(self._c_inv_len2, chunk, axis=0)
         np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
         dx *= t
         ax += dx  # the foot point's x
         dy *= t
         ay += dy
-        ex = np.subtract(xf, ax)
-        dist = np.hypot(ex, np.subtract(yf, ay), out=ex).ravel()
-        key = row * self.lane_count + self.grid.chunk_lane[chunk]
+        ex = np.subtract(xf, ax, out=xf).ravel()
+        ey = np.subtract(yf, ay, out=yf).ravel()
+        key = row * self.lane_count + self.grid.chunk_lane.take(chunk)
         start = group_starts(key)
-        counts = np.empty_like(start)
-        np.subtract(start[1:], start[:-1], out=counts[:-1])
-        counts[-1:] = len(key) - start[-1:]
-        gmin = np.minimum.reduceat(dist, start * k)
-        # First (chunk, slot) of each key that attains the key's minimum.
-        best = (dist == np.repeat(gmin, counts * k)).nonzero()[0]
+        counts = np.diff(np.r_[start, len(key)])
+        # The nearest by squared distance first (np.hypot costs four times as much); only
+        # segments within rounding of it can have the least np.hypot distance, which is
+        # the answer (and the tie rule) as before.
+        sq = ex * ex
+        tmp = tmp.ravel()
+        np.multiply(ey, ey, out=tmp)
+        sq += tmp
+        sq_min = np.minimum.reduceat(sq, start * k)
+        sq_min *= 1.0 + 1e-12
+        sq_min += 1e-300
+        cand = (sq <= np.repeat(sq_min, counts * k)).nonzero()[0]
+        dist = np.hypot(ex.take(cand), ey.take(cand))
+        if len(cand) == len(start):  # one candidate per key
+            best = cand
+        else:  # the least distance of each key, the first one on exact ties
+            ckey = key.take(cand // k)
+            cstart = group_starts(ckey)
+            dmin = np.minimum.reduceat(dist, cstart)
+            pick = (dist == np.repeat(dmin, np.diff(np.r_[cstart, len(ckey)]))).nonzero()[0]
+            pick = pick[group_starts(ckey.take(pick))]
+            best, dist = cand.take(pick), dist.take(pick)
         pair = best // k
-        first = group_starts(key[pair])
-        best, pair = best[first], pair[first]
-        seg = self.grid.chunk_seg_first[chunk[pair]] + best % k
-        t = t.ravel()[best]
+        seg = self.grid.chunk_seg_first.take(chunk.take(pair)) + best % k
+        t = t.ravel().take(best)
         # A foot point on a vertex belongs to the segment leaving it (the lane's direction
         # from there on), except at the lane's end.
         # (Within a nanometre: the tie with the next segment's start is decided by rounding.)
@@ -130,12 +145,12 @@ class SegmentIndex:
         station = self.s0[seg] + t * self.length[seg]
         seg = np.where(nxt, seg + 1, seg)
         return Projections(
-            fix=row[pair],
-            lane=self.lane[seg],
-            dist_m=dist[best],
+            fix=row.take(pair),
+            lane=self.lane.take(seg),
+            dist_m=dist,
             station_m=station,
             seg=seg,
-            foot_m=np.column_stack([ax.ravel()[best], ay.ravel()[best]]),
+            foot_m=np.column_stack([ax.ravel().take(best), ay.ravel().take(best)]),
         )
 
     def near(self, x: np.ndarray, y: np.ndarray, radius_m: np.ndarray) -> Projections:
