@@ -14,11 +14,12 @@ from mapmatch.demo_map import demo_map_path
 from mapmatch.lanegraph import LaneGraph, classify_turn
 from mapmatch.segments import Projections, SegmentIndex
 from tests.mapmatch.conftest import SHARED, need
+from tests.mapmatch.reference_snapping import ReferenceSegmentIndex
 
 TOWN04 = SHARED / "data" / "maps" / "opendrive" / "carla" / "Town04.xodr"
 
 
-def _near_before_issue_22(idx: SegmentIndex, x, y, radius_m) -> Projections:
+def _near_before_issue_22(idx: ReferenceSegmentIndex, x, y, radius_m) -> Projections:
     """``SegmentIndex.near`` as it was: rows beyond the radius dropped first, then the
     reduction sorted them."""
     import shapely
@@ -32,7 +33,7 @@ def _near_before_issue_22(idx: SegmentIndex, x, y, radius_m) -> Projections:
     return idx._reduce(key, fix, seg, dist[ok], t[ok], fx[ok], fy[ok])
 
 
-def _onto_every_segment(idx: SegmentIndex, x, y, lane) -> Projections:
+def _onto_every_segment(idx: ReferenceSegmentIndex, x, y, lane) -> Projections:
     """``SegmentIndex.onto`` as it was: every segment of the lane projected on."""
     counts = idx.lane_seg_count[lane]
     row = np.repeat(np.arange(len(lane), dtype=np.int64), counts)
@@ -66,7 +67,9 @@ def test_onto__chunks_skipped_give_every_segment_s_answer() -> None:
     x, y = rng.uniform(-40, 70, n), rng.uniform(-40, 40, n)
     x[:50], y[:50] = 0.0, 0.0  # the loop's centre: every segment at 10 m
     y[200:300] = 1.0  # midway between the two runs of the doubled lane
-    _assert_same(idx.onto(x, y, lane), _onto_every_segment(idx, x, y, lane))
+    _assert_same(
+        idx.onto(x, y, lane), _onto_every_segment(ReferenceSegmentIndex(lines), x, y, lane)
+    )
 
 
 def _fixes_near_lanes(hdmap: HDMap, n: int, seed: int) -> list[GnssFix]:
@@ -92,7 +95,8 @@ def _check_map(hdmap: HDMap, seed: int, monkeypatch) -> None:
     xy = np.array([hdmap.to_local(f.lat_deg, f.lon_deg) for f in fixes])
     r = np.minimum(5.0 + 3.0 * np.array([f.accuracy_m for f in fixes]), 100.0)
     got = g.segments.near(xy[:, 0], xy[:, 1], r)
-    want = _near_before_issue_22(g.segments, xy[:, 0], xy[:, 1], r)
+    ref = ReferenceSegmentIndex([np.asarray(ln.line.coords) for ln in g.lanes])
+    want = _near_before_issue_22(ref, xy[:, 0], xy[:, 1], r)
     for name in ("fix", "lane", "dist_m", "station_m", "seg", "foot_m"):
         assert np.array_equal(getattr(got, name), getattr(want, name)), name
     matches = [m for m in hdmap.match_batch(fixes) if m is not None]
@@ -100,7 +104,7 @@ def _check_map(hdmap: HDMap, seed: int, monkeypatch) -> None:
     # projection onto every lane of each cross-section, as before
     pairs = [(m.fix_x_m, m.fix_y_m, g.by_id[ln.id].index) for m in matches for ln in m.lanes]
     px, py, pl = (np.array(v) for v in zip(*pairs, strict=True))
-    _assert_same(g.segments.onto(px, py, pl), _onto_every_segment(g.segments, px, py, pl))
+    _assert_same(g.segments.onto(px, py, pl), _onto_every_segment(ref, px, py, pl))
     # cross-sections: the cached answer is the walk at the fix
     for m in matches:
         lane = g.by_id[m.lanes[m.nearest_lane_index].id]
