@@ -23,6 +23,10 @@ and every measurement taken alternately in one and then the other (``--rounds`` 
 the best kept) so that both meet the same load on a shared machine. The workers use only
 APIs that both trees have.
 
+Rates in fixes/s are given per wall second and, as ``cpu``, per CPU second of the
+measuring process (on a shared machine the closer figure for one core: the wall time also
+counts the time other processes ran); ``--baseline`` gives the speed-up of both.
+
 ``--read-rows N``: instead, reading an N-row track CSV (bulk against row by row).
 """
 
@@ -165,6 +169,21 @@ def _drive_fixes(hdmap, n: int, seed: int):
 # ------------------------------------------------------------------ measurements
 
 
+class _Clock:
+    """Wall and CPU time of this process from now: on a shared machine the CPU time is
+    the closer measure of what the code costs one core (the wall time also counts the
+    time the scheduler gave to other processes)."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def rates(self, n: int) -> dict:
+        """``value``: ``n`` per wall second; ``cpu``: ``n`` per CPU second."""
+        wall = time.perf_counter() - self.wall
+        cpu = max(time.process_time() - self.cpu, 1e-9)
+        return {"value": n / wall, "cpu": n / cpu}
+
+
 class _Bench:
     """The inputs of one map, built once; each ``measure_*`` returns its figure."""
 
@@ -186,22 +205,22 @@ class _Bench:
     def measure_single(self) -> dict:
         m = self.hdmap
         fixes = self.random[:3000]
-        t0 = time.perf_counter()
+        clock = _Clock()
         ok = 0
         for f in fixes:
             r = m.match(f)
             if r is not None:
                 m.snap(r, r.nearest_lane_index)
                 ok += 1
-        return {"value": len(fixes) / (time.perf_counter() - t0), "matched": ok / len(fixes)}
+        return {**clock.rates(len(fixes)), "matched": ok / len(fixes)}
 
     def _batch(self, fixes) -> dict:
         m = self.hdmap
-        t0 = time.perf_counter()
+        clock = _Clock()
         rs = m.match_batch(fixes)
         good = [r for r in rs if r is not None]
         m.snap_batch(good, [r.nearest_lane_index for r in good])
-        return {"value": len(fixes) / (time.perf_counter() - t0), "matched": len(good) / len(rs)}
+        return {**clock.rates(len(fixes)), "matched": len(good) / len(rs)}
 
     def measure_batch(self) -> dict:
         return self._batch(self.random)
@@ -221,9 +240,9 @@ class _Bench:
             if m is not None
         ]
         model = LaneModel(default_lane_model_params(), successors_lookup(self.hdmap))
-        t0 = time.perf_counter()
+        clock = _Clock()
         model.decode(obs)
-        return {"value": len(obs) / (time.perf_counter() - t0), "matched": len(obs) / len(ms)}
+        return {**clock.rates(len(obs)), "matched": len(obs) / len(ms)}
 
     def measure_stage(self) -> dict:
         import numpy as np
@@ -335,13 +354,16 @@ class _Worker:
 
 def _best(mode: str, results: list[dict]) -> dict:
     key = (lambda r: r["value"]) if UNITS.get(mode, "fixes/s") == "ms" else (lambda r: -r["value"])
-    return min(results, key=key)
+    best = dict(min(results, key=key))
+    if "cpu" in best:  # the best CPU rate of the rounds, independently
+        best["cpu"] = max(r["cpu"] for r in results)
+    return best
 
 
 def _fmt(mode: str, r: dict) -> str:
     if UNITS.get(mode, "fixes/s") == "ms":
         return f"{r['value']:>9.3f} ms (p95 {r['p95']:.3f})"
-    return f"{r['value']:>9.0f} fixes/s ({r['matched']:.3f} matched)"
+    return f"{r['value']:>9.0f} fixes/s (cpu {r['cpu']:.0f}/s, {r['matched']:.3f} matched)"
 
 
 def _bench_read(n: int) -> None:
@@ -462,7 +484,8 @@ def run(args: argparse.Namespace) -> int:
 
     here = Path(__file__).resolve().parents[2]
     print(
-        f"{'map':<22} {'lanes':>5} {'mode':<7} {'baseline':>40} {'this tree':>40} {'speed-up':>8}"
+        f"{'map':<22} {'lanes':>5} {'mode':<7} {'baseline':>48} {'this tree':>48} "
+        f"{'speed-up':>8} {'cpu':>6}"
     )
     workers = {"baseline": _Worker(args.baseline.resolve(), cfg), "this": _Worker(here, cfg)}
     try:
@@ -476,9 +499,10 @@ def run(args: argparse.Namespace) -> int:
                 base, new = _best(mode, res["baseline"]), _best(mode, res["this"])
                 ms = UNITS.get(mode, "fixes/s") == "ms"
                 up = base["value"] / new["value"] if ms else new["value"] / base["value"]
+                cpu = "" if ms else f" {new['cpu'] / base['cpu']:>5.2f}x"
                 print(
-                    f"{h['map']:<22} {h['lanes']:>5} {mode:<7} {_fmt(mode, base):>40} "
-                    f"{_fmt(mode, new):>40} {up:>7.2f}x",
+                    f"{h['map']:<22} {h['lanes']:>5} {mode:<7} {_fmt(mode, base):>48} "
+                    f"{_fmt(mode, new):>48} {up:>7.2f}x{cpu}",
                     flush=True,
                 )
     finally:
