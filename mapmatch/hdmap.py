@@ -360,12 +360,18 @@ class HDMap:
         else:
             dh = np.where(has_h, (lane_h - np.where(has_h, h, 0.0) + 180.0) % 360.0 - 180.0, 0.0)
             ll = ll + np.where(has_h, KAPPA * (np.cos(np.radians(dh)) - 1.0), 0.0)
-        # Lengthwise neighbours (predecessor/successor) are as close as the lane itself near
-        # its ends; the lane whose area holds the fix is preferred.
-        inside_area = shapely.contains_xy(g.polygons[lj], x[qi], y[qi])
-        ll = ll - np.where(inside_area, 0.0, OUTSIDE_PENALTY)
         ok = ~has_h | (np.abs(dh) <= HEADING_GATE_DEG)
         qv, lv, llv = qi[ok], lj[ok], ll[ok]
+        # Lengthwise neighbours (predecessor/successor) are as close as the lane itself near
+        # its ends; the lane whose area holds the fix is preferred. The area is looked up
+        # only for lanes that could still win: one scoring below the fix's best score less
+        # the penalty loses with or without it.
+        runs = group_starts(qv)
+        floor = np.maximum.reduceat(llv, runs) - OUTSIDE_PENALTY if len(qv) else llv
+        ask = np.flatnonzero(llv >= np.repeat(floor, np.diff(np.r_[runs, len(qv)])))
+        inside_area = np.zeros(len(qv), bool)
+        inside_area[ask] = shapely.contains_xy(g.polygons[lv[ask]], x[qv[ask]], y[qv[ask]])
+        llv = llv - np.where(inside_area, 0.0, OUTSIDE_PENALTY)
         # Best lane per fix (rows come by fix, then lane): equal scores go to the lower
         # lane index.
         top = _first_extreme(np.maximum, llv, qv)
