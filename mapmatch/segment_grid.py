@@ -79,7 +79,7 @@ class _Level:
     count: np.ndarray
     items: np.ndarray
     #: ``rank of the cell in keys * lane_count + lane`` of every item (non-decreasing):
-    #: where one lane's chunks in a cell are (``chunks_onto``).
+    #: where one lane's chunks in a cell are (``chunks_onto``; level 0 only, else empty).
     cell_lane: np.ndarray
 
     def lookup(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -187,7 +187,11 @@ class SegmentGrid:
         chunk, key = chunk[order], key[order]
         start = group_starts(key)
         count = np.diff(np.r_[start, len(key)])
-        rank = np.repeat(np.arange(len(start), dtype=np.int64), count)
+        if self._levels:
+            cell_lane = np.zeros(0, np.int64)  # only level 0's is looked at
+        else:
+            rank = np.repeat(np.arange(len(start), dtype=np.int64), count)
+            cell_lane = rank * self.lane_count + self.chunk_lane[chunk]
         return _Level(
             radius_m=radius,
             cell_m=cell,
@@ -199,7 +203,7 @@ class SegmentGrid:
             start=start,
             count=count,
             items=chunk,
-            cell_lane=rank * self.lane_count + self.chunk_lane[chunk],
+            cell_lane=cell_lane,
         )
 
     # -- queries ---------------------------------------------------------------------------
