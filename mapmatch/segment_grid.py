@@ -27,6 +27,7 @@ Units: local metres of the map frame (x east, y north).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,31 +129,36 @@ class SegmentGrid:
         self.hi_x, self.hi_y = hi[:, 0].copy(), hi[:, 1].copy()
         mid = a[self.chunk_seg_first + self.chunk_seg_count // 2]  # a vertex of the lane
         self.vx, self.vy = mid[:, 0].copy(), mid[:, 1].copy()
-        self._levels: list[_Level] = []
+        self._levels: dict[int, _Level] = {}
+        self._building = threading.Lock()  # the service matches in several threads
         self.level(0)
 
     # -- levels ----------------------------------------------------------------------------
     def level(self, j: int) -> _Level:
         """Level ``j`` (radius ``BASE_RADIUS_M * 2**j``), built on first use."""
-        while len(self._levels) <= j:
-            self._levels.append(self._build(BASE_RADIUS_M * 2.0 ** len(self._levels)))
-        return self._levels[j]
+        level = self._levels.get(j)
+        if level is None:
+            with self._building:
+                level = self._levels.get(j)
+                if level is None:
+                    level = self._levels[j] = self._build(j)
+        return level
 
     def _level_of(self, radius_m: np.ndarray) -> np.ndarray:
+        """Per radius, the smallest level that covers it."""
         r = np.asarray(radius_m, float)
         if len(r) and not np.isfinite(r).all():
             raise ValueError("search radii must be finite")
         j = np.zeros(len(r), np.int64)
         top = float(r.max()) if len(r) else 0.0
-        k, radius = 0, BASE_RADIUS_M
+        radius = BASE_RADIUS_M
         while radius < top:
-            k += 1
+            j += r > radius
             radius *= 2.0
-            j += r > radius / 2.0
-        self.level(k)
         return j
 
-    def _build(self, radius: float) -> _Level:
+    def _build(self, j: int) -> _Level:
+        radius = BASE_RADIUS_M * 2.0**j
         cell = radius / CELLS_PER_RADIUS
         reach = radius + REACH_SLACK_M
         x0 = float(self.lo_x.min()) - reach - cell
@@ -187,7 +193,7 @@ class SegmentGrid:
         chunk, key = chunk[order], key[order]
         start = group_starts(key)
         count = np.diff(np.r_[start, len(key)])
-        if self._levels:
+        if j > 0:
             cell_lane = np.zeros(0, np.int64)  # only level 0's is looked at
         else:
             rank = np.repeat(np.arange(len(start), dtype=np.int64), count)
@@ -254,7 +260,7 @@ class SegmentGrid:
         parts = []
         for j in levels:
             sel = None if len(levels) == 1 else np.flatnonzero(lev == j)
-            level = self._levels[j]
+            level = self.level(j)
             xs, ys = (x, y) if sel is None else (x[sel], y[sel])
             pos, cnt = level.lookup(xs, ys)
             row = np.repeat(np.arange(len(xs), dtype=np.int64), cnt)
@@ -285,7 +291,7 @@ class SegmentGrid:
         """
         k = len(lane)
         lane = np.asarray(lane, np.int64)
-        level = self._levels[0]
+        level = self.level(0)
         pos, cnt = level.lookup(x, y)
         want = pos * self.lane_count + lane
         lo = np.searchsorted(level.cell_lane, want, "left")

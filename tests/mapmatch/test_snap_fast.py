@@ -154,6 +154,22 @@ def test_segment_index__onto_as_before_near_and_far() -> None:
     _assert_same(idx.onto(x, y, lane), ref.onto(x, y, lane))
 
 
+def test_segment_grid__levels_built_once_from_many_threads() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    lines = _lines(np.random.default_rng(13))
+    idx, ref = SegmentIndex(lines), ReferenceSegmentIndex(lines)
+    x, y = np.zeros(50), np.linspace(-30.0, 30.0, 50)
+    radii = [np.full(50, r) for r in (20.0, 40.0, 70.0, 120.0)] * 4
+    with ThreadPoolExecutor(8) as pool:
+        got = list(pool.map(lambda r: idx.near(x, y, r), radii))
+    for r, p in zip(radii, got, strict=True):
+        _assert_same(p, ref.near(x, y, r))
+    levels = idx.grid._levels
+    assert sorted(levels) == [0, 1, 2, 3]
+    assert [levels[j].radius_m for j in range(4)] == [BASE_RADIUS_M * 2**j for j in range(4)]
+
+
 def test_segment_index__empty_batches() -> None:
     idx = SegmentIndex(_lines(np.random.default_rng(12)))
     e = np.zeros(0)
