@@ -3,7 +3,8 @@
 Matching (``match``/``match_batch``), per fix:
 
 1. Candidates: lanes whose centerline lies within ``r = min(5 + 3 * accuracy_m, 100)`` m
-   (one STRtree over all centerlines, built at load).
+   (``mapmatch.segments``: every centerline segment in flat arrays, found through the
+   uniform grids of ``mapmatch.segment_grid``, built at load; all fixes of a batch at once).
 2. Heading gate: with a heading, lanes whose travel direction at the foot point differs by
    more than ``HEADING_GATE_DEG`` are dropped, so opposite carriageways and crossing roads
    cannot win.

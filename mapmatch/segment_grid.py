@@ -256,7 +256,7 @@ class SegmentGrid:
         passes within ``radius_m[i]`` of fix ``i``, every chunk of it that holds a segment
         as near as the lane's nearest (and possibly more chunks, of that lane or others)."""
         lev = self._level_of(radius_m)
-        levels = np.unique(lev).tolist()
+        levels = [int(lev[0])] if len(lev) and (lev == lev[0]).all() else np.unique(lev).tolist()
         parts = []
         for j in levels:
             sel = None if len(levels) == 1 else np.flatnonzero(lev == j)
