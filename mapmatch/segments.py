@@ -45,6 +45,26 @@ class Projections:
     foot_m: np.ndarray
 
 
+def _first_least(value: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """Per run of ``value`` (runs start at ``start``), the index of its first least value.
+
+    The runs here are a few candidates long (most of them one), where a scan position by
+    position over the longer runs costs a fraction of ``np.minimum.reduceat``'s call per
+    run.
+    """
+    length = np.diff(np.r_[start, len(value)])
+    pick = start.copy()
+    longer = np.flatnonzero(length > 1)
+    at = 1
+    while len(longer):
+        alt = start.take(longer) + at
+        better = value.take(alt) < value.take(pick.take(longer))  # strict: the first wins
+        pick[longer[better]] = alt[better]
+        at += 1
+        longer = longer[length.take(longer) > at]
+    return pick
+
+
 class SegmentIndex:
     """All segments of ``lines`` (one ``(N_i, 2)`` polyline per lane, in lane order)."""
 
@@ -120,7 +140,11 @@ class SegmentIndex:
         tmp = tmp.ravel()
         np.multiply(ey, ey, out=tmp)
         sq += tmp
-        sq_min = np.minimum.reduceat(sq, start * k)
+        sq2 = sq.reshape(-1, k)
+        row_min = sq2[:, 0].copy()
+        for j in range(1, k):
+            np.minimum(row_min, sq2[:, j], out=row_min)
+        sq_min = row_min.take(_first_least(row_min, start))
         sq_min *= 1.0 + 1e-12
         sq_min += 1e-300
         cand = (sq <= np.repeat(sq_min, counts * k)).nonzero()[0]
@@ -128,11 +152,7 @@ class SegmentIndex:
         if len(cand) == len(start):  # one candidate per key
             best = cand
         else:  # the least distance of each key, the first one on exact ties
-            ckey = key.take(cand // k)
-            cstart = group_starts(ckey)
-            dmin = np.minimum.reduceat(dist, cstart)
-            pick = (dist == np.repeat(dmin, np.diff(np.r_[cstart, len(ckey)]))).nonzero()[0]
-            pick = pick[group_starts(ckey.take(pick))]
+            pick = _first_least(dist, group_starts(key.take(cand // k)))
             best, dist = cand.take(pick), dist.take(pick)
         pair = best // k
         seg = self.grid.chunk_seg_first.take(chunk.take(pair)) + best % k
