@@ -37,7 +37,7 @@ from mapmatch.lanegraph import Lane, LaneGraph
 from mapmatch.loading import read_raw_map
 from mapmatch.nogc import no_cyclic_gc
 from mapmatch.records import from_columns
-from mapmatch.segments import group_starts
+from mapmatch.segments import group_starts, run_lengths
 from mapmatch.types import (
     RADIUS68_PER_SIGMA,
     GnssFix,
@@ -78,7 +78,7 @@ def _first_extreme(reduce: np.ufunc, value: np.ndarray, group: np.ndarray) -> np
     """Per run of equal ``group`` values, the index of the first row whose ``value`` is the
     run's extreme (``np.maximum`` or ``np.minimum``); ``value`` has no NaN."""
     start = group_starts(group)
-    counts = np.diff(np.r_[start, len(group)])
+    counts = run_lengths(start, len(group))
     best = (value == np.repeat(reduce.reduceat(value, start), counts)).nonzero()[0]
     return best[group_starts(group[best])]
 
@@ -369,7 +369,7 @@ class HDMap:
         # the penalty loses with or without it.
         runs = group_starts(qv)
         floor = np.maximum.reduceat(llv, runs) - OUTSIDE_PENALTY if len(qv) else llv
-        ask = np.flatnonzero(llv >= np.repeat(floor, np.diff(np.r_[runs, len(qv)])))
+        ask = np.flatnonzero(llv >= np.repeat(floor, run_lengths(runs, len(qv))))
         inside_area = np.zeros(len(qv), bool)
         inside_area[ask] = shapely.contains_xy(g.polygons[lv[ask]], x[qv[ask]], y[qv[ask]])
         llv = llv - np.where(inside_area, 0.0, OUTSIDE_PENALTY)

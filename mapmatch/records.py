@@ -19,32 +19,40 @@ from collections import deque
 from collections.abc import Sequence
 from typing import Any
 
-_FIELDS: dict[type, tuple[str, ...]] = {}
+_SETTERS: dict[type, dict[str, Any]] = {}
 
 
-def _field_names(cls: type) -> tuple[str, ...]:
-    names = _FIELDS.get(cls)
-    if names is None:
+def _setters(cls: type) -> dict[str, Any]:
+    """Each field's slot setter, in field order."""
+    setters = _SETTERS.get(cls)
+    if setters is None:
         if not dataclasses.is_dataclass(cls) or "__slots__" not in cls.__dict__:
             raise TypeError(f"{cls.__name__} is not a slots dataclass")
         if hasattr(cls, "__post_init__"):
             raise TypeError(f"{cls.__name__} has a __post_init__: build it with its constructor")
-        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
-    return names
+        setters = {f.name: getattr(cls, f.name).__set__ for f in dataclasses.fields(cls)}
+        _SETTERS[cls] = setters
+    return setters
 
 
 def from_columns(cls: type, n: int, columns: dict[str, Sequence[Any]], **constants: Any) -> list:
     """``n`` instances of ``cls``: field ``f`` of instance ``i`` is ``columns[f][i]`` or,
     for the fields in ``constants``, the same value for all. Every field must be given."""
-    names = _field_names(cls)
-    given = set(columns) | set(constants)
-    if given != set(names) or set(columns) & set(constants):
-        raise TypeError(f"{cls.__name__}: fields {sorted(names)}, got {sorted(given)}")
-    objs = list(map(object.__new__, itertools.repeat(cls, n)))
-    for name in names:
-        setter = getattr(cls, name).__set__
-        col = columns[name] if name in columns else itertools.repeat(constants[name], n)
-        if name in columns and len(col) != n:
+    setters = _setters(cls)
+    if columns.keys() | constants.keys() != setters.keys() or columns.keys() & constants.keys():
+        given = sorted(columns.keys() | constants.keys())
+        raise TypeError(f"{cls.__name__}: fields {sorted(setters)}, got {given}")
+    for name, col in columns.items():
+        if len(col) != n:
             raise ValueError(f"{cls.__name__}.{name}: {len(col)} values for {n} instances")
-        deque(map(setter, objs, col), maxlen=0)
+    objs = list(map(object.__new__, itertools.repeat(cls, n)))
+    if n <= 4:  # a fix or two (the map stage): the per-field map costs more than a loop
+        for i, obj in enumerate(objs):
+            for name, setter in setters.items():
+                col = columns.get(name)
+                setter(obj, constants[name] if col is None else col[i])
+        return objs
+    for name, setter in setters.items():
+        col = columns.get(name)
+        deque(map(setter, objs, itertools.repeat(constants[name], n) if col is None else col), 0)
     return objs

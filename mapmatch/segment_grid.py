@@ -42,6 +42,9 @@ BASE_RADIUS_M = 16.0
 CELLS_PER_RADIUS = 4
 REACH_SLACK_M = 0.01
 BOUND_SLACK_M = 1e-6
+#: Batches of at most this many fixes skip the pruning by bounds: its thirty numpy calls
+#: cost more than projecting on every chunk listed (the map stage matches one fix).
+SMALL_BATCH = 8
 
 
 def starts_of(counts: np.ndarray) -> np.ndarray:
@@ -61,6 +64,15 @@ def group_starts(key: np.ndarray) -> np.ndarray:
     change[:1] = True
     np.not_equal(key[1:], key[:-1], out=change[1:])
     return change.nonzero()[0]
+
+
+def run_lengths(start: np.ndarray, n: int) -> np.ndarray:
+    """Lengths of the runs starting at ``start`` in ``n`` items (``np.diff(np.r_[...])``
+    costs more than the work on a batch of one fix)."""
+    length = np.empty_like(start)
+    np.subtract(start[1:], start[:-1], out=length[:-1])
+    length[-1:] = n - start[-1:]
+    return length
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -192,7 +204,7 @@ class SegmentGrid:
         order = np.argsort(key * len(per) + chunk)
         chunk, key = chunk[order], key[order]
         start = group_starts(key)
-        count = np.diff(np.r_[start, len(key)])
+        count = run_lengths(start, len(key))
         if j > 0:
             cell_lane = np.zeros(0, np.int64)  # only level 0's is looked at
         else:
@@ -213,6 +225,12 @@ class SegmentGrid:
         )
 
     # -- queries ---------------------------------------------------------------------------
+    def _vertex_bound(self, row, chunk, x, y, key) -> np.ndarray:
+        """Per run of equal ``key``, the distance to the nearest chunk vertex."""
+        d2 = np.square(self.vx.take(chunk) - x.take(row))
+        d2 += np.square(self.vy.take(chunk) - y.take(row))
+        return np.sqrt(np.minimum.reduceat(d2, group_starts(key))) if len(key) else d2
+
     def _prune(self, row, chunk, x, y, key, cap=None):
         """Keep the (row, chunk) pairs whose box lies no farther than the nearest vertex of
         the same ``key`` (a (fix, lane) pair; rows sorted by key), nor than ``cap[row]``.
@@ -241,7 +259,7 @@ class SegmentGrid:
         vy *= vy
         vx += vy  # squared distance to the chunk's vertex
         gs = group_starts(key)
-        counts = np.diff(np.r_[gs, len(key)])
+        counts = run_lengths(gs, len(key))
         upper = np.sqrt(np.minimum.reduceat(vx, gs)) if len(key) else vx
         bound = upper if cap is None else np.minimum(upper, cap.take(row.take(gs)))
         bound = bound + BOUND_SLACK_M
@@ -267,8 +285,9 @@ class SegmentGrid:
             chunk = level.items[ranges(level.start[pos], cnt)]
             if sel is not None:
                 row = sel[row]
-            key = row * self.lane_count + self.chunk_lane[chunk]
-            row, chunk, _ = self._prune(row, chunk, x, y, key, radius_m)
+            if len(x) > SMALL_BATCH:
+                key = row * self.lane_count + self.chunk_lane.take(chunk)
+                row, chunk, _ = self._prune(row, chunk, x, y, key, radius_m)
             parts.append((row, chunk))
         if len(parts) == 1:
             return parts[0]
@@ -299,7 +318,10 @@ class SegmentGrid:
         cnt = np.where(cnt > 0, hi - lo, 0)
         row = np.repeat(np.arange(k, dtype=np.int64), cnt)
         chunk = level.items[ranges(lo, cnt)]
-        row, chunk, upper = self._prune(row, chunk, x, y, row)
+        if k > SMALL_BATCH:
+            row, chunk, upper = self._prune(row, chunk, x, y, row)
+        else:
+            upper = self._vertex_bound(row, chunk, x, y, row)
         listed = np.flatnonzero(cnt)
         answered = np.zeros(k, bool)
         answered[listed[upper + BOUND_SLACK_M <= level.radius_m]] = True
@@ -310,7 +332,8 @@ class SegmentGrid:
         n_ch = self.lane_chunk_count[lane[rest]]
         row2 = np.repeat(rest, n_ch)
         chunk2 = ranges(self.lane_chunk_first[lane[rest]], n_ch)
-        row2, chunk2, _ = self._prune(row2, chunk2, x, y, row2)
+        if k > SMALL_BATCH:
+            row2, chunk2, _ = self._prune(row2, chunk2, x, y, row2)
         row = np.concatenate([row[ok], row2])
         chunk = np.concatenate([chunk[ok], chunk2])
         order = np.argsort(row, kind="stable")

@@ -20,12 +20,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mapmatch.segment_grid import CHUNK_SEGMENTS, SegmentGrid, group_starts
+from mapmatch.segment_grid import CHUNK_SEGMENTS, SegmentGrid, group_starts, run_lengths
 
-__all__ = ["Projections", "SegmentIndex", "group_starts"]
+__all__ = ["Projections", "SegmentIndex", "group_starts", "run_lengths"]
 
 #: Where the padding of a short chunk lies: never the nearest of anything.
 _FAR_M = 1e100
+#: Up to this many (fix, segment) slots every np.hypot is cheaper than choosing which.
+_SMALL_SLOTS = 512
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -52,7 +54,7 @@ def _first_least(value: np.ndarray, start: np.ndarray) -> np.ndarray:
     position over the longer runs costs a fraction of ``np.minimum.reduceat``'s call per
     run.
     """
-    length = np.diff(np.r_[start, len(value)])
+    length = run_lengths(start, len(value))
     pick = start.copy()
     longer = np.flatnonzero(length > 1)
     at = 1
@@ -113,8 +115,8 @@ class SegmentIndex:
             return Projections(i, i, e, e, i, np.zeros((0, 2)))
         # t = ((xf - ax) dx + (yf - ay) dy) / len^2 clipped to [0, 1], f = a + t d,
         # dist = |p - f|: (P, K) rows, in place on the gathered copies.
-        ax, ay = np.take(self._c_ax, chunk, axis=0), np.take(self._c_ay, chunk, axis=0)
-        dx, dy = np.take(self._c_dx, chunk, axis=0), np.take(self._c_dy, chunk, axis=0)
+        ax, ay = self._c_ax.take(chunk, axis=0), self._c_ay.take(chunk, axis=0)
+        dx, dy = self._c_dx.take(chunk, axis=0), self._c_dy.take(chunk, axis=0)
         xf = np.repeat(x.take(row), k).reshape(-1, k)
         yf = np.repeat(y.take(row), k).reshape(-1, k)
         t = np.subtract(xf, ax)
@@ -122,7 +124,7 @@ class SegmentIndex:
         tmp = np.subtract(yf, ay)
         tmp *= dy
         t += tmp
-        t *= np.take(self._c_inv_len2, chunk, axis=0)
+        t *= self._c_inv_len2.take(chunk, axis=0)
         np.minimum(np.maximum(t, 0.0, out=t), 1.0, out=t)
         dx *= t
         ax += dx  # the foot point's x
@@ -132,10 +134,16 @@ class SegmentIndex:
         ey = np.subtract(yf, ay, out=yf).ravel()
         key = row * self.lane_count + self.grid.chunk_lane.take(chunk)
         start = group_starts(key)
-        counts = np.diff(np.r_[start, len(key)])
+        counts = run_lengths(start, len(key))
         # The nearest by squared distance first (np.hypot costs four times as much); only
         # segments within rounding of it can have the least np.hypot distance, which is
         # the answer (and the tie rule) as before.
+        if len(ex) <= _SMALL_SLOTS:  # a few fixes: every distance, fewer numpy calls
+            dist = np.hypot(ex, ey)
+            dmin = np.minimum.reduceat(dist, start * k)
+            best = (dist == np.repeat(dmin, counts * k)).nonzero()[0]
+            best = best[group_starts(key.take(best // k))]
+            return self._projections(row, chunk, best, dist.take(best), t, ax, ay)
         sq = ex * ex
         tmp = tmp.ravel()
         np.multiply(ey, ey, out=tmp)
@@ -154,6 +162,11 @@ class SegmentIndex:
         else:  # the least distance of each key, the first one on exact ties
             pick = _first_least(dist, group_starts(key.take(cand // k)))
             best, dist = cand.take(pick), dist.take(pick)
+        return self._projections(row, chunk, best, dist, t, ax, ay)
+
+    def _projections(self, row, chunk, best, dist, t, ax, ay) -> Projections:
+        """The rows of the chosen slots ``best`` of the (P, K) arrays."""
+        k = CHUNK_SEGMENTS
         pair = best // k
         seg = self.grid.chunk_seg_first.take(chunk.take(pair)) + best % k
         t = t.ravel().take(best)

@@ -71,9 +71,12 @@ def _check_same(hdmap: HDMap, fixes: list[GnssFix]) -> None:
     every = [(m, k) for m in good for k in range(m.lane_count)]
     ms, ks = [m for m, _ in every], [k for _, k in every]
     assert hdmap.snap_batch(ms, ks) == ref.snap_batch(ms, ks)
-    # one fix at a time too
+    # one fix at a time too (batches of a few skip the pruning)
     for f, m in zip(fixes[:40], got[0][:40], strict=True):
         assert hdmap.match(f) == m
+        if m is not None:
+            k = m.lane_count - 1
+            assert hdmap.snap(m, k) == ref.snap_batch([m], [k])[0]
 
 
 def test_snap_fast__demo_map_bench_drives_as_before() -> None:
@@ -86,8 +89,9 @@ def test_snap_fast__demo_map_random_fixes_as_before(monkeypatch) -> None:
     fixes = _random_fixes(hdmap, 3000, np.random.default_rng(5))
     _check_same(hdmap, fixes)
     # batches cut anywhere (every level in one batch, one level per batch)
-    monkeypatch.setattr(hdmap_mod, "BATCH_CHUNK", 97)
-    _check_same(hdmap, fixes)
+    for chunk in (97, 5):
+        monkeypatch.setattr(hdmap_mod, "BATCH_CHUNK", chunk)
+        _check_same(hdmap, fixes)
 
 
 def test_snap_fast__mapping_example_as_before(example_map) -> None:
