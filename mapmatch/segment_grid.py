@@ -225,12 +225,6 @@ class SegmentGrid:
         )
 
     # -- queries ---------------------------------------------------------------------------
-    def _vertex_bound(self, row, chunk, x, y, key) -> np.ndarray:
-        """Per run of equal ``key``, the distance to the nearest chunk vertex."""
-        d2 = np.square(self.vx.take(chunk) - x.take(row))
-        d2 += np.square(self.vy.take(chunk) - y.take(row))
-        return np.sqrt(np.minimum.reduceat(d2, group_starts(key))) if len(key) else d2
-
     def _prune(self, row, chunk, x, y, key, cap=None):
         """Keep the (row, chunk) pairs whose box lies no farther than the nearest vertex of
         the same ``key`` (a (fix, lane) pair; rows sorted by key), nor than ``cap[row]``.
@@ -306,10 +300,16 @@ class SegmentGrid:
 
         The level-0 cell of the point answers when the lane's nearest listed vertex lies
         within the level's radius (every chunk at least as near is then listed there);
-        the other rows look at every chunk of their lane.
+        the other rows look at every chunk of their lane, as do all rows of a small batch
+        (fewer numpy calls than the grid's).
         """
         k = len(lane)
         lane = np.asarray(lane, np.int64)
+        if k <= SMALL_BATCH:
+            n_ch = self.lane_chunk_count.take(lane)
+            return np.repeat(np.arange(k, dtype=np.int64), n_ch), ranges(
+                self.lane_chunk_first.take(lane), n_ch
+            )
         level = self.level(0)
         pos, cnt = level.lookup(x, y)
         want = pos * self.lane_count + lane
@@ -318,10 +318,7 @@ class SegmentGrid:
         cnt = np.where(cnt > 0, hi - lo, 0)
         row = np.repeat(np.arange(k, dtype=np.int64), cnt)
         chunk = level.items[ranges(lo, cnt)]
-        if k > SMALL_BATCH:
-            row, chunk, upper = self._prune(row, chunk, x, y, row)
-        else:
-            upper = self._vertex_bound(row, chunk, x, y, row)
+        row, chunk, upper = self._prune(row, chunk, x, y, row)
         listed = np.flatnonzero(cnt)
         answered = np.zeros(k, bool)
         answered[listed[upper + BOUND_SLACK_M <= level.radius_m]] = True
@@ -332,8 +329,7 @@ class SegmentGrid:
         n_ch = self.lane_chunk_count[lane[rest]]
         row2 = np.repeat(rest, n_ch)
         chunk2 = ranges(self.lane_chunk_first[lane[rest]], n_ch)
-        if k > SMALL_BATCH:
-            row2, chunk2, _ = self._prune(row2, chunk2, x, y, row2)
+        row2, chunk2, _ = self._prune(row2, chunk2, x, y, row2)
         row = np.concatenate([row[ok], row2])
         chunk = np.concatenate([chunk[ok], chunk2])
         order = np.argsort(row, kind="stable")
