@@ -110,6 +110,14 @@ from mapmatch.types import RADIUS68_PER_SIGMA  # noqa: F401  (re-exported; defin
 #: Most lanes a state array may span (a token or a map asking for more is refused).
 MAX_STATE_LANES = 64
 
+#: What the camera's lane likelihood says of the true lane ``j`` in each camera mode
+#: (:func:`camera_mode_terms`): ``locked`` it is the likelihood of ``j``; ``flat`` it says
+#: nothing about ``j`` (its value is that of a lane drawn at random: the mean); ``left`` /
+#: ``right`` it is the likelihood of the lane next to ``j`` on that side (the camera is
+#: one lane off; the mean where there is no such lane). The value is the lane shift, None
+#: for ``flat``.
+CAMERA_MODES: dict[str, int | None] = {"locked": 0, "flat": None, "left": -1, "right": 1}
+
 
 @dataclass(frozen=True, slots=True)
 class LaneModelParams:
@@ -133,6 +141,9 @@ class LaneModelParams:
     gnss_scale_factors: tuple[float, ...]
     gnss_scale_prior: tuple[float, ...]
     gnss_white_prior: float
+    camera_modes: tuple[str, ...]
+    camera_mode_prior: tuple[float, ...]
+    camera_mode_tau_s: float
 
     def __post_init__(self) -> None:
         for name in (
@@ -141,6 +152,7 @@ class LaneModelParams:
             "gnss_radius_to_sigma",
             "gnss_offset_tau_s",
             "gnss_offset_span",
+            "camera_mode_tau_s",
         ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -172,11 +184,29 @@ class LaneModelParams:
             )
         object.__setattr__(self, "gnss_scale_factors", tuple(float(c) for c in scales))
         object.__setattr__(self, "gnss_scale_prior", tuple(float(p) for p in prior))
+        modes, mode_prior = tuple(self.camera_modes), tuple(self.camera_mode_prior)
+        if (
+            not 1 <= len(modes) <= len(CAMERA_MODES)
+            or len(set(modes)) != len(modes)
+            or any(m not in CAMERA_MODES for m in modes)
+            or "locked" not in modes
+        ):
+            raise ValueError(
+                f"camera_modes must be distinct names of {', '.join(CAMERA_MODES)} "
+                f"including locked, got {modes}"
+            )
+        if len(mode_prior) != len(modes) or any(not (0 < p < math.inf) for p in mode_prior):
+            raise ValueError(
+                f"camera_mode_prior must be {len(modes)} positive weights, got {mode_prior}"
+            )
+        object.__setattr__(self, "camera_modes", tuple(str(m) for m in modes))
+        object.__setattr__(self, "camera_mode_prior", tuple(float(p) for p in mode_prior))
 
     @property
     def state_shape_cells(self) -> tuple[int, int]:
-        """``(S, B)``: scales and offset cells of every lane's state."""
-        return len(error_hypotheses(self)), self.gnss_offset_cells
+        """``(S, B)``: hypotheses (camera modes x receiver hypotheses) and offset cells of
+        every lane's state."""
+        return len(self.camera_modes) * len(error_hypotheses(self)), self.gnss_offset_cells
 
 
 @dataclass(frozen=True, slots=True)
@@ -239,24 +269,33 @@ class LaneObservation:
 @dataclass(frozen=True, slots=True)
 class StepTransition:
     """Log transition between two steps, in its independent factors: ``lane``
-    ``(L_a, L_b)`` and ``offset`` ``(B, B)`` (the scale stays).
+    ``(L_a, L_b)``, ``offset`` ``(B, B)`` and ``mode`` ``(C, C)`` of the camera modes
+    (the receiver hypothesis stays).
 
-    ``lane_p`` / ``offset_p``: the same in probability, computed once (a drive's steps
-    share transitions: :meth:`LaneModel.transition` caches them). ``offset_stays``: the
-    offset factor is exactly ``log 1`` on one cell (no offset in the state), so the
-    recursions may skip it without changing a bit."""
+    ``lane_p`` / ``offset_p`` / ``mode_p``: the same in probability, computed once (a
+    drive's steps share transitions: :meth:`LaneModel.transition` caches them).
+    ``offset_stays`` / ``mode_stays``: that factor is exactly ``log 1`` on one cell (no
+    offset, one camera mode), so the recursions may skip it without changing a bit."""
 
     lane: np.ndarray
     offset: np.ndarray
+    mode: np.ndarray = dataclasses.field(default_factory=lambda: _ONE_CELL)
     lane_p: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
     offset_p: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
+    mode_p: np.ndarray = dataclasses.field(init=False, repr=False, compare=False)
     offset_stays: bool = dataclasses.field(init=False, repr=False, compare=False)
+    mode_stays: bool = dataclasses.field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "lane_p", np.exp(self.lane))
         object.__setattr__(self, "offset_p", np.exp(self.offset))
-        stays = np.shape(self.offset) == (1, 1) and float(self.offset[0, 0]) == 0.0
-        object.__setattr__(self, "offset_stays", stays)
+        object.__setattr__(self, "mode_p", np.exp(self.mode))
+        object.__setattr__(self, "offset_stays", _is_log_one(self.offset))
+        object.__setattr__(self, "mode_stays", _is_log_one(self.mode))
+
+
+def _is_log_one(a: np.ndarray) -> bool:
+    return np.shape(a) == (1, 1) and float(a[0, 0]) == 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -281,6 +320,11 @@ class DecodedChain:
     log_evidence: float
     offset_m: tuple[float, ...] = ()
     viterbi_path: tuple[int, ...] = ()
+
+
+#: The transition of a one-cell factor (no offset in the state, one camera mode): log 1.
+_ONE_CELL = np.zeros((1, 1))
+_ONE_CELL.setflags(write=False)
 
 
 # ------------------------------------------------------------------ geometry and terms
@@ -348,18 +392,61 @@ def error_hypotheses(params: LaneModelParams) -> tuple[tuple[float, float, float
 
 
 def scale_log_prior(params: LaneModelParams) -> np.ndarray:
-    """``(S,)`` prior of the receiver hypotheses (:func:`error_hypotheses`)."""
+    """``(G,)`` prior of the receiver hypotheses (:func:`error_hypotheses`)."""
     p = np.array([h[2] for h in error_hypotheses(params)])
     return np.log(p / p.sum())
 
 
+def camera_mode_log_prior(params: LaneModelParams) -> np.ndarray:
+    """``(C,)`` stationary distribution of the camera modes (``camera_mode_prior``)."""
+    p = np.asarray(params.camera_mode_prior, dtype=np.float64)
+    return np.log(p / p.sum())
+
+
+def hypothesis_log_prior(params: LaneModelParams) -> np.ndarray:
+    """``(S,)`` prior of the state's first axis, ``S = C x G``: camera mode ``c`` and
+    receiver hypothesis ``g`` at ``s = c G + g`` (mode-major, so that ``(S, ...)``
+    reshapes to ``(C, G, ...)``)."""
+    return (camera_mode_log_prior(params)[:, None] + scale_log_prior(params)[None, :]).ravel()
+
+
 def initial_log_state(params: LaneModelParams, n_lanes: int) -> np.ndarray:
-    """``(S, B, L)`` prior of a first step: scale prior x offset prior x uniform lanes."""
+    """``(S, B, L)`` prior of a first step: hypothesis prior x offset prior x uniform
+    lanes."""
     return (
-        scale_log_prior(params)[:, None, None]
+        hypothesis_log_prior(params)[:, None, None]
         + offset_log_prior(params)[None, :, None]
         - math.log(n_lanes)
     ) * np.ones((1, 1, n_lanes))
+
+
+def camera_mode_log_transition(dt_s: float, params: LaneModelParams) -> np.ndarray:
+    """``(C, C)`` log ``P(c' | c)`` of the camera mode over ``dt_s`` seconds: it stays with
+    probability ``a = exp(-dt_s / camera_mode_tau_s)`` and is otherwise drawn afresh from
+    its stationary distribution (rows sum to 1 in probability). ``a`` is rounded to 1e-4
+    (a small cache, online and offline alike)."""
+    a = _mode_coefficient(dt_s, params)
+    if a is None:
+        return _ONE_CELL
+    return _mode_matrix(a, params.camera_mode_prior)
+
+
+def _mode_coefficient(dt_s: float, params: LaneModelParams) -> float | None:
+    """The rounded ``a`` of :func:`camera_mode_log_transition` (None for one mode)."""
+    if len(params.camera_modes) == 1:
+        return None
+    return round(math.exp(-max(dt_s, 0.0) / params.camera_mode_tau_s), 4)
+
+
+@functools.lru_cache(maxsize=1024)
+def _mode_matrix(a: float, prior: tuple[float, ...]) -> np.ndarray:
+    pi = np.asarray(prior, dtype=np.float64)
+    pi = pi / pi.sum()
+    m = a * np.eye(len(pi)) + (1.0 - a) * pi[None, :]
+    with np.errstate(divide="ignore"):  # a = 1 with a zero-prior mode cannot happen
+        out = np.log(m)
+    out.setflags(write=False)
+    return out
 
 
 def offset_log_transition(dt_s: float, turn_deg: float, params: LaneModelParams) -> np.ndarray:
@@ -375,13 +462,8 @@ def offset_log_transition(dt_s: float, turn_deg: float, params: LaneModelParams)
     """
     a = _offset_coefficient(dt_s, turn_deg, params)
     if a is None:
-        return _NO_OFFSET
+        return _ONE_CELL
     return _offset_matrix(a, params.gnss_offset_cells, params.gnss_offset_span)
-
-
-#: The offset transition of a one-cell grid (no offset in the state): log 1.
-_NO_OFFSET = np.zeros((1, 1))
-_NO_OFFSET.setflags(write=False)
 
 
 def _offset_coefficient(dt_s: float, turn_deg: float, params: LaneModelParams) -> float | None:
@@ -503,6 +585,25 @@ def _camera_values(likelihood: Sequence[float], n: int) -> list[float]:
     return c
 
 
+def camera_mode_terms(floored: Sequence[float], modes: Sequence[str]) -> list[list[float]]:
+    """``(C, L)``: the value of a step's floored camera likelihood ``floored`` ``(L,)`` for
+    each true lane in each camera mode (:data:`CAMERA_MODES`).
+
+    A mode that says nothing about a lane gives it the mean over the lanes: the
+    likelihood of a camera whose answer is unrelated to the lane, on the same scale as
+    the locked one (so that the modes' posterior compares like with like)."""
+    f = [float(x) for x in floored]
+    mean = sum(f) / len(f)
+    out = []
+    for mode in modes:
+        k = CAMERA_MODES[mode]
+        if k is None:
+            out.append([mean] * len(f))
+        else:
+            out.append([f[j + k] if 0 <= j + k < len(f) else mean for j in range(len(f))])
+    return out
+
+
 def log_emission(obs: LaneObservation, params: LaneModelParams) -> np.ndarray:
     """Log emission ``(S, B, L)`` of one step: camera term + GNSS lateral term."""
     return log_emissions([obs], params)[0]
@@ -515,7 +616,8 @@ def log_emissions(steps: Sequence[LaneObservation], params: LaneModelParams) -> 
     d: list[float] = []
     road: list[float] = []
     acc: list[float] = []
-    cam: list[float] = []
+    modes = params.camera_modes
+    cam: list[list[float]] = [[] for _ in modes]  # per camera mode
     cam_at: list[int] = []  # where the camera's values of a step go in ``cam``/``d``
     sizes: list[int] = []
     floor = params.camera_floor
@@ -529,16 +631,28 @@ def log_emissions(steps: Sequence[LaneObservation], params: LaneModelParams) -> 
             c = _camera_values(obs.camera_likelihood, n)
             total = sum(c)
             cam_at.extend(range(len(d), len(d) + n))
-            cam.extend(floor + (1.0 - floor) * x / total for x in c)
+            floored = [floor + (1.0 - floor) * x / total for x in c]
+            if len(modes) == 1:
+                cam[0].extend(floored)
+            else:
+                for row, values in zip(cam, camera_mode_terms(floored, modes), strict=True):
+                    row.extend(values)
         d.extend(dj)
         road.extend([road_w] * n)
         acc.extend([float(obs.accuracy_m)] * n)
         sizes.append(n)
     out = _gnss_log_likelihood_flat(np.array(d), np.array(road), np.array(acc), params)
-    if cam_at:
-        cam_term = np.zeros(len(d))
-        cam_term[cam_at] = np.log(cam)
-        out = cam_term[None, None, :] + out
+    if len(modes) == 1:
+        if cam_at:
+            cam_term = np.zeros(len(d))
+            cam_term[cam_at] = np.log(cam[0])
+            out = cam_term[None, None, :] + out
+    else:  # (C, G, B, K) -> (S, B, K), mode-major
+        cam_term = np.zeros((len(modes), len(d)))
+        if cam_at:
+            cam_term[:, cam_at] = np.log(np.array(cam))
+        g, b, k = out.shape
+        out = (cam_term[:, None, None, :] + out[None]).reshape(len(modes) * g, b, k)
     ends = np.cumsum(sizes).tolist()
     return [out[:, :, e - n : e] for e, n in zip(ends, sizes, strict=True)]
 
@@ -711,18 +825,33 @@ def _check(log_emit: Sequence[np.ndarray], trans: Sequence[StepTransition]) -> N
             raise ValueError(f"transition {t} has lane shape {tr.lane.shape}, expected {(la, lb)}")
         if tr.offset.shape != (cells[1], cells[1]):
             raise ValueError(f"transition {t} has offset shape {tr.offset.shape}")
+        c = tr.mode.shape[0]
+        if tr.mode.shape != (c, c) or cells[0] % c:
+            raise ValueError(f"transition {t} has mode shape {tr.mode.shape}")
+
+
+def _by_mode(prob: np.ndarray, modes: int) -> np.ndarray:
+    """``(S, B, L)`` as ``(C, G, B, L)`` (a view: the state is mode-major)."""
+    s, b, n = prob.shape
+    return prob.reshape(modes, s // modes, b, n)
 
 
 def _predict(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """``(S, B, L_b)`` probability after one transition from ``prob`` ``(S, B, L_a)``."""
-    lanes = prob @ tr.lane_p  # (S, B, L_b)
-    if tr.offset_stays:  # times exactly 1
-        return lanes
-    return np.einsum("szj,zy->syj", lanes, tr.offset_p)
+    out = prob @ tr.lane_p  # (S, B, L_b)
+    if not tr.offset_stays:  # else times exactly 1
+        out = np.einsum("szj,zy->syj", out, tr.offset_p)
+    if not tr.mode_stays:
+        c = tr.mode_p.shape[0]
+        out = np.einsum("cgzj,cd->dgzj", _by_mode(out, c), tr.mode_p).reshape(out.shape)
+    return out
 
 
 def _retro(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """The backward contraction: ``(S, B, L_a)`` from ``prob`` ``(S, B, L_b)``."""
+    if not tr.mode_stays:
+        c = tr.mode_p.shape[0]
+        prob = np.einsum("cd,dgzj->cgzj", tr.mode_p, _by_mode(prob, c)).reshape(prob.shape)
     cells = prob if tr.offset_stays else np.einsum("zy,syj->szj", tr.offset_p, prob)
     return cells @ tr.lane_p.T
 
@@ -741,30 +870,38 @@ def viterbi(
     """Most probable joint path; returns ``(lane path (T,) int, its log joint
     probability)``. ``log_init``: ``(S, B, L_0)`` log prior of the first state.
 
-    The maximum over the previous state ``(z, i)`` separates like the sum does: first
-    over the lane ``i`` for each cell ``z``, then over ``z``. Ties go to the lower index.
+    The maximum over the previous state ``(c, z, i)`` separates like the sum does: first
+    over the lane ``i`` for each hypothesis and cell, then over the cell ``z``, then over
+    the camera mode ``c``. Ties go to the lower index.
     """
     _check(log_emit, trans)
     delta = np.asarray(log_init, float) + log_emit[0]  # (S, B, L)
-    back: list[tuple[np.ndarray, np.ndarray | None]] = []
+    back: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
     for t, tr in enumerate(trans):
         by_lane = delta[:, :, :, None] + tr.lane[None, None]  # (S, B, La, Lb)
         arg_i = np.argmax(by_lane, axis=2)  # (S, B, Lb)
-        best_i = by_lane.max(axis=2)  # the values at arg_i
-        if tr.offset_stays:  # one cell, + log 1: it stays
-            arg_z = None
-            delta = best_i + log_emit[t + 1]
-        else:
-            by_cell = best_i[:, :, None, :] + tr.offset[None, :, :, None]  # (S, B, B', Lb)
+        delta = by_lane.max(axis=2)  # the values at arg_i
+        arg_z = arg_c = None
+        if not tr.offset_stays:  # else one cell, + log 1: it stays
+            by_cell = delta[:, :, None, :] + tr.offset[None, :, :, None]  # (S, B, B', Lb)
             arg_z = np.argmax(by_cell, axis=1)  # (S, B', Lb)
-            delta = by_cell.max(axis=1) + log_emit[t + 1]
-        back.append((arg_i, arg_z))
+            delta = by_cell.max(axis=1)
+        if not tr.mode_stays:
+            c = tr.mode.shape[0]
+            by_mode = _by_mode(delta, c)[:, None] + tr.mode[:, :, None, None, None]
+            arg_c = np.argmax(by_mode, axis=0)  # (C', G, B', Lb)
+            delta = by_mode.max(axis=0).reshape(delta.shape)
+        delta = delta + log_emit[t + 1]
+        back.append((arg_i, arg_z, arg_c))
     s, z, j = np.unravel_index(int(np.argmax(delta)), delta.shape)
     best = float(delta[s, z, j])
     path = np.empty(len(log_emit), dtype=np.int64)
     path[-1] = j
     for t in range(len(back) - 1, -1, -1):
-        arg_i, arg_z = back[t]
+        arg_i, arg_z, arg_c = back[t]
+        if arg_c is not None:
+            g_count = arg_c.shape[1]
+            s = int(arg_c[s // g_count, s % g_count, z, j]) * g_count + s % g_count
         if arg_z is not None:
             z = arg_z[s, z, j]
         j = arg_i[s, z, j]
@@ -902,6 +1039,7 @@ class LaneModel:
         # depends on (bounded: cleared when full).
         self._trans_cache: dict[tuple, StepTransition] = {}
         self._linked_cache: dict[tuple, bool] = {}
+        self._without_modes: LaneModel | None = None
 
     @property
     def cells(self) -> tuple[int, int]:
@@ -941,13 +1079,24 @@ class LaneModel:
         # log_transition reads dt_s, the crossing limit, the ids and the crossable
         # boundaries of the current lanes, nothing else; the offset part its coefficient.
         k_max = max_lane_changes(dt_s, obs.speed_mps, self.params, len(ids_a) + len(obs.lanes))
-        key = (ids_a, lanes_b, float(dt_s), k_max, _offset_coefficient(dt_s, turn, self.params))
+        key = (
+            ids_a,
+            lanes_b,
+            float(dt_s),
+            k_max,
+            _offset_coefficient(dt_s, turn, self.params),
+            _mode_coefficient(dt_s, self.params),
+        )
         tr = self._trans_cache.get(key)
         if tr is None:
             lane = log_transition(ids_a, obs, dt_s, self.successors, self.params)
             lane.setflags(write=False)
-            tr = StepTransition(lane=lane, offset=offset_log_transition(dt_s, turn, self.params))
-            for a in (tr.lane_p, tr.offset_p):
+            tr = StepTransition(
+                lane=lane,
+                offset=offset_log_transition(dt_s, turn, self.params),
+                mode=camera_mode_log_transition(dt_s, self.params),
+            )
+            for a in (tr.lane_p, tr.offset_p, tr.mode_p):
                 a.setflags(write=False)
             if len(self._trans_cache) >= 20_000:
                 self._trans_cache.clear()
@@ -1006,8 +1155,23 @@ class LaneModel:
     def decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
         """Lane answers, smoothed and filtered posteriors of a whole chain (and the joint
         Viterbi path)."""
+        if len(self.params.camera_modes) > 1 and all(o.camera_likelihood is None for o in steps):
+            # Without a frame the camera mode is independent of the rest at every step (it
+            # keeps its stationary prior): summed out first, it gives the same posteriors
+            # at 1/C of the work (a drive without frames, as `lanenav correct` of a track).
+            return self._one_camera_mode().decode(steps)
         with no_cyclic_gc():  # tens of thousands of small objects, no cycles
             return self._decode(steps)
+
+    def _one_camera_mode(self) -> LaneModel:
+        """This model with the camera mode summed out (the successor cache shared)."""
+        if self._without_modes is None:
+            params = dataclasses.replace(
+                self.params, camera_modes=("locked",), camera_mode_prior=(1.0,)
+            )
+            self._without_modes = LaneModel(params, self._successors_of)
+            self._without_modes._succ_cache = self._succ_cache
+        return self._without_modes
 
     def _decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
         emit, trans = self.chain(steps)
@@ -1038,7 +1202,8 @@ class LaneModel:
             ]
         )
         w = joint.sum(axis=2)  # (S, B)
-        return float(np.sum(w * scale_m[:, None] * z[None, :]))
+        modes = w.shape[0] // len(hyps)  # the camera modes do not move the offset
+        return float(np.sum(w * np.tile(scale_m, modes)[:, None] * z[None, :]))
 
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""

@@ -118,6 +118,12 @@ class Settings(BaseSettings):
     gnss_scale_prior: tuple[float, ...] = (1.0,)
     #: Prior probability that a receiver's error is white (no offset; every scale again).
     gnss_white_prior: float = Field(0.0, ge=0.0, lt=1.0)
+    #: The camera's persistent error in the state (mapmatch.lanemodel.CAMERA_MODES): the
+    #: modes the camera may be in (``locked``: its likelihood is of the true lane), their
+    #: stationary weights, and the time constant of a mode, s.
+    camera_modes: tuple[str, ...] = ("locked",)
+    camera_mode_prior: tuple[float, ...] = (1.0,)
+    camera_mode_tau_s: float = Field(10.0, gt=0.0)
 
     # --- recorded tracks (lanenav correct; service.limits) ---
     #: A track file larger than this is refused before it is read, bytes.
@@ -182,6 +188,9 @@ class Settings(BaseSettings):
             gnss_scale_factors=self.gnss_scale_factors,
             gnss_scale_prior=self.gnss_scale_prior,
             gnss_white_prior=self.gnss_white_prior,
+            camera_modes=self.camera_modes,
+            camera_mode_prior=self.camera_mode_prior,
+            camera_mode_tau_s=self.camera_mode_tau_s,
         )
 
     def track_limits(self) -> TrackLimits:

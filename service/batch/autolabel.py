@@ -87,6 +87,8 @@ def _independent(p: LaneModelParams) -> LaneModelParams:
         gnss_scale_factors=(1.0,),
         gnss_scale_prior=(1.0,),
         gnss_white_prior=0.0,
+        camera_modes=("locked",),
+        camera_mode_prior=(1.0,),
     )
 
 
@@ -100,6 +102,21 @@ def _offset(p: LaneModelParams) -> LaneModelParams:
         gnss_scale_factors=(0.5, 1.0, 2.0),
         gnss_scale_prior=(0.25, 0.5, 0.25),
         gnss_white_prior=0.5,
+        camera_modes=("locked",),
+        camera_mode_prior=(1.0,),
+    )
+
+
+def _camera(p: LaneModelParams) -> LaneModelParams:
+    """Lane model v2 with the camera's persistent error in the state too (issue 24):
+    the camera may be locked on the lane or persistently one lane off, each for
+    seconds to tens of seconds (docs/BENCHMARKS.md "Lane model v2: the camera's
+    persistent error")."""
+    return replace(
+        _offset(p),
+        camera_modes=("locked", "flat"),
+        camera_mode_prior=(0.8, 0.2),
+        camera_mode_tau_s=10.0,
     )
 
 
@@ -110,6 +127,7 @@ LANE_MODELS: dict[str, Callable[[LaneModelParams], LaneModelParams]] = {
     "settings": lambda p: p,
     "independent": _independent,
     "offset": _offset,
+    "camera": _camera,
 }
 
 

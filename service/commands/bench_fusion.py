@@ -36,10 +36,13 @@ import tempfile
 import time
 from pathlib import Path
 
+from service.batch.autolabel import LANE_MODELS
 from service.commands.args import add_look, add_mount, add_weights
 from service.commands.errors import CommandError
 
 METHODS = ("gnss", "camera", "fused", "track", "smoothed", "fused_uncal")
+#: The methods whose answer is the lane model's: one of each a lane model (``--lane-models``)
+LANE_MODEL_METHODS = ("fused", "track", "smoothed")
 #: GNSS error modes: independent per frame (single-frame figures), or correlated along
 #: the drive (Gauss-Markov, ``--walk-tau``: what a track meets in practice)
 ERRORS = ("frame", "drive")
@@ -90,6 +93,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--size", type=_size, default=(288, 192), metavar="WxH", help="rendered frame size (px)"
     )
+    parser.add_argument(
+        "--lane-models",
+        default="settings",
+        help="comma-separated lane models to fuse with, on the same drives and draws "
+        f"({', '.join(LANE_MODELS)}; the first is the one of the plain rows and the "
+        "confidence tables; default: settings, the service's)",
+    )
     parser.add_argument("--json", default=None, help="write the full report as JSON here")
     parser.add_argument(
         "--reliability-plot",
@@ -131,7 +141,17 @@ def _read_drive(hdmap, out: Path):
     return rows
 
 
-def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int) -> dict:
+def method_key(method: str, model: str, first: str) -> str:
+    """The report's key of a lane-model method (``fused``, ``track``, ``smoothed``) of
+    lane model ``model``: the plain name for the first model of ``--lane-models``,
+    ``method@model`` for the others."""
+    return method if model == first else f"{method}@{model}"
+
+
+def _evaluate_map(hdmap, localizers: dict, plain, rows, preds, sigmas, args, seed: int) -> dict:
+    """Every method on one drive. ``localizers``: one ``Localizer`` a lane model (the
+    first is the one of the plain ``fused``/``track``/``smoothed`` keys and of the
+    confidence tables); the same frames, fixes and error draws for each."""
     import numpy as np
 
     from mapmatch import GnssFix
@@ -139,6 +159,8 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
     from service.datagen.drive import GnssErrorModel, TruePose, gnss_errors
 
     poses = [TruePose(t, x, y, h, lane) for t, x, y, h, lane, _ in rows]
+    first = next(iter(localizers))
+    localizer = localizers[first]
     out: dict = {}
     for (si, sigma), mode in itertools.product(enumerate(sigmas), ERRORS):
         rng = np.random.default_rng([seed, si, ERRORS.index(mode)])
@@ -153,22 +175,27 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
         )
         dx, dy, _ = gnss_errors(poses, model, args.hz, rng)
         hits = {m: 0 for m in METHODS}
+        hits.update(
+            {method_key(m, name, first): 0 for name in localizers for m in LANE_MODEL_METHODS}
+        )
         # (confidence, right, frame accepted) of the answers /localize gives
         answered: dict[str, list[tuple[float, bool, bool]]] = {"fused": [], "track": []}
         matched = 0
-        prior = None
-        chain, chain_truth = [], []
+        prior = dict.fromkeys(localizers)
+        chain: dict[str, list] = {name: [] for name in localizers}
+        chain_truth = []
         for k, (t, x, y, h, lane_id, _img) in enumerate(rows):
             lat, lon = hdmap.to_wgs84(x + dx[k], y + dy[k])
             fix = GnssFix(lat, lon, heading_deg=h, accuracy_m=RADIUS68_PER_SIGMA * sigma, t_s=t)
-            loc = localizer.localize(preds[k], fix, prior=prior, t_s=t)
-            prior = loc.track
-            m = loc.match
+            tracked = {}
+            for name, loc in localizers.items():
+                tracked[name] = loc.localize(preds[k], fix, prior=prior[name], t_s=t)
+                prior[name] = tracked[name].track
+            m = tracked[first].match  # the same map and fix: the same match for each model
             if m is None:
                 continue
             matched += 1
             ids = [ln.id for ln in m.lanes]
-            single = localizer.localize(preds[k], fix, t_s=t)
             uncal = plain.localize(preds[k], fix, t_s=t)
             # the camera's own answer, used by the lane model or not (a rejected frame
             # contributes a flat term there)
@@ -176,22 +203,26 @@ def _evaluate_map(hdmap, localizer, plain, rows, preds, sigmas, args, seed: int)
             answers = {
                 "gnss": m.nearest_lane_index,
                 "camera": int(np.argmax(cam)),
-                "fused": single.lane.from_left,
-                "track": loc.lane.from_left,
                 "fused_uncal": uncal.lane.from_left,
             }
+            for name, loc in localizers.items():
+                single = loc.localize(preds[k], fix, t_s=t)
+                answers[method_key("fused", name, first)] = single.lane.from_left
+                answers[method_key("track", name, first)] = tracked[name].lane.from_left
+                chain[name].append(tracked[name].observation)
+                if name == first:
+                    for key, res in (("fused", single), ("track", tracked[name])):
+                        right = ids[res.lane.from_left] == lane_id
+                        answered[key].append((res.lane.confidence, right, res.lane.accepted))
             for name, i in answers.items():
                 hits[name] += int(ids[i] == lane_id)
-            for name, res in (("fused", single), ("track", loc)):
-                right = ids[res.lane.from_left] == lane_id
-                answered[name].append((res.lane.confidence, right, res.lane.accepted))
-            chain.append(loc.observation)
             chain_truth.append((ids, lane_id))
-        if chain:
-            path = localizer.lane_model.decode(chain).path
-            hits["smoothed"] = sum(
-                int(ids[i] == lane) for i, (ids, lane) in zip(path, chain_truth, strict=True)
-            )
+        for name, loc in localizers.items():
+            if chain[name]:
+                path = loc.lane_model.decode(chain[name]).path
+                hits[method_key("smoothed", name, first)] = sum(
+                    int(ids[i] == lane) for i, (ids, lane) in zip(path, chain_truth, strict=True)
+                )
         out[f"{mode}:{sigma}"] = {
             "frames": len(rows),
             "matched": matched,
@@ -267,6 +298,14 @@ def _sigmas(text: str) -> list[float]:
     return sigmas
 
 
+def _lane_models(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in LANE_MODELS]
+    if not names or bad or len(set(names)) != len(names):
+        raise _BenchError(f"bad --lane-models {text!r}: distinct names of {', '.join(LANE_MODELS)}")
+    return names
+
+
 def _drives_on_map(
     path: Path, mi: int, predictor, sigmas: list[float], args, tmp: str, timing: dict
 ) -> dict[str, dict]:
@@ -284,7 +323,13 @@ def _drives_on_map(
         hdmap = HDMap.load(path)
     except (MapMatchError, OSError) as e:
         raise _BenchError(f"{path}: {e}") from None
-    localizer = Localizer(predictor, hdmap)
+    from service.settings import default_lane_model_params
+
+    base = default_lane_model_params()
+    localizers = {
+        name: Localizer(predictor, hdmap, params=LANE_MODELS[name](base))
+        for name in _lane_models(args.lane_models)
+    }
     plain = Localizer(predictor, hdmap, calibration=Calibration())
     out: dict[str, dict] = {}
     for di in range(args.drives):
@@ -304,7 +349,7 @@ def _drives_on_map(
             preds += predictor.predict_batch(images[i : i + 32])
         tc = time.perf_counter()
         out[f"{path.name}#{di}"] = _evaluate_map(
-            hdmap, localizer, plain, rows, preds, sigmas, args, seed
+            hdmap, localizers, plain, rows, preds, sigmas, args, seed
         )
         td = time.perf_counter()
         timing["render_s"] += tb - ta
@@ -324,12 +369,13 @@ def _totals(per_map: dict[str, dict], sigmas: list[float]) -> dict[str, dict]:
     total = {}
     for key in (f"{mode}:{s}" for mode in ERRORS for s in sigmas):
         frames = sum(r[key]["frames"] for r in per_map.values())
+        methods = next(iter(per_map.values()))[key]["correct"]
         total[key] = {
             "frames": frames,
             "matched": sum(r[key]["matched"] for r in per_map.values()),
             "accuracy": {
                 m: sum(r[key]["correct"][m] for r in per_map.values()) / max(frames, 1)
-                for m in METHODS
+                for m in methods
             },
         }
     return total
@@ -338,6 +384,7 @@ def _totals(per_map: dict[str, dict], sigmas: list[float]) -> dict[str, dict]:
 def _print_report(report: dict, sigmas: list[float], args) -> None:
     """The two Markdown tables, the totals line and the fusion check."""
     total, cal = report["total"], report["calibration"]
+    models = report["lane_models"]
     for mode, methods, title in (
         ("frame", SINGLE, "single frames (GNSS error independent per frame)"),
         ("drive", METHODS, f"simulated drives (GNSS error Gauss-Markov, tau {args.walk_tau:g} s)"),
@@ -345,9 +392,15 @@ def _print_report(report: dict, sigmas: list[float], args) -> None:
         print(f"\n{title}\n")
         print("| method | " + " | ".join(f"σ = {s:g} m" for s in sigmas) + " |")
         print("|---|" + "---|" * len(sigmas))
+        rows = []
         for m in methods:
-            cells = [f"{100 * total[f'{mode}:{s}']['accuracy'][m]:.1f} %" for s in sigmas]
-            print(f"| {LABELS[m]} | " + " | ".join(cells) + " |")
+            if m not in LANE_MODEL_METHODS or len(models) == 1:
+                rows.append((m, LABELS[m]))
+            else:  # one row a lane model
+                rows += [(method_key(m, n, models[0]), f"{LABELS[m]} [{n}]") for n in models]
+        for key, label in rows:
+            cells = [f"{100 * total[f'{mode}:{s}']['accuracy'][key]:.1f} %" for s in sigmas]
+            print(f"| {label} | " + " | ".join(cells) + " |")
     first = total[f"frame:{sigmas[0]}"]
     print(
         f"\nframes {first['frames']} in {len(report['per_map'])} drives on "
@@ -378,6 +431,7 @@ def _run(args: argparse.Namespace) -> int:
     from service.datagen.maps import eval_maps
 
     sigmas = _sigmas(args.sigmas)
+    lane_models = _lane_models(args.lane_models)
     maps = [Path(m) for m in args.map] if args.map else list(eval_maps())
     if not maps:
         raise _BenchError("no maps (../shared/data absent); pass --map")
@@ -413,6 +467,7 @@ def _run(args: argparse.Namespace) -> int:
         "mount": args.mount,
         "size": list(args.size),
         "walk_tau_s": args.walk_tau,
+        "lane_models": lane_models,
         "per_map": per_map,
         "total": totals,
         "confidence_reliability": reliability,

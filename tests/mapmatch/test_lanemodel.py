@@ -55,6 +55,9 @@ def _params(**kw) -> LaneModelParams:
         gnss_scale_factors=(1.0,),
         gnss_scale_prior=(1.0,),
         gnss_white_prior=0.0,
+        camera_modes=("locked",),
+        camera_mode_prior=(1.0,),
+        camera_mode_tau_s=10.0,
     )
     base.update(kw)
     return LaneModelParams(**base)
@@ -76,61 +79,71 @@ def _offset_params(**kw) -> LaneModelParams:
     return _params(**base)
 
 
-def _random_chain(rng: np.random.Generator, sizes: list[int], s: int, b: int):
-    emit = [np.log(rng.uniform(0.01, 1.0, (s, b, n))) for n in sizes]
+def _random_chain(rng: np.random.Generator, sizes: list[int], s: int, b: int, modes: int = 1):
+    """Random emissions ``(modes * s, b, n)`` and transitions; ``modes > 1`` gives the
+    first axis a random camera-mode transition (mode-major: ``(C, G)``)."""
+    emit = [np.log(rng.uniform(0.01, 1.0, (modes * s, b, n))) for n in sizes]
     trans = []
     for na, nb in itertools.pairwise(sizes):
         m = rng.uniform(0.01, 1.0, (na, nb))
         o = rng.uniform(0.01, 1.0, (b, b))
+        c = rng.uniform(0.01, 1.0, (modes, modes)) if modes > 1 else np.ones((1, 1))
         trans.append(
             StepTransition(
-                np.log(m / m.sum(axis=1, keepdims=True)), np.log(o / o.sum(axis=1, keepdims=True))
+                np.log(m / m.sum(axis=1, keepdims=True)),
+                np.log(o / o.sum(axis=1, keepdims=True)),
+                np.log(c / c.sum(axis=1, keepdims=True)),
             )
         )
-    init = rng.uniform(0.1, 1.0, (s, b, sizes[0]))
+    init = rng.uniform(0.1, 1.0, (modes * s, b, sizes[0]))
     return emit, trans, np.log(init / init.sum())
 
 
-def _paths(sizes, s, b):
-    """Every joint path: the scale fixed, offset cell and lane free per step."""
-    for si in range(s):
-        per_step = [list(itertools.product(range(b), range(n))) for n in sizes]
+def _paths(sizes, s, b, modes: int = 1):
+    """Every joint path: the receiver hypothesis fixed, camera mode, offset cell and lane
+    free per step (state index ``c * s + g``)."""
+    for g in range(s):
+        per_step = [list(itertools.product(range(modes), range(b), range(n))) for n in sizes]
         for p in itertools.product(*per_step):
-            yield tuple((si, z, j) for z, j in p)
+            yield tuple((c * s + g, z, j) for c, z, j in p)
 
 
-def _joint(path, emit, trans, init) -> float:
+def _joint(path, emit, trans, init, s: int = 1) -> float:
     v = init[path[0]] + emit[0][path[0]]
     for t in range(1, len(path)):
-        (_, z0, i0), (_, z1, i1) = path[t - 1], path[t]
-        v += trans[t - 1].lane[i0, i1] + trans[t - 1].offset[z0, z1] + emit[t][path[t]]
+        (s0, z0, i0), (s1, z1, i1) = path[t - 1], path[t]
+        tr = trans[t - 1]
+        mode = tr.mode[s0 // s, s1 // s] if tr.mode.shape[0] > 1 else 0.0
+        v += tr.lane[i0, i1] + tr.offset[z0, z1] + mode + emit[t][path[t]]
     return v
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(6))
 def test_viterbi__matches_brute_force_over_the_joint(seed: int) -> None:
     rng = np.random.default_rng(seed)
     sizes = [int(x) for x in rng.integers(1, 3, size=4)]
     s, b = int(rng.integers(1, 3)), int(rng.integers(1, 4))
-    emit, trans, init = _random_chain(rng, sizes, s, b)
-    paths = list(_paths(sizes, s, b))
-    scores = [_joint(p, emit, trans, init) for p in paths]
+    modes = 1 if seed < 3 else 2  # with the camera mode in the state
+    emit, trans, init = _random_chain(rng, sizes, s, b, modes)
+    paths = list(_paths(sizes, s, b, modes))
+    scores = [_joint(p, emit, trans, init, s) for p in paths]
     best = paths[int(np.argmax(scores))]
     path, logp = viterbi(emit, trans, init)
     assert tuple(path.tolist()) == tuple(j for _, _, j in best)
     assert logp == pytest.approx(max(scores), abs=1e-9)
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(6))
 def test_forward_backward__matches_brute_force_over_the_joint(seed: int) -> None:
     rng = np.random.default_rng(100 + seed)
     sizes = [int(x) for x in rng.integers(1, 3, size=4)]
     s, b = int(rng.integers(1, 3)), int(rng.integers(1, 4))
-    emit, trans, init = _random_chain(rng, sizes, s, b)
-    marg = [np.zeros((s, b, n)) for n in sizes]
+    modes = 1 if seed < 3 else 3 - seed % 2  # with the camera mode in the state
+    emit, trans, init = _random_chain(rng, sizes, s, b, modes)
+    marg = [np.zeros((modes * s, b, n)) for n in sizes]
     total = 0.0
-    for p in _paths(sizes, s, b):
-        w = math.exp(_joint(p, emit, trans, init))
+    for p in _paths(sizes, s, b, modes):
+        w = math.exp(_joint(p, emit, trans, init, s))
         total += w
         for t, cell in enumerate(p):
             marg[t][cell] += w
