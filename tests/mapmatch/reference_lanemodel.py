@@ -1,5 +1,8 @@
 """The lane model's chain as it was computed before issue 22 made it fast: one step at a
-time, every array rebuilt per step, nothing cached. Tests compare the fast path with it."""
+time, every array rebuilt per step, nothing cached. Tests compare the fast path with it.
+The camera modes (issue 24) are written out here the plain way too: the state's first
+axis is ``(C, G)`` mode-major, the mode term and transition straight from their
+definitions."""
 
 from __future__ import annotations
 
@@ -12,6 +15,7 @@ from mapmatch.lanemodel import (
     LaneModel,
     LaneModelParams,
     LaneObservation,
+    camera_mode_log_transition,
     error_hypotheses,
     gnss_sigma_m,
     initial_log_state,
@@ -50,12 +54,32 @@ def camera_log_likelihood(likelihood, n, floor):
     return np.log(floor + (1.0 - floor) * c / c.sum())
 
 
+def camera_mode_log_terms(likelihood, n, params):
+    """``(C, n)``: the camera term of each mode (zeros without a frame)."""
+    modes = params.camera_modes
+    if likelihood is None:
+        return np.zeros((len(modes), n))
+    f = np.exp(camera_log_likelihood(likelihood, n, params.camera_floor))
+    rows = []
+    for mode in modes:
+        shift = {"locked": 0, "flat": None, "left": -1, "right": 1}[mode]
+        row = np.full(n, f.mean())
+        if shift is not None:
+            for j in range(n):
+                if 0 <= j + shift < n:
+                    row[j] = f[j + shift]
+        rows.append(row)
+    return np.log(np.array(rows))
+
+
 def log_emission(obs: LaneObservation, params: LaneModelParams) -> np.ndarray:
     widths = [lane.width_m for lane in obs.lanes]
-    cam = camera_log_likelihood(obs.camera_likelihood, len(widths), params.camera_floor)
-    return cam[None, None, :] + gnss_log_likelihood(
+    cam = camera_mode_log_terms(obs.camera_likelihood, len(widths), params)  # (C, L)
+    gnss = gnss_log_likelihood(
         widths, obs.nearest_lane_index, obs.lateral_offset_m, obs.accuracy_m, params
-    )
+    )  # (G, B, L)
+    c, (g, b, n) = cam.shape[0], gnss.shape
+    return (cam[:, None, None, :] + gnss[None]).reshape(c * g, b, n)
 
 
 def transition(model: LaneModel, prev_ids, obs, dt_s, turn=0.0):
@@ -63,15 +87,24 @@ def transition(model: LaneModel, prev_ids, obs, dt_s, turn=0.0):
     return (
         log_transition(prev_ids, obs, dt_s, model.successors, model.params),
         offset_log_transition(dt_s, turn, model.params),
+        camera_mode_log_transition(dt_s, model.params),
     )
+
+
+def _mode_matrix(prob, tr):
+    """The ``(S, S)`` transition of the first axis: the mode's, the receiver staying."""
+    c = tr[2].shape[0]
+    return np.kron(np.exp(tr[2]), np.eye(prob.shape[0] // c))
 
 
 def _predict(prob, tr):
     lanes = prob @ np.exp(tr[0])
-    return np.einsum("szj,zy->syj", lanes, np.exp(tr[1]))
+    cells = np.einsum("szj,zy->syj", lanes, np.exp(tr[1]))
+    return np.einsum("st,szj->tzj", _mode_matrix(prob, tr), cells)
 
 
 def _retro(prob, tr):
+    prob = np.einsum("st,tzj->szj", _mode_matrix(prob, tr), prob)
     cells = np.einsum("zy,syj->szj", np.exp(tr[1]), prob)
     return cells @ np.exp(tr[0]).T
 
@@ -98,20 +131,27 @@ def forward_step(prior, log_emit, tr, log_init=None):
 def viterbi(log_emit, trans, log_init):
     delta = np.asarray(log_init, float) + log_emit[0]
     back = []
-    for t, (lane, offset) in enumerate(trans):
+    for t, tr in enumerate(trans):
+        lane, offset = tr[0], tr[1]
         by_lane = delta[:, :, :, None] + lane[None, None]
         arg_i = np.argmax(by_lane, axis=2)
         best_i = np.take_along_axis(by_lane, arg_i[:, :, None, :], axis=2)[:, :, 0, :]
         by_cell = best_i[:, :, None, :] + offset[None, :, :, None]
         arg_z = np.argmax(by_cell, axis=1)
-        delta = np.take_along_axis(by_cell, arg_z[:, None], axis=1)[:, 0] + log_emit[t + 1]
-        back.append((arg_i, arg_z))
+        best_z = np.take_along_axis(by_cell, arg_z[:, None], axis=1)[:, 0]
+        with np.errstate(divide="ignore"):
+            mode = np.log(_mode_matrix(best_z, tr))  # (S, S'), -inf across receivers
+        by_hyp = best_z[:, None] + mode[:, :, None, None]  # (S, S', B', Lb)
+        arg_s = np.argmax(by_hyp, axis=0)
+        delta = np.take_along_axis(by_hyp, arg_s[None], axis=0)[0] + log_emit[t + 1]
+        back.append((arg_i, arg_z, arg_s))
     s, z, j = np.unravel_index(int(np.argmax(delta)), delta.shape)
     best = float(delta[s, z, j])
     path = np.empty(len(log_emit), dtype=np.int64)
     path[-1] = j
     for t in range(len(back) - 1, -1, -1):
-        arg_i, arg_z = back[t]
+        arg_i, arg_z, arg_s = back[t]
+        s = arg_s[s, z, j]
         z = arg_z[s, z, j]
         j = arg_i[s, z, j]
         path[t] = j
@@ -146,6 +186,7 @@ def offset_mean_m(params, joint, obs) -> float:
         ]
     )
     w = joint.sum(axis=2)
+    scale_m = np.tile(scale_m, w.shape[0] // len(scale_m))  # the same in every camera mode
     return float(np.sum(w * scale_m[:, None] * z[None, :]))
 
 

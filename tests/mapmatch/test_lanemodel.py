@@ -20,6 +20,8 @@ from mapmatch.lanemodel import (
     LaneModelParams,
     LaneObservation,
     StepTransition,
+    camera_mode_log_transition,
+    camera_mode_terms,
     error_hypotheses,
     forward_backward,
     forward_step,
@@ -77,6 +79,17 @@ def _offset_params(**kw) -> LaneModelParams:
     )
     base.update(kw)
     return _params(**base)
+
+
+def _camera_params(**kw) -> LaneModelParams:
+    """The offset state and the camera's persistent error in the state."""
+    base = dict(
+        camera_modes=("locked", "flat", "left", "right"),
+        camera_mode_prior=(0.7, 0.1, 0.1, 0.1),
+        camera_mode_tau_s=10.0,
+    )
+    base.update(kw)
+    return _offset_params(**base)
 
 
 def _random_chain(rng: np.random.Generator, sizes: list[int], s: int, b: int, modes: int = 1):
@@ -381,11 +394,12 @@ def test_gnss_log_likelihood__offset_summed_out_is_the_whole_error() -> None:
     assert ll.shape == (len(error_hypotheses(p)), 61, 3)
 
 
-def test_lane_model__online_steps_equal_offline_filter() -> None:
+@pytest.mark.parametrize("params", [_offset_params(), _camera_params()], ids=["v2", "camera"])
+def test_lane_model__online_steps_equal_offline_filter(params) -> None:
     rng = np.random.default_rng(3)
     a = (_Lane("a0", successors=("b1",)), _Lane("a1", successors=("b2",)))
     b = (_Lane("b0"), _Lane("b1"), _Lane("b2", can_change_left=False))
-    model = LaneModel(_offset_params(), _succ(a + b))
+    model = LaneModel(params, _succ(a + b))
     steps = []
     for k in range(12):
         lanes = a if k < 5 else b
@@ -510,3 +524,59 @@ def test_params__reject_out_of_range() -> None:
         _params(gnss_offset_cells=4)
     with pytest.raises(ValueError, match="gnss_scale_prior"):
         _params(gnss_scale_factors=(1.0, 2.0), gnss_scale_prior=(1.0,))
+
+
+def test_camera_mode_terms__shifted_and_flat_values() -> None:
+    f = [0.1, 0.2, 0.7]
+    locked, flat, left, right = camera_mode_terms(f, ("locked", "flat", "left", "right"))
+    mean = 1.0 / 3.0
+    assert locked == f
+    np.testing.assert_allclose(flat, [mean] * 3)
+    # "left": the camera names the lane left of the true one (lane j reads f[j - 1])
+    np.testing.assert_allclose(left, [mean, 0.1, 0.2])
+    np.testing.assert_allclose(right, [0.2, 0.7, mean])
+
+
+def test_camera_mode_transition__stays_then_forgets() -> None:
+    p = _camera_params()
+    pi = np.array(p.camera_mode_prior) / sum(p.camera_mode_prior)
+    np.testing.assert_allclose(np.exp(camera_mode_log_transition(0.0, p)), np.eye(4), atol=1e-12)
+    far = np.exp(camera_mode_log_transition(1e6, p))
+    np.testing.assert_allclose(far, np.tile(pi, (4, 1)), atol=1e-12)
+    one = np.exp(camera_mode_log_transition(10.0, p))
+    np.testing.assert_allclose(one.sum(axis=1), 1.0)
+    a = math.exp(-1.0)  # dt = tau
+    assert one[0, 0] == pytest.approx(a + (1 - a) * pi[0], abs=1e-4)
+    assert pi @ one == pytest.approx(pi, abs=1e-4)  # stationary
+    assert camera_mode_log_transition(1.0, _offset_params()).shape == (1, 1)
+
+
+def test_lane_model__camera_modes_without_frames_change_no_posterior() -> None:
+    """Without a frame the camera mode keeps its prior at every step: the decode (which
+    sums it out first) equals the full joint recursion and the one-mode model."""
+    rng = np.random.default_rng(4)
+    lanes = (_Lane("a"), _Lane("b"), _Lane("c"))
+    steps = [_obs(lanes, 0.5 * k, None, 1, float(rng.normal(0, 1.5)), 2.5) for k in range(40)]
+    with_modes = LaneModel(_camera_params(), _succ(lanes))
+    full = with_modes._decode(steps)  # the recursion over every camera mode
+    for dec in (with_modes.decode(steps), LaneModel(_offset_params(), _succ(lanes)).decode(steps)):
+        assert dec.path == full.path
+        for x, y in zip(dec.smoothed, full.smoothed, strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(dec.offset_m, full.offset_m, rtol=1e-9, atol=1e-12)
+        assert dec.log_evidence == pytest.approx(full.log_evidence, rel=1e-12)
+
+
+def test_params__reject_bad_camera_modes() -> None:
+    with pytest.raises(ValueError, match="camera_modes"):
+        _params(camera_modes=("flat",), camera_mode_prior=(1.0,))
+    with pytest.raises(ValueError, match="camera_modes"):
+        _params(camera_modes=("locked", "sideways"), camera_mode_prior=(1.0, 1.0))
+    with pytest.raises(ValueError, match="camera_modes"):
+        _params(camera_modes=("locked", "locked"), camera_mode_prior=(1.0, 1.0))
+    with pytest.raises(ValueError, match="camera_mode_prior"):
+        _params(camera_modes=("locked", "flat"), camera_mode_prior=(1.0,))
+    with pytest.raises(ValueError, match="camera_mode_prior"):
+        _params(camera_modes=("locked", "flat"), camera_mode_prior=(1.0, 0.0))
+    with pytest.raises(ValueError, match="camera_mode_tau_s"):
+        _params(camera_mode_tau_s=0.0)

@@ -16,7 +16,14 @@ from mapmatch.demo_map import demo_map_path
 from mapmatch.lanemodel import LaneModel, LaneObservation, log_emission, log_emissions
 from tests.mapmatch import reference_lanemodel as ref
 from tests.mapmatch.conftest import SHARED, need
-from tests.mapmatch.test_lanemodel import _Lane, _obs, _offset_params, _params, _succ
+from tests.mapmatch.test_lanemodel import (
+    _camera_params,
+    _Lane,
+    _obs,
+    _offset_params,
+    _params,
+    _succ,
+)
 
 TOWN04 = SHARED / "data" / "maps" / "opendrive" / "carla" / "Town04.xodr"
 
@@ -68,7 +75,7 @@ def _code_chain(rng, n_steps: int, camera_every: int):
     return a + b + c, steps
 
 
-@pytest.mark.parametrize("params", [_params(), _params(jump=1e-4, camera_floor=1e-3), _offset_params()], ids=["v1-bare", "v1", "v2"])  # fmt: skip
+@pytest.mark.parametrize("params", [_params(), _params(jump=1e-4, camera_floor=1e-3), _offset_params(), _camera_params()], ids=["v1-bare", "v1", "v2", "camera"])  # fmt: skip
 def test_decode__equals_the_reference_on_code_built_chains(params) -> None:
     rng = np.random.default_rng(5)
     lanes, steps = _code_chain(rng, 60, camera_every=3)
@@ -78,7 +85,7 @@ def test_decode__equals_the_reference_on_code_built_chains(params) -> None:
     assert_same_decode(model.decode(steps), ref.decode(model, steps))
 
 
-@pytest.mark.parametrize("params", [_params(jump=1e-4, camera_floor=1e-3), _offset_params()], ids=["v1", "v2"])  # fmt: skip
+@pytest.mark.parametrize("params", [_params(jump=1e-4, camera_floor=1e-3), _offset_params(), _camera_params()], ids=["v1", "v2", "camera"])  # fmt: skip
 def test_step__equals_the_reference_forward_step(params) -> None:
     rng = np.random.default_rng(8)
     lanes, steps = _code_chain(rng, 30, camera_every=2)
@@ -108,6 +115,7 @@ def test_log_emissions__each_step_as_alone_and_as_the_reference() -> None:
     for params in (
         _params(jump=1e-4, camera_floor=1e-3, gnss_outlier_share=0.02),
         _offset_params(),
+        _camera_params(),
     ):
         _, steps = _code_chain(rng, 40, camera_every=2)
         batch = log_emissions(steps, params)
@@ -128,7 +136,7 @@ def test_log_emissions__refuses_a_bad_camera_likelihood_like_the_reference() -> 
 
 
 def test_transition__cached_arrays_are_the_computed_ones_and_read_only() -> None:
-    p = _offset_params()
+    p = _camera_params()
     a = (_Lane("a0", successors=("b1",)), _Lane("a1", successors=("b2",)))
     b = (_Lane("b0"), _Lane("b1"), _Lane("b2", can_change_left=False))
     model = LaneModel(p, _succ(a + b))
@@ -136,9 +144,13 @@ def test_transition__cached_arrays_are_the_computed_ones_and_read_only() -> None
     first = model.transition(("a0", "a1"), o, 0.1, 3.0)
     again = model.transition(("a0", "a1"), o, 0.1, 3.0)
     assert again is first
-    lane, offset = ref.transition(model, ("a0", "a1"), o, 0.1, 3.0)
+    lane, offset, mode = ref.transition(model, ("a0", "a1"), o, 0.1, 3.0)
     assert np.array_equal(first.lane, lane) and np.array_equal(first.offset, offset)
+    assert np.array_equal(first.mode, mode) and first.mode.shape == (4, 4)
     assert not first.lane.flags.writeable and not first.lane_p.flags.writeable
+    assert not first.mode_p.flags.writeable
+    # another time step is another mode transition
+    assert not np.array_equal(model.transition(("a0", "a1"), o, 0.7, 3.0).mode, first.mode)
     # what the key leaves out must not matter; what it holds must
     blocked = replace(o, lanes=(b[0], dataclasses.replace(b[1], can_change_right=False), b[2]))
     other = model.transition(("a0", "a1"), blocked, 0.1, 3.0)
