@@ -1,44 +1,63 @@
-"""The lane model: one hidden Markov model of the ego lane and the GNSS offset, online and
-offline (pure NumPy).
+"""The lane model: one hidden Markov model of the ego lane, the GNSS offset and the
+camera's persistent error, online and offline (pure NumPy).
 
-The hidden state of a step is the triple ``(receiver hypothesis s, offset cell z, lane j)``:
+The hidden state of a step is ``(camera mode c, receiver hypothesis g, offset cell z,
+lane j)``:
 
 * ``j``: a lane of the matched carriageway, counted from the left in the direction of
   travel;
 * ``z``: the slowly varying lateral part of the GNSS error (multipath, atmosphere, the
   receiver's own filter), in units of its stationary sigma, on a grid of
   ``gnss_offset_cells`` points over ``±gnss_offset_span`` (:func:`offset_grid`);
-* ``s``: what kind of receiver this is (:func:`error_hypotheses`): one whose error is
+* ``g``: what kind of receiver this is (:func:`error_hypotheses`): one whose error is
   the offset plus white noise, at a scale of ``gnss_scale_factors`` up to 1 (a receiver
   that states 2.5 m while it is good to 1.25 m has scale 0.5), or one whose error is
   white only (prior ``gnss_white_prior``), at every scale (2: it states half its true
   error); scale priors ``gnss_scale_prior``. Fixed for a drive: it is a property of the
   receiver, not of the moment. Together with the outlier share this makes the GNSS term
-  robust to a stated accuracy that is off by 2x either way.
+  robust to a stated accuracy that is off by 2x either way;
+* ``c``: what the camera's likelihood is of (:data:`CAMERA_MODES`, ``camera_modes``):
+  ``locked``, the true lane; ``left`` / ``right``, the lane next to it on that side (the
+  camera is one lane off, as it is for stretches of a drive: one scene, one road, one
+  misjudged lane line); ``flat``, no lane. A Markov chain with stationary weights
+  ``camera_mode_prior`` and time constant ``camera_mode_tau_s``
+  (:func:`camera_mode_log_transition`).
 
-The service's default settings (``service/settings.py``) switch the offset and the scale
-hypotheses off (one hypothesis, one cell: every fix independent, the model before issue
-24), because with camera frames the joint state lost on ``lanenav bench fusion`` (see
-``docs/BENCHMARKS.md``, "Lane model v2: default"); the settings turn it on.
+``c`` and ``g`` share the state's first axis, ``s = c G + g`` (:func:`hypothesis_log_prior`),
+so that arrays of a step are ``(S, B, L)``: hypotheses, offset cells, lanes.
+
+Why the offset and the camera mode are state: thirty fixes that share one offset are
+one piece of evidence, not thirty, and thirty frames of one scene that the camera reads
+one lane off are one mistake, not thirty. A filter that takes either as independent
+grows certain of the lane the lasting error points to. With only the offset in the state
+(``camera_modes = ("locked",)``) the fixes' lasting disagreement counts once and the
+camera's every frame: a camera that is consistently one lane off then outvotes right
+fixes (``lanenav bench fusion``: 5.5 points lost offline at σ = 1 m on training maps).
+With both, each source's lasting error counts once, and which source is off is decided
+by the priors and by what each says when the other changes (a lane change, a merge, a
+stretch where the camera is unsure).
 
 The service (one forward step per request, the joint posterior travelling in the track
 token) and the batch path (forward-backward over a whole drive) use this one
-module, so that they cannot disagree. Arrays of a step are ``(S, B, L)``: scales, offset
-cells, lanes.
+module, so that they cannot disagree.
 
 Emission of one step (:func:`log_emission`), the product of two independent sources:
 
-* the **camera**: a likelihood over the lanes computed outside ``mapmatch`` (the two heads
-  fused over the map's lane count and calibrated, see ``model.calibration``), floored by
-  ``camera_floor`` so that no frame can make a lane impossible; uniform when a step has no
-  frame; it does not depend on ``s`` or ``z``;
+* the **camera**: a likelihood ``f`` over the lanes computed outside ``mapmatch`` (the
+  two heads fused over the map's lane count and calibrated, see ``model.calibration``),
+  floored by ``camera_floor`` so that no frame can make a lane impossible, then read
+  according to the camera mode (:func:`camera_mode_terms`): ``f_j`` when locked,
+  ``f_{j-1}`` / ``f_{j+1}`` when one lane off to the left / right, the mean of ``f`` where
+  a mode says nothing of lane ``j`` (flat, or no lane on that side): the likelihood of an
+  answer unrelated to the lane, on the same scale. Uniform when a step has no frame; it
+  does not depend on ``g`` or ``z``;
 * the **GNSS lateral term**: the signed lateral offset ``d_j`` of the raw fix from lane
-  ``j``'s centreline (:func:`lane_offsets_m`) less the offset ``b = c_s sigma_b z``,
-  under a Gaussian of the white sigma ``c_s sigma_w``, mixed with a uniform outlier
+  ``j``'s centreline (:func:`lane_offsets_m`) less the offset ``b = c_g sigma_b z``,
+  under a Gaussian of the white sigma ``c_g sigma_w``, mixed with a uniform outlier
   density over the carriageway's width (share ``gnss_outlier_share``: errors no Gaussian
-  explains). ``sigma = max(c_s gnss_radius_to_sigma accuracy_m, gnss_sigma_floor_m)`` is
-  the per-axis sigma of the whole error; ``sigma_b^2 = share_s sigma^2`` is its slowly
-  varying part and ``sigma_w^2 = (1 - share_s) sigma^2`` the white part, ``share_s`` the
+  explains). ``sigma = max(c_g gnss_radius_to_sigma accuracy_m, gnss_sigma_floor_m)`` is
+  the per-axis sigma of the whole error; ``sigma_b^2 = share_g sigma^2`` is its slowly
+  varying part and ``sigma_w^2 = (1 - share_g) sigma^2`` the white part, ``share_g`` the
   hypothesis' offset share (``gnss_offset_share``, or 0 for a white receiver).
 
   Accuracy convention: ``accuracy_m`` is the **68 % horizontal radius**, as phone
@@ -49,9 +68,11 @@ Emission of one step (:func:`log_emission`), the product of two independent sour
   centimetres (or lie) from overruling the camera on a map that is itself only good to
   decimetres.
 
-Transition between two steps ``dt_s`` apart, the product of three independent parts:
+Transition between two steps ``dt_s`` apart, the product of four independent parts:
 
 * the **receiver hypothesis** stays;
+* the **camera mode** stays with probability ``exp(-dt_s / camera_mode_tau_s)`` and is
+  otherwise drawn afresh from ``camera_mode_prior``;
 * the **offset** is a first-order Gauss-Markov process (:func:`offset_log_transition`):
   ``z' = a z + sqrt(1 - a^2) n``, ``a = exp(-dt_s / gnss_offset_tau_s) cos(dpsi)``,
   ``n ~ N(0, 1)``, discretised on the grid (rows renormalised). ``dpsi`` is the turn of
@@ -75,17 +96,20 @@ Transition between two steps ``dt_s`` apart, the product of three independent pa
   the scale still carry over: they belong to the receiver). A share ``jump`` of every row
   is spread over all lanes so that a wrong match can never dead-end the chain.
 
-Why the offset is state: thirty fixes that share one offset are one piece of evidence, not
-thirty. A filter that takes them as independent grows certain of the lane the offset
-points to; this one learns the offset instead, and a slow drift of the fixes across a lane
-line reads as offset drift, while a lane change (a few metres in a few seconds) does not.
+A slow drift of the fixes across a lane line reads as offset drift, while a lane change
+(a few metres in a few seconds) does not.
 
-Without the offset (``gnss_offset_share = 0``, one cell) and with one scale (``(1.0,)``) the
-model is the independent-fix lane HMM it replaced, arithmetic for arithmetic (a test
-checks it).
+Without the offset (``gnss_offset_share = 0``, one cell), with one scale (``(1.0,)``) and
+the camera always locked (``("locked",)``) the model is the independent-fix lane HMM it
+replaced, arithmetic for arithmetic (a test checks it). The service's settings
+(``service/settings.py``) have the offset, the scales and the camera modes on: chosen on
+drives over training maps (``docs/BENCHMARKS.md``, "Lane model v2: the camera's
+persistent error").
 
 Offline (:meth:`LaneModel.decode`): forward-backward over the joint gives each step's lane
-posterior; the lane answered is its maximum. Viterbi over the joint is computed too, but
+posterior; the lane answered is its maximum. A chain without any frame is decoded with
+the camera mode summed out beforehand (it then keeps its prior at every step, so the
+posteriors are the same at 1/C of the work). Viterbi over the joint is computed too, but
 its single best path commits to one offset history and answers worse (see
 :class:`DecodedChain`).
 

@@ -100,30 +100,30 @@ class Settings(BaseSettings):
     #: Successor steps searched to link the lanes of consecutive steps.
     lane_max_hops: int = Field(4, ge=0, le=64)
     #: Share of the GNSS error variance that is a slowly varying lateral offset (the
-    #: rest is white, independent from fix to fix); 0 takes every fix as independent.
-    #: The offset state (issue 24) is off by default: with camera frames it lost to the
-    #: independent-fix model on every row of `lanenav bench fusion` on training maps
-    #: (docs/BENCHMARKS.md, "Lane model v2: default"); 0.75 / 15 cells / factors
-    #: (0.5, 1, 2) / white prior 0.5 is the tested bias-aware setting.
-    gnss_offset_share: float = Field(0.0, ge=0.0, lt=1.0)
+    #: rest is white, independent from fix to fix); 0 takes every fix as independent
+    #: (with one cell, one scale and the camera locked: lane model v1).
+    gnss_offset_share: float = Field(0.75, ge=0.0, lt=1.0)
     #: Time constant of the offset's Gauss-Markov drift, s.
     gnss_offset_tau_s: float = Field(30.0, gt=0.0)
     #: Offset grid: cells (odd) over +-span stationary sigmas of the offset.
-    gnss_offset_cells: int = Field(1, ge=1, le=101)
+    gnss_offset_cells: int = Field(15, ge=1, le=101)
     gnss_offset_span: float = Field(3.0, gt=0.0, le=10.0)
     #: Factors the stated accuracy may be off by (the true sigma is factor x stated), and
     #: their prior weights; the offset hypotheses use the factors up to 1 only (see
     #: mapmatch.lanemodel.error_hypotheses).
-    gnss_scale_factors: tuple[float, ...] = (1.0,)
-    gnss_scale_prior: tuple[float, ...] = (1.0,)
+    gnss_scale_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
+    gnss_scale_prior: tuple[float, ...] = (0.25, 0.5, 0.25)
     #: Prior probability that a receiver's error is white (no offset; every scale again).
-    gnss_white_prior: float = Field(0.0, ge=0.0, lt=1.0)
+    gnss_white_prior: float = Field(0.5, ge=0.0, lt=1.0)
     #: The camera's persistent error in the state (mapmatch.lanemodel.CAMERA_MODES): the
-    #: modes the camera may be in (``locked``: its likelihood is of the true lane), their
-    #: stationary weights, and the time constant of a mode, s.
-    camera_modes: tuple[str, ...] = ("locked",)
-    camera_mode_prior: tuple[float, ...] = (1.0,)
-    camera_mode_tau_s: float = Field(10.0, gt=0.0)
+    #: modes the camera may be in (``locked``: its likelihood is of the true lane;
+    #: ``left``/``right``: of the lane next to it), their stationary weights, and the time
+    #: constant of a mode, s. Chosen on `lanenav bench fusion` over drives on three
+    #: training merges (docs/BENCHMARKS.md, "Lane model v2: the camera's persistent
+    #: error"); ``("locked",)`` alone counts every frame as independent evidence.
+    camera_modes: tuple[str, ...] = ("locked", "left", "right")
+    camera_mode_prior: tuple[float, ...] = (0.98, 0.01, 0.01)
+    camera_mode_tau_s: float = Field(3.0, gt=0.0)
 
     # --- recorded tracks (lanenav correct; service.limits) ---
     #: A track file larger than this is refused before it is read, bytes.

@@ -78,8 +78,9 @@ MANIFEST_VERSION = 1
 
 
 def _independent(p: LaneModelParams) -> LaneModelParams:
-    """Every fix an independent measurement of its stated accuracy (lane model v1, the
-    service's default): no GNSS offset in the state, one scale."""
+    """Every fix and every frame an independent measurement (lane model v1, the
+    service's default before issue 24): no GNSS offset in the state, one scale, the
+    camera always locked."""
     return replace(
         p,
         gnss_offset_share=0.0,
@@ -94,7 +95,8 @@ def _independent(p: LaneModelParams) -> LaneModelParams:
 
 def _offset(p: LaneModelParams) -> LaneModelParams:
     """The lateral GNSS offset in the state (lane model v2): issue 24's tested setting
-    (docs/BENCHMARKS.md "Lane model v2: default"), the other parameters the settings'."""
+    (docs/BENCHMARKS.md "Lane model v2: default"), every frame independent (the camera
+    always locked), the other parameters the settings'."""
     return replace(
         p,
         gnss_offset_share=0.75,
@@ -108,21 +110,23 @@ def _offset(p: LaneModelParams) -> LaneModelParams:
 
 
 def _camera(p: LaneModelParams) -> LaneModelParams:
-    """Lane model v2 with the camera's persistent error in the state too (issue 24):
-    the camera may be locked on the lane or persistently one lane off, each for
-    seconds to tens of seconds (docs/BENCHMARKS.md "Lane model v2: the camera's
+    """Lane model v2 with the camera's persistent error in the state too (issue 24, the
+    settings' default): the camera may be locked on the lane or one lane off on either
+    side for a few seconds at a time (docs/BENCHMARKS.md "Lane model v2: the camera's
     persistent error")."""
     return replace(
         _offset(p),
-        camera_modes=("locked", "flat"),
-        camera_mode_prior=(0.8, 0.2),
-        camera_mode_tau_s=10.0,
+        camera_modes=("locked", "left", "right"),
+        camera_mode_prior=(0.98, 0.01, 0.01),
+        camera_mode_tau_s=3.0,
     )
 
 
 #: The lane models a drive can be decoded with, from the settings' parameters:
-#: ``settings`` as they are (the service's model), ``independent`` (v1) and ``offset``
-#: (v2) whatever the settings say about the GNSS error.
+#: ``settings`` as they are (the service's model), ``independent`` (v1: every fix and
+#: frame independent), ``offset`` (v2: the GNSS offset in the state, every frame
+#: independent) and ``camera`` (v2 with the camera's persistent error in the state: the
+#: settings' defaults) whatever the settings say about the GNSS error and the camera.
 LANE_MODELS: dict[str, Callable[[LaneModelParams], LaneModelParams]] = {
     "settings": lambda p: p,
     "independent": _independent,

@@ -81,6 +81,14 @@ def _offset_params(**kw) -> LaneModelParams:
     return _params(**base)
 
 
+#: The camera modes as the settings have them (service/settings.py).
+SHIFT_MODES = dict(
+    camera_modes=("locked", "left", "right"),
+    camera_mode_prior=(0.98, 0.01, 0.01),
+    camera_mode_tau_s=3.0,
+)
+
+
 def _camera_params(**kw) -> LaneModelParams:
     """The offset state and the camera's persistent error in the state."""
     base = dict(
@@ -580,3 +588,42 @@ def test_params__reject_bad_camera_modes() -> None:
         _params(camera_modes=("locked", "flat"), camera_mode_prior=(1.0, 0.0))
     with pytest.raises(ValueError, match="camera_mode_tau_s"):
         _params(camera_mode_tau_s=0.0)
+
+
+def _camera_one_lane_off(gnss_offset_m: float, seed: int):
+    """Three lanes 3.5 m wide, the vehicle in the middle one for 60 s at 2 Hz; every frame's
+    camera names the right lane with confidence 0.95 (one lane off, all drive long); the
+    fixes are right, white noise of sigma 1.5 m (stated correctly) about the true lane
+    plus ``gnss_offset_m``."""
+    lanes = (_Lane("a"), _Lane("b"), _Lane("c"))
+    rng = np.random.default_rng(seed)
+    sigma = 1.5
+    steps = [
+        _obs(
+            lanes,
+            0.5 * k,
+            (0.01, 0.04, 0.95),
+            1,
+            gnss_offset_m + float(rng.normal(0.0, sigma)),
+            RADIUS68_PER_SIGMA * sigma,
+        )
+        for k in range(120)
+    ]
+    return lanes, steps
+
+
+@pytest.mark.parametrize("gnss_offset_m", [0.0, 1.0])
+def test_lane_model__camera_one_lane_off_is_learnt_not_counted_every_frame(gnss_offset_m) -> None:
+    """The camera is consistently one lane off and the GNSS is right. Without the camera
+    mode the offset state takes the fixes' lasting disagreement as one piece of evidence
+    and the 120 frames as 120, and follows the camera; with it the camera's lasting error
+    is one piece of evidence too, and the model follows the fixes to the true lane (and
+    knows the camera is off)."""
+    lanes, steps = _camera_one_lane_off(gnss_offset_m, seed=int(10 * gnss_offset_m))
+    succ = _succ(lanes)
+    v2 = LaneModel(_offset_params(), succ).decode(steps)
+    with_mode = LaneModel(_camera_params(**SHIFT_MODES), succ).decode(steps)
+    right_v2 = np.mean([j == 1 for j in v2.path])
+    right_mode = np.mean([j == 1 for j in with_mode.path])
+    assert right_v2 <= 0.1, right_v2  # it follows the camera into the right-hand lane
+    assert right_mode >= 0.95, right_mode
