@@ -19,6 +19,11 @@ its track (what ``/localize`` answers with the token); ``smoothed`` the offline 
 the drive (``lanenav correct``: forward-backward over the same lane model). ``fused_uncal`` is the
 single-frame fusion without the calibration (ablation).
 
+``--lane-models`` names several lane models (:data:`service.batch.autolabel.LANE_MODELS`:
+``settings``, ``independent``, ``offset``, ``camera``) to compare on the same frames,
+fixes and error draws: ``fused``, ``track`` and ``smoothed`` are scored for each (the
+first model under those names, the others as ``method@model``); the network runs once.
+
 Reliability of ``confidence`` (what ``/localize`` answers as ``lane.confidence``): for the
 ``fused`` and ``track`` answers of every fix, its confidence and whether its lane was
 right, pooled over maps, drives, noises and error modes into a reliability diagram

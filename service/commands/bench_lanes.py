@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import itertools
 import json
 import math
@@ -234,9 +235,13 @@ def gnss_error(
 # ------------------------------------------------------------------ methods
 
 
-#: Lane model variants compared: name -> parameters from the settings' ones.
-#: ``independent`` is autolabel's v1 set (one definition); ``offset`` the settings as they are.
-VARIANTS: dict[str, Callable] = {"independent": LANE_MODELS["independent"], "offset": lambda p: p}
+#: Lane model variants compared: name -> parameters from the settings' ones (autolabel's
+#: sets, one definition): ``independent`` (v1), ``offset`` (v2: the GNSS offset in the
+#: state) and ``camera`` (v2 with the camera modes: the settings' default). Without frames
+#: ``camera`` answers what ``offset`` does (the camera mode sums out); the rows show it.
+VARIANTS: dict[str, Callable] = {
+    name: LANE_MODELS[name] for name in ("independent", "offset", "camera")
+}
 
 
 def _run_condition(trajs, hdmap, models, kind, sigma, stated, args, timing):
@@ -313,7 +318,24 @@ def _time_long_drive(trajs, hdmap, models, args) -> dict[str, float]:
         t0 = time.perf_counter()
         model.decode(obs)
         out[f"{name}_s"] = time.perf_counter() - t0
+    # the same drive with a frame at every step (``lanenav correct --video``): a camera
+    # likelihood that favours the lane the fix lies in, so the camera modes are not
+    # summed out
+    framed = [
+        dataclasses.replace(o, camera_likelihood=_camera_guess(len(o.lanes), o.nearest_lane_index))
+        for o in obs
+    ]
+    for name, model in models.items():
+        t0 = time.perf_counter()
+        model.decode(framed)
+        out[f"{name}_frames_s"] = time.perf_counter() - t0
     return out
+
+
+def _camera_guess(n: int, lane: int) -> tuple[float, ...]:
+    """A camera likelihood over ``n`` lanes that puts 0.7 on ``lane`` (timing only)."""
+    rest = 0.3 / max(n - 1, 1)
+    return tuple(0.7 if j == lane else rest for j in range(n)) if n > 1 else (1.0,)
 
 
 def _time_map_stage(trajs, hdmap, args) -> dict[str, float]:
@@ -424,6 +446,8 @@ def run(args: argparse.Namespace) -> int:
         steps = int(long_drive["steps"])
         cells = ", ".join(f"{n} {long_drive[f'{n}_s']:.2f} s" for n in VARIANTS)
         print(f"\nlane-model decode of one {steps}-step drive: {cells}")
+        cells = ", ".join(f"{n} {long_drive[f'{n}_frames_s']:.2f} s" for n in VARIANTS)
+        print(f"the same drive with a frame at every step: {cells}")
         stage = ", ".join(
             f"{n} {long_drive[f'{n}_map_ms']:.2f} ms"
             for n in VARIANTS
