@@ -1,7 +1,8 @@
 """Stateless temporal smoothing: the lane model's filter state in a signed track token.
 
 The service keeps no per-client state. Each answer carries a *track token*: the lane
-model's joint posterior over (accuracy scale, GNSS offset cell, lane) on the matched
+model's joint posterior over (camera mode x receiver hypothesis, GNSS offset cell, lane)
+on the matched
 carriageway, the lane posterior (counted from the left), the ids of those lanes, the road
 id, the travel direction, the time and the map it belongs to, signed with HMAC-SHA256
 under a server secret. The next request sends it back and the lane model
@@ -11,9 +12,10 @@ filter runs, so the online answer equals the batch path's filtered posterior.
 Size: the joint travels as little-endian float32 (4 bytes a cell, base64 inside the
 base64 payload: about 7.1 bytes of token a cell), at most :data:`MAX_STATE_CELLS` cells
 (a larger state, which no real carriageway needs, travels as the lane posterior alone and
-the offset restarts from its prior). With the default grid (6 receiver hypotheses x 15
-offset cells) a token is about 1.4 KB for two lanes and 4 KB for six, never more than
-about 23 KB. float32 rounding is the only loss: the online posteriors agree with the
+the offset restarts from its prior). With the default settings (3 camera modes x 5
+receiver hypotheses x 15 offset cells: 225 cells a lane) a token is 3.4 KB for two lanes,
+5.1 KB for three and 10 KB for six; up to 13 lanes carry their state, and no token is
+more than about 23 KB (``tests/service/test_track_token.py`` measures them). float32 rounding is the only loss: the online posteriors agree with the
 offline filter to within 1e-6 (``tests/service/batch/test_online_offline.py`` checks
 it). The lane probabilities travel as JSON floats, which round-trip exactly (``repr``).
 

@@ -10,6 +10,7 @@ import pytest
 
 from service.track_token import (
     MAX_STATE_CELLS,
+    MAX_TOKEN_CHARS,
     TOKEN_VERSION,
     LaneTrack,
     TrackCodec,
@@ -209,3 +210,25 @@ def test_map_fingerprint__differs_between_maps():
     a = map_fingerprint("demo", (8.0, 49.0, 8.1, 49.1))
     assert a == map_fingerprint("demo", (8.0, 49.0, 8.1, 49.1))
     assert a != map_fingerprint("demo", (8.0, 49.0, 8.1, 49.2))
+
+
+def test_track_codec__token_size_of_the_default_lane_model_state():
+    """The sizes ``service/track_token.py`` and docs/SERVICE.md state: the default lane
+    model's joint (camera modes x receiver hypotheses x offset cells a lane) travels for
+    up to 13 lanes, about 3.4 KB of token for two lanes and 10 KB for six."""
+    from mapmatch.lanemodel import initial_log_state
+    from service.settings import Settings
+
+    params = Settings().lane_model_params()
+    codec = TrackCodec(b"k" * 32, "abcdef0123", 30.0)
+    sizes = {}
+    for n in (2, 3, 6, 13):
+        state = np.exp(initial_log_state(params, n))
+        assert state.size <= MAX_STATE_CELLS
+        ids = tuple(f"lane-{100000 + i}" for i in range(n))
+        track = LaneTrack("road-1234", ids, (1.0 / n,) * n, 1.7e9, "abcdef0123", state=state)
+        sizes[n] = len(codec.encode(track))
+    assert state.shape[:2] == (15, 15)  # 3 camera modes x 5 receiver hypotheses, 15 cells
+    assert np.exp(initial_log_state(params, 14)).size > MAX_STATE_CELLS
+    assert 3000 < sizes[2] < 3600 and 4700 < sizes[3] < 5300 and 9500 < sizes[6] < 10500
+    assert sizes[13] < MAX_TOKEN_CHARS
