@@ -28,22 +28,24 @@ from tests.mapmatch.test_lanemodel import (
 TOWN04 = SHARED / "data" / "maps" / "opendrive" / "carla" / "Town04.xodr"
 
 
-def _v1():
+def _settings():
     from service.settings import default_lane_model_params
 
     return default_lane_model_params()
 
 
+def _v1():
+    """Every fix and frame independent (lane model v1)."""
+    from service.batch.autolabel import LANE_MODELS
+
+    return LANE_MODELS["independent"](_settings())
+
+
 def _v2():
     """The bias state of issue 24 (``docs/BENCHMARKS.md``, "Lane model v2: default")."""
-    return replace(
-        _v1(),
-        gnss_offset_share=0.75,
-        gnss_offset_cells=15,
-        gnss_scale_factors=(0.5, 1.0, 2.0),
-        gnss_scale_prior=(0.25, 0.5, 0.25),
-        gnss_white_prior=0.5,
-    )
+    from service.batch.autolabel import LANE_MODELS
+
+    return LANE_MODELS["offset"](_settings())
 
 
 def assert_same_decode(got, want) -> None:
@@ -216,9 +218,9 @@ def demo_map() -> HDMap:
     return HDMap.load(demo_map_path())
 
 
-@pytest.mark.parametrize("version", ["v1", "v2"])
+@pytest.mark.parametrize("version", ["v1", "v2", "settings"])
 def test_decode__equals_the_reference_on_demo_map_drives(demo_map, version) -> None:
-    params = _v1() if version == "v1" else _v2()
+    params = {"v1": _v1, "v2": _v2, "settings": _settings}[version]()
     steps = _map_chain(demo_map, 1)
     assert len(steps) > 250
     model = LaneModel(params, _successors(demo_map))
@@ -239,3 +241,11 @@ def test_decode__equals_the_reference_on_town04_drives() -> None:
     model = LaneModel(_v1(), _successors(hdmap))
     steps = _map_chain(hdmap, 3)
     assert_same_decode(model.decode(steps), ref.decode(model, steps))
+
+
+def test_settings__camera_modes_are_those_the_lane_model_tests_use() -> None:
+    """The synthetic camera-one-lane-off test runs the settings' camera modes."""
+    from tests.mapmatch.test_lanemodel import SHIFT_MODES
+
+    p = _settings()
+    assert {k: getattr(p, k) for k in SHIFT_MODES} == SHIFT_MODES
