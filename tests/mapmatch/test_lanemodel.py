@@ -20,6 +20,8 @@ from mapmatch.lanemodel import (
     LaneModelParams,
     LaneObservation,
     StepTransition,
+    camera_mode_log_transition,
+    camera_mode_terms,
     error_hypotheses,
     forward_backward,
     forward_step,
@@ -55,6 +57,9 @@ def _params(**kw) -> LaneModelParams:
         gnss_scale_factors=(1.0,),
         gnss_scale_prior=(1.0,),
         gnss_white_prior=0.0,
+        camera_modes=("locked",),
+        camera_mode_prior=(1.0,),
+        camera_mode_tau_s=10.0,
     )
     base.update(kw)
     return LaneModelParams(**base)
@@ -76,61 +81,90 @@ def _offset_params(**kw) -> LaneModelParams:
     return _params(**base)
 
 
-def _random_chain(rng: np.random.Generator, sizes: list[int], s: int, b: int):
-    emit = [np.log(rng.uniform(0.01, 1.0, (s, b, n))) for n in sizes]
+#: The camera modes as the settings have them (service/settings.py).
+SHIFT_MODES = dict(
+    camera_modes=("locked", "left", "right"),
+    camera_mode_prior=(0.98, 0.01, 0.01),
+    camera_mode_tau_s=3.0,
+)
+
+
+def _camera_params(**kw) -> LaneModelParams:
+    """The offset state and the camera's persistent error in the state."""
+    base = dict(
+        camera_modes=("locked", "flat", "left", "right"),
+        camera_mode_prior=(0.7, 0.1, 0.1, 0.1),
+        camera_mode_tau_s=10.0,
+    )
+    base.update(kw)
+    return _offset_params(**base)
+
+
+def _random_chain(rng: np.random.Generator, sizes: list[int], s: int, b: int, modes: int = 1):
+    """Random emissions ``(modes * s, b, n)`` and transitions; ``modes > 1`` gives the
+    first axis a random camera-mode transition (mode-major: ``(C, G)``)."""
+    emit = [np.log(rng.uniform(0.01, 1.0, (modes * s, b, n))) for n in sizes]
     trans = []
     for na, nb in itertools.pairwise(sizes):
         m = rng.uniform(0.01, 1.0, (na, nb))
         o = rng.uniform(0.01, 1.0, (b, b))
+        c = rng.uniform(0.01, 1.0, (modes, modes)) if modes > 1 else np.ones((1, 1))
         trans.append(
             StepTransition(
-                np.log(m / m.sum(axis=1, keepdims=True)), np.log(o / o.sum(axis=1, keepdims=True))
+                np.log(m / m.sum(axis=1, keepdims=True)),
+                np.log(o / o.sum(axis=1, keepdims=True)),
+                np.log(c / c.sum(axis=1, keepdims=True)),
             )
         )
-    init = rng.uniform(0.1, 1.0, (s, b, sizes[0]))
+    init = rng.uniform(0.1, 1.0, (modes * s, b, sizes[0]))
     return emit, trans, np.log(init / init.sum())
 
 
-def _paths(sizes, s, b):
-    """Every joint path: the scale fixed, offset cell and lane free per step."""
-    for si in range(s):
-        per_step = [list(itertools.product(range(b), range(n))) for n in sizes]
+def _paths(sizes, s, b, modes: int = 1):
+    """Every joint path: the receiver hypothesis fixed, camera mode, offset cell and lane
+    free per step (state index ``c * s + g``)."""
+    for g in range(s):
+        per_step = [list(itertools.product(range(modes), range(b), range(n))) for n in sizes]
         for p in itertools.product(*per_step):
-            yield tuple((si, z, j) for z, j in p)
+            yield tuple((c * s + g, z, j) for c, z, j in p)
 
 
-def _joint(path, emit, trans, init) -> float:
+def _joint(path, emit, trans, init, s: int = 1) -> float:
     v = init[path[0]] + emit[0][path[0]]
     for t in range(1, len(path)):
-        (_, z0, i0), (_, z1, i1) = path[t - 1], path[t]
-        v += trans[t - 1].lane[i0, i1] + trans[t - 1].offset[z0, z1] + emit[t][path[t]]
+        (s0, z0, i0), (s1, z1, i1) = path[t - 1], path[t]
+        tr = trans[t - 1]
+        mode = tr.mode[s0 // s, s1 // s] if tr.mode.shape[0] > 1 else 0.0
+        v += tr.lane[i0, i1] + tr.offset[z0, z1] + mode + emit[t][path[t]]
     return v
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(6))
 def test_viterbi__matches_brute_force_over_the_joint(seed: int) -> None:
     rng = np.random.default_rng(seed)
     sizes = [int(x) for x in rng.integers(1, 3, size=4)]
     s, b = int(rng.integers(1, 3)), int(rng.integers(1, 4))
-    emit, trans, init = _random_chain(rng, sizes, s, b)
-    paths = list(_paths(sizes, s, b))
-    scores = [_joint(p, emit, trans, init) for p in paths]
+    modes = 1 if seed < 3 else 2  # with the camera mode in the state
+    emit, trans, init = _random_chain(rng, sizes, s, b, modes)
+    paths = list(_paths(sizes, s, b, modes))
+    scores = [_joint(p, emit, trans, init, s) for p in paths]
     best = paths[int(np.argmax(scores))]
     path, logp = viterbi(emit, trans, init)
     assert tuple(path.tolist()) == tuple(j for _, _, j in best)
     assert logp == pytest.approx(max(scores), abs=1e-9)
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", range(6))
 def test_forward_backward__matches_brute_force_over_the_joint(seed: int) -> None:
     rng = np.random.default_rng(100 + seed)
     sizes = [int(x) for x in rng.integers(1, 3, size=4)]
     s, b = int(rng.integers(1, 3)), int(rng.integers(1, 4))
-    emit, trans, init = _random_chain(rng, sizes, s, b)
-    marg = [np.zeros((s, b, n)) for n in sizes]
+    modes = 1 if seed < 3 else 3 - seed % 2  # with the camera mode in the state
+    emit, trans, init = _random_chain(rng, sizes, s, b, modes)
+    marg = [np.zeros((modes * s, b, n)) for n in sizes]
     total = 0.0
-    for p in _paths(sizes, s, b):
-        w = math.exp(_joint(p, emit, trans, init))
+    for p in _paths(sizes, s, b, modes):
+        w = math.exp(_joint(p, emit, trans, init, s))
         total += w
         for t, cell in enumerate(p):
             marg[t][cell] += w
@@ -368,11 +402,12 @@ def test_gnss_log_likelihood__offset_summed_out_is_the_whole_error() -> None:
     assert ll.shape == (len(error_hypotheses(p)), 61, 3)
 
 
-def test_lane_model__online_steps_equal_offline_filter() -> None:
+@pytest.mark.parametrize("params", [_offset_params(), _camera_params()], ids=["v2", "camera"])
+def test_lane_model__online_steps_equal_offline_filter(params) -> None:
     rng = np.random.default_rng(3)
     a = (_Lane("a0", successors=("b1",)), _Lane("a1", successors=("b2",)))
     b = (_Lane("b0"), _Lane("b1"), _Lane("b2", can_change_left=False))
-    model = LaneModel(_offset_params(), _succ(a + b))
+    model = LaneModel(params, _succ(a + b))
     steps = []
     for k in range(12):
         lanes = a if k < 5 else b
@@ -497,3 +532,98 @@ def test_params__reject_out_of_range() -> None:
         _params(gnss_offset_cells=4)
     with pytest.raises(ValueError, match="gnss_scale_prior"):
         _params(gnss_scale_factors=(1.0, 2.0), gnss_scale_prior=(1.0,))
+
+
+def test_camera_mode_terms__shifted_and_flat_values() -> None:
+    f = [0.1, 0.2, 0.7]
+    locked, flat, left, right = camera_mode_terms(f, ("locked", "flat", "left", "right"))
+    mean = 1.0 / 3.0
+    assert locked == f
+    np.testing.assert_allclose(flat, [mean] * 3)
+    # "left": the camera names the lane left of the true one (lane j reads f[j - 1])
+    np.testing.assert_allclose(left, [mean, 0.1, 0.2])
+    np.testing.assert_allclose(right, [0.2, 0.7, mean])
+
+
+def test_camera_mode_transition__stays_then_forgets() -> None:
+    p = _camera_params()
+    pi = np.array(p.camera_mode_prior) / sum(p.camera_mode_prior)
+    np.testing.assert_allclose(np.exp(camera_mode_log_transition(0.0, p)), np.eye(4), atol=1e-12)
+    far = np.exp(camera_mode_log_transition(1e6, p))
+    np.testing.assert_allclose(far, np.tile(pi, (4, 1)), atol=1e-12)
+    one = np.exp(camera_mode_log_transition(10.0, p))
+    np.testing.assert_allclose(one.sum(axis=1), 1.0)
+    a = math.exp(-1.0)  # dt = tau
+    assert one[0, 0] == pytest.approx(a + (1 - a) * pi[0], abs=1e-4)
+    assert pi @ one == pytest.approx(pi, abs=1e-4)  # stationary
+    assert camera_mode_log_transition(1.0, _offset_params()).shape == (1, 1)
+
+
+def test_lane_model__camera_modes_without_frames_change_no_posterior() -> None:
+    """Without a frame the camera mode keeps its prior at every step: the decode (which
+    sums it out first) equals the full joint recursion and the one-mode model."""
+    rng = np.random.default_rng(4)
+    lanes = (_Lane("a"), _Lane("b"), _Lane("c"))
+    steps = [_obs(lanes, 0.5 * k, None, 1, float(rng.normal(0, 1.5)), 2.5) for k in range(40)]
+    with_modes = LaneModel(_camera_params(), _succ(lanes))
+    full = with_modes._decode(steps)  # the recursion over every camera mode
+    for dec in (with_modes.decode(steps), LaneModel(_offset_params(), _succ(lanes)).decode(steps)):
+        assert dec.path == full.path
+        for x, y in zip(dec.smoothed, full.smoothed, strict=True):
+            np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(dec.offset_m, full.offset_m, rtol=1e-9, atol=1e-12)
+        assert dec.log_evidence == pytest.approx(full.log_evidence, rel=1e-12)
+
+
+def test_params__reject_bad_camera_modes() -> None:
+    with pytest.raises(ValueError, match="camera_modes"):
+        _params(camera_modes=("flat",), camera_mode_prior=(1.0,))
+    with pytest.raises(ValueError, match="camera_modes"):
+        _params(camera_modes=("locked", "sideways"), camera_mode_prior=(1.0, 1.0))
+    with pytest.raises(ValueError, match="camera_modes"):
+        _params(camera_modes=("locked", "locked"), camera_mode_prior=(1.0, 1.0))
+    with pytest.raises(ValueError, match="camera_mode_prior"):
+        _params(camera_modes=("locked", "flat"), camera_mode_prior=(1.0,))
+    with pytest.raises(ValueError, match="camera_mode_prior"):
+        _params(camera_modes=("locked", "flat"), camera_mode_prior=(1.0, 0.0))
+    with pytest.raises(ValueError, match="camera_mode_tau_s"):
+        _params(camera_mode_tau_s=0.0)
+
+
+def _camera_one_lane_off(gnss_offset_m: float, seed: int):
+    """Three lanes 3.5 m wide, the vehicle in the middle one for 60 s at 2 Hz; every frame's
+    camera names the right lane with confidence 0.95 (one lane off, all drive long); the
+    fixes are right, white noise of sigma 1.5 m (stated correctly) about the true lane
+    plus ``gnss_offset_m``."""
+    lanes = (_Lane("a"), _Lane("b"), _Lane("c"))
+    rng = np.random.default_rng(seed)
+    sigma = 1.5
+    steps = [
+        _obs(
+            lanes,
+            0.5 * k,
+            (0.01, 0.04, 0.95),
+            1,
+            gnss_offset_m + float(rng.normal(0.0, sigma)),
+            RADIUS68_PER_SIGMA * sigma,
+        )
+        for k in range(120)
+    ]
+    return lanes, steps
+
+
+@pytest.mark.parametrize("gnss_offset_m", [0.0, 1.0])
+def test_lane_model__camera_one_lane_off_is_learnt_not_counted_every_frame(gnss_offset_m) -> None:
+    """The camera is consistently one lane off and the GNSS is right. Without the camera
+    mode the offset state takes the fixes' lasting disagreement as one piece of evidence
+    and the 120 frames as 120, and follows the camera; with it the camera's lasting error
+    is one piece of evidence too, and the model follows the fixes to the true lane (and
+    knows the camera is off)."""
+    lanes, steps = _camera_one_lane_off(gnss_offset_m, seed=int(10 * gnss_offset_m))
+    succ = _succ(lanes)
+    v2 = LaneModel(_offset_params(), succ).decode(steps)
+    with_mode = LaneModel(_camera_params(**SHIFT_MODES), succ).decode(steps)
+    right_v2 = np.mean([j == 1 for j in v2.path])
+    right_mode = np.mean([j == 1 for j in with_mode.path])
+    assert right_v2 <= 0.1, right_v2  # it follows the camera into the right-hand lane
+    assert right_mode >= 0.95, right_mode
