@@ -101,10 +101,12 @@ A slow drift of the fixes across a lane line reads as offset drift, while a lane
 
 Without the offset (``gnss_offset_share = 0``, one cell), with one scale (``(1.0,)``) and
 the camera always locked (``("locked",)``) the model is the independent-fix lane HMM it
-replaced, arithmetic for arithmetic (a test checks it). The service's settings
-(``service/settings.py``) have the offset, the scales and the camera modes on: chosen on
-drives over training maps (``docs/BENCHMARKS.md``, "Lane model v2: the camera's
-persistent error").
+replaced, arithmetic for arithmetic (a test checks it), and the service's default
+(``service/settings.py``). The offset, the scales and the camera modes together
+(``service.batch.autolabel.LANE_MODELS["camera"]``) beat it on drives over the training
+maps where they were chosen, but not on the reserved maps, and cost 30x the decode time
+with frames (``docs/BENCHMARKS.md``, "Lane model v2: the camera's persistent error"), so
+the settings turn them on and the defaults leave them off.
 
 Offline (:meth:`LaneModel.decode`): forward-backward over the joint gives each step's lane
 posterior; the lane answered is its maximum. A chain without any frame is decoded with

@@ -101,28 +101,35 @@ class Settings(BaseSettings):
     lane_max_hops: int = Field(4, ge=0, le=64)
     #: Share of the GNSS error variance that is a slowly varying lateral offset (the
     #: rest is white, independent from fix to fix); 0 takes every fix as independent
-    #: (with one cell, one scale and the camera locked: lane model v1).
-    gnss_offset_share: float = Field(0.75, ge=0.0, lt=1.0)
+    #: (with one cell, one scale and the camera locked: lane model v1, the default).
+    #: Lane model v2 (the offset in the state, 0.75 / 15 cells / factors (0.5, 1, 2) /
+    #: white prior 0.5) with the camera modes (locked/left/right, 0.98/0.01/0.01, 3 s)
+    #: is ``service.batch.autolabel.LANE_MODELS["camera"]``: it beat v1 on drives over
+    #: the training maps but lost to it on the reserved maps at sigma 2.5 and 5 m, and
+    #: decodes an hour of frames 30x slower (docs/BENCHMARKS.md, "Lane model v2: the
+    #: camera's persistent error"), so it stays opt-in.
+    gnss_offset_share: float = Field(0.0, ge=0.0, lt=1.0)
     #: Time constant of the offset's Gauss-Markov drift, s.
     gnss_offset_tau_s: float = Field(30.0, gt=0.0)
     #: Offset grid: cells (odd) over +-span stationary sigmas of the offset.
-    gnss_offset_cells: int = Field(15, ge=1, le=101)
+    gnss_offset_cells: int = Field(1, ge=1, le=101)
     gnss_offset_span: float = Field(3.0, gt=0.0, le=10.0)
     #: Factors the stated accuracy may be off by (the true sigma is factor x stated), and
     #: their prior weights; the offset hypotheses use the factors up to 1 only (see
     #: mapmatch.lanemodel.error_hypotheses).
-    gnss_scale_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
-    gnss_scale_prior: tuple[float, ...] = (0.25, 0.5, 0.25)
+    gnss_scale_factors: tuple[float, ...] = (1.0,)
+    gnss_scale_prior: tuple[float, ...] = (1.0,)
     #: Prior probability that a receiver's error is white (no offset; every scale again).
-    gnss_white_prior: float = Field(0.5, ge=0.0, lt=1.0)
+    gnss_white_prior: float = Field(0.0, ge=0.0, lt=1.0)
     #: The camera's persistent error in the state (mapmatch.lanemodel.CAMERA_MODES): the
     #: modes the camera may be in (``locked``: its likelihood is of the true lane;
     #: ``left``/``right``: of the lane next to it), their stationary weights, and the time
-    #: constant of a mode, s. Chosen on `lanenav bench fusion` over drives on three
-    #: training merges (docs/BENCHMARKS.md, "Lane model v2: the camera's persistent
-    #: error"); ``("locked",)`` alone counts every frame as independent evidence.
-    camera_modes: tuple[str, ...] = ("locked", "left", "right")
-    camera_mode_prior: tuple[float, ...] = (0.98, 0.01, 0.01)
+    #: constant of a mode, s. ``("locked",)`` alone (the default) counts every frame as
+    #: independent evidence; the tested setting, chosen on `lanenav bench fusion` over
+    #: drives on three training merges, is ("locked", "left", "right"), (0.98, 0.01,
+    #: 0.01), 3 s (docs/BENCHMARKS.md, "Lane model v2: the camera's persistent error").
+    camera_modes: tuple[str, ...] = ("locked",)
+    camera_mode_prior: tuple[float, ...] = (1.0,)
     camera_mode_tau_s: float = Field(3.0, gt=0.0)
 
     # --- recorded tracks (lanenav correct; service.limits) ---

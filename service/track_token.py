@@ -12,8 +12,9 @@ filter runs, so the online answer equals the batch path's filtered posterior.
 Size: the joint travels as little-endian float32 (4 bytes a cell, base64 inside the
 base64 payload: about 7.1 bytes of token a cell), at most :data:`MAX_STATE_CELLS` cells
 (a larger state, which no real carriageway needs, travels as the lane posterior alone and
-the offset restarts from its prior). With the default settings (3 camera modes x 5
-receiver hypotheses x 15 offset cells: 225 cells a lane) a token is 3.4 KB for two lanes,
+the offset restarts from its prior). With the default settings (v1) the joint is one cell
+a lane; with lane model v2 and the camera modes (3 camera modes x 5 receiver hypotheses x
+15 offset cells: 225 cells a lane) a token is 3.4 KB for two lanes,
 5.1 KB for three and 10 KB for six; up to 13 lanes carry their state, and no token is
 more than about 23 KB (``tests/service/test_track_token.py`` measures them). float32 rounding is the only loss: the online posteriors agree with the
 offline filter to within 1e-6 (``tests/service/batch/test_online_offline.py`` checks

@@ -110,10 +110,10 @@ def _offset(p: LaneModelParams) -> LaneModelParams:
 
 
 def _camera(p: LaneModelParams) -> LaneModelParams:
-    """Lane model v2 with the camera's persistent error in the state too (issue 24, the
-    settings' default): the camera may be locked on the lane or one lane off on either
-    side for a few seconds at a time (docs/BENCHMARKS.md "Lane model v2: the camera's
-    persistent error")."""
+    """Lane model v2 with the camera's persistent error in the state too (issue 24;
+    opt-in, not the settings' default): the camera may be locked on the lane or one lane
+    off on either side for a few seconds at a time (docs/BENCHMARKS.md "Lane model v2:
+    the camera's persistent error")."""
     return replace(
         _offset(p),
         camera_modes=("locked", "left", "right"),
@@ -126,7 +126,7 @@ def _camera(p: LaneModelParams) -> LaneModelParams:
 #: ``settings`` as they are (the service's model), ``independent`` (v1: every fix and
 #: frame independent), ``offset`` (v2: the GNSS offset in the state, every frame
 #: independent) and ``camera`` (v2 with the camera's persistent error in the state: the
-#: settings' defaults) whatever the settings say about the GNSS error and the camera.
+#: opt-in) whatever the settings say about the GNSS error and the camera.
 LANE_MODELS: dict[str, Callable[[LaneModelParams], LaneModelParams]] = {
     "settings": lambda p: p,
     "independent": _independent,

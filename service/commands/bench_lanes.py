@@ -237,7 +237,7 @@ def gnss_error(
 
 #: Lane model variants compared: name -> parameters from the settings' ones (autolabel's
 #: sets, one definition): ``independent`` (v1), ``offset`` (v2: the GNSS offset in the
-#: state) and ``camera`` (v2 with the camera modes: the settings' default). Without frames
+#: state) and ``camera`` (v2 with the camera modes, opt-in). Without frames
 #: ``camera`` answers what ``offset`` does (the camera mode sums out); the rows show it.
 VARIANTS: dict[str, Callable] = {
     name: LANE_MODELS[name] for name in ("independent", "offset", "camera")

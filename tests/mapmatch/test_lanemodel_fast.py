@@ -244,8 +244,11 @@ def test_decode__equals_the_reference_on_town04_drives() -> None:
 
 
 def test_settings__camera_modes_are_those_the_lane_model_tests_use() -> None:
-    """The synthetic camera-one-lane-off test runs the settings' camera modes."""
+    """The synthetic camera-one-lane-off test runs the camera modes of the opt-in
+    ``camera`` lane model; the settings' default keeps the camera locked (v1)."""
+    from service.batch.autolabel import LANE_MODELS
     from tests.mapmatch.test_lanemodel import SHIFT_MODES
 
-    p = _settings()
+    p = LANE_MODELS["camera"](_settings())
     assert {k: getattr(p, k) for k in SHIFT_MODES} == SHIFT_MODES
+    assert _settings().camera_modes == ("locked",)

@@ -212,14 +212,16 @@ def test_map_fingerprint__differs_between_maps():
     assert a != map_fingerprint("demo", (8.0, 49.0, 8.1, 49.2))
 
 
-def test_track_codec__token_size_of_the_default_lane_model_state():
-    """The sizes ``service/track_token.py`` and docs/SERVICE.md state: the default lane
-    model's joint (camera modes x receiver hypotheses x offset cells a lane) travels for
-    up to 13 lanes, about 3.4 KB of token for two lanes and 10 KB for six."""
+def test_track_codec__token_size_of_the_camera_lane_model_state():
+    """The sizes ``service/track_token.py`` and docs/SERVICE.md state: the joint of lane
+    model v2 with the camera modes (camera modes x receiver hypotheses x offset cells a
+    lane) travels for up to 13 lanes, about 3.4 KB of token for two lanes and 10 KB for
+    six."""
     from mapmatch.lanemodel import initial_log_state
+    from service.batch.autolabel import LANE_MODELS
     from service.settings import Settings
 
-    params = Settings().lane_model_params()
+    params = LANE_MODELS["camera"](Settings().lane_model_params())
     codec = TrackCodec(b"k" * 32, "abcdef0123", 30.0)
     sizes = {}
     for n in (2, 3, 6, 13):
