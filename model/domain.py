@@ -372,6 +372,8 @@ def fit_rendered(
     seed: int,
     components: int = DEFAULT_COMPONENTS,
     min_pass: float = MIN_IN_DOMAIN_PASS,
+    stretches: Sequence[Any] | None = None,
+    map_share: float = 0.0,
 ) -> RenderedFit:
     """The reproducible recipe behind ``lanenav fit-domain``, rendered frames only.
 
@@ -381,17 +383,32 @@ def fit_rendered(
        training looks and as many in the held-out look (stream ``seed + 1``);
     3. corrupt each reference frame once (:func:`corrupt_set`);
     4. :func:`choose_threshold` between the reference and its corruptions.
+
+    ``map_share`` of every set's frames lie on ``stretches`` (real HD-map geometry of the
+    *training* maps), as the training frames did (``train.map_share``): a check fitted on
+    procedural roads only flags frames on real road geometry as another domain.
     """
     from model.synth import HELD_OUT_LOOK, render_set
 
     cfg = net.cfg
     size = (cfg.input_width, cfg.input_height)
     half = max(1, count // 2)
+    if not 0.0 <= map_share <= 1.0:
+        raise ValueError(f"map_share must be in [0, 1], got {map_share}")
+    if map_share > 0 and not stretches:
+        raise ValueError("map_share > 0 needs map stretches")
+    stretches = list(stretches or [])
 
     def frames(look: str | None, s: int, n: int) -> np.ndarray:
-        return np.concatenate(
-            [render_set(sp, "val", s, n, size, look=look)["image"] for sp in splits]
-        )
+        n_map = int(round(n * map_share)) if stretches else 0
+        out = []
+        for k, sp in enumerate(splits):
+            if n - n_map > 0:
+                out.append(render_set(sp, "val", s, n - n_map, size, look=look)["image"])
+            if n_map > 0:
+                own = stretches[k :: len(splits)] or stretches
+                out.append(render_set(sp, "val", s, n_map, size, look=look, stretches=own)["image"])
+        return np.concatenate(out)
 
     fit_frames = frames(None, seed, count)
     check = fit(network_features(net, fit_frames), components)
@@ -421,6 +438,7 @@ def fit_rendered(
         "seed": int(seed),
         "part": "val",
         "held_out_look": HELD_OUT_LOOK,
+        "map_share": float(map_share if stretches else 0.0),
         "threshold_choice": choice,
         "scores": describe(scores),
     }

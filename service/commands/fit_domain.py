@@ -36,6 +36,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--components", type=int, default=None, help="PPCA components (default 16)")
     p.add_argument(
+        "--map-share",
+        type=float,
+        default=None,
+        help="share of the frames on real road geometry of the training maps (default: the "
+        "checkpoint's train.map_share, as its training frames)",
+    )
+    p.add_argument(
+        "--map-bank",
+        default="runs/bank_train.npz",
+        help="stretch bank of the training maps (built from them when missing)",
+    )
+    p.add_argument(
         "--real-frames",
         default=None,
         help="folder of real photos to report the score on (report only, never fitted on)",
@@ -114,9 +126,28 @@ def run(args: argparse.Namespace) -> int:
         net, _cfg, meta = load_checkpoint(weights)
     except ModelError as e:
         raise CommandError(str(e)) from e
+    map_share = args.map_share
+    if map_share is None:
+        map_share = float(((meta or {}).get("training_data") or {}).get("map_share") or 0.0)
+    if not 0.0 <= map_share <= 1.0:
+        raise CommandError(f"--map-share must be in [0, 1], got {map_share}")
+    stretches = None
+    if map_share > 0:
+        from types import SimpleNamespace
+
+        from service.commands.train import training_stretches
+
+        try:
+            stretches = training_stretches(
+                SimpleNamespace(map_share=map_share, map_bank=args.map_bank)
+            )
+        except (OSError, ValueError) as e:
+            raise CommandError(f"{e} (or pass --map-share 0)") from e
     t0 = time.perf_counter()
     try:
-        result = domain.fit_rendered(net, splits, args.count, args.seed, components)
+        result = domain.fit_rendered(
+            net, splits, args.count, args.seed, components, stretches=stretches, map_share=map_share
+        )
     except ValueError as e:
         raise CommandError(str(e)) from e
     check = result.check
@@ -128,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
         + (f" --weights {args.weights}" if args.weights else "")
         + f" --count {args.count} --seed {args.seed}"
         + ("" if args.components is None else f" --components {args.components}")
+        + ("" if args.map_share is None else f" --map-share {args.map_share}")
         + ("" if args.splits == "all" else f" --splits {args.splits}"),
     }
     check = check.with_threshold(check.threshold, {"command": report["command"]})

@@ -176,3 +176,29 @@ def test_export_cli__the_onnx_file_carries_the_domain_check(tmp_path):
     assert p.domain is not None  # from the file's own metadata: no sidecar beside it
     img = np.random.default_rng(1).integers(0, 256, (64, 96, 3), dtype=np.uint8)
     assert p.predict(img).in_domain is not None
+
+
+def test_fit_rendered__map_share_puts_that_share_of_frames_on_map_stretches(monkeypatch):
+    """The fitting frames are drawn as the training frames were: ``map_share`` of them on
+    real road geometry (the stretches given), the rest procedural."""
+    import model.synth as synth
+    from tests.model.synth_fingerprint import curved_stretch
+
+    calls = []
+    real_render_set = synth.render_set
+
+    def spy(split, part, seed, count, size, *, look=None, stretches=None):
+        calls.append((look, count, bool(stretches)))
+        return real_render_set(split, part, seed, count, size, look=look, stretches=stretches)
+
+    monkeypatch.setattr(synth, "render_set", spy)
+    net = EgoLaneNet(tiny_config())
+    fit = domain.fit_rendered(
+        net, ["mms-urban"], 8, 2, components=2, stretches=[curved_stretch()], map_share=0.5
+    )
+    assert fit.check.info["map_share"] == 0.5
+    on_maps = sum(c for _, c, m in calls if m)
+    procedural = sum(c for _, c, m in calls if not m)
+    assert on_maps == procedural == 4 + 2 + 2  # fit 8, then 4 + 4 reference frames, halved
+    with pytest.raises(ValueError, match="needs map stretches"):
+        domain.fit_rendered(net, ["mms-urban"], 8, 2, components=2, map_share=0.5)
