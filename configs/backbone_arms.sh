@@ -35,7 +35,8 @@ run() {
     # same recipe as c2 but a fresh training stream and validation set (train.seed 7: c1
     # and c2 both read seed 0's stream from its start), 7 000 s, two threads (session 3).
     # c2's checkpoint left the tree when c3 shipped: git show 2953361:model/weights/warmstart/effnet_c2_20261217.pt
-    # > runs/effnet_c2_20261217.pt. c3's last checkpoint is model/weights/default.pt (2026.12.17.3).
+    # > runs/effnet_c2_20261217.pt. c3's last checkpoint (float16) is model/weights/warmstart/effnet_c3_20261217.pt:
+    # the next run continues from it (train.init_weights=model/weights/warmstart/effnet_c3_20261217.pt).
     c3) arm c3 --set train.backbone_init= --set train.init_weights=runs/effnet_c2_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=3e-4 --set train.warmup_steps=50 --set train.steps=4000 --set train.max_seconds=7000 --set train.threads=2 --set train.seed=7 ;;
     # (d) as (c) with the stem and stages 1-3 frozen (weights and BN statistics)
     d) arm d --set train.freeze_stages=3 ;;

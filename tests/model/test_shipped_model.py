@@ -10,8 +10,7 @@ from model.predictor import DEFAULT_WEIGHTS
 def test_shipped_model__loads_with_no_arguments_and_is_small():
     assert DEFAULT_WEIGHTS.stat().st_size < 25 * 1024 * 1024
     p = EgoLanePredictor.from_pretrained()
-    assert p.name == "egolane-effnet-lite0" and p.config.evidence == "softplus"
-    assert p.config.backbone == "efficientnet_lite0"
+    assert p.name == "egolane-lite" and p.config.evidence == "softplus"
     assert 0.0 < p.threshold <= 1.0
     assert p.meta["training_data"]["synthetic_splits"]  # the card's data description
 
