@@ -4,45 +4,30 @@ module (quotes, CR, NUL, over-long lines, bad UTF-8, too many rows)."""
 
 from __future__ import annotations
 
-import csv
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from service.batch import csv_table
+from service.batch import track_formats as tf
 from service.batch.errors import TrackError
+from tests.service.batch.test_track_csv_bulk import LIMITS
+from tests.service.batch.test_track_csv_bulk import _csv_rows as reference_csv_rows
 
-MAX_ROWS = 50
+# the reference reading is the verbatim d4cc4cc reader the track tests keep; its row
+# limit is set low so that "too many rows" is reached on small files
+OPT = tf.ReadOptions("wgs84", None, None, replace(LIMITS, max_fixes=50))
 
 
 def _check_rows(path: Path, count: int) -> None:
-    if count > MAX_ROWS:
-        raise TrackError(f"{path}: more than {MAX_ROWS} rows")
+    OPT.check_count(path, count, "rows")
 
 
 def _reference(path: Path) -> tuple[list[str], list[tuple[int, list[str]]]]:
     """The csv module's reading, as ``track_formats._csv_rows`` of commit d4cc4cc did it."""
-    rows: list[tuple[int, list[str]]] = []
-    line_no = 1
-    try:
-        with path.open(encoding="utf-8-sig", newline="") as f:
-            reader = csv.reader(f)
-            try:
-                header = next(reader)
-            except StopIteration:
-                raise TrackError(
-                    f"{path}: empty file, expected a header with timestamp, lat, lon"
-                ) from None
-            for line_no, values in enumerate(reader, start=2):
-                if "".join(values).strip():
-                    rows.append((line_no, values))
-                    _check_rows(path, len(rows))
-    except csv.Error as e:
-        raise TrackError(f"{path}: line {line_no + 1}: not readable as CSV ({e})") from e
-    except (OSError, UnicodeDecodeError) as e:
-        raise TrackError(f"{path}: cannot read track ({e})") from e
-    return header, rows
+    return reference_csv_rows(path, OPT)
 
 
 def _assert_same(path: Path) -> csv_table.CsvTable | None:
