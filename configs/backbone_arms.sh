@@ -38,6 +38,10 @@ run() {
     # > runs/effnet_c2_20261217.pt. c3's last checkpoint (float16) is model/weights/warmstart/effnet_c3_20261217.pt:
     # the next run continues from it (train.init_weights=model/weights/warmstart/effnet_c3_20261217.pt).
     c3) arm c3 --set train.backbone_init= --set train.init_weights=runs/effnet_c2_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=3e-4 --set train.warmup_steps=50 --set train.steps=4000 --set train.max_seconds=7000 --set train.threads=2 --set train.seed=7 ;;
+    # (c4) c3 continued from its float16 checkpoint (model/weights/warmstart/effnet_c3_20261217.pt),
+    # a warm restart at lr 2e-4 (cosine to the floor at the time budget), a fresh stream and
+    # validation set (train.seed 11), 6 000 s, two threads (session 4).
+    c4) arm c4 --set train.backbone_init= --set train.init_weights=model/weights/warmstart/effnet_c3_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=2e-4 --set train.warmup_steps=50 --set train.steps=4000 --set train.max_seconds=6000 --set train.threads=2 --set train.seed=11 ;;
     # (d) as (c) with the stem and stages 1-3 frozen (weights and BN statistics)
     d) arm d --set train.freeze_stages=3 ;;
     # the backbone's learning rate, at a short equal budget (1 100 s each, side by side,
