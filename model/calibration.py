@@ -292,16 +292,32 @@ class ValidationOutputs:
 
 
 def validation_outputs(
-    net: Any, splits: Sequence[str], count: int, seed: int, input_size: tuple[int, int]
+    net: Any,
+    splits: Sequence[str],
+    count: int,
+    seed: int,
+    input_size: tuple[int, int],
+    *,
+    stretches: Sequence[Any] | None = None,
+    map_share: float = 0.0,
 ) -> ValidationOutputs:
     """Render ``count`` frames per split of the **validation** partition (``seed``) with
-    :func:`model.synth.render_set` (as ``lanenav eval --part val`` does) and run ``net``."""
+    :func:`model.synth.render_set` (as ``lanenav eval --part val`` does) and run ``net``.
+
+    ``map_share`` of each split's frames lie on ``stretches`` (real road geometry of the
+    training maps), as the checkpoint's training frames did (``train.map_share``): a
+    calibration fitted on generated roads only is fitted to another mix of roads than the
+    one the network learnt on, and than the drives it is fused on."""
     from model.evaluate import run_network
-    from model.synth import render_set
+    from model.synth import render_mixed
+    from model.synth.stream import split_stretches
 
     probs, unc, counts, truth, names = [], [], [], [], []
-    for split in splits:
-        frames = render_set(split, "val", seed, count, input_size)
+    for k, split in enumerate(splits):
+        own = split_stretches(stretches, k, len(splits))
+        frames = render_mixed(
+            split, "val", seed, count, input_size, stretches=own, map_share=map_share
+        )
         out = run_network(net, frames["image"])
         probs.append(out.probs)
         unc.append(out.uncertainty)

@@ -388,7 +388,8 @@ def fit_rendered(
     *training* maps), as the training frames did (``train.map_share``): a check fitted on
     procedural roads only flags frames on real road geometry as another domain.
     """
-    from model.synth import HELD_OUT_LOOK, render_set
+    from model.synth import HELD_OUT_LOOK, render_mixed
+    from model.synth.stream import split_stretches
 
     cfg = net.cfg
     size = (cfg.input_width, cfg.input_height)
@@ -400,15 +401,21 @@ def fit_rendered(
     stretches = list(stretches or [])
 
     def frames(look: str | None, s: int, n: int) -> np.ndarray:
-        n_map = int(round(n * map_share)) if stretches else 0
-        out = []
-        for k, sp in enumerate(splits):
-            if n - n_map > 0:
-                out.append(render_set(sp, "val", s, n - n_map, size, look=look)["image"])
-            if n_map > 0:
-                own = stretches[k :: len(splits)] or stretches
-                out.append(render_set(sp, "val", s, n_map, size, look=look, stretches=own)["image"])
-        return np.concatenate(out)
+        return np.concatenate(
+            [
+                render_mixed(
+                    sp,
+                    "val",
+                    s,
+                    n,
+                    size,
+                    look=look,
+                    stretches=split_stretches(stretches, k, len(splits)),
+                    map_share=map_share,
+                )["image"]
+                for k, sp in enumerate(splits)
+            ]
+        )
 
     fit_frames = frames(None, seed, count)
     check = fit(network_features(net, fit_frames), components)

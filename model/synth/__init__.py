@@ -26,7 +26,7 @@ from model.synth.scene import (
 )
 from model.synth.sequences import lane_change_sequence
 from model.synth.splits import SPLITS
-from model.synth.stream import SynthStream, render_set
+from model.synth.stream import SynthStream, render_mixed, render_set
 
 __all__ = [
     "HELD_OUT_LOOK",
@@ -53,6 +53,7 @@ __all__ = [
     "project_boundaries",
     "render",
     "render_frame",
+    "render_mixed",
     "render_set",
     "sample_frame",
     "scene_from_polylines",

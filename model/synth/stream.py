@@ -106,6 +106,43 @@ def render_set(
     return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
 
 
+def split_stretches(stretches, k: int, n_splits: int) -> list[RoadStretch] | None:
+    """The stretches of the ``k``-th of ``n_splits`` splits when several splits draw from
+    one list (every ``n_splits``-th, so the splits see different roads; all of them when
+    the list is shorter than that). None or empty stays None."""
+    if not stretches:
+        return None
+    return list(stretches[k::n_splits]) or list(stretches)
+
+
+def render_mixed(
+    split: str,
+    part: str,
+    seed: int,
+    count: int,
+    input_size=(384, 256),
+    *,
+    look: str | None = None,
+    stretches: list[RoadStretch] | None = None,
+    map_share: float = 0.0,
+) -> dict[str, np.ndarray]:
+    """``count`` frames of a split as :func:`render_set` stacks them, ``map_share`` of
+    them (rounded) on ``stretches`` and the rest on generated roads, in that order: the
+    mix a checkpoint trained with ``train.map_share`` saw. Without stretches every frame
+    is on a generated road."""
+    if not 0.0 <= map_share <= 1.0:
+        raise SynthError(f"map_share must be in [0, 1], got {map_share}")
+    n_map = int(round(count * map_share)) if stretches else 0
+    sets = []
+    if count - n_map > 0:
+        sets.append(render_set(split, part, seed, count - n_map, input_size, look=look))
+    if n_map > 0:
+        sets.append(
+            render_set(split, part, seed, n_map, input_size, look=look, stretches=stretches)
+        )
+    return {k: np.concatenate([s[k] for s in sets]) for k in sets[0]}
+
+
 def _mixture(splits: str | dict[str, float], check=get_recipe) -> tuple[list[str], np.ndarray]:
     if isinstance(splits, str):
         splits = {splits: 1.0}

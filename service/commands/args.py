@@ -103,3 +103,42 @@ def split_names(text: str, known: Sequence[str]) -> list[str]:
             f"unknown split(s) {', '.join(unknown) or repr(text)}; choose from {', '.join(known)}"
         )
     return splits
+
+
+def add_map_share(parser: argparse.ArgumentParser | argparse._ActionsContainer) -> None:
+    """``--map-share`` and ``--map-bank``: draw the rendered frames as the checkpoint's
+    training frames were drawn (``train.map_share`` of them on training-map stretches)."""
+    parser.add_argument(
+        "--map-share",
+        type=float,
+        default=None,
+        help="share of the frames on real road geometry of the training maps (default: the "
+        "checkpoint's train.map_share, as its training frames)",
+    )
+    parser.add_argument(
+        "--map-bank",
+        default="runs/bank_train.npz",
+        help="stretch bank of the training maps (built from them when missing)",
+    )
+
+
+def map_share_of(args: argparse.Namespace, meta: dict | None) -> tuple[float, list | None]:
+    """``(map_share, stretches)`` for ``add_map_share``'s options: ``--map-share`` or the
+    checkpoint's ``training_data.map_share`` (0 for checkpoints that predate it), and the
+    training maps' stretches when the share is above 0."""
+    map_share = args.map_share
+    if map_share is None:
+        map_share = float(((meta or {}).get("training_data") or {}).get("map_share") or 0.0)
+    if not 0.0 <= map_share <= 1.0:
+        raise CommandError(f"--map-share must be in [0, 1], got {map_share}")
+    if map_share <= 0:
+        return 0.0, None
+    from types import SimpleNamespace
+
+    from service.commands.train import training_stretches
+
+    try:
+        stretches = training_stretches(SimpleNamespace(map_share=map_share, map_bank=args.map_bank))
+    except (OSError, ValueError) as e:
+        raise CommandError(f"{e} (or pass --map-share 0)") from e
+    return map_share, stretches

@@ -8,7 +8,7 @@ import json
 import time
 from pathlib import Path
 
-from service.commands.args import add_weights, split_names
+from service.commands.args import add_map_share, add_weights, map_share_of, split_names
 from service.commands.errors import CommandError
 
 
@@ -28,6 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="stream seed within the validation partition (training chose its checkpoint "
         "on seed 0)",
     )
+    add_map_share(p)
     p.add_argument("--plot", default=None, help="write the reliability diagram (PNG) here")
     p.add_argument("--report", default=None, help="write the fit report (JSON) here")
     p.add_argument(
@@ -49,13 +50,20 @@ def run(args: argparse.Namespace) -> int:
     if args.count < 4:
         raise CommandError("--count must be at least 4")
     try:
-        net, cfg, _meta = load_network(weights)
+        net, cfg, meta = load_network(weights)
     except ModelError as e:
         raise CommandError(str(e)) from e
+    map_share, stretches = map_share_of(args, meta)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     t0 = time.perf_counter()
     vo = calibration.validation_outputs(
-        net, splits, args.count, args.seed, (cfg.input_width, cfg.input_height)
+        net,
+        splits,
+        args.count,
+        args.seed,
+        (cfg.input_width, cfg.input_height),
+        stretches=stretches,
+        map_share=map_share,
     )
     t_render = time.perf_counter() - t0
     try:
@@ -68,9 +76,11 @@ def run(args: argparse.Namespace) -> int:
         "count_per_split": args.count,
         "part": "val",
         "seed": args.seed,
+        "map_share": map_share,
         "command": "lanenav calibrate"
         + (f" --weights {args.weights}" if args.weights else "")
         + f" --count {args.count} --seed {args.seed}"
+        + ("" if args.map_share is None else f" --map-share {args.map_share}")
         + ("" if args.splits == "all" else f" --splits {args.splits}"),
     }
     cal = calibration.Calibration(cal.evidence_scale, cal.temperature, info)

@@ -13,7 +13,7 @@ import json
 import time
 from pathlib import Path
 
-from service.commands.args import add_weights, split_names
+from service.commands.args import add_map_share, add_weights, map_share_of, split_names
 from service.commands.errors import CommandError
 
 
@@ -35,18 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "seed 1 fitted the calibration)",
     )
     p.add_argument("--components", type=int, default=None, help="PPCA components (default 16)")
-    p.add_argument(
-        "--map-share",
-        type=float,
-        default=None,
-        help="share of the frames on real road geometry of the training maps (default: the "
-        "checkpoint's train.map_share, as its training frames)",
-    )
-    p.add_argument(
-        "--map-bank",
-        default="runs/bank_train.npz",
-        help="stretch bank of the training maps (built from them when missing)",
-    )
+    add_map_share(p)
     p.add_argument(
         "--real-frames",
         default=None,
@@ -126,23 +115,7 @@ def run(args: argparse.Namespace) -> int:
         net, _cfg, meta = load_checkpoint(weights)
     except ModelError as e:
         raise CommandError(str(e)) from e
-    map_share = args.map_share
-    if map_share is None:
-        map_share = float(((meta or {}).get("training_data") or {}).get("map_share") or 0.0)
-    if not 0.0 <= map_share <= 1.0:
-        raise CommandError(f"--map-share must be in [0, 1], got {map_share}")
-    stretches = None
-    if map_share > 0:
-        from types import SimpleNamespace
-
-        from service.commands.train import training_stretches
-
-        try:
-            stretches = training_stretches(
-                SimpleNamespace(map_share=map_share, map_bank=args.map_bank)
-            )
-        except (OSError, ValueError) as e:
-            raise CommandError(f"{e} (or pass --map-share 0)") from e
+    map_share, stretches = map_share_of(args, meta)
     t0 = time.perf_counter()
     try:
         result = domain.fit_rendered(

@@ -25,6 +25,7 @@ import numpy as np
 
 from mapmatch import GnssFix
 from mapmatch.carriageway import LaneCache, carriageway_polylines
+from mapmatch.types import RADIUS68_PER_SIGMA
 from model.synth.camera import Camera
 from model.synth.generator import SceneRecipe, make_map_scene
 from model.synth.look import check_look, sample_look
@@ -278,7 +279,13 @@ def simulate_drive(
             raise DatagenError(f"{out / 'drive.mp4'}: cannot open a video writer")
     track: list[TrackRow] = []
     truth: list[TruthRow] = []
-    acc = math.sqrt(gnss.lateral_bias_sigma_m**2 + gnss.walk_sigma_m**2 + gnss.white_sigma_m**2)
+    # The track's ``accuracy`` is a 68 % horizontal radius (as phones report it, and as
+    # service.drive_files documents the column), not a per-axis sigma: state the radius
+    # whose per-axis sigma is the total lateral error (bias, walk and white together).
+    lateral_sigma = math.sqrt(
+        gnss.lateral_bias_sigma_m**2 + gnss.walk_sigma_m**2 + gnss.white_sigma_m**2
+    )
+    acc = RADIUS68_PER_SIGMA * lateral_sigma
     unmatched = 0
     for k, pose in enumerate(poses):
         lat, lon = hdmap.to_wgs84(pose.x_m, pose.y_m)

@@ -127,3 +127,32 @@ def test_shipped_sidecar__fits_the_shipped_weights() -> None:
         pytest.skip("no calibration shipped")
     if calibration.load_sidecar(DEFAULT_WEIGHTS) is None:
         pytest.fail(f"{side} does not fit {DEFAULT_WEIGHTS}: run lanenav calibrate")
+
+
+def test_validation_outputs__map_share_of_each_split_on_map_stretches(monkeypatch) -> None:
+    """The calibration frames are drawn as the training frames were: ``map_share`` of
+    each split's frames on real road geometry (the stretches given), the rest on
+    generated roads; without stretches every frame is generated."""
+    import model.synth.stream as stream
+    from tests.model.synth_fingerprint import curved_stretch
+
+    calls = []
+    real_render_set = stream.render_set
+
+    def spy(split, part, seed, count, size, *, look=None, stretches=None):
+        calls.append((split, part, count, bool(stretches)))
+        return real_render_set(split, part, seed, count, size, look=look, stretches=stretches)
+
+    monkeypatch.setattr(stream, "render_set", spy)
+    net = EgoLaneNet(tiny_config()).eval()
+    size = (net.cfg.input_width, net.cfg.input_height)
+    vo = calibration.validation_outputs(
+        net, ["mms-urban", "phone-pan"], 6, 1, size, stretches=[curved_stretch()], map_share=0.5
+    )
+    assert len(vo.true_lane) == 12 and list(vo.split) == ["mms-urban"] * 6 + ["phone-pan"] * 6
+    assert sorted(calls) == sorted(
+        [(sp, "val", 3, m) for sp in ("mms-urban", "phone-pan") for m in (False, True)]
+    )
+    calls.clear()
+    calibration.validation_outputs(net, ["mms-urban"], 6, 1, size, map_share=0.5)
+    assert calls == [("mms-urban", "val", 6, False)]

@@ -181,7 +181,7 @@ def test_export_cli__the_onnx_file_carries_the_domain_check(tmp_path):
 def test_fit_rendered__map_share_puts_that_share_of_frames_on_map_stretches(monkeypatch):
     """The fitting frames are drawn as the training frames were: ``map_share`` of them on
     real road geometry (the stretches given), the rest procedural."""
-    import model.synth as synth
+    import model.synth.stream as synth
     from tests.model.synth_fingerprint import curved_stretch
 
     calls = []

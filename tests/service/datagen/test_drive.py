@@ -143,3 +143,32 @@ def test_simulate_drive__heading_noise_follows_the_error_model(tmp_path) -> None
         for a, b in zip(ta, tb, strict=True)
     ]
     assert max(diff) > 5.0
+
+
+def test_simulate_drive__stated_accuracy_is_the_68_percent_radius(tmp_path) -> None:
+    """The track's ``accuracy`` is a 68 % horizontal radius (service.drive_files), so the
+    lane model's per-axis sigma, accuracy / 1.5096, must be the simulated lateral error's
+    sigma: it was the sigma itself, which made every simulated fix look 1.5x better than
+    it was."""
+    from mapmatch.types import RADIUS68_PER_SIGMA
+
+    if not DEMO.exists():
+        pytest.skip("demo map not generated yet")
+    hdmap = HDMap.load(DEMO)
+    model = GnssErrorModel(lateral_bias_sigma_m=1.2, walk_sigma_m=0.9, white_sigma_m=0.4)
+    lateral_sigma = float(np.sqrt(1.2**2 + 0.9**2 + 0.4**2))
+    simulate_drive(
+        hdmap,
+        tmp_path / "d",
+        seconds=20.0,
+        hz=2.0,
+        seed=4,
+        size_wh=(32, 24),
+        video=False,
+        gnss=model,
+    )
+    stated = np.array([float(r["accuracy"]) for r in _csv(tmp_path / "d" / "track.csv")])
+    per_axis = stated / RADIUS68_PER_SIGMA
+    # each fix states the radius times a factor drawn in [0.8, 1.25] (a phone's jitter)
+    assert np.all(per_axis >= 0.8 * lateral_sigma - 0.01)
+    assert np.all(per_axis <= 1.25 * lateral_sigma + 0.01)
