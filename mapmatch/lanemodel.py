@@ -864,12 +864,14 @@ def _by_mode(prob: np.ndarray, modes: int) -> np.ndarray:
 
 def _predict(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """``(S, B, L_b)`` probability after one transition from ``prob`` ``(S, B, L_a)``."""
+    # Plain matrix products on reshaped views: BLAS-backed, where ``einsum`` of such
+    # small operands loops in Python-visible C at ten times the cost.
     out = prob @ tr.lane_p  # (S, B, L_b)
     if not tr.offset_stays:  # else times exactly 1
-        out = np.einsum("szj,zy->syj", out, tr.offset_p)
+        out = np.matmul(tr.offset_p.T, out)  # sum_z P(y | z) out[s, z, j]
     if not tr.mode_stays:
         c = tr.mode_p.shape[0]
-        out = np.einsum("cgzj,cd->dgzj", _by_mode(out, c), tr.mode_p).reshape(out.shape)
+        out = (tr.mode_p.T @ out.reshape(c, -1)).reshape(out.shape)  # (C, G B L_b)
     return out
 
 
@@ -877,8 +879,8 @@ def _retro(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """The backward contraction: ``(S, B, L_a)`` from ``prob`` ``(S, B, L_b)``."""
     if not tr.mode_stays:
         c = tr.mode_p.shape[0]
-        prob = np.einsum("cd,dgzj->cgzj", tr.mode_p, _by_mode(prob, c)).reshape(prob.shape)
-    cells = prob if tr.offset_stays else np.einsum("zy,syj->szj", tr.offset_p, prob)
+        prob = (tr.mode_p @ prob.reshape(c, -1)).reshape(prob.shape)
+    cells = prob if tr.offset_stays else np.matmul(tr.offset_p, prob)
     return cells @ tr.lane_p.T
 
 
@@ -898,41 +900,71 @@ def viterbi(
 
     The maximum over the previous state ``(c, z, i)`` separates like the sum does: first
     over the lane ``i`` for each hypothesis and cell, then over the cell ``z``, then over
-    the camera mode ``c``. Ties go to the lower index.
+    the camera mode ``c``. Ties go to the lower index (of ``(s, z, j)`` at the last step).
+
+    The forward pass keeps only maxima, in a ``(S, L, B)`` layout (the lane before the
+    cell, so that every reduction runs over an outer axis of contiguous rows, which NumPy
+    vectorises); the traceback finds the arguments of the maxima along the one path it
+    follows, from the same sums (:func:`_viterbi_back`), so it picks what keeping every
+    argument would have, at a fraction of the work.
     """
     _check(log_emit, trans)
-    delta = np.asarray(log_init, float) + log_emit[0]  # (S, B, L)
-    back: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
+    delta = (np.asarray(log_init, float) + log_emit[0]).transpose(0, 2, 1)  # (S, L, B)
+    kept: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for t, tr in enumerate(trans):
-        by_lane = delta[:, :, :, None] + tr.lane[None, None]  # (S, B, La, Lb)
-        arg_i = np.argmax(by_lane, axis=2)  # (S, B, Lb)
-        delta = by_lane.max(axis=2)  # the values at arg_i
-        arg_z = arg_c = None
-        if not tr.offset_stays:  # else one cell, + log 1: it stays
-            by_cell = delta[:, :, None, :] + tr.offset[None, :, :, None]  # (S, B, B', Lb)
-            arg_z = np.argmax(by_cell, axis=1)  # (S, B', Lb)
-            delta = by_cell.max(axis=1)
-        if not tr.mode_stays:
-            c = tr.mode.shape[0]
-            by_mode = _by_mode(delta, c)[:, None] + tr.mode[:, :, None, None, None]
-            arg_c = np.argmax(by_mode, axis=0)  # (C', G, B', Lb)
-            delta = by_mode.max(axis=0).reshape(delta.shape)
-        delta = delta + log_emit[t + 1]
-        back.append((arg_i, arg_z, arg_c))
-    s, z, j = np.unravel_index(int(np.argmax(delta)), delta.shape)
-    best = float(delta[s, z, j])
+        after_lane, after_cell, after_mode = _viterbi_forward(delta, tr)
+        kept.append((delta, after_lane, after_cell))
+        delta = after_mode + log_emit[t + 1].transpose(0, 2, 1)
+    last = delta.transpose(0, 2, 1)  # (S, B, L): its C order breaks the ties
+    s, z, j = (int(x) for x in np.unravel_index(int(np.argmax(last)), last.shape))
+    best = float(last[s, z, j])
     path = np.empty(len(log_emit), dtype=np.int64)
     path[-1] = j
-    for t in range(len(back) - 1, -1, -1):
-        arg_i, arg_z, arg_c = back[t]
-        if arg_c is not None:
-            g_count = arg_c.shape[1]
-            s = int(arg_c[s // g_count, s % g_count, z, j]) * g_count + s % g_count
-        if arg_z is not None:
-            z = arg_z[s, z, j]
-        j = arg_i[s, z, j]
+    for t in range(len(trans) - 1, -1, -1):
+        s, z, j = _viterbi_back(*kept[t], trans[t], s, z, j)
         path[t] = j
     return path, best
+
+
+def _viterbi_forward(
+    delta: np.ndarray, tr: StepTransition
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The best log joint of each state ``(S, L_b, B)`` after the transition from
+    ``delta`` ``(S, L_a, B)`` (before the emission), and the two partial maxima on the
+    way: over the previous lane, then also over the previous cell."""
+    # (S, La, Lb, B) reduced over the previous lane
+    after_lane = (delta[:, :, None, :] + tr.lane[None, :, :, None]).max(axis=1)
+    after_cell = after_lane
+    if not tr.offset_stays:  # else one cell, + log 1: it stays
+        # (S, Lb, B, B') reduced over the previous cell
+        after_cell = (after_lane[:, :, :, None] + tr.offset[None, None]).max(axis=2)
+    if tr.mode_stays:
+        return after_lane, after_cell, after_cell
+    c = tr.mode.shape[0]
+    s, lb, b = after_cell.shape
+    # (C, C', G, Lb, B') reduced over the previous mode
+    by_mode = after_cell.reshape(c, 1, s // c, lb, b) + tr.mode[:, :, None, None, None]
+    return after_lane, after_cell, by_mode.max(axis=0).reshape(s, lb, b)
+
+
+def _viterbi_back(
+    delta: np.ndarray,
+    after_lane: np.ndarray,
+    after_cell: np.ndarray,
+    tr: StepTransition,
+    s: int,
+    y: int,
+    j: int,
+) -> tuple[int, int, int]:
+    """The state ``(s, z, i)`` at the step of ``delta`` from which the best path reaches
+    ``(s, y, j)`` over ``tr``: the arguments of :func:`_viterbi_forward`'s maxima at that
+    one state, recomputed from the same sums (first index on ties, as ``argmax``)."""
+    if not tr.mode_stays:  # the modes c of the same receiver hypothesis g reach (c', g)
+        g_count = delta.shape[0] // tr.mode.shape[0]
+        g = s % g_count
+        s = int(np.argmax(after_cell[g::g_count, j, y] + tr.mode[:, s // g_count])) * g_count + g
+    z = 0 if tr.offset_stays else int(np.argmax(after_lane[s, j] + tr.offset[:, y]))
+    return s, z, int(np.argmax(delta[s, :, z] + tr.lane[:, j]))
 
 
 def _forward(pred: np.ndarray, log_emit: np.ndarray) -> tuple[np.ndarray, float]:
