@@ -1019,11 +1019,21 @@ def forward_backward(
     recursions in probability space (no underflow however long the chain).
     """
     _check(log_emit, trans)
+    whole = _whole_chain(log_emit[0])
     filt: list[np.ndarray] = []
-    emit, peaks = _normalised_exps(log_emit)  # used again by the backward pass
     log_z = 0.0
-    for t in range(len(log_emit)):
-        pred = np.exp(np.asarray(log_init, float)) if t == 0 else _predict(filt[-1], trans[t - 1])
+    if whole:
+        emit, peaks = _normalised_exps(log_emit)
+    else:
+        emit, peaks = [], []
+    pred = np.exp(np.asarray(log_init, float))
+    for t, log_e in enumerate(log_emit):
+        if t:
+            pred = _predict(filt[-1], trans[t - 1])
+        if not whole:  # emit[t] = exp(log_emit[t] - its peak), used again going back
+            e, peak = _normalised_exp(np.asarray(log_e, dtype=np.float64))
+            emit.append(e)
+            peaks.append(peak)
         post_t, log_c = _forward_scaled(pred, emit[t], peaks[t])
         filt.append(post_t)
         log_z += log_c
@@ -1033,9 +1043,22 @@ def forward_backward(
         beta /= max(float(beta.max()), 1e-300)
         betas.append(beta)
     betas.reverse()
-    # filt * beta of every step normalised in one pass; the last step is filt itself
-    post = _normalised_steps(filt[:-1], betas[:-1]) + [filt[-1]]
+    # filt * beta of every step, normalised; the last step is filt itself
+    post = _normalised_steps(filt[:-1], betas[:-1], whole) + [filt[-1]]
     return post, log_z, filt
+
+
+#: Most cells ``S x B`` of a state for which a chain's per-step normalisations run as
+#: whole-chain passes over ``(S, B, sum L_t)``: they save a few NumPy calls per step,
+#: but concatenating copies every step's ``S x B`` rows of a few lanes each, which costs
+#: more than the calls once a state has more than a few cells (a one-hour drive: 30 %
+#: faster for v1's single cell, 3x slower for v2's 75, docs/BENCHMARKS.md).
+_WHOLE_CHAIN_CELLS = 4
+
+
+def _whole_chain(state: np.ndarray) -> bool:
+    s, b = np.shape(state)[:2]
+    return s * b <= _WHOLE_CHAIN_CELLS
 
 
 def _concat_steps(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, list[int], np.ndarray]:
@@ -1048,23 +1071,22 @@ def _split_steps(flat: np.ndarray, sizes: list[int], ends: np.ndarray) -> list[n
     return [flat[..., b - n : b] for b, n in zip(ends.tolist(), sizes, strict=True)]
 
 
-def _normalised_steps(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """``a[t] * b[t] / sum(a[t] * b[t])`` for every step ``t``, in whole-chain passes."""
+def _normalised_steps(
+    a: Sequence[np.ndarray], b: Sequence[np.ndarray], whole: bool
+) -> list[np.ndarray]:
+    """``a[t] * b[t] / sum(a[t] * b[t])`` for every step ``t``: in whole-chain passes
+    when ``whole``, else step by step."""
     if not a:
         return []
+    if not whole:
+        out = [x * y for x, y in zip(a, b, strict=True)]
+        for p in out:
+            p /= p.sum()
+        return out
     fa, sizes, ends = _concat_steps(a)
     p = fa * np.concatenate(b, axis=2)
     totals = np.add.reduceat(p.sum(axis=(0, 1)), ends - sizes)
     return _split_steps(p / np.repeat(totals, sizes), sizes, ends)
-
-
-def lane_marginals(joints: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """:func:`lane_marginal` of every step of a chain, in whole-chain passes."""
-    if not joints:
-        return []
-    flat, sizes, ends = _concat_steps([np.asarray(j, dtype=np.float64) for j in joints])
-    p = flat.sum(axis=(0, 1))  # (K,)
-    return _split_steps(p / np.repeat(np.add.reduceat(p, ends - sizes), sizes), sizes, ends)
 
 
 def _normalised_exps(log_emit: Sequence[np.ndarray]) -> tuple[list[np.ndarray], list[float]]:
@@ -1074,6 +1096,24 @@ def _normalised_exps(log_emit: Sequence[np.ndarray]) -> tuple[list[np.ndarray], 
     peaks = np.maximum.reduceat(flat.max(axis=(0, 1)), ends - sizes)  # (T,)
     e = np.exp(flat - np.repeat(peaks, sizes))
     return _split_steps(e, sizes, ends), peaks.tolist()
+
+
+def lane_marginals(joints: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """:func:`lane_marginal` of every step of a chain: the lane sums of all steps (from
+    the whole chain at once for small states, see :data:`_WHOLE_CHAIN_CELLS`), then
+    normalised in one pass."""
+    if not joints:
+        return []
+    joints = [np.asarray(j, dtype=np.float64) for j in joints]
+    if _whole_chain(joints[0]):
+        flat, sizes, ends = _concat_steps(joints)
+        p = flat.sum(axis=(0, 1))  # (K,)
+    else:
+        sums = [j.sum(axis=(0, 1)) for j in joints]
+        sizes = [len(x) for x in sums]
+        ends = np.cumsum(sizes)
+        p = np.concatenate(sums)
+    return _split_steps(p / np.repeat(np.add.reduceat(p, ends - sizes), sizes), sizes, ends)
 
 
 # ------------------------------------------------------------------ the model
@@ -1243,25 +1283,35 @@ class LaneModel:
             smoothed=lanes,
             filtered=tuple(lane_marginals(filtered)),
             log_evidence=log_z,
-            offset_m=tuple(self.offset_mean_m(p, o) for p, o in zip(smoothed, steps, strict=True)),
+            offset_m=tuple(self.offset_means_m(smoothed, steps)),
         )
 
     def offset_mean_m(self, joint: np.ndarray, obs: LaneObservation) -> float:
         """Posterior mean of the lateral GNSS offset (metres, > 0: the fix lies left of
         the vehicle) under ``joint`` ``(S, B, L)`` at step ``obs``."""
+        return self.offset_means_m([joint], [obs])[0]
+
+    def offset_means_m(
+        self, joints: Sequence[np.ndarray], steps: Sequence[LaneObservation]
+    ) -> list[float]:
+        """:meth:`offset_mean_m` of every step of a chain, in whole-chain passes over
+        ``(T, S, B)`` (each step's lanes summed out first)."""
         hyps = error_hypotheses(self.params)
         if all(share == 0.0 for _, share, _ in hyps):
-            return 0.0  # no offset in the state (every term below is a product with 0)
+            return [0.0] * len(joints)  # no offset in the state (every term is a product with 0)
         z = _gnss_constants(self.params)[2]
-        scale_m = np.array(
-            [
-                gnss_sigma_m(obs.accuracy_m, self.params, c) * math.sqrt(share)
-                for c, share, _ in hyps
-            ]
+        scale = np.array([c for c, _, _ in hyps])
+        root_share = np.sqrt([share for _, share, _ in hyps])
+        acc = np.array([float(o.accuracy_m) for o in steps])
+        # gnss_sigma_m of every step and hypothesis, the same products in the same order
+        sigma = np.maximum(
+            scale[None, :] * self.params.gnss_radius_to_sigma * acc[:, None],
+            self.params.gnss_sigma_floor_m,
         )
-        w = joint.sum(axis=2)  # (S, B)
-        modes = w.shape[0] // len(hyps)  # the camera modes do not move the offset
-        return float(np.sum(w * np.tile(scale_m, modes)[:, None] * z[None, :]))
+        w = np.stack([np.asarray(j, dtype=np.float64).sum(axis=2) for j in joints])  # (T, S, B)
+        modes = w.shape[1] // len(hyps)  # the camera modes do not move the offset
+        scale_m = np.tile(sigma * root_share[None, :], (1, modes))  # (T, S)
+        return np.sum(w * scale_m[:, :, None] * z[None, None, :], axis=(1, 2)).tolist()
 
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""

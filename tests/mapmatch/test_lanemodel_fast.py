@@ -1,7 +1,9 @@
 """The lane model's fast path (batched emissions, cached transitions, the recursions
 without per-step rebuilding) gives the answers of the straightforward one
 (``reference_lanemodel``), on code-built chains and on drives over real maps, with and
-without the GNSS offset state."""
+without the GNSS offset state; and the answers of the module as it was at ``e96da97``
+(``reference_lanemodel_e96da97``, verbatim), before issue 24's decode-time work
+restructured the Viterbi pass and the forward-backward."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from mapmatch import GnssFix, HDMap
 from mapmatch.demo_map import demo_map_path
 from mapmatch.lanemodel import LaneModel, LaneObservation, log_emission, log_emissions
 from tests.mapmatch import reference_lanemodel as ref
+from tests.mapmatch import reference_lanemodel_e96da97 as before
 from tests.mapmatch.conftest import SHARED, need
 from tests.mapmatch.test_lanemodel import (
     _camera_params,
@@ -85,6 +88,27 @@ def test_decode__equals_the_reference_on_code_built_chains(params) -> None:
     assert_same_decode(model.decode(steps), ref.decode(model, steps))
     # a second decode through the filled caches answers the same again
     assert_same_decode(model.decode(steps), ref.decode(model, steps))
+
+
+def _framed(steps, rng):
+    """``steps`` with a camera likelihood at every step (the camera modes are not summed
+    out)."""
+    return [
+        replace(o, camera_likelihood=tuple(rng.dirichlet(np.ones(len(o.lanes))))) for o in steps
+    ]
+
+
+def _before(model: LaneModel):
+    return before.LaneModel(model.params, model._successors_of)
+
+
+@pytest.mark.parametrize("params", [_params(jump=1e-4, camera_floor=1e-3), _offset_params(), _camera_params()], ids=["v1", "v2", "camera"])  # fmt: skip
+def test_decode__equals_the_e96da97_code_on_code_built_chains(params) -> None:
+    rng = np.random.default_rng(11)
+    lanes, steps = _code_chain(rng, 90, camera_every=4)
+    model = LaneModel(params, _succ(lanes))
+    for chain in (steps, _framed(steps, rng), [replace(o, camera_likelihood=None) for o in steps]):
+        assert_same_decode(model.decode(chain), _before(model).decode(chain))
 
 
 @pytest.mark.parametrize("params", [_params(jump=1e-4, camera_floor=1e-3), _offset_params(), _camera_params()], ids=["v1", "v2", "camera"])  # fmt: skip
@@ -225,6 +249,18 @@ def test_decode__equals_the_reference_on_demo_map_drives(demo_map, version) -> N
     assert len(steps) > 250
     model = LaneModel(params, _successors(demo_map))
     assert_same_decode(model.decode(steps), ref.decode(model, steps))
+
+
+@pytest.mark.parametrize("version", ["v1", "v2", "camera"])
+def test_decode__equals_the_e96da97_code_on_demo_map_drives(demo_map, version) -> None:
+    from service.batch.autolabel import LANE_MODELS
+
+    params = {"v1": _v1, "v2": _v2, "camera": lambda: LANE_MODELS["camera"](_settings())}[version]()
+    rng = np.random.default_rng(4)
+    steps = _map_chain(demo_map, 4)
+    model = LaneModel(params, _successors(demo_map))
+    for chain in (steps, _framed(steps, rng)):
+        assert_same_decode(model.decode(chain), _before(model).decode(chain))
 
 
 @pytest.mark.parametrize("version", ["v1", "v2"])
