@@ -102,6 +102,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=1.0,
         help="length of the drive whose lane-model decode is timed (h at --hz)",
     )
+    parser.add_argument(
+        "--timing-only",
+        action="store_true",
+        help="skip the accuracy table: only the decode timings of the --timing-hours drive",
+    )
+    parser.add_argument(
+        "--timing-against",
+        default=None,
+        metavar="FILE.py",
+        help="another copy of mapmatch/lanemodel.py (an older commit's, e.g. "
+        "tests/mapmatch/reference_lanemodel_e96da97.py): its decode is timed on the same "
+        "drive, alternating with this one's",
+    )
+    parser.add_argument(
+        "--timing-repeats",
+        type=int,
+        default=1,
+        help="decodes of the timed drive per model (medians reported)",
+    )
     parser.add_argument("--json", default=None, help="write the full report as JSON here")
 
 
@@ -291,9 +310,14 @@ def _run_condition(trajs, hdmap, models, kind, sigma, stated, args, timing):
     return {"fixes": total, "correct": hits}
 
 
-def _time_long_drive(trajs, hdmap, models, args) -> dict[str, float]:
+def _time_long_drive(trajs, hdmap, models, args, against=None) -> dict[str, float]:
     """Seconds of lane-model decode for a ``--timing-hours`` drive at ``--hz``: the
-    trajectories' observations (drift error at 1.7 m) laid end to end in time."""
+    trajectories' observations (drift error at 1.7 m) laid end to end in time, without
+    and with a frame at every step. Each figure is the median of ``--timing-repeats``
+    decodes, wall clock (``NAME_s``) and this process's CPU time (``NAME_cpu_s``: the
+    machine is shared, and the CPU time is what load does not inflate). With
+    ``against`` (a module with a ``LaneModel``), its models (``NAME@against``) are timed
+    too, each decode alternating with this code's on the same drive."""
     from mapmatch import GnssFix
     from mapmatch.lanemodel import RADIUS68_PER_SIGMA, LaneObservation
 
@@ -313,11 +337,6 @@ def _time_long_drive(trajs, hdmap, models, args) -> dict[str, float]:
         if len(obs) >= n_target or not trajs:
             break
     obs = obs[:n_target]
-    out = {"steps": float(len(obs))}
-    for name, model in models.items():
-        t0 = time.perf_counter()
-        model.decode(obs)
-        out[f"{name}_s"] = time.perf_counter() - t0
     # the same drive with a frame at every step (``lanenav correct --video``): a camera
     # likelihood that favours the lane the fix lies in, so the camera modes are not
     # summed out
@@ -325,11 +344,53 @@ def _time_long_drive(trajs, hdmap, models, args) -> dict[str, float]:
         dataclasses.replace(o, camera_likelihood=_camera_guess(len(o.lanes), o.nearest_lane_index))
         for o in obs
     ]
-    for name, model in models.items():
-        t0 = time.perf_counter()
-        model.decode(framed)
-        out[f"{name}_frames_s"] = time.perf_counter() - t0
+    contenders = dict(models)
+    if against is not None:
+        contenders.update(
+            {
+                f"{name}@against": against.LaneModel(model.params, model._successors_of)
+                for name, model in models.items()
+            }
+        )
+    out = {"steps": float(len(obs))}
+    for suffix, drive in (("", obs), ("_frames", framed)):
+        for name in models:
+            pair = [name, f"{name}@against"] if against is not None else [name]
+            runs: dict[str, list[tuple[float, float]]] = {n: [] for n in pair}
+            for _ in range(max(1, args.timing_repeats)):
+                for n in pair:
+                    # a fresh model each time: its transition cache is part of the work
+                    model = contenders[n]
+                    model = type(model)(model.params, model._successors_of)
+                    w0, c0 = time.perf_counter(), time.process_time()
+                    model.decode(drive)
+                    runs[n].append((time.perf_counter() - w0, time.process_time() - c0))
+            for n, r in runs.items():
+                out[f"{n}{suffix}_s"] = float(np.median([w for w, _ in r]))
+                out[f"{n}{suffix}_cpu_s"] = float(np.median([c for _, c in r]))
     return out
+
+
+def _load_against(path: str | None):
+    """The module of ``--timing-against`` (None without it)."""
+    if path is None:
+        return None
+    import importlib.util
+
+    file = Path(path)
+    spec = importlib.util.spec_from_file_location("lanemodel_against", file)
+    if not file.is_file() or spec is None or spec.loader is None:
+        raise CommandError(f"--timing-against: no Python file {path}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    try:
+        spec.loader.exec_module(module)
+    except Exception as e:  # any failure to import it is the user's file, one line
+        del sys.modules[spec.name]
+        raise CommandError(f"--timing-against {path}: {type(e).__name__}: {e}") from e
+    if not hasattr(module, "LaneModel"):
+        raise CommandError(f"--timing-against {path}: defines no LaneModel")
+    return module
 
 
 def _camera_guess(n: int, lane: int) -> tuple[float, ...]:
@@ -397,6 +458,9 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--kinds must be among {', '.join(KINDS)}")
     if not (args.hz > 0 and args.seeds >= 1 and 0 <= args.offset_share < 1):
         raise CommandError("--hz > 0, --seeds >= 1, 0 <= --offset-share < 1")
+    if not (args.timing_repeats >= 1 and args.timing_hours > 0):
+        raise CommandError("--timing-repeats >= 1, --timing-hours > 0")
+    against = _load_against(args.timing_against)
     tracks_dir, maps_dir = Path(args.tracks), Path(args.maps)
     files = (
         [tracks_dir / RESERVED_TRACK] if args.reserved else sorted(tracks_dir.glob("*_train.csv"))
@@ -421,7 +485,8 @@ def run(args: argparse.Namespace) -> int:
         n_truth = sum(sum(1 for x in t.truth if x) for t in trajs)
         print(f"{path.name}: {len(trajs)} vehicles, {n_truth} fixes with a true lane", file=sys.stderr)  # fmt: skip
         per_file[path.name] = {}
-        for kind, sigma, st in itertools.product(kinds, sigmas, stated):
+        conditions = [] if args.timing_only else itertools.product(kinds, sigmas, stated)
+        for kind, sigma, st in conditions:
             key = f"{kind}:{sigma:g}:{st:g}"
             r = _run_condition(trajs, hdmap, models, kind, sigma, st, args, timing)
             per_file[path.name][key] = r
@@ -430,30 +495,45 @@ def run(args: argparse.Namespace) -> int:
             for m, v in r["correct"].items():
                 agg["correct"][m] += v
         if not long_drive and trajs:
-            long_drive = _time_long_drive(trajs, hdmap, models, args)
-            long_drive.update(_time_map_stage(trajs, hdmap, args))
+            long_drive = _time_long_drive(trajs, hdmap, models, args, against)
+            if not args.timing_only:
+                long_drive.update(_time_map_stage(trajs, hdmap, args))
+        if args.timing_only and long_drive:
+            break
     names = ["nearest", *VARIANTS]
-    print(f"\nshare of fixes in the true lane ({sum(t['fixes'] for t in list(totals.values())[:1])} fixes a row, "
-          f"{args.hz:g} Hz, {args.seeds} error draws, offset share {args.offset_share:g}, "
-          f"drift tau {args.drift_tau:g} s; {'reserved EP0' if args.reserved else 'train recordings'})\n")  # fmt: skip
-    print("| error | sigma (m) | stated | " + " | ".join(names) + " |")
-    print("|---|---|---|" + "---|" * len(names))
-    for key, agg in totals.items():
-        kind, sigma, st = key.split(":")
-        cells = [f"{100 * agg['correct'][m] / max(agg['fixes'], 1):.1f} %" for m in names]
-        print(f"| {kind} | {sigma} | {st}x | " + " | ".join(cells) + " |")
+    if totals:
+        print(f"\nshare of fixes in the true lane ({sum(t['fixes'] for t in list(totals.values())[:1])} fixes a row, "
+              f"{args.hz:g} Hz, {args.seeds} error draws, offset share {args.offset_share:g}, "
+              f"drift tau {args.drift_tau:g} s; {'reserved EP0' if args.reserved else 'train recordings'})\n")  # fmt: skip
+        print("| error | sigma (m) | stated | " + " | ".join(names) + " |")
+        print("|---|---|---|" + "---|" * len(names))
+        for key, agg in totals.items():
+            kind, sigma, st = key.split(":")
+            cells = [f"{100 * agg['correct'][m] / max(agg['fixes'], 1):.1f} %" for m in names]
+            print(f"| {kind} | {sigma} | {st}x | " + " | ".join(cells) + " |")
     if long_drive:
         steps = int(long_drive["steps"])
-        cells = ", ".join(f"{n} {long_drive[f'{n}_s']:.2f} s" for n in VARIANTS)
-        print(f"\nlane-model decode of one {steps}-step drive: {cells}")
-        cells = ", ".join(f"{n} {long_drive[f'{n}_frames_s']:.2f} s" for n in VARIANTS)
-        print(f"the same drive with a frame at every step: {cells}")
+        timed = [*VARIANTS] + ([f"{n}@against" for n in VARIANTS] if against else [])
+
+        def timings(suffix: str) -> str:
+            return ", ".join(
+                f"{n} {long_drive[f'{n}{suffix}_s']:.2f} s ({long_drive[f'{n}{suffix}_cpu_s']:.2f} s CPU)"
+                for n in timed
+            )
+
+        print(f"\nlane-model decode of one {steps}-step drive: {timings('')}")
+        print(f"the same drive with a frame at every step: {timings('_frames')}")
+        if against:
+            print(f"(@against: {args.timing_against}, alternating with this code)")
         stage = ", ".join(
             f"{n} {long_drive[f'{n}_map_ms']:.2f} ms"
             for n in VARIANTS
             if f"{n}_map_ms" in long_drive
         )
-        print(f"/localize map stage with the track token (median, Localizer in process): {stage}")
+        if stage:
+            print(
+                f"/localize map stage with the track token (median, Localizer in process): {stage}"
+            )
     report = {
         "files": [f.name for f in files],
         "hz": args.hz,

@@ -80,3 +80,38 @@ def test_bench_lanes__one_recording_all_rows(tmp_path, capsys, monkeypatch) -> N
     assert set(row["correct"]) == {"nearest", *bl.VARIANTS}
     # the true lane is known for most fixes, and the models beat chance by far
     assert all(v >= 0.6 * row["fixes"] for v in row["correct"].values())
+
+
+@pytest.mark.parametrize("content", [None, "raise RuntimeError('no')\n", "X = 1\n"])
+def test_bench_lanes__bad_timing_against_is_one_line(content, tmp_path, capsys) -> None:
+    path = tmp_path / "other.py"
+    if content is not None:
+        path.write_text(content)
+    assert main(["bench", "lanes", "--tracks", str(tmp_path), "--timing-against", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("lanenav bench lanes: --timing-against")
+
+
+def test_bench_lanes__timing_only_against_the_e96da97_code(tmp_path, capsys) -> None:
+    if not (TRACK.is_file() and MAPS.is_dir()):
+        pytest.skip("../shared/data absent")
+    one = tmp_path / "tracks"
+    one.mkdir()
+    (one / TRACK.name).write_text(TRACK.read_text())
+    before = Path(__file__).resolve().parents[1] / "mapmatch" / "reference_lanemodel_e96da97.py"
+    out = tmp_path / "r.json"
+    rc = main(
+        [
+            "bench", "lanes", "--tracks", str(one), "--maps", str(MAPS), "--timing-only",
+            "--timing-hours", "0.01", "--timing-against", str(before), "--json", str(out),
+        ]
+    )  # fmt: skip
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "share of fixes" not in text and "offset@against" in text
+    import json
+
+    drive = json.loads(out.read_text())["long_drive"]
+    for name in bl.VARIANTS:
+        for key in (name, f"{name}@against"):
+            assert drive[f"{key}_s"] > 0 and drive[f"{key}_frames_cpu_s"] > 0
