@@ -725,12 +725,41 @@ def _continuations(
     ids_b: Sequence[str],
     successors_of: Callable[[str], Sequence[str]],
     max_hops: int,
+    predecessors_of: Callable[[str], Sequence[str]] | None = None,
 ) -> dict[int, int]:
-    """Index in ``ids_b`` of the lane that continues each lane of ``ids_a`` (if any)."""
+    """Index in ``ids_b`` of the lane that continues each lane of ``ids_a`` (if any).
+
+    A lane continues through its successors, up to ``max_hops`` of them. When no lane of
+    ``ids_a`` does, each continues through its siblings instead (the other successors of
+    its predecessors, given ``predecessors_of``): a fix matched onto the connector of
+    another turn at a junction (a one-lane road of its own) is followed by fixes on the
+    road the vehicle really entered, which only the sibling connector leads to.
+    """
+    out = _reach(ids_a, ids_b, lambda lane: (lane,), successors_of, max_hops)
+    if out or predecessors_of is None:
+        return out
+
+    def siblings(lane: str) -> list[str]:
+        return [s for p in predecessors_of(lane) for s in successors_of(p) if s != lane]
+
+    return _reach(ids_a, ids_b, siblings, successors_of, max_hops)
+
+
+def _reach(
+    ids_a: Sequence[str],
+    ids_b: Sequence[str],
+    start: Callable[[str], Sequence[str]],
+    successors_of: Callable[[str], Sequence[str]],
+    max_hops: int,
+) -> dict[int, int]:
+    """:func:`_continuations` from the lanes ``start(lane)`` of each lane of ``ids_a``:
+    the nearest (in position) lane of ``ids_b`` among the first ones reached, breadth
+    first through successors, within ``max_hops`` hops."""
     where_b = {lane: j for j, lane in enumerate(ids_b)}
     out: dict[int, int] = {}
     for i, lane in enumerate(ids_a):
-        frontier, seen = [lane], {lane}
+        frontier = list(dict.fromkeys(start(lane)))
+        seen = {lane, *frontier}
         for _hop in range(max_hops + 1):
             hit = [where_b[x] for x in frontier if x in where_b]
             if hit:
@@ -779,10 +808,11 @@ def lane_shift(
     j: int,
     successors_of: Callable[[str], Sequence[str]],
     params: LaneModelParams,
+    predecessors_of: Callable[[str], Sequence[str]] | None = None,
 ) -> int | None:
     """Lanes moved sideways (> 0: to the right) from lane ``i`` of carriageway ``ids_a``
     to lane ``j`` of ``ids_b``; None when the lane graph does not link them."""
-    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops)
+    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops, predecessors_of)
     return j - _expected_index(cont, i) if cont else None
 
 
@@ -792,13 +822,15 @@ def log_transition(
     dt_s: float,
     successors_of: Callable[[str], Sequence[str]],
     params: LaneModelParams,
+    predecessors_of: Callable[[str], Sequence[str]] | None = None,
 ) -> np.ndarray:
     """Log lane transition ``(len(ids_a), len(obs_b.lanes))`` from the previous step's
-    lanes (by id) to the current carriageway; rows sum to 1 in probability."""
+    lanes (by id) to the current carriageway; rows sum to 1 in probability. Lanes link
+    as :func:`_continuations` says (through siblings given ``predecessors_of``)."""
     lanes_b = obs_b.lanes
     ids_b = obs_b.lane_ids
     na, nb = len(ids_a), len(ids_b)
-    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops)
+    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops, predecessors_of)
     if not cont:
         return np.full((na, nb), -math.log(nb))  # unrelated carriageways
     # no move spans more than both carriageways' lanes (expected indices of lanes that
@@ -1123,15 +1155,22 @@ class LaneModel:
     """The lane HMM on one map: parameters plus the lane graph's successor lookup.
 
     ``successors_of(lane_id)`` gives the ids that follow a lane (``HDMap.lane_info``);
-    it must answer ``()`` for ids it does not know.
+    it must answer ``()`` for ids it does not know. ``predecessors_of`` likewise the ids
+    that precede it; with it, a carriageway that no successor links to the next is
+    linked through its siblings (:func:`_continuations`), without it not at all.
     """
 
     def __init__(
-        self, params: LaneModelParams, successors_of: Callable[[str], Sequence[str]]
+        self,
+        params: LaneModelParams,
+        successors_of: Callable[[str], Sequence[str]],
+        predecessors_of: Callable[[str], Sequence[str]] | None = None,
     ) -> None:
         self.params = params
         self._successors_of = successors_of
+        self._predecessors_of = predecessors_of
         self._succ_cache: dict[str, tuple[str, ...]] = {}
+        self._pred_cache: dict[str, tuple[str, ...]] = {}
         # Consecutive steps of a drive mostly share their carriageways and time step, so
         # their transitions repeat: each is computed once under an exact key of all it
         # depends on (bounded: cleared when full).
@@ -1145,12 +1184,17 @@ class LaneModel:
         return self.params.state_shape_cells
 
     def successors(self, lane_id: str) -> tuple[str, ...]:
-        hit = self._succ_cache.get(lane_id)
-        if hit is None:
-            if len(self._succ_cache) > 100_000:
-                self._succ_cache.clear()
-            hit = self._succ_cache[lane_id] = tuple(self._successors_of(lane_id))
-        return hit
+        return _cached_lookup(self._succ_cache, self._successors_of, lane_id)
+
+    def predecessors(self, lane_id: str) -> tuple[str, ...]:
+        if self._predecessors_of is None:
+            return ()
+        return _cached_lookup(self._pred_cache, self._predecessors_of, lane_id)
+
+    @property
+    def _graph(self) -> tuple[Callable, Callable | None]:
+        """``(successors, predecessors)`` as :func:`_continuations` takes them."""
+        return self.successors, None if self._predecessors_of is None else self.predecessors
 
     def emission(self, obs: LaneObservation) -> np.ndarray:
         return log_emission(obs, self.params)
@@ -1187,7 +1231,8 @@ class LaneModel:
         )
         tr = self._trans_cache.get(key)
         if tr is None:
-            lane = log_transition(ids_a, obs, dt_s, self.successors, self.params)
+            succ, pred = self._graph
+            lane = log_transition(ids_a, obs, dt_s, succ, self.params, pred)
             lane.setflags(write=False)
             tr = StepTransition(
                 lane=lane,
@@ -1209,8 +1254,9 @@ class LaneModel:
         if hit is None:
             if len(self._linked_cache) >= 20_000:
                 self._linked_cache.clear()
+            succ, pred = self._graph
             hit = self._linked_cache[key] = bool(
-                _continuations(key[0], key[1], self.successors, self.params.max_hops)
+                _continuations(key[0], key[1], succ, self.params.max_hops, pred)
             )
         return hit
 
@@ -1267,8 +1313,9 @@ class LaneModel:
             params = dataclasses.replace(
                 self.params, camera_modes=("locked",), camera_mode_prior=(1.0,)
             )
-            self._without_modes = LaneModel(params, self._successors_of)
+            self._without_modes = LaneModel(params, self._successors_of, self._predecessors_of)
             self._without_modes._succ_cache = self._succ_cache
+            self._without_modes._pred_cache = self._pred_cache
         return self._without_modes
 
     def _decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
@@ -1315,7 +1362,19 @@ class LaneModel:
 
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""
-        return lane_shift(a.lane_ids, b.lane_ids, i, j, self.successors, self.params)
+        succ, pred = self._graph
+        return lane_shift(a.lane_ids, b.lane_ids, i, j, succ, self.params, pred)
+
+
+def _cached_lookup(
+    cache: dict[str, tuple[str, ...]], lookup: Callable[[str], Sequence[str]], lane_id: str
+) -> tuple[str, ...]:
+    hit = cache.get(lane_id)
+    if hit is None:
+        if len(cache) > 100_000:
+            cache.clear()
+        hit = cache[lane_id] = tuple(lookup(lane_id))
+    return hit
 
 
 def _lane_key(obs: LaneObservation) -> tuple[tuple[str, ...], tuple[tuple[bool, bool], ...]]:

@@ -145,16 +145,30 @@ class Localization:
 
 def successors_lookup(hdmap: Any) -> Callable[[str], tuple[str, ...]]:
     """``lane_id -> successor ids`` of ``hdmap`` (``()`` for ids the map does not know)."""
+    return _lane_info_lookup(hdmap, "successors")
 
+
+def predecessors_lookup(hdmap: Any) -> Callable[[str], tuple[str, ...]]:
+    """``lane_id -> predecessor ids`` of ``hdmap`` (``()`` for ids the map does not know)."""
+    return _lane_info_lookup(hdmap, "predecessors")
+
+
+def _lane_info_lookup(hdmap: Any, field: str) -> Callable[[str], tuple[str, ...]]:
     from mapmatch.errors import MapMatchError
 
-    def successors(lane_id: str) -> tuple[str, ...]:
+    def lookup(lane_id: str) -> tuple[str, ...]:
         try:
-            return tuple(hdmap.lane_info(lane_id).successors)
+            return tuple(getattr(hdmap.lane_info(lane_id), field))
         except MapMatchError:  # an unknown id (a token of an older map) links nothing
             return ()
 
-    return successors
+    return lookup
+
+
+def lane_model_on(hdmap: Any, params: LaneModelParams) -> LaneModel:
+    """The lane model on ``hdmap``'s lane graph (successors and predecessors): the one
+    way the service, the batch path and the benches build it."""
+    return LaneModel(params, successors_lookup(hdmap), predecessors_lookup(hdmap))
 
 
 def derived_speed_mps(prior: LaneTrack | None, match: RoadMatch, t_s: float) -> float | None:
@@ -199,7 +213,7 @@ class Localizer:
         self.predictor = predictor
         self.hdmap = hdmap
         self.params = params
-        self.lane_model = LaneModel(params, successors_lookup(hdmap))
+        self.lane_model = lane_model_on(hdmap, params)
         self.calibration = (
             calibration
             if calibration is not None

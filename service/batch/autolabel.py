@@ -46,7 +46,7 @@ from mapmatch.lanemodel import LaneModel, LaneModelParams, LaneObservation
 from service.batch.errors import BatchError
 from service.batch.frames import FrameRef, iter_frames
 from service.batch.tracks import Track
-from service.localize import successors_lookup
+from service.localize import lane_model_on
 from service.settings import default_lane_model_params
 
 log = logging.getLogger(__name__)
@@ -275,7 +275,7 @@ def lane_model_for(hdmap: Any, kind: str = DEFAULT_LANE_MODEL) -> LaneModel:
     """A lane model of :data:`LANE_MODELS` on ``hdmap``."""
     if kind not in LANE_MODELS:
         raise ValueError(f"lane model must be one of {', '.join(LANE_MODELS)}, got {kind!r}")
-    return LaneModel(LANE_MODELS[kind](default_lane_model_params()), successors_lookup(hdmap))
+    return lane_model_on(hdmap, LANE_MODELS[kind](default_lane_model_params()))
 
 
 # ------------------------------------------------------------------ decisions

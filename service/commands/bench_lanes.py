@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import functools
 import itertools
 import json
 import math
@@ -344,11 +345,19 @@ def _time_long_drive(trajs, hdmap, models, args, against=None) -> dict[str, floa
         dataclasses.replace(o, camera_likelihood=_camera_guess(len(o.lanes), o.nearest_lane_index))
         for o in obs
     ]
-    contenders = dict(models)
-    if against is not None:
+    from service.localize import lane_model_on, successors_lookup
+
+    # a fresh model for every decode: its transition cache is part of the work
+    contenders: dict[str, Callable] = {
+        name: functools.partial(lane_model_on, hdmap, model.params)
+        for name, model in models.items()
+    }
+    if against is not None:  # an older LaneModel takes the successors only
         contenders.update(
             {
-                f"{name}@against": against.LaneModel(model.params, model._successors_of)
+                f"{name}@against": functools.partial(
+                    against.LaneModel, model.params, successors_lookup(hdmap)
+                )
                 for name, model in models.items()
             }
         )
@@ -359,9 +368,7 @@ def _time_long_drive(trajs, hdmap, models, args, against=None) -> dict[str, floa
             runs: dict[str, list[tuple[float, float]]] = {n: [] for n in pair}
             for _ in range(max(1, args.timing_repeats)):
                 for n in pair:
-                    # a fresh model each time: its transition cache is part of the work
-                    model = contenders[n]
-                    model = type(model)(model.params, model._successors_of)
+                    model = contenders[n]()
                     w0, c0 = time.perf_counter(), time.process_time()
                     model.decode(drive)
                     runs[n].append((time.perf_counter() - w0, time.process_time() - c0))
@@ -447,8 +454,7 @@ def _floats(text: str, what: str) -> list[float]:
 def run(args: argparse.Namespace) -> int:
     from mapmatch import HDMap
     from mapmatch.errors import MapMatchError
-    from mapmatch.lanemodel import LaneModel
-    from service.localize import successors_lookup
+    from service.localize import lane_model_on
     from service.settings import default_lane_model_params
 
     sigmas = _floats(args.sigmas, "--sigmas")
@@ -479,8 +485,7 @@ def run(args: argparse.Namespace) -> int:
             hdmap = HDMap.load(map_for(path, maps_dir))
         except (MapMatchError, OSError) as e:
             raise CommandError(f"{path.name}: {e}") from e
-        succ = successors_lookup(hdmap)
-        models = {name: LaneModel(fn(base), succ) for name, fn in VARIANTS.items()}
+        models = {name: lane_model_on(hdmap, fn(base)) for name, fn in VARIANTS.items()}
         trajs = load_trajectories(path, hdmap, args.hz)
         n_truth = sum(sum(1 for x in t.truth if x) for t in trajs)
         print(f"{path.name}: {len(trajs)} vehicles, {n_truth} fixes with a true lane", file=sys.stderr)  # fmt: skip

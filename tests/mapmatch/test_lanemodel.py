@@ -627,3 +627,48 @@ def test_lane_model__camera_one_lane_off_is_learnt_not_counted_every_frame(gnss_
     right_mode = np.mean([j == 1 for j in with_mode.path])
     assert right_v2 <= 0.1, right_v2  # it follows the camera into the right-hand lane
     assert right_mode >= 0.95, right_mode
+
+
+def _junction():
+    """An approach road A (lanes A0, A1) at a junction: straight on through the two
+    connectors Y0, Y1 into road R (R0, R1); a right turn from A1 through the one-lane
+    connector X into road P. Returns the lanes of A, Y, X, R and the predecessor lookup."""
+    a = (_Lane("A0", successors=("Y0",)), _Lane("A1", successors=("Y1", "X")))
+    y = (_Lane("Y0", successors=("R0",)), _Lane("Y1", successors=("R1",)))
+    x = (_Lane("X", successors=("P0",)),)
+    r = (_Lane("R0"), _Lane("R1"))
+    preds: dict[str, list[str]] = {}
+    for lane in a + y + x + r:
+        for s in lane.successors:
+            preds.setdefault(s, []).append(lane.id)
+    return a, y, x, r, lambda lane: tuple(preds.get(lane, ()))
+
+
+def test_lane_model__fix_on_another_turns_connector_links_through_its_siblings() -> None:
+    """The vehicle goes straight on from A1 into R1; one fix in the junction is matched
+    onto the right turn's connector X, whose successors never reach R. Through X's
+    siblings (the other successors of its predecessor A1) the lane model still knows
+    the next fixes are on R1; without the predecessors it starts the lane afresh."""
+    a, y, x, r, preds = _junction()
+    succ = _succ(a + y + x + r)
+    p = _params(jump=1e-4)
+    plain = LaneModel(p, succ)
+    model = LaneModel(p, succ, preds)
+    on_r = _obs(r, 1.0, speed=10.0)
+    assert not plain.linked(("X",), on_r) and model.linked(("X",), on_r)
+    assert plain.shift(_obs(x), on_r, 0, 1) is None and model.shift(_obs(x), on_r, 0, 1) == 0
+    np.testing.assert_allclose(np.exp(plain.transition(("X",), on_r, 1.0).lane), 0.5)
+    assert np.exp(model.transition(("X",), on_r, 1.0).lane)[0, 1] > 0.9
+    # a sibling that is itself the next carriageway links at once (X, then Y)
+    assert model.linked(("X",), _obs(y, 1.0)) and not plain.linked(("X",), _obs(y, 1.0))
+    # where successors link, siblings are not asked: A1 reaches R1 through Y1
+    np.testing.assert_array_equal(
+        model.transition(("A0", "A1"), on_r, 3.0).lane,
+        plain.transition(("A0", "A1"), on_r, 3.0).lane,
+    )
+    # the drive: sure of A1, then the fix on X, then fixes on R's lane line (no evidence)
+    steps = [_obs(a, float(t), None, 1, 0.0, 1.0, 10.0) for t in range(5)]
+    steps.append(_obs(x, 5.0, None, 0, 0.0, 3.0, 10.0))
+    steps += [_obs(r, float(t), None, 0, -1.75, 3.0, 10.0) for t in range(6, 10)]
+    assert model.decode(steps).path[6:] == (1, 1, 1, 1)
+    assert plain.decode(steps).path[6:] != (1, 1, 1, 1)
