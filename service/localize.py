@@ -509,7 +509,11 @@ class Localizer:
 
         A prior on another carriageway is carried over through the lane graph (the lane
         model links lanes by successors, so lane counts may change at merges and
-        splits); one on lanes the graph does not link to these restarts the track.
+        splits). One on lanes the graph does not link to these is stepped from all the
+        same, as the offline decode steps over such a pair of fixes: the lane starts
+        afresh (a uniform lane transition), the GNSS offset, the receiver hypothesis and
+        the camera mode carry over, so that the online step stays exactly the forward
+        step of the offline filter.
         """
         if prior is None:
             return None
@@ -518,7 +522,7 @@ class Localizer:
             return None
         if not self.lane_model.linked(prior.lane_ids, obs):
             warnings.append(
-                "track restarted: its lanes are not linked to this road in the lane graph"
+                "track's lane restarted: its lanes are not linked to this road in the lane "
+                "graph (the GNSS offset carries over)"
             )
-            return None
         return prior

@@ -407,10 +407,11 @@ def test_lane_model__online_steps_equal_offline_filter(params) -> None:
     rng = np.random.default_rng(3)
     a = (_Lane("a0", successors=("b1",)), _Lane("a1", successors=("b2",)))
     b = (_Lane("b0"), _Lane("b1"), _Lane("b2", can_change_left=False))
-    model = LaneModel(params, _succ(a + b))
+    c = (_Lane("c0", width_m=3.0), _Lane("c1", width_m=3.8))  # not linked to b
+    model = LaneModel(params, _succ(a + b + c))
     steps = []
-    for k in range(12):
-        lanes = a if k < 5 else b
+    for k in range(16):
+        lanes = a if k < 5 else b if k < 12 else c
         cam = rng.dirichlet(np.ones(len(lanes)))
         steps.append(
             replace(

@@ -155,19 +155,44 @@ def test_localizer__fix_outside_the_map_bounds_says_so(localizer):
     assert any("no road matched" in w for w in res.warnings)
 
 
-def test_localizer__track_on_unlinked_lanes_restarts_with_a_warning(localizer):
+def test_localizer__track_on_unlinked_lanes_restarts_its_lane_with_a_warning(localizer):
     from service.track_token import LaneTrack
 
     res = localizer.localize(_prediction("left", 0), _fix(0.0))
     stale = LaneTrack("gone", ("no-such-lane",), (1.0,), 0.0, localizer.map_id)
     again = localizer.localize(_prediction("left", 0), _fix(0.1), prior=stale)
-    assert any("track restarted" in w for w in again.warnings)
+    assert any("track's lane restarted" in w for w in again.warnings)
     assert again.lane.probs_from_left == pytest.approx(res.lane.probs_from_left)
     other = LaneTrack("r", res.track.lane_ids, res.track.probs_from_left, 0.0, "other-map")
     assert any(
         "another map" in w
         for w in localizer.localize(_prediction("left", 0), _fix(0.1), prior=other).warnings
     )
+
+
+def test_localizer__track_on_unlinked_lanes_carries_its_gnss_offset(predictor, hdmap):
+    """Online, a track whose lanes the graph does not link to the matched road steps
+    through the uniform lane transition, its GNSS offset and receiver hypothesis carried
+    over: exactly the lane model's forward step, as the offline decode takes it."""
+    import numpy as np
+
+    from service.batch.autolabel import LANE_MODELS
+    from service.localize import Localizer
+    from service.settings import default_lane_model_params
+    from service.track_token import LaneTrack
+
+    loc = Localizer(predictor, hdmap, params=LANE_MODELS["offset"](default_lane_model_params()))
+    s, b = loc.lane_model.cells
+    state = np.zeros((s, b, 1))
+    state[:, 0, 0] = 1.0 / s  # sure the fixes lie far right of the vehicle (lowest cell)
+    stale = LaneTrack("gone", ("no-such-lane",), (1.0,), 0.0, loc.map_id, state=state)
+    fresh = loc.localize(_prediction("left", 0), _fix(1.0))
+    again = loc.localize(_prediction("left", 0), _fix(1.0), prior=stale)
+    assert any("track's lane restarted" in w for w in again.warnings)
+    want = loc.lane_model.step(state, stale.lane_ids, 0.0, again.observation)
+    np.testing.assert_allclose(again.track.state, want, rtol=1e-6, atol=1e-9)
+    # the carried offset moves the lane posterior (a fresh track knows no offset)
+    assert again.lane.probs_from_left != pytest.approx(fresh.lane.probs_from_left, abs=1e-3)
 
 
 def test_localizer__rejected_frame_counts_by_its_likelihood_out_of_domain_not_at_all(localizer):
