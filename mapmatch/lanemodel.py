@@ -92,9 +92,14 @@ Transition between two steps ``dt_s`` apart, the product of four independent par
   of the previous one comes from the lane graph: the same lane id, or a successor within
   ``max_hops`` steps, so lane counts change at merges and splits; lanes without a
   continuation (a lane that ends) are placed by their nearest neighbour that has one.
-  Carriageways that the graph does not link get a uniform lane transition (the offset and
-  the scale still carry over: they belong to the receiver). A share ``jump`` of every row
-  is spread over all lanes so that a wrong match can never dead-end the chain.
+  When no lane of the previous carriageway continues so, its lanes continue through
+  their siblings, the other successors of their predecessors (:func:`_continuations`): a
+  fix matched onto the connector of another turn at a junction, whose successors lead
+  elsewhere, is followed by fixes on the road its sibling connector enters.
+  Carriageways that the graph does not link even so get a uniform lane transition (the
+  offset, the scale and the camera mode still carry over: they belong to the receiver
+  and the camera, online and offline alike). A share ``jump`` of every row is spread
+  over all lanes so that a wrong match can never dead-end the chain.
 
 A slow drift of the fixes across a lane line reads as offset drift, while a lane change
 (a few metres in a few seconds) does not.
@@ -104,16 +109,19 @@ the camera always locked (``("locked",)``) the model is the independent-fix lane
 replaced, arithmetic for arithmetic (a test checks it), and the service's default
 (``service/settings.py``). The offset, the scales and the camera modes together
 (``service.batch.autolabel.LANE_MODELS["camera"]``) beat it on drives over the training
-maps where they were chosen, but not on the reserved maps, and cost 30x the decode time
-with frames (``docs/BENCHMARKS.md``, "Lane model v2: the camera's persistent error"), so
-the settings turn them on and the defaults leave them off.
+maps where they were chosen, but not on the reserved maps, and cost several times v1's
+decode time (``docs/BENCHMARKS.md``, "Lane model v2: the camera's persistent error" and
+its "Session 4" decode times), so the settings turn them on and the defaults leave them
+off.
 
 Offline (:meth:`LaneModel.decode`): forward-backward over the joint gives each step's lane
 posterior; the lane answered is its maximum. A chain without any frame is decoded with
 the camera mode summed out beforehand (it then keeps its prior at every step, so the
 posteriors are the same at 1/C of the work). Viterbi over the joint is computed too, but
 its single best path commits to one offset history and answers worse (see
-:class:`DecodedChain`).
+:class:`DecodedChain`). The recursions run step by step on each step's small arrays, the
+offset and mode transitions as matrix products; Viterbi keeps only maxima and recomputes
+the arguments along the one path it traces back (:func:`viterbi`).
 
 The online step (:meth:`LaneModel.step`) is exactly the forward recursion of the offline
 filter: the same emission and transition arrays, normalised at every step.
