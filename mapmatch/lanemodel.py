@@ -1090,9 +1090,11 @@ def forward_backward(
 
 #: Most cells ``S x B`` of a state for which a chain's per-step normalisations run as
 #: whole-chain passes over ``(S, B, sum L_t)``: they save a few NumPy calls per step,
-#: but concatenating copies every step's ``S x B`` rows of a few lanes each, which costs
-#: more than the calls once a state has more than a few cells (a one-hour drive: 30 %
-#: faster for v1's single cell, 3x slower for v2's 75, docs/BENCHMARKS.md).
+#: which is where a one-cell state's time goes, but concatenating the steps copies each
+#: step's ``S x B`` rows of a few lanes apiece, which for larger states costs more than
+#: the calls it saves (v2's 75 cells and the camera modes' 225 decode faster step by
+#: step: ``lanenav bench lanes --timing-only --timing-against
+#: tests/mapmatch/reference_lanemodel_e96da97.py``, docs/BENCHMARKS.md).
 _WHOLE_CHAIN_CELLS = 4
 
 
