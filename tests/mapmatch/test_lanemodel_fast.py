@@ -15,7 +15,14 @@ import pytest
 
 from mapmatch import GnssFix, HDMap
 from mapmatch.demo_map import demo_map_path
-from mapmatch.lanemodel import LaneModel, LaneObservation, log_emission, log_emissions
+from mapmatch.lanemodel import (
+    LaneModel,
+    LaneObservation,
+    StepTransition,
+    log_emission,
+    log_emissions,
+    viterbi,
+)
 from tests.mapmatch import reference_lanemodel as ref
 from tests.mapmatch import reference_lanemodel_e96da97 as before
 from tests.mapmatch.conftest import SHARED, need
@@ -109,6 +116,35 @@ def test_decode__equals_the_e96da97_code_on_code_built_chains(params) -> None:
     model = LaneModel(params, _succ(lanes))
     for chain in (steps, _framed(steps, rng), [replace(o, camera_likelihood=None) for o in steps]):
         assert_same_decode(model.decode(chain), _before(model).decode(chain))
+
+
+@pytest.mark.parametrize("modes", [1, 3])
+def test_viterbi__breaks_ties_as_the_e96da97_code(modes) -> None:
+    """Equal emissions and transitions with repeated values: every state ties somewhere,
+    and the traceback that recomputes the arguments must pick the first of them, as
+    keeping every ``argmax`` did."""
+    from tests.mapmatch.test_lanemodel import _random_chain
+
+    rng = np.random.default_rng(6)
+    sizes = [2, 3, 3, 1, 2, 4, 3]
+    emit, trans, init = _random_chain(rng, sizes, s=2, b=5, modes=modes)
+    for rounded in (False, True):
+        if rounded:  # few distinct values: ties in every maximum
+            emit = [np.round(e, 1) for e in emit]
+            trans = [
+                before.StepTransition(
+                    np.round(t.lane, 1), np.round(t.offset, 1), np.round(t.mode, 1)
+                )
+                for t in trans
+            ]
+            init = np.zeros_like(init)
+        flat = [np.zeros_like(e) for e in emit]
+        for chain in (emit, flat):
+            tr = [StepTransition(t.lane, t.offset, t.mode) for t in trans]
+            path, best = viterbi(chain, tr, init)
+            want, want_best = before.viterbi(chain, trans, init)
+            assert path.tolist() == want.tolist()
+            assert best == want_best
 
 
 @pytest.mark.parametrize("params", [_params(jump=1e-4, camera_floor=1e-3), _offset_params(), _camera_params()], ids=["v1", "v2", "camera"])  # fmt: skip
