@@ -106,8 +106,8 @@ class Settings(BaseSettings):
     #: white prior 0.5) with the camera modes (locked/left/right, 0.98/0.01/0.01, 3 s)
     #: is ``service.batch.autolabel.LANE_MODELS["camera"]``: it beat v1 on drives over
     #: the training maps but lost to it on the reserved maps at sigma 2.5 and 5 m, and
-    #: decodes an hour of frames 30x slower (docs/BENCHMARKS.md, "Lane model v2: the
-    #: camera's persistent error"), so it stays opt-in.
+    #: decodes an hour of frames several times slower (docs/BENCHMARKS.md, "Lane model
+    #: v2: the camera's persistent error" and its "Session 4"), so it stays opt-in.
     gnss_offset_share: float = Field(0.0, ge=0.0, lt=1.0)
     #: Time constant of the offset's Gauss-Markov drift, s.
     gnss_offset_tau_s: float = Field(30.0, gt=0.0)
