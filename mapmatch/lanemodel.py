@@ -741,7 +741,10 @@ def _continuations(
     ``ids_a`` does, each continues through its siblings instead (the other successors of
     its predecessors, given ``predecessors_of``): a fix matched onto the connector of
     another turn at a junction (a one-lane road of its own) is followed by fixes on the
-    road the vehicle really entered, which only the sibling connector leads to.
+    road the vehicle really entered, which only the sibling connector leads to. A
+    sibling link counts only where it names one lane: siblings that fan out over several
+    lanes of ``ids_b`` (a turn into every lane of a road) say nothing of which one, and
+    picking the nearest by position would favour the leftmost.
     """
     out = _reach(ids_a, ids_b, lambda lane: (lane,), successors_of, max_hops)
     if out or predecessors_of is None:
@@ -750,7 +753,7 @@ def _continuations(
     def siblings(lane: str) -> list[str]:
         return [s for p in predecessors_of(lane) for s in successors_of(p) if s != lane]
 
-    return _reach(ids_a, ids_b, siblings, successors_of, max_hops)
+    return _reach(ids_a, ids_b, siblings, successors_of, max_hops, unique=True)
 
 
 def _reach(
@@ -759,10 +762,12 @@ def _reach(
     start: Callable[[str], Sequence[str]],
     successors_of: Callable[[str], Sequence[str]],
     max_hops: int,
+    unique: bool = False,
 ) -> dict[int, int]:
     """:func:`_continuations` from the lanes ``start(lane)`` of each lane of ``ids_a``:
     the nearest (in position) lane of ``ids_b`` among the first ones reached, breadth
-    first through successors, within ``max_hops`` hops."""
+    first through successors, within ``max_hops`` hops; with ``unique``, only where the
+    first ones reached are one lane."""
     where_b = {lane: j for j, lane in enumerate(ids_b)}
     out: dict[int, int] = {}
     for i, lane in enumerate(ids_a):
@@ -771,7 +776,8 @@ def _reach(
         for _hop in range(max_hops + 1):
             hit = [where_b[x] for x in frontier if x in where_b]
             if hit:
-                out[i] = min(hit, key=lambda j, i=i: abs(j - i))
+                if not unique or len(set(hit)) == 1:
+                    out[i] = min(hit, key=lambda j, i=i: abs(j - i))
                 break
             nxt = []
             for x in frontier:

@@ -673,3 +673,19 @@ def test_lane_model__fix_on_another_turns_connector_links_through_its_siblings()
     steps += [_obs(r, float(t), None, 0, -1.75, 3.0, 10.0) for t in range(6, 10)]
     assert model.decode(steps).path[6:] == (1, 1, 1, 1)
     assert plain.decode(steps).path[6:] != (1, 1, 1, 1)
+
+
+def test_lane_model__siblings_fanning_over_several_lanes_link_nothing() -> None:
+    """A one-lane road B0 turns into every lane of road R (connectors F0, F1) and right
+    into P (connector X). A fix on X, then fixes on R: X's siblings reach both lanes of
+    R, so they say nothing of which one; the lane starts afresh as without siblings
+    (picking the nearest by position would always favour R0)."""
+    b = (_Lane("B0", successors=("F0", "F1", "X")),)
+    fan = (_Lane("F0", successors=("R0",)), _Lane("F1", successors=("R1",)))
+    x = (_Lane("X", successors=("P0",)),)
+    r = (_Lane("R0"), _Lane("R1"))
+    preds = {"F0": ("B0",), "F1": ("B0",), "X": ("B0",), "R0": ("F0",), "R1": ("F1",)}
+    model = LaneModel(_params(jump=1e-4), _succ(b + fan + x + r), lambda k: preds.get(k, ()))
+    on_r = _obs(r, 1.0, speed=10.0)
+    assert not model.linked(("X",), on_r)
+    np.testing.assert_allclose(np.exp(model.transition(("X",), on_r, 1.0).lane), 0.5)
