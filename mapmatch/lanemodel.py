@@ -95,7 +95,8 @@ Transition between two steps ``dt_s`` apart, the product of four independent par
   When no lane of the previous carriageway continues so, its lanes continue through
   their siblings, the other successors of their predecessors (:func:`_continuations`): a
   fix matched onto the connector of another turn at a junction, whose successors lead
-  elsewhere, is followed by fixes on the road its sibling connector enters.
+  elsewhere, is followed by fixes on the road its sibling connector enters (only where
+  the siblings name one lane of it: a fan into every lane says nothing of which).
   Carriageways that the graph does not link even so get a uniform lane transition (the
   offset, the scale and the camera mode still carry over: they belong to the receiver
   and the camera, online and offline alike). A share ``jump`` of every row is spread
