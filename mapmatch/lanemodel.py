@@ -903,16 +903,10 @@ def _check(log_emit: Sequence[np.ndarray], trans: Sequence[StepTransition]) -> N
             raise ValueError(f"transition {t} has mode shape {tr.mode.shape}")
 
 
-def _by_mode(prob: np.ndarray, modes: int) -> np.ndarray:
-    """``(S, B, L)`` as ``(C, G, B, L)`` (a view: the state is mode-major)."""
-    s, b, n = prob.shape
-    return prob.reshape(modes, s // modes, b, n)
-
-
 def _predict(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """``(S, B, L_b)`` probability after one transition from ``prob`` ``(S, B, L_a)``."""
     # Plain matrix products on reshaped views: BLAS-backed, where ``einsum`` of such
-    # small operands loops in Python-visible C at ten times the cost.
+    # small operands runs its generic loop at about ten times the cost.
     out = prob @ tr.lane_p  # (S, B, L_b)
     if not tr.offset_stays:  # else times exactly 1
         out = np.matmul(tr.offset_p.T, out)  # sum_z P(y | z) out[s, z, j]
