@@ -92,9 +92,15 @@ Transition between two steps ``dt_s`` apart, the product of four independent par
   of the previous one comes from the lane graph: the same lane id, or a successor within
   ``max_hops`` steps, so lane counts change at merges and splits; lanes without a
   continuation (a lane that ends) are placed by their nearest neighbour that has one.
-  Carriageways that the graph does not link get a uniform lane transition (the offset and
-  the scale still carry over: they belong to the receiver). A share ``jump`` of every row
-  is spread over all lanes so that a wrong match can never dead-end the chain.
+  When no lane of the previous carriageway continues so, its lanes continue through
+  their siblings, the other successors of their predecessors (:func:`_continuations`): a
+  fix matched onto the connector of another turn at a junction, whose successors lead
+  elsewhere, is followed by fixes on the road its sibling connector enters (only where
+  the siblings name one lane of it: a fan into every lane says nothing of which).
+  Carriageways that the graph does not link even so get a uniform lane transition (the
+  offset, the scale and the camera mode still carry over: they belong to the receiver
+  and the camera, online and offline alike). A share ``jump`` of every row is spread
+  over all lanes so that a wrong match can never dead-end the chain.
 
 A slow drift of the fixes across a lane line reads as offset drift, while a lane change
 (a few metres in a few seconds) does not.
@@ -104,16 +110,19 @@ the camera always locked (``("locked",)``) the model is the independent-fix lane
 replaced, arithmetic for arithmetic (a test checks it), and the service's default
 (``service/settings.py``). The offset, the scales and the camera modes together
 (``service.batch.autolabel.LANE_MODELS["camera"]``) beat it on drives over the training
-maps where they were chosen, but not on the reserved maps, and cost 30x the decode time
-with frames (``docs/BENCHMARKS.md``, "Lane model v2: the camera's persistent error"), so
-the settings turn them on and the defaults leave them off.
+maps where they were chosen, but not on the reserved maps, and cost several times v1's
+decode time (``docs/BENCHMARKS.md``, "Lane model v2: the camera's persistent error" and
+its "Session 4" decode times), so the settings turn them on and the defaults leave them
+off.
 
 Offline (:meth:`LaneModel.decode`): forward-backward over the joint gives each step's lane
 posterior; the lane answered is its maximum. A chain without any frame is decoded with
 the camera mode summed out beforehand (it then keeps its prior at every step, so the
 posteriors are the same at 1/C of the work). Viterbi over the joint is computed too, but
 its single best path commits to one offset history and answers worse (see
-:class:`DecodedChain`).
+:class:`DecodedChain`). The recursions run step by step on each step's small arrays, the
+offset and mode transitions as matrix products; Viterbi keeps only maxima and recomputes
+the arguments along the one path it traces back (:func:`viterbi`).
 
 The online step (:meth:`LaneModel.step`) is exactly the forward recursion of the offline
 filter: the same emission and transition arrays, normalised at every step.
@@ -725,16 +734,51 @@ def _continuations(
     ids_b: Sequence[str],
     successors_of: Callable[[str], Sequence[str]],
     max_hops: int,
+    predecessors_of: Callable[[str], Sequence[str]] | None = None,
 ) -> dict[int, int]:
-    """Index in ``ids_b`` of the lane that continues each lane of ``ids_a`` (if any)."""
+    """Index in ``ids_b`` of the lane that continues each lane of ``ids_a`` (if any).
+
+    A lane continues through its successors, up to ``max_hops`` of them. When no lane of
+    ``ids_a`` does, each continues through its siblings instead (the other successors of
+    its predecessors, given ``predecessors_of``): a fix matched onto the connector of
+    another turn at a junction (a one-lane road of its own) is followed by fixes on the
+    road the vehicle really entered, which only the sibling connector leads to. A
+    sibling link counts only where it names one lane: siblings that fan out over several
+    lanes of ``ids_b`` (a turn into every lane of a road) say nothing of which one, and
+    picking the nearest by position would favour the leftmost.
+    """
+    out = _reach(ids_a, ids_b, lambda lane: (lane,), successors_of, max_hops)
+    if out or predecessors_of is None:
+        return out
+
+    def siblings(lane: str) -> list[str]:
+        return [s for p in predecessors_of(lane) for s in successors_of(p) if s != lane]
+
+    return _reach(ids_a, ids_b, siblings, successors_of, max_hops, unique=True)
+
+
+def _reach(
+    ids_a: Sequence[str],
+    ids_b: Sequence[str],
+    start: Callable[[str], Sequence[str]],
+    successors_of: Callable[[str], Sequence[str]],
+    max_hops: int,
+    unique: bool = False,
+) -> dict[int, int]:
+    """:func:`_continuations` from the lanes ``start(lane)`` of each lane of ``ids_a``:
+    the nearest (in position) lane of ``ids_b`` among the first ones reached, breadth
+    first through successors, within ``max_hops`` hops; with ``unique``, only where the
+    first ones reached are one lane."""
     where_b = {lane: j for j, lane in enumerate(ids_b)}
     out: dict[int, int] = {}
     for i, lane in enumerate(ids_a):
-        frontier, seen = [lane], {lane}
+        frontier = list(dict.fromkeys(start(lane)))
+        seen = {lane, *frontier}
         for _hop in range(max_hops + 1):
             hit = [where_b[x] for x in frontier if x in where_b]
             if hit:
-                out[i] = min(hit, key=lambda j, i=i: abs(j - i))
+                if not unique or len(set(hit)) == 1:
+                    out[i] = min(hit, key=lambda j, i=i: abs(j - i))
                 break
             nxt = []
             for x in frontier:
@@ -779,10 +823,11 @@ def lane_shift(
     j: int,
     successors_of: Callable[[str], Sequence[str]],
     params: LaneModelParams,
+    predecessors_of: Callable[[str], Sequence[str]] | None = None,
 ) -> int | None:
     """Lanes moved sideways (> 0: to the right) from lane ``i`` of carriageway ``ids_a``
     to lane ``j`` of ``ids_b``; None when the lane graph does not link them."""
-    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops)
+    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops, predecessors_of)
     return j - _expected_index(cont, i) if cont else None
 
 
@@ -792,13 +837,15 @@ def log_transition(
     dt_s: float,
     successors_of: Callable[[str], Sequence[str]],
     params: LaneModelParams,
+    predecessors_of: Callable[[str], Sequence[str]] | None = None,
 ) -> np.ndarray:
     """Log lane transition ``(len(ids_a), len(obs_b.lanes))`` from the previous step's
-    lanes (by id) to the current carriageway; rows sum to 1 in probability."""
+    lanes (by id) to the current carriageway; rows sum to 1 in probability. Lanes link
+    as :func:`_continuations` says (through siblings given ``predecessors_of``)."""
     lanes_b = obs_b.lanes
     ids_b = obs_b.lane_ids
     na, nb = len(ids_a), len(ids_b)
-    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops)
+    cont = _continuations(ids_a, ids_b, successors_of, params.max_hops, predecessors_of)
     if not cont:
         return np.full((na, nb), -math.log(nb))  # unrelated carriageways
     # no move spans more than both carriageways' lanes (expected indices of lanes that
@@ -856,20 +903,16 @@ def _check(log_emit: Sequence[np.ndarray], trans: Sequence[StepTransition]) -> N
             raise ValueError(f"transition {t} has mode shape {tr.mode.shape}")
 
 
-def _by_mode(prob: np.ndarray, modes: int) -> np.ndarray:
-    """``(S, B, L)`` as ``(C, G, B, L)`` (a view: the state is mode-major)."""
-    s, b, n = prob.shape
-    return prob.reshape(modes, s // modes, b, n)
-
-
 def _predict(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """``(S, B, L_b)`` probability after one transition from ``prob`` ``(S, B, L_a)``."""
+    # Plain matrix products on reshaped views: BLAS-backed, where ``einsum`` of such
+    # small operands runs its generic loop at about ten times the cost.
     out = prob @ tr.lane_p  # (S, B, L_b)
     if not tr.offset_stays:  # else times exactly 1
-        out = np.einsum("szj,zy->syj", out, tr.offset_p)
+        out = np.matmul(tr.offset_p.T, out)  # sum_z P(y | z) out[s, z, j]
     if not tr.mode_stays:
         c = tr.mode_p.shape[0]
-        out = np.einsum("cgzj,cd->dgzj", _by_mode(out, c), tr.mode_p).reshape(out.shape)
+        out = (tr.mode_p.T @ out.reshape(c, -1)).reshape(out.shape)  # (C, G B L_b)
     return out
 
 
@@ -877,8 +920,8 @@ def _retro(prob: np.ndarray, tr: StepTransition) -> np.ndarray:
     """The backward contraction: ``(S, B, L_a)`` from ``prob`` ``(S, B, L_b)``."""
     if not tr.mode_stays:
         c = tr.mode_p.shape[0]
-        prob = np.einsum("cd,dgzj->cgzj", tr.mode_p, _by_mode(prob, c)).reshape(prob.shape)
-    cells = prob if tr.offset_stays else np.einsum("zy,syj->szj", tr.offset_p, prob)
+        prob = (tr.mode_p @ prob.reshape(c, -1)).reshape(prob.shape)
+    cells = prob if tr.offset_stays else np.matmul(tr.offset_p, prob)
     return cells @ tr.lane_p.T
 
 
@@ -898,41 +941,71 @@ def viterbi(
 
     The maximum over the previous state ``(c, z, i)`` separates like the sum does: first
     over the lane ``i`` for each hypothesis and cell, then over the cell ``z``, then over
-    the camera mode ``c``. Ties go to the lower index.
+    the camera mode ``c``. Ties go to the lower index (of ``(s, z, j)`` at the last step).
+
+    The forward pass keeps only maxima, in a ``(S, L, B)`` layout (the lane before the
+    cell, so that every reduction runs over an outer axis of contiguous rows, which NumPy
+    vectorises); the traceback finds the arguments of the maxima along the one path it
+    follows, from the same sums (:func:`_viterbi_back`), so it picks what keeping every
+    argument would have, at a fraction of the work.
     """
     _check(log_emit, trans)
-    delta = np.asarray(log_init, float) + log_emit[0]  # (S, B, L)
-    back: list[tuple[np.ndarray, np.ndarray | None, np.ndarray | None]] = []
+    delta = (np.asarray(log_init, float) + log_emit[0]).transpose(0, 2, 1)  # (S, L, B)
+    kept: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for t, tr in enumerate(trans):
-        by_lane = delta[:, :, :, None] + tr.lane[None, None]  # (S, B, La, Lb)
-        arg_i = np.argmax(by_lane, axis=2)  # (S, B, Lb)
-        delta = by_lane.max(axis=2)  # the values at arg_i
-        arg_z = arg_c = None
-        if not tr.offset_stays:  # else one cell, + log 1: it stays
-            by_cell = delta[:, :, None, :] + tr.offset[None, :, :, None]  # (S, B, B', Lb)
-            arg_z = np.argmax(by_cell, axis=1)  # (S, B', Lb)
-            delta = by_cell.max(axis=1)
-        if not tr.mode_stays:
-            c = tr.mode.shape[0]
-            by_mode = _by_mode(delta, c)[:, None] + tr.mode[:, :, None, None, None]
-            arg_c = np.argmax(by_mode, axis=0)  # (C', G, B', Lb)
-            delta = by_mode.max(axis=0).reshape(delta.shape)
-        delta = delta + log_emit[t + 1]
-        back.append((arg_i, arg_z, arg_c))
-    s, z, j = np.unravel_index(int(np.argmax(delta)), delta.shape)
-    best = float(delta[s, z, j])
+        after_lane, after_cell, after_mode = _viterbi_forward(delta, tr)
+        kept.append((delta, after_lane, after_cell))
+        delta = after_mode + log_emit[t + 1].transpose(0, 2, 1)
+    last = delta.transpose(0, 2, 1)  # (S, B, L): its C order breaks the ties
+    s, z, j = (int(x) for x in np.unravel_index(int(np.argmax(last)), last.shape))
+    best = float(last[s, z, j])
     path = np.empty(len(log_emit), dtype=np.int64)
     path[-1] = j
-    for t in range(len(back) - 1, -1, -1):
-        arg_i, arg_z, arg_c = back[t]
-        if arg_c is not None:
-            g_count = arg_c.shape[1]
-            s = int(arg_c[s // g_count, s % g_count, z, j]) * g_count + s % g_count
-        if arg_z is not None:
-            z = arg_z[s, z, j]
-        j = arg_i[s, z, j]
+    for t in range(len(trans) - 1, -1, -1):
+        s, z, j = _viterbi_back(*kept[t], trans[t], s, z, j)
         path[t] = j
     return path, best
+
+
+def _viterbi_forward(
+    delta: np.ndarray, tr: StepTransition
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The best log joint of each state ``(S, L_b, B)`` after the transition from
+    ``delta`` ``(S, L_a, B)`` (before the emission), and the two partial maxima on the
+    way: over the previous lane, then also over the previous cell."""
+    # (S, La, Lb, B) reduced over the previous lane
+    after_lane = (delta[:, :, None, :] + tr.lane[None, :, :, None]).max(axis=1)
+    after_cell = after_lane
+    if not tr.offset_stays:  # else one cell, + log 1: it stays
+        # (S, Lb, B, B') reduced over the previous cell
+        after_cell = (after_lane[:, :, :, None] + tr.offset[None, None]).max(axis=2)
+    if tr.mode_stays:
+        return after_lane, after_cell, after_cell
+    c = tr.mode.shape[0]
+    s, lb, b = after_cell.shape
+    # (C, C', G, Lb, B') reduced over the previous mode
+    by_mode = after_cell.reshape(c, 1, s // c, lb, b) + tr.mode[:, :, None, None, None]
+    return after_lane, after_cell, by_mode.max(axis=0).reshape(s, lb, b)
+
+
+def _viterbi_back(
+    delta: np.ndarray,
+    after_lane: np.ndarray,
+    after_cell: np.ndarray,
+    tr: StepTransition,
+    s: int,
+    y: int,
+    j: int,
+) -> tuple[int, int, int]:
+    """The state ``(s, z, i)`` at the step of ``delta`` from which the best path reaches
+    ``(s, y, j)`` over ``tr``: the arguments of :func:`_viterbi_forward`'s maxima at that
+    one state, recomputed from the same sums (first index on ties, as ``argmax``)."""
+    if not tr.mode_stays:  # the modes c of the same receiver hypothesis g reach (c', g)
+        g_count = delta.shape[0] // tr.mode.shape[0]
+        g = s % g_count
+        s = int(np.argmax(after_cell[g::g_count, j, y] + tr.mode[:, s // g_count])) * g_count + g
+    z = 0 if tr.offset_stays else int(np.argmax(after_lane[s, j] + tr.offset[:, y]))
+    return s, z, int(np.argmax(delta[s, :, z] + tr.lane[:, j]))
 
 
 def _forward(pred: np.ndarray, log_emit: np.ndarray) -> tuple[np.ndarray, float]:
@@ -987,11 +1060,21 @@ def forward_backward(
     recursions in probability space (no underflow however long the chain).
     """
     _check(log_emit, trans)
+    whole = _whole_chain(log_emit[0])
     filt: list[np.ndarray] = []
-    emit, peaks = _normalised_exps(log_emit)  # used again by the backward pass
     log_z = 0.0
-    for t in range(len(log_emit)):
-        pred = np.exp(np.asarray(log_init, float)) if t == 0 else _predict(filt[-1], trans[t - 1])
+    if whole:
+        emit, peaks = _normalised_exps(log_emit)
+    else:
+        emit, peaks = [], []
+    pred = np.exp(np.asarray(log_init, float))
+    for t, log_e in enumerate(log_emit):
+        if t:
+            pred = _predict(filt[-1], trans[t - 1])
+        if not whole:  # emit[t] = exp(log_emit[t] - its peak), used again going back
+            e, peak = _normalised_exp(np.asarray(log_e, dtype=np.float64))
+            emit.append(e)
+            peaks.append(peak)
         post_t, log_c = _forward_scaled(pred, emit[t], peaks[t])
         filt.append(post_t)
         log_z += log_c
@@ -1001,9 +1084,24 @@ def forward_backward(
         beta /= max(float(beta.max()), 1e-300)
         betas.append(beta)
     betas.reverse()
-    # filt * beta of every step normalised in one pass; the last step is filt itself
-    post = _normalised_steps(filt[:-1], betas[:-1]) + [filt[-1]]
+    # filt * beta of every step, normalised; the last step is filt itself
+    post = _normalised_steps(filt[:-1], betas[:-1], whole) + [filt[-1]]
     return post, log_z, filt
+
+
+#: Most cells ``S x B`` of a state for which a chain's per-step normalisations run as
+#: whole-chain passes over ``(S, B, sum L_t)``: they save a few NumPy calls per step,
+#: which is where a one-cell state's time goes, but concatenating the steps copies each
+#: step's ``S x B`` rows of a few lanes apiece, which for larger states costs more than
+#: the calls it saves (v2's 75 cells and the camera modes' 225 decode faster step by
+#: step: ``lanenav bench lanes --timing-only --timing-against
+#: tests/mapmatch/reference_lanemodel_e96da97.py``, docs/BENCHMARKS.md).
+_WHOLE_CHAIN_CELLS = 4
+
+
+def _whole_chain(state: np.ndarray) -> bool:
+    s, b = np.shape(state)[:2]
+    return s * b <= _WHOLE_CHAIN_CELLS
 
 
 def _concat_steps(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, list[int], np.ndarray]:
@@ -1016,23 +1114,22 @@ def _split_steps(flat: np.ndarray, sizes: list[int], ends: np.ndarray) -> list[n
     return [flat[..., b - n : b] for b, n in zip(ends.tolist(), sizes, strict=True)]
 
 
-def _normalised_steps(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """``a[t] * b[t] / sum(a[t] * b[t])`` for every step ``t``, in whole-chain passes."""
+def _normalised_steps(
+    a: Sequence[np.ndarray], b: Sequence[np.ndarray], whole: bool
+) -> list[np.ndarray]:
+    """``a[t] * b[t] / sum(a[t] * b[t])`` for every step ``t``: in whole-chain passes
+    when ``whole``, else step by step."""
     if not a:
         return []
+    if not whole:
+        out = [x * y for x, y in zip(a, b, strict=True)]
+        for p in out:
+            p /= p.sum()
+        return out
     fa, sizes, ends = _concat_steps(a)
     p = fa * np.concatenate(b, axis=2)
     totals = np.add.reduceat(p.sum(axis=(0, 1)), ends - sizes)
     return _split_steps(p / np.repeat(totals, sizes), sizes, ends)
-
-
-def lane_marginals(joints: Sequence[np.ndarray]) -> list[np.ndarray]:
-    """:func:`lane_marginal` of every step of a chain, in whole-chain passes."""
-    if not joints:
-        return []
-    flat, sizes, ends = _concat_steps([np.asarray(j, dtype=np.float64) for j in joints])
-    p = flat.sum(axis=(0, 1))  # (K,)
-    return _split_steps(p / np.repeat(np.add.reduceat(p, ends - sizes), sizes), sizes, ends)
 
 
 def _normalised_exps(log_emit: Sequence[np.ndarray]) -> tuple[list[np.ndarray], list[float]]:
@@ -1044,6 +1141,24 @@ def _normalised_exps(log_emit: Sequence[np.ndarray]) -> tuple[list[np.ndarray], 
     return _split_steps(e, sizes, ends), peaks.tolist()
 
 
+def lane_marginals(joints: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """:func:`lane_marginal` of every step of a chain: the lane sums of all steps (from
+    the whole chain at once for small states, see :data:`_WHOLE_CHAIN_CELLS`), then
+    normalised in one pass."""
+    if not joints:
+        return []
+    joints = [np.asarray(j, dtype=np.float64) for j in joints]
+    if _whole_chain(joints[0]):
+        flat, sizes, ends = _concat_steps(joints)
+        p = flat.sum(axis=(0, 1))  # (K,)
+    else:
+        sums = [j.sum(axis=(0, 1)) for j in joints]
+        sizes = [len(x) for x in sums]
+        ends = np.cumsum(sizes)
+        p = np.concatenate(sums)
+    return _split_steps(p / np.repeat(np.add.reduceat(p, ends - sizes), sizes), sizes, ends)
+
+
 # ------------------------------------------------------------------ the model
 
 
@@ -1051,15 +1166,22 @@ class LaneModel:
     """The lane HMM on one map: parameters plus the lane graph's successor lookup.
 
     ``successors_of(lane_id)`` gives the ids that follow a lane (``HDMap.lane_info``);
-    it must answer ``()`` for ids it does not know.
+    it must answer ``()`` for ids it does not know. ``predecessors_of`` likewise the ids
+    that precede it; with it, a carriageway that no successor links to the next is
+    linked through its siblings (:func:`_continuations`), without it not at all.
     """
 
     def __init__(
-        self, params: LaneModelParams, successors_of: Callable[[str], Sequence[str]]
+        self,
+        params: LaneModelParams,
+        successors_of: Callable[[str], Sequence[str]],
+        predecessors_of: Callable[[str], Sequence[str]] | None = None,
     ) -> None:
         self.params = params
         self._successors_of = successors_of
+        self._predecessors_of = predecessors_of
         self._succ_cache: dict[str, tuple[str, ...]] = {}
+        self._pred_cache: dict[str, tuple[str, ...]] = {}
         # Consecutive steps of a drive mostly share their carriageways and time step, so
         # their transitions repeat: each is computed once under an exact key of all it
         # depends on (bounded: cleared when full).
@@ -1073,12 +1195,17 @@ class LaneModel:
         return self.params.state_shape_cells
 
     def successors(self, lane_id: str) -> tuple[str, ...]:
-        hit = self._succ_cache.get(lane_id)
-        if hit is None:
-            if len(self._succ_cache) > 100_000:
-                self._succ_cache.clear()
-            hit = self._succ_cache[lane_id] = tuple(self._successors_of(lane_id))
-        return hit
+        return _cached_lookup(self._succ_cache, self._successors_of, lane_id)
+
+    def predecessors(self, lane_id: str) -> tuple[str, ...]:
+        if self._predecessors_of is None:
+            return ()
+        return _cached_lookup(self._pred_cache, self._predecessors_of, lane_id)
+
+    @property
+    def _graph(self) -> tuple[Callable, Callable | None]:
+        """``(successors, predecessors)`` as :func:`_continuations` takes them."""
+        return self.successors, None if self._predecessors_of is None else self.predecessors
 
     def emission(self, obs: LaneObservation) -> np.ndarray:
         return log_emission(obs, self.params)
@@ -1115,7 +1242,8 @@ class LaneModel:
         )
         tr = self._trans_cache.get(key)
         if tr is None:
-            lane = log_transition(ids_a, obs, dt_s, self.successors, self.params)
+            succ, pred = self._graph
+            lane = log_transition(ids_a, obs, dt_s, succ, self.params, pred)
             lane.setflags(write=False)
             tr = StepTransition(
                 lane=lane,
@@ -1137,8 +1265,9 @@ class LaneModel:
         if hit is None:
             if len(self._linked_cache) >= 20_000:
                 self._linked_cache.clear()
+            succ, pred = self._graph
             hit = self._linked_cache[key] = bool(
-                _continuations(key[0], key[1], self.successors, self.params.max_hops)
+                _continuations(key[0], key[1], succ, self.params.max_hops, pred)
             )
         return hit
 
@@ -1195,8 +1324,9 @@ class LaneModel:
             params = dataclasses.replace(
                 self.params, camera_modes=("locked",), camera_mode_prior=(1.0,)
             )
-            self._without_modes = LaneModel(params, self._successors_of)
+            self._without_modes = LaneModel(params, self._successors_of, self._predecessors_of)
             self._without_modes._succ_cache = self._succ_cache
+            self._without_modes._pred_cache = self._pred_cache
         return self._without_modes
 
     def _decode(self, steps: Sequence[LaneObservation]) -> DecodedChain:
@@ -1211,29 +1341,51 @@ class LaneModel:
             smoothed=lanes,
             filtered=tuple(lane_marginals(filtered)),
             log_evidence=log_z,
-            offset_m=tuple(self.offset_mean_m(p, o) for p, o in zip(smoothed, steps, strict=True)),
+            offset_m=tuple(self.offset_means_m(smoothed, steps)),
         )
 
     def offset_mean_m(self, joint: np.ndarray, obs: LaneObservation) -> float:
         """Posterior mean of the lateral GNSS offset (metres, > 0: the fix lies left of
         the vehicle) under ``joint`` ``(S, B, L)`` at step ``obs``."""
+        return self.offset_means_m([joint], [obs])[0]
+
+    def offset_means_m(
+        self, joints: Sequence[np.ndarray], steps: Sequence[LaneObservation]
+    ) -> list[float]:
+        """:meth:`offset_mean_m` of every step of a chain, in whole-chain passes over
+        ``(T, S, B)`` (each step's lanes summed out first)."""
         hyps = error_hypotheses(self.params)
         if all(share == 0.0 for _, share, _ in hyps):
-            return 0.0  # no offset in the state (every term below is a product with 0)
+            return [0.0] * len(joints)  # no offset in the state (every term is a product with 0)
         z = _gnss_constants(self.params)[2]
-        scale_m = np.array(
-            [
-                gnss_sigma_m(obs.accuracy_m, self.params, c) * math.sqrt(share)
-                for c, share, _ in hyps
-            ]
+        scale = np.array([c for c, _, _ in hyps])
+        root_share = np.sqrt([share for _, share, _ in hyps])
+        acc = np.array([float(o.accuracy_m) for o in steps])
+        # gnss_sigma_m of every step and hypothesis, the same products in the same order
+        sigma = np.maximum(
+            scale[None, :] * self.params.gnss_radius_to_sigma * acc[:, None],
+            self.params.gnss_sigma_floor_m,
         )
-        w = joint.sum(axis=2)  # (S, B)
-        modes = w.shape[0] // len(hyps)  # the camera modes do not move the offset
-        return float(np.sum(w * np.tile(scale_m, modes)[:, None] * z[None, :]))
+        w = np.stack([np.asarray(j, dtype=np.float64).sum(axis=2) for j in joints])  # (T, S, B)
+        modes = w.shape[1] // len(hyps)  # the camera modes do not move the offset
+        scale_m = np.tile(sigma * root_share[None, :], (1, modes))  # (T, S)
+        return np.sum(w * scale_m[:, :, None] * z[None, None, :], axis=(1, 2)).tolist()
 
     def shift(self, a: LaneObservation, b: LaneObservation, i: int, j: int) -> int | None:
         """Lanes moved sideways from lane ``i`` at step ``a`` to lane ``j`` at step ``b``."""
-        return lane_shift(a.lane_ids, b.lane_ids, i, j, self.successors, self.params)
+        succ, pred = self._graph
+        return lane_shift(a.lane_ids, b.lane_ids, i, j, succ, self.params, pred)
+
+
+def _cached_lookup(
+    cache: dict[str, tuple[str, ...]], lookup: Callable[[str], Sequence[str]], lane_id: str
+) -> tuple[str, ...]:
+    hit = cache.get(lane_id)
+    if hit is None:
+        if len(cache) > 100_000:
+            cache.clear()
+        hit = cache[lane_id] = tuple(lookup(lane_id))
+    return hit
 
 
 def _lane_key(obs: LaneObservation) -> tuple[tuple[str, ...], tuple[tuple[bool, bool], ...]]:
