@@ -72,6 +72,14 @@ _HEADING = operator.attrgetter("heading_deg")
 _FIX_X = operator.attrgetter("fix_x_m")
 _FIX_Y = operator.attrgetter("fix_y_m")
 _ROAD_ID = operator.attrgetter("road_id")
+_LANES = operator.attrgetter("lanes")
+_LANE_COUNT = operator.attrgetter("lane_count")
+_ID = operator.attrgetter("id")
+
+
+def _is_lane_number_type(t: type) -> bool:
+    """A lane number is an int or a numpy integer, never a bool."""
+    return t is int or (issubclass(t, int | np.integer) and not issubclass(t, bool))
 
 
 def _first_extreme(reduce: np.ufunc, value: np.ndarray, group: np.ndarray) -> np.ndarray:
@@ -395,11 +403,12 @@ class HDMap:
         lanes = g.lanes
         bq, bl = best_q.tolist(), best_l.tolist()
         xl, yl = x.tolist(), y.tolist()
-        xs_cache = self._xs_cache
-        xs_list = [
-            xs_cache.get(l_) or self._cross_section(lanes[l_], xl[q], yl[q])
-            for q, l_ in zip(bq, bl, strict=True)
-        ]
+        # Cached cross-sections in one C loop; the rest (split neighbours) one by one.
+        xs_list = list(map(self._xs_cache.get, bl))
+        if not all(xs_list):  # (truth in C: ``None in`` would call each one's __eq__)
+            for k, (q, l_) in enumerate(zip(bq, bl, strict=True)):
+                if xs_list[k] is None:
+                    xs_list[k] = self._cross_section(lanes[l_], xl[q], yl[q])
         sizes = np.fromiter(map(len, xs_list), np.int64, nb)
         total = int(sizes.sum())
         start = np.cumsum(sizes) - sizes
@@ -436,15 +445,19 @@ class HDMap:
         j = _first_extreme(np.minimum, inside, grp)
         pos_in = np.arange(total) - np.repeat(start, sizes)
         info_key = self._info_keys(pair_lane, w, pos_in > 0, pos_in < np.repeat(sizes, sizes) - 1)
-        cache = self._info_cache
-        infos = [cache.get(k) or self._info_from_key(k) for k in info_key.tolist()]
-        ends = (start + sizes).tolist()
-        lanes_of = [tuple(infos[a:b]) for a, b in zip(start.tolist(), ends, strict=True)]
+        keys = info_key.tolist()
+        infos = list(map(self._info_cache.get, keys))
+        if not all(infos):
+            for k, key in enumerate(keys):
+                if infos[k] is None:
+                    infos[k] = self._info_from_key(key)
+        cuts = map(slice, start.tolist(), (start + sizes).tolist())
+        lanes_of = list(map(tuple, map(infos.__getitem__, cuts)))
         built = from_columns(
             RoadMatch,
             nb,
             {
-                "road_id": [self._road_ids[l_] for l_ in bl],
+                "road_id": list(map(self._road_ids.__getitem__, bl)),
                 "lanes": lanes_of,
                 "lane_count": sizes.tolist(),
                 "station_m": s2[j].tolist(),
@@ -457,6 +470,8 @@ class HDMap:
             },
             map_precision=self.map_precision,
         )
+        if nb == n:  # every fix matched: best_q is 0..n-1
+            return built, reasons
         for q, m in zip(bq, built, strict=True):
             matches[q] = m
         return matches, reasons
@@ -486,22 +501,49 @@ class HDMap:
                 )
             ]
 
+    def _snap_lanes(self, matches: Sequence[RoadMatch], lanes_from_left: Sequence[int]):
+        """The target lane of each snap: its ids and its index in the lane graph.
+
+        The checks run over the whole batch in C loops (``map``); a batch that fails one
+        goes through :meth:`_snap_lanes_checked`, which raises the first error in order.
+        """
+        ks = list(lanes_from_left)
+        if not all(map(_is_lane_number_type, set(map(type, ks)))):
+            return self._snap_lanes_checked(matches, ks)
+        n = len(ks)
+        try:
+            k = np.fromiter(ks, np.int64, n)
+        except OverflowError:  # beyond int64: out of range, said by the checked path
+            return self._snap_lanes_checked(matches, ks)
+        counts = np.fromiter(map(_LANE_COUNT, matches), np.int64, n)
+        if ((k < 0) | (k >= counts)).any():
+            return self._snap_lanes_checked(matches, ks)
+        ids = list(map(_ID, map(operator.getitem, map(_LANES, matches), ks)))
+        idx = list(map(self._index_of.get, ids))
+        if None in idx:
+            return self._snap_lanes_checked(matches, ks)
+        return ids, idx
+
+    def _snap_lanes_checked(self, matches: Sequence[RoadMatch], lanes_from_left: Sequence[int]):
+        """Like :meth:`_snap_lanes`, one snap after the other."""
+        ids: list[str] = []
+        idx: list[int] = []
+        for m, k in zip(matches, lanes_from_left, strict=True):
+            if not _is_lane_number_type(type(k)) or not 0 <= k < m.lane_count:
+                raise ValueError(f"lane_from_left must be an int in [0, {m.lane_count}), got {k!r}")
+            lid = m.lanes[k].id
+            i = self._index_of.get(lid)
+            if i is None:
+                raise MapMatchError(f"unknown lane id {lid!r}")
+            ids.append(lid)
+            idx.append(i)
+        return ids, idx
+
     def _snap_arrays(
         self, matches: Sequence[RoadMatch], lanes_from_left: Sequence[int]
     ) -> list[SnappedPosition]:
         n = len(matches)
-        index_of = self._index_of
-        idx_l: list[int] = []
-        for m, k in zip(matches, lanes_from_left, strict=True):
-            if (
-                type(k) is not int and (isinstance(k, bool) or not isinstance(k, int | np.integer))
-            ) or not 0 <= k < m.lane_count:
-                raise ValueError(f"lane_from_left must be an int in [0, {m.lane_count}), got {k!r}")
-            lid = m.lanes[k].id
-            i = index_of.get(lid)
-            if i is None:
-                raise MapMatchError(f"unknown lane id {lid!r}")
-            idx_l.append(i)
+        lane_ids, idx_l = self._snap_lanes(matches, lanes_from_left)
         idx = np.array(idx_l, np.int64)
         g = self._g
         x = np.fromiter(map(_FIX_X, matches), float, n)
@@ -511,14 +553,13 @@ class HDMap:
         tan = g.segments.tan[p.seg]
         corr = tan[:, 0] * (foot[:, 1] - y) - tan[:, 1] * (foot[:, 0] - x)
         lat, lon = self._frame.to_wgs84(foot[:, 0], foot[:, 1])
-        lane_ids = self._lane_ids
         return from_columns(
             SnappedPosition,
             n,
             {
                 "lat_deg": np.atleast_1d(lat).tolist(),
                 "lon_deg": np.atleast_1d(lon).tolist(),
-                "lane_id": [lane_ids[i] for i in idx_l],
+                "lane_id": lane_ids,
                 "road_id": list(map(_ROAD_ID, matches)),
                 "lateral_correction_m": corr.tolist(),
                 "heading_deg": g.seg_heading_deg[p.seg].tolist(),

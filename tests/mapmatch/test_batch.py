@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import shapely
 
-from mapmatch import GnssFix, HDMap
+from mapmatch import GnssFix, HDMap, MapMatchError
 from mapmatch.demo_map import DEMO_ORIGIN, LANE_W, demo_map_path
 from mapmatch.frame import LocalFrame
 from mapmatch.segments import SegmentIndex
@@ -161,3 +161,29 @@ def test_match_batch__chunks_give_the_same_answer(monkeypatch):
     assert chunked == whole
     good = [m for m in whole[0] if m is not None]
     assert hdmap.snap_batch(good, [0] * len(good)) == [hdmap.snap(m, 0) for m in good]
+
+
+def test_snap_batch__rejects_bad_lanes_and_says_the_first():
+    import dataclasses
+
+    hdmap = HDMap.load(demo_map_path())
+    lat, lon = LocalFrame.tmerc(*DEMO_ORIGIN).to_wgs84(300.0, -3.5 * LANE_W + 0.8)
+    m = hdmap.match(GnssFix(float(lat), float(lon), heading_deg=90.0))
+    assert m is not None and m.lane_count == 4
+    ms = [m] * 12
+    # numpy integers are lane numbers; a batch of them snaps as ints do.
+    assert hdmap.snap_batch(ms, np.arange(12) % 4) == hdmap.snap_batch(
+        ms, [k % 4 for k in range(12)]
+    )
+    for bad in (True, 4, -1, 1.0, "1", 2**70, np.bool_(True)):
+        with pytest.raises(ValueError, match=r"lane_from_left must be an int in \[0, 4\)") as e:
+            hdmap.snap_batch(ms, [0] * 5 + [bad] + [0] * 6)
+        assert repr(bad) in str(e.value)
+    # The first problem in order is the one raised: a lane the map does not hold comes first.
+    stranger = dataclasses.replace(
+        m, lanes=(dataclasses.replace(m.lanes[0], id="nope"), *m.lanes[1:])
+    )
+    with pytest.raises(MapMatchError, match="unknown lane id 'nope'"):
+        hdmap.snap_batch([m] * 3 + [stranger] + [m] * 8, [0] * 3 + [0] + [9] * 8)
+    with pytest.raises(ValueError, match="got 9"):
+        hdmap.snap_batch([m] * 3 + [stranger] + [m] * 8, [9] * 3 + [0] + [0] * 8)
