@@ -103,10 +103,19 @@ class OnnxBackend:
     """ONNX Runtime (CPU) session for an exported EgoLaneNet.
 
     ``model``: ONNX bytes or a path. ``intra_op_threads``: ORT's intra-op thread count
-    (None = ORT's default, all cores).
+    (None = ORT's default, all cores). ``spinning``: whether ORT's pool threads busy-wait
+    for work after a run instead of sleeping (ORT's ``session.intra_op.allow_spinning``
+    and ``session.inter_op.allow_spinning``; ORT's default is to spin). Spinning saves the
+    wake-up of each thread on an idle machine; on shared cores the spinning thread takes
+    the core the caller and the other jobs need (docs/BENCHMARKS.md, "Session 4").
     """
 
-    def __init__(self, model: bytes | str | os.PathLike, intra_op_threads: int | None = None):
+    def __init__(
+        self,
+        model: bytes | str | os.PathLike,
+        intra_op_threads: int | None = None,
+        spinning: bool = True,
+    ):
         import onnxruntime as ort
 
         if not isinstance(model, bytes):
@@ -120,6 +129,12 @@ class OnnxBackend:
         if intra_op_threads is not None:
             opts.intra_op_num_threads = int(intra_op_threads)
         opts.inter_op_num_threads = 1
+        for pool in ("intra_op", "inter_op"):
+            opts.add_session_config_entry(
+                f"session.{pool}.allow_spinning", "1" if spinning else "0"
+            )
+        #: whether the pool threads spin between runs (as asked; see above)
+        self.spinning = bool(spinning)
         try:
             self.session = ort.InferenceSession(
                 model, sess_options=opts, providers=["CPUExecutionProvider"]

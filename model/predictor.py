@@ -144,6 +144,7 @@ class EgoLanePredictor:
         backend: Backend = "torch",
         threshold: float | None = None,
         intra_op_threads: int | None = None,
+        onnx_spinning: bool = True,
     ) -> EgoLanePredictor:
         """Load weights: a ``.pt`` checkpoint (either backend) or an ``.onnx`` file (onnx).
 
@@ -153,6 +154,8 @@ class EgoLanePredictor:
         ``intra_op_threads`` sets ONNX Runtime's thread count; torch's threads belong to
         the calling thread (``torch.set_num_threads`` there; the service loads and runs
         the model on its one inference thread, ``service/inference.py``).
+        ``onnx_spinning``: whether ONNX Runtime's pool threads busy-wait between runs
+        (:class:`model.onnx_backend.OnnxBackend`; torch ignores it).
         """
         if backend not in ("torch", "onnx"):
             raise ValueError(f"backend must be 'torch' or 'onnx', got {backend!r}")
@@ -173,12 +176,12 @@ class EgoLanePredictor:
         if path.suffix == ".onnx":
             if backend != "onnx":
                 raise ValueError("an .onnx file needs backend='onnx'")
-            ort = OnnxBackend(path, intra_op_threads)
+            ort = OnnxBackend(path, intra_op_threads, onnx_spinning)
             return cls(ort, ort.config, attach_sidecars(ort.meta, path), "onnx", threshold)
         net, cfg, meta = load_checkpoint(path)
         meta = attach_sidecars(meta, path)
         if backend == "onnx":
-            ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads)
+            ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads, onnx_spinning)
             return cls(ort, cfg, meta, "onnx", threshold)
         return cls(_TorchBackend(net), cfg, meta, "torch", threshold)
 
@@ -190,13 +193,15 @@ class EgoLanePredictor:
         backend: Backend = "torch",
         threshold: float | None = None,
         intra_op_threads: int | None = None,
+        onnx_spinning: bool = True,
     ) -> EgoLanePredictor:
-        """Wrap an in-memory network (evaluation, tests, benchmarks)."""
+        """Wrap an in-memory network (evaluation, tests, benchmarks); the options as in
+        :meth:`from_pretrained`."""
         meta = dict(meta or {})
         if backend == "onnx":
             from model.onnx_backend import OnnxBackend, export_onnx_bytes
 
-            ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads)
+            ort = OnnxBackend(export_onnx_bytes(net, meta), intra_op_threads, onnx_spinning)
             return cls(ort, net.cfg, meta, "onnx", threshold)
         if backend != "torch":
             raise ValueError(f"backend must be 'torch' or 'onnx', got {backend!r}")

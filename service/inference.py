@@ -73,7 +73,8 @@ def settings_from_flags(**flags: Any) -> Settings:
 def load_predictor(settings: Settings) -> Any:
     """The predictor the settings describe (``weights_path``, ``backend``, ``threshold``).
 
-    Its threads are ``settings.threads_per_process()``: ONNX Runtime's intra-op pool, and
+    Its threads are ``settings.threads_per_process()``: ONNX Runtime's intra-op pool
+    (spinning between runs or not: ``settings.model_spinning``), and
     torch's team of the *calling* thread, so call this on the thread that will run the
     model (the service does it on its inference thread).
     Raises ``model.ModelError`` (missing or broken weights) and ``ValueError``.
@@ -87,6 +88,7 @@ def load_predictor(settings: Settings) -> Any:
         backend=settings.backend,
         threshold=settings.threshold,
         intra_op_threads=threads,
+        onnx_spinning=settings.model_spinning,
     )
 
 

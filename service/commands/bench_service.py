@@ -38,6 +38,7 @@ from service.commands.args import add_weights
 from service.commands.errors import CommandError
 
 BOUNDARY = "lanenav-bench-boundary-7f3a"
+SPINNING_ENV = "LANENAV_MODEL_SPINNING"
 #: How long a server may take to be ready (N model loads on a shared, busy machine).
 READY_WITHIN_S = 900
 
@@ -83,6 +84,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "h11 (the service's protocol, with its read deadline) or httptools (uvicorn's "
         "own, without it) on the asyncio or uvloop event loop, one server each, "
         "alternating blocks (httptools and uvloop must be installed)",
+    )
+    parser.add_argument(
+        "--spinning",
+        default=None,
+        metavar="1,0",
+        help="ONNX Runtime's pool threads spinning between runs (LANENAV_MODEL_SPINNING) in "
+        "the servers and the direct processes: one value for the whole run or, with "
+        "--profile, several (1,0): one server and one direct process per value, all their "
+        "blocks alternating (default: the service's setting)",
     )
     parser.add_argument(
         "--thread-probe",
@@ -222,9 +232,12 @@ async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
     return {"latencies": latencies, "stages": stages, "counts": counts, "wall_s": wall}
 
 
-def _start_server(port: int, processes: int, args, map_path: Path, weights: Path | None):
+def _start_server(
+    port: int, processes: int, args, map_path: Path, weights: Path | None, env_extra=None
+):
     env = {
         **os.environ,
+        **(env_extra or {}),
         "LANENAV_QUEUE_SIZE": str(args.queue_size),
         "LANENAV_SECRET": "bench-secret-0123456789abcdef",
     }
@@ -489,11 +502,12 @@ class DirectCalls:
     """A process calling decode + predict in blocks (the reference of the ratio), with the
     threads of one ``lanenav serve`` process."""
 
-    def __init__(self, args, image_path: Path, backend: str) -> None:
+    def __init__(self, args, image_path: Path, backend: str, env_extra=None) -> None:
         argv = [sys.executable, "-c", _DIRECT_BLOCKS, str(args.weights or ""), backend,
                 str(image_path)]  # fmt: skip
+        env = {**os.environ, **(env_extra or {})}
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=_log_file(), text=True)  # fmt: skip
+                                     stderr=_log_file(), text=True, env=env)  # fmt: skip
         if self.proc.stdout.readline().strip() != "ready":
             self.close()
             raise CommandError(f"direct process failed: {_tail(self.proc)}")
@@ -545,6 +559,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.thread_probe:
         return _thread_probe(available_cores())
+    spinning = _spinning_values(args)
+    if len(spinning) == 1:  # the bench's own predictor and every child process
+        os.environ[SPINNING_ENV] = spinning[0]
 
     from mapmatch import HDMap, MapMatchError
     from model import ModelError
@@ -591,6 +608,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.http_variants:
         return _http_variants(args, map_path, fields, image, direct_once)
+    if len(spinning) > 1:
+        image_path = Path(scratch.name) / "frame.jpg"
+        image_path.write_bytes(image)
+        return _profile_spinning(args, spinning, map_path, fields, image, image_path,
+                                 predictor.backend)  # fmt: skip
     levels = [int(c) for c in args.concurrency.split(",") if c.strip()]
     process_counts = (
         [1] if args.profile else [int(p) for p in args.processes.split(",") if p.strip()]
@@ -663,14 +685,27 @@ _PROFILE_ROWS = (
 def _ratio(args, port: int, requests: dict[str, bytes], direct_calls: DirectCalls) -> dict:
     """Alternating blocks: each request kind at concurrency 1, then the direct call,
     ``ratio_blocks`` times; medians over all blocks."""
+    return _ratios(args, {None: (port, requests, direct_calls)})[None]
+
+
+def _ratios(args, targets: dict) -> dict:
+    """:func:`_ratio` of several (server, direct process) pairs, ``targets[label] = (port,
+    requests, direct_calls)``: in each round every pair's blocks in turn, so that all see
+    the same load."""
     import asyncio
 
-    stages: dict[str, list[dict[str, float]]] = {kind: [] for kind in requests}
-    direct: list[float] = []
+    stages = {label: {kind: [] for kind in t[1]} for label, t in targets.items()}
+    direct: dict = {label: [] for label in targets}
     for _ in range(args.ratio_blocks):
-        for kind, request in requests.items():
-            stages[kind] += asyncio.run(_load(port, request, args.block, 1))["stages"]
-        direct += direct_calls.block(args.block)
+        for label, (port, requests, direct_calls) in targets.items():
+            for kind, request in requests.items():
+                stages[label][kind] += asyncio.run(_load(port, request, args.block, 1))["stages"]
+            direct[label] += direct_calls.block(args.block)
+    return {label: _ratio_result(stages[label], direct[label]) for label in targets}
+
+
+def _ratio_result(stages: dict[str, list[dict[str, float]]], direct: list[float]) -> dict:
+    """p50 of each stage per request kind, and the ratio to the direct call's p50."""
     p50_direct = _pct(direct, 50)
     out: dict = {"direct_p50_ms": p50_direct, "calls": len(direct), "kinds": {}}
     for kind, rows in stages.items():
@@ -680,6 +715,57 @@ def _ratio(args, port: int, requests: dict[str, bytes], direct_calls: DirectCall
         out["kinds"][kind] = {"http_p50_ms": p50["client"],
                               "ratio": p50["client"] / p50_direct, "stage_p50_ms": p50}  # fmt: skip
     return out
+
+
+def _spinning_values(args) -> list[str]:
+    """``--spinning`` as ``LANENAV_MODEL_SPINNING`` values ("1", "0"), [] when not given."""
+    if args.spinning is None:
+        return []
+    values = [v.strip() for v in args.spinning.split(",") if v.strip()]
+    if not values or any(v not in ("0", "1") for v in values) or len(set(values)) < len(values):
+        raise CommandError(f"bad --spinning {args.spinning!r}: 1 (spin), 0 (sleep) or 1,0")
+    if len(values) > 1 and not args.profile:
+        raise CommandError("--spinning with several values needs --profile")
+    if len(values) > 1 and args.http_variants:
+        raise CommandError("--spinning with several values and --http-variants: one at a time")
+    return values
+
+
+def _profile_spinning(args, values, map_path, fields, image, image_path, backend) -> int:
+    """``--profile`` with one server and one direct process per ``--spinning`` value, up at
+    once, their blocks alternating (:func:`_ratios`)."""
+    import asyncio
+
+    servers: dict = {}
+    directs: dict = {}
+    targets: dict = {}
+    try:
+        for v in values:
+            env = {SPINNING_ENV: v}
+            port = _free_port()
+            try:
+                servers[v] = _start_server(port, 1, args, map_path, args.weights, env)
+            except RuntimeError as e:
+                raise CommandError(str(e)) from e
+            directs[v] = DirectCalls(args, image_path, backend, env)
+            requests = {kind: build(port, fields, image) for kind, build in KINDS.items()}
+            for request in requests.values():  # warm-up
+                asyncio.run(_load(port, request, 10, 1))
+            targets[v] = (port, requests, directs[v])
+        results = _ratios(args, targets)
+    finally:
+        for d in directs.values():
+            d.close()
+        for proc in servers.values():
+            _stop(proc)
+    for v, r in results.items():
+        print(f"\n{SPINNING_ENV}={v} ({'spinning' if v == '1' else 'sleeping'} between runs), "
+              f"server and direct process alike:")  # fmt: skip
+        _print_ratio(r)
+        _print_profile(r)
+    if args.json:
+        print(json.dumps({"spinning": results}, indent=2))
+    return 0
 
 
 def _print_ratio(r: dict) -> None:

@@ -201,6 +201,7 @@ def child_environment(settings: Settings, weights_path: str | None) -> dict[str,
     env = {
         "LANENAV_WORKERS": str(settings.workers),
         "LANENAV_MODEL_THREADS": str(settings.threads_per_process()),
+        "LANENAV_MODEL_SPINNING": "1" if settings.model_spinning else "0",
         "LANENAV_MAP_PATH": str(settings.map_path),
         "LANENAV_BACKEND": settings.backend,
         "LANENAV_HOST": settings.host,

@@ -163,6 +163,23 @@ def test_onnx__predictor_backends_agree(ckpt, tmp_path):
     assert f.config == TINY and f.version == "3"
 
 
+def test_onnx__spinning_is_the_session_option_asked_for(ckpt):
+    rng = np.random.default_rng(6)
+    img = rng.integers(0, 255, (200, 300, 3), dtype=np.uint8)
+    answers = []
+    for spinning, entry in ((True, "1"), (False, "0")):
+        p = EgoLanePredictor.from_pretrained(
+            ckpt, backend="onnx", intra_op_threads=2, onnx_spinning=spinning
+        )
+        opts = p._backend.session.get_session_options()
+        for pool in ("intra_op", "inter_op"):
+            assert opts.get_session_config_entry(f"session.{pool}.allow_spinning") == entry
+        assert p._backend.spinning is spinning
+        answers.append(p.predict(img))
+    # the same answer either way: spinning is only how idle threads wait
+    assert answers[0].probs == answers[1].probs
+
+
 def test_onnx__foreign_or_corrupt_file(tmp_path):
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not onnx")

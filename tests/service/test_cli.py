@@ -145,3 +145,26 @@ def test_bench_service__missing_image_is_refused_before_the_model_loads(
     err = capsys.readouterr().err
     assert "cannot read the image" in err and "none.jpg" in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("value", "said"),
+    [
+        ("2", "bad --spinning"),
+        ("1,1", "bad --spinning"),
+        ("yes", "bad --spinning"),
+        ("1,0", "needs --profile"),
+    ],  # fmt: skip
+)
+def test_bench_service__bad_spinning_is_one_line_before_anything_loads(
+    capsys, monkeypatch, value, said
+):
+    import service.inference
+
+    def no_model(*a, **k):
+        raise AssertionError("the model was loaded before --spinning was checked")
+
+    monkeypatch.setattr(service.inference, "load_predictor", no_model)
+    assert main(["bench", "service", "--spinning", value]) == 2
+    err = capsys.readouterr().err
+    assert said in err and len(err.strip().splitlines()) == 1

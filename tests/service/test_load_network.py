@@ -36,3 +36,26 @@ def test_random_network__seeded_and_sized() -> None:
     assert cfg == ModelConfig.lite()
     with pytest.raises(ValueError, match="unknown network size"):
         random_network("huge")
+
+
+def test_load_predictor__spinning_from_the_setting_to_every_worker(monkeypatch) -> None:
+    """``LANENAV_MODEL_SPINNING`` reaches ONNX Runtime in this process and in the
+    ``serve --workers N`` children (their environment)."""
+    import model
+    from service.http.server import child_environment
+    from service.inference import load_predictor
+    from service.settings import Settings
+
+    asked = []
+    monkeypatch.setattr(
+        model.EgoLanePredictor, "from_pretrained", lambda *a, **k: asked.append(k) or k
+    )
+    for env, want in (("0", False), ("1", True)):
+        monkeypatch.setenv("LANENAV_MODEL_SPINNING", env)
+        s = Settings(workers=2, secret="s" * 32)
+        assert s.model_spinning is want
+        load_predictor(s)
+        assert asked[-1]["onnx_spinning"] is want
+        child = child_environment(s, None)["LANENAV_MODEL_SPINNING"]
+        monkeypatch.setenv("LANENAV_MODEL_SPINNING", child)
+        assert Settings().model_spinning is want
