@@ -61,10 +61,10 @@ class Settings(BaseSettings):
     model_threads: int | None = Field(None, ge=1, le=256)
     #: Whether ONNX Runtime's pool threads busy-wait for the next run instead of sleeping
     #: (``session.intra_op.allow_spinning`` / ``inter_op``; the torch backend ignores it).
-    #: Chosen by ``lanenav bench service --profile --spinning 1,0`` (docs/BENCHMARKS.md,
+    #: Off, chosen by ``lanenav bench service --profile --spinning 1,0`` (docs/BENCHMARKS.md,
     #: "Session 4"): on shared cores the spinning thread takes the core that the event
-    #: loop, the decode and the map stage need.
-    model_spinning: bool = True
+    #: loop, the decode and the map stage need (HTTP p50 2-4x lower without it there).
+    model_spinning: bool = False
     #: Requests allowed to wait for the inference thread; beyond that 503 at once.
     queue_size: int = Field(8, ge=0, le=10_000)
     #: Deadline of one request from admission to answer, seconds.

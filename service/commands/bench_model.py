@@ -36,6 +36,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--backends", default="torch,onnx", help="comma-separated backends to time: torch, onnx"
     )
     parser.add_argument(
+        "--onnx-spinning",
+        default="1",
+        metavar="1,0",
+        help="ONNX Runtime's pool threads spinning between runs (1) or sleeping (0); several "
+        "values: one session each, their runs alternating in blocks of 10 (default: 1, "
+        "ONNX Runtime's own default; the service's is LANENAV_MODEL_SPINNING)",
+    )
+    parser.add_argument(
         "--train",
         type=int,
         default=0,
@@ -288,6 +296,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_pipeline(args)
     if args.runs < 1:
         raise CommandError("--runs must be >= 1")
+    spinning = _spinning_values(args.onnx_spinning)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
@@ -314,13 +323,24 @@ def run(args: argparse.Namespace) -> int:
     for name in [b.strip() for b in args.backends.split(",") if b.strip()]:
         if name not in ("torch", "onnx"):
             raise CommandError(f"unknown backend {name!r}")
-        pred = EgoLanePredictor.from_network(net, meta, backend=name, intra_op_threads=args.threads)
-        med, p90 = _percentiles(_latencies_ms(pred, frames, args.warmup))
-        results[name] = {
-            "median_ms": med,
-            "p90_ms": p90,
-            "gflops_per_s": flops / (med / 1e3) / 1e9,
-        }
+        if name == "torch":
+            preds = {"torch": EgoLanePredictor.from_network(net, meta, backend="torch")}
+        else:  # one session per spinning value, named onnx (one) or onnx-spin1 / onnx-spin0
+            preds = {
+                "onnx"
+                if len(spinning) == 1
+                else f"onnx-spin{int(v)}": EgoLanePredictor.from_network(
+                    net, meta, backend="onnx", intra_op_threads=args.threads, onnx_spinning=v
+                )
+                for v in spinning
+            }
+        for label, ms in _alternating_latencies_ms(preds, frames, args.warmup).items():
+            med, p90 = _percentiles(ms)
+            results[label] = {
+                "median_ms": med,
+                "p90_ms": p90,
+                "gflops_per_s": flops / (med / 1e3) / 1e9,
+            }
 
     train = None
     if args.train:
@@ -346,6 +366,30 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_report(report)
     return 0
+
+
+def _spinning_values(text: str) -> list[bool]:
+    """``--onnx-spinning`` as booleans (1: spin, 0: sleep), each value once."""
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    if not values or any(v not in ("0", "1") for v in values) or len(set(values)) < len(values):
+        raise CommandError(f"bad --onnx-spinning {text!r}: 1 (spin), 0 (sleep) or 1,0")
+    return [v == "1" for v in values]
+
+
+def _alternating_latencies_ms(preds: dict, frames, warmup: int, block: int = 10) -> dict:
+    """:func:`_latencies_ms` of each predictor, ``block`` frames of one, then of the next
+    (after each one's warm-up), so that a busy machine slows all alike."""
+    if len(preds) == 1:
+        ((label, pred),) = preds.items()
+        return {label: _latencies_ms(pred, frames, warmup)}
+    for pred in preds.values():
+        _latencies_ms(pred, frames[:warmup], warmup)
+    timed = frames[warmup:]
+    out: dict = {label: [] for label in preds}
+    for a in range(0, len(timed), block):
+        for label, pred in preds.items():
+            out[label] += _latencies_ms(pred, timed[a : a + block], 0)
+    return out
 
 
 def _latencies_ms(pred, frames, warmup: int) -> list[float]:

@@ -139,3 +139,15 @@ def test_bench_model_cli__pipeline_bad_input_is_one_clear_line(tmp_path, capsys)
     assert main(["bench", "model", "--pipeline", str(tmp_path / "none.toml")]) == 2
     cfg.write_text(_TINY_RUN + "map_share = 0.5\nmap_bank = ''\n")
     assert main(["bench", "model", "--pipeline", str(cfg)]) == 2
+
+
+def test_bench_model_cli__onnx_spinning_one_session_each(weights, capsys):
+    rc = main(["bench", "model", "--weights", str(weights), "--runs", "4", "--warmup", "1",
+               "--backends", "onnx", "--onnx-spinning", "1,0", "--json"])  # fmt: skip
+    assert rc == 0
+    backends = json.loads(capsys.readouterr().out)["backends"]
+    assert sorted(backends) == ["onnx-spin0", "onnx-spin1"]
+    assert all(r["median_ms"] > 0 for r in backends.values())
+    assert main(["bench", "model", "--onnx-spinning", "yes"]) == 2
+    err = capsys.readouterr().err
+    assert "bad --onnx-spinning" in err and len(err.strip().splitlines()) == 1
