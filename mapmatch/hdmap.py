@@ -347,8 +347,9 @@ class HDMap:
         lon = np.fromiter(map(_LON, fixes), float, n)
         acc = np.fromiter(map(_ACC, fixes), float, n)
         hdg = np.array(list(map(_HEADING, fixes)), dtype=float)  # None -> NaN
-        # One pyproj call for all fixes.
-        x, y = self._frame.to_local(lat, lon)
+        # One pyproj call for all fixes (a single fix as floats: pyproj's scalar path costs
+        # a fraction of its array path and gives the same bits).
+        x, y = self._frame.to_local(*((float(lat[0]), float(lon[0])) if n == 1 else (lat, lon)))
         x, y = np.asarray(x, float).reshape(n), np.asarray(y, float).reshape(n)
         g = self._g
         segs = g.segments
@@ -552,7 +553,10 @@ class HDMap:
         foot = p.foot_m
         tan = g.segments.tan[p.seg]
         corr = tan[:, 0] * (foot[:, 1] - y) - tan[:, 1] * (foot[:, 0] - x)
-        lat, lon = self._frame.to_wgs84(foot[:, 0], foot[:, 1])
+        if n == 1:  # as in _match_arrays
+            lat, lon = self._frame.to_wgs84(float(foot[0, 0]), float(foot[0, 1]))
+        else:
+            lat, lon = self._frame.to_wgs84(foot[:, 0], foot[:, 1])
         return from_columns(
             SnappedPosition,
             n,
