@@ -203,9 +203,12 @@ async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
     latencies: list[float] = []
     stages: list[dict[str, float]] = []  # timing_ms and Server-Timing of each 200
     counts = {"ok": 0, "overloaded": 0, "other": 0}
+    # per connection: requests it made and its latencies (the clients share the n requests,
+    # so a connection a less busy server process accepted makes more of them)
+    per_conn: list[list[float]] = [[] for _ in range(conc)]
     remaining = n
 
-    async def client() -> None:
+    async def client(k: int) -> None:
         nonlocal remaining
         reader, writer = await asyncio.open_connection("127.0.0.1", port)
         try:
@@ -214,6 +217,7 @@ async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
                 t0 = time.perf_counter()
                 status, header, body = await _exchange(reader, writer, request)
                 ms = (time.perf_counter() - t0) * 1e3
+                per_conn[k].append(ms)
                 if status == 200:
                     counts["ok"] += 1
                     latencies.append(ms)
@@ -227,9 +231,10 @@ async def _load(port: int, request: bytes, n: int, conc: int) -> dict:
             writer.close()
 
     t0 = time.perf_counter()
-    await asyncio.gather(*(client() for _ in range(conc)))
+    await asyncio.gather(*(client(k) for k in range(conc)))
     wall = time.perf_counter() - t0
-    return {"latencies": latencies, "stages": stages, "counts": counts, "wall_s": wall}
+    return {"latencies": latencies, "stages": stages, "counts": counts, "wall_s": wall,
+            "per_connection": per_conn}  # fmt: skip
 
 
 def _start_server(
@@ -801,6 +806,12 @@ def _cell(processes: int, conc: int, kind: str, r: dict) -> dict:
         "share_503": c["overloaded"] / n if n else 0.0,
         "other_errors": c["other"],
         "server_model_p50_ms": _pct([s["model"] for s in r["stages"]], 50),
+        # requests and p50 ms of each connection, busiest first: with several server
+        # processes, how the kernel and the processes' accept loops spread the connections
+        "connections": sorted(
+            ([len(ms), _pct(ms, 50) if ms else 0.0] for ms in r["per_connection"]),
+            key=lambda c: -c[1],
+        ),
     }
 
 
@@ -817,9 +828,10 @@ def _print_table(table: list[dict], direct: list[dict], cores: int, queue: int) 
         _print_direct(d)
     print(f"{'processes':>9} {'clients':>7} {'kind':>10} {'requests':>8} {'200/s':>7} "
           f"{'of direct':>9} {'p50 ms':>8} {'p95 ms':>8} {'503 share':>9} {'other':>5} "
-          f"{'srv model':>9}")  # fmt: skip
+          f"{'srv model':>9}  requests@p50 ms per connection")  # fmt: skip
     for t in table:
         print(f"{t['processes']:>9} {t['clients']:>7} {t['kind']:>10} {t['requests']:>8} "
               f"{t['answered_per_s']:>7.1f} {t['of_direct']:>9.2f} {t['p50_ms']:>8.1f} "
               f"{t['p95_ms']:>8.1f} {100 * t['share_503']:>8.1f}% {t['other_errors']:>5} "
-              f"{t['server_model_p50_ms']:>9.1f}")  # fmt: skip
+              f"{t['server_model_p50_ms']:>9.1f}  "
+              + " ".join(f"{c[0]}@{c[1]:.0f}" for c in t["connections"]))  # fmt: skip
