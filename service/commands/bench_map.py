@@ -8,6 +8,10 @@ Rows (one process, one thread; fixes on the map, see below):
   decoded, match, the lane model's forward step, snap, guidance, the next token encoded;
   ``Localizer.localize`` on a fixed camera prediction (the network is not what is timed),
   fix after fix along simulated drives, each request sending the previous answer's token;
+* ``parts`` (this tree alone, not in the default modes): the ``stage`` again, with the p50
+  of each of its parts (token decode, match, lane model step, camera likelihood, snap,
+  guidance, token encode), timed by wrapping those methods of this map, lane model,
+  localizer and token codec (the wrappers add about a microsecond a part to the total);
 * ``snap``: batch snapping of a long track (``match_batch`` + ``snap_batch`` of the drives'
   fixes, fixes/s);
 * ``decode``: the lane model's offline decode of that track (``LaneModel.decode``: Viterbi
@@ -44,11 +48,14 @@ from pathlib import Path
 from service.commands.errors import CommandError
 
 MODES = ("single", "batch", "stage", "snap", "decode")
+#: Modes run only when asked for (``--mode``), on this tree alone.
+EXTRA_MODES = ("parts",)
 #: Unit of each mode's figure; "ms" rows are better when lower.
 UNITS = {
     "single": "fixes/s",
     "batch": "fixes/s",
     "stage": "ms",
+    "parts": "ms",
     "snap": "fixes/s",
     "decode": "fixes/s",
 }
@@ -71,9 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mode",
         action="append",
-        choices=MODES,
+        choices=MODES + EXTRA_MODES,
         default=None,
-        help="rows to measure, repeatable (default: all)",
+        help="rows to measure, repeatable (default: all but parts)",
     )
     parser.add_argument(
         "--track-fixes",
@@ -246,9 +253,8 @@ class _Bench:
         model.decode(obs)
         return {**clock.rates(len(obs)), "matched": len(obs) / len(ms)}
 
-    def measure_stage(self) -> dict:
-        import numpy as np
-
+    def _stage_parts(self):
+        """The fixed camera prediction, a ``Localizer`` and a ``TrackCodec`` of the stage."""
         from model import LanePrediction
         from service.localize import Localizer
         from service.track_token import TrackCodec
@@ -260,19 +266,63 @@ class _Bench:
         flat = (0.2, 0.5, 0.3)
         pred = LanePrediction("left", 1, {"left": flat, "right": flat}, {"left": 0.3, "right": 0.4}, True, (0.0, 0.0), (0.0, 1.0, -100.0))  # fmt: skip
         loc = Localizer(_Fixed(), self.hdmap)
-        codec = TrackCodec(b"bench-map-stage-secret", loc.map_id, 60.0)
+        return pred, loc, TrackCodec(b"bench-map-stage-secret", loc.map_id, 60.0)
+
+    def _run_stage(self, pred, loc, codec) -> list[float]:
+        """Seconds of each fix's stage, the first 50 (warming the caches) left out."""
         n = self.args["stage_fixes"]
-        fixes = self.track[: n + 50]
         times = []
         token = None
-        for f in fixes:
+        for f in self.track[: n + 50]:
             t0 = time.perf_counter()
             prior = None if token is None else codec.decode(token, f.t_s)[0]
             r = loc.localize(pred, f, prior=prior, t_s=f.t_s, maneuver="straight")
             token = None if r.track is None else codec.encode(r.track)
             times.append(time.perf_counter() - t0)
-        ms = np.array(times[50:]) * 1e3  # the first requests warm the caches
+        return times[50:]
+
+    def measure_stage(self) -> dict:
+        import numpy as np
+
+        ms = np.array(self._run_stage(*self._stage_parts())) * 1e3
         return {"value": float(np.median(ms)), "p95": float(np.percentile(ms, 95))}
+
+    def measure_parts(self) -> dict:
+        import numpy as np
+
+        pred, loc, codec = self._stage_parts()
+        spent: dict[str, list[float]] = {}
+        installed: list = []
+
+        def timed(obj, method: str, part: str) -> None:
+            inner = getattr(obj, method)
+            spent[part] = []
+
+            def wrapper(*a, **k):
+                t0 = time.perf_counter()
+                try:
+                    return inner(*a, **k)
+                finally:
+                    spent[part].append(time.perf_counter() - t0)
+
+            setattr(obj, method, wrapper)  # on this instance only
+            installed.append((obj, method))
+
+        timed(codec, "decode", "token decode")
+        timed(loc.hdmap, "match_with_reason", "match")
+        timed(loc.lane_model, "step", "lane model step")
+        timed(loc, "camera_likelihood", "camera likelihood")
+        timed(loc.hdmap, "snap", "snap")
+        timed(loc.hdmap, "guidance", "guidance")
+        timed(codec, "encode", "token encode")
+        try:
+            ms = np.array(self._run_stage(pred, loc, codec)) * 1e3
+        finally:  # the class's methods again (the map serves the other modes)
+            for obj, method in installed:
+                del vars(obj)[method]
+        skip = {part: max(0, len(t) - len(ms)) for part, t in spent.items()}
+        parts = {p: float(np.median(t[skip[p] :])) * 1e3 for p, t in spent.items() if t}
+        return {"value": float(np.median(ms)), "p95": float(np.percentile(ms, 95)), "parts": parts}
 
     def measure(self, mode: str, profile: bool = False) -> dict:
         fn = getattr(self, f"measure_{mode}")
@@ -377,6 +427,9 @@ def _best(mode: str, results: list[dict]) -> dict:
 
 
 def _fmt(mode: str, r: dict) -> str:
+    if "parts" in r:
+        each = ", ".join(f"{p} {v:.3f}" for p, v in r["parts"].items())
+        return f"{r['value']:>9.3f} ms (p95 {r['p95']:.3f}); p50 ms of each part: {each}"
     if UNITS.get(mode, "fixes/s") == "ms":
         return f"{r['value']:>9.3f} ms (p95 {r['p95']:.3f})"
     return f"{r['value']:>9.0f} fixes/s (cpu {r['cpu']:.0f}/s, {r['matched']:.3f} matched)"
@@ -560,6 +613,8 @@ def run(args: argparse.Namespace) -> int:
     if args.baseline is not None and not (args.baseline / "mapmatch" / "hdmap.py").is_file():
         raise CommandError(f"--baseline {args.baseline}: not a lanenav source tree")
     modes = args.mode or list(MODES)
+    if args.baseline is not None and set(modes) & set(EXTRA_MODES):
+        raise CommandError("--mode parts: this tree alone, leave out --baseline")
     paths = args.map or _default_maps()
     for p in paths:
         if not os.path.isfile(p):

@@ -31,9 +31,37 @@ def test_bench_map__refuses_bad_arguments_in_one_line(capsys, tmp_path) -> None:
             "--profile profiles this tree alone: leave out --baseline",
         ),
         (["--map", str(tmp_path / "none.osm")], f"{tmp_path / 'none.osm'}: no such map file"),
+        (
+            ["--mode", "parts", "--baseline", "."],
+            "--mode parts: this tree alone, leave out --baseline",
+        ),
     ):
         assert main(["bench", "map", *extra]) == 2
         assert capsys.readouterr().err == f"lanenav bench map: {msg}\n"
+
+
+def test_bench_map__parts_of_the_stage_and_the_map_as_it_was(capsys, monkeypatch) -> None:
+    import service.commands.bench_map as bench_map
+
+    seen = []
+    measure = bench_map._Bench.measure
+    monkeypatch.setattr(
+        bench_map._Bench,
+        "measure",
+        lambda self, mode, profile=False: (
+            seen.append(sorted(vars(self.hdmap))) or measure(self, mode, profile)
+        ),
+    )
+    argv = ["bench", "map", "--map", str(demo_map_path()), *SMALL]
+    assert main([*argv, "--mode", "parts", "--mode", "stage"]) == 0
+    out = capsys.readouterr().out
+    parts = out.splitlines()[1].split("p50 ms of each part: ")[1].split(", ")
+    names = [p.rsplit(" ", 1)[0] for p in parts]
+    assert names == ["token decode", "match", "lane model step", "camera likelihood", "snap",
+                     "guidance", "token encode"]  # fmt: skip
+    assert all(float(p.rsplit(" ", 1)[1]) > 0 for p in parts)
+    assert out.splitlines()[2].split()[3] == "stage"
+    assert seen[0] == seen[1]  # the wrappers are gone from the map after the parts
 
 
 @pytest.mark.slow
