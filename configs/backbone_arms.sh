@@ -35,13 +35,15 @@ run() {
     # same recipe as c2 but a fresh training stream and validation set (train.seed 7: c1
     # and c2 both read seed 0's stream from its start), 7 000 s, two threads (session 3).
     # c2's checkpoint left the tree when c3 shipped: git show 2953361:model/weights/warmstart/effnet_c2_20261217.pt
-    # > runs/effnet_c2_20261217.pt. c3's last checkpoint (float16) is model/weights/warmstart/effnet_c3_20261217.pt:
+    # > runs/effnet_c2_20261217.pt. c3's last checkpoint (float16) was model/weights/warmstart/effnet_c3_20261217.pt (in the history at e96da97, see c4):
     # the next run continues from it (train.init_weights=model/weights/warmstart/effnet_c3_20261217.pt).
     c3) arm c3 --set train.backbone_init= --set train.init_weights=runs/effnet_c2_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=3e-4 --set train.warmup_steps=50 --set train.steps=4000 --set train.max_seconds=7000 --set train.threads=2 --set train.seed=7 ;;
-    # (c4) c3 continued from its float16 checkpoint (model/weights/warmstart/effnet_c3_20261217.pt),
+    # (c4) c3 continued from its float16 checkpoint (in the history since c4 replaced it:
+    # git show e96da97:model/weights/warmstart/effnet_c3_20261217.pt > runs/effnet_c3_20261217.pt),
     # a warm restart at lr 2e-4 (cosine to the floor at the time budget), a fresh stream and
-    # validation set (train.seed 11), 6 000 s, two threads (session 4).
-    c4) arm c4 --set train.backbone_init= --set train.init_weights=model/weights/warmstart/effnet_c3_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=2e-4 --set train.warmup_steps=50 --set train.steps=4000 --set train.max_seconds=6000 --set train.threads=2 --set train.seed=11 ;;
+    # validation set (train.seed 11), 6 000 s, two threads (session 4). Its last checkpoint,
+    # float16, is model/weights/warmstart/effnet_c4_20261217.pt: the next run continues from it.
+    c4) arm c4 --set train.backbone_init= --set train.init_weights=runs/effnet_c3_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=2e-4 --set train.warmup_steps=50 --set train.steps=4000 --set train.max_seconds=6000 --set train.threads=2 --set train.seed=11 ;;
     # (d) as (c) with the stem and stages 1-3 frozen (weights and BN statistics)
     d) arm d --set train.freeze_stages=3 ;;
     # the backbone's learning rate, at a short equal budget (1 100 s each, side by side,
