@@ -36,7 +36,7 @@ run() {
     # and c2 both read seed 0's stream from its start), 7 000 s, two threads (session 3).
     # c2's checkpoint left the tree when c3 shipped: git show 2953361:model/weights/warmstart/effnet_c2_20261217.pt
     # > runs/effnet_c2_20261217.pt. c3's last checkpoint (float16) was model/weights/warmstart/effnet_c3_20261217.pt (in the history at e96da97, see c4):
-    # the next run continues from it (train.init_weights=model/weights/warmstart/effnet_c3_20261217.pt).
+    # (c4) continued from it.
     c3) arm c3 --set train.backbone_init= --set train.init_weights=runs/effnet_c2_20261217.pt --set train.backbone_lr_scale=1.0 --set train.lr=3e-4 --set train.warmup_steps=50 --set train.steps=4000 --set train.max_seconds=7000 --set train.threads=2 --set train.seed=7 ;;
     # (c4) c3 continued from its float16 checkpoint (in the history since c4 replaced it:
     # git show e96da97:model/weights/warmstart/effnet_c3_20261217.pt > runs/effnet_c3_20261217.pt),
