@@ -589,6 +589,14 @@ def _gnss_constants(params: LaneModelParams) -> tuple[np.ndarray, np.ndarray, np
     return out
 
 
+def _gnss_sigmas_m(
+    scale: np.ndarray, accuracy_m: np.ndarray, params: LaneModelParams
+) -> np.ndarray:
+    """:func:`gnss_sigma_m` elementwise over broadcast ``scale`` and ``accuracy_m`` arrays
+    (the same products in the same order)."""
+    return np.maximum(scale * params.gnss_radius_to_sigma * accuracy_m, params.gnss_sigma_floor_m)
+
+
 def _gnss_log_likelihood_flat(
     d: np.ndarray, road_w: np.ndarray, accuracy_m: np.ndarray, params: LaneModelParams
 ) -> np.ndarray:
@@ -597,7 +605,7 @@ def _gnss_log_likelihood_flat(
     step. Elementwise, so each step's values are those of a call on that step alone."""
     scale, share, z = _gnss_constants(params)
     eps = params.gnss_outlier_share
-    sigma = np.maximum(scale * params.gnss_radius_to_sigma * accuracy_m, params.gnss_sigma_floor_m)
+    sigma = _gnss_sigmas_m(scale, accuracy_m, params)
     s_w = sigma * np.sqrt(1.0 - share)
     r = d[None, None, :] - sigma * np.sqrt(share) * z[None, :, None]  # (S, B, K)
     gauss = np.exp(-0.5 * (r / s_w) ** 2) / (math.sqrt(2.0 * math.pi) * s_w)
@@ -1362,10 +1370,7 @@ class LaneModel:
         root_share = np.sqrt([share for _, share, _ in hyps])
         acc = np.array([float(o.accuracy_m) for o in steps])
         # gnss_sigma_m of every step and hypothesis, the same products in the same order
-        sigma = np.maximum(
-            scale[None, :] * self.params.gnss_radius_to_sigma * acc[:, None],
-            self.params.gnss_sigma_floor_m,
-        )
+        sigma = _gnss_sigmas_m(scale[None, :], acc[:, None], self.params)
         w = np.stack([np.asarray(j, dtype=np.float64).sum(axis=2) for j in joints])  # (T, S, B)
         modes = w.shape[1] // len(hyps)  # the camera modes do not move the offset
         scale_m = np.tile(sigma * root_share[None, :], (1, modes))  # (T, S)

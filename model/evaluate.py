@@ -202,6 +202,7 @@ def evaluate(
     of the maps reserved for evaluation, in the training looks).
     """
     from model.synth import render_set
+    from model.synth.stream import split_stretches
 
     report: dict[str, Any] = {"seed": seed, "part": part, "count_per_split": count, "splits": {}}
     t0 = time.perf_counter()
@@ -233,7 +234,7 @@ def evaluate(
                         seed + k,
                         n,
                         input_size,
-                        stretches=stretches[k :: len(splits)] or stretches,
+                        stretches=split_stretches(stretches, k, len(splits)),
                     )
                     for k, (sp, n) in enumerate(zip(splits, per, strict=True))
                     if n

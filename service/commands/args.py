@@ -105,6 +105,15 @@ def split_names(text: str, known: Sequence[str]) -> list[str]:
     return splits
 
 
+def on_off_values(text: str, flag: str) -> list[bool]:
+    """A comma-separated list of ``1`` (on) and ``0`` (off), each value once (``--spinning
+    1,0``); anything else is one line naming ``flag``."""
+    values = [v.strip() for v in text.split(",") if v.strip()]
+    if not values or any(v not in ("0", "1") for v in values) or len(set(values)) < len(values):
+        raise CommandError(f"bad {flag} {text!r}: 1 (spin), 0 (sleep) or 1,0")
+    return [v == "1" for v in values]
+
+
 def add_map_share(parser: argparse.ArgumentParser | argparse._ActionsContainer) -> None:
     """``--map-share`` and ``--map-bank``: draw the rendered frames as the checkpoint's
     training frames were drawn (``train.map_share`` of them on training-map stretches)."""

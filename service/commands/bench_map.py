@@ -238,8 +238,8 @@ class _Bench:
         return self._batch(self.track)
 
     def measure_decode(self) -> dict:
-        from mapmatch.lanemodel import LaneModel, LaneObservation
-        from service.localize import successors_lookup
+        from mapmatch.lanemodel import LaneObservation
+        from service.localize import lane_model_on
         from service.settings import default_lane_model_params
 
         ms = self.hdmap.match_batch(self.track)
@@ -248,7 +248,7 @@ class _Bench:
             for f, m in zip(self.track, ms, strict=True)
             if m is not None
         ]
-        model = LaneModel(default_lane_model_params(), successors_lookup(self.hdmap))
+        model = lane_model_on(self.hdmap, default_lane_model_params())
         clock = _Clock()
         model.decode(obs)
         return {**clock.rates(len(obs)), "matched": len(obs) / len(ms)}

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 
-from service.commands.args import add_network_size, add_weights
+from service.commands.args import add_network_size, add_weights, on_off_values
 from service.commands.errors import CommandError
 
 
@@ -296,7 +296,7 @@ def run(args: argparse.Namespace) -> int:
         return _run_pipeline(args)
     if args.runs < 1:
         raise CommandError("--runs must be >= 1")
-    spinning = _spinning_values(args.onnx_spinning)
+    spinning = on_off_values(args.onnx_spinning, "--onnx-spinning")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
@@ -366,14 +366,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_report(report)
     return 0
-
-
-def _spinning_values(text: str) -> list[bool]:
-    """``--onnx-spinning`` as booleans (1: spin, 0: sleep), each value once."""
-    values = [v.strip() for v in text.split(",") if v.strip()]
-    if not values or any(v not in ("0", "1") for v in values) or len(set(values)) < len(values):
-        raise CommandError(f"bad --onnx-spinning {text!r}: 1 (spin), 0 (sleep) or 1,0")
-    return [v == "1" for v in values]
 
 
 def _alternating_latencies_ms(preds: dict, frames, warmup: int, block: int = 10) -> dict:

@@ -34,7 +34,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from service.commands.args import add_weights
+from service.commands.args import add_weights, on_off_values
 from service.commands.errors import CommandError
 
 BOUNDARY = "lanenav-bench-boundary-7f3a"
@@ -726,9 +726,7 @@ def _spinning_values(args) -> list[str]:
     """``--spinning`` as ``LANENAV_MODEL_SPINNING`` values ("1", "0"), [] when not given."""
     if args.spinning is None:
         return []
-    values = [v.strip() for v in args.spinning.split(",") if v.strip()]
-    if not values or any(v not in ("0", "1") for v in values) or len(set(values)) < len(values):
-        raise CommandError(f"bad --spinning {args.spinning!r}: 1 (spin), 0 (sleep) or 1,0")
+    values = ["1" if on else "0" for on in on_off_values(args.spinning, "--spinning")]
     if len(values) > 1 and not args.profile:
         raise CommandError("--spinning with several values needs --profile")
     if len(values) > 1 and args.http_variants:

@@ -76,6 +76,7 @@ def _map_scores(net, check, splits: list[str], count: int, seed: int) -> list[fl
 
     from model import domain
     from model.synth import render_set
+    from model.synth.stream import split_stretches
     from service.commands.evaluate import eval_stretches
     from service.datagen.maps import EVAL_MAPS
 
@@ -88,7 +89,7 @@ def _map_scores(net, check, splits: list[str], count: int, seed: int) -> list[fl
     per = max(1, count // len(splits))
     images = [
         render_set(
-            sp, "test", seed + k, per, size, stretches=stretches[k :: len(splits)] or stretches
+            sp, "test", seed + k, per, size, stretches=split_stretches(stretches, k, len(splits))
         )["image"]
         for k, sp in enumerate(splits)
     ]
